@@ -1,0 +1,134 @@
+"""Decentralized control barrier certificates: robots keep apart and inside the arena.
+
+Two stages, each robot using only its own state and the robots it senses:
+
+1. **Steering** (on the single-integrator command): the barrier QP
+   ``min ‖u - û‖² s.t. ḣ_ij ≥ -γ h_ij``, ``h_ij = ‖c_i - c_j‖² - D_s²`` (each robot
+   taking half of each pairwise constraint, as if its centre moved with ``u``),
+   solved approximately by projection passes, with the removed part turned to the
+   right. Its job is to slide the command *around* a neighbour, which a speed limit
+   alone cannot do: without it robots meeting head-on stop for good.
+2. **Guarantee** (on the robot's forward speed, at the centres): under the
+   near-identity map a centre moves along its heading with speed ``v``, so every
+   centre constraint ``ḣ ≥ -γ h`` is linear in ``v`` alone and the exact QP is a
+   clip of ``v`` to an interval. Forward Euler moves a centre exactly along its
+   heading, so ``h`` at the next step is at least ``(1 - γ dt) h``: with
+   ``γ dt ≤ 1`` no step breaks the safety distance. The interval holds ``v = 0``
+   while ``h ≥ 0``, and wheel clipping only moves ``v`` toward zero, so the limits
+   applied afterwards keep it safe.
+
+Pairs come in as ``diff = x_j - x_i`` and ``dist2 = ‖x_j - x_i‖²`` over the team
+axis, with a mask of the robots sensed; a robot's own slot has ``dist2 = 0`` and
+is ignored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.config import Table
+from swarm.robot import Arena
+
+@dataclass(frozen=True)
+class BarrierSpec:
+    """Collision-avoidance figures (``[barrier]`` of the robot file)."""
+
+    safety_distance: float
+    gain: float
+    wall_gain: float
+    sensing_range: float
+    start_separation: float
+    steering_passes: int
+    right_hand: float
+
+    @classmethod
+    def from_config(cls, table: Table) -> "BarrierSpec":
+        raw = dict(table["barrier"])
+        passes = int(raw.pop("steering_passes"))
+        return cls(steering_passes=passes, **{k: float(v) for k, v in raw.items()})
+
+
+def relative(x_self: np.ndarray, x_team: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``diff = x_j - x_i`` and ``‖diff‖²`` of rows ``x_self (...)`` against ``x_team (..., N)``."""
+    diff = x_team - x_self[..., None]
+    return diff, diff.real * diff.real + diff.imag * diff.imag
+
+
+def pair_weights(dist2: np.ndarray, sensed: np.ndarray | bool, barrier: BarrierSpec) -> np.ndarray:
+    """``1/‖c_i - c_j‖`` for each sensed robot within range, 0 for the rest (and oneself)."""
+    near = sensed & (dist2 > 0.0) & (dist2 < barrier.sensing_range**2)
+    return np.where(near, 1.0 / np.sqrt(np.where(near, dist2, 1.0)), 0.0)
+
+
+def steer(
+    u: np.ndarray, diff: np.ndarray, dist2: np.ndarray, inv_dist: np.ndarray, barrier: BarrierSpec
+) -> np.ndarray:
+    """Commands moved toward the barrier QP's solution (stage 1).
+
+    Each pass removes, at once, the part of the command that breaks each pairwise
+    constraint ``n·u ≥ c`` (``n`` the unit normal away from the neighbour) and
+    turns as much of it to the right. ``inv_dist`` is :func:`pair_weights`; robots
+    it zeroes have ``n = 0`` and drop out.
+    """
+    normal = -diff * inv_dist
+    offset = (-0.25 * barrier.gain) * (dist2 - barrier.safety_distance**2) * inv_dist
+    turn = 1.0 - 1j * barrier.right_hand  # veer right: two robots meeting head-on pass instead of stopping
+    for _ in range(barrier.steering_passes):  # a fixed handful of passes, each over all robots at once
+        short = np.maximum(offset - (np.conj(normal) * u[..., None]).real, 0.0)
+        u = u + turn * np.sum(short * normal, axis=-1)
+    return u
+
+
+def safe_speed_interval(
+    centre: np.ndarray,
+    head: np.ndarray,
+    diff: np.ndarray,
+    dist2: np.ndarray,
+    inv_dist: np.ndarray,
+    arena: Arena,
+    radius: float,
+    barrier: BarrierSpec,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interval ``[lo, hi]`` of forward speeds that keeps each robot's centre safe (stage 2).
+
+    ``diff``/``dist2`` relate the robots' centres to the sensed centres, ``inv_dist``
+    (:func:`pair_weights`) says which of them count.
+    """
+    # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ}, b = -γ h / 2.
+    a = -2.0 * (np.conj(diff) * head[..., None]).real
+    ratio = (-0.5 * barrier.gain) * (dist2 - barrier.safety_distance**2) / np.where(a == 0.0, 1.0, a)
+    counted = inv_dist > 0.0
+    lo = np.max(np.where(counted & (a > 0.0), ratio, -np.inf), axis=-1)
+    hi = np.min(np.where(counted & (a < 0.0), ratio, np.inf), axis=-1)
+    # Walls, per axis: the wall ahead caps v, the one behind bounds it below.
+    # Float views (..., N, 2) of the complex arrays treat both axes in one go.
+    c = _xy_view(centre)
+    h = _xy_view(head)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / h
+        to_max = barrier.wall_gain * (np.array([arena.x_max - radius, arena.y_max - radius]) - c) * inv
+        to_min = -barrier.wall_gain * (c - np.array([arena.x_min + radius, arena.y_min + radius])) * inv
+    upper, lower = np.fmax(to_max, to_min), np.fmin(to_max, to_min)  # fmax/fmin: 0·∞ on an axis-aligned wall is ignored
+    hi = np.fmin(hi, np.fmin(upper[..., 0], upper[..., 1]))
+    lo = np.fmax(lo, np.fmax(lower[..., 0], lower[..., 1]))
+    return lo, hi
+
+
+def _xy_view(z: np.ndarray) -> np.ndarray:
+    """A float view ``(..., 2)`` of a complex array (no copy when it is contiguous)."""
+    z = np.ascontiguousarray(z)
+    return z.view(np.float64).reshape(z.shape + (2,))
+
+
+def filter_speed(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The speed nearest ``v`` inside ``[lo, hi]`` (the exact QP's solution)."""
+    return np.minimum(np.maximum(v, lo), hi)
+
+
+def min_separation(centres: np.ndarray) -> np.ndarray:
+    """Smallest centre-to-centre distance of each team ``(..., N) -> (...)``."""
+    _, dist2 = relative(centres, centres[..., None, :])
+    n = centres.shape[-1]
+    return np.sqrt(np.min(dist2 + np.where(np.eye(n, dtype=bool), np.inf, 0.0), axis=(-1, -2)))

@@ -1,0 +1,312 @@
+"""The library of coordinated behaviors: controllers, energies, energy shares.
+
+A behavior ``B = (w, Θ, v, Φ, G)`` (paper, Definition 1). Four of the five are
+weighted-consensus gradient laws on a graph with normalised edge weights
+``w_ij = (‖x_i - x_j‖² - d_ij²) / d_ij²`` and edge energies
+``(‖x_i - x_j‖² - d_ij²)² / (4 d_ij²)``, ``d_ij = θ·δ_ij``, plus a leader term
+``k_l (φ - x_l)`` for the led ones. The fifth, cyclic pursuit, is the radius and
+spacing law of SPEC §1.
+
+Every law is written for *rows*: the robots being computed, ``x_self`` of shape
+``(..., 2)``, against the team ``x_team`` of shape ``(..., N, 2)`` with an
+adjacency row ``(..., N)`` saying which of them are neighbours. The engine passes
+every robot of every episode at once; a robot process passes itself and the states
+its neighbours sent (zeros elsewhere). The same code runs both ways.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import graphs
+from swarm.config import Table
+from swarm.errors import SwarmError
+from swarm.robot import Arena
+
+BEHAVIORS = (
+    "static_formation",
+    "formation_with_leader",
+    "cyclic_pursuit",
+    "leader_follower",
+    "triangulation_coverage",
+)
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class Behavior:
+    """One behavior of the library, for a team of ``N`` robots.
+
+    ``adjacency`` and ``lengths`` (δ_ij, per unit θ) define the consensus graph
+    over template *slots*; ``leader_gain`` is ``k_l`` at the leader and 0 elsewhere;
+    ``template`` is the equilibrium shape at θ = 1; ``cyclic`` marks cyclic pursuit;
+    ``follows_phi`` says the equilibrium centroid moves with φ, ``led`` that it sits
+    at φ plus the team's current offset from its leader (φ is the leader's goal).
+    ``ordering`` names how robots take slots when the behavior starts (see
+    :func:`start_graph`).
+    """
+
+    name: str
+    adjacency: np.ndarray
+    lengths: np.ndarray
+    leader_gain: np.ndarray
+    template: np.ndarray
+    cyclic: bool
+    follows_phi: bool
+    led: bool
+    ordering: str
+
+    @property
+    def spread(self) -> float:
+        """Mean distance of the robots from their centroid at equilibrium, per unit θ."""
+        return float(np.mean(np.abs(self.template - self.template.mean())))
+
+
+def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavior:
+    """The behavior called ``name`` for a team of ``n`` robots."""
+    gain = np.zeros(n)
+    gain[leader] = leader_gain
+    none = np.zeros(n)
+    if name in ("static_formation", "formation_with_leader"):
+        adj, template = graphs.complete(n), graphs.polygon(n)
+        led = name == "formation_with_leader"
+        lengths = graphs.edge_lengths(adj, template)
+        return Behavior(name, adj, lengths, gain if led else none, template, False, led, led, "around_centroid")
+    if name == "cyclic_pursuit":
+        # No consensus edges: the directed cycle is fixed when the behavior starts.
+        return Behavior(name, np.zeros((n, n)), np.ones((n, n)), none, graphs.polygon(n), True, True, False, "around_phi")
+    if name == "leader_follower":
+        adj, template = graphs.chain(n), graphs.line(n)
+        return Behavior(name, adj, graphs.edge_lengths(adj, template), gain, template, False, True, True, "from_leader")
+    if name == "triangulation_coverage":
+        adj, template = graphs.triangle_strip(n), graphs.strip(n)
+        lengths = graphs.edge_lengths(adj, template)
+        return Behavior(name, adj, lengths, none, template, False, False, False, "along_axis")
+    raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(BEHAVIORS)})")
+
+
+@dataclass(frozen=True)
+class Library:
+    """The behaviors a team can run, stacked into arrays indexed by behavior id.
+
+    Also holds the parameter sets Θ (``theta_lo``, ``theta_hi``) and Φ (``phi_lo``,
+    ``phi_hi``, corners of a rectangle), the cyclic-pursuit gains and the
+    switching rule of each behavior (threshold ε, dwell limit, in steps).
+    """
+
+    behaviors: tuple[Behavior, ...]
+    n: int
+    leader: int
+    theta_lo: float
+    theta_hi: float
+    phi_lo: complex
+    phi_hi: complex
+    radial_gain: float
+    angular_gain: float
+    rotation: float
+    energy_threshold: np.ndarray
+    dwell_steps: np.ndarray
+    min_dwell_steps: int
+
+    def __post_init__(self) -> None:
+        # Stacked once: the engine gathers rows by behavior id every step.
+        b = self.behaviors
+        object.__setattr__(self, "adjacency", np.stack([x.adjacency for x in b]))
+        object.__setattr__(self, "lengths2", np.stack([x.lengths**2 for x in b]))
+        object.__setattr__(self, "leader_gains", np.stack([x.leader_gain for x in b]))
+        object.__setattr__(self, "cyclic", np.array([x.cyclic for x in b]))
+        object.__setattr__(self, "follows_phi", np.array([x.follows_phi for x in b]))
+        object.__setattr__(self, "led", np.array([x.led for x in b]))
+        object.__setattr__(self, "spreads", np.array([x.spread for x in b]))
+
+    adjacency: np.ndarray = field(init=False, repr=False)
+    lengths2: np.ndarray = field(init=False, repr=False)
+    leader_gains: np.ndarray = field(init=False, repr=False)
+    cyclic: np.ndarray = field(init=False, repr=False)
+    follows_phi: np.ndarray = field(init=False, repr=False)
+    led: np.ndarray = field(init=False, repr=False)
+    spreads: np.ndarray = field(init=False, repr=False)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(x.name for x in self.behaviors)
+
+    def index(self, name: str) -> int:
+        """Id of the behavior called ``name``."""
+        if name not in self.names:
+            raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(self.names)})")
+        return self.names.index(name)
+
+    def cycle_radius(self, theta: np.ndarray) -> np.ndarray:
+        """Cyclic-pursuit radius ``r = θ / (2 sin(π/N))`` (θ is the chord)."""
+        return theta / (2.0 * np.sin(np.pi / self.n))
+
+
+def parameter_sets(table: Table, n: int, arena: Arena) -> tuple[float, float, complex, complex]:
+    """Θ and Φ (as corners of a rectangle) for a team of ``n``: SPEC §1's fitted sets, or the paper's."""
+    lib = table["library"]
+    if lib["parameter_sets"] == "paper":
+        return 0.05, 1.1, complex(-1.0, -1.0), complex(1.0, 1.0)
+    upper = min(lib["theta_max"], 2.0 * lib["circumradius_max"] * np.sin(np.pi / n))
+    # Past ~21 robots no formation of side θ_min fits the arena: Θ collapses to θ_min.
+    lo, hi = arena.shrunk(lib["phi_margin"])
+    return lib["theta_min"], max(lib["theta_min"], upper), lo, hi
+
+
+def build_library(table: Table) -> Library:
+    """The library named by a configuration, for its team size."""
+    n = int(table["mission"]["robots"])
+    lib = table["library"]
+    graphs.check_team(n, int(lib["leader"]))
+    if not lib["behaviors"]:
+        raise SwarmError("config library.behaviors is empty")
+    behaviors = tuple(make_behavior(str(name), n, int(lib["leader"]), lib["leader_gain"]) for name in lib["behaviors"])
+    if len(set(lib["behaviors"])) != len(behaviors):
+        raise SwarmError("config library.behaviors names a behavior twice")
+    theta_lo, theta_hi, phi_lo, phi_hi = parameter_sets(table, n, Arena.from_config(table))
+    dt = table["robot"]["time_step"]
+    sw = table["switching"]
+    m = len(behaviors)
+    cp = table["cyclic_pursuit"]
+    return Library(
+        behaviors=behaviors,
+        n=n,
+        leader=int(lib["leader"]),
+        theta_lo=theta_lo,
+        theta_hi=theta_hi,
+        phi_lo=phi_lo,
+        phi_hi=phi_hi,
+        radial_gain=cp["radial_gain"],
+        angular_gain=cp["angular_gain"],
+        rotation=cp["rotation"],
+        energy_threshold=np.full(m, sw["energy_threshold"]),
+        dwell_steps=np.full(m, max(1, int(round(sw["dwell_limit"] / dt)))),
+        min_dwell_steps=max(1, int(round(sw["min_dwell"] / dt))),
+    )
+
+
+@dataclass(frozen=True)
+class TeamGraph:
+    """A behavior's graph as fixed for one team when the behavior starts.
+
+    Robot ``i`` has taken template slot ``slot[i]``; ``adjacency`` and ``lengths2``
+    (squared desired lengths per unit θ²) are indexed by robots. ``prev``/``nxt``
+    are the cyclic-pursuit cycle (each robot's own index otherwise).
+    """
+
+    slot: np.ndarray
+    adjacency: np.ndarray
+    lengths2: np.ndarray
+    leader_gain: np.ndarray
+    prev: np.ndarray
+    nxt: np.ndarray
+
+
+def slot_order(behavior: Behavior, x: np.ndarray, phi: complex, leader: int) -> np.ndarray:
+    """Robot indices in the order they take the template's slots, from their positions now.
+
+    Taking slots in the order the robots already stand in — counter-clockwise about
+    the centroid for polygons, by distance from the leader for the chain, along the
+    team's principal axis for the strip — spares them from having to pass through
+    each other, which collision avoidance forbids and which jams tight formations.
+    """
+    centroid = x.mean()
+    if behavior.ordering in ("around_centroid", "around_phi"):
+        return graphs.ccw_order(x, centroid if behavior.ordering == "around_centroid" else phi)
+    if behavior.ordering == "from_leader":
+        return np.argsort(np.abs(x - x[leader]), kind="stable")
+    rel = x - centroid
+    axis = np.exp(0.5j * np.angle(np.sum(rel * rel)))  # principal direction: half the angle of Σ(x - x̄)²
+    return np.argsort((rel * np.conj(axis)).real, kind="stable")
+
+
+def start_graph(library: Library, m: int, x: np.ndarray, phi: complex) -> TeamGraph:
+    """The graph of behavior ``m`` for a team at control points ``x`` ``(N,)``, as it starts."""
+    behavior = library.behaviors[m]
+    order = slot_order(behavior, x, phi, library.leader)
+    slot = np.empty_like(order)
+    slot[order] = np.arange(order.size)
+    if behavior.cyclic:
+        prev, nxt = graphs.cycle_neighbours(order)
+    else:
+        prev = nxt = np.arange(order.size)
+    return TeamGraph(
+        slot=slot,
+        adjacency=behavior.adjacency[np.ix_(slot, slot)],
+        lengths2=behavior.lengths[np.ix_(slot, slot)] ** 2,
+        leader_gain=behavior.leader_gain,
+        prev=prev,
+        nxt=nxt,
+    )
+
+
+# --- the laws, for rows of robots -------------------------------------------------
+
+
+def consensus_terms(
+    diff: np.ndarray, dist2: np.ndarray, adjacency: np.ndarray, lengths2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Consensus control ``Σ_j w_ij (x_j - x_i)`` and energy share of each row.
+
+    ``diff``, ``dist2``: ``x_j - x_i`` and its squared length over the team axis
+    (:func:`swarm.barrier.relative`); ``lengths2`` the desired ``d_ij²``. The share
+    is half of each incident edge's energy, so a team's shares sum to its energy.
+    """
+    err = dist2 - lengths2
+    weight = adjacency * err / lengths2
+    return np.sum(weight * diff, axis=-1), 0.125 * np.sum(weight * err, axis=-1)
+
+
+def leader_terms(x_self: np.ndarray, phi: np.ndarray, gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The leader's goal term ``k_l (φ - x_l)`` and its energy ``½ k_l ‖x_l - φ‖²``.
+
+    ``gain`` is ``k_l`` for the leader's row and 0 for the others.
+    """
+    to_goal = phi - x_self
+    return gain * to_goal, 0.5 * gain * (to_goal.real**2 + to_goal.imag**2)
+
+
+def cyclic_terms(
+    x_self: np.ndarray,
+    x_prev: np.ndarray,
+    x_next: np.ndarray,
+    phi: np.ndarray,
+    radius: np.ndarray,
+    library: Library,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cyclic-pursuit control and energy share of each row (SPEC §1).
+
+    ``u = k_ρ (r - ρ) ê_ρ + ρ [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ`` with ``g`` the angle
+    about φ to the next robot of the cycle; the share is
+    ``½(ρ - r)² + ¼ r² [(g_i - 2π/N)² + (g_{i-1} - 2π/N)²]``.
+    """
+    rel = x_self - phi
+    rho = np.abs(rel)
+    psi = np.angle(rel)
+    gap_next = np.mod(np.angle(x_next - phi) - psi, TWO_PI)
+    gap_prev = np.mod(psi - np.angle(x_prev - phi), TWO_PI)
+    e_rho = rel / np.maximum(rho, 1e-12)
+    # In polar coordinates about φ: radial part + i·tangential part, turned onto ê_ρ.
+    radial = library.radial_gain * (radius - rho)
+    tangential = rho * (library.rotation + library.angular_gain * (gap_next - gap_prev))
+    even = TWO_PI / library.n
+    share = 0.5 * (rho - radius) ** 2 + 0.25 * radius**2 * ((gap_next - even) ** 2 + (gap_prev - even) ** 2)
+    return (radial + 1j * tangential) * e_rho, share
+
+
+def equilibrium_centroid(
+    library: Library, behavior: np.ndarray, x: np.ndarray, phi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where each team's centroid settles under its behavior, and whether φ moves it.
+
+    Unled formations keep their centroid; cyclic pursuit centres on φ; led ones
+    bring the leader to φ with the team at its current offset from the leader.
+    ``behavior`` ``(B,)``, ``x`` ``(B, N)``, ``phi`` ``(B,)``.
+    """
+    centroid = x.mean(axis=-1)
+    offset = np.where(library.led[behavior], centroid - x[:, library.leader], 0.0)
+    follows = library.follows_phi[behavior]
+    return np.where(follows, phi + offset, centroid), follows

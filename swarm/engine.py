@@ -1,0 +1,268 @@
+"""The batched engine: many episodes at once as arrays ``(batch, robots, ...)``.
+
+Each slot of the batch runs one episode after another from a queue of jobs. A
+step computes every robot's control for every episode in a few array operations;
+only the rare switching events (a behavior converged, hit its dwell limit, or the
+episode ended) are handled one slot at a time, in slot order, so runs are
+deterministic. Each episode draws all its randomness from its own generator,
+seeded by its job, so its result does not depend on the batch it ran in — unless
+its policy learns into a table that other slots share (training's parallel actors).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from swarm.barrier import min_separation, relative
+from swarm.behaviors import start_graph
+from swarm.learning import tuning_step
+from swarm.missions import Env, sample_team
+from swarm.model import Model, TeamGraphs, robot_command, team_control
+from swarm.policies import EpisodePolicy
+from swarm.robot import control_points, heading, to_xy, unicycle_step, wheel_speeds
+
+# Seed streams: an episode's seed is SeedSequence([seed, stream, index]); evaluation
+# and training never share a stream, so evaluation always runs on unseen seeds.
+TRAIN_STREAM, EVAL_STREAM, LEARNER_STREAM = 0, 1, 2
+
+CONVERGED, DWELL, ENDED = "converged", "dwell", "ended"
+
+
+def episode_seed(seed: int, stream: int, index: int) -> np.random.SeedSequence:
+    """The seed of episode ``index`` of a stream."""
+    return np.random.SeedSequence([seed, stream, index])
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to run: its seed and a maker of its policy (given the episode's generator)."""
+
+    seed: np.random.SeedSequence
+    policy: Callable[[np.random.Generator], EpisodePolicy]
+    index: int = 0
+
+
+@dataclass(frozen=True)
+class Interval:
+    """One behavior's run: ``[start, end)`` in steps, why it ended, its state and reward."""
+
+    behavior: int
+    start: int
+    end: int
+    reason: str
+    state: int
+    reward: float
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode did."""
+
+    index: int
+    ret: float
+    steps: int
+    reached: bool
+    time_to_goal: float | None
+    collisions: int
+    min_separation: float
+    wheel_breaches: int
+    intervals: list[Interval] = field(default_factory=list)
+
+
+class Engine:
+    """Runs jobs through ``batch`` slots; see the module docstring."""
+
+    def __init__(self, model: Model, batch: int, avoid_collisions: bool = True, record_poses: bool = False):
+        if batch < 1:
+            raise ValueError("batch must be at least 1")
+        self.model = model
+        self.batch = batch
+        self.avoid_collisions = avoid_collisions
+        self.record_poses = record_poses
+        self.poses: dict[int, list[np.ndarray]] = {}  # job index -> (N, 3) pose per step, when recording
+        n, lib = model.n, model.library
+        self.centre = np.zeros((batch, n), dtype=complex)
+        self.psi = np.zeros((batch, n))
+        self.env: Env = model.mission.empty_env(batch)
+        self.behavior = np.zeros(batch, dtype=int)
+        self.theta = np.full(batch, lib.theta_lo)
+        self.phi = np.zeros(batch, dtype=complex)
+        self.tune = np.zeros(batch, dtype=bool)
+        self.graph = TeamGraphs.empty(batch, n)
+        self.start = np.zeros(batch, dtype=int)
+        self.step = np.zeros(batch, dtype=int)
+        self.interval_reward = np.zeros(batch)
+        self.ret = np.zeros(batch)
+        self.state = np.zeros(batch, dtype=int)
+        self.active = np.zeros(batch, dtype=bool)
+        self.collisions = np.zeros(batch, dtype=int)
+        self.min_sep = np.full(batch, np.inf)  # squared, over the states steps started from
+        self.breaches = np.zeros(batch, dtype=int)
+        self._agents: list[EpisodePolicy | None] = [None] * batch
+        self._rngs: list[np.random.Generator | None] = [None] * batch
+        self._jobs: list[Job | None] = [None] * batch
+        self._intervals: list[list[Interval]] = [[] for _ in range(batch)]
+
+    # --- slot bookkeeping (events only) ---------------------------------------
+
+    def _env_row(self, b: int) -> Env:
+        return {key: value[b : b + 1] for key, value in self.env.items()}
+
+    def _decide(self, b: int, s: int) -> None:
+        decision = self._agents[b].decide(s, self._env_row(b), self._rngs[b])
+        lib = self.model.library
+        self.behavior[b] = decision.behavior
+        self.theta[b], self.phi[b] = decision.theta, decision.phi
+        self.tune[b] = decision.tune
+        self.start[b] = self.step[b]
+        self.interval_reward[b] = 0.0
+        self.state[b] = s
+        graph = start_graph(lib, decision.behavior, self._points(b), decision.phi)
+        self.graph.set(b, graph, bool(lib.cyclic[decision.behavior]))
+
+    def _begin(self, b: int, job: Job) -> None:
+        model = self.model
+        rng = np.random.Generator(np.random.PCG64(job.seed))
+        self.centre[b], self.psi[b] = sample_team(rng, model.n, model.arena, model.barrier)
+        for key, value in model.mission.sample_env(rng).items():
+            self.env[key][b] = value
+        self._rngs[b], self._jobs[b] = rng, job
+        self._agents[b] = job.policy(rng)
+        self._intervals[b] = []
+        self.step[b] = 0
+        self.ret[b] = 0.0
+        self.collisions[b] = 0
+        self.min_sep[b] = np.inf
+        self.breaches[b] = 0
+        self.active[b] = True
+        if self.record_poses:
+            self.poses[job.index] = [self.pose(b)]
+        self._decide(b, int(model.mission.observe(self._points(b)[None], self._env_row(b))[0]))
+
+    def _points(self, b: int) -> np.ndarray:
+        return control_points(self.centre[b], heading(self.psi[b]), self.model.robot.projection_distance)
+
+    def pose(self, b: int) -> np.ndarray:
+        """Poses ``(N, 3)`` ``[x, y, ψ]`` of the robots of slot ``b``."""
+        return np.column_stack((to_xy(self.centre[b]), self.psi[b]))
+
+    def _finish(self, b: int, reached: bool) -> EpisodeResult:
+        steps = int(self.step[b])
+        last = float(min_separation(self.centre[b]))  # the final state, which no step started from
+        closest = min(float(np.sqrt(self.min_sep[b])), last)
+        collisions = int(self.collisions[b]) + int(last < self.model.barrier.safety_distance * (1.0 - 1e-12))
+        return EpisodeResult(
+            index=self._jobs[b].index,
+            ret=float(self.ret[b]),
+            steps=steps,
+            reached=bool(reached),
+            time_to_goal=steps * self.model.dt if reached else None,
+            collisions=collisions,
+            min_separation=closest,
+            wheel_breaches=int(self.breaches[b]),
+            intervals=self._intervals[b],
+        )
+
+    def _events(self, due: np.ndarray, s_now: np.ndarray, ended: np.ndarray, reached: np.ndarray,
+                converged: np.ndarray, queue: Iterator[Job], results: list[EpisodeResult],
+                on_result: Callable[[EpisodeResult], None] | None) -> np.ndarray:
+        """Close the due intervals, finish or continue their episodes; return the touched slots."""
+        touched = np.flatnonzero(due)
+        for b in touched:
+            m, end = int(self.behavior[b]), int(self.step[b])
+            reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
+            self._intervals[b].append(
+                Interval(m, int(self.start[b]), end, reason, int(self.state[b]), float(self.interval_reward[b]))
+            )
+            self._agents[b].interval_ended(
+                int(self.state[b]), m, float(self.interval_reward[b]), int(s_now[b]), bool(ended[b]),
+                float(self.theta[b]), complex(self.phi[b]),
+            )
+            if not ended[b]:
+                self._decide(b, int(s_now[b]))
+                continue
+            result = self._finish(b, reached[b])
+            results.append(result)
+            if on_result is not None:
+                on_result(result)
+            job = next(queue, None)
+            if job is None:
+                self.active[b] = False
+            else:
+                self._begin(b, job)
+        return touched
+
+    # --- the batched step -----------------------------------------------------
+
+    def _control(self, x: np.ndarray, rows: slice | np.ndarray = slice(None)) -> tuple[np.ndarray, ...]:
+        """Commands, energy shares and the control points' pairwise geometry of ``rows``."""
+        diff, dist2 = relative(x, x[:, None, :])
+        graph = self.graph if isinstance(rows, slice) else self.graph.rows(rows)
+        u, share = team_control(self.model.library, x, diff, dist2, graph, self.theta[rows], self.phi[rows])
+        return u, share, diff, dist2
+
+    def run(self, jobs: Sequence[Job], on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
+        """Run every job; results come back in the order the episodes finished."""
+        model, lib, mission = self.model, self.model.library, self.model.mission
+        robot, dt, l = model.robot, model.dt, model.robot.projection_distance
+        threshold, dwell_limit, min_dwell = lib.energy_threshold, lib.dwell_steps, lib.min_dwell_steps
+        tuning_length = model.tuning_rate * dt
+        safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)
+        off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)
+        wheel_limit = robot.max_wheel_speed * (1.0 + 1e-9)
+        queue = iter(jobs)
+        results: list[EpisodeResult] = []
+        self.active[:] = False
+        for b in range(self.batch):
+            job = next(queue, None)
+            if job is None:
+                break
+            self._begin(b, job)
+        while self.active.any():
+            head = heading(self.psi)
+            x = control_points(self.centre, head, l)
+            u, share, x_diff, x_dist2 = self._control(x)
+            energy = share.sum(axis=-1)
+            dwell = self.step - self.start
+            reached = mission.reached(x, self.env)
+            ended = reached | (self.step >= mission.steps)
+            converged = (energy <= threshold[self.behavior]) & (dwell >= min_dwell)
+            due = self.active & (converged | ended | (dwell >= dwell_limit[self.behavior]))
+            if due.any():
+                s_now = mission.observe(x, self.env)
+                touched = self._events(due, s_now, ended, reached, converged, queue, results, on_result)
+                if not self.active.any():
+                    break
+                head[touched] = heading(self.psi[touched])
+                x[touched] = control_points(self.centre[touched], head[touched], l)
+                u[touched], _, x_diff[touched], x_dist2[touched] = self._control(x[touched], touched)
+            live = self.active
+            r = np.where(live, mission.reward(x, self.env), 0.0) * dt
+            self.interval_reward += r
+            self.ret += r
+            tuned = live & self.tune
+            if tuned.any():
+                target = mission.tuning_target(x, self.env)
+                theta, phi = tuning_step(lib, self.behavior, self.theta, self.phi, x, target, tuning_length)
+                self.theta = np.where(tuned, theta, self.theta)
+                self.phi = np.where(tuned, phi, self.phi)
+            c_diff, c_dist2 = relative(self.centre, self.centre[:, None, :])
+            v, omega = robot_command(model, u, self.centre, head, c_diff, c_dist2, True, self.avoid_collisions)
+            # Safety of the state this step starts from (the last state is checked at the end).
+            closest2 = np.min(c_dist2 + off_diagonal, axis=(-1, -2))
+            self.min_sep = np.minimum(self.min_sep, np.where(live, closest2, np.inf))
+            self.collisions += live & (closest2 < safety2)
+            left, right = wheel_speeds(v, omega, robot)
+            self.breaches += live & ((np.abs(left) > wheel_limit) | (np.abs(right) > wheel_limit)).any(axis=-1)
+            centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, dt)
+            mission.step_env(self.env, x, control_points(centre, heading(psi), l), self.step)
+            self.centre = np.where(live[:, None], centre, self.centre)
+            self.psi = np.where(live[:, None], psi, self.psi)
+            self.step += live
+            if self.record_poses:
+                for b in np.flatnonzero(live):
+                    self.poses[self._jobs[b].index].append(self.pose(b))
+        return results

@@ -1,0 +1,123 @@
+"""Algorithm 1's learner: ε-greedy Q-learning over behaviors, online tuning of (θ, φ).
+
+The Q-table ``Q ∈ R^{|S|×M}`` scores behavior ``m`` in environment state ``s``.
+At each switching time a behavior is chosen ε-greedily on ``Q(s, ·)``; when its
+interval ends ``Q(s, m) ← Q(s, m) + α (r + γ max_j Q(s', j) - Q(s, m))``, with the
+max taken as 0 when the episode ended. While behavior ``m`` runs, projected
+gradient descent moves its ``(θ_m, φ_m)`` on the mission's tuning cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.behaviors import Library, equilibrium_centroid
+from swarm.config import Table
+from swarm.missions import TuningTarget
+from swarm.robot import clip_box
+
+
+@dataclass(frozen=True)
+class LearningSpec:
+    """Learning constants (``[learning]`` of a mission file)."""
+
+    episodes: int
+    actors: int
+    alpha: float
+    gamma: float
+    epsilon_start: float
+    epsilon_end: float
+    q_init_low: float
+    q_init_high: float
+
+    @classmethod
+    def from_config(cls, table: Table) -> "LearningSpec":
+        raw = table["learning"]
+        return cls(
+            episodes=int(raw["episodes"]),
+            actors=int(raw["actors"]),
+            **{k: float(raw[k]) for k in ("alpha", "gamma", "epsilon_start", "epsilon_end", "q_init_low", "q_init_high")},
+        )
+
+
+def exploration_rate(episode: int | np.ndarray, episodes: int, start: float, end: float) -> np.ndarray:
+    """ε of a training episode: exponential decay from ``start`` (first) to ``end`` (last)."""
+    if episodes <= 1 or start == 0.0:
+        return np.full(np.shape(episode), start)
+    if end <= 0.0:
+        end = 1e-12  # exponential decay never reaches zero; land just above it
+    frac = np.clip(np.asarray(episode, dtype=float) / (episodes - 1), 0.0, 1.0)
+    return start * (end / start) ** frac
+
+
+def initial_q(n_states: int, n_behaviors: int, spec: LearningSpec, rng: np.random.Generator) -> np.ndarray:
+    """A new Q-table, ``Q(s, m) ~ U(q_init_low, q_init_high)``."""
+    return rng.uniform(spec.q_init_low, spec.q_init_high, size=(n_states, n_behaviors))
+
+
+def greedy(q_row: np.ndarray, rng: np.random.Generator) -> int:
+    """The best behavior of a Q row, ties broken at random."""
+    best = np.flatnonzero(q_row == q_row.max())
+    return int(best[0] if best.size == 1 else rng.choice(best))
+
+
+def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:
+    """With probability ε a uniformly random behavior, else the greedy one."""
+    if rng.random() < epsilon:
+        return int(rng.integers(q_row.size))
+    return greedy(q_row, rng)
+
+
+def q_update(q: np.ndarray, s: int, m: int, reward: float, s_next: int, terminal: bool, alpha: float, gamma: float) -> None:
+    """One Q-learning update of ``q`` in place."""
+    future = 0.0 if terminal else float(q[s_next].max())
+    q[s, m] += alpha * (reward + gamma * future - q[s, m])
+
+
+def tuning_cost(
+    library: Library, behavior: np.ndarray, theta: np.ndarray, phi: np.ndarray, x: np.ndarray, target: TuningTarget
+) -> np.ndarray:
+    """The mission's tuning cost ``C_t`` at ``(θ, φ)`` for each episode (see :class:`TuningTarget`)."""
+    centroid, _ = equilibrium_centroid(library, behavior, x, phi)
+    miss = centroid + target.offset - target.centroid
+    spread = library.spreads[behavior] * theta - target.spread
+    return 0.5 * (
+        target.centroid_weight * (miss.real**2 + miss.imag**2)
+        + target.spread_weight * spread**2
+        + target.theta_weight * (theta - library.theta_lo) ** 2
+    )
+
+
+def tuning_gradient(
+    library: Library, behavior: np.ndarray, theta: np.ndarray, phi: np.ndarray, x: np.ndarray, target: TuningTarget
+) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic ``(∂C/∂θ, ∂C/∂φ)`` of :func:`tuning_cost`."""
+    centroid, follows = equilibrium_centroid(library, behavior, x, phi)
+    miss = centroid + target.offset - target.centroid
+    spread_rate = library.spreads[behavior]
+    d_theta = target.spread_weight * spread_rate * (spread_rate * theta - target.spread) + target.theta_weight * (
+        theta - library.theta_lo
+    )
+    d_phi = np.where(follows, target.centroid_weight * miss, 0.0)
+    return d_theta, d_phi
+
+
+def project(library: Library, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Projection onto Θ × Φ (a box, so a clip)."""
+    return np.clip(theta, library.theta_lo, library.theta_hi), clip_box(phi, library.phi_lo, library.phi_hi)
+
+
+def tuning_step(
+    library: Library,
+    behavior: np.ndarray,
+    theta: np.ndarray,
+    phi: np.ndarray,
+    x: np.ndarray,
+    target: TuningTarget,
+    step: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One projected gradient step of length ``step`` (= rate × dt) on ``C_t``."""
+    d_theta, d_phi = tuning_gradient(library, behavior, theta, phi, x, target)
+    return project(library, theta - step * d_theta, phi - step * d_phi)

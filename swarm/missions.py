@@ -1,0 +1,250 @@
+"""The missions: environment dynamics, environment state, reward, tuning cost, end.
+
+A mission is a small class over a batch of episodes (arrays with a leading
+``B`` axis), apart from the robots' physics, after VMAS's scenarios. Its
+environment lives in a dict of arrays, one row per episode, so that an episode
+can be reset in place while the others run on. ``x`` is always the robots'
+control points, complex ``(B, N)``; points of the environment are complex too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.barrier import BarrierSpec
+from swarm.config import Table
+from swarm.robot import Arena, RobotSpec, clip_box
+
+Env = dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class TuningTarget:
+    """What the tuning cost ``C_t`` asks of a behavior's equilibrium, per episode.
+
+    ``C = ½ w_c ‖c_eq(θ, φ) + offset - centroid‖² + ½ w_s (s·θ - spread)² + ½ w_θ (θ - θ_min)²``
+    where ``c_eq`` is the behavior's equilibrium centroid and ``s·θ`` its spread.
+    """
+
+    centroid: np.ndarray
+    offset: np.ndarray
+    spread: np.ndarray
+    centroid_weight: float
+    spread_weight: float
+    theta_weight: float
+
+
+def uniform_point(rng: np.random.Generator, lo: complex, hi: complex, size: int | None = None) -> np.ndarray:
+    """Points uniform in the rectangle with corners ``lo`` and ``hi``."""
+    return rng.uniform(lo.real, hi.real, size) + 1j * rng.uniform(lo.imag, hi.imag, size)
+
+
+def sample_team(rng: np.random.Generator, n: int, arena: Arena, barrier: BarrierSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Random start centres ``(n,)`` and headings ``(n,)``: inside the arena, apart, uniform."""
+    lo, hi = arena.shrunk(arena.start_margin)
+    placed = np.empty(0, dtype=complex)
+    # Dart throwing at reset time (once per episode), a batch of candidates per robot.
+    while placed.size < n:
+        candidates = uniform_point(rng, lo, hi, 64)
+        if placed.size:
+            gaps = np.min(np.abs(candidates[:, None] - placed[None, :]), axis=1)
+            candidates = candidates[gaps >= barrier.start_separation]
+        if candidates.size == 0:
+            placed = np.empty(0, dtype=complex)  # crowded: start the team over
+            continue
+        placed = np.append(placed, candidates[0])
+    return placed, rng.uniform(-np.pi, np.pi, size=n)
+
+
+class Mission:
+    """Interface every mission follows. ``steps`` is the episode's length in control steps."""
+
+    name: str
+    state_names: tuple[str, ...]
+
+    def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
+        self.table = table
+        self.mission = table["mission"]
+        self.tuning = table["tuning"]
+        self.dt = robot.time_step
+        self.arena = arena
+        self.steps = int(round(self.mission["duration"] / self.dt))
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    def empty_env(self, batch: int) -> Env:
+        """Environment arrays for ``batch`` episodes (filled by :meth:`sample_env`)."""
+        raise NotImplementedError
+
+    def sample_env(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """A new episode's environment (one row of :meth:`empty_env`)."""
+        raise NotImplementedError
+
+    def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
+        """Advance the environment one step, in place, as the robots move ``x → x_next``."""
+        raise NotImplementedError
+
+    def observe(self, x: np.ndarray, env: Env) -> np.ndarray:
+        """The environment state ``s ∈ S`` of each episode, ``(B,)`` ints."""
+        raise NotImplementedError
+
+    def reward(self, x: np.ndarray, env: Env) -> np.ndarray:
+        """Per-step reward ``r_t`` of each episode."""
+        raise NotImplementedError
+
+    def reached(self, x: np.ndarray, env: Env) -> np.ndarray:
+        """Which episodes have completed the mission (they end at once)."""
+        return np.zeros(x.shape[0], dtype=bool)
+
+    def tuning_target(self, x: np.ndarray, env: Env) -> TuningTarget:
+        """The tuning cost's targets for each episode at this step."""
+        raise NotImplementedError
+
+    def adhoc(self, env: Env, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Parameters ``(θ, φ)`` of the mission's ad-hoc cyclic pursuit, if it has one."""
+        raise NotImplementedError(f"mission {self.name} has no ad-hoc solution")
+
+
+class Convoy(Mission):
+    """Convoy protection: surround a target ``z`` moving as ``dz = v_z dt + σ dW`` at distance Δ."""
+
+    name = "convoy"
+
+    def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
+        super().__init__(table, robot, arena)
+        bins = self.mission["state_bins"]
+        self.bins = np.asarray(bins, dtype=float)
+        self.state_names = tuple(
+            [f"e<{bins[0]:g}"] + [f"{a:g}≤e<{b:g}" for a, b in zip(bins, bins[1:])] + [f"e≥{bins[-1]:g}"]
+        )
+        self.standoff = float(self.mission["standoff"])
+        self.target_lo, self.target_hi = arena.shrunk(self.standoff + self.mission["wall_clearance"])
+
+    def empty_env(self, batch: int) -> Env:
+        return {
+            "target": np.zeros(batch, dtype=complex),
+            "velocity": np.zeros(batch, dtype=complex),
+            "noise": np.zeros((batch, self.steps + 1), dtype=complex),
+        }
+
+    def sample_env(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        heading = rng.uniform(-np.pi, np.pi)
+        noise = rng.standard_normal((self.steps + 1, 2))
+        return {
+            "target": uniform_point(rng, self.target_lo, self.target_hi),
+            "velocity": self.mission["target_speed"] * np.exp(1j * heading),
+            # The whole episode's disturbance is drawn up front, so it does not depend on the batch.
+            "noise": self.mission["target_noise"] * np.sqrt(self.dt) * (noise[:, 0] + 1j * noise[:, 1]),
+        }
+
+    def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
+        rows = np.arange(x.shape[0])
+        z = env["target"] + self.dt * env["velocity"] + env["noise"][rows, np.minimum(step, self.steps)]
+        lo, hi = self.target_lo, self.target_hi
+        # Reflect at the walls of the target's region: position and velocity, per axis.
+        flip_x = (z.real < lo.real) | (z.real > hi.real)
+        flip_y = (z.imag < lo.imag) | (z.imag > hi.imag)
+        zx = np.where(z.real < lo.real, 2 * lo.real - z.real, np.where(z.real > hi.real, 2 * hi.real - z.real, z.real))
+        zy = np.where(z.imag < lo.imag, 2 * lo.imag - z.imag, np.where(z.imag > hi.imag, 2 * hi.imag - z.imag, z.imag))
+        vel = env["velocity"]
+        env["velocity"] = np.where(flip_x, -vel.real, vel.real) + 1j * np.where(flip_y, -vel.imag, vel.imag)
+        env["target"] = clip_box(zx + 1j * zy, lo, hi)
+
+    def separation(self, x: np.ndarray, env: Env) -> np.ndarray:
+        """``e_t = ‖x̄ - z‖``."""
+        return np.abs(x.mean(axis=-1) - env["target"])
+
+    def observe(self, x: np.ndarray, env: Env) -> np.ndarray:
+        return np.searchsorted(self.bins, self.separation(x, env), side="right")
+
+    def reward(self, x: np.ndarray, env: Env) -> np.ndarray:
+        z = env["target"]
+        gap = z - x.mean(axis=-1)
+        ring = np.abs(x - z[:, None]) - self.standoff
+        return -(gap.real**2 + gap.imag**2) - np.mean(ring * ring, axis=-1)
+
+    def tuning_target(self, x: np.ndarray, env: Env) -> TuningTarget:
+        batch = x.shape[0]
+        return TuningTarget(
+            centroid=env["target"],
+            offset=np.zeros(batch, dtype=complex),
+            spread=np.full(batch, self.standoff),
+            centroid_weight=self.tuning["centroid_weight"],
+            spread_weight=self.tuning["spread_weight"],
+            theta_weight=0.0,
+        )
+
+    def adhoc(self, env: Env, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Cyclic pursuit of radius Δ centred on the target (the paper's ideal solution)."""
+        theta = 2.0 * self.standoff * np.sin(np.pi / n)
+        return np.full(env["target"].shape[0], theta), env["target"].copy()
+
+
+class Box(Mission):
+    """Simplified object manipulation: the box moves with the centroid while a robot touches it."""
+
+    name = "box"
+    state_names = ("no contact", "contact, far", "contact, near")
+
+    def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
+        super().__init__(table, robot, arena)
+        self.goal = complex(*self.mission["goal"])
+        self.box_lo, self.box_hi = arena.shrunk(table["library"]["phi_margin"])
+
+    def empty_env(self, batch: int) -> Env:
+        return {"box": np.zeros(batch, dtype=complex)}
+
+    def sample_env(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        while True:  # rejection: the box starts far enough from the goal
+            box = uniform_point(rng, self.box_lo, self.box_hi)
+            if abs(box - self.goal) >= self.mission["box_start_min_distance"]:
+                return {"box": box}
+
+    def in_contact(self, x: np.ndarray, env: Env) -> np.ndarray:
+        """Whether the nearest robot is within the contact distance of the box."""
+        gap = x - env["box"][:, None]
+        return np.min(gap.real**2 + gap.imag**2, axis=-1) <= self.mission["contact_distance"] ** 2
+
+    def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
+        moved = x_next.mean(axis=-1) - x.mean(axis=-1)
+        box = env["box"] + np.where(self.in_contact(x, env), moved, 0.0)
+        env["box"] = clip_box(box, self.box_lo, self.box_hi)
+
+    def goal_distance(self, env: Env) -> np.ndarray:
+        return np.abs(env["box"] - self.goal)
+
+    def observe(self, x: np.ndarray, env: Env) -> np.ndarray:
+        near = self.goal_distance(env) < self.mission["near_goal"]
+        return np.where(self.in_contact(x, env), np.where(near, 2, 1), 0)
+
+    def reward(self, x: np.ndarray, env: Env) -> np.ndarray:
+        return -(self.mission["kappa"] + self.goal_distance(env))
+
+    def reached(self, x: np.ndarray, env: Env) -> np.ndarray:
+        return self.goal_distance(env) <= self.mission["goal_tolerance"]
+
+    def tuning_target(self, x: np.ndarray, env: Env) -> TuningTarget:
+        contact = self.in_contact(x, env)
+        batch = x.shape[0]
+        # Before contact: bring the team to the box. After: the box rides at its offset
+        # from the centroid, so put the centroid where that offset lands the box on the goal.
+        return TuningTarget(
+            centroid=np.where(contact, self.goal, env["box"]),
+            offset=np.where(contact, env["box"] - x.mean(axis=-1), 0.0),
+            spread=np.zeros(batch),
+            centroid_weight=self.tuning["centroid_weight"],
+            spread_weight=0.0,
+            theta_weight=self.tuning["theta_weight"],
+        )
+
+
+MISSION_CLASSES: dict[str, type[Mission]] = {"convoy": Convoy, "box": Box}
+
+
+def build_mission(table: Table, robot: RobotSpec, arena: Arena) -> Mission:
+    """The mission a configuration names."""
+    return MISSION_CLASSES[table["mission"]["kind"]](table, robot, arena)

@@ -1,0 +1,149 @@
+"""A whole model built from one configuration, and the per-tick laws both runtimes share.
+
+:class:`Model` gathers the robot, arena, barrier, behavior library and mission of
+a configuration. :func:`team_control` and :func:`robot_command` are the two halves
+of a control tick — what a behavior asks of each robot, and what the robot then
+does within its safety and wheel limits — written over arrays so the batched
+engine and a single robot's process call the very same code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.barrier import BarrierSpec, filter_speed, pair_weights, safe_speed_interval, steer
+from swarm.behaviors import Library, TeamGraph, build_library, consensus_terms, cyclic_terms, leader_terms
+from swarm.config import Table
+from swarm.learning import LearningSpec
+from swarm.missions import Mission, build_mission
+from swarm.robot import Arena, RobotSpec, limit_wheels, near_identity, saturate
+
+
+@dataclass(frozen=True)
+class Model:
+    """Everything the laws need, from one validated configuration."""
+
+    table: Table
+    robot: RobotSpec
+    arena: Arena
+    barrier: BarrierSpec
+    library: Library
+    mission: Mission
+    learning: LearningSpec
+
+    @classmethod
+    def from_config(cls, table: Table) -> "Model":
+        robot, arena = RobotSpec.from_config(table), Arena.from_config(table)
+        return cls(
+            table=table,
+            robot=robot,
+            arena=arena,
+            barrier=BarrierSpec.from_config(table),
+            library=build_library(table),
+            mission=build_mission(table, robot, arena),
+            learning=LearningSpec.from_config(table),
+        )
+
+    @property
+    def n(self) -> int:
+        return self.library.n
+
+    @property
+    def dt(self) -> float:
+        return self.robot.time_step
+
+    @property
+    def tuning_rate(self) -> float:
+        return float(self.table["tuning"]["rate"])
+
+
+def team_control(
+    library: Library,
+    x: np.ndarray,
+    diff: np.ndarray,
+    dist2: np.ndarray,
+    graph: TeamGraphs,
+    theta: np.ndarray,
+    phi: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each robot's single-integrator command and energy share under its team's behavior.
+
+    ``x`` ``(B, N)`` control points with their pairwise ``diff``/``dist2`` ``(B, N, N)``
+    (:func:`swarm.barrier.relative`); ``graph`` each team's graph as its behavior
+    started; ``theta``, ``phi`` ``(B,)``. Returns ``u`` ``(B, N)`` and shares ``(B, N)``.
+    """
+    lengths2 = (theta * theta)[:, None, None] * graph.lengths2
+    u, share = consensus_terms(diff, dist2, graph.adjacency, lengths2)
+    u_lead, share_lead = leader_terms(x, phi[:, None], graph.leader_gain)
+    u, share = u + u_lead, share + share_lead
+    if graph.cyclic.any():
+        x_prev = np.take_along_axis(x, graph.prev, axis=1)
+        x_next = np.take_along_axis(x, graph.nxt, axis=1)
+        radius = library.cycle_radius(theta)[:, None]
+        u_cyc, share_cyc = cyclic_terms(x, x_prev, x_next, phi[:, None], radius, library)
+        cyclic = graph.cyclic[:, None]
+        u = np.where(cyclic, u_cyc, u)
+        share = np.where(cyclic, share_cyc, share)
+    return u, share
+
+
+@dataclass
+class TeamGraphs:
+    """The graphs of a batch of teams, stacked: ``(B, N, N)``, ``(B, N)`` and ``(B,)`` arrays."""
+
+    adjacency: np.ndarray
+    lengths2: np.ndarray
+    leader_gain: np.ndarray
+    cyclic: np.ndarray
+    prev: np.ndarray
+    nxt: np.ndarray
+
+    @classmethod
+    def empty(cls, batch: int, n: int) -> "TeamGraphs":
+        index = np.tile(np.arange(n), (batch, 1))
+        return cls(
+            adjacency=np.zeros((batch, n, n)),
+            lengths2=np.ones((batch, n, n)),
+            leader_gain=np.zeros((batch, n)),
+            cyclic=np.zeros(batch, dtype=bool),
+            prev=index,
+            nxt=index.copy(),
+        )
+
+    def set(self, b: int, graph: TeamGraph, cyclic: bool) -> None:
+        """Put one team's graph in row ``b``."""
+        self.adjacency[b], self.lengths2[b], self.leader_gain[b] = graph.adjacency, graph.lengths2, graph.leader_gain
+        self.prev[b], self.nxt[b], self.cyclic[b] = graph.prev, graph.nxt, cyclic
+
+    def rows(self, rows: np.ndarray) -> "TeamGraphs":
+        return TeamGraphs(*(getattr(self, f)[rows] for f in ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt")))
+
+
+def robot_command(
+    model: Model,
+    u: np.ndarray,
+    centre: np.ndarray,
+    head: np.ndarray,
+    diff: np.ndarray,
+    dist2: np.ndarray,
+    sensed: np.ndarray | bool,
+    avoid_collisions: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unicycle speeds ``(v, ω)`` of robots given their commands ``u``.
+
+    The command is saturated to the robot's speed, steered around the sensed
+    robots, mapped through the near-identity map, clipped to the barrier's safe
+    speeds, and limited at the wheels. ``diff``/``dist2`` relate each robot's
+    centre to the sensed centres; ``sensed`` masks which of those are real.
+    """
+    robot, barrier = model.robot, model.barrier
+    u = saturate(u, robot.max_linear_speed)
+    if not avoid_collisions:
+        return limit_wheels(*near_identity(u, head, robot.projection_distance), robot)
+    inv_dist = pair_weights(dist2, sensed, barrier)
+    u = steer(u, diff, dist2, inv_dist, barrier)
+    v, omega = near_identity(u, head, robot.projection_distance)
+    lo, hi = safe_speed_interval(centre, head, diff, dist2, inv_dist, model.arena, robot.radius, barrier)
+    return limit_wheels(filter_speed(v, lo, hi), omega, robot)

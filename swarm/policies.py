@@ -1,0 +1,201 @@
+"""Policies: who picks the next behavior and its parameters at a switching time.
+
+A :class:`Policy` makes one :class:`EpisodePolicy` per episode, from that episode's
+random generator. At each switching time the engine asks it to :meth:`decide`
+and, when the interval ends, tells it the interval's reward
+(:meth:`interval_ended`); that is where a learner updates its Q-table and keeps
+the tuned parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm.behaviors import Library
+from swarm.learning import LearningSpec, epsilon_greedy, initial_q, q_update
+from swarm.missions import Env, Mission, uniform_point
+
+
+@dataclass
+class Decision:
+    """A behavior to run, its starting parameters, and whether to tune them online."""
+
+    behavior: int
+    theta: float
+    phi: complex
+    tune: bool
+
+
+@dataclass
+class ParameterStore:
+    """Each behavior's own ``(θ_m, φ_m)``, kept from one run of ``m`` to the next."""
+
+    theta: np.ndarray
+    phi: np.ndarray
+
+    @classmethod
+    def uniform(cls, library: Library, rng: np.random.Generator) -> "ParameterStore":
+        """``θ_m ~ U(Θ)``, ``φ_m ~ U(Φ)`` for every behavior (Algorithm 1)."""
+        m = len(library.behaviors)
+        return cls(
+            theta=rng.uniform(library.theta_lo, library.theta_hi, size=m),
+            phi=uniform_point(rng, library.phi_lo, library.phi_hi, m),
+        )
+
+    def copy(self) -> "ParameterStore":
+        return ParameterStore(self.theta.copy(), self.phi.copy())
+
+    def keep(self, m: int, theta: float, phi: complex) -> None:
+        self.theta[m] = theta
+        self.phi[m] = phi
+
+
+class EpisodePolicy:
+    """One episode's decision maker (see module docstring)."""
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
+        raise NotImplementedError
+
+    def interval_ended(
+        self, s: int, m: int, reward: float, s_next: int, terminal: bool, theta: float, phi: complex
+    ) -> None:
+        """The interval of behavior ``m`` from state ``s`` earned ``reward`` and led to ``s_next``."""
+
+
+class Policy:
+    """A family of episode policies with one name (a row of the evaluation table)."""
+
+    name: str
+
+    def episode(self, rng: np.random.Generator) -> EpisodePolicy:
+        raise NotImplementedError
+
+
+@dataclass
+class _QEpisode(EpisodePolicy):
+    q: np.ndarray
+    store: ParameterStore
+    epsilon: float
+    learning: LearningSpec | None  # None: act only, never update
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
+        m = epsilon_greedy(self.q[s], self.epsilon, rng)
+        return Decision(m, float(self.store.theta[m]), complex(self.store.phi[m]), tune=True)
+
+    def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
+        self.store.keep(m, theta, phi)
+        if self.learning is not None:
+            q_update(self.q, s, m, reward, s_next, terminal, self.learning.alpha, self.learning.gamma)
+
+
+@dataclass
+class TrainedPolicy(Policy):
+    """Greedy on a learned Q-table, tuning from the learned parameters (each episode its own copy)."""
+
+    q: np.ndarray
+    store: ParameterStore
+    name: str = "trained"
+
+    def episode(self, rng: np.random.Generator) -> EpisodePolicy:
+        return _QEpisode(self.q, self.store.copy(), 0.0, None)
+
+
+@dataclass
+class Learner:
+    """Algorithm 1 in training: parallel actors share one Q-table and one parameter store."""
+
+    library: Library
+    mission: Mission
+    spec: LearningSpec
+    rng: np.random.Generator
+    q: np.ndarray = field(init=False)
+    store: ParameterStore = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.q = initial_q(self.mission.n_states, len(self.library.behaviors), self.spec, self.rng)
+        self.store = ParameterStore.uniform(self.library, self.rng)
+
+    def episode_with(self, epsilon: float) -> EpisodePolicy:
+        return _QEpisode(self.q, self.store, epsilon, self.spec)
+
+    def trained(self) -> TrainedPolicy:
+        return TrainedPolicy(self.q.copy(), self.store.copy())
+
+
+@dataclass
+class _RandomEpisode(EpisodePolicy):
+    library: Library
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
+        lib = self.library
+        m = int(rng.integers(len(lib.behaviors)))
+        theta = float(rng.uniform(lib.theta_lo, lib.theta_hi))
+        return Decision(m, theta, complex(uniform_point(rng, lib.phi_lo, lib.phi_hi)), tune=False)
+
+
+@dataclass
+class RandomPolicy(Policy):
+    """Behaviors and parameters uniformly at random at every switching time."""
+
+    library: Library
+    name: str = "random"
+
+    def episode(self, rng: np.random.Generator) -> EpisodePolicy:
+        return _RandomEpisode(self.library)
+
+
+@dataclass
+class _AdhocEpisode(EpisodePolicy):
+    behavior: int
+    mission: Mission
+    n: int
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
+        theta, phi = self.mission.adhoc(env, self.n)
+        return Decision(self.behavior, float(theta[0]), complex(phi[0]), tune=False)
+
+
+@dataclass
+class AdhocPolicy(Policy):
+    """The convoy's ideal solution: cyclic pursuit of radius Δ re-centred on the target."""
+
+    library: Library
+    mission: Mission
+    name: str = "adhoc"
+
+    def episode(self, rng: np.random.Generator) -> EpisodePolicy:
+        return _AdhocEpisode(self.library.index("cyclic_pursuit"), self.mission, self.library.n)
+
+
+@dataclass
+class _SingleEpisode(EpisodePolicy):
+    behavior: int
+    store: ParameterStore
+    tune: bool
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
+        m = self.behavior
+        return Decision(m, float(self.store.theta[m]), complex(self.store.phi[m]), tune=self.tune)
+
+    def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
+        self.store.keep(m, theta, phi)
+
+
+@dataclass
+class SinglePolicy(Policy):
+    """One behavior re-run all episode, from parameters drawn at random per episode."""
+
+    library: Library
+    behavior: int
+    tune: bool
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            suffix = "tuned" if self.tune else "fixed"
+            self.name = f"single:{self.library.names[self.behavior]}:{suffix}"
+
+    def episode(self, rng: np.random.Generator) -> EpisodePolicy:
+        return _SingleEpisode(self.behavior, ParameterStore.uniform(self.library, rng), self.tune)

@@ -1,0 +1,135 @@
+"""The robots: differential-drive kinematics, wheel limits and the near-identity map.
+
+Points of the plane are complex numbers ``x + iy`` throughout the core: a team
+is a complex array ``(..., N)``, a heading is ``e^{iψ}``, a dot product is
+``Re(conj(a)·b)``. This halves the array operations of every law.
+
+Control is designed for the single integrator ``ẋ = u`` at the robot's *control
+point* ``p = c + l·e^{iψ}``, a point ``l`` ahead of its centre ``c`` (``l`` = the
+projection distance). The near-identity map turns ``u`` into unicycle speeds
+``(v, ω)``; without wheel saturation the control point then moves exactly with
+``u``. The centre is the robot's physical position: collisions, walls and
+odometry refer to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.config import Table
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """A robot model's physical figures (``[robot]`` of the robot file)."""
+
+    diameter: float
+    wheel_radius: float
+    axle_length: float
+    max_linear_speed: float
+    max_wheel_speed: float
+    projection_distance: float
+    time_step: float
+
+    @classmethod
+    def from_config(cls, table: Table) -> "RobotSpec":
+        return cls(**{k: float(v) for k, v in table["robot"].items()})
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * self.diameter
+
+
+@dataclass(frozen=True)
+class Arena:
+    """The rectangle the robots live in (``[arena]`` of the robot file)."""
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    start_margin: float
+
+    @classmethod
+    def from_config(cls, table: Table) -> "Arena":
+        return cls(**{k: float(v) for k, v in table["arena"].items()})
+
+    def shrunk(self, margin: float) -> tuple[complex, complex]:
+        """Lower-left and upper-right corners of the arena shrunk by ``margin`` on every side."""
+        return complex(self.x_min + margin, self.y_min + margin), complex(self.x_max - margin, self.y_max - margin)
+
+
+def to_complex(xy: np.ndarray) -> np.ndarray:
+    """Points ``(..., 2)`` as complex numbers ``(...)``."""
+    xy = np.asarray(xy, dtype=float)
+    return xy[..., 0] + 1j * xy[..., 1]
+
+
+def to_xy(z: np.ndarray) -> np.ndarray:
+    """Complex points ``(...)`` as ``(..., 2)`` floats."""
+    z = np.asarray(z)
+    return np.stack((z.real, z.imag), axis=-1)
+
+
+def clip_box(z: np.ndarray, lo: complex, hi: complex) -> np.ndarray:
+    """Points clipped into the rectangle with corners ``lo`` and ``hi``."""
+    return np.clip(z.real, lo.real, hi.real) + 1j * np.clip(z.imag, lo.imag, hi.imag)
+
+
+def heading(psi: np.ndarray) -> np.ndarray:
+    """Unit heading ``e^{iψ}``."""
+    return np.exp(1j * psi)
+
+
+def control_points(centre: np.ndarray, head: np.ndarray, projection_distance: float) -> np.ndarray:
+    """The points ``l`` ahead of the centres, which follow the single-integrator command."""
+    return centre + projection_distance * head
+
+
+def saturate(u: np.ndarray, limit: float) -> np.ndarray:
+    """Scale each command down to magnitude at most ``limit`` (direction kept)."""
+    size = np.abs(u)
+    return u * np.minimum(1.0, limit / np.maximum(size, 1e-300))
+
+
+def near_identity(u: np.ndarray, head: np.ndarray, projection_distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unicycle speeds ``(v, ω)`` that move the control point with velocity ``u``.
+
+    ``v = cosψ·u_x + sinψ·u_y``, ``ω = (-sinψ·u_x + cosψ·u_y) / l`` (SPEC §3), i.e.
+    ``conj(e^{iψ})·u = v + i·l·ω``.
+    """
+    body = np.conj(head) * u
+    return body.real, body.imag / projection_distance
+
+
+def limit_wheels(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Clip each wheel's speed to its limit, then map back to ``(v, ω)``.
+
+    Clipping moves ``v`` toward zero and never past it, which keeps any speed
+    interval that contains zero (the barrier certificate's) satisfied.
+    """
+    spin = 0.5 * robot.axle_length * omega
+    limit = robot.max_wheel_speed * robot.wheel_radius  # rim speed
+    left = np.clip(v - spin, -limit, limit)
+    right = np.clip(v + spin, -limit, limit)
+    return 0.5 * (left + right), (right - left) / robot.axle_length
+
+
+def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right wheel speeds (rad/s) of unicycle speeds."""
+    spin = 0.5 * robot.axle_length * omega
+    return (v - spin) / robot.wheel_radius, (v + spin) / robot.wheel_radius
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-π, π]."""
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
+def unicycle_step(
+    centre: np.ndarray, psi: np.ndarray, head: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """One forward-Euler step of the unicycle: new centres and headings (wrapped to (-π, π])."""
+    return centre + (dt * v) * head, wrap_angle(psi + dt * omega)
