@@ -17,9 +17,11 @@ Two stages, each robot using only its own state and the robots it senses:
    while ``h ≥ 0``, and wheel clipping only moves ``v`` toward zero, so the limits
    applied afterwards keep it safe.
 
-Pairs come in as ``diff = x_j - x_i`` and ``dist2 = ‖x_j - x_i‖²`` over the team
-axis, with a mask of the robots sensed; a robot's own slot has ``dist2 = 0`` and
-is ignored.
+Pairs come in as ``diff = x_j - x_i`` and ``dist2 = ‖x_j - x_i‖²`` shaped
+``(..., K, R)``: the sensed robots ``j`` on axis -2, the robots computed ``i`` on
+axis -1 (reducing over a short non-innermost axis is several times faster in
+numpy than over the innermost one). A robot's own slot has ``dist2 = 0`` and is
+ignored.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.config import Table
-from swarm.robot import Arena
+from swarm.robot import Arena, xy_view as _xy_view
 
 @dataclass(frozen=True)
 class BarrierSpec:
@@ -51,8 +53,13 @@ class BarrierSpec:
 
 
 def relative(x_self: np.ndarray, x_team: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``diff = x_j - x_i`` and ``‖diff‖²`` of rows ``x_self (...)`` against ``x_team (..., N)``."""
-    diff = x_team - x_self[..., None]
+    """``diff = x_j - x_i`` and ``‖diff‖²`` of robots ``x_self (..., R)`` against ``x_team (..., K, 1)``.
+
+    The engine passes the whole team both ways, ``relative(x, x[..., :, None])``,
+    giving ``(..., N, N)`` with ``j`` on axis -2; one robot passes ``x_self`` of
+    shape ``(1,)`` and its neighbours as ``(K, 1)``.
+    """
+    diff = x_team - x_self[..., None, :]
     return diff, diff.real * diff.real + diff.imag * diff.imag
 
 
@@ -63,21 +70,34 @@ def pair_weights(dist2: np.ndarray, sensed: np.ndarray | bool, barrier: BarrierS
 
 
 def steer(
-    u: np.ndarray, diff: np.ndarray, dist2: np.ndarray, inv_dist: np.ndarray, barrier: BarrierSpec
+    u: np.ndarray,
+    centre: np.ndarray,
+    diff: np.ndarray,
+    dist2: np.ndarray,
+    inv_dist: np.ndarray,
+    arena: Arena,
+    radius: float,
+    barrier: BarrierSpec,
 ) -> np.ndarray:
     """Commands moved toward the barrier QP's solution (stage 1).
 
     Each pass removes, at once, the part of the command that breaks each pairwise
     constraint ``n·u ≥ c`` (``n`` the unit normal away from the neighbour) and
-    turns as much of it to the right. ``inv_dist`` is :func:`pair_weights`; robots
-    it zeroes have ``n = 0`` and drop out.
+    turns as much of it to the right; then the part that runs into a wall, so a
+    robot pressed against a wall slides along it. ``inv_dist`` is
+    :func:`pair_weights`; robots it zeroes have ``n = 0`` and drop out.
     """
     normal = -diff * inv_dist
     offset = (-0.25 * barrier.gain) * (dist2 - barrier.safety_distance**2) * inv_dist
     turn = 1.0 - 1j * barrier.right_hand  # veer right: two robots meeting head-on pass instead of stopping
+    c = _xy_view(centre)
+    low = -barrier.wall_gain * (c - np.array([arena.x_min + radius, arena.y_min + radius]))
+    high = barrier.wall_gain * (np.array([arena.x_max - radius, arena.y_max - radius]) - c)
     for _ in range(barrier.steering_passes):  # a fixed handful of passes, each over all robots at once
-        short = np.maximum(offset - (np.conj(normal) * u[..., None]).real, 0.0)
-        u = u + turn * np.sum(short * normal, axis=-1)
+        short = np.maximum(offset - (np.conj(normal) * u[..., None, :]).real, 0.0)
+        w = _xy_view(u + turn * np.add.reduce(short * normal, axis=-2))
+        w = np.minimum(np.maximum(w, low), high)  # per axis: -γ_w·(c - lo) ≤ u ≤ γ_w·(hi - c)
+        u = w[..., 0] + 1j * w[..., 1]
     return u
 
 
@@ -96,30 +116,24 @@ def safe_speed_interval(
     ``diff``/``dist2`` relate the robots' centres to the sensed centres, ``inv_dist``
     (:func:`pair_weights`) says which of them count.
     """
-    # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ}, b = -γ h / 2.
-    a = -2.0 * (np.conj(diff) * head[..., None]).real
+    # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ}, b = -γ h / 2; a > 0 bounds v below, a < 0 above.
+    a = np.where(inv_dist > 0.0, -2.0 * (np.conj(diff) * head[..., None, :]).real, 0.0)  # 0: not counted
     ratio = (-0.5 * barrier.gain) * (dist2 - barrier.safety_distance**2) / np.where(a == 0.0, 1.0, a)
-    counted = inv_dist > 0.0
-    lo = np.max(np.where(counted & (a > 0.0), ratio, -np.inf), axis=-1)
-    hi = np.min(np.where(counted & (a < 0.0), ratio, np.inf), axis=-1)
+    lo = np.maximum.reduce(np.where(a > 0.0, ratio, -np.inf), axis=-2)
+    hi = np.minimum.reduce(np.where(a < 0.0, ratio, np.inf), axis=-2)
     # Walls, per axis: the wall ahead caps v, the one behind bounds it below.
     # Float views (..., N, 2) of the complex arrays treat both axes in one go.
-    c = _xy_view(centre)
-    h = _xy_view(head)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / h
-        to_max = barrier.wall_gain * (np.array([arena.x_max - radius, arena.y_max - radius]) - c) * inv
-        to_min = -barrier.wall_gain * (c - np.array([arena.x_min + radius, arena.y_min + radius])) * inv
-    upper, lower = np.fmax(to_max, to_min), np.fmin(to_max, to_min)  # fmax/fmin: 0·∞ on an axis-aligned wall is ignored
-    hi = np.fmin(hi, np.fmin(upper[..., 0], upper[..., 1]))
-    lo = np.fmax(lo, np.fmax(lower[..., 0], lower[..., 1]))
+    c, h = _xy_view(centre), _xy_view(head)
+    ahead = np.array([arena.x_max - radius, arena.y_max - radius]) - c
+    behind = c - np.array([arena.x_min + radius, arena.y_min + radius])
+    forward = h > 0.0
+    # A heading square to an axis meets neither of its walls: dividing by ~0 gives ~∞.
+    rate = barrier.wall_gain / np.maximum(np.abs(h), 1e-300)
+    upper = rate * np.where(forward, ahead, behind)
+    lower = -rate * np.where(forward, behind, ahead)
+    hi = np.minimum(hi, np.minimum(upper[..., 0], upper[..., 1]))
+    lo = np.maximum(lo, np.maximum(lower[..., 0], lower[..., 1]))
     return lo, hi
-
-
-def _xy_view(z: np.ndarray) -> np.ndarray:
-    """A float view ``(..., 2)`` of a complex array (no copy when it is contiguous)."""
-    z = np.ascontiguousarray(z)
-    return z.view(np.float64).reshape(z.shape + (2,))
 
 
 def filter_speed(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -129,6 +143,12 @@ def filter_speed(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 def min_separation(centres: np.ndarray) -> np.ndarray:
     """Smallest centre-to-centre distance of each team ``(..., N) -> (...)``."""
-    _, dist2 = relative(centres, centres[..., None, :])
+    _, dist2 = relative(centres, centres[..., :, None])
     n = centres.shape[-1]
-    return np.sqrt(np.min(dist2 + np.where(np.eye(n, dtype=bool), np.inf, 0.0), axis=(-1, -2)))
+    return np.sqrt(closest2(dist2, np.where(np.eye(n, dtype=bool), np.inf, 0.0)))
+
+
+def closest2(dist2: np.ndarray, off_diagonal: np.ndarray) -> np.ndarray:
+    """Smallest squared distance of each team from its ``(..., N, N)`` squared distances."""
+    flat = (dist2 + off_diagonal).reshape(dist2.shape[:-2] + (-1,))
+    return np.minimum.reduce(flat, axis=-1)

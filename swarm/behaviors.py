@@ -23,7 +23,7 @@ import numpy as np
 from swarm import graphs
 from swarm.config import Table
 from swarm.errors import SwarmError
-from swarm.robot import Arena
+from swarm.robot import Arena, centroid
 
 BEHAVIORS = (
     "static_formation",
@@ -251,13 +251,14 @@ def consensus_terms(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Consensus control ``Σ_j w_ij (x_j - x_i)`` and energy share of each row.
 
-    ``diff``, ``dist2``: ``x_j - x_i`` and its squared length over the team axis
-    (:func:`swarm.barrier.relative`); ``lengths2`` the desired ``d_ij²``. The share
+    ``diff``, ``dist2``: ``x_j - x_i`` and its squared length, ``j`` on axis -2
+    (:func:`swarm.barrier.relative`); ``adjacency``, ``lengths2`` (desired ``d_ij²``)
+    laid out the same way, ``[..., j, i]``. The share
     is half of each incident edge's energy, so a team's shares sum to its energy.
     """
     err = dist2 - lengths2
     weight = adjacency * err / lengths2
-    return np.sum(weight * diff, axis=-1), 0.125 * np.sum(weight * err, axis=-1)
+    return np.add.reduce(weight * diff, axis=-2), 0.125 * np.add.reduce(weight * err, axis=-2)
 
 
 def leader_terms(x_self: np.ndarray, phi: np.ndarray, gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -269,25 +270,29 @@ def leader_terms(x_self: np.ndarray, phi: np.ndarray, gain: np.ndarray) -> tuple
     return gain * to_goal, 0.5 * gain * (to_goal.real**2 + to_goal.imag**2)
 
 
+def cycle_gap(rel_from: np.ndarray, rel_to: np.ndarray) -> np.ndarray:
+    """Counter-clockwise angle in [0, 2π) about φ from one robot to another (positions relative to φ)."""
+    gap = np.angle(rel_to * np.conj(rel_from))
+    return gap + TWO_PI * (gap < 0.0)
+
+
 def cyclic_terms(
     x_self: np.ndarray,
-    x_prev: np.ndarray,
-    x_next: np.ndarray,
+    gap_next: np.ndarray,
+    gap_prev: np.ndarray,
     phi: np.ndarray,
     radius: np.ndarray,
     library: Library,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cyclic-pursuit control and energy share of each row (SPEC §1).
 
-    ``u = k_ρ (r - ρ) ê_ρ + ρ [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ`` with ``g`` the angle
-    about φ to the next robot of the cycle; the share is
+    ``u = k_ρ (r - ρ) ê_ρ + ρ [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ`` with ``g_i`` the angle
+    about φ from robot i to the next robot of the cycle (:func:`cycle_gap`) and
+    ``g_{i-1}`` the one from the previous robot to i; the share is
     ``½(ρ - r)² + ¼ r² [(g_i - 2π/N)² + (g_{i-1} - 2π/N)²]``.
     """
     rel = x_self - phi
     rho = np.abs(rel)
-    psi = np.angle(rel)
-    gap_next = np.mod(np.angle(x_next - phi) - psi, TWO_PI)
-    gap_prev = np.mod(psi - np.angle(x_prev - phi), TWO_PI)
     e_rho = rel / np.maximum(rho, 1e-12)
     # In polar coordinates about φ: radial part + i·tangential part, turned onto ê_ρ.
     radial = library.radial_gain * (radius - rho)
@@ -306,7 +311,7 @@ def equilibrium_centroid(
     bring the leader to φ with the team at its current offset from the leader.
     ``behavior`` ``(B,)``, ``x`` ``(B, N)``, ``phi`` ``(B,)``.
     """
-    centroid = x.mean(axis=-1)
-    offset = np.where(library.led[behavior], centroid - x[:, library.leader], 0.0)
+    mean = centroid(x)
+    offset = np.where(library.led[behavior], mean - x[:, library.leader], 0.0)
     follows = library.follows_phi[behavior]
-    return np.where(follows, phi + offset, centroid), follows
+    return np.where(follows, phi + offset, mean), follows

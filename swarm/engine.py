@@ -16,7 +16,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from swarm.barrier import min_separation, relative
+from swarm.barrier import closest2, min_separation, relative
 from swarm.behaviors import start_graph
 from swarm.learning import tuning_step
 from swarm.missions import Env, sample_team
@@ -91,6 +91,8 @@ class Engine:
         self.theta = np.full(batch, lib.theta_lo)
         self.phi = np.zeros(batch, dtype=complex)
         self.tune = np.zeros(batch, dtype=bool)
+        self.threshold = np.zeros(batch)  # ε of each slot's behavior
+        self.dwell_limit = np.zeros(batch, dtype=int)  # T_max of each slot's behavior, in steps
         self.graph = TeamGraphs.empty(batch, n)
         self.start = np.zeros(batch, dtype=int)
         self.step = np.zeros(batch, dtype=int)
@@ -117,6 +119,8 @@ class Engine:
         self.behavior[b] = decision.behavior
         self.theta[b], self.phi[b] = decision.theta, decision.phi
         self.tune[b] = decision.tune
+        self.threshold[b] = lib.energy_threshold[decision.behavior]
+        self.dwell_limit[b] = lib.dwell_steps[decision.behavior]
         self.start[b] = self.step[b]
         self.interval_reward[b] = 0.0
         self.state[b] = s
@@ -199,7 +203,7 @@ class Engine:
 
     def _control(self, x: np.ndarray, rows: slice | np.ndarray = slice(None)) -> tuple[np.ndarray, ...]:
         """Commands, energy shares and the control points' pairwise geometry of ``rows``."""
-        diff, dist2 = relative(x, x[:, None, :])
+        diff, dist2 = relative(x, x[:, :, None])
         graph = self.graph if isinstance(rows, slice) else self.graph.rows(rows)
         u, share = team_control(self.model.library, x, diff, dist2, graph, self.theta[rows], self.phi[rows])
         return u, share, diff, dist2
@@ -208,7 +212,7 @@ class Engine:
         """Run every job; results come back in the order the episodes finished."""
         model, lib, mission = self.model, self.model.library, self.model.mission
         robot, dt, l = model.robot, model.dt, model.robot.projection_distance
-        threshold, dwell_limit, min_dwell = lib.energy_threshold, lib.dwell_steps, lib.min_dwell_steps
+        min_dwell = lib.min_dwell_steps
         tuning_length = model.tuning_rate * dt
         safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)
         off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)
@@ -221,16 +225,18 @@ class Engine:
             if job is None:
                 break
             self._begin(b, job)
-        while self.active.any():
-            head = heading(self.psi)
-            x = control_points(self.centre, head, l)
+        head = heading(self.psi)
+        x = control_points(self.centre, head, l)
+        while True:
             u, share, x_diff, x_dist2 = self._control(x)
-            energy = share.sum(axis=-1)
+            energy = np.add.reduce(share, axis=-1)
             dwell = self.step - self.start
-            reached = mission.reached(x, self.env)
-            ended = reached | (self.step >= mission.steps)
-            converged = (energy <= threshold[self.behavior]) & (dwell >= min_dwell)
-            due = self.active & (converged | ended | (dwell >= dwell_limit[self.behavior]))
+            ended = self.step >= mission.steps
+            reached = mission.reached(x, self.env) if mission.has_goal else ended & False
+            ended |= reached
+            converged = (energy <= self.threshold) & (dwell >= min_dwell)
+            due = converged | ended | (dwell >= self.dwell_limit)
+            due &= self.active
             if due.any():
                 s_now = mission.observe(x, self.env)
                 touched = self._events(due, s_now, ended, reached, converged, queue, results, on_result)
@@ -240,27 +246,41 @@ class Engine:
                 x[touched] = control_points(self.centre[touched], head[touched], l)
                 u[touched], _, x_diff[touched], x_dist2[touched] = self._control(x[touched], touched)
             live = self.active
-            r = np.where(live, mission.reward(x, self.env), 0.0) * dt
+            everyone = live.all()  # the common case: no masking needed
+            r = mission.reward(x, self.env) * dt
+            if not everyone:
+                r = np.where(live, r, 0.0)
             self.interval_reward += r
             self.ret += r
-            tuned = live & self.tune
+            tuned = self.tune if everyone else live & self.tune
             if tuned.any():
                 target = mission.tuning_target(x, self.env)
                 theta, phi = tuning_step(lib, self.behavior, self.theta, self.phi, x, target, tuning_length)
                 self.theta = np.where(tuned, theta, self.theta)
                 self.phi = np.where(tuned, phi, self.phi)
-            c_diff, c_dist2 = relative(self.centre, self.centre[:, None, :])
+            c_diff, c_dist2 = relative(self.centre, self.centre[:, :, None])
             v, omega = robot_command(model, u, self.centre, head, c_diff, c_dist2, True, self.avoid_collisions)
             # Safety of the state this step starts from (the last state is checked at the end).
-            closest2 = np.min(c_dist2 + off_diagonal, axis=(-1, -2))
-            self.min_sep = np.minimum(self.min_sep, np.where(live, closest2, np.inf))
-            self.collisions += live & (closest2 < safety2)
+            closest = closest2(c_dist2, off_diagonal)
             left, right = wheel_speeds(v, omega, robot)
-            self.breaches += live & ((np.abs(left) > wheel_limit) | (np.abs(right) > wheel_limit)).any(axis=-1)
+            over = np.maximum.reduce(np.maximum(np.abs(left), np.abs(right)), axis=-1) > wheel_limit
             centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, dt)
-            mission.step_env(self.env, x, control_points(centre, heading(psi), l), self.step)
-            self.centre = np.where(live[:, None], centre, self.centre)
-            self.psi = np.where(live[:, None], psi, self.psi)
+            head_next = heading(psi)
+            x_next = control_points(centre, head_next, l)
+            mission.step_env(self.env, x, x_next, self.step)
+            if everyone:
+                self.centre, self.psi, head, x = centre, psi, head_next, x_next
+            else:
+                closest = np.where(live, closest, np.inf)
+                over &= live
+                keep = live[:, None]
+                self.centre = np.where(keep, centre, self.centre)
+                self.psi = np.where(keep, psi, self.psi)
+                head = np.where(keep, head_next, head)
+                x = np.where(keep, x_next, x)
+            self.min_sep = np.minimum(self.min_sep, closest)
+            self.collisions += closest < safety2
+            self.breaches += over
             self.step += live
             if self.record_poses:
                 for b in np.flatnonzero(live):

@@ -106,7 +106,7 @@ def tuning_gradient(
 
 def project(library: Library, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Projection onto Θ × Φ (a box, so a clip)."""
-    return np.clip(theta, library.theta_lo, library.theta_hi), clip_box(phi, library.phi_lo, library.phi_hi)
+    return np.minimum(np.maximum(theta, library.theta_lo), library.theta_hi), clip_box(phi, library.phi_lo, library.phi_hi)
 
 
 def tuning_step(

@@ -15,7 +15,7 @@ import numpy as np
 
 from swarm.barrier import BarrierSpec
 from swarm.config import Table
-from swarm.robot import Arena, RobotSpec, clip_box
+from swarm.robot import Arena, RobotSpec, centroid, clip_box, xy_view
 
 Env = dict[str, np.ndarray]
 
@@ -63,6 +63,7 @@ class Mission:
 
     name: str
     state_names: tuple[str, ...]
+    has_goal = False  # whether an episode can end early by completing the mission
 
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
         self.table = table
@@ -123,6 +124,8 @@ class Convoy(Mission):
         )
         self.standoff = float(self.mission["standoff"])
         self.target_lo, self.target_hi = arena.shrunk(self.standoff + self.mission["wall_clearance"])
+        self.target_xy_lo = np.array([self.target_lo.real, self.target_lo.imag])
+        self.target_xy_hi = np.array([self.target_hi.real, self.target_hi.imag])
 
     def empty_env(self, batch: int) -> Env:
         return {
@@ -144,28 +147,28 @@ class Convoy(Mission):
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
         rows = np.arange(x.shape[0])
         z = env["target"] + self.dt * env["velocity"] + env["noise"][rows, np.minimum(step, self.steps)]
-        lo, hi = self.target_lo, self.target_hi
-        # Reflect at the walls of the target's region: position and velocity, per axis.
-        flip_x = (z.real < lo.real) | (z.real > hi.real)
-        flip_y = (z.imag < lo.imag) | (z.imag > hi.imag)
-        zx = np.where(z.real < lo.real, 2 * lo.real - z.real, np.where(z.real > hi.real, 2 * hi.real - z.real, z.real))
-        zy = np.where(z.imag < lo.imag, 2 * lo.imag - z.imag, np.where(z.imag > hi.imag, 2 * hi.imag - z.imag, z.imag))
-        vel = env["velocity"]
-        env["velocity"] = np.where(flip_x, -vel.real, vel.real) + 1j * np.where(flip_y, -vel.imag, vel.imag)
-        env["target"] = clip_box(zx + 1j * zy, lo, hi)
+        xy, lo, hi = xy_view(z), self.target_xy_lo, self.target_xy_hi
+        below, above = xy < lo, xy > hi
+        if below.any() or above.any():
+            # Reflect at the walls of the target's region: position and velocity, per axis.
+            xy = np.minimum(np.maximum(np.where(below, 2 * lo - xy, np.where(above, 2 * hi - xy, xy)), lo), hi)
+            vel = np.where(below | above, -xy_view(env["velocity"]), xy_view(env["velocity"]))
+            env["velocity"] = vel[..., 0] + 1j * vel[..., 1]
+            z = xy[..., 0] + 1j * xy[..., 1]
+        env["target"] = z
 
     def separation(self, x: np.ndarray, env: Env) -> np.ndarray:
         """``e_t = ‖x̄ - z‖``."""
-        return np.abs(x.mean(axis=-1) - env["target"])
+        return np.abs(centroid(x) - env["target"])
 
     def observe(self, x: np.ndarray, env: Env) -> np.ndarray:
         return np.searchsorted(self.bins, self.separation(x, env), side="right")
 
     def reward(self, x: np.ndarray, env: Env) -> np.ndarray:
         z = env["target"]
-        gap = z - x.mean(axis=-1)
+        gap = z - centroid(x)
         ring = np.abs(x - z[:, None]) - self.standoff
-        return -(gap.real**2 + gap.imag**2) - np.mean(ring * ring, axis=-1)
+        return -(gap.real**2 + gap.imag**2) - np.add.reduce(ring * ring, axis=-1) * (1.0 / x.shape[-1])
 
     def tuning_target(self, x: np.ndarray, env: Env) -> TuningTarget:
         batch = x.shape[0]
@@ -189,6 +192,7 @@ class Box(Mission):
 
     name = "box"
     state_names = ("no contact", "contact, far", "contact, near")
+    has_goal = True
 
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
         super().__init__(table, robot, arena)
@@ -207,10 +211,10 @@ class Box(Mission):
     def in_contact(self, x: np.ndarray, env: Env) -> np.ndarray:
         """Whether the nearest robot is within the contact distance of the box."""
         gap = x - env["box"][:, None]
-        return np.min(gap.real**2 + gap.imag**2, axis=-1) <= self.mission["contact_distance"] ** 2
+        return np.minimum.reduce(gap.real**2 + gap.imag**2, axis=-1) <= self.mission["contact_distance"] ** 2
 
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
-        moved = x_next.mean(axis=-1) - x.mean(axis=-1)
+        moved = centroid(x_next) - centroid(x)
         box = env["box"] + np.where(self.in_contact(x, env), moved, 0.0)
         env["box"] = clip_box(box, self.box_lo, self.box_hi)
 
@@ -234,7 +238,7 @@ class Box(Mission):
         # from the centroid, so put the centroid where that offset lands the box on the goal.
         return TuningTarget(
             centroid=np.where(contact, self.goal, env["box"]),
-            offset=np.where(contact, env["box"] - x.mean(axis=-1), 0.0),
+            offset=np.where(contact, env["box"] - centroid(x), 0.0),
             spread=np.zeros(batch),
             centroid_weight=self.tuning["centroid_weight"],
             spread_weight=0.0,

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.barrier import BarrierSpec, filter_speed, pair_weights, safe_speed_interval, steer
-from swarm.behaviors import Library, TeamGraph, build_library, consensus_terms, cyclic_terms, leader_terms
+from swarm.behaviors import Library, TeamGraph, build_library, consensus_terms, cycle_gap, cyclic_terms, leader_terms
 from swarm.config import Table
 from swarm.learning import LearningSpec
 from swarm.missions import Mission, build_mission
@@ -79,10 +79,11 @@ def team_control(
     u_lead, share_lead = leader_terms(x, phi[:, None], graph.leader_gain)
     u, share = u + u_lead, share + share_lead
     if graph.cyclic.any():
-        x_prev = np.take_along_axis(x, graph.prev, axis=1)
-        x_next = np.take_along_axis(x, graph.nxt, axis=1)
+        rel = x - phi[:, None]
+        gap_next = cycle_gap(rel, rel.ravel()[graph.next_flat()])
+        gap_prev = gap_next.ravel()[graph.prev_flat()]  # the previous robot's gap ends at i
         radius = library.cycle_radius(theta)[:, None]
-        u_cyc, share_cyc = cyclic_terms(x, x_prev, x_next, phi[:, None], radius, library)
+        u_cyc, share_cyc = cyclic_terms(x, gap_next, gap_prev, phi[:, None], radius, library)
         cyclic = graph.cyclic[:, None]
         u = np.where(cyclic, u_cyc, u)
         share = np.where(cyclic, share_cyc, share)
@@ -117,6 +118,14 @@ class TeamGraphs:
         self.adjacency[b], self.lengths2[b], self.leader_gain[b] = graph.adjacency, graph.lengths2, graph.leader_gain
         self.prev[b], self.nxt[b], self.cyclic[b] = graph.prev, graph.nxt, cyclic
 
+    def prev_flat(self) -> np.ndarray:
+        """``prev`` as indices into the flattened ``(B·N,)`` team array."""
+        return self.prev + self.prev.shape[1] * np.arange(self.prev.shape[0])[:, None]
+
+    def next_flat(self) -> np.ndarray:
+        """``nxt`` as indices into the flattened ``(B·N,)`` team array."""
+        return self.nxt + self.nxt.shape[1] * np.arange(self.nxt.shape[0])[:, None]
+
     def rows(self, rows: np.ndarray) -> "TeamGraphs":
         return TeamGraphs(*(getattr(self, f)[rows] for f in ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt")))
 
@@ -143,7 +152,7 @@ def robot_command(
     if not avoid_collisions:
         return limit_wheels(*near_identity(u, head, robot.projection_distance), robot)
     inv_dist = pair_weights(dist2, sensed, barrier)
-    u = steer(u, diff, dist2, inv_dist, barrier)
+    u = steer(u, centre, diff, dist2, inv_dist, model.arena, robot.radius, barrier)
     v, omega = near_identity(u, head, robot.projection_distance)
     lo, hi = safe_speed_interval(centre, head, diff, dist2, inv_dist, model.arena, robot.radius, barrier)
     return limit_wheels(filter_speed(v, lo, hi), omega, robot)

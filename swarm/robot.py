@@ -75,7 +75,19 @@ def to_xy(z: np.ndarray) -> np.ndarray:
 
 def clip_box(z: np.ndarray, lo: complex, hi: complex) -> np.ndarray:
     """Points clipped into the rectangle with corners ``lo`` and ``hi``."""
-    return np.clip(z.real, lo.real, hi.real) + 1j * np.clip(z.imag, lo.imag, hi.imag)
+    xy = np.minimum(np.maximum(xy_view(z), (lo.real, lo.imag)), (hi.real, hi.imag))
+    return xy[..., 0] + 1j * xy[..., 1]
+
+
+def xy_view(z: np.ndarray) -> np.ndarray:
+    """A float view ``(..., 2)`` of a complex array (no copy when it is contiguous)."""
+    z = np.ascontiguousarray(z, dtype=complex)
+    return z.view(np.float64).reshape(z.shape + (2,))
+
+
+def centroid(x: np.ndarray) -> np.ndarray:
+    """Mean of each team ``(..., N) -> (...)`` (``np.mean`` costs several times more on small arrays)."""
+    return np.add.reduce(x, axis=-1) * (1.0 / x.shape[-1])
 
 
 def heading(psi: np.ndarray) -> np.ndarray:
@@ -112,8 +124,8 @@ def limit_wheels(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np
     """
     spin = 0.5 * robot.axle_length * omega
     limit = robot.max_wheel_speed * robot.wheel_radius  # rim speed
-    left = np.clip(v - spin, -limit, limit)
-    right = np.clip(v + spin, -limit, limit)
+    left = np.minimum(np.maximum(v - spin, -limit), limit)
+    right = np.minimum(np.maximum(v + spin, -limit), limit)
     return 0.5 * (left + right), (right - left) / robot.axle_length
 
 

@@ -20,7 +20,7 @@ def _team(model, m: int, x: np.ndarray, theta: float, phi: complex):
     graphs.set(0, start_graph(model.library, m, x, phi), bool(model.library.cyclic[m]))
 
     def evaluate(points: np.ndarray):
-        diff, dist2 = relative(points[None], points[None, None, :])
+        diff, dist2 = relative(points[None], points[None, :, None])
         return team_control(model.library, points[None], diff, dist2, graphs, np.array([theta]), np.array([phi]))
 
     return evaluate
