@@ -65,8 +65,15 @@ def relative(x_self: np.ndarray, x_team: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def pair_weights(dist2: np.ndarray, sensed: np.ndarray | bool, barrier: BarrierSpec) -> np.ndarray:
     """``1/‖c_i - c_j‖`` for each sensed robot within range, 0 for the rest (and oneself)."""
-    near = sensed & (dist2 > 0.0) & (dist2 < barrier.sensing_range**2)
+    near = (dist2 > 0.0) & (dist2 < barrier.sensing_range**2)
+    if sensed is not True:
+        near &= sensed
     return np.where(near, 1.0 / np.sqrt(np.where(near, dist2, 1.0)), 0.0)
+
+
+def _dot(diff: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``Re(conj(diff)·w)`` with ``w`` ``(..., R)`` broadcast over axis -2, in float operations."""
+    return diff.real * w.real[..., None, :] + diff.imag * w.imag[..., None, :]
 
 
 def steer(
@@ -87,15 +94,16 @@ def steer(
     robot pressed against a wall slides along it. ``inv_dist`` is
     :func:`pair_weights`; robots it zeroes have ``n = 0`` and drop out.
     """
-    normal = -diff * inv_dist
-    offset = (-0.25 * barrier.gain) * (dist2 - barrier.safety_distance**2) * inv_dist
-    turn = 1.0 - 1j * barrier.right_hand  # veer right: two robots meeting head-on pass instead of stopping
+    # With n = -diff/‖diff‖: n·u ≥ c  ⇔  (g + diff·u)/‖diff‖ ≤ 0, g = -γ h / 4.
+    slack = (-0.25 * barrier.gain) * (dist2 - barrier.safety_distance**2)
+    turn = -(1.0 - 1j * barrier.right_hand)  # veer right: two robots meeting head-on pass instead of stopping
     c = _xy_view(centre)
     low = -barrier.wall_gain * (c - np.array([arena.x_min + radius, arena.y_min + radius]))
     high = barrier.wall_gain * (np.array([arena.x_max - radius, arena.y_max - radius]) - c)
+    inv_dist2 = inv_dist * inv_dist
     for _ in range(barrier.steering_passes):  # a fixed handful of passes, each over all robots at once
-        short = np.maximum(offset - (np.conj(normal) * u[..., None, :]).real, 0.0)
-        w = _xy_view(u + turn * np.add.reduce(short * normal, axis=-2))
+        short = np.maximum(slack + _dot(diff, u), 0.0) * inv_dist2  # shortfall / ‖diff‖, per unit of diff
+        w = _xy_view(u + turn * np.add.reduce(short * diff, axis=-2))
         w = np.minimum(np.maximum(w, low), high)  # per axis: -γ_w·(c - lo) ≤ u ≤ γ_w·(hi - c)
         u = w[..., 0] + 1j * w[..., 1]
     return u
@@ -117,7 +125,7 @@ def safe_speed_interval(
     (:func:`pair_weights`) says which of them count.
     """
     # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ}, b = -γ h / 2; a > 0 bounds v below, a < 0 above.
-    a = np.where(inv_dist > 0.0, -2.0 * (np.conj(diff) * head[..., None, :]).real, 0.0)  # 0: not counted
+    a = -2.0 * _dot(diff, head) * (inv_dist > 0.0)  # 0: not counted
     ratio = (-0.5 * barrier.gain) * (dist2 - barrier.safety_distance**2) / np.where(a == 0.0, 1.0, a)
     lo = np.maximum.reduce(np.where(a > 0.0, ratio, -np.inf), axis=-2)
     hi = np.minimum.reduce(np.where(a < 0.0, ratio, np.inf), axis=-2)

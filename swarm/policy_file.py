@@ -1,0 +1,147 @@
+"""The policy file: a learned Q-table and tuned parameters, with what they were learned on.
+
+JSON, written atomically (temporary file, fsync, rename), so a crash never
+leaves half a file where a good one stood. Reading checks every field; a file
+that does not fit raises :class:`SwarmError` naming the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swarm import __version__, config
+from swarm.config import Table
+from swarm.errors import SwarmError
+from swarm.model import Model
+from swarm.policies import ParameterStore, TrainedPolicy
+
+FORMAT = "swarm-policy"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class PolicyFile:
+    """A trained policy and its provenance."""
+
+    mission: str
+    table: Table
+    policy: TrainedPolicy
+    seed: int
+    episodes: int
+
+    def to_json(self, model: Model) -> dict:
+        return {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "swarm_version": __version__,
+            "mission": self.mission,
+            "robots": model.n,
+            "seed": self.seed,
+            "episodes": self.episodes,
+            "behaviors": list(model.library.names),
+            "states": list(model.mission.state_names),
+            "q": self.policy.q.tolist(),
+            "theta": self.policy.store.theta.tolist(),
+            "phi": [[z.real, z.imag] for z in self.policy.store.phi],
+            "config": self.table,
+        }
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that readers see the old file or the new one, never a part."""
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    directory.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a policy file is an ordinary file
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # the rename itself survives a crash
+    finally:
+        os.close(dir_fd)
+
+
+def save(path: Path, policy_file: PolicyFile, model: Model) -> None:
+    """Write a policy file atomically."""
+    write_atomic(path, json.dumps(policy_file.to_json(model), indent=1) + "\n")
+
+
+def _field(data: dict, key: str, kind: type | tuple[type, ...], where: str):
+    if key not in data:
+        raise SwarmError(f"policy file {where}: missing field '{key}'")
+    if not isinstance(data[key], kind) or isinstance(data[key], bool) and kind is not bool:
+        raise SwarmError(f"policy file {where}: field '{key}' has the wrong type")
+    return data[key]
+
+
+def _matrix(value: list, rows: int, cols: int, key: str, where: str) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SwarmError(f"policy file {where}: '{key}' is not a table of numbers") from None
+    if array.shape != (rows, cols):
+        raise SwarmError(f"policy file {where}: '{key}' is {array.shape}, expected ({rows}, {cols})")
+    if not np.all(np.isfinite(array)):
+        raise SwarmError(f"policy file {where}: '{key}' holds NaN or infinite values")
+    return array
+
+
+def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
+    """Read and check a policy file; ``mission``, if given, must match it."""
+    where = str(path)
+    try:
+        text = Path(path).read_text("utf-8")
+    except OSError as exc:
+        raise SwarmError(f"cannot read policy file {where}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise SwarmError(f"policy file {where} is corrupt (not text)") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SwarmError(f"policy file {where} is corrupt (not JSON: {exc.msg} at line {exc.lineno})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise SwarmError(f"{where} is not a swarm policy file")
+    if _field(data, "format_version", int, where) != FORMAT_VERSION:
+        raise SwarmError(f"policy file {where}: format version {data['format_version']} is not {FORMAT_VERSION}")
+    name = _field(data, "mission", str, where)
+    if mission is not None and name != mission:
+        raise SwarmError(f"policy file {where} was trained for mission '{name}', not '{mission}'")
+    stored = _field(data, "config", dict, where)
+    table = config.validate(config.merge(config.defaults(name), stored, f"policy file {where}"))
+    model = Model.from_config(table)
+    robots = _field(data, "robots", int, where)
+    if robots != model.n:
+        raise SwarmError(f"policy file {where}: robots = {robots} but its config says {model.n}")
+    if _field(data, "behaviors", list, where) != list(model.library.names):
+        raise SwarmError(f"policy file {where}: its behaviors do not match its config's library")
+    m, s = len(model.library.behaviors), model.mission.n_states
+    q = _matrix(_field(data, "q", list, where), s, m, "q", where)
+    theta = _matrix([_field(data, "theta", list, where)], 1, m, "theta", where)[0]
+    phi_xy = _matrix(_field(data, "phi", list, where), m, 2, "phi", where)
+    lib = model.library
+    if np.any(theta < lib.theta_lo - 1e-9) or np.any(theta > lib.theta_hi + 1e-9):
+        raise SwarmError(f"policy file {where}: 'theta' lies outside Θ = [{lib.theta_lo:g}, {lib.theta_hi:g}]")
+    store = ParameterStore(theta=theta, phi=phi_xy[:, 0] + 1j * phi_xy[:, 1])
+    seed = _field(data, "seed", int, where)
+    episodes = _field(data, "episodes", int, where)
+    if not math.isfinite(seed) or episodes < 0:
+        raise SwarmError(f"policy file {where}: bad 'seed' or 'episodes'")
+    return PolicyFile(name, table, TrainedPolicy(q, store), seed, episodes), model
