@@ -70,6 +70,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "learning.episodes": (1, 10_000_000),
     "learning.actors": (1, 100_000),
     "learning.alpha": (0.0, 1.0),
+    "learning.alpha_end": (0.0, 1.0),
     "learning.gamma": (0.0, 1.0),
     "learning.epsilon_start": (0.0, 1.0),
     "learning.epsilon_end": (0.0, 1.0),

@@ -26,6 +26,7 @@ class LearningSpec:
     episodes: int
     actors: int
     alpha: float
+    alpha_end: float
     gamma: float
     epsilon_start: float
     epsilon_end: float
@@ -38,12 +39,15 @@ class LearningSpec:
         return cls(
             episodes=int(raw["episodes"]),
             actors=int(raw["actors"]),
-            **{k: float(raw[k]) for k in ("alpha", "gamma", "epsilon_start", "epsilon_end", "q_init_low", "q_init_high")},
+            **{
+                k: float(raw[k])
+                for k in ("alpha", "alpha_end", "gamma", "epsilon_start", "epsilon_end", "q_init_low", "q_init_high")
+            },
         )
 
 
 def exploration_rate(episode: int | np.ndarray, episodes: int, start: float, end: float) -> np.ndarray:
-    """ε of a training episode: exponential decay from ``start`` (first) to ``end`` (last)."""
+    """ε (or α) of a training episode: exponential decay from ``start`` (first) to ``end`` (last)."""
     if episodes <= 1 or start == 0.0:
         return np.full(np.shape(episode), start)
     if end <= 0.0:

@@ -79,6 +79,7 @@ class _QEpisode(EpisodePolicy):
     store: ParameterStore
     epsilon: float
     learning: LearningSpec | None  # None: act only, never update
+    alpha: float = 0.0
 
     def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
         m = epsilon_greedy(self.q[s], self.epsilon, rng)
@@ -87,7 +88,7 @@ class _QEpisode(EpisodePolicy):
     def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
         self.store.keep(m, theta, phi)
         if self.learning is not None:
-            q_update(self.q, s, m, reward, s_next, terminal, self.learning.alpha, self.learning.gamma)
+            q_update(self.q, s, m, reward, s_next, terminal, self.alpha, self.learning.gamma)
 
 
 @dataclass
@@ -117,8 +118,9 @@ class Learner:
         self.q = initial_q(self.mission.n_states, len(self.library.behaviors), self.spec, self.rng)
         self.store = ParameterStore.uniform(self.library, self.rng)
 
-    def episode_with(self, epsilon: float) -> EpisodePolicy:
-        return _QEpisode(self.q, self.store, epsilon, self.spec)
+    def episode_with(self, epsilon: float, alpha: float) -> EpisodePolicy:
+        """An actor for one training episode, exploring with ``epsilon`` and learning at rate ``alpha``."""
+        return _QEpisode(self.q, self.store, epsilon, self.spec, alpha)
 
     def trained(self) -> TrainedPolicy:
         return TrainedPolicy(self.q.copy(), self.store.copy())

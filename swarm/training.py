@@ -3,7 +3,8 @@
 ``actors`` episodes run at once, as parallel actors that share one Q-table and
 one store of tuned parameters: each closes its intervals into the shared table
 in slot order, so a run is deterministic for a given seed and actor count.
-Episode ``k`` explores with the ε of the schedule at ``k``.
+Episode ``k`` explores with the ε of the schedule at ``k`` and learns at the α of
+its own schedule (both decay exponentially over the episodes).
 """
 
 from __future__ import annotations
@@ -31,8 +32,14 @@ def train(
     actors = spec.actors if actors is None else actors
     learner = Learner(model.library, model.mission, spec, np.random.Generator(np.random.PCG64([seed, LEARNER_STREAM])))
     epsilons = exploration_rate(np.arange(episodes), episodes, spec.epsilon_start, spec.epsilon_end)
+    # The learning rate decays the same way: early updates move fast, late ones average out the noise.
+    alphas = exploration_rate(np.arange(episodes), episodes, spec.alpha, spec.alpha_end)
     jobs = [
-        Job(episode_seed(seed, TRAIN_STREAM, k), (lambda rng, e=float(epsilons[k]): learner.episode_with(e)), k)
+        Job(
+            episode_seed(seed, TRAIN_STREAM, k),
+            (lambda rng, e=float(epsilons[k]), a=float(alphas[k]): learner.episode_with(e, a)),
+            k,
+        )
         for k in range(episodes)
     ]
     callback = None if on_episode is None else (lambda result: on_episode(result, float(epsilons[result.index])))

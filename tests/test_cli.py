@@ -1,0 +1,157 @@
+"""The command line, run as a real process: it trains, evaluates, and refuses bad input in one line."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+
+
+def swarm(*args: str, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("COLUMNS")}
+    env["COLUMNS"] = "200"
+    return subprocess.run([*SWARM, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """A small convoy policy trained through the command line."""
+    where = tmp_path_factory.mktemp("trained")
+    done = swarm("train", "--mission", "convoy", "--episodes", "40", "--seed", "1", "--out", "convoy.json", cwd=where)
+    assert done.returncode == 0, done.stderr
+    assert "policy written to convoy.json" in done.stderr
+    return where / "convoy.json"
+
+
+def test_train_writes_a_policy_file(trained):
+    data = json.loads(trained.read_text())
+    assert data["format"] == "swarm-policy" and data["mission"] == "convoy" and data["robots"] == 5
+    assert len(data["q"]) == 4 and len(data["q"][0]) == 5
+    assert data["seed"] == 1 and data["episodes"] == 40
+    assert not [p for p in trained.parent.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_eval_json_has_the_documented_shape(trained, tmp_path):
+    done = swarm("eval", "--mission", "convoy", "--policy", str(trained), "--episodes", "3", "--json",
+                 "--plot", "fig.png", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert set(report) == {"mission", "episodes", "rho", "policies"}
+    assert report["mission"] == "convoy" and report["episodes"] == 3 and isinstance(report["rho"], float)
+    policies = report["policies"]
+    assert {"trained", "random", "adhoc", "single:cyclic_pursuit", "single:cyclic_pursuit:tuned"} <= set(policies)
+    for row in policies.values():
+        assert {"mean_return", "std_return", "success_rate", "mean_time_to_goal", "returns"} <= set(row)
+        assert len(row["returns"]) == 3
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+
+
+def test_eval_table_names_every_policy(trained, tmp_path):
+    done = swarm("eval", "--mission", "convoy", "--policy", str(trained), "--episodes", "2", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    for name in ("trained", "random", "adhoc", "single:leader_follower:tuned", "ρ ="):
+        assert name in done.stdout
+
+
+def _bad(tmp_path: Path, *args: str, files: dict[str, str] | None = None) -> str:
+    """Run a command that must fail: one line, exit 2, no traceback, nothing written or changed."""
+    for name, text in (files or {}).items():
+        (tmp_path / name).write_text(text)
+    sentinel = tmp_path / "keep.json"
+    sentinel.write_text("precious")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    done = swarm(*args, cwd=tmp_path, timeout=60)
+    assert done.returncode == 2, (done.returncode, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith("swarm: error: ")
+    assert "Traceback" not in done.stderr + done.stdout
+    after = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    assert after == before  # nothing written, nothing overwritten
+    return lines[0]
+
+
+def test_unknown_mission(tmp_path):
+    assert "unknown mission 'dance'" in _bad(tmp_path, "train", "--mission", "dance", "--out", "keep.json")
+
+
+def test_unknown_behavior_in_config(tmp_path):
+    line = _bad(tmp_path, "train", "--mission", "box", "--config", "c.toml", "--out", "keep.json",
+                files={"c.toml": '[library]\nbehaviors = ["static_formation", "moonwalk"]\n'})
+    assert "unknown behavior 'moonwalk'" in line
+
+
+@pytest.mark.parametrize(
+    "text,expected",
+    [
+        ("[mission]\nstandof = 0.4\n", "unknown constant mission.standof"),
+        ("[mision]\nstandoff = 0.4\n", "unknown section [mision]"),
+        ('[mission]\nstandoff = "far"\n', "mission.standoff must be float"),
+        ("[mission]\nstandoff = -0.4\n", "mission.standoff = -0.4: out of range"),
+        ("[learning]\nalpha = 1.5\n", "learning.alpha = 1.5: out of range"),
+        ("[mission]\nstandoff =\n", "not valid TOML"),
+        ("[library]\nparameter_sets = \"huge\"\n", "library.parameter_sets = 'huge'"),
+    ],
+)
+def test_bad_config_constant(tmp_path, text, expected):
+    line = _bad(tmp_path, "train", "--mission", "convoy", "--config", "c.toml", "--out", "keep.json",
+                files={"c.toml": text})
+    assert expected in line
+
+
+def test_missing_config_file(tmp_path):
+    assert "cannot read config nowhere.toml" in _bad(tmp_path, "train", "--mission", "box", "--config", "nowhere.toml")
+
+
+def test_too_few_robots(tmp_path):
+    assert "--robots must be at least 2" in _bad(tmp_path, "train", "--mission", "box", "--robots", "1")
+
+
+def test_graph_that_does_not_fit_the_team(tmp_path):
+    line = _bad(tmp_path, "train", "--mission", "box", "--robots", "3", "--config", "c.toml",
+                files={"c.toml": "[library]\nleader = 4\n"})
+    assert "leader 4 does not fit a team of 3 robots" in line
+
+
+def test_usage_errors_are_one_line_too(tmp_path):
+    assert "No such option: --bogus" in _bad(tmp_path, "train", "--mission", "box", "--bogus")
+    assert "--robots" in _bad(tmp_path, "train", "--mission", "box", "--robots", "many")
+
+
+@pytest.mark.parametrize(
+    "text,expected",
+    [
+        ("{not json", "is corrupt (not JSON"),
+        ('{"format": "something-else"}', "is not a swarm policy file"),
+        ("\x00\x01\xff", "corrupt"),
+    ],
+)
+def test_corrupt_policy_file(tmp_path, text, expected):
+    line = _bad(tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", "--plot", "keep.png",
+                files={"p.json": text})
+    assert expected in line
+
+
+def test_mismatched_policy_files(trained, tmp_path):
+    data = json.loads(trained.read_text())
+    assert "trained for mission 'convoy', not 'box'" in _bad(
+        tmp_path, "eval", "--mission", "box", "--policy", str(trained))
+    wrong_shape = dict(data, q=data["q"][:2])
+    assert "'q' is (2, 5), expected (4, 5)" in _bad(
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(wrong_shape)})
+    nan = dict(data, q=[[float("nan")] * 5] * 4)
+    assert "NaN" in _bad(tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(nan)})
+    other_team = dict(data, robots=7)
+    assert "robots = 7" in _bad(
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(other_team)})
+    no_seed = {k: v for k, v in data.items() if k != "seed"}
+    assert "missing field 'seed'" in _bad(
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(no_seed)})
+    truncated = trained.read_text()[: len(trained.read_text()) // 2]
+    assert "corrupt" in _bad(tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": truncated})

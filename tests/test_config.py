@@ -1,0 +1,73 @@
+"""Mission and robot files: every constant has a reason and a range; overrides are checked."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from importlib import resources
+
+import pytest
+
+from swarm import config
+from swarm.errors import SwarmError
+from swarm.model import Model
+
+SHIPPED = ["robot.toml", "library.toml", "missions/convoy.toml", "missions/box.toml"]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_shipped_constant_has_a_one_line_reason(name):
+    text = (resources.files("swarm") / "data" / name).read_text("utf-8")
+    constants = [line for line in text.splitlines() if re.match(r"^\w+\s*=", line)]
+    assert constants
+    for line in constants:
+        assert "#" in line and len(line.split("#", 1)[1].strip()) > 5 or _reason_above(text, line), line
+
+
+def _reason_above(text: str, line: str) -> bool:
+    lines = text.splitlines()
+    i = lines.index(line)
+    return i > 0 and lines[i - 1].startswith("#")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_numeric_constant_has_a_range(name):
+    table = tomllib.loads((resources.files("swarm") / "data" / name).read_text("utf-8"))
+    for section, values in table.items():
+        for key, value in values.items():
+            path = f"{section}.{key}"
+            if isinstance(value, str) or path == "library.behaviors":
+                assert path in config.CHOICES or path == "library.behaviors", path
+            else:
+                assert path in config.RANGES, path
+
+
+def test_override_changes_the_model(tmp_path):
+    override = tmp_path / "c.toml"
+    override.write_text("[mission]\nstandoff = 0.3\n[library]\nparameter_sets = \"paper\"\n")
+    model = Model.from_config(config.load("convoy", override))
+    assert model.mission.standoff == 0.3
+    assert (model.library.theta_lo, model.library.theta_hi) == (0.05, 1.1)
+    assert model.library.phi_lo == -1 - 1j and model.library.phi_hi == 1 + 1j
+
+
+def test_fitted_parameter_sets_follow_the_team_size():
+    five = Model.from_config(config.load("box"))
+    assert five.library.theta_lo == 0.2
+    assert five.library.theta_hi == pytest.approx(1.4 * 0.5877852522924731)  # 0.82 for N = 5
+    assert five.library.phi_lo == -1.5 - 0.9j and five.library.phi_hi == 1.5 + 0.9j
+    three = Model.from_config(config.load("box", robots=3))
+    assert three.library.theta_hi == pytest.approx(1.1)
+
+
+def test_relations_between_constants_are_checked(tmp_path):
+    bad = tmp_path / "c.toml"
+    bad.write_text("[barrier]\ngain = 40.0\n")
+    with pytest.raises(SwarmError, match="time_step must be <= 1"):
+        config.load("box", bad)
+    bad.write_text("[mission]\nstate_bins = [0.5, 0.2]\n")
+    with pytest.raises(SwarmError, match="increasing"):
+        config.load("convoy", bad)
+    bad.write_text('[mission]\nkind = "box"\n')
+    with pytest.raises(SwarmError, match="mission is 'convoy'"):
+        config.load("convoy", bad)

@@ -1,0 +1,82 @@
+"""The batched engine: deterministic, batch-independent, and its bookkeeping adds up."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarm.engine import CONVERGED, DWELL, ENDED, EVAL_STREAM, Engine, Job, episode_seed
+from swarm.evaluation import evaluate
+from swarm.policies import RandomPolicy, SinglePolicy
+from swarm.training import train
+
+from conftest import make_model
+
+
+def _signature(results):
+    return [(r.index, r.ret, r.steps, r.reached, [(i.behavior, i.start, i.end, i.reason) for i in r.intervals])
+            for r in sorted(results, key=lambda r: r.index)]
+
+
+@pytest.mark.parametrize("mission", ["convoy", "box"])
+def test_episode_results_do_not_depend_on_the_batch(mission):
+    model = make_model(mission)
+    policies = [RandomPolicy(model.library), SinglePolicy(model.library, 2, tune=True)]
+    by_batch = [evaluate(model, policies, episodes=5, seed=3, batch=b) for b in (1, 4, 10)]
+    for other in by_batch[1:]:
+        for name in by_batch[0]:
+            assert _signature(other[name]) == _signature(by_batch[0][name])
+
+
+def test_same_seed_same_run_and_other_seed_other_run():
+    model = make_model("box")
+    policy = RandomPolicy(model.library)
+
+    def run(seed):
+        return _signature(Engine(model, 3).run([Job(episode_seed(seed, EVAL_STREAM, i), policy.episode, i) for i in range(3)]))
+
+    assert run(4) == run(4)
+    assert run(4) != run(5)
+
+
+def test_training_is_deterministic_for_a_seed_and_actor_count():
+    model = make_model("box")
+    first, _ = train(model, episodes=30, seed=9, actors=10)
+    again, _ = train(model, episodes=30, seed=9, actors=10)
+    other, _ = train(model, episodes=30, seed=10, actors=10)
+    assert np.array_equal(first.q, again.q) and np.array_equal(first.store.phi, again.store.phi)
+    assert not np.array_equal(first.q, other.q)
+
+
+@pytest.mark.parametrize("mission", ["convoy", "box"])
+def test_intervals_tile_the_episode_and_rewards_add_up(mission):
+    model = make_model(mission)
+    lib = model.library
+    policy = RandomPolicy(lib)
+    results = Engine(model, 8).run([Job(episode_seed(1, EVAL_STREAM, i), policy.episode, i) for i in range(8)])
+    for r in results:
+        assert r.intervals[0].start == 0 and r.intervals[-1].end == r.steps
+        for before, after in zip(r.intervals, r.intervals[1:]):
+            assert before.end == after.start
+            assert before.end - before.start >= lib.min_dwell_steps or before.reason != CONVERGED
+        for interval in r.intervals[:-1]:
+            assert interval.reason in (CONVERGED, DWELL)
+            if interval.reason == DWELL:
+                assert interval.end - interval.start == lib.dwell_steps[interval.behavior]
+        assert r.intervals[-1].reason == ENDED
+        assert sum(i.reward for i in r.intervals) == pytest.approx(r.ret, rel=1e-12)
+        if r.reached:
+            assert r.steps < model.mission.steps and r.time_to_goal == pytest.approx(r.steps * model.dt)
+        else:
+            assert r.steps == model.mission.steps and r.time_to_goal is None
+
+
+def test_box_episode_ends_at_the_goal():
+    model = make_model("box")
+    policy = SinglePolicy(model.library, model.library.index("cyclic_pursuit"), tune=True)
+    results = Engine(model, 10).run([Job(episode_seed(2, EVAL_STREAM, i), policy.episode, i) for i in range(10)])
+    reached = [r for r in results if r.reached]
+    assert len(reached) >= 8
+    # Return = -(κ + distance) per second: at least κ per second of the episode.
+    for r in reached:
+        assert r.ret <= -model.table["mission"]["kappa"] * r.steps * model.dt

@@ -1,0 +1,51 @@
+"""The policy file round-trips exactly and is written atomically."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from swarm import policy_file
+from swarm.errors import SwarmError
+from swarm.policy_file import PolicyFile
+from swarm.training import train
+
+from conftest import make_model
+
+
+def test_round_trip(tmp_path):
+    model = make_model("box")
+    trained, _ = train(model, episodes=12, seed=3, actors=6)
+    path = tmp_path / "sub" / "box.json"
+    policy_file.save(path, PolicyFile("box", model.table, trained, 3, 12), model)
+    loaded, again = policy_file.load(path, "box")
+    assert np.array_equal(loaded.policy.q, trained.q)
+    assert np.array_equal(loaded.policy.store.theta, trained.store.theta)
+    assert np.array_equal(loaded.policy.store.phi, trained.store.phi)
+    assert loaded.seed == 3 and loaded.episodes == 12 and again.n == model.n
+    assert [p.name for p in path.parent.iterdir()] == ["box.json"]  # no temporary file left
+
+
+def test_overwrite_is_all_or_nothing(tmp_path):
+    path = tmp_path / "p.json"
+    path.write_text("old")
+    policy_file.write_atomic(path, "new")
+    assert path.read_text() == "new"
+    with pytest.raises(TypeError):  # the write fails half-way: the old file must survive, no temp left
+        policy_file.write_atomic(path, 42)  # type: ignore[arg-type]
+    assert path.read_text() == "new"
+    assert [p.name for p in tmp_path.iterdir()] == ["p.json"]
+
+
+def test_theta_outside_its_set_is_refused(tmp_path):
+    model = make_model("convoy")
+    trained, _ = train(model, episodes=4, seed=0, actors=4)
+    path = tmp_path / "p.json"
+    policy_file.save(path, PolicyFile("convoy", model.table, trained, 0, 4), model)
+    data = json.loads(path.read_text())
+    data["theta"][0] = 5.0
+    path.write_text(json.dumps(data))
+    with pytest.raises(SwarmError, match="outside Θ"):
+        policy_file.load(path)
