@@ -146,7 +146,7 @@ def evaluate_command(
     if json_out:
         sys.stdout.write(json.dumps(rep) + "\n")
         return
-    out = Console()
+    out = Console(width=None if sys.stdout.isatty() else 120)  # a pipe or a file gets the whole table
     out.print(_table(rep))
     if rep["rho"] is not None:
         out.print(f"normalised score ρ = (J_trained − J_random) / (J_adhoc − J_random) = [bold]{rep['rho']:.3f}[/bold]")

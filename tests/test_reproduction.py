@@ -1,0 +1,45 @@
+"""The paper's two experiments, reproduced on held-out seeds through the command line (SPEC §5).
+
+``swarm eval`` trains first (1000 episodes, seed 0) and evaluates 50 episodes of
+the evaluation stream, which training never draws from.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def run_eval(mission: str, tmp_path) -> dict:
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "eval", "--mission", mission, "--episodes", "50", "--seed", "0",
+         "--json", "--plot", str(tmp_path / f"{mission}.png")],
+        capture_output=True, text=True, timeout=280,
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+@pytest.mark.timeout(300)
+def test_convoy_trained_policy_scores_near_the_ideal_solution(tmp_path):
+    report = run_eval("convoy", tmp_path)
+    policies = report["policies"]
+    print("convoy ρ =", report["rho"], {k: round(v["mean_return"], 2) for k, v in policies.items()})
+    assert report["rho"] >= 0.9
+    for row in policies.values():
+        assert row["collisions"] == 0
+
+
+@pytest.mark.timeout(300)
+def test_box_trained_policy_succeeds_where_random_does_not(tmp_path):
+    report = run_eval("box", tmp_path)
+    trained, random = report["policies"]["trained"], report["policies"]["random"]
+    print("box", {k: (round(v["mean_return"], 2), v["success_rate"]) for k, v in report["policies"].items()})
+    assert trained["success_rate"] >= 0.95
+    assert trained["mean_return"] > random["mean_return"] + random["std_return"]
+    assert trained["mean_time_to_goal"] is not None and trained["mean_time_to_goal"] < 120.0
+    for row in report["policies"].values():
+        assert row["collisions"] == 0
