@@ -68,7 +68,9 @@ def pair_weights(dist2: np.ndarray, sensed: np.ndarray | bool, barrier: BarrierS
     near = (dist2 > 0.0) & (dist2 < barrier.sensing_range**2)
     if sensed is not True:
         near &= sensed
-    return np.where(near, 1.0 / np.sqrt(np.where(near, dist2, 1.0)), 0.0)
+    inv = np.zeros(dist2.shape)
+    np.divide(1.0, np.sqrt(dist2), out=inv, where=near)
+    return inv
 
 
 def _dot(diff: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -124,11 +126,14 @@ def safe_speed_interval(
     ``diff``/``dist2`` relate the robots' centres to the sensed centres, ``inv_dist``
     (:func:`pair_weights`) says which of them count.
     """
-    # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ}, b = -γ h / 2; a > 0 bounds v below, a < 0 above.
-    a = -2.0 * _dot(diff, head) * (inv_dist > 0.0)  # 0: not counted
-    ratio = (-0.5 * barrier.gain) * (dist2 - barrier.safety_distance**2) / np.where(a == 0.0, 1.0, a)
-    lo = np.maximum.reduce(np.where(a > 0.0, ratio, -np.inf), axis=-2)
-    hi = np.minimum.reduce(np.where(a < 0.0, ratio, np.inf), axis=-2)
+    # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ} and b = -γ h / 2 ≤ 0 (h ≥ 0 while safe).
+    # With t = a / |b|, a > 0 bounds v below by b/a = -1/t and a < 0 above by -1/t = 1/|t|:
+    # the tightest bounds come from the largest and the smallest t, two reductions.
+    # (A pair at or inside the safety distance counts as h = 0⁺: v may not close it at all.)
+    counted = inv_dist > 0.0
+    t = _dot(diff, head) * (counted * (-4.0 / barrier.gain) / np.maximum(dist2 - barrier.safety_distance**2, 1e-300))
+    lo = -1.0 / np.maximum(np.maximum.reduce(t, axis=-2), 1e-300)
+    hi = 1.0 / np.maximum(-np.minimum.reduce(t, axis=-2), 1e-300)
     # Walls, per axis: the wall ahead caps v, the one behind bounds it below.
     # Float views (..., N, 2) of the complex arrays treat both axes in one go.
     c, h = _xy_view(centre), _xy_view(head)

@@ -22,7 +22,7 @@ from swarm.learning import tuning_step
 from swarm.missions import Env, sample_team
 from swarm.model import Model, TeamGraphs, robot_command, team_control
 from swarm.policies import EpisodePolicy
-from swarm.robot import control_points, heading, to_xy, unicycle_step, wheel_speeds
+from swarm.robot import control_points, heading, to_xy, unicycle_step
 
 # Seed streams: an episode's seed is SeedSequence([seed, stream, index]); evaluation
 # and training never share a stream, so evaluation always runs on unseen seeds.
@@ -216,7 +216,9 @@ class Engine:
         tuning_length = model.tuning_rate * dt
         safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)
         off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)
-        wheel_limit = robot.max_wheel_speed * (1.0 + 1e-9)
+        rim_limit = robot.max_wheel_speed * robot.wheel_radius * (1.0 + 1e-9)
+        half_axle = 0.5 * robot.axle_length
+        no_goal = np.zeros(self.batch, dtype=bool)
         queue = iter(jobs)
         results: list[EpisodeResult] = []
         self.active[:] = False
@@ -232,8 +234,11 @@ class Engine:
             energy = np.add.reduce(share, axis=-1)
             dwell = self.step - self.start
             ended = self.step >= mission.steps
-            reached = mission.reached(x, self.env) if mission.has_goal else ended & False
-            ended |= reached
+            if mission.has_goal:
+                reached = mission.reached(x, self.env)
+                ended |= reached
+            else:
+                reached = no_goal
             converged = (energy <= self.threshold) & (dwell >= min_dwell)
             due = converged | ended | (dwell >= self.dwell_limit)
             due &= self.active
@@ -256,14 +261,17 @@ class Engine:
             if tuned.any():
                 target = mission.tuning_target(x, self.env)
                 theta, phi = tuning_step(lib, self.behavior, self.theta, self.phi, x, target, tuning_length)
-                self.theta = np.where(tuned, theta, self.theta)
-                self.phi = np.where(tuned, phi, self.phi)
+                if tuned.all():
+                    self.theta, self.phi = theta, phi
+                else:
+                    self.theta = np.where(tuned, theta, self.theta)
+                    self.phi = np.where(tuned, phi, self.phi)
             c_diff, c_dist2 = relative(self.centre, self.centre[:, :, None])
             v, omega = robot_command(model, u, self.centre, head, c_diff, c_dist2, True, self.avoid_collisions)
             # Safety of the state this step starts from (the last state is checked at the end).
             closest = closest2(c_dist2, off_diagonal)
-            left, right = wheel_speeds(v, omega, robot)
-            over = np.maximum.reduce(np.maximum(np.abs(left), np.abs(right)), axis=-1) > wheel_limit
+            # The faster wheel turns at (|v| + |ω|·L/2)/R.
+            over = np.maximum.reduce(np.abs(v) + half_axle * np.abs(omega), axis=-1) > rim_limit
             centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, dt)
             head_next = heading(psi)
             x_next = control_points(centre, head_next, l)

@@ -15,6 +15,7 @@ import numpy as np
 
 from swarm.barrier import BarrierSpec
 from swarm.config import Table
+from swarm.errors import SwarmError
 from swarm.robot import Arena, RobotSpec, centroid, clip_box, xy_view
 
 Env = dict[str, np.ndarray]
@@ -41,16 +42,35 @@ def uniform_point(rng: np.random.Generator, lo: complex, hi: complex, size: int 
     return rng.uniform(lo.real, hi.real, size) + 1j * rng.uniform(lo.imag, hi.imag, size)
 
 
+def start_separation(n: int, arena: Arena, barrier: BarrierSpec) -> float:
+    """How far apart random starts are placed: the configured separation, less for big teams.
+
+    Random sequential placement fills a plane region quickly up to about a third of
+    its area in disks (it jams near 55 %): past that the separation shrinks with the
+    team, down to the safety distance, and a team that does not fit even then is refused.
+    """
+    lo, hi = arena.shrunk(arena.start_margin)
+    area = (hi.real - lo.real) * (hi.imag - lo.imag)
+    fits = float(np.sqrt(1.4 * area / (np.pi * n)))  # n disks of this diameter cover 35 % of the area
+    if fits < barrier.safety_distance:
+        raise SwarmError(
+            f"{n} robots do not fit in the arena {arena.x_max - arena.x_min:g} m × {arena.y_max - arena.y_min:g} m "
+            f"at the safety distance {barrier.safety_distance:g} m"
+        )
+    return min(barrier.start_separation, fits)
+
+
 def sample_team(rng: np.random.Generator, n: int, arena: Arena, barrier: BarrierSpec) -> tuple[np.ndarray, np.ndarray]:
     """Random start centres ``(n,)`` and headings ``(n,)``: inside the arena, apart, uniform."""
     lo, hi = arena.shrunk(arena.start_margin)
+    separation = start_separation(n, arena, barrier)
     placed = np.empty(0, dtype=complex)
     # Dart throwing at reset time (once per episode), a batch of candidates per robot.
     while placed.size < n:
         candidates = uniform_point(rng, lo, hi, 64)
         if placed.size:
             gaps = np.min(np.abs(candidates[:, None] - placed[None, :]), axis=1)
-            candidates = candidates[gaps >= barrier.start_separation]
+            candidates = candidates[gaps >= separation]
         if candidates.size == 0:
             placed = np.empty(0, dtype=complex)  # crowded: start the team over
             continue
@@ -145,8 +165,8 @@ class Convoy(Mission):
         }
 
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
-        rows = np.arange(x.shape[0])
-        z = env["target"] + self.dt * env["velocity"] + env["noise"][rows, np.minimum(step, self.steps)]
+        # An episode never steps past its last noise row: it ends at step == steps.
+        z = env["target"] + self.dt * env["velocity"] + env["noise"][np.arange(x.shape[0]), step]
         xy, lo, hi = xy_view(z), self.target_xy_lo, self.target_xy_hi
         below, above = xy < lo, xy > hi
         if below.any() or above.any():
@@ -168,7 +188,7 @@ class Convoy(Mission):
         z = env["target"]
         gap = z - centroid(x)
         ring = np.abs(x - z[:, None]) - self.standoff
-        return -(gap.real**2 + gap.imag**2) - np.add.reduce(ring * ring, axis=-1) * (1.0 / x.shape[-1])
+        return -(gap * gap.conj()).real - np.add.reduce(ring * ring, axis=-1) * (1.0 / x.shape[-1])
 
     def tuning_target(self, x: np.ndarray, env: Env) -> TuningTarget:
         batch = x.shape[0]

@@ -17,7 +17,7 @@ from swarm.barrier import BarrierSpec, filter_speed, pair_weights, safe_speed_in
 from swarm.behaviors import Library, TeamGraph, build_library, consensus_terms, cycle_gap, cyclic_terms, leader_terms
 from swarm.config import Table
 from swarm.learning import LearningSpec
-from swarm.missions import Mission, build_mission
+from swarm.missions import Mission, build_mission, start_separation
 from swarm.robot import Arena, RobotSpec, limit_wheels, near_identity, saturate
 
 
@@ -35,12 +35,13 @@ class Model:
 
     @classmethod
     def from_config(cls, table: Table) -> "Model":
-        robot, arena = RobotSpec.from_config(table), Arena.from_config(table)
+        robot, arena, barrier = RobotSpec.from_config(table), Arena.from_config(table), BarrierSpec.from_config(table)
+        start_separation(int(table["mission"]["robots"]), arena, barrier)  # refuses a team that cannot fit
         return cls(
             table=table,
             robot=robot,
             arena=arena,
-            barrier=BarrierSpec.from_config(table),
+            barrier=barrier,
             library=build_library(table),
             mission=build_mission(table, robot, arena),
             learning=LearningSpec.from_config(table),
@@ -74,19 +75,24 @@ def team_control(
     (:func:`swarm.barrier.relative`); ``graph`` each team's graph as its behavior
     started; ``theta``, ``phi`` ``(B,)``. Returns ``u`` ``(B, N)`` and shares ``(B, N)``.
     """
-    lengths2 = (theta * theta)[:, None, None] * graph.lengths2
-    u, share = consensus_terms(diff, dist2, graph.adjacency, lengths2)
-    u_lead, share_lead = leader_terms(x, phi[:, None], graph.leader_gain)
-    u, share = u + u_lead, share + share_lead
-    if graph.cyclic.any():
+    cyclic = graph.cyclic
+    some_cyclic = cyclic.any()
+    if some_cyclic and cyclic.all():  # skip what no team runs (a batch of one, mostly)
+        u, share = np.zeros_like(x), np.zeros(x.shape)
+    else:
+        lengths2 = (theta * theta)[:, None, None] * graph.lengths2
+        u, share = consensus_terms(diff, dist2, graph.adjacency, lengths2)
+        if graph.led.any():
+            u_lead, share_lead = leader_terms(x, phi[:, None], graph.leader_gain)
+            u, share = u + u_lead, share + share_lead
+    if some_cyclic:
         rel = x - phi[:, None]
         gap_next = cycle_gap(rel, rel.ravel()[graph.next_flat()])
         gap_prev = gap_next.ravel()[graph.prev_flat()]  # the previous robot's gap ends at i
         radius = library.cycle_radius(theta)[:, None]
         u_cyc, share_cyc = cyclic_terms(x, gap_next, gap_prev, phi[:, None], radius, library)
-        cyclic = graph.cyclic[:, None]
-        u = np.where(cyclic, u_cyc, u)
-        share = np.where(cyclic, share_cyc, share)
+        u = np.where(cyclic[:, None], u_cyc, u)
+        share = np.where(cyclic[:, None], share_cyc, share)
     return u, share
 
 
@@ -100,6 +106,7 @@ class TeamGraphs:
     cyclic: np.ndarray
     prev: np.ndarray
     nxt: np.ndarray
+    led: np.ndarray
 
     @classmethod
     def empty(cls, batch: int, n: int) -> "TeamGraphs":
@@ -111,12 +118,14 @@ class TeamGraphs:
             cyclic=np.zeros(batch, dtype=bool),
             prev=index,
             nxt=index.copy(),
+            led=np.zeros(batch, dtype=bool),
         )
 
     def set(self, b: int, graph: TeamGraph, cyclic: bool) -> None:
         """Put one team's graph in row ``b``."""
         self.adjacency[b], self.lengths2[b], self.leader_gain[b] = graph.adjacency, graph.lengths2, graph.leader_gain
         self.prev[b], self.nxt[b], self.cyclic[b] = graph.prev, graph.nxt, cyclic
+        self.led[b] = bool(np.any(graph.leader_gain))
 
     def prev_flat(self) -> np.ndarray:
         """``prev`` as indices into the flattened ``(B·N,)`` team array."""
@@ -127,7 +136,8 @@ class TeamGraphs:
         return self.nxt + self.nxt.shape[1] * np.arange(self.nxt.shape[0])[:, None]
 
     def rows(self, rows: np.ndarray) -> "TeamGraphs":
-        return TeamGraphs(*(getattr(self, f)[rows] for f in ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt")))
+        fields = ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt", "led")
+        return TeamGraphs(*(getattr(self, f)[rows] for f in fields))
 
 
 def robot_command(
