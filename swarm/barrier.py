@@ -83,7 +83,7 @@ def steer(
     centre: np.ndarray,
     diff: np.ndarray,
     dist2: np.ndarray,
-    inv_dist: np.ndarray,
+    inv_dist: np.ndarray | None,
     arena: Arena,
     radius: float,
     barrier: BarrierSpec,
@@ -94,38 +94,34 @@ def steer(
     constraint ``n·u ≥ c`` (``n`` the unit normal away from the neighbour) and
     turns as much of it to the right; then the part that runs into a wall, so a
     robot pressed against a wall slides along it. ``inv_dist`` is
-    :func:`pair_weights`; robots it zeroes have ``n = 0`` and drop out.
+    :func:`pair_weights` (robots it zeroes drop out), or None when no pair can bind.
     """
-    # With n = -diff/‖diff‖: n·u ≥ c  ⇔  (g + diff·u)/‖diff‖ ≤ 0, g = -γ h / 4.
-    slack = (-0.25 * barrier.gain) * (dist2 - barrier.safety_distance**2)
+    low, high = _wall_room(centre, arena, radius, barrier)
+    if inv_dist is not None:
+        # With n = -diff/‖diff‖: n·u ≥ c  ⇔  (g + diff·u)/‖diff‖ ≤ 0, g = -γ h / 4.
+        slack = (-0.25 * barrier.gain) * (dist2 - barrier.safety_distance**2)
+        inv_dist2 = inv_dist * inv_dist
     turn = -(1.0 - 1j * barrier.right_hand)  # veer right: two robots meeting head-on pass instead of stopping
-    c = _xy_view(centre)
-    low = -barrier.wall_gain * (c - np.array([arena.x_min + radius, arena.y_min + radius]))
-    high = barrier.wall_gain * (np.array([arena.x_max - radius, arena.y_max - radius]) - c)
-    inv_dist2 = inv_dist * inv_dist
     for _ in range(barrier.steering_passes):  # a fixed handful of passes, each over all robots at once
-        short = np.maximum(slack + _dot(diff, u), 0.0) * inv_dist2  # shortfall / ‖diff‖, per unit of diff
-        w = _xy_view(u + turn * np.add.reduce(short * diff, axis=-2))
-        w = np.minimum(np.maximum(w, low), high)  # per axis: -γ_w·(c - lo) ≤ u ≤ γ_w·(hi - c)
-        u = w[..., 0] + 1j * w[..., 1]
+        if inv_dist is not None:
+            short = np.maximum(slack + _dot(diff, u), 0.0) * inv_dist2  # shortfall / ‖diff‖, per unit of diff
+            u = u + turn * np.add.reduce(short * diff, axis=-2)
+        # Per axis: -γ_w·(c - lo) ≤ u ≤ γ_w·(hi - c).
+        u = np.minimum(np.maximum(u.real, low.real), high.real) + 1j * np.minimum(np.maximum(u.imag, low.imag), high.imag)
     return u
 
 
-def safe_speed_interval(
-    centre: np.ndarray,
-    head: np.ndarray,
-    diff: np.ndarray,
-    dist2: np.ndarray,
-    inv_dist: np.ndarray,
-    arena: Arena,
-    radius: float,
-    barrier: BarrierSpec,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Interval ``[lo, hi]`` of forward speeds that keeps each robot's centre safe (stage 2).
+def _wall_room(centre: np.ndarray, arena: Arena, radius: float, barrier: BarrierSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Per axis, the most a centre may move toward the low and the high walls: ``γ_w`` × clearance."""
+    low = -barrier.wall_gain * (centre - complex(arena.x_min + radius, arena.y_min + radius))
+    high = barrier.wall_gain * (complex(arena.x_max - radius, arena.y_max - radius) - centre)
+    return low, high
 
-    ``diff``/``dist2`` relate the robots' centres to the sensed centres, ``inv_dist``
-    (:func:`pair_weights`) says which of them count.
-    """
+
+def pair_speed_bounds(
+    head: np.ndarray, diff: np.ndarray, dist2: np.ndarray, inv_dist: np.ndarray, barrier: BarrierSpec
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on the forward speed from the sensed robots (``inv_dist`` says which count)."""
     # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ} and b = -γ h / 2 ≤ 0 (h ≥ 0 while safe).
     # With t = a / |b|, a > 0 bounds v below by b/a = -1/t and a < 0 above by -1/t = 1/|t|:
     # the tightest bounds come from the largest and the smallest t, two reductions.
@@ -134,9 +130,14 @@ def safe_speed_interval(
     t = _dot(diff, head) * (counted * (-4.0 / barrier.gain) / np.maximum(dist2 - barrier.safety_distance**2, 1e-300))
     lo = -1.0 / np.maximum(np.maximum.reduce(t, axis=-2), 1e-300)
     hi = 1.0 / np.maximum(-np.minimum.reduce(t, axis=-2), 1e-300)
-    # Walls, per axis: the wall ahead caps v, the one behind bounds it below.
-    # Float views (..., N, 2) of the complex arrays treat both axes in one go.
-    c, h = _xy_view(centre), _xy_view(head)
+    return lo, hi
+
+
+def wall_speed_bounds(
+    centre: np.ndarray, head: np.ndarray, arena: Arena, radius: float, barrier: BarrierSpec
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on the forward speed from the walls: the wall ahead caps v, the one behind bounds it below."""
+    c, h = _xy_view(centre), _xy_view(head)  # float views (..., N, 2): both axes in one go
     ahead = np.array([arena.x_max - radius, arena.y_max - radius]) - c
     behind = c - np.array([arena.x_min + radius, arena.y_min + radius])
     forward = h > 0.0
@@ -144,9 +145,50 @@ def safe_speed_interval(
     rate = barrier.wall_gain / np.maximum(np.abs(h), 1e-300)
     upper = rate * np.where(forward, ahead, behind)
     lower = -rate * np.where(forward, behind, ahead)
-    hi = np.minimum(hi, np.minimum(upper[..., 0], upper[..., 1]))
-    lo = np.maximum(lo, np.maximum(lower[..., 0], lower[..., 1]))
+    return np.maximum(lower[..., 0], lower[..., 1]), np.minimum(upper[..., 0], upper[..., 1])
+
+
+def safe_speed_interval(
+    centre: np.ndarray,
+    head: np.ndarray,
+    diff: np.ndarray,
+    dist2: np.ndarray,
+    inv_dist: np.ndarray | None,
+    arena: Arena,
+    radius: float,
+    barrier: BarrierSpec,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interval ``[lo, hi]`` of forward speeds that keeps each robot's centre safe (stage 2).
+
+    ``diff``/``dist2`` relate the robots' centres to the sensed centres, ``inv_dist``
+    (:func:`pair_weights`) says which of them count, or is None when none can bind.
+    """
+    lo, hi = wall_speed_bounds(centre, head, arena, radius, barrier)
+    if inv_dist is not None:
+        pair_lo, pair_hi = pair_speed_bounds(head, diff, dist2, inv_dist, barrier)
+        lo, hi = np.maximum(lo, pair_lo), np.minimum(hi, pair_hi)
     return lo, hi
+
+
+def binding_distance(barrier: BarrierSpec, speed: float) -> float:
+    """Distance beyond which no pair constraint can bind a command of at most ``speed``.
+
+    Steering and the speed clip are both silent for a pair when ``γ h / 4 ≥ d·speed``,
+    i.e. past the positive root of ``γ d² - 4 speed·d - γ D_s² = 0``.
+    """
+    g, s, ds = barrier.gain, speed, barrier.safety_distance
+    return (4.0 * s + np.sqrt(16.0 * s * s + 4.0 * g * g * ds * ds)) / (2.0 * g)
+
+
+def near_walls(centre: np.ndarray, arena: Arena, margin: float) -> np.ndarray:
+    """Which teams ``(..., N) -> (...)`` have a centre within ``margin`` of a wall."""
+    re, im = centre.real, centre.imag
+    return (
+        (np.minimum.reduce(re, axis=-1) < arena.x_min + margin)
+        | (np.maximum.reduce(re, axis=-1) > arena.x_max - margin)
+        | (np.minimum.reduce(im, axis=-1) < arena.y_min + margin)
+        | (np.maximum.reduce(im, axis=-1) > arena.y_max - margin)
+    )
 
 
 def filter_speed(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

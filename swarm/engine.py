@@ -267,9 +267,9 @@ class Engine:
                     self.theta = np.where(tuned, theta, self.theta)
                     self.phi = np.where(tuned, phi, self.phi)
             c_diff, c_dist2 = relative(self.centre, self.centre[:, :, None])
-            v, omega = robot_command(model, u, self.centre, head, c_diff, c_dist2, True, self.avoid_collisions)
             # Safety of the state this step starts from (the last state is checked at the end).
             closest = closest2(c_dist2, off_diagonal)
+            v, omega = robot_command(model, u, self.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest)
             # The faster wheel turns at (|v| + |ω|·L/2)/R.
             over = np.maximum.reduce(np.abs(v) + half_axle * np.abs(omega), axis=-1) > rim_limit
             centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, dt)

@@ -13,7 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.barrier import BarrierSpec, filter_speed, pair_weights, safe_speed_interval, steer
+from swarm.barrier import (
+    BarrierSpec,
+    binding_distance,
+    filter_speed,
+    near_walls,
+    pair_weights,
+    safe_speed_interval,
+    steer,
+)
 from swarm.behaviors import Library, TeamGraph, build_library, consensus_terms, cycle_gap, cyclic_terms, leader_terms
 from swarm.config import Table
 from swarm.learning import LearningSpec
@@ -149,20 +157,34 @@ def robot_command(
     dist2: np.ndarray,
     sensed: np.ndarray | bool,
     avoid_collisions: bool = True,
+    closest2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Unicycle speeds ``(v, ω)`` of robots given their commands ``u``.
 
     The command is saturated to the robot's speed, steered around the sensed
     robots, mapped through the near-identity map, clipped to the barrier's safe
     speeds, and limited at the wheels. ``diff``/``dist2`` relate each robot's
-    centre to the sensed centres; ``sensed`` masks which of those are real.
+    centre to the sensed centres; ``sensed`` masks which of those are real;
+    ``closest2``, if known, is the smallest of the ``dist2``.
     """
     robot, barrier = model.robot, model.barrier
     u = saturate(u, robot.max_linear_speed)
     if not avoid_collisions:
         return limit_wheels(*near_identity(u, head, robot.projection_distance), robot)
-    inv_dist = pair_weights(dist2, sensed, barrier)
-    u = steer(u, centre, diff, dist2, inv_dist, model.arena, robot.radius, barrier)
+    # Constraints too far to bind change nothing: skip them, per team (the result is the same,
+    # bit for bit, and most teams most of the time have no robot or wall within reach).
+    speed = 1.01 * robot.max_linear_speed
+    if closest2 is None:
+        closest2 = np.min(np.where(dist2 > 0.0, dist2, np.inf), axis=(-1, -2)) if dist2.size else np.inf
+    pairs_bind = np.asarray(closest2 < binding_distance(barrier, speed) ** 2)
+    need = pairs_bind | near_walls(centre, model.arena, robot.radius + speed / barrier.wall_gain)
     v, omega = near_identity(u, head, robot.projection_distance)
-    lo, hi = safe_speed_interval(centre, head, diff, dist2, inv_dist, model.arena, robot.radius, barrier)
-    return limit_wheels(filter_speed(v, lo, hi), omega, robot)
+    if need.any():
+        rows = slice(None) if need.all() else np.flatnonzero(need)
+        c, h, d, d2 = centre[rows], head[rows], diff[rows], dist2[rows]
+        inv_dist = pair_weights(d2, sensed if sensed is True else sensed[rows], barrier) if pairs_bind.any() else None
+        steered = steer(u[rows], c, d, d2, inv_dist, model.arena, robot.radius, barrier)
+        v_rows, omega[rows] = near_identity(steered, h, robot.projection_distance)
+        lo, hi = safe_speed_interval(c, h, d, d2, inv_dist, model.arena, robot.radius, barrier)
+        v[rows] = filter_speed(v_rows, lo, hi)
+    return limit_wheels(v, omega, robot)
