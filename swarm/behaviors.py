@@ -114,17 +114,11 @@ class Library:
     def __post_init__(self) -> None:
         # Stacked once: the engine gathers rows by behavior id every step.
         b = self.behaviors
-        object.__setattr__(self, "adjacency", np.stack([x.adjacency for x in b]))
-        object.__setattr__(self, "lengths2", np.stack([x.lengths**2 for x in b]))
-        object.__setattr__(self, "leader_gains", np.stack([x.leader_gain for x in b]))
         object.__setattr__(self, "cyclic", np.array([x.cyclic for x in b]))
         object.__setattr__(self, "follows_phi", np.array([x.follows_phi for x in b]))
         object.__setattr__(self, "led", np.array([x.led for x in b]))
         object.__setattr__(self, "spreads", np.array([x.spread for x in b]))
 
-    adjacency: np.ndarray = field(init=False, repr=False)
-    lengths2: np.ndarray = field(init=False, repr=False)
-    leader_gains: np.ndarray = field(init=False, repr=False)
     cyclic: np.ndarray = field(init=False, repr=False)
     follows_phi: np.ndarray = field(init=False, repr=False)
     led: np.ndarray = field(init=False, repr=False)

@@ -61,12 +61,6 @@ class Arena:
         return complex(self.x_min + margin, self.y_min + margin), complex(self.x_max - margin, self.y_max - margin)
 
 
-def to_complex(xy: np.ndarray) -> np.ndarray:
-    """Points ``(..., 2)`` as complex numbers ``(...)``."""
-    xy = np.asarray(xy, dtype=float)
-    return xy[..., 0] + 1j * xy[..., 1]
-
-
 def to_xy(z: np.ndarray) -> np.ndarray:
     """Complex points ``(...)`` as ``(..., 2)`` floats."""
     z = np.asarray(z)
