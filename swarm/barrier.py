@@ -182,13 +182,11 @@ def binding_distance(barrier: BarrierSpec, speed: float) -> float:
 
 def near_walls(centre: np.ndarray, arena: Arena, margin: float) -> np.ndarray:
     """Which teams ``(..., N) -> (...)`` have a centre within ``margin`` of a wall."""
-    re, im = centre.real, centre.imag
-    return (
-        (np.minimum.reduce(re, axis=-1) < arena.x_min + margin)
-        | (np.maximum.reduce(re, axis=-1) > arena.x_max - margin)
-        | (np.minimum.reduce(im, axis=-1) < arena.y_min + margin)
-        | (np.maximum.reduce(im, axis=-1) > arena.y_max - margin)
-    )
+    # Distance outside the shrunk rectangle along the worse axis, > 0 when too near a wall.
+    middle = complex(arena.x_min + arena.x_max, arena.y_min + arena.y_max) / 2.0
+    half = complex(arena.x_max - arena.x_min, arena.y_max - arena.y_min) / 2.0 - complex(margin, margin)
+    off = np.abs(_xy_view(centre - middle)) - (half.real, half.imag)
+    return np.maximum.reduce(off.reshape(off.shape[:-2] + (-1,)), axis=-1) > 0.0
 
 
 def filter_speed(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
