@@ -15,6 +15,7 @@ import numpy as np
 
 from swarm.barrier import (
     BarrierSpec,
+    relative,
     binding_distance,
     filter_speed,
     near_walls,
@@ -188,3 +189,37 @@ def robot_command(
         lo, hi = safe_speed_interval(c, h, d, d2, inv_dist, model.arena, robot.radius, barrier)
         v[rows] = filter_speed(v_rows, lo, hi)
     return limit_wheels(v, omega, robot)
+
+
+def robot_control(
+    library: Library,
+    i: int,
+    x_team: np.ndarray,
+    graph: TeamGraph,
+    cyclic: bool,
+    theta: float,
+    phi: complex,
+) -> tuple[complex, float]:
+    """Robot ``i``'s command and energy share from what it knows: itself and its neighbours.
+
+    ``x_team`` ``(N,)`` holds the control points robot ``i`` received from its graph
+    neighbours (and its own), zeros elsewhere: only neighbours enter the law. The
+    same code and the same summation order as :func:`team_control`, so a robot
+    process computes exactly what the engine does for that robot.
+    """
+    if cyclic:
+        rel = x_team - phi
+        gap_next = cycle_gap(rel[i : i + 1], rel[graph.nxt[i] : graph.nxt[i] + 1])
+        prev = graph.prev[i]
+        gap_prev = cycle_gap(rel[prev : prev + 1], rel[i : i + 1])
+        radius = library.cycle_radius(np.array([theta]))
+        u, share = cyclic_terms(x_team[i : i + 1], gap_next, gap_prev, np.array([phi]), radius, library)
+        return complex(u[0]), float(share[0])
+    x_self = x_team[i : i + 1]
+    diff, dist2 = relative(x_self, x_team[:, None])
+    lengths2 = (theta * theta) * graph.lengths2[:, i : i + 1]
+    u, share = consensus_terms(diff, dist2, graph.adjacency[:, i : i + 1], lengths2)
+    if np.any(graph.leader_gain):
+        u_lead, share_lead = leader_terms(x_self, np.array([phi]), graph.leader_gain[i : i + 1])
+        u, share = u + u_lead, share + share_lead
+    return complex(u[0]), float(share[0])

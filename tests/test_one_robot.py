@@ -1,0 +1,78 @@
+"""What one robot computes from its neighbours alone equals the engine's batched rows (to rounding).
+
+This is the law a robot process will run (issue 3): it sees only its own state and
+the states its graph neighbours send, and what it senses for collision avoidance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarm.barrier import relative
+from swarm.behaviors import BEHAVIORS, start_graph
+from swarm.model import TeamGraphs, robot_command, robot_control, team_control
+from swarm.robot import control_points, heading
+
+from conftest import make_model
+
+
+def _teams(model, batch, rng, spread):
+    centre = rng.uniform(-spread, spread, (batch, model.n)) + 1j * rng.uniform(-spread * 0.6, spread * 0.6, (batch, model.n))
+    psi = rng.uniform(-np.pi, np.pi, (batch, model.n))
+    return centre, psi
+
+
+@pytest.mark.parametrize("name", BEHAVIORS)
+@pytest.mark.parametrize("robots", [3, 5, 8])
+def test_robot_control_from_neighbours_equals_the_engine(name, robots):
+    model = make_model("convoy", robots=robots)
+    lib, m = model.library, model.library.index(name)
+    rng = np.random.default_rng(robots)
+    batch = 12
+    centre, psi = _teams(model, batch, rng, 1.2)
+    x = control_points(centre, heading(psi), model.robot.projection_distance)
+    theta = rng.uniform(lib.theta_lo, lib.theta_hi, batch)
+    phi = rng.uniform(-1, 1, batch) + 1j * rng.uniform(-0.8, 0.8, batch)
+    graphs, per_team = TeamGraphs.empty(batch, robots), []
+    for b in range(batch):
+        graph = start_graph(lib, m, x[b], phi[b])
+        graphs.set(b, graph, bool(lib.cyclic[m]))
+        per_team.append(graph)
+    diff, dist2 = relative(x, x[:, :, None])
+    u, share = team_control(lib, x, diff, dist2, graphs, theta, phi)
+    for b in range(batch):
+        graph = per_team[b]
+        for i in range(robots):
+            # Robot i hears from its graph neighbours only; everything else is zero.
+            if lib.cyclic[m]:
+                heard = np.isin(np.arange(robots), [i, graph.prev[i], graph.nxt[i]])
+            else:
+                heard = (graph.adjacency[:, i] > 0) | (np.arange(robots) == i)
+            known = np.where(heard, x[b], 0.0)
+            u_i, share_i = robot_control(lib, i, known, graph, bool(lib.cyclic[m]), float(theta[b]), complex(phi[b]))
+            # The same operations; numpy may sum a long axis in another order (last bit).
+            assert u_i == pytest.approx(u[b, i], rel=1e-12, abs=1e-15)
+            assert share_i == pytest.approx(share[b, i], rel=1e-12, abs=1e-15)
+
+
+def test_robot_command_from_what_it_senses_equals_the_engine():
+    model = make_model("box", robots=6)
+    rng = np.random.default_rng(4)
+    batch = 200
+    centre, psi = _teams(model, batch, rng, 0.5)  # crowded: barriers bind
+    head = heading(psi)
+    u = rng.normal(0, 0.3, (batch, 6)) + 1j * rng.normal(0, 0.3, (batch, 6))
+    diff, dist2 = relative(centre, centre[:, :, None])
+    v, omega = robot_command(model, u, centre, head, diff, dist2, True)
+    sensing2 = model.barrier.sensing_range**2
+    for b in range(batch):
+        for i in range(6):
+            # Robot i senses the centres within range (the world's sensed message); zeros elsewhere.
+            near = np.abs(centre[b] - centre[b, i]) ** 2 < sensing2
+            seen = np.where(near, centre[b], 0.0)
+            d_i, d2_i = relative(centre[b, i : i + 1], seen[:, None])
+            v_i, omega_i = robot_command(model, u[b, i : i + 1], centre[b, i : i + 1], head[b, i : i + 1],
+                                         d_i, d2_i, near[:, None])
+            assert v_i[0] == pytest.approx(v[b, i], rel=1e-12, abs=1e-15)
+            assert omega_i[0] == pytest.approx(omega[b, i], rel=1e-12, abs=1e-15)
