@@ -1,0 +1,97 @@
+"""Payloads: what goes out comes back the same, and garbage is refused with a reason."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+
+from swarm import wire
+from swarm.wire import Context, Rejected, RejectCounter, decode, encode
+
+CTX = Context(robots=3)
+
+GOOD = {
+    "odom": dict(tick=4, robot=2, pose=[0.1, -0.2, 3.0]),
+    "sensed": dict(tick=4, robot=0, ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]]),
+    "state": dict(tick=4, epoch=1, robot=1, point=[0.2, 0.3], pose=[0.15, 0.3, 0.0]),
+    "cmd": dict(tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0),
+    "energy": dict(tick=4, epoch=1, robot=0, share=0.002),
+    "behavior": dict(
+        tick=4, epoch=2, behavior="cyclic_pursuit", theta=0.4, phi=[0.0, 0.1], cyclic=True,
+        adjacency=[[0.0] * 3] * 3, lengths2=[[1.0] * 3] * 3, leader_gain=[0.0, 0.0, 0.0],
+        prev=[2, 0, 1], next=[1, 2, 0],
+    ),
+    "env": dict(tick=4, mission="box", point=[0.7, -0.3]),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(GOOD))
+def test_round_trip(kind):
+    assert decode(kind, encode(kind, **GOOD[kind]), CTX) == {k: _lists(v) for k, v in GOOD[kind].items()}
+
+
+def _lists(value):
+    return [_lists(v) for v in value] if isinstance(value, (list, tuple)) else value
+
+
+def _raw(**fields) -> bytes:
+    return msgpack.packb(fields, use_bin_type=True)
+
+
+def _odom(**changes) -> bytes:
+    fields = {"v": 1, "k": "odom", **GOOD["odom"], **changes}
+    return _raw(**{k: v for k, v in fields.items() if v is not ...})
+
+
+@pytest.mark.parametrize(
+    "payload,reason",
+    [
+        (b"\xc1\xc1\xc1", "not msgpack"),
+        (b"", "not msgpack"),
+        (msgpack.packb([1, 2, 3]), "not a map"),
+        (_odom(v=2), "wrong version"),
+        (_odom(k="cmd"), "wrong kind"),
+        (_odom(pose=...), "missing field"),
+        (_odom(tick="4"), "wrong type"),
+        (_odom(tick=True), "wrong type"),
+        (_odom(tick=-1), "out of range"),
+        (_odom(pose=[0.1, "x", 0.0]), "wrong type"),
+        (_odom(pose=[0.1, 0.2]), "wrong shape"),
+        (_odom(pose=[0.1, math.nan, 0.0]), "not finite"),
+        (_odom(pose=[math.inf, 0.0, 0.0]), "not finite"),
+        (_odom(robot=3), "unknown robot"),
+        (_odom(robot=-1), "unknown robot"),
+        (b"\x00" * (wire.MAX_PAYLOAD + 1), "oversized"),
+    ],
+)
+def test_garbage_is_rejected_with_its_reason(payload, reason):
+    with pytest.raises(Rejected) as caught:
+        decode("odom", payload, CTX)
+    assert caught.value.reason == reason
+
+
+def test_behavior_tables_must_fit_the_team():
+    bad = dict(GOOD["behavior"], prev=[2, 0])
+    with pytest.raises(Rejected, match="wrong shape"):
+        decode("behavior", encode("behavior", **bad), CTX)
+    bad = dict(GOOD["behavior"], next=[1, 2, 7])
+    with pytest.raises(Rejected, match="unknown robot"):
+        decode("behavior", encode("behavior", **bad), CTX)
+
+
+def test_encode_refuses_a_payload_that_does_not_fit_its_schema():
+    with pytest.raises(ValueError):
+        encode("cmd", tick=1, epoch=0, robot=0, linear=0.1)
+    with pytest.raises(KeyError):
+        encode("dance", tick=1)
+
+
+def test_stale_epochs_and_the_counter():
+    assert wire.is_stale(2, 3) and not wire.is_stale(3, 3)
+    counter = RejectCounter()
+    assert counter.add("not msgpack") is True
+    assert counter.add("not msgpack") is False
+    counter.add("unknown robot")
+    assert counter.total == 3 and counter.counts["not msgpack"] == 2
