@@ -173,9 +173,9 @@ class Engine:
     def _events(self, due: np.ndarray, s_now: np.ndarray, ended: np.ndarray, reached: np.ndarray,
                 converged: np.ndarray, queue: Iterator[Job], results: list[EpisodeResult],
                 on_result: Callable[[EpisodeResult], None] | None) -> np.ndarray:
-        """Close the due intervals, finish or continue their episodes; return the touched slots."""
-        touched = np.flatnonzero(due)
-        for b in touched:
+        """Close the due intervals, finish or continue their episodes; return the slots that began a new one."""
+        begun = []
+        for b in np.flatnonzero(due):
             m, end = int(self.behavior[b]), int(self.step[b])
             reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
             self._intervals[b].append(
@@ -197,7 +197,8 @@ class Engine:
                 self.active[b] = False
             else:
                 self._begin(b, job)
-        return touched
+                begun.append(b)
+        return np.array(begun, dtype=int)
 
     # --- the batched step -----------------------------------------------------
 
@@ -244,12 +245,16 @@ class Engine:
             due &= self.active
             if due.any():
                 s_now = mission.observe(x, self.env)
-                touched = self._events(due, s_now, ended, reached, converged, queue, results, on_result)
+                begun = self._events(due, s_now, ended, reached, converged, queue, results, on_result)
                 if not self.active.any():
                     break
-                head[touched] = heading(self.psi[touched])
-                x[touched] = control_points(self.centre[touched], head[touched], l)
-                u[touched], _, x_diff[touched], x_dist2[touched] = self._control(x[touched], touched)
+                # A switch decided from this tick's energies takes effect at the next tick, as it
+                # does between processes (a robot sends its command and its energy share together);
+                # only teams that began a new episode need commands for their new state now.
+                if begun.size:
+                    head[begun] = heading(self.psi[begun])
+                    x[begun] = control_points(self.centre[begun], head[begun], l)
+                    u[begun], _, x_diff[begun], x_dist2[begun] = self._control(x[begun], begun)
             live = self.active
             everyone = live.all()  # the common case: no masking needed
             r = mission.reward(x, self.env) * dt
