@@ -1,0 +1,90 @@
+"""Real Zenoh sessions on loopback: payloads cross, garbage is dropped and counted, namespaces stay apart."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import msgpack
+import pytest
+
+from net.session import Inbox, Keys, ZenohOptions, free_tcp_port
+from swarm.errors import SwarmError
+from swarm.wire import Context, encode
+
+CTX = Context(robots=3)
+
+
+@pytest.fixture
+def endpoint():
+    return f"tcp/127.0.0.1:{free_tcp_port()}"
+
+
+def _wait_for(inbox: Inbox, count: int, timeout: float = 5.0) -> list[tuple[str, dict]]:
+    got, deadline = [], time.monotonic() + timeout
+    while len(got) < count and time.monotonic() < deadline:
+        item = inbox.get(deadline - time.monotonic())
+        if item is not None:
+            got.append(item)
+    return got
+
+
+def _cmd(robot: int, tick: int) -> bytes:
+    return encode("cmd", tick=tick, epoch=0, robot=robot, linear=0.1, angular=0.0)
+
+
+def test_payloads_cross_and_garbage_is_counted(endpoint):
+    router = ZenohOptions(mode="router", listen=(endpoint,))
+    peer = ZenohOptions(mode="peer", connect=(endpoint,))
+    keys = Keys("t1")
+    inbox = Inbox("cmd", CTX)
+    with router.open() as r, peer.open() as sender, peer.open() as receiver:
+        sub = inbox.subscribe(receiver, keys.all_robots("cmd"))
+        time.sleep(0.5)  # let the subscription reach the sender
+        garbage = [
+            b"\xc1not msgpack",
+            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0}),
+            _cmd(0, 1)[:-3],
+            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 7, "linear": 0.0, "angular": 0.0}),
+            b"\x00" * 70_000,
+        ]
+        for tick in range(5):
+            sender.put(keys.robot(tick % 3, "cmd"), _cmd(tick % 3, tick))
+            sender.put(keys.robot(1, "cmd"), garbage[tick])
+        got = _wait_for(inbox, 5)
+        sub.undeclare()
+    assert [msg["tick"] for _, msg in got] == [0, 1, 2, 3, 4]
+    assert [key for key, _ in got] == [keys.robot(t % 3, "cmd") for t in range(5)]
+    deadline = time.monotonic() + 2.0
+    while inbox.rejected.total < 5 and time.monotonic() < deadline:
+        inbox.get(0.05)
+    assert inbox.rejected.total == 5
+    assert set(inbox.rejected.counts) == {"not msgpack", "not finite", "unknown robot", "oversized"}
+
+
+def test_two_namespaces_never_see_each_other(endpoint):
+    router = ZenohOptions(mode="router", listen=(endpoint,))
+    peer = ZenohOptions(mode="peer", connect=(endpoint,))
+    mine, theirs = Inbox("cmd", CTX), Inbox("cmd", CTX)
+    with router.open() as r, peer.open() as a, peer.open() as b:
+        mine.subscribe(a, Keys("red").all_robots("cmd"))
+        theirs.subscribe(b, Keys("blue").all_robots("cmd"))
+        time.sleep(0.5)
+        for tick in range(4):
+            a.put(Keys("blue").robot(0, "cmd"), _cmd(0, tick))
+            b.put(Keys("red").robot(1, "cmd"), _cmd(1, tick))
+        assert len(_wait_for(mine, 4)) == 4 and len(_wait_for(theirs, 4)) == 4
+        time.sleep(0.2)
+        assert all(msg["robot"] == 1 for _, msg in mine.drain())
+        assert all(msg["robot"] == 0 for _, msg in theirs.drain())
+
+
+def test_bad_options_are_one_line_errors(tmp_path):
+    with pytest.raises(SwarmError, match="unknown zenoh mode"):
+        ZenohOptions(mode="mesh").config()
+    with pytest.raises(SwarmError, match="wildcards"):
+        ZenohOptions(namespace="a/*").config()
+    bad = tmp_path / "z.json5"
+    bad.write_text("{ mode: ")
+    with pytest.raises(SwarmError, match="zenoh config"):
+        ZenohOptions(config_file=bad).config()
