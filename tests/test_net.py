@@ -7,6 +7,7 @@ import time
 
 import msgpack
 import pytest
+import zenoh
 
 from net.session import Inbox, Keys, ZenohOptions, free_tcp_port
 from swarm.errors import SwarmError
@@ -48,16 +49,17 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
             msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 7, "linear": 0.0, "angular": 0.0}),
             b"\x00" * 70_000,
         ]
+        block = zenoh.CongestionControl.BLOCK  # the default, DROP, may lose samples under load
         for tick in range(5):
-            sender.put(keys.robot(tick % 3, "cmd"), _cmd(tick % 3, tick))
-            sender.put(keys.robot(1, "cmd"), garbage[tick])
+            sender.put(keys.robot(tick % 3, "cmd"), _cmd(tick % 3, tick), congestion_control=block)
+            sender.put(keys.robot(1, "cmd"), garbage[tick], congestion_control=block)
         got = _wait_for(inbox, 5)
+        deadline = time.monotonic() + 5.0  # the last garbage is sent after the last good one
+        while inbox.rejected.total < 5 and time.monotonic() < deadline:
+            inbox.get(0.05)
         sub.undeclare()
     assert [msg["tick"] for _, msg in got] == [0, 1, 2, 3, 4]
     assert [key for key, _ in got] == [keys.robot(t % 3, "cmd") for t in range(5)]
-    deadline = time.monotonic() + 2.0
-    while inbox.rejected.total < 5 and time.monotonic() < deadline:
-        inbox.get(0.05)
     assert inbox.rejected.total == 5
     assert set(inbox.rejected.counts) == {"not msgpack", "not finite", "unknown robot", "oversized"}
 
@@ -70,9 +72,10 @@ def test_two_namespaces_never_see_each_other(endpoint):
         mine.subscribe(a, Keys("red").all_robots("cmd"))
         theirs.subscribe(b, Keys("blue").all_robots("cmd"))
         time.sleep(0.5)
+        block = zenoh.CongestionControl.BLOCK
         for tick in range(4):
-            a.put(Keys("blue").robot(0, "cmd"), _cmd(0, tick))
-            b.put(Keys("red").robot(1, "cmd"), _cmd(1, tick))
+            a.put(Keys("blue").robot(0, "cmd"), _cmd(0, tick), congestion_control=block)
+            b.put(Keys("red").robot(1, "cmd"), _cmd(1, tick), congestion_control=block)
         assert len(_wait_for(mine, 4)) == 4 and len(_wait_for(theirs, 4)) == 4
         time.sleep(0.2)
         assert all(msg["robot"] == 1 for _, msg in mine.drain())
