@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.config import Table
-from swarm.robot import Arena, xy_view as _xy_view
+from swarm.robot import Arena, xy_view
+
 
 @dataclass(frozen=True)
 class BarrierSpec:
@@ -137,7 +138,7 @@ def wall_speed_bounds(
     centre: np.ndarray, head: np.ndarray, arena: Arena, radius: float, barrier: BarrierSpec
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bounds on the forward speed from the walls: the wall ahead caps v, the one behind bounds it below."""
-    c, h = _xy_view(centre), _xy_view(head)  # float views (..., N, 2): both axes in one go
+    c, h = xy_view(centre), xy_view(head)  # float views (..., N, 2): both axes in one go
     ahead = np.array([arena.x_max - radius, arena.y_max - radius]) - c
     behind = c - np.array([arena.x_min + radius, arena.y_min + radius])
     forward = h > 0.0
@@ -185,7 +186,7 @@ def near_walls(centre: np.ndarray, arena: Arena, margin: float) -> np.ndarray:
     # Distance outside the shrunk rectangle along the worse axis, > 0 when too near a wall.
     middle = complex(arena.x_min + arena.x_max, arena.y_min + arena.y_max) / 2.0
     half = complex(arena.x_max - arena.x_min, arena.y_max - arena.y_min) / 2.0 - complex(margin, margin)
-    off = np.abs(_xy_view(centre - middle)) - (half.real, half.imag)
+    off = np.abs(xy_view(centre - middle)) - (half.real, half.imag)
     return np.maximum.reduce(off.reshape(off.shape[:-2] + (-1,)), axis=-1) > 0.0
 
 

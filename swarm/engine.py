@@ -212,7 +212,7 @@ class Engine:
     def run(self, jobs: Sequence[Job], on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
         """Run every job; results come back in the order the episodes finished."""
         model, lib, mission = self.model, self.model.library, self.model.mission
-        robot, dt, l = model.robot, model.dt, model.robot.projection_distance
+        robot, dt, ahead = model.robot, model.dt, model.robot.projection_distance
         min_dwell = lib.min_dwell_steps
         tuning_length = model.tuning_rate * dt
         safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)
@@ -229,7 +229,7 @@ class Engine:
                 break
             self._begin(b, job)
         head = heading(self.psi)
-        x = control_points(self.centre, head, l)
+        x = control_points(self.centre, head, ahead)
         while True:
             u, share, x_diff, x_dist2 = self._control(x)
             energy = np.add.reduce(share, axis=-1)
@@ -253,7 +253,7 @@ class Engine:
                 # only teams that began a new episode need commands for their new state now.
                 if begun.size:
                     head[begun] = heading(self.psi[begun])
-                    x[begun] = control_points(self.centre[begun], head[begun], l)
+                    x[begun] = control_points(self.centre[begun], head[begun], ahead)
                     u[begun], _, x_diff[begun], x_dist2[begun] = self._control(x[begun], begun)
             live = self.active
             everyone = live.all()  # the common case: no masking needed
@@ -279,7 +279,7 @@ class Engine:
             over = np.maximum.reduce(np.abs(v) + half_axle * np.abs(omega), axis=-1) > rim_limit
             centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, dt)
             head_next = heading(psi)
-            x_next = control_points(centre, head_next, l)
+            x_next = control_points(centre, head_next, ahead)
             mission.step_env(self.env, x, x_next, self.step)
             if everyone:
                 self.centre, self.psi, head, x = centre, psi, head_next, x_next

@@ -39,7 +39,7 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
     peer = ZenohOptions(mode="peer", connect=(endpoint,))
     keys = Keys("t1")
     inbox = Inbox("cmd", CTX)
-    with router.open() as r, peer.open() as sender, peer.open() as receiver:
+    with router.open(), peer.open() as sender, peer.open() as receiver:
         sub = inbox.subscribe(receiver, keys.all_robots("cmd"))
         time.sleep(0.5)  # let the subscription reach the sender
         garbage = [
@@ -68,7 +68,7 @@ def test_two_namespaces_never_see_each_other(endpoint):
     router = ZenohOptions(mode="router", listen=(endpoint,))
     peer = ZenohOptions(mode="peer", connect=(endpoint,))
     mine, theirs = Inbox("cmd", CTX), Inbox("cmd", CTX)
-    with router.open() as r, peer.open() as a, peer.open() as b:
+    with router.open(), peer.open() as a, peer.open() as b:
         mine.subscribe(a, Keys("red").all_robots("cmd"))
         theirs.subscribe(b, Keys("blue").all_robots("cmd"))
         time.sleep(0.5)
