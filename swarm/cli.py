@@ -43,6 +43,11 @@ def _model(mission: str, config_file: Optional[Path], robots: Optional[int]) -> 
     return Model.from_config(config.load(mission, config_file, robots))
 
 
+def _check_count(value: int, name: str, least: int) -> None:
+    if value < least:
+        raise SwarmError(f"{name} must be at least {least}, got {value}")
+
+
 def _check_output(path: Path, what: str) -> None:
     """Fail before any work when ``path`` cannot be written."""
     parent = path.parent if str(path.parent) else Path(".")
@@ -87,10 +92,10 @@ def train(
     config_file: Optional[Path] = ConfigOpt,
 ) -> None:
     """Learn a policy in the batched engine (Algorithm 1) and write it atomically."""
+    _check_count(seed, "--seed", 0)
     model = _model(mission, config_file, robots)
     episodes = model.learning.episodes if episodes is None else episodes
-    if episodes < 1:
-        raise SwarmError(f"--episodes must be at least 1, got {episodes}")
+    _check_count(episodes, "--episodes", 1)
     out = Path(f"{mission}.policy.json") if out is None else out
     _check_output(out, "--out")
     trained = _train(model, episodes, seed, quiet=False)
@@ -126,8 +131,10 @@ def evaluate_command(
     train_episodes: Optional[int] = typer.Option(None, "--train-episodes", help="episodes when training first"),
 ) -> None:
     """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5)."""
-    if episodes < 1:
-        raise SwarmError(f"--episodes must be at least 1, got {episodes}")
+    _check_count(episodes, "--episodes", 1)
+    _check_count(seed, "--seed", 0)
+    if train_episodes is not None:
+        _check_count(train_episodes, "--train-episodes", 1)
     plot_path = Path(f"{mission}-eval.png") if plot_path is None else plot_path
     _check_output(plot_path, "--plot")
     if policy is not None:

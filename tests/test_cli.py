@@ -109,6 +109,21 @@ def test_missing_config_file(tmp_path):
     assert "cannot read config nowhere.toml" in _bad(tmp_path, "train", "--mission", "box", "--config", "nowhere.toml")
 
 
+@pytest.mark.parametrize(
+    "args,expected",
+    [
+        (("train", "--mission", "box", "--seed", "-1"), "--seed must be at least 0"),
+        (("train", "--mission", "box", "--episodes", "0"), "--episodes must be at least 1"),
+        (("eval", "--mission", "box", "--episodes", "0"), "--episodes must be at least 1"),
+        (("eval", "--mission", "box", "--seed", "-3"), "--seed must be at least 0"),
+        (("eval", "--mission", "box", "--train-episodes", "0"), "--train-episodes must be at least 1"),
+        (("train", "--mission", "box", "--out", "."), "is a directory"),
+    ],
+)
+def test_bad_counts_and_paths(tmp_path, args, expected):
+    assert expected in _bad(tmp_path, *args)
+
+
 def test_too_few_robots(tmp_path):
     assert "--robots must be at least 2" in _bad(tmp_path, "train", "--mission", "box", "--robots", "1")
 
