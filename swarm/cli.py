@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+import tempfile
 import time
 from collections import deque
 from pathlib import Path
@@ -55,6 +56,11 @@ def _check_output(path: Path, what: str) -> None:
         raise SwarmError(f"{what} {path} is a directory")
     if parent.exists() and not parent.is_dir():
         raise SwarmError(f"{what} {path}: {parent} is not a directory")
+    if parent.is_dir():
+        try:  # find out now, not after minutes of training
+            tempfile.TemporaryFile(dir=parent).close()
+        except OSError as exc:
+            raise SwarmError(f"{what} {path}: cannot write in {parent} ({exc.strerror})") from None
 
 
 def _train(model: Model, episodes: int, seed: int, quiet: bool) -> PolicyFile:
@@ -99,7 +105,10 @@ def train(
     out = Path(f"{mission}.policy.json") if out is None else out
     _check_output(out, "--out")
     trained = _train(model, episodes, seed, quiet=False)
-    policy_file.save(out, trained, model)
+    try:
+        policy_file.save(out, trained, model)
+    except OSError as exc:
+        raise SwarmError(f"cannot write policy file {out}: {exc.strerror}") from None
     err.print(f"policy written to {out}")
 
 
@@ -149,7 +158,10 @@ def evaluate_command(
         trained = _train(model, n, 0, quiet=json_out)
     start = time.perf_counter()
     rep = report(model, evaluate(model, policies_to_compare(model, trained.policy), episodes, seed))
-    plot(rep, plot_path)
+    try:
+        plot(rep, plot_path)
+    except OSError as exc:
+        raise SwarmError(f"cannot write plot {plot_path}: {exc.strerror}") from None
     if json_out:
         sys.stdout.write(json.dumps(rep) + "\n")
         return

@@ -118,6 +118,8 @@ def test_missing_config_file(tmp_path):
         (("eval", "--mission", "box", "--seed", "-3"), "--seed must be at least 0"),
         (("eval", "--mission", "box", "--train-episodes", "0"), "--train-episodes must be at least 1"),
         (("train", "--mission", "box", "--out", "."), "is a directory"),
+        (("train", "--mission", "box", "--out", "/proc/p.json"), "cannot write in /proc"),
+        (("eval", "--mission", "box", "--plot", "/proc/p.png"), "cannot write in /proc"),
     ],
 )
 def test_bad_counts_and_paths(tmp_path, args, expected):
