@@ -83,71 +83,56 @@ def robot_id(name: str) -> Check:
     return check
 
 
-def floats(name: str, length: int | str) -> Check:
-    """A list of finite numbers; ``length`` a number or ``"robots"``."""
+def sequence(name: str, item: Check, length: int | str | None = None) -> Check:
+    """A list whose entries pass ``item``; ``length`` a number, ``"robots"`` (the team size) or any."""
 
-    def check(value: Any, ctx: Context) -> list[float]:
+    def check(value: Any, ctx: Context) -> list:
         if not isinstance(value, (list, tuple)):
             raise Rejected("wrong type", name)
         want = ctx.robots if length == "robots" else length
-        if len(value) != want:
+        if want is not None and len(value) != want:
             raise Rejected("wrong shape", f"{name} has {len(value)} entries, not {want}")
-        return [_number(item, name) for item in value]
+        return [item(entry, ctx) for entry in value]
 
     return check
+
+
+def floats(name: str, length: int | str) -> Check:
+    """A list of finite numbers."""
+    return sequence(name, real(name), length)
 
 
 def robot_ids(name: str, length: str | None = None) -> Check:
-    def check(value: Any, ctx: Context) -> list[int]:
-        if not isinstance(value, (list, tuple)):
-            raise Rejected("wrong type", name)
-        if length == "robots" and len(value) != ctx.robots:
-            raise Rejected("wrong shape", f"{name} has {len(value)} entries, not {ctx.robots}")
-        return [robot_id(name)(item, ctx) for item in value]
-
-    return check
+    return sequence(name, robot_id(name), length)
 
 
 def points(name: str, length: str | None = None) -> Check:
     """A list of ``[x, y]`` points (one per robot when ``length == "robots"``)."""
-
-    def check(value: Any, ctx: Context) -> list[list[float]]:
-        if not isinstance(value, (list, tuple)):
-            raise Rejected("wrong type", name)
-        if length == "robots" and len(value) != ctx.robots:
-            raise Rejected("wrong shape", f"{name} has {len(value)} entries, not {ctx.robots}")
-        return [floats(name, 2)(item, ctx) for item in value]
-
-    return check
+    return sequence(name, floats(name, 2), length)
 
 
 def matrix(name: str) -> Check:
     """A robots × robots table of finite numbers."""
+    return sequence(name, floats(name, "robots"), "robots")
 
-    def check(value: Any, ctx: Context) -> list[list[float]]:
-        if not isinstance(value, (list, tuple)) or len(value) != ctx.robots:
-            raise Rejected("wrong shape", name)
-        return [floats(name, "robots")(row, ctx) for row in value]
+
+def typed(name: str, kind: type) -> Check:
+    """A value of exactly this type (a string, a bool)."""
+
+    def check(value: Any, ctx: Context) -> Any:
+        if type(value) is not kind:
+            raise Rejected("wrong type", name)
+        return value
 
     return check
 
 
 def text(name: str) -> Check:
-    def check(value: Any, ctx: Context) -> str:
-        if not isinstance(value, str):
-            raise Rejected("wrong type", name)
-        return value
-
-    return check
+    return typed(name, str)
 
 
 def flag(name: str) -> Check:
-    def check(value: Any, ctx: Context) -> bool:
-        if not isinstance(value, bool):
-            raise Rejected("wrong type", name)
-        return value
-
-    return check
+    return typed(name, bool)
 
 
 # --- the messages -------------------------------------------------------------------
