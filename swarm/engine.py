@@ -17,10 +17,9 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from swarm.barrier import closest2, min_separation, relative
-from swarm.behaviors import start_graph
-from swarm.learning import tuning_step
+from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator, Interval
 from swarm.missions import Env, sample_team
-from swarm.model import Model, TeamGraphs, robot_command, team_control
+from swarm.model import Model, robot_command, team_control
 from swarm.policies import EpisodePolicy
 from swarm.robot import control_points, heading, to_xy, unicycle_step
 
@@ -28,7 +27,7 @@ from swarm.robot import control_points, heading, to_xy, unicycle_step
 # and training never share a stream, so evaluation always runs on unseen seeds.
 TRAIN_STREAM, EVAL_STREAM, LEARNER_STREAM = 0, 1, 2
 
-CONVERGED, DWELL, ENDED = "converged", "dwell", "ended"
+__all__ = ["CONVERGED", "DWELL", "ENDED", "Engine", "EpisodeResult", "Interval", "Job", "episode_seed"]
 
 
 def episode_seed(seed: int, stream: int, index: int) -> np.random.SeedSequence:
@@ -43,18 +42,6 @@ class Job:
     seed: np.random.SeedSequence
     policy: Callable[[np.random.Generator], EpisodePolicy]
     index: int = 0
-
-
-@dataclass(frozen=True)
-class Interval:
-    """One behavior's run: ``[start, end)`` in steps, why it ended, its state and reward."""
-
-    behavior: int
-    start: int
-    end: int
-    reason: str
-    state: int
-    reward: float
 
 
 @dataclass
@@ -83,49 +70,23 @@ class Engine:
         self.avoid_collisions = avoid_collisions
         self.record_poses = record_poses
         self.poses: dict[int, list[np.ndarray]] = {}  # job index -> (N, 3) pose per step, when recording
-        n, lib = model.n, model.library
+        n = model.n
+        self.coordinator = Coordinator(model, batch)
+        # The world's part: physical truth and what is measured of it.
         self.centre = np.zeros((batch, n), dtype=complex)
         self.psi = np.zeros((batch, n))
         self.env: Env = model.mission.empty_env(batch)
-        self.behavior = np.zeros(batch, dtype=int)
-        self.theta = np.full(batch, lib.theta_lo)
-        self.phi = np.zeros(batch, dtype=complex)
-        self.tune = np.zeros(batch, dtype=bool)
-        self.threshold = np.zeros(batch)  # ε of each slot's behavior
-        self.dwell_limit = np.zeros(batch, dtype=int)  # T_max of each slot's behavior, in steps
-        self.graph = TeamGraphs.empty(batch, n)
-        self.start = np.zeros(batch, dtype=int)
         self.step = np.zeros(batch, dtype=int)
-        self.interval_reward = np.zeros(batch)
-        self.ret = np.zeros(batch)
-        self.state = np.zeros(batch, dtype=int)
         self.active = np.zeros(batch, dtype=bool)
         self.collisions = np.zeros(batch, dtype=int)
         self.min_sep = np.full(batch, np.inf)  # squared, over the states steps started from
         self.breaches = np.zeros(batch, dtype=int)
-        self._agents: list[EpisodePolicy | None] = [None] * batch
-        self._rngs: list[np.random.Generator | None] = [None] * batch
         self._jobs: list[Job | None] = [None] * batch
-        self._intervals: list[list[Interval]] = [[] for _ in range(batch)]
 
     # --- slot bookkeeping (events only) ---------------------------------------
 
     def _env_row(self, b: int) -> Env:
         return {key: value[b : b + 1] for key, value in self.env.items()}
-
-    def _decide(self, b: int, s: int) -> None:
-        decision = self._agents[b].decide(s, self._env_row(b), self._rngs[b])
-        lib = self.model.library
-        self.behavior[b] = decision.behavior
-        self.theta[b], self.phi[b] = decision.theta, decision.phi
-        self.tune[b] = decision.tune
-        self.threshold[b] = lib.energy_threshold[decision.behavior]
-        self.dwell_limit[b] = lib.dwell_steps[decision.behavior]
-        self.start[b] = self.step[b]
-        self.interval_reward[b] = 0.0
-        self.state[b] = s
-        graph = start_graph(lib, decision.behavior, self._points(b), decision.phi)
-        self.graph.set(b, graph, bool(lib.cyclic[decision.behavior]))
 
     def _begin(self, b: int, job: Job) -> None:
         model = self.model
@@ -133,18 +94,15 @@ class Engine:
         self.centre[b], self.psi[b] = sample_team(rng, model.n, model.arena, model.barrier)
         for key, value in model.mission.sample_env(rng).items():
             self.env[key][b] = value
-        self._rngs[b], self._jobs[b] = rng, job
-        self._agents[b] = job.policy(rng)
-        self._intervals[b] = []
+        self._jobs[b] = job
         self.step[b] = 0
-        self.ret[b] = 0.0
         self.collisions[b] = 0
         self.min_sep[b] = np.inf
         self.breaches[b] = 0
         self.active[b] = True
         if self.record_poses:
             self.poses[job.index] = [self.pose(b)]
-        self._decide(b, int(model.mission.observe(self._points(b)[None], self._env_row(b))[0]))
+        self.coordinator.begin(b, job.policy(rng), rng, self._points(b), self._env_row(b))
 
     def _points(self, b: int) -> np.ndarray:
         return control_points(self.centre[b], heading(self.psi[b]), self.model.robot.projection_distance)
@@ -160,14 +118,14 @@ class Engine:
         collisions = int(self.collisions[b]) + int(last < self.model.barrier.safety_distance * (1.0 - 1e-12))
         return EpisodeResult(
             index=self._jobs[b].index,
-            ret=float(self.ret[b]),
+            ret=float(self.coordinator.ret[b]),
             steps=steps,
             reached=bool(reached),
             time_to_goal=steps * self.model.dt if reached else None,
             collisions=collisions,
             min_separation=closest,
             wheel_breaches=int(self.breaches[b]),
-            intervals=self._intervals[b],
+            intervals=self.coordinator.intervals[b],
         )
 
     def _events(self, due: np.ndarray, s_now: np.ndarray, ended: np.ndarray, reached: np.ndarray,
@@ -175,18 +133,12 @@ class Engine:
                 on_result: Callable[[EpisodeResult], None] | None) -> np.ndarray:
         """Close the due intervals, finish or continue their episodes; return the slots that began a new one."""
         begun = []
+        coordinator = self.coordinator
         for b in np.flatnonzero(due):
-            m, end = int(self.behavior[b]), int(self.step[b])
             reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
-            self._intervals[b].append(
-                Interval(m, int(self.start[b]), end, reason, int(self.state[b]), float(self.interval_reward[b]))
-            )
-            self._agents[b].interval_ended(
-                int(self.state[b]), m, float(self.interval_reward[b]), int(s_now[b]), bool(ended[b]),
-                float(self.theta[b]), complex(self.phi[b]),
-            )
+            coordinator.close(b, int(self.step[b]), int(s_now[b]), reason)
             if not ended[b]:
-                self._decide(b, int(s_now[b]))
+                coordinator.decide(b, int(s_now[b]), self._points(b), self._env_row(b), int(self.step[b]))
                 continue
             result = self._finish(b, reached[b])
             results.append(result)
@@ -204,17 +156,16 @@ class Engine:
 
     def _control(self, x: np.ndarray, rows: slice | np.ndarray = slice(None)) -> tuple[np.ndarray, ...]:
         """Commands, energy shares and the control points' pairwise geometry of ``rows``."""
+        c = self.coordinator
         diff, dist2 = relative(x, x[:, :, None])
-        graph = self.graph if isinstance(rows, slice) else self.graph.rows(rows)
-        u, share = team_control(self.model.library, x, diff, dist2, graph, self.theta[rows], self.phi[rows])
+        graph = c.graph if isinstance(rows, slice) else c.graph.rows(rows)
+        u, share = team_control(self.model.library, x, diff, dist2, graph, c.theta[rows], c.phi[rows])
         return u, share, diff, dist2
 
     def run(self, jobs: Sequence[Job], on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
         """Run every job; results come back in the order the episodes finished."""
-        model, lib, mission = self.model, self.model.library, self.model.mission
+        model, mission, coordinator = self.model, self.model.mission, self.coordinator
         robot, dt, ahead = model.robot, model.dt, model.robot.projection_distance
-        min_dwell = lib.min_dwell_steps
-        tuning_length = model.tuning_rate * dt
         safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)
         off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)
         rim_limit = robot.max_wheel_speed * robot.wheel_radius * (1.0 + 1e-9)
@@ -233,15 +184,13 @@ class Engine:
         while True:
             u, share, x_diff, x_dist2 = self._control(x)
             energy = np.add.reduce(share, axis=-1)
-            dwell = self.step - self.start
             ended = self.step >= mission.steps
             if mission.has_goal:
                 reached = mission.reached(x, self.env)
                 ended |= reached
             else:
                 reached = no_goal
-            converged = (energy <= self.threshold) & (dwell >= min_dwell)
-            due = converged | ended | (dwell >= self.dwell_limit)
+            due, converged = coordinator.due(energy, self.step, ended)
             due &= self.active
             if due.any():
                 s_now = mission.observe(x, self.env)
@@ -258,19 +207,8 @@ class Engine:
             live = self.active
             everyone = live.all()  # the common case: no masking needed
             r = mission.reward(x, self.env) * dt
-            if not everyone:
-                r = np.where(live, r, 0.0)
-            self.interval_reward += r
-            self.ret += r
-            tuned = self.tune if everyone else live & self.tune
-            if tuned.any():
-                target = mission.tuning_target(x, self.env)
-                theta, phi = tuning_step(lib, self.behavior, self.theta, self.phi, x, target, tuning_length)
-                if tuned.all():
-                    self.theta, self.phi = theta, phi
-                else:
-                    self.theta = np.where(tuned, theta, self.theta)
-                    self.phi = np.where(tuned, phi, self.phi)
+            coordinator.accrue(r if everyone else np.where(live, r, 0.0))
+            coordinator.tune(x, self.env, coordinator.tuning if everyone else live & coordinator.tuning)
             c_diff, c_dist2 = relative(self.centre, self.centre[:, :, None])
             # Safety of the state this step starts from (the last state is checked at the end).
             closest = closest2(c_dist2, off_diagonal)

@@ -1,0 +1,118 @@
+"""The coordinator's part of a tick, for a batch of teams: switching, learning, tuning.
+
+Pure state and laws, no transport: the batched engine composes it with the
+robots' laws and the world's, and the coordinator process (issue 3) will run the
+same class on what it receives. Per team it holds the running behavior, its
+parameters and graph, the interval being accumulated, and the episode's policy.
+
+A tick, in order: :meth:`Coordinator.due` tells from the energy which intervals
+end; :meth:`Coordinator.close` ends one (the policy learns from it) and
+:meth:`Coordinator.decide` starts the next — its graph, state ``s`` and
+parameters come from this tick's positions, and it takes effect at the next tick;
+:meth:`Coordinator.accrue` adds the tick's reward and :meth:`Coordinator.tune`
+moves the parameters of the teams that tune.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.behaviors import start_graph
+from swarm.learning import tuning_step
+from swarm.missions import Env
+from swarm.model import Model, TeamGraphs
+from swarm.policies import EpisodePolicy
+
+CONVERGED, DWELL, ENDED = "converged", "dwell", "ended"
+
+
+@dataclass(frozen=True)
+class Interval:
+    """One behavior's run: ``[start, end)`` in steps, why it ended, its state and reward."""
+
+    behavior: int
+    start: int
+    end: int
+    reason: str
+    state: int
+    reward: float
+
+
+class Coordinator:
+    """Switching, learning and tuning for ``batch`` teams (see the module docstring)."""
+
+    def __init__(self, model: Model, batch: int):
+        n, lib = model.n, model.library
+        self.model = model
+        self.behavior = np.zeros(batch, dtype=int)
+        self.theta = np.full(batch, lib.theta_lo)
+        self.phi = np.zeros(batch, dtype=complex)
+        self.tuning = np.zeros(batch, dtype=bool)  # whether each team tunes its parameters online
+        self.threshold = np.zeros(batch)  # ε of each team's behavior
+        self.dwell_limit = np.zeros(batch, dtype=int)  # T_max of each team's behavior, in steps
+        self.graph = TeamGraphs.empty(batch, n)
+        self.start = np.zeros(batch, dtype=int)
+        self.interval_reward = np.zeros(batch)
+        self.ret = np.zeros(batch)
+        self.state = np.zeros(batch, dtype=int)
+        self.policies: list[EpisodePolicy | None] = [None] * batch
+        self.rngs: list[np.random.Generator | None] = [None] * batch
+        self.intervals: list[list[Interval]] = [[] for _ in range(batch)]
+
+    def begin(self, b: int, policy: EpisodePolicy, rng: np.random.Generator, x: np.ndarray, env: Env) -> None:
+        """A new episode for team ``b`` at control points ``x`` ``(N,)``: its first decision."""
+        self.policies[b], self.rngs[b] = policy, rng
+        self.intervals[b] = []
+        self.ret[b] = 0.0
+        self.decide(b, int(self.model.mission.observe(x[None], env)[0]), x, env, step=0)
+
+    def decide(self, b: int, s: int, x: np.ndarray, env: Env, step: int) -> None:
+        """Team ``b``'s next behavior, chosen by its policy in state ``s`` at control points ``x``."""
+        lib = self.model.library
+        decision = self.policies[b].decide(s, env, self.rngs[b])
+        m = decision.behavior
+        self.behavior[b] = m
+        self.theta[b], self.phi[b] = decision.theta, decision.phi
+        self.tuning[b] = decision.tune
+        self.threshold[b] = lib.energy_threshold[m]
+        self.dwell_limit[b] = lib.dwell_steps[m]
+        self.start[b] = step
+        self.interval_reward[b] = 0.0
+        self.state[b] = s
+        self.graph.set(b, start_graph(lib, m, x, decision.phi), bool(lib.cyclic[m]))
+
+    def due(self, energy: np.ndarray, step: np.ndarray, ended: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which teams' intervals end at this tick, and which of those converged."""
+        dwell = step - self.start
+        converged = (energy <= self.threshold) & (dwell >= self.model.library.min_dwell_steps)
+        return converged | ended | (dwell >= self.dwell_limit), converged
+
+    def close(self, b: int, step: int, s_next: int, reason: str) -> None:
+        """End team ``b``'s interval at ``step``; its policy learns from it."""
+        m, s, reward = int(self.behavior[b]), int(self.state[b]), float(self.interval_reward[b])
+        self.intervals[b].append(Interval(m, int(self.start[b]), step, reason, s, reward))
+        self.policies[b].interval_ended(
+            s, m, reward, s_next, reason == ENDED, float(self.theta[b]), complex(self.phi[b])
+        )
+
+    def accrue(self, reward: np.ndarray) -> None:
+        """Add a tick's reward × dt (0 for teams not running) to the intervals and returns."""
+        self.interval_reward += reward
+        self.ret += reward
+
+    def tune(self, x: np.ndarray, env: Env, tuned: np.ndarray) -> None:
+        """One projected gradient step on the parameters of the ``tuned`` teams."""
+        if not tuned.any():
+            return
+        model = self.model
+        target = model.mission.tuning_target(x, env)
+        theta, phi = tuning_step(
+            model.library, self.behavior, self.theta, self.phi, x, target, model.tuning_rate * model.dt
+        )
+        if tuned.all():
+            self.theta, self.phi = theta, phi
+        else:
+            self.theta = np.where(tuned, theta, self.theta)
+            self.phi = np.where(tuned, phi, self.phi)
