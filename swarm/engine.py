@@ -16,12 +16,12 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from swarm.barrier import closest2, min_separation, relative
+from swarm.barrier import closest2, relative
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator, Interval
-from swarm.missions import Env, sample_team
 from swarm.model import Model, robot_command, team_control
+from swarm.physics import World
 from swarm.policies import EpisodePolicy
-from swarm.robot import control_points, heading, to_xy, unicycle_step
+from swarm.robot import control_points, heading
 
 # Seed streams: an episode's seed is SeedSequence([seed, stream, index]); evaluation
 # and training never share a stream, so evaluation always runs on unseen seeds.
@@ -70,52 +70,26 @@ class Engine:
         self.avoid_collisions = avoid_collisions
         self.record_poses = record_poses
         self.poses: dict[int, list[np.ndarray]] = {}  # job index -> (N, 3) pose per step, when recording
-        n = model.n
+        self.world = World(model, batch)
         self.coordinator = Coordinator(model, batch)
-        # The world's part: physical truth and what is measured of it.
-        self.centre = np.zeros((batch, n), dtype=complex)
-        self.psi = np.zeros((batch, n))
-        self.env: Env = model.mission.empty_env(batch)
-        self.step = np.zeros(batch, dtype=int)
         self.active = np.zeros(batch, dtype=bool)
-        self.collisions = np.zeros(batch, dtype=int)
-        self.min_sep = np.full(batch, np.inf)  # squared, over the states steps started from
-        self.breaches = np.zeros(batch, dtype=int)
         self._jobs: list[Job | None] = [None] * batch
 
     # --- slot bookkeeping (events only) ---------------------------------------
 
-    def _env_row(self, b: int) -> Env:
-        return {key: value[b : b + 1] for key, value in self.env.items()}
-
     def _begin(self, b: int, job: Job) -> None:
-        model = self.model
+        world = self.world
         rng = np.random.Generator(np.random.PCG64(job.seed))
-        self.centre[b], self.psi[b] = sample_team(rng, model.n, model.arena, model.barrier)
-        for key, value in model.mission.sample_env(rng).items():
-            self.env[key][b] = value
+        world.reset(b, rng)
         self._jobs[b] = job
-        self.step[b] = 0
-        self.collisions[b] = 0
-        self.min_sep[b] = np.inf
-        self.breaches[b] = 0
         self.active[b] = True
         if self.record_poses:
-            self.poses[job.index] = [self.pose(b)]
-        self.coordinator.begin(b, job.policy(rng), rng, self._points(b), self._env_row(b))
-
-    def _points(self, b: int) -> np.ndarray:
-        return control_points(self.centre[b], heading(self.psi[b]), self.model.robot.projection_distance)
-
-    def pose(self, b: int) -> np.ndarray:
-        """Poses ``(N, 3)`` ``[x, y, ψ]`` of the robots of slot ``b``."""
-        return np.column_stack((to_xy(self.centre[b]), self.psi[b]))
+            self.poses[job.index] = [world.pose(b)]
+        self.coordinator.begin(b, job.policy(rng), rng, world.points(b), world.env_row(b))
 
     def _finish(self, b: int, reached: bool) -> EpisodeResult:
-        steps = int(self.step[b])
-        last = float(min_separation(self.centre[b]))  # the final state, which no step started from
-        closest = min(float(np.sqrt(self.min_sep[b])), last)
-        collisions = int(self.collisions[b]) + int(last < self.model.barrier.safety_distance * (1.0 - 1e-12))
+        steps = int(self.world.step[b])
+        closest, collisions = self.world.safety_record(b)
         return EpisodeResult(
             index=self._jobs[b].index,
             ret=float(self.coordinator.ret[b]),
@@ -124,7 +98,7 @@ class Engine:
             time_to_goal=steps * self.model.dt if reached else None,
             collisions=collisions,
             min_separation=closest,
-            wheel_breaches=int(self.breaches[b]),
+            wheel_breaches=int(self.world.breaches[b]),
             intervals=self.coordinator.intervals[b],
         )
 
@@ -133,12 +107,12 @@ class Engine:
                 on_result: Callable[[EpisodeResult], None] | None) -> np.ndarray:
         """Close the due intervals, finish or continue their episodes; return the slots that began a new one."""
         begun = []
-        coordinator = self.coordinator
+        coordinator, world = self.coordinator, self.world
         for b in np.flatnonzero(due):
             reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
-            coordinator.close(b, int(self.step[b]), int(s_now[b]), reason)
+            coordinator.close(b, int(world.step[b]), int(s_now[b]), reason)
             if not ended[b]:
-                coordinator.decide(b, int(s_now[b]), self._points(b), self._env_row(b), int(self.step[b]))
+                coordinator.decide(b, int(s_now[b]), world.points(b), world.env_row(b), int(world.step[b]))
                 continue
             result = self._finish(b, reached[b])
             results.append(result)
@@ -164,12 +138,10 @@ class Engine:
 
     def run(self, jobs: Sequence[Job], on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
         """Run every job; results come back in the order the episodes finished."""
-        model, mission, coordinator = self.model, self.model.mission, self.coordinator
-        robot, dt, ahead = model.robot, model.dt, model.robot.projection_distance
-        safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)
+        model, mission = self.model, self.model.mission
+        coordinator, world = self.coordinator, self.world
+        dt, ahead = model.dt, model.robot.projection_distance
         off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)
-        rim_limit = robot.max_wheel_speed * robot.wheel_radius * (1.0 + 1e-9)
-        half_axle = 0.5 * robot.axle_length
         no_goal = np.zeros(self.batch, dtype=bool)
         queue = iter(jobs)
         results: list[EpisodeResult] = []
@@ -179,21 +151,23 @@ class Engine:
             if job is None:
                 break
             self._begin(b, job)
-        head = heading(self.psi)
-        x = control_points(self.centre, head, ahead)
+        head = heading(world.psi)
+        x = control_points(world.centre, head, ahead)
         while True:
+            # The robots' part: commands and energy shares from the behavior each team runs.
             u, share, x_diff, x_dist2 = self._control(x)
             energy = np.add.reduce(share, axis=-1)
-            ended = self.step >= mission.steps
+            # The coordinator's part: which intervals end, what runs next, reward and tuning.
+            ended = world.step >= mission.steps
             if mission.has_goal:
-                reached = mission.reached(x, self.env)
+                reached = mission.reached(x, world.env)
                 ended |= reached
             else:
                 reached = no_goal
-            due, converged = coordinator.due(energy, self.step, ended)
+            due, converged = coordinator.due(energy, world.step, ended)
             due &= self.active
             if due.any():
-                s_now = mission.observe(x, self.env)
+                s_now = mission.observe(x, world.env)
                 begun = self._events(due, s_now, ended, reached, converged, queue, results, on_result)
                 if not self.active.any():
                     break
@@ -201,39 +175,21 @@ class Engine:
                 # does between processes (a robot sends its command and its energy share together);
                 # only teams that began a new episode need commands for their new state now.
                 if begun.size:
-                    head[begun] = heading(self.psi[begun])
-                    x[begun] = control_points(self.centre[begun], head[begun], ahead)
+                    head[begun] = heading(world.psi[begun])
+                    x[begun] = control_points(world.centre[begun], head[begun], ahead)
                     u[begun], _, x_diff[begun], x_dist2[begun] = self._control(x[begun], begun)
             live = self.active
             everyone = live.all()  # the common case: no masking needed
-            r = mission.reward(x, self.env) * dt
+            r = mission.reward(x, world.env) * dt
             coordinator.accrue(r if everyone else np.where(live, r, 0.0))
-            coordinator.tune(x, self.env, coordinator.tuning if everyone else live & coordinator.tuning)
-            c_diff, c_dist2 = relative(self.centre, self.centre[:, :, None])
-            # Safety of the state this step starts from (the last state is checked at the end).
+            coordinator.tune(x, world.env, coordinator.tuning if everyone else live & coordinator.tuning)
+            # The robots again: what each does within its safety and wheel limits.
+            c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
             closest = closest2(c_dist2, off_diagonal)
-            v, omega = robot_command(model, u, self.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest)
-            # The faster wheel turns at (|v| + |ω|·L/2)/R.
-            over = np.maximum.reduce(np.abs(v) + half_axle * np.abs(omega), axis=-1) > rim_limit
-            centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, dt)
-            head_next = heading(psi)
-            x_next = control_points(centre, head_next, ahead)
-            mission.step_env(self.env, x, x_next, self.step)
-            if everyone:
-                self.centre, self.psi, head, x = centre, psi, head_next, x_next
-            else:
-                closest = np.where(live, closest, np.inf)
-                over &= live
-                keep = live[:, None]
-                self.centre = np.where(keep, centre, self.centre)
-                self.psi = np.where(keep, psi, self.psi)
-                head = np.where(keep, head_next, head)
-                x = np.where(keep, x_next, x)
-            self.min_sep = np.minimum(self.min_sep, closest)
-            self.collisions += closest < safety2
-            self.breaches += over
-            self.step += live
+            v, omega = robot_command(model, u, world.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest)
+            # The world's part: move, and keep the safety record.
+            head, x = world.advance(v, omega, head, x, closest, live, everyone)
             if self.record_poses:
                 for b in np.flatnonzero(live):
-                    self.poses[self._jobs[b].index].append(self.pose(b))
+                    self.poses[self._jobs[b].index].append(world.pose(b))
         return results

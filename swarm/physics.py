@@ -1,0 +1,103 @@
+"""The world's part of a tick, for a batch of teams: physical truth and what is measured of it.
+
+Pure state and laws, no transport: robot centres and headings, the mission's
+environment (target or box), the tick counter, and the safety record — closest
+approach, collisions, wheel-limit breaches. The batched engine composes it with
+the robots' laws and the coordinator's; the world process (issue 3) will run the
+same class on the commands it receives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm.barrier import min_separation
+from swarm.missions import Env, sample_team
+from swarm.model import Model
+from swarm.robot import control_points, heading, to_xy, unicycle_step
+
+
+class World:
+    """Robots, environment and safety record of ``batch`` teams."""
+
+    def __init__(self, model: Model, batch: int):
+        n, robot = model.n, model.robot
+        self.model = model
+        self.centre = np.zeros((batch, n), dtype=complex)
+        self.psi = np.zeros((batch, n))
+        self.env: Env = model.mission.empty_env(batch)
+        self.step = np.zeros(batch, dtype=int)
+        self.collisions = np.zeros(batch, dtype=int)
+        self.min_sep2 = np.full(batch, np.inf)  # squared, over the states steps started from
+        self.breaches = np.zeros(batch, dtype=int)
+        self._safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)  # rounding is not a collision
+        self._rim_limit = robot.max_wheel_speed * robot.wheel_radius * (1.0 + 1e-9)
+        self._half_axle = 0.5 * robot.axle_length
+
+    def reset(self, b: int, rng: np.random.Generator) -> None:
+        """A new episode for team ``b``: random start poses and environment, a clean record."""
+        model = self.model
+        self.centre[b], self.psi[b] = sample_team(rng, model.n, model.arena, model.barrier)
+        for key, value in model.mission.sample_env(rng).items():
+            self.env[key][b] = value
+        self.step[b] = 0
+        self.collisions[b] = 0
+        self.min_sep2[b] = np.inf
+        self.breaches[b] = 0
+
+    def env_row(self, b: int) -> Env:
+        """Team ``b``'s environment, as a batch of one (views)."""
+        return {key: value[b : b + 1] for key, value in self.env.items()}
+
+    def points(self, b: int) -> np.ndarray:
+        """Team ``b``'s control points ``(N,)``."""
+        return control_points(self.centre[b], heading(self.psi[b]), self.model.robot.projection_distance)
+
+    def pose(self, b: int) -> np.ndarray:
+        """Team ``b``'s poses ``(N, 3)`` ``[x, y, ψ]``."""
+        return np.column_stack((to_xy(self.centre[b]), self.psi[b]))
+
+    def advance(
+        self,
+        v: np.ndarray,
+        omega: np.ndarray,
+        head: np.ndarray,
+        x: np.ndarray,
+        closest2: np.ndarray,
+        live: np.ndarray,
+        everyone: bool,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One tick: record the safety of the state it starts from, move robots and environment.
+
+        ``closest2`` is each team's smallest squared centre distance now; ``live``
+        the teams running (the others stay as they are). Returns the new headings
+        ``e^{iψ}`` and control points.
+        """
+        ahead = self.model.robot.projection_distance
+        # The faster wheel turns at (|v| + |ω|·L/2)/R.
+        over = np.maximum.reduce(np.abs(v) + self._half_axle * np.abs(omega), axis=-1) > self._rim_limit
+        centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, self.model.dt)
+        head_next = heading(psi)
+        x_next = control_points(centre, head_next, ahead)
+        self.model.mission.step_env(self.env, x, x_next, self.step)
+        if everyone:
+            self.centre, self.psi = centre, psi
+        else:
+            closest2 = np.where(live, closest2, np.inf)
+            over &= live
+            keep = live[:, None]
+            self.centre = np.where(keep, centre, self.centre)
+            self.psi = np.where(keep, psi, self.psi)
+            head_next = np.where(keep, head_next, head)
+            x_next = np.where(keep, x_next, x)
+        self.min_sep2 = np.minimum(self.min_sep2, closest2)
+        self.collisions += closest2 < self._safety2
+        self.breaches += over
+        self.step += live
+        return head_next, x_next
+
+    def safety_record(self, b: int) -> tuple[float, int]:
+        """Team ``b``'s closest approach and collision count, its final state included."""
+        last = float(min_separation(self.centre[b]))  # the final state, which no step started from
+        closest = min(float(np.sqrt(self.min_sep2[b])), last)
+        return closest, int(self.collisions[b]) + int(last < self.model.barrier.safety_distance * (1.0 - 1e-12))
