@@ -4,8 +4,8 @@ Each slot of the batch runs one episode after another from a queue of jobs. A
 step computes every robot's control for every episode in a few array operations;
 only the rare switching events (a behavior converged, hit its dwell limit, or the
 episode ended) are handled one slot at a time, in slot order, so runs are
-deterministic. Each episode draws all its randomness from its own generator,
-seeded by its job, so its result does not depend on the batch it ran in — unless
+deterministic. Each episode draws all its randomness from its own two generators
+(world and policy), seeded by its job, so its result does not depend on the batch it ran in — unless
 its policy learns into a table that other slots share (training's parallel actors).
 """
 
@@ -33,6 +33,18 @@ __all__ = ["CONVERGED", "DWELL", "ENDED", "Engine", "EpisodeResult", "Interval",
 def episode_seed(seed: int, stream: int, index: int) -> np.random.SeedSequence:
     """The seed of episode ``index`` of a stream."""
     return np.random.SeedSequence([seed, stream, index])
+
+
+def episode_generators(seed: np.random.SeedSequence) -> tuple[np.random.Generator, np.random.Generator]:
+    """An episode's two independent generators: the world's (starts, target noise) and its policy's.
+
+    Apart, so that the world and the coordinator can draw in separate processes, and
+    so that every policy meets the very same episode whatever it draws.
+    """
+    return tuple(  # type: ignore[return-value]
+        np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, k))))
+        for k in (0, 1)
+    )
 
 
 @dataclass(frozen=True)
@@ -79,13 +91,13 @@ class Engine:
 
     def _begin(self, b: int, job: Job) -> None:
         world = self.world
-        rng = np.random.Generator(np.random.PCG64(job.seed))
-        world.reset(b, rng)
+        world_rng, policy_rng = episode_generators(job.seed)
+        world.reset(b, world_rng)
         self._jobs[b] = job
         self.active[b] = True
         if self.record_poses:
             self.poses[job.index] = [world.pose(b)]
-        self.coordinator.begin(b, job.policy(rng), rng, world.points(b), world.env_row(b))
+        self.coordinator.begin(b, job.policy(policy_rng), policy_rng, world.points(b), world.env_row(b))
 
     def _finish(self, b: int, reached: bool) -> EpisodeResult:
         steps = int(self.world.step[b])
