@@ -146,7 +146,7 @@ def parameter_sets(table: Table, n: int, arena: Arena) -> tuple[float, float, co
         return 0.05, 1.1, complex(-1.0, -1.0), complex(1.0, 1.0)
     upper = min(lib["theta_max"], 2.0 * lib["circumradius_max"] * np.sin(np.pi / n))
     # Past ~21 robots no formation of side θ_min fits the arena: Θ collapses to θ_min.
-    lo, hi = arena.shrunk(lib["phi_margin"])
+    lo, hi = arena.shrunk(lib["phi_margin"], "library.phi_margin")
     return lib["theta_min"], max(lib["theta_min"], upper), lo, hi
 
 

@@ -163,6 +163,8 @@ class Engine:
             if job is None:
                 break
             self._begin(b, job)
+        if not self.active.any():
+            return results  # no job at all
         head = heading(world.psi)
         x = control_points(world.centre, head, ahead)
         while True:

@@ -49,7 +49,7 @@ def start_separation(n: int, arena: Arena, barrier: BarrierSpec) -> float:
     its area in disks (it jams near 55 %): past that the separation shrinks with the
     team, down to the safety distance, and a team that does not fit even then is refused.
     """
-    lo, hi = arena.shrunk(arena.start_margin)
+    lo, hi = arena.shrunk(arena.start_margin, "arena.start_margin")
     area = (hi.real - lo.real) * (hi.imag - lo.imag)
     fits = float(np.sqrt(1.4 * area / (np.pi * n)))  # n disks of this diameter cover 35 % of the area
     if fits < barrier.safety_distance:
@@ -143,7 +143,9 @@ class Convoy(Mission):
             [f"e<{bins[0]:g}"] + [f"{a:g}≤e<{b:g}" for a, b in zip(bins, bins[1:])] + [f"e≥{bins[-1]:g}"]
         )
         self.standoff = float(self.mission["standoff"])
-        self.target_lo, self.target_hi = arena.shrunk(self.standoff + self.mission["wall_clearance"])
+        self.target_lo, self.target_hi = arena.shrunk(
+            self.standoff + self.mission["wall_clearance"], "mission.standoff + mission.wall_clearance"
+        )
         self.target_xy_lo = np.array([self.target_lo.real, self.target_lo.imag])
         self.target_xy_hi = np.array([self.target_hi.real, self.target_hi.imag])
 
@@ -217,7 +219,10 @@ class Box(Mission):
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
         super().__init__(table, robot, arena)
         self.goal = complex(*self.mission["goal"])
-        self.box_lo, self.box_hi = arena.shrunk(table["library"]["phi_margin"])
+        self.box_lo, self.box_hi = arena.shrunk(table["library"]["phi_margin"], "library.phi_margin")
+        corners = [complex(x, y) for x in (self.box_lo.real, self.box_hi.real) for y in (self.box_lo.imag, self.box_hi.imag)]
+        if max(abs(c - self.goal) for c in corners) <= self.mission["box_start_min_distance"]:
+            raise SwarmError("mission.box_start_min_distance: no start in the arena is that far from the goal")
 
     def empty_env(self, batch: int) -> Env:
         return {"box": np.zeros(batch, dtype=complex)}

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.config import Table
+from swarm.errors import SwarmError
 
 
 @dataclass(frozen=True)
@@ -56,9 +57,16 @@ class Arena:
     def from_config(cls, table: Table) -> "Arena":
         return cls(**{k: float(v) for k, v in table["arena"].items()})
 
-    def shrunk(self, margin: float) -> tuple[complex, complex]:
-        """Lower-left and upper-right corners of the arena shrunk by ``margin`` on every side."""
-        return complex(self.x_min + margin, self.y_min + margin), complex(self.x_max - margin, self.y_max - margin)
+    def shrunk(self, margin: float, what: str = "") -> tuple[complex, complex]:
+        """Lower-left and upper-right corners of the arena shrunk by ``margin`` on every side.
+
+        With ``what`` named, a margin that leaves no room is a one-line error about it.
+        """
+        lo = complex(self.x_min + margin, self.y_min + margin)
+        hi = complex(self.x_max - margin, self.y_max - margin)
+        if what and (lo.real >= hi.real or lo.imag >= hi.imag):
+            raise SwarmError(f"{what}: a margin of {margin:g} m leaves no room in the arena")
+        return lo, hi
 
 
 def to_xy(z: np.ndarray) -> np.ndarray:

@@ -60,6 +60,22 @@ def test_fitted_parameter_sets_follow_the_team_size():
     assert three.library.theta_hi == pytest.approx(1.1)
 
 
+@pytest.mark.parametrize(
+    "mission,text,expected",
+    [
+        ("convoy", "[mission]\nstandoff = 5.0\n", "standoff + mission.wall_clearance"),
+        ("box", "[library]\nphi_margin = 1.5\n", "library.phi_margin"),
+        ("box", "[arena]\nstart_margin = 1.0\n", "arena.start_margin"),
+        ("box", "[mission]\nbox_start_min_distance = 9.0\n", "box_start_min_distance"),
+    ],
+)
+def test_constants_that_leave_no_room_are_refused(tmp_path, mission, text, expected):
+    bad = tmp_path / "c.toml"
+    bad.write_text(text)
+    with pytest.raises(SwarmError, match=expected.replace("+", r"\+")):
+        Model.from_config(config.load(mission, bad))
+
+
 def test_relations_between_constants_are_checked(tmp_path):
     bad = tmp_path / "c.toml"
     bad.write_text("[barrier]\ngain = 40.0\n")

@@ -80,3 +80,8 @@ def test_box_episode_ends_at_the_goal():
     # Return = -(κ + distance) per second: at least κ per second of the episode.
     for r in reached:
         assert r.ret <= -model.table["mission"]["kappa"] * r.steps * model.dt
+
+
+def test_no_jobs_is_no_results():
+    model = make_model("box")
+    assert Engine(model, 3).run([]) == []
