@@ -85,3 +85,19 @@ def test_box_episode_ends_at_the_goal():
 def test_no_jobs_is_no_results():
     model = make_model("box")
     assert Engine(model, 3).run([]) == []
+
+
+def test_recorded_poses_follow_the_episode_tick_by_tick():
+    """Recording (for holding the emulator to the engine) yields one pose per tick, start included."""
+    model = make_model("box")
+    policy = RandomPolicy(model.library)
+    engine = Engine(model, 2, record_poses=True)
+    results = engine.run([Job(episode_seed(3, EVAL_STREAM, i), policy.episode, i) for i in range(3)])
+    for r in results:
+        poses = np.array(engine.poses[r.index])
+        assert poses.shape == (r.steps + 1, model.n, 3)
+        centres = poses[:, :, 0] + 1j * poses[:, :, 1]
+        gaps = np.abs(centres[:, :, None] - centres[:, None, :]) + np.eye(model.n) * 9.0
+        assert gaps.min() == pytest.approx(r.min_separation)
+        step = np.abs(np.diff(centres, axis=0))
+        assert step.max() <= model.robot.max_linear_speed * model.dt * (1 + 1e-9)  # never faster than the wheels allow
