@@ -1,4 +1,235 @@
-"""The robot process (issue 3): neighbour states in, wheel command out, over Zenoh.
+"""The robot process: neighbour states in, wheel command out, over Zenoh.
 
-Not built yet; the laws it will call live in :mod:`swarm.model`.
+A thin shell over :func:`swarm.model.robot_control` and
+:func:`swarm.model.robot_speeds`. Robot ``i`` knows its own odometry (pose and
+the centres it senses), the behavior the coordinator told it to run, and the
+states its graph neighbours publish — nothing else. For each tick it publishes
+its state, waits for its neighbours' states of that tick (in real time only until
+half a step has passed, then it uses the latest ones younger than
+``emulator.state_max_age``), and publishes its command and energy share.
+
+It subscribes only to its neighbours' state keys, again at every switch; a
+neighbour new to it is also asked for its latest state, because a state it put
+before the subscription reached it would otherwise be missed.
 """
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from net.process import Participant
+from net.session import Received
+from swarm import wire
+from swarm.model import Model, neighbours, robot_control, robot_speeds
+from swarm.behaviors import TeamGraph
+from swarm.robot import control_points
+from swarm.run import RunSpec
+
+
+@dataclass
+class Running:
+    """The behavior a robot runs: its epoch, graph and the robots it must hear from."""
+
+    epoch: int
+    start: int
+    graph: TeamGraph
+    cyclic: bool
+    needs: np.ndarray
+
+
+def graph_of(msg: dict) -> TeamGraph:
+    """The graph a behavior message carries (the slots are the coordinator's business)."""
+    n = len(msg["prev"])
+    return TeamGraph(
+        slot=np.arange(n), adjacency=np.array(msg["adjacency"]), lengths2=np.array(msg["lengths2"]),
+        leader_gain=np.array(msg["leader_gain"]), prev=np.array(msg["prev"]), nxt=np.array(msg["next"]),
+    )
+
+
+class RobotAgent:
+    """Robot ``i`` of a swarm run (see the module docstring)."""
+
+    def __init__(self, participant: Participant, spec: RunSpec, i: int):
+        self.p, self.spec, self.i = participant, spec, i
+        self.model: Model = spec.model()
+        n = self.model.n
+        self.realtime = spec.clock == "realtime"
+        self.patience = 0.5 * self.model.dt / spec.speed  # real time: how long to wait for neighbours' states
+        self.max_age = self.model.table["emulator"]["state_max_age"] / spec.speed
+        self.odom: dict | None = None
+        self.odom_at = 0.0
+        self.done_tick = -1
+        self.running: Running | None = None
+        self.pending: dict[int, dict] = {}  # behaviors by epoch, before their tick comes
+        self.params: dict[int, dict] = {}  # by tick
+        self.heard: dict[int, tuple[int, complex, float]] = {}  # neighbour -> (tick, point, arrival)
+        self.subs: dict[int, zenoh.Subscriber] = {}
+        self.latest_state: bytes | None = None
+        self.seen = np.zeros(n, dtype=complex)
+        self.x_team = np.zeros(n, dtype=complex)
+        self.sensed = np.zeros(n, dtype=bool)
+        keys, session, box = participant.keys, participant.session, participant.mailbox
+        box.subscribe(session, keys.robot(i, "odom"), "odom")
+        box.subscribe(session, keys.behavior, "behavior")
+        box.subscribe(session, keys.params, "params")
+        self._queryable = session.declare_queryable(keys.robot(i, "state"), self._answer)
+        participant.announce()
+
+    def _answer(self, query: zenoh.Query) -> None:
+        state = self.latest_state  # one read: the loop may replace it meanwhile
+        if state is not None:
+            query.reply(self.p.keys.robot(self.i, "state"), state)
+
+    # --- what arrives --------------------------------------------------------------
+
+    def handle(self, got: Received) -> None:
+        kind, msg = got.kind, got.msg
+        if kind == "odom":
+            if self.odom is None or msg["tick"] > self.odom["tick"]:
+                self.odom, self.odom_at = msg, got.at
+                self._publish_state()
+        elif kind == "state":
+            j = msg["robot"]
+            if j != self.i and (j not in self.heard or msg["tick"] > self.heard[j][0]):
+                self.heard[j] = (msg["tick"], complex(*msg["point"]), got.at)
+        elif kind == "params":
+            self.params[msg["tick"]] = msg
+        elif kind == "behavior":
+            newest = max([self.running.epoch if self.running else -1, *self.pending])
+            if msg["epoch"] <= newest:
+                self.p.mailbox.reject("stale epoch")  # an older behavior than one already known
+                return
+            self.pending[msg["epoch"]] = msg
+
+    def _publish_state(self) -> None:
+        odom, i, keys = self.odom, self.i, self.p.keys
+        x, y, psi = odom["pose"]
+        self.centre = complex(x, y)
+        self.head = np.exp(1j * np.array([psi]))
+        self.x = complex(control_points(np.array([self.centre]), self.head, self.model.robot.projection_distance)[0])
+        epoch = self.running.epoch if self.running else 0
+        self.latest_state = wire.encode(
+            "state", tick=odom["tick"], epoch=epoch, robot=i, point=[self.x.real, self.x.imag], pose=odom["pose"]
+        )
+        self.p.out.put(keys.robot(i, "state"), self.latest_state)
+
+    def _switch(self, msg: dict) -> None:
+        """Start running a behavior: its graph, and subscriptions to exactly its neighbours."""
+        graph = graph_of(msg)
+        needs = neighbours(graph, self.i, msg["cyclic"])
+        needs = needs[needs != self.i]
+        self.running = Running(msg["epoch"], msg["tick"], graph, msg["cyclic"], needs)
+        keys, session = self.p.keys, self.p.session
+        wanted = set(needs.tolist())
+        for j in set(self.subs) - wanted:
+            self.subs.pop(j).undeclare()
+        for j in sorted(wanted - set(self.subs)):
+            self.subs[j] = self.p.mailbox.subscribe(session, keys.robot(j, "state"), "state")
+            # Its state for this tick may have gone out before the subscription reached it: ask.
+            session.get(keys.robot(j, "state"), lambda reply: self._reply(reply), timeout=self.max_age + 5.0)
+
+    def _reply(self, reply: zenoh.Reply) -> None:
+        if reply.ok is not None:
+            self.p.mailbox.post("state", str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+
+    # --- the tick --------------------------------------------------------------------
+
+    def ready(self, now: float) -> bool:
+        """Whether the command for the latest odometry can be computed now."""
+        odom = self.odom
+        if odom is None or odom["tick"] <= self.done_tick:
+            return False
+        k = odom["tick"]
+        params = self.params.get(k)
+        if params is None:
+            if not self.realtime or not self.params:
+                return False
+            params = self.params[max(self.params)]  # real time: the latest parameters
+        for epoch in sorted(self.pending):
+            if epoch <= params["epoch"]:
+                self._switch(self.pending.pop(epoch))
+        if self.running is None or self.running.epoch != params["epoch"]:
+            return False
+        have = all(j in self.heard and self.heard[j][0] >= k for j in self.running.needs.tolist())
+        return have or (self.realtime and now - self.odom_at >= self.patience)
+
+    def compute(self, now: float) -> None:
+        """This tick's command and energy share, from the robot's own odometry and its neighbours' states."""
+        odom, run, i, model = self.odom, self.running, self.i, self.model
+        k = odom["tick"]
+        params = self.params.get(k) or self.params[max(self.params)]
+        x_team = self.x_team
+        x_team[:] = 0.0
+        x_team[i] = self.x
+        graph = run.graph
+        for j in run.needs.tolist():
+            heard = self.heard.get(j)
+            if heard is not None and (not self.realtime or now - heard[2] <= self.max_age):
+                x_team[j] = heard[1]
+            elif not run.cyclic:  # real time: a neighbour not heard from lately is left out
+                graph = TeamGraph(graph.slot, graph.adjacency.copy(), graph.lengths2, graph.leader_gain,
+                                  graph.prev, graph.nxt)
+                graph.adjacency[j, i] = 0.0
+        phi = complex(*params["phi"])
+        u, share = robot_control(model.library, i, x_team, graph, run.cyclic, params["theta"], phi)
+        seen, sensed = self.seen, self.sensed
+        seen[:] = 0.0
+        sensed[:] = False
+        ids = odom["ids"]
+        if ids:
+            centres = np.array(odom["centres"])
+            seen[ids] = centres[:, 0] + 1j * centres[:, 1]
+            sensed[ids] = True
+        seen[i] = self.centre
+        v, omega = robot_speeds(model, u, self.centre, complex(self.head[0]), seen, sensed)
+        keys, out = self.p.keys, self.p.out
+        out.put(keys.robot(i, "cmd"), wire.encode("cmd", tick=k, epoch=run.epoch, robot=i, linear=v, angular=omega))
+        out.put(keys.robot(i, "energy"), wire.encode(
+            "energy", tick=k, epoch=run.epoch, robot=i, share=share, rejected=self.p.mailbox.rejected.total,
+        ))
+        self.done_tick = k
+        for old in [t for t in self.params if t < k]:
+            del self.params[old]
+
+    def run(self) -> None:
+        """Serve ticks until stopped."""
+        box, stop = self.p.mailbox, self.p.stop
+        while not stop.is_set():
+            wait = 0.1
+            if self.realtime and self.odom is not None and self.odom["tick"] > self.done_tick:
+                wait = max(self.patience - (time.monotonic() - self.odom_at), 0.0)
+            got = box.get(wait)
+            if got is not None:
+                self.handle(got)
+            now = time.monotonic()
+            if self.ready(now):
+                self.compute(now)
+
+
+def run_agents(participants: list[Participant], spec: RunSpec, ids: list[int]) -> None:
+    """Robots ``ids`` in one process, each its own participant, each served by its own thread."""
+    agents = [RobotAgent(p, spec, i) for p, i in zip(participants, ids)]
+    if len(agents) == 1:
+        agents[0].run()
+        return
+    errors: list[BaseException] = []
+
+    def serve(agent: RobotAgent) -> None:
+        try:
+            agent.run()
+        except BaseException as exc:  # a robot's failure ends the process, as it would alone
+            errors.append(exc)
+            agent.p.stop.set()
+
+    threads = [threading.Thread(target=serve, args=(a,), name=f"robot-{a.i}", daemon=True) for a in agents]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]

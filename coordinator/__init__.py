@@ -1,4 +1,278 @@
-"""The coordinator process (issue 3): energy sums, switching, Q-learning and tuning, over Zenoh.
+"""The coordinator process: energy sums, switching, Q-learning and tuning, over Zenoh.
 
-Not built yet; the laws it will call live in :mod:`swarm.learning` and :mod:`swarm.policies`.
+A thin shell over :class:`swarm.coordination.Coordinator` (a batch of one team).
+For each tick it takes the world's environment message (every pose, the target
+or box, whether the episode ended) and, after the first tick of a behavior, every
+robot's energy share; it sums the shares, decides whether the behavior's interval
+ends, and publishes the parameters for the next tick — and the next behavior,
+with its graph, at a switch. It answers queries for the run's description, and
+publishes a status for the live view.
 """
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import zenoh
+
+from net.process import Participant
+from net.session import wait_alive
+from swarm import wire
+from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
+from swarm.learning import exploration_rate
+from swarm.model import Model
+from swarm.policies import EpisodePolicy, Learner, Policy
+from swarm.robot import control_points, heading
+from swarm.run import RunSpec
+
+KEEP_EPISODES = 200  # finished episodes the status carries (the live view's returns plot)
+KEEP_SWITCHES = 20  # switches the status carries (the live view's log)
+
+
+@dataclass
+class EpisodeSummary:
+    """One finished episode as the coordinator saw it."""
+
+    episode: int
+    ret: float
+    steps: int
+    reached: bool
+    collisions: int
+    min_separation: float
+    switches: int
+
+    def as_dict(self, dt: float) -> dict:
+        return {
+            "episode": self.episode, "return": self.ret, "steps": self.steps, "reached": self.reached,
+            "time_to_goal": self.steps * dt if self.reached else None, "collisions": self.collisions,
+            "min_separation": self.min_separation, "switches": self.switches,
+        }
+
+
+@dataclass
+class Learning:
+    """``--learn``: Algorithm 1 online, with the engine's schedules over the run's episodes."""
+
+    learner: Learner
+    episodes: int
+    checkpoint: Callable[[Learner, int], None]
+    epsilons: np.ndarray = field(init=False)
+    alphas: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        spec, k = self.learner.spec, np.arange(self.episodes)
+        self.epsilons = exploration_rate(k, self.episodes, spec.epsilon_start, spec.epsilon_end)
+        self.alphas = exploration_rate(k, self.episodes, spec.alpha, spec.alpha_end)
+
+    def episode(self, e: int) -> EpisodePolicy:
+        k = min(e, self.episodes - 1)
+        return self.learner.episode_with(float(self.epsilons[k]), float(self.alphas[k]))
+
+
+class CoordinatorProcess:
+    """The coordinator of one swarm run (see the module docstring)."""
+
+    def __init__(self, participant: Participant, spec: RunSpec, policy: Policy | None, learning: Learning | None = None):
+        if (policy is None) == (learning is None):
+            raise ValueError("give a policy to run or a learner, not both")
+        self.p, self.spec, self.policy, self.learning = participant, spec, policy, learning
+        self.model: Model = spec.model()
+        n = self.model.n
+        self.c = Coordinator(self.model, 1)
+        self.emulator = self.model.table["emulator"]
+        self.realtime = spec.clock == "realtime"
+        self.epoch = -1
+        self.epoch_at: dict[int, int] = {}  # tick -> epoch of the behavior the robots run at it
+        self.envs: dict[int, dict] = {}
+        self.shares: dict[int, np.ndarray] = {}
+        self.heard: dict[int, np.ndarray] = {}
+        self.latest_share = np.full(n, np.nan)  # real time: each robot's latest share at the current epoch
+        self.robot_rejects = np.zeros(n, dtype=int)
+        self.world_rejects = 0
+        self.tick = 0  # the next tick to process
+        self.energy = float("nan")
+        self.finished: list[EpisodeSummary] = []
+        self.switches: deque[dict] = deque(maxlen=KEEP_SWITCHES)
+        self.episode = -1
+        self.last_status = 0.0
+        self.done = False
+        self._run_payload = spec.encode()
+        box, session, keys = participant.mailbox, participant.session, participant.keys
+        box.subscribe(session, keys.env, "env")
+        box.subscribe(session, keys.all_robots("energy"), "energy")
+        self._queryable = session.declare_queryable(keys.run, self._answer)
+        participant.announce()
+
+    def _answer(self, query: zenoh.Query) -> None:
+        query.reply(self.p.keys.run, self._run_payload)
+
+    # --- what arrives --------------------------------------------------------------
+
+    def handle(self, kind: str, msg: dict) -> None:
+        if kind == "env":
+            if msg["tick"] >= self.tick:
+                self.envs[msg["tick"]] = msg
+            self.world_rejects = msg["rejected"]
+            return
+        i, k = msg["robot"], msg["tick"]
+        self.robot_rejects[i] = msg["rejected"]
+        expected = self.epoch_at.get(k, self.epoch)
+        if msg["epoch"] != expected:
+            # Shares of another behavior than the one running at that tick (a leftover, or forged).
+            self.p.mailbox.reject("stale epoch" if msg["epoch"] < expected else "wrong epoch")
+            return
+        if self.realtime:
+            if msg["epoch"] == self.epoch:
+                self.latest_share[i] = msg["share"]
+            return
+        if k < self.tick:
+            return  # a tick already decided (an episode's first tick needs no shares)
+        shares = self.shares.setdefault(k, np.zeros(self.model.n))
+        heard = self.heard.setdefault(k, np.zeros(self.model.n, dtype=bool))
+        shares[i], heard[i] = msg["share"], True
+
+    # --- a tick ------------------------------------------------------------------------
+
+    def _publish_behavior(self, tick: int) -> None:
+        c, lib = self.c, self.model.library
+        m, g = int(c.behavior[0]), c.graph
+        phi = complex(c.phi[0])
+        self.p.out.put(self.p.keys.behavior, wire.encode(
+            "behavior", tick=tick, epoch=self.epoch, behavior=lib.names[m], theta=float(c.theta[0]),
+            phi=[phi.real, phi.imag], cyclic=bool(g.cyclic[0]), adjacency=g.adjacency[0].tolist(),
+            lengths2=g.lengths2[0].tolist(), leader_gain=g.leader_gain[0].tolist(), prev=g.prev[0].tolist(),
+            next=g.nxt[0].tolist(),
+        ))
+        self.switches.append({"tick": tick, "episode": self.episode, "behavior": lib.names[m],
+                              "theta": float(c.theta[0]), "state": int(c.state[0])})
+
+    def _publish_params(self, tick: int) -> None:
+        c = self.c
+        phi = complex(c.phi[0])
+        self.epoch_at[tick] = self.epoch
+        self.epoch_at.pop(tick - 64, None)
+        self.p.out.put(self.p.keys.params, wire.encode(
+            "params", tick=tick, epoch=self.epoch, theta=float(c.theta[0]), phi=[phi.real, phi.imag]
+        ))
+
+    def _new_behavior(self, tick: int) -> None:
+        self.epoch += 1
+        self.latest_share[:] = np.nan
+        self._publish_behavior(tick)
+
+    def _begin(self, env_msg: dict, x: np.ndarray, env: dict) -> None:
+        self.episode = env_msg["episode"]
+        _, policy_rng = self.spec.generators(self.episode)
+        policy = self.learning.episode(self.episode) if self.learning else self.policy.episode(policy_rng)
+        self.c.begin(0, policy, policy_rng, x[0], env)
+
+    def _finish(self, env_msg: dict) -> None:
+        c = self.c
+        self.finished.append(EpisodeSummary(
+            env_msg["episode"], float(c.ret[0]), env_msg["step"], env_msg["reached"], env_msg["collisions"],
+            env_msg["min_separation"], len(c.intervals[0]),
+        ))
+        if self.learning is not None:
+            self.learning.checkpoint(self.learning.learner, len(self.finished))
+        if self.spec.episodes and len(self.finished) >= self.spec.episodes:
+            self.done = True
+
+    def step(self, env_msg: dict, shares: np.ndarray | None) -> None:
+        """Tick ``env_msg['tick']``: the engine's coordinator part, in the engine's order."""
+        c, model, mission = self.c, self.model, self.model.mission
+        k, step = env_msg["tick"], env_msg["step"]
+        pose = np.asarray(env_msg["poses"])
+        x = control_points((pose[:, 0] + 1j * pose[:, 1])[None], heading(pose[:, 2])[None],
+                           model.robot.projection_distance)
+        env = mission.observed_env(complex(*env_msg["point"]))
+        ended = env_msg["ended"]
+        if step == 0:
+            self._begin(env_msg, x, env)
+            if not ended:
+                self._new_behavior(k)
+                self._publish_params(k)
+        if ended:
+            s_now = int(mission.observe(x, env)[0])
+            c.close(0, step, s_now, ENDED)
+            self._finish(env_msg)
+            return
+        if step > 0:
+            energy = np.add.reduce(shares[None], axis=-1)
+            self.energy = float(energy[0])
+            due, converged = c.due(energy, np.array([step]), np.zeros(1, dtype=bool))
+            if due[0]:
+                s_now = int(mission.observe(x, env)[0])
+                c.close(0, step, s_now, CONVERGED if converged[0] else DWELL)
+                c.decide(0, s_now, x[0], env, step)
+                self._new_behavior(k + 1)  # a switch decided at tick k takes effect at tick k + 1
+        c.accrue(mission.reward(x, env) * model.dt)
+        c.tune(x, env, c.tuning)
+        self._publish_params(k + 1)
+
+    def _ready(self) -> tuple[dict, np.ndarray | None] | None:
+        env_msg = self.envs.get(self.tick)
+        if env_msg is None:
+            return None
+        if env_msg["step"] == 0 or env_msg["ended"]:
+            return env_msg, None
+        if self.realtime:
+            shares = np.where(np.isnan(self.latest_share), np.inf, self.latest_share)  # unheard: not converged
+            return env_msg, shares
+        heard = self.heard.get(self.tick)
+        if heard is None or not heard.all():
+            return None
+        return env_msg, self.shares[self.tick]
+
+    # --- status and the run ------------------------------------------------------------
+
+    def status(self) -> bytes:
+        c, lib = self.c, self.model.library
+        phi = complex(c.phi[0])
+        q = self.learning.learner.q if self.learning else getattr(self.policy, "q", None)
+        own = dict(self.p.mailbox.rejected.counts)
+        rejected = {"coordinator": sum(own.values()), "world": self.world_rejects,
+                    "robots": int(self.robot_rejects.sum()), "reasons": own}
+        rejected["total"] = rejected["coordinator"] + rejected["world"] + rejected["robots"]
+        shares = self.latest_share if self.realtime else self.shares.get(self.tick - 1, np.zeros(self.model.n))
+        return wire.encode(
+            "status", tick=self.tick, episode=max(self.episode, 0), behavior=lib.names[int(c.behavior[0])],
+            epoch=max(self.epoch, 0), theta=float(c.theta[0]), phi=[phi.real, phi.imag],
+            energy=self.energy if np.isfinite(self.energy) else 0.0, threshold=float(c.threshold[0]),
+            shares=np.nan_to_num(shares, nan=0.0, posinf=0.0).tolist(),
+            q=[] if q is None else np.asarray(q).tolist(),
+            episodes=[e.as_dict(self.model.dt) for e in self.finished[-KEEP_EPISODES:]],
+            switches=list(self.switches), rejected=rejected, done=self.done,
+        )
+
+    def run(self) -> list[EpisodeSummary]:
+        """Serve the run until its episodes are done (or until stopped); returns the episodes."""
+        p, n = self.p, self.model.n
+        timeout = self.emulator["startup_timeout"]
+        wait_alive(p.session, p.keys, "agent", {str(i) for i in range(n)}, timeout, p.stop.is_set)
+        wait_alive(p.session, p.keys, "world", {"0"}, timeout, p.stop.is_set)
+        period = 1.0 / self.emulator["status_rate"]
+        while not p.stop.is_set() and not self.done:
+            got = p.mailbox.get(0.05)
+            if got is not None:
+                self.handle(got.kind, got.msg)
+            while (ready := self._ready()) is not None:
+                self.step(*ready)
+                self.envs.pop(self.tick, None)
+                self.shares.pop(self.tick, None)
+                self.heard.pop(self.tick, None)
+                self.tick += 1
+                if self.done:
+                    break
+            now = time.monotonic()
+            if now - self.last_status >= period:
+                self.last_status = now
+                p.out.put(p.keys.status, self.status())
+        p.out.put(p.keys.status, self.status())
+        if self.done:
+            p.out.put(p.keys.stop, wire.encode("stop", tick=self.tick, reason="done"))
+        return self.finished

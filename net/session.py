@@ -14,7 +14,7 @@ import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import zenoh
 
@@ -95,6 +95,18 @@ class Keys:
     def alive(self, role: str, ident: int | str) -> str:
         return f"{self.namespace}/alive/{role}/{ident}"
 
+    @property
+    def params(self) -> str:
+        return f"{self.namespace}/coord/params"
+
+    @property
+    def stop(self) -> str:
+        return f"{self.namespace}/coord/stop"
+
+    @property
+    def run(self) -> str:
+        return f"{self.namespace}/coord/run"
+
 
 @dataclass
 class Inbox:
@@ -135,3 +147,129 @@ class Inbox:
             if item is None:
                 return
             yield item
+
+
+@dataclass
+class Received:
+    """One good message: its kind, key, checked fields, and when it arrived (monotonic s)."""
+
+    kind: str
+    key: str
+    msg: dict
+    at: float
+
+
+class Mailbox:
+    """One queue for every subscription of a process, so a single loop serves them in arrival order.
+
+    Payloads are checked when taken (:func:`swarm.wire.decode`); bad ones are
+    dropped and counted in ``rejected`` and never reach the caller. A message
+    whose ``robot`` field is not the robot its key names is refused too.
+    """
+
+    def __init__(self, context: Context):
+        self.context = context
+        self.rejected = RejectCounter()
+        self._queue: "queue.SimpleQueue[tuple[str, str, bytes, float]]" = queue.SimpleQueue()
+
+    def subscribe(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
+        put = self._queue.put
+        clock = time.monotonic
+
+        def callback(sample: zenoh.Sample) -> None:
+            put((kind, str(sample.key_expr), sample.payload.to_bytes(), clock()))
+
+        return session.declare_subscriber(key, callback)
+
+    def post(self, kind: str, key: str, payload: bytes) -> None:
+        """Queue a payload that came another way (a query's reply)."""
+        self._queue.put((kind, key, payload, time.monotonic()))
+
+    def reject(self, reason: str) -> None:
+        self.rejected.add(reason)
+
+    def get(self, timeout: float) -> Received | None:
+        """The next good message within ``timeout`` seconds, or None."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                kind, key, payload, at = self._queue.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                return None
+            try:
+                msg = decode(kind, payload, self.context)
+            except Rejected as exc:
+                self.rejected.add(exc.reason)
+                continue
+            robot = msg.get("robot")
+            if robot is not None and key_robot(key) != robot:
+                self.rejected.add("wrong key")
+                continue
+            return Received(kind, key, msg, at)
+
+
+def key_robot(key: str) -> int | None:
+    """The robot a ``…/robot/<i>/…`` key names, or None."""
+    parts = key.split("/")
+    for a, b in zip(parts, parts[1:]):
+        if a == "robot":
+            return int(b) if b.isdigit() else None
+    return None
+
+
+class Outbox:
+    """A session's publishers, one per key, declared on first use: reliable, blocking, unbatched."""
+
+    def __init__(self, session: zenoh.Session):
+        self.session = session
+        self._publishers: dict[str, zenoh.Publisher] = {}
+
+    def put(self, key: str, payload: bytes) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            # BLOCK: lockstep must not lose a sample; express: send at once, do not wait to batch.
+            publisher = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+            self._publishers[key] = publisher
+        publisher.put(payload)
+
+
+def alive_ids(session: zenoh.Session, keys: "Keys", role: str, timeout: float = 1.0) -> set[str]:
+    """The ids of role ``role`` whose liveliness tokens are up now."""
+    prefix = keys.alive(role, "")
+    found = set()
+    for reply in session.liveliness().get(keys.alive(role, "*"), timeout=timeout):
+        if reply.ok is not None:
+            found.add(str(reply.ok.key_expr)[len(prefix):])
+    return found
+
+
+def wait_alive(session: zenoh.Session, keys: "Keys", role: str, ids: set[str], timeout: float,
+               stop: "Callable[[], bool] | None" = None) -> None:
+    """Wait until every id of ``role`` holds its token; raise :class:`SwarmError` naming who is missing."""
+    deadline = time.monotonic() + timeout
+    missing = set(ids)
+    while True:
+        missing = set(ids) - alive_ids(session, keys, role)
+        if not missing:
+            return
+        if time.monotonic() > deadline or (stop is not None and stop()):
+            raise SwarmError(f"no {role} {', '.join(sorted(missing, key=_natural))} appeared within {timeout:g} s")
+        time.sleep(0.05)
+
+
+def _natural(text: str) -> tuple:
+    return (0, int(text)) if text.isdigit() else (1, text)
+
+
+def query_one(session: zenoh.Session, key: str, timeout: float, what: str,
+              stop: "Callable[[], bool] | None" = None) -> bytes:
+    """The payload of the first answer to a query on ``key``, asking again until ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not (stop is not None and stop()):
+        for reply in session.get(key, timeout=1.0):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        time.sleep(0.05)
+    raise SwarmError(f"no {what} answered on {key} within {timeout:g} s")

@@ -172,6 +172,200 @@ def evaluate_command(
     out.print(f"evaluated in {time.perf_counter() - start:.1f} s; plot written to {plot_path}")
 
 
+# --- the emulator's processes ------------------------------------------------------
+
+ModeOpt = typer.Option("peer", "--mode", help="zenoh mode: peer, client or router")
+ConnectOpt = typer.Option([], "--connect", "-e", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+ListenOpt = typer.Option([], "--listen", "-l", help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+ScoutOpt = typer.Option(False, "--multicast-scouting/--no-multicast-scouting", help="find peers by multicast (off: explicit endpoints)")
+ZenohConfigOpt = typer.Option(None, "--zenoh-config", help="zenoh JSON5 config file (TLS, access control, ...)")
+NamespaceOpt = typer.Option("swarm", "--namespace", help="key prefix of this swarm; swarms in different namespaces never meet")
+WaitOpt = typer.Option(60.0, "--wait", help="seconds to wait for the coordinator to answer")
+
+
+def _zenoh(mode: str, connect: list[str], listen: list[str], scouting: bool, zenoh_config: Optional[Path],
+           namespace: str):
+    from net.session import ZenohOptions
+
+    options = ZenohOptions(mode, tuple(connect), tuple(listen), scouting, zenoh_config, namespace)
+    options.config()  # a bad mode, namespace or config file is a one-line error now, not in a child
+    return options
+
+
+@app.command("world")
+def world_command(
+    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+) -> None:
+    """The world process: integrates the robots' commands, moves the target or box, senses."""
+    from launcher.mains import serve_world
+
+    serve_world(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace), wait)
+
+
+@app.command("agent")
+def agent_command(
+    robot: Optional[int] = typer.Option(None, "--id", help="the robot this process is"),
+    ids: Optional[str] = typer.Option(None, "--ids", help="several robots in one process: 0-9 or 1,4,6-8"),
+    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+) -> None:
+    """A robot process: its neighbours' states in, its wheel command out."""
+    from launcher.mains import parse_ids, serve_agents
+
+    if (robot is None) == (ids is None):
+        raise SwarmError("give --id I or --ids RANGE")
+    if robot is not None:
+        _check_count(robot, "--id", 0)
+    serve_agents(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace),
+                 [robot] if robot is not None else parse_ids(ids), wait)
+
+
+def _checkpointer(path: Path, model: Model, seed: int):
+    def checkpoint(learner, episodes: int) -> None:
+        policy_file.save(path, PolicyFile(model.mission.name, model.table, learner.trained(), seed, episodes), model)
+
+    return checkpoint
+
+
+@app.command("coordinator")
+def coordinator_command(
+    mission: Optional[str] = typer.Option(None, "--mission", "-m", help="convoy or box (default: the policy file's)"),
+    policy: Optional[Path] = typer.Option(None, "--policy", help="policy file to run (or to start learning from)"),
+    learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online, checkpointing after each episode"),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
+    episodes: int = typer.Option(0, "--episodes", help="episodes to run (0: until stopped)"),
+    clock: str = typer.Option("realtime", "--clock", help="lockstep or realtime"),
+    speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the episodes (the engine's evaluation stream)"),
+    robots: Optional[int] = RobotsOpt,
+    config_file: Optional[Path] = ConfigOpt,
+    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt,
+) -> None:
+    """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
+    from launcher.mains import serve_coordinator
+
+    options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace)
+    spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed,
+                                                    robots, config_file)
+    serve_coordinator(options, spec, run_policy, learning)
+
+
+def _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file):
+    """The run, and the policy or learner, a coordinator starts with (all checks before any session)."""
+    from coordinator import Learning
+    from swarm.engine import EVAL_STREAM, TRAIN_STREAM, LEARNER_STREAM
+    from swarm.policies import Learner
+    from swarm.run import RunSpec
+
+    _check_count(episodes, "--episodes", 0)
+    _check_count(seed, "--seed", 0)
+    if policy is not None:
+        if config_file is not None or robots is not None:
+            raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
+        loaded, model = policy_file.load(policy, mission)
+    elif not learn:
+        raise SwarmError("give --policy FILE to run, or --learn to learn online")
+    else:
+        if mission is None:
+            raise SwarmError("--learn without --policy needs --mission")
+        loaded, model = None, _model(mission, config_file, robots)
+    spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, clock, speed)
+    if not learn:
+        return spec, loaded.policy, None
+    path = Path(f"{model.mission.name}.learned.json") if checkpoint is None else checkpoint
+    _check_output(path, "--checkpoint")
+    import numpy as np
+
+    learner = Learner(model.library, model.mission, model.learning,
+                      np.random.Generator(np.random.PCG64([seed, LEARNER_STREAM])))
+    if loaded is not None:  # continue from what the file learned
+        learner.q[:] = loaded.policy.q
+        learner.store.theta[:], learner.store.phi[:] = loaded.policy.store.theta, loaded.policy.store.phi
+    schedule = episodes or model.learning.episodes
+    return spec, None, Learning(learner, schedule, _checkpointer(path, model, seed))
+
+
+@app.command("up")
+def up_command(
+    mission: str = MissionOpt,
+    robots: Optional[int] = RobotsOpt,
+    policy: Optional[Path] = typer.Option(None, "--policy", help="policy file to run (default: train one first, in the engine)"),
+    episodes: int = typer.Option(0, "--episodes", help="episodes to run, then stop (0: until Ctrl-C)"),
+    clock: str = typer.Option("realtime", "--clock", help="realtime (the 0.033 s step, scaled by --speed) or lockstep"),
+    speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
+    learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the episodes"),
+    json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
+    listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
+    remote_agents: Optional[str] = typer.Option(None, "--remote-agents", help="robots started elsewhere (swarm agent --id I --connect ...): 3,4"),
+    record: Optional[Path] = typer.Option(None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"),
+    namespace: str = NamespaceOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    config_file: Optional[Path] = ConfigOpt,
+    train_episodes: Optional[int] = typer.Option(None, "--train-episodes", help="episodes when training first"),
+) -> None:
+    """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
+    from launcher.mains import parse_ids
+    from launcher.up import UpPlan, run_swarm
+    from launcher.view import Reporter
+
+    _check_count(episodes, "--episodes", 0)
+    _check_count(seed, "--seed", 0)
+    if train_episodes is not None:
+        _check_count(train_episodes, "--train-episodes", 1)
+    if record is not None:
+        _check_output(record, "--record")
+    _zenoh("router", [], listen, False, zenoh_config, namespace)
+    coordinator_args = ["--episodes", str(episodes), "--clock", clock, "--speed", str(speed), "--seed", str(seed)]
+    with tempfile.TemporaryDirectory(prefix="swarm-up-") as work:
+        workdir = Path(work)
+        if policy is not None:
+            if config_file is not None or robots is not None:
+                raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
+            loaded, model = policy_file.load(policy, mission)
+        else:
+            model = _model(mission, config_file, robots)
+            loaded = None
+            if not learn:
+                if not json_out:
+                    err.print("no --policy given: training one first, in the engine")
+                n = model.learning.episodes if train_episodes is None else train_episodes
+                loaded = _train(model, n, 0, quiet=json_out)
+                policy = workdir / "policy.json"
+                policy_file.save(policy, loaded, model)
+        # Everything the coordinator will check, checked here, before any process starts.
+        _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed,
+                           None if policy else robots, None if policy else config_file)
+        if policy is not None:
+            coordinator_args += ["--policy", str(policy)]
+        else:
+            coordinator_args += ["--mission", mission]
+            if robots is not None:
+                coordinator_args += ["--robots", str(robots)]
+            if config_file is not None:
+                coordinator_args += ["--config", str(config_file)]
+        if learn:
+            coordinator_args += ["--learn", "--checkpoint", str(checkpoint or Path(f"{mission}.learned.json"))]
+        remote = set(parse_ids(remote_agents)) if remote_agents else set()
+        if any(i >= model.n for i in remote):
+            raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
+        reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
+        plan = UpPlan(model.n, coordinator_args, list(listen), namespace, remote, zenoh_config, record, workdir)
+        if remote:
+            reporter.say(f"waiting for robot(s) {sorted(remote)}: start them with "
+                         f"swarm agent --id I --connect {(listen or ['tcp/HOST:PORT'])[0]} --namespace {namespace}")
+        outcome = run_swarm(plan, reporter.tick)
+        reporter.close()
+    reporter.summary(outcome)
+    if json_out:
+        sys.stdout.write(json.dumps(reporter.summary_json(outcome)) + "\n")
+    if outcome.failed:
+        raise SwarmError(outcome.failed)
+
+
 def _say(message: str) -> None:
     err.print(message, markup=False, highlight=False, soft_wrap=True)
 

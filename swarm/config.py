@@ -80,6 +80,12 @@ RANGES: dict[str, tuple[float, float]] = {
     "tuning.centroid_weight": (0.0, 1000.0),
     "tuning.spread_weight": (0.0, 1000.0),
     "tuning.theta_weight": (0.0, 1000.0),
+    "emulator.lockstep_timeout": (0.1, 3600.0),
+    "emulator.startup_timeout": (0.1, 3600.0),
+    "emulator.command_timeout": (0.01, 60.0),
+    "emulator.state_max_age": (0.01, 60.0),
+    "emulator.status_rate": (0.1, 100.0),
+    "emulator.late_tolerance": (0.0, 10.0),
 }
 
 # String constants and the values they may take.

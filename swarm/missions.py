@@ -84,6 +84,11 @@ class Mission:
     name: str
     state_names: tuple[str, ...]
     has_goal = False  # whether an episode can end early by completing the mission
+    observed = ""  # the environment entry the coordinator sees (the target or the box); the rest is the world's
+
+    def observed_env(self, point: complex) -> Env:
+        """The environment as the coordinator knows it, a batch of one, from the observed point."""
+        return {self.observed: np.array([point], dtype=complex)}
 
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
         self.table = table
@@ -134,6 +139,7 @@ class Convoy(Mission):
     """Convoy protection: surround a target ``z`` moving as ``dz = v_z dt + σ dW`` at distance Δ."""
 
     name = "convoy"
+    observed = "target"
 
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
         super().__init__(table, robot, arena)
@@ -213,6 +219,7 @@ class Box(Mission):
     """Simplified object manipulation: the box moves with the centroid while a robot touches it."""
 
     name = "box"
+    observed = "box"
     state_names = ("no contact", "contact, far", "contact, near")
     has_goal = True
 

@@ -223,3 +223,35 @@ def robot_control(
         u_lead, share_lead = leader_terms(x_self, np.array([phi]), graph.leader_gain[i : i + 1])
         u, share = u + u_lead, share + share_lead
     return complex(u[0]), float(share[0])
+
+
+def neighbours(graph: TeamGraph, i: int, cyclic: bool) -> np.ndarray:
+    """The robots whose states robot ``i``'s law reads under ``graph``: whom it must hear from.
+
+    In cyclic pursuit, the robots before and after it on the cycle; otherwise those
+    with a weight in its column of the adjacency.
+    """
+    if cyclic:
+        return np.unique(np.array([graph.prev[i], graph.nxt[i]]))
+    return np.flatnonzero(graph.adjacency[:, i])
+
+
+def sensed_by(centres: np.ndarray, sensing_range: float) -> np.ndarray:
+    """``(N, N)`` mask: which other robots each robot senses (centres within range)."""
+    _, dist2 = relative(centres, centres[:, None])
+    return (dist2 > 0.0) & (dist2 < sensing_range**2)
+
+
+def robot_speeds(model: Model, u: complex, centre: complex, head: complex, seen: np.ndarray, sensed: np.ndarray,
+                 avoid_collisions: bool = True) -> tuple[float, float]:
+    """Robot ``(v, ω)`` from its command ``u`` and the centres it senses.
+
+    ``seen`` ``(N,)`` holds the sensed robots' centres and the robot's own (zeros
+    elsewhere), ``sensed`` ``(N,)`` marks the sensed ones: the arrays
+    :func:`robot_command` takes for one robot, with the closest sensed distance.
+    """
+    d, d2 = relative(np.array([centre]), seen[:, None])
+    closest2 = np.array([np.min(d2[sensed, 0])]) if sensed.any() else np.array([np.inf])
+    v, omega = robot_command(model, np.array([u]), np.array([centre]), np.array([head]), d, d2, sensed[:, None],
+                             avoid_collisions, closest2)
+    return float(v[0]), float(omega[0])

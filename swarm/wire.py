@@ -137,32 +137,79 @@ def flag(name: str) -> Check:
 
 # --- the messages -------------------------------------------------------------------
 
+def episode_list(name: str) -> Check:
+    """The coordinator's finished episodes: maps of a few numbers (checked loosely: only shown)."""
+
+    def check(value: Any, ctx: Context) -> list:
+        if not isinstance(value, list) or not all(isinstance(e, dict) for e in value):
+            raise Rejected("wrong type", name)
+        return value
+
+    return check
+
+
+def table(name: str) -> Check:
+    """A map of lists of numbers or a list of maps (status tables, shown only)."""
+
+    def check(value: Any, ctx: Context) -> Any:
+        if not isinstance(value, (dict, list)):
+            raise Rejected("wrong type", name)
+        return value
+
+    return check
+
+
 SCHEMAS: dict[str, dict[str, Check]] = {
-    # world -> robot i: its own pose.
-    "odom": {"tick": count("tick"), "robot": robot_id("robot"), "pose": floats("pose", 3)},
-    # world -> robot i: the centres of the robots it senses (collision avoidance).
-    "sensed": {"tick": count("tick"), "robot": robot_id("robot"), "ids": robot_ids("ids"), "centres": points("centres")},
-    # robot i -> its neighbours and the coordinator: its control point and pose.
+    # world -> robot i, every tick: its own pose and the centres of the robots it senses.
+    "odom": {
+        "tick": count("tick"), "robot": robot_id("robot"), "pose": floats("pose", 3),
+        "ids": robot_ids("ids"), "centres": points("centres"),
+    },
+    # robot i -> its neighbours: its control point and pose at a tick.
     "state": {
         "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"),
         "point": floats("point", 2), "pose": floats("pose", 3),
     },
-    # robot i -> world: its unicycle command.
+    # robot i -> world: its unicycle command for a tick.
     "cmd": {
         "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"),
         "linear": real("linear"), "angular": real("angular"),  # v (m/s), ω (rad/s); "v" is the schema version
     },
-    # robot i -> coordinator: its share of the behavior's energy.
-    "energy": {"tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"), "share": real("share")},
-    # coordinator -> all robots: the behavior to run, its parameters and its graph.
+    # robot i -> coordinator: its share of the running behavior's energy at a tick.
+    "energy": {
+        "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"), "share": real("share"),
+        "rejected": count("rejected"),  # how many payloads this robot has dropped so far
+    },
+    # coordinator -> all robots, at a switch: the behavior to run from ``tick`` on, and its graph.
     "behavior": {
         "tick": count("tick"), "epoch": count("epoch"), "behavior": text("behavior"),
         "theta": real("theta"), "phi": floats("phi", 2), "cyclic": flag("cyclic"),
         "adjacency": matrix("adjacency"), "lengths2": matrix("lengths2"), "leader_gain": floats("leader_gain", "robots"),
         "prev": robot_ids("prev", "robots"), "next": robot_ids("next", "robots"),
     },
-    # world -> coordinator: the environment (target or box).
-    "env": {"tick": count("tick"), "mission": text("mission"), "point": floats("point", 2)},
+    # coordinator -> all robots, every tick: the running behavior's parameters at ``tick`` (they move when tuned).
+    "params": {"tick": count("tick"), "epoch": count("epoch"), "theta": real("theta"), "phi": floats("phi", 2)},
+    # world -> coordinator and watchers, every tick: the episode, every pose, the target or box, the safety record.
+    "env": {
+        "tick": count("tick"), "episode": count("episode"), "step": count("step"), "mission": text("mission"),
+        "point": floats("point", 2), "poses": sequence("poses", floats("poses", 3), "robots"),
+        "ended": flag("ended"), "reached": flag("reached"), "collisions": count("collisions"),
+        "min_separation": real("min_separation"), "late": count("late"), "rejected": count("rejected"),
+    },
+    # coordinator -> watchers, a few times a second: what the live view shows.
+    "status": {
+        "tick": count("tick"), "episode": count("episode"), "behavior": text("behavior"), "epoch": count("epoch"),
+        "theta": real("theta"), "phi": floats("phi", 2), "energy": real("energy"), "threshold": real("threshold"),
+        "shares": floats("shares", "robots"), "q": table("q"), "episodes": episode_list("episodes"),
+        "switches": table("switches"), "rejected": table("rejected"), "done": flag("done"),
+    },
+    # coordinator -> everyone: the run is over; processes close their sessions and exit.
+    "stop": {"tick": count("tick"), "reason": text("reason")},
+    # coordinator's answer to a query on its run key: what every other process needs to join.
+    "run": {
+        "tick": count("tick"), "config": text("config"), "seed": count("seed"), "stream": count("stream"),
+        "episodes": count("episodes"), "clock": text("clock"), "speed": real("speed"),
+    },
 }
 
 
@@ -196,6 +243,8 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
         if name not in data:
             raise Rejected("missing field", name)
         checked[name] = check(data[name], ctx)
+    if kind == "odom" and len(checked["ids"]) != len(checked["centres"]):
+        raise Rejected("wrong shape", "ids and centres differ in length")
     return checked
 
 

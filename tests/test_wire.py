@@ -13,17 +13,27 @@ from swarm.wire import Context, Rejected, RejectCounter, decode, encode
 CTX = Context(robots=3)
 
 GOOD = {
-    "odom": dict(tick=4, robot=2, pose=[0.1, -0.2, 3.0]),
-    "sensed": dict(tick=4, robot=0, ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]]),
+    "odom": dict(tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]]),
     "state": dict(tick=4, epoch=1, robot=1, point=[0.2, 0.3], pose=[0.15, 0.3, 0.0]),
     "cmd": dict(tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0),
-    "energy": dict(tick=4, epoch=1, robot=0, share=0.002),
+    "energy": dict(tick=4, epoch=1, robot=0, share=0.002, rejected=0),
     "behavior": dict(
         tick=4, epoch=2, behavior="cyclic_pursuit", theta=0.4, phi=[0.0, 0.1], cyclic=True,
         adjacency=[[0.0] * 3] * 3, lengths2=[[1.0] * 3] * 3, leader_gain=[0.0, 0.0, 0.0],
         prev=[2, 0, 1], next=[1, 2, 0],
     ),
-    "env": dict(tick=4, mission="box", point=[0.7, -0.3]),
+    "params": dict(tick=5, epoch=2, theta=0.41, phi=[0.1, 0.0]),
+    "env": dict(
+        tick=4, episode=0, step=4, mission="box", point=[0.7, -0.3], poses=[[0.0, 0.0, 0.0]] * 3,
+        ended=False, reached=False, collisions=0, min_separation=0.3, late=0, rejected=0,
+    ),
+    "status": dict(
+        tick=4, episode=0, behavior="cyclic_pursuit", epoch=2, theta=0.4, phi=[0.0, 0.1], energy=0.01,
+        threshold=0.001, shares=[0.0, 0.005, 0.005], q=[[0.0, 1.0]], episodes=[{"return": -3.0}],
+        switches=[{"tick": 3, "behavior": "cyclic_pursuit"}], rejected={"not msgpack": 1}, done=False,
+    ),
+    "stop": dict(tick=9, reason="done"),
+    "run": dict(tick=0, config="{}", seed=0, stream=1, episodes=3, clock="lockstep", speed=1.0),
 }
 
 
@@ -63,6 +73,7 @@ def _odom(**changes) -> bytes:
         (_odom(pose=[math.inf, 0.0, 0.0]), "not finite"),
         (_odom(robot=3), "unknown robot"),
         (_odom(robot=-1), "unknown robot"),
+        (_odom(ids=[1]), "wrong shape"),
         (b"\x00" * (wire.MAX_PAYLOAD + 1), "oversized"),
     ],
 )

@@ -1,0 +1,78 @@
+"""The main of each process of a swarm: open the session, learn the run, serve, close.
+
+Each takes the Zenoh options of the command line and returns when the run is
+over or the process is told to stop; sessions are always closed (a session left
+open with callback subscribers would hang the interpreter's exit).
+"""
+
+from __future__ import annotations
+
+import threading
+from contextlib import ExitStack
+from pathlib import Path
+
+from agents import run_agents
+from coordinator import CoordinatorProcess, EpisodeSummary, Learning
+from net.process import Participant, stop_on_signals
+from net.session import Keys, ZenohOptions, query_one
+from swarm.policies import Learner, Policy
+from swarm.run import RunSpec
+from world import WorldProcess
+
+
+def fetch_run(session, keys: Keys, wait: float, stop: threading.Event) -> RunSpec:
+    """The run's description, from the coordinator."""
+    return RunSpec.decode(query_one(session, keys.run, wait, "coordinator", stop.is_set))
+
+
+def serve_world(options: ZenohOptions, wait: float) -> None:
+    stop = threading.Event()
+    stop_on_signals(stop)
+    keys = Keys(options.namespace)
+    with options.open() as session:
+        spec = fetch_run(session, keys, wait, stop)
+        WorldProcess(Participant(session, keys, spec.model().n, "world", 0, stop), spec).run()
+
+
+def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
+    stop = threading.Event()
+    stop_on_signals(stop)
+    keys = Keys(options.namespace)
+    with ExitStack() as stack:
+        sessions = [stack.enter_context(options.open()) for _ in ids]  # each robot its own participant
+        spec = fetch_run(sessions[0], keys, wait, stop)
+        n = spec.model().n
+        bad = [i for i in ids if not 0 <= i < n]
+        if bad:
+            from swarm.errors import SwarmError
+
+            raise SwarmError(f"robot id(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
+        participants = [Participant(s, keys, n, "agent", i, stop) for s, i in zip(sessions, ids)]
+        run_agents(participants, spec, ids)
+
+
+def serve_coordinator(options: ZenohOptions, spec: RunSpec, policy: Policy | None,
+                      learning: Learning | None) -> list[EpisodeSummary]:
+    stop = threading.Event()
+    stop_on_signals(stop)
+    keys = Keys(options.namespace)
+    with options.open() as session:
+        participant = Participant(session, keys, spec.model().n, "coordinator", 0, stop)
+        return CoordinatorProcess(participant, spec, policy, learning).run()
+
+
+def parse_ids(text: str) -> list[int]:
+    """``3``, ``0-9`` or ``1,4,6-8`` as a sorted list of robot ids."""
+    from swarm.errors import SwarmError
+
+    ids: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        lo, sep, hi = part.partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise SwarmError(f"robot ids '{text}': use numbers and ranges, like 3 or 0-9 or 1,4,6-8")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise SwarmError(f"robot ids '{text}': range {part} runs backwards")
+        ids.update(range(a, b + 1))
+    return sorted(ids)

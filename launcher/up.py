@@ -1,0 +1,183 @@
+"""``swarm up``: a whole swarm on this machine (and robots on others), watched, then stopped cleanly.
+
+The launcher holds the swarm's Zenoh router (a session in router mode on a free
+loopback port, or on ``--listen``), starts the coordinator, the world and one
+process per robot as children connected to it as clients, shows what the
+coordinator and world publish, and stops everything when the run's episodes are
+done or on Ctrl-C / SIGTERM: a stop message first, then SIGTERM, then SIGKILL,
+each after a bounded wait, and every child reaped.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+from net.process import Participant
+from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm import wire
+from swarm.errors import SwarmError
+
+STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTERM
+TERM_GRACE = 3.0  # s after SIGTERM, before SIGKILL
+
+
+@dataclass
+class Child:
+    """A process the launcher started: what it is, its handle, where its output goes."""
+
+    name: str
+    argv: list[str]
+    log: Path
+    proc: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        with open(self.log, "wb") as out:
+            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
+
+    def last_line(self) -> str:
+        try:
+            lines = [line for line in self.log.read_text("utf-8", "replace").splitlines() if line.strip()]
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
+
+
+@dataclass
+class UpPlan:
+    """What to start: the run (as coordinator options), where the router listens, which robots are remote."""
+
+    robots: int
+    coordinator_args: list[str]
+    listen: list[str]
+    namespace: str
+    remote: set[int] = field(default_factory=set)
+    zenoh_config: Path | None = None
+    record: Path | None = None
+    workdir: Path = Path(".")
+
+
+@dataclass
+class Outcome:
+    """What a run did, for the summary table and the JSON line."""
+
+    episodes: list[dict]
+    rejected: int
+    restarts: int
+    interrupted: bool
+    failed: str | None
+
+
+class Watch:
+    """The launcher's view of the swarm: the latest status and environment (and a recording)."""
+
+    def __init__(self, participant: Participant, record: TextIO | None):
+        self.status: dict | None = None
+        self.env: dict | None = None
+        self.record = record
+        self.lock = threading.Lock()
+        box = participant.mailbox
+        box.subscribe(participant.session, participant.keys.status, "status")
+        box.subscribe(participant.session, participant.keys.env, "env")
+        self.box = box
+
+    def pump(self, timeout: float) -> None:
+        got = self.box.get(timeout)
+        while got is not None:
+            if got.kind == "status":
+                self.status = got.msg
+            else:
+                self.env = got.msg
+                if self.record is not None:
+                    self.record.write(json.dumps(got.msg) + "\n")
+            got = self.box.get(0.0)
+
+
+def _child_argv(role: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", "swarm", role, *args]
+
+
+def run_swarm(plan: UpPlan, on_tick: Callable[[Watch, list[Child]], None] | None = None) -> Outcome:
+    """Start the swarm, watch it until its run is done or it is interrupted, stop it; see the module docstring."""
+    listen = plan.listen or [f"tcp/127.0.0.1:{free_tcp_port()}"]
+    connect = [endpoint.replace("0.0.0.0", "127.0.0.1") for endpoint in listen]
+    common = ["--mode", "client", "--namespace", plan.namespace]
+    for endpoint in connect:
+        common += ["--connect", endpoint]
+    if plan.zenoh_config is not None:
+        common += ["--zenoh-config", str(plan.zenoh_config)]
+    logs = plan.workdir
+    children = [Child("coordinator", _child_argv("coordinator", *plan.coordinator_args, *common), logs / "coordinator.log"),
+                Child("world", _child_argv("world", *common), logs / "world.log")]
+    children += [Child(f"robot {i}", _child_argv("agent", "--id", str(i), *common), logs / f"robot-{i}.log")
+                 for i in range(plan.robots) if i not in plan.remote]
+    interrupted = threading.Event()
+    previous = {sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    router = ZenohOptions("router", (), tuple(listen), False, plan.zenoh_config, plan.namespace)
+    record = open(plan.record, "w", encoding="utf-8") if plan.record is not None else None
+    failed = None
+    try:
+        with router.open() as session:
+            keys = Keys(plan.namespace)
+            participant = Participant(session, keys, plan.robots, "launcher", 0, threading.Event())
+            watch = Watch(participant, record)
+            try:
+                for child in children:
+                    child.start()
+                failed = _supervise(watch, children, interrupted, on_tick)
+            finally:
+                participant.out.put(keys.stop, wire.encode("stop", tick=0, reason="launcher"))
+                _reap(children, lambda: watch.pump(0.05))
+                watch.pump(0.2)
+            status = watch.status or {}
+            rejected = int(status.get("rejected", {}).get("total", 0)) + participant.mailbox.rejected.total
+            return Outcome(status.get("episodes", []), rejected, 0, interrupted.is_set(), failed)
+    finally:
+        if record is not None:
+            record.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event,
+               on_tick: Callable[[Watch, list[Child]], None] | None) -> str | None:
+    """Watch until the coordinator says done, a child fails, or an interrupt; the failure, if any."""
+    while not interrupted.is_set():
+        watch.pump(0.1)
+        if on_tick is not None:
+            on_tick(watch, children)
+        if watch.status is not None and watch.status["done"]:
+            return None
+        for child in children:
+            code = child.proc.poll()
+            if code is None:
+                continue
+            if child.name == "coordinator" and code == 0:
+                watch.pump(0.3)  # its last status is on the way
+                return None
+            return f"{child.name} exited with code {code}: {child.last_line()}"
+    return None
+
+
+def _reap(children: list[Child], idle: Callable[[], None]) -> None:
+    """Wait for every child, then SIGTERM, then SIGKILL the ones still there; each wait bounded."""
+    started = [c for c in children if c.proc is not None]
+    for grace, action in ((STOP_GRACE, "terminate"), (TERM_GRACE, "kill"), (TERM_GRACE, None)):
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in started):
+            idle()
+        left = [c for c in started if c.proc.poll() is None]
+        if not left:
+            return
+        if action is not None:
+            for c in left:
+                getattr(c.proc, action)()
+    names = ", ".join(c.name for c in started if c.proc.poll() is None)
+    raise SwarmError(f"could not stop {names}")

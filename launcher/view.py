@@ -1,0 +1,213 @@
+"""What ``swarm up`` and ``swarm status`` show: a live view on a terminal, plain log lines elsewhere.
+
+The live view (rich) draws the arena with the robots and the target or box and
+goal, a row per robot (pose, v, ω, energy share, message age, alive), the
+running behavior with θ, φ and its energy against ε over time, the Q-table as a
+heat map, the episodes' returns, and the switch log. Everything comes from the
+coordinator's status and the world's environment messages.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+
+import numpy as np
+from rich.console import Console, Group
+from rich.live import Live
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
+from swarm.model import Model
+
+ARENA_COLUMNS, ARENA_ROWS = 48, 15
+SPARK = "▁▂▃▄▅▆▇█"
+HEAT = ["grey23", "blue", "cyan", "green", "yellow", "red"]
+
+
+def sparkline(values: list[float], width: int = 40) -> str:
+    """Values as a line of block characters, scaled to their own range."""
+    values = [v for v in values[-width:] if math.isfinite(v)]
+    if not values:
+        return ""
+    lo, hi = min(values), max(values)
+    span = hi - lo or 1.0
+    return "".join(SPARK[min(int((v - lo) / span * (len(SPARK) - 1) + 0.5), len(SPARK) - 1)] for v in values)
+
+
+class Reporter:
+    """Live view or log lines while the swarm runs; the summary after."""
+
+    def __init__(self, model: Model, live: bool, quiet: bool = False):
+        self.model, self.quiet = model, quiet
+        self.err = Console(stderr=True)
+        self.out = Console(width=None if sys.stdout.isatty() else 120)
+        self.live = Live(console=self.out, auto_refresh=False, transient=False) if live and not quiet else None
+        if self.live is not None:
+            self.live.start()
+        self.seen_episodes = 0
+        self.seen_switch: tuple | None = None
+        self.energy: deque[float] = deque(maxlen=60)
+        self.last_status_tick = -1
+        self.last_draw = 0.0
+        self.cmd_seen: dict[int, float] = {}
+        self.prev_env: dict | None = None
+
+    def say(self, message: str) -> None:
+        if not self.quiet:
+            self.err.print(message, markup=False, highlight=False)
+
+    # --- while running --------------------------------------------------------------
+
+    def tick(self, watch, children) -> None:
+        status, env = watch.status, watch.env
+        if status is not None and status["tick"] != self.last_status_tick:
+            self.last_status_tick = status["tick"]
+            self.energy.append(status["energy"])
+            self._log_new(status)
+        if self.live is not None and time.monotonic() - self.last_draw > 0.2:
+            self.last_draw = time.monotonic()
+            self.live.update(self.render(status, env, children), refresh=True)
+
+    def _log_new(self, status: dict) -> None:
+        episodes = status["episodes"]
+        done = episodes[-1]["episode"] + 1 if episodes else 0
+        if self.live is None and not self.quiet:
+            for e in episodes[len(episodes) - (done - self.seen_episodes):] if done > self.seen_episodes else []:
+                self.err.print(self._episode_line(e), markup=False, highlight=False)
+        self.seen_episodes = max(self.seen_episodes, done)
+
+    def _episode_line(self, e: dict) -> str:
+        goal = ""
+        if self.model.mission.has_goal:
+            goal = f", goal in {e['time_to_goal']:.1f} s" if e["reached"] else ", goal not reached"
+        return (f"episode {e['episode']}: return {e['return']:.2f}{goal}, {e['switches']} behaviors, "
+                f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m")
+
+    # --- the live view ----------------------------------------------------------------
+
+    def render(self, status: dict | None, env: dict | None, children=None) -> Group:
+        parts = []
+        if env is not None:
+            parts.append(Panel(self._arena(env), title=f"{env['mission']}  episode {env['episode']}  "
+                               f"t = {env['step'] * self.model.dt:5.1f} s", expand=False))
+            parts.append(self._robots(env, status, children))
+        if status is not None:
+            parts.append(self._behavior(status))
+            if status["q"]:
+                parts.append(self._q_table(status))
+            parts.append(self._episodes(status))
+        return Group(*parts)
+
+    def _arena(self, env: dict) -> Text:
+        arena = self.model.arena
+        grid = [[" "] * ARENA_COLUMNS for _ in range(ARENA_ROWS)]
+
+        def cell(x: float, y: float) -> tuple[int, int]:
+            c = int((x - arena.x_min) / (arena.x_max - arena.x_min) * (ARENA_COLUMNS - 1) + 0.5)
+            r = int((arena.y_max - y) / (arena.y_max - arena.y_min) * (ARENA_ROWS - 1) + 0.5)
+            return min(max(r, 0), ARENA_ROWS - 1), min(max(c, 0), ARENA_COLUMNS - 1)
+
+        mission = self.model.mission
+        if mission.has_goal:
+            r, c = cell(mission.goal.real, mission.goal.imag)
+            grid[r][c] = "G"
+        r, c = cell(*env["point"])
+        grid[r][c] = "■" if mission.name == "box" else "◎"
+        arrows = "→↗↑↖←↙↓↘"
+        for pose in env["poses"]:
+            r, c = cell(pose[0], pose[1])
+            grid[r][c] = arrows[int(round(pose[2] / (math.pi / 4))) % 8]
+        return Text("\n".join("".join(row) for row in grid))
+
+    def _robots(self, env: dict, status: dict | None, children) -> Table:
+        table = Table(title="robots", expand=False)
+        for column in ("id", "x", "y", "ψ", "v", "ω", "share", "alive"):
+            table.add_column(column, justify="right")
+        shares = status["shares"] if status is not None else [0.0] * self.model.n
+        prev = {i: p for i, p in enumerate(self.prev_env["poses"])} if self.prev_env else {}
+        dt = self.model.dt
+        alive = {}
+        for child in children or []:
+            if child.name.startswith("robot "):
+                alive[int(child.name.split()[1])] = child.proc is not None and child.proc.poll() is None
+        for i, pose in enumerate(env["poses"]):
+            v = w = float("nan")
+            if i in prev and self.prev_env["tick"] == env["tick"] - 1:
+                old = prev[i]
+                v = math.hypot(pose[0] - old[0], pose[1] - old[1]) / dt
+                w = math.remainder(pose[2] - old[2], 2 * math.pi) / dt
+            table.add_row(str(i), f"{pose[0]:+.2f}", f"{pose[1]:+.2f}", f"{pose[2]:+.2f}",
+                          "—" if math.isnan(v) else f"{v:.3f}", "—" if math.isnan(w) else f"{w:+.2f}",
+                          f"{shares[i]:.2e}", {True: "yes", False: "[red]no[/red]"}.get(alive.get(i), "remote"))
+        self.prev_env = env
+        return table
+
+    def _behavior(self, status: dict) -> Panel:
+        phi = status["phi"]
+        text = Text()
+        text.append(f"{status['behavior']}", style="bold")
+        text.append(f"  epoch {status['epoch']}  θ = {status['theta']:.3f}  φ = ({phi[0]:+.2f}, {phi[1]:+.2f})\n")
+        text.append(f"energy {status['energy']:.2e}  ε = {status['threshold']:.1e}  {sparkline(list(self.energy))}\n")
+        rejected = status["rejected"]
+        text.append(f"rejected messages: {rejected.get('total', 0)}  {rejected.get('reasons', {})}\n")
+        for s in status["switches"][-5:]:
+            text.append(f"  tick {s['tick']:>6}  episode {s['episode']}  → {s['behavior']} (θ {s['theta']:.2f})\n")
+        return Panel(text, title="behavior", expand=False)
+
+    def _q_table(self, status: dict) -> Table:
+        q = np.asarray(status["q"], dtype=float)
+        names = self.model.library.names
+        table = Table(title="Q-table", expand=False)
+        table.add_column("state")
+        for name in names:
+            table.add_column(name[:10], justify="right")
+        lo, hi = float(q.min()), float(q.max())
+        for s, row in enumerate(q):
+            cells = []
+            for value in row:
+                level = 0 if hi == lo else int((value - lo) / (hi - lo) * (len(HEAT) - 1) + 0.5)
+                cells.append(f"[{HEAT[level]}]{value:8.2f}[/]")
+            table.add_row(self.model.mission.state_names[s], *cells)
+        return table
+
+    def _episodes(self, status: dict) -> Text:
+        returns = [e["return"] for e in status["episodes"]]
+        line = f"episodes {len(returns)}"
+        if returns:
+            line += f"  last return {returns[-1]:.2f}  mean {np.mean(returns):.2f}  {sparkline(returns)}"
+        return Text(line)
+
+    # --- after -----------------------------------------------------------------------------
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+
+    def summary(self, outcome) -> None:
+        if self.quiet:
+            return
+        table = Table(title=f"{self.model.mission.name}: {len(outcome.episodes)} episodes over Zenoh")
+        for column in ("episode", "return", "goal (s)", "behaviors", "collisions", "closest (m)"):
+            table.add_column(column, justify="right")
+        for e in outcome.episodes:
+            goal = "—" if not self.model.mission.has_goal else (f"{e['time_to_goal']:.1f}" if e["reached"] else "no")
+            table.add_row(str(e["episode"]), f"{e['return']:.2f}", goal, str(e["switches"]), str(e["collisions"]),
+                          f"{e['min_separation']:.3f}")
+        self.out.print(table)
+        self.out.print(f"rejected messages: {outcome.rejected}  restarts: {outcome.restarts}"
+                       + ("  (interrupted)" if outcome.interrupted else ""))
+
+    def summary_json(self, outcome) -> dict:
+        has_goal = self.model.mission.has_goal
+        return {
+            "episodes": len(outcome.episodes),
+            "returns": [e["return"] for e in outcome.episodes],
+            "successes": sum(bool(e["reached"]) for e in outcome.episodes) if has_goal else None,
+            "collisions": sum(e["collisions"] for e in outcome.episodes),
+            "rejected_messages": outcome.rejected,
+            "restarts": outcome.restarts,
+        }

@@ -1,0 +1,70 @@
+"""A run of the emulator as every process must know it: the configuration, the episodes, the clock.
+
+The coordinator holds it and answers it to whoever asks (the world, the robots,
+a watcher), so a robot started by hand on another machine needs only its id and
+where to connect. Pure: a dataclass and its payload, both ways.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from swarm import config, wire
+from swarm.engine import EVAL_STREAM, episode_generators, episode_seed
+from swarm.errors import SwarmError
+from swarm.model import Model
+
+CLOCKS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What the processes of one swarm share: the model's configuration and the episodes to run.
+
+    Episode ``e`` of a run is episode ``e`` of seed stream ``stream`` of ``seed``
+    (:func:`swarm.engine.episode_seed`), the same the engine would run; ``episodes``
+    0 means run until stopped. ``speed`` scales real time (2 = twice as fast).
+    """
+
+    table: config.Table
+    seed: int = 0
+    stream: int = EVAL_STREAM
+    episodes: int = 0
+    clock: str = "realtime"
+    speed: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.clock not in CLOCKS:
+            raise SwarmError(f"unknown clock '{self.clock}' (choose from: {', '.join(CLOCKS)})")
+        if not self.speed > 0.0:
+            raise SwarmError(f"--speed must be above 0, got {self.speed}")
+
+    def model(self) -> Model:
+        return Model.from_config(self.table)
+
+    def generators(self, episode: int):
+        """Episode ``episode``'s world and policy generators."""
+        return episode_generators(episode_seed(self.seed, self.stream, episode))
+
+    def encode(self) -> bytes:
+        return wire.encode(
+            "run", tick=0, config=json.dumps(self.table), seed=self.seed, stream=self.stream,
+            episodes=self.episodes, clock=self.clock, speed=self.speed,
+        )
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "RunSpec":
+        """The run in a coordinator's answer; raises :class:`SwarmError` if it does not hold together."""
+        try:
+            msg = wire.decode("run", payload, wire.Context(robots=0))
+            table = json.loads(msg["config"])
+        except (wire.Rejected, json.JSONDecodeError) as exc:
+            raise SwarmError(f"the coordinator's run description is bad ({exc})") from None
+        if not isinstance(table, dict) or not isinstance(table.get("mission"), dict):
+            raise SwarmError("the coordinator's run description has no mission")
+        name = table["mission"].get("kind")
+        if name not in config.MISSIONS:
+            raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
+        table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))
+        return cls(table, msg["seed"], msg["stream"], msg["episodes"], msg["clock"], msg["speed"])

@@ -1,0 +1,211 @@
+"""The emulator over real Zenoh: `swarm up` runs whole episodes equal to the engine's, shrugs off garbage, cleans up.
+
+Every swarm here is a real launcher with its router on a free loopback port, a
+coordinator, a world and one process per robot; multicast scouting is off.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm import config, policy_file
+from swarm.engine import EVAL_STREAM, Engine, Job, episode_seed
+from swarm.model import Model
+from swarm.policy_file import PolicyFile
+from swarm.training import train
+
+SWARM = [sys.executable, "-m", "swarm"]
+
+
+def namespace() -> str:
+    return f"t{uuid.uuid4().hex[:10]}"
+
+
+def leftovers(ns: str) -> list[int]:
+    """Processes still running whose command line names namespace ``ns``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if ns.encode() in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
+    done = subprocess.run([*SWARM, "up", "--namespace", ns, *args], capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+    assert leftovers(ns) == [], "swarm up left processes behind"
+    return done
+
+
+@pytest.fixture(scope="module")
+def policies(tmp_path_factory) -> dict[str, Path]:
+    """A briefly trained policy per mission (any policy will do: the engine runs the same one)."""
+    where = tmp_path_factory.mktemp("policies")
+    paths = {}
+    for mission in ("box", "convoy"):
+        model = Model.from_config(config.load(mission))
+        policy, _ = train(model, episodes=60, seed=3)
+        paths[mission] = where / f"{mission}.json"
+        policy_file.save(paths[mission], PolicyFile(mission, model.table, policy, 3, 60), model)
+    return paths
+
+
+def engine_episode(policy: Path, seed: int) -> tuple[np.ndarray, float]:
+    loaded, model = policy_file.load(policy)
+    engine = Engine(model, batch=1, record_poses=True)
+    result = engine.run([Job(episode_seed(seed, EVAL_STREAM, 0), loaded.policy.episode, 0)])[0]
+    return np.array(engine.poses[0]), result.ret
+
+
+@pytest.mark.parametrize("mission", ["box", "convoy"])
+def test_lockstep_poses_equal_the_engine_tick_by_tick(mission, policies, tmp_path):
+    seed = 7
+    record = tmp_path / "ticks.jsonl"
+    done = up("--mission", mission, "--policy", str(policies[mission]), "--episodes", "1", "--clock", "lockstep",
+              "--seed", str(seed), "--record", str(record), "--json", ns=namespace())
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    ticks = [json.loads(line) for line in record.read_text().splitlines()]
+    emulated = np.array([t["poses"] for t in ticks])
+    assert [t["step"] for t in ticks] == list(range(len(ticks)))  # one whole episode, no tick missing
+    expected, ret = engine_episode(policies[mission], seed)
+    assert emulated.shape == expected.shape
+    assert np.max(np.abs(emulated - expected)) <= 1e-9
+    assert summary["episodes"] == 1 and summary["returns"][0] == pytest.approx(ret, abs=1e-9)
+    assert summary["collisions"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0
+    if mission == "box":
+        assert summary["successes"] == ticks[-1]["reached"] == 1
+    else:
+        assert summary["successes"] is None and len(ticks) == round(60.0 / 0.033) + 1
+
+
+def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
+    """One of each kind of bad payload, on every key a process of the swarm listens to."""
+    bad_cmd = msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0})
+    unknown = msgpack.packb({"v": 1, "k": "energy", "tick": 1, "epoch": 0, "robot": 99, "share": 0.0, "rejected": 0})
+    wrong_type = msgpack.packb({"v": 1, "k": "params", "tick": "soon", "epoch": 0, "theta": 0.3, "phi": [0, 0]})
+    stale = msgpack.packb({
+        "v": 1, "k": "behavior", "tick": 0, "epoch": 0, "behavior": "cyclic_pursuit", "theta": 0.3, "phi": [0.0, 0.0],
+        "cyclic": True, "adjacency": [[0.0] * robots] * robots, "lengths2": [[1.0] * robots] * robots,
+        "leader_gain": [0.0] * robots, "prev": list(range(robots)), "next": list(range(robots)),
+    })
+    inf_env = msgpack.packb({"v": 1, "k": "env", "tick": 5, "episode": 0, "step": 5, "mission": "box",
+                             "point": [math.inf, 0.0], "poses": [[0.0, 0.0, 0.0]] * robots, "ended": False,
+                             "reached": False, "collisions": 0, "min_separation": 1.0, "late": 0, "rejected": 0})
+    return [
+        (keys.robot(1, "cmd"), bad_cmd),  # NaN
+        (keys.robot(2, "energy"), unknown),  # unknown robot
+        (keys.params, wrong_type),  # wrong type
+        (keys.behavior, stale),  # stale epoch
+        (keys.env, inf_env),  # inf
+        (keys.robot(0, "odom"), b"\xc1\xff not msgpack"),  # malformed
+        (keys.robot(3, "cmd"), b"\x00" * 70_000),  # oversized
+        (keys.robot(4, "odom"), msgpack.packb([1, 2, 3])),  # not a map
+    ]
+
+
+def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(policies):
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    keys = Keys(ns)
+    proc = subprocess.Popen(
+        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
+         "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )
+    sent = 0
+    try:
+        time.sleep(1.0)  # the router is up within this; the swarm is still starting
+        options = ZenohOptions("client", (endpoint,))
+        deadline = time.monotonic() + 60
+        with options.open() as session:
+            seen = threading.Event()
+            sub = session.declare_subscriber(keys.env, lambda sample: seen.set())
+            assert seen.wait(60), "the swarm never started ticking"
+            garbage = _garbage(keys, 5)
+            for _ in range(3):
+                for key, payload in garbage:
+                    session.put(key, payload)
+                    sent += 1
+                time.sleep(0.05)
+            sub.undeclare()
+            assert time.monotonic() < deadline
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["episodes"] == 1 and summary["successes"] == 1
+    # Each bad payload reaches at least one process, which drops and counts it (behavior and params: every robot).
+    assert summary["rejected_messages"] >= sent
+    assert leftovers(ns) == []
+
+
+def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
+    """`swarm agent --ids` hosts robots 2-4 in one process beside single ones: the same poses."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    record = tmp_path / "ticks.jsonl"
+    proc = subprocess.Popen(
+        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
+         "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--remote-agents", "2-4", "--record", str(record)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )
+    agents = None
+    try:
+        time.sleep(1.0)
+        agents = subprocess.Popen([*SWARM, "agent", "--ids", "2-4", "--mode", "client", "--connect", endpoint,
+                                   "--namespace", ns], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        out, err = proc.communicate(timeout=120)
+        agents.communicate(timeout=20)
+    finally:
+        for p in (proc, agents):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.communicate()
+    assert proc.returncode == 0, err
+    assert agents.returncode == 0
+    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
+    expected, _ = engine_episode(policies["box"], 7)
+    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
+    assert leftovers(ns) == []
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["agent"], "give --id I or --ids RANGE"),
+        (["agent", "--ids", "4-2"], "runs backwards"),
+        (["coordinator", "--mission", "box"], "give --policy FILE to run, or --learn"),
+        (["up", "--mission", "box", "--clock", "sundial", "--policy", "{box}"], "unknown clock 'sundial'"),
+        (["up", "--mission", "box", "--speed", "0", "--policy", "{box}"], "--speed must be above 0"),
+        (["up", "--mission", "box", "--remote-agents", "9", "--policy", "{box}"], "this swarm has robots 0..4"),
+        (["world", "--mode", "satellite"], "unknown zenoh mode 'satellite'"),
+    ],
+)
+def test_bad_options_are_one_line_errors(args, message, policies):
+    args = [a.format(box=policies["box"]) for a in args]
+    done = subprocess.run([*SWARM, *args], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and message in done.stderr, done.stderr
