@@ -6,7 +6,7 @@ the centres it senses), the behavior the coordinator told it to run, and the
 states its graph neighbours publish — nothing else. For each tick it publishes
 its state, waits for its neighbours' states of that tick (in real time only until
 half a step has passed, then it uses the latest ones younger than
-``emulator.state_max_age``), and publishes its command and energy share.
+``emulator.state_max_age``), and publishes its command with its energy share.
 
 It subscribes only to its neighbours' state keys, again at every switch; a
 neighbour new to it is also asked for its latest state, because a state it put
@@ -70,6 +70,9 @@ class RobotAgent:
         self.heard: dict[int, tuple[int, complex, float]] = {}  # neighbour -> (tick, point, arrival)
         self.subs: dict[int, zenoh.Subscriber] = {}
         self.latest_state: bytes | None = None
+        self.last_cmd: bytes | None = None
+        self.resend_after = self.model.table["emulator"]["resend_after"]
+        self.asked_at = 0.0
         self.seen = np.zeros(n, dtype=complex)
         self.x_team = np.zeros(n, dtype=complex)
         self.sensed = np.zeros(n, dtype=bool)
@@ -93,6 +96,8 @@ class RobotAgent:
             if self.odom is None or msg["tick"] > self.odom["tick"]:
                 self.odom, self.odom_at = msg, got.at
                 self._publish_state()
+            elif msg["tick"] == self.done_tick and self.last_cmd is not None:
+                self.p.out.put(self.p.keys.robot(self.i, "cmd"), self.last_cmd)  # the world asks again: ours was lost
         elif kind == "state":
             j = msg["robot"]
             if j != self.i and (j not in self.heard or msg["tick"] > self.heard[j][0]):
@@ -101,7 +106,9 @@ class RobotAgent:
             self.params[msg["tick"]] = msg
         elif kind == "behavior":
             newest = max([self.running.epoch if self.running else -1, *self.pending])
-            if msg["epoch"] <= newest:
+            if msg["epoch"] == newest:
+                return  # the coordinator sent it again
+            if msg["epoch"] < newest:
                 self.p.mailbox.reject("stale epoch")  # an older behavior than one already known
                 return
             self.pending[msg["epoch"]] = msg
@@ -130,8 +137,11 @@ class RobotAgent:
             self.subs.pop(j).undeclare()
         for j in sorted(wanted - set(self.subs)):
             self.subs[j] = self.p.mailbox.subscribe(session, keys.robot(j, "state"), "state")
-            # Its state for this tick may have gone out before the subscription reached it: ask.
-            session.get(keys.robot(j, "state"), lambda reply: self._reply(reply), timeout=self.max_age + 5.0)
+            self._ask(j)  # its state for this tick may have gone out before the subscription reached it
+
+    def _ask(self, j: int) -> None:
+        """Query robot ``j`` for its latest state; the answer arrives like a published one."""
+        self.p.session.get(self.p.keys.robot(j, "state"), lambda reply: self._reply(reply), timeout=5.0)
 
     def _reply(self, reply: zenoh.Reply) -> None:
         if reply.ok is not None:
@@ -188,10 +198,11 @@ class RobotAgent:
         seen[i] = self.centre
         v, omega = robot_speeds(model, u, self.centre, complex(self.head[0]), seen, sensed)
         keys, out = self.p.keys, self.p.out
-        out.put(keys.robot(i, "cmd"), wire.encode("cmd", tick=k, epoch=run.epoch, robot=i, linear=v, angular=omega))
-        out.put(keys.robot(i, "energy"), wire.encode(
-            "energy", tick=k, epoch=run.epoch, robot=i, share=share, rejected=self.p.mailbox.rejected.total,
-        ))
+        self.last_cmd = wire.encode(
+            "cmd", tick=k, epoch=run.epoch, robot=i, linear=v, angular=omega, share=share,
+            rejected=self.p.mailbox.rejected.total,
+        )
+        out.put(keys.robot(i, "cmd"), self.last_cmd)
         self.done_tick = k
         for old in [t for t in self.params if t < k]:
             del self.params[old]
@@ -209,6 +220,16 @@ class RobotAgent:
             now = time.monotonic()
             if self.ready(now):
                 self.compute(now)
+            elif self._stuck(now):
+                self.asked_at = now
+                for j in self.running.needs.tolist():
+                    if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
+                        self._ask(j)
+
+    def _stuck(self, now: float) -> bool:
+        """Lockstep: waiting on neighbours' states for longer than a message should take."""
+        return (not self.realtime and self.odom is not None and self.odom["tick"] > self.done_tick
+                and self.running is not None and now - max(self.odom_at, self.asked_at) > self.resend_after)
 
 
 def run_agents(participants: list[Participant], spec: RunSpec, ids: list[int]) -> None:

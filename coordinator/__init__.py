@@ -87,6 +87,7 @@ class CoordinatorProcess:
         self.emulator = self.model.table["emulator"]
         self.realtime = spec.clock == "realtime"
         self.epoch = -1
+        self.behavior_tick = 0  # the tick the running behavior took effect
         self.epoch_at: dict[int, int] = {}  # tick -> epoch of the behavior the robots run at it
         self.envs: dict[int, dict] = {}
         self.shares: dict[int, np.ndarray] = {}
@@ -104,7 +105,7 @@ class CoordinatorProcess:
         self._run_payload = spec.encode()
         box, session, keys = participant.mailbox, participant.session, participant.keys
         box.subscribe(session, keys.env, "env")
-        box.subscribe(session, keys.all_robots("energy"), "energy")
+        box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
         self._queryable = session.declare_queryable(keys.run, self._answer)
         participant.announce()
 
@@ -138,7 +139,11 @@ class CoordinatorProcess:
 
     # --- a tick ------------------------------------------------------------------------
 
-    def _publish_behavior(self, tick: int) -> None:
+    def _stuck(self, waited: float, resend_after: float) -> bool:
+        """Lockstep: this tick's commands are overdue (a robot may have missed the behavior or parameters)."""
+        return not self.realtime and self.epoch >= 0 and self.tick in self.envs and waited > resend_after
+
+    def _publish_behavior(self, tick: int, log: bool = True) -> None:
         c, lib = self.c, self.model.library
         m, g = int(c.behavior[0]), c.graph
         phi = complex(c.phi[0])
@@ -148,6 +153,8 @@ class CoordinatorProcess:
             lengths2=g.lengths2[0].tolist(), leader_gain=g.leader_gain[0].tolist(), prev=g.prev[0].tolist(),
             next=g.nxt[0].tolist(),
         ))
+        if not log:
+            return
         self.switches.append({"tick": tick, "episode": self.episode, "behavior": lib.names[m],
                               "theta": float(c.theta[0]), "state": int(c.state[0])})
 
@@ -162,6 +169,7 @@ class CoordinatorProcess:
 
     def _new_behavior(self, tick: int) -> None:
         self.epoch += 1
+        self.behavior_tick = tick
         self.latest_share[:] = np.nan
         self._publish_behavior(tick)
 
@@ -256,16 +264,22 @@ class CoordinatorProcess:
         wait_alive(p.session, p.keys, "agent", {str(i) for i in range(n)}, timeout, p.stop.is_set)
         wait_alive(p.session, p.keys, "world", {"0"}, timeout, p.stop.is_set)
         period = 1.0 / self.emulator["status_rate"]
+        resend_after, waiting_since = self.emulator["resend_after"], time.monotonic()
         while not p.stop.is_set() and not self.done:
             got = p.mailbox.get(0.05)
             if got is not None:
                 self.handle(got.kind, got.msg)
+            elif self._stuck(time.monotonic() - waiting_since, resend_after):
+                waiting_since = time.monotonic()
+                self._publish_behavior(self.behavior_tick, log=False)
+                self._publish_params(self.tick)  # a robot may have missed them: they are idempotent
             while (ready := self._ready()) is not None:
                 self.step(*ready)
                 self.envs.pop(self.tick, None)
                 self.shares.pop(self.tick, None)
                 self.heard.pop(self.tick, None)
                 self.tick += 1
+                waiting_since = time.monotonic()
                 if self.done:
                     break
             now = time.monotonic()

@@ -36,7 +36,12 @@ class Child:
     name: str
     argv: list[str]
     log: Path
+    robots: tuple[int, ...] = ()
     proc: subprocess.Popen | None = None
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
 
     def start(self) -> None:
         with open(self.log, "wb") as out:
@@ -62,6 +67,8 @@ class UpPlan:
     zenoh_config: Path | None = None
     record: Path | None = None
     workdir: Path = Path(".")
+    per_process: int = 1
+    watch_env: bool = True
 
 
 @dataclass
@@ -78,14 +85,15 @@ class Outcome:
 class Watch:
     """The launcher's view of the swarm: the latest status and environment (and a recording)."""
 
-    def __init__(self, participant: Participant, record: TextIO | None):
+    def __init__(self, participant: Participant, record: TextIO | None, env: bool):
         self.status: dict | None = None
         self.env: dict | None = None
         self.record = record
         self.lock = threading.Lock()
         box = participant.mailbox
         box.subscribe(participant.session, participant.keys.status, "status")
-        box.subscribe(participant.session, participant.keys.env, "env")
+        if env or record is not None:  # every tick's environment: only for a view or a recording
+            box.subscribe(participant.session, participant.keys.env, "env")
         self.box = box
 
     def pump(self, timeout: float) -> None:
@@ -108,7 +116,8 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch, list[Child]], None] | None
     """Start the swarm, watch it until its run is done or it is interrupted, stop it; see the module docstring."""
     listen = plan.listen or [f"tcp/127.0.0.1:{free_tcp_port()}"]
     connect = [endpoint.replace("0.0.0.0", "127.0.0.1") for endpoint in listen]
-    common = ["--mode", "client", "--namespace", plan.namespace]
+    # Peers: after meeting at the router they talk directly, a transit less per message than as clients.
+    common = ["--mode", "peer", "--namespace", plan.namespace]
     for endpoint in connect:
         common += ["--connect", endpoint]
     if plan.zenoh_config is not None:
@@ -116,8 +125,12 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch, list[Child]], None] | None
     logs = plan.workdir
     children = [Child("coordinator", _child_argv("coordinator", *plan.coordinator_args, *common), logs / "coordinator.log"),
                 Child("world", _child_argv("world", *common), logs / "world.log")]
-    children += [Child(f"robot {i}", _child_argv("agent", "--id", str(i), *common), logs / f"robot-{i}.log")
-                 for i in range(plan.robots) if i not in plan.remote]
+    local = [i for i in range(plan.robots) if i not in plan.remote]
+    for a in range(0, len(local), plan.per_process):
+        group = local[a : a + plan.per_process]
+        label = ",".join(map(str, group))
+        children.append(Child(f"robot {label}", _child_argv("agent", "--ids", label, *common),
+                              logs / f"robot-{label}.log", tuple(group)))
     interrupted = threading.Event()
     previous = {sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     router = ZenohOptions("router", (), tuple(listen), False, plan.zenoh_config, plan.namespace)
@@ -127,7 +140,7 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch, list[Child]], None] | None
         with router.open() as session:
             keys = Keys(plan.namespace)
             participant = Participant(session, keys, plan.robots, "launcher", 0, threading.Event())
-            watch = Watch(participant, record)
+            watch = Watch(participant, record, plan.watch_env)
             try:
                 for child in children:
                     child.start()

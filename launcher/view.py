@@ -132,8 +132,8 @@ class Reporter:
         dt = self.model.dt
         alive = {}
         for child in children or []:
-            if child.name.startswith("robot "):
-                alive[int(child.name.split()[1])] = child.proc is not None and child.proc.poll() is None
+            for r in child.robots:
+                alive[r] = child.alive
         for i, pose in enumerate(env["poses"]):
             v = w = float("nan")
             if i in prev and self.prev_env["tick"] == env["tick"] - 1:

@@ -301,6 +301,7 @@ def up_command(
     json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
     listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
     remote_agents: Optional[str] = typer.Option(None, "--remote-agents", help="robots started elsewhere (swarm agent --id I --connect ...): 3,4"),
+    per_process: int = typer.Option(1, "--robots-per-process", help="robots hosted by each agent process (each still its own participant)"),
     record: Optional[Path] = typer.Option(None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"),
     namespace: str = NamespaceOpt,
     zenoh_config: Optional[Path] = ZenohConfigOpt,
@@ -314,6 +315,7 @@ def up_command(
 
     _check_count(episodes, "--episodes", 0)
     _check_count(seed, "--seed", 0)
+    _check_count(per_process, "--robots-per-process", 1)
     if train_episodes is not None:
         _check_count(train_episodes, "--train-episodes", 1)
     if record is not None:
@@ -353,7 +355,8 @@ def up_command(
         if any(i >= model.n for i in remote):
             raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
-        plan = UpPlan(model.n, coordinator_args, list(listen), namespace, remote, zenoh_config, record, workdir)
+        plan = UpPlan(model.n, coordinator_args, list(listen), namespace, remote, zenoh_config, record, workdir,
+                      per_process, watch_env=reporter.live is not None)
         if remote:
             reporter.say(f"waiting for robot(s) {sorted(remote)}: start them with "
                          f"swarm agent --id I --connect {(listen or ['tcp/HOST:PORT'])[0]} --namespace {namespace}")

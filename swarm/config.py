@@ -86,6 +86,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "emulator.state_max_age": (0.01, 60.0),
     "emulator.status_rate": (0.1, 100.0),
     "emulator.late_tolerance": (0.0, 10.0),
+    "emulator.resend_after": (0.01, 60.0),
 }
 
 # String constants and the values they may take.

@@ -170,14 +170,11 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"),
         "point": floats("point", 2), "pose": floats("pose", 3),
     },
-    # robot i -> world: its unicycle command for a tick.
+    # robot i -> world and coordinator: its unicycle command for a tick and its share of the behavior's energy.
     "cmd": {
         "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"),
         "linear": real("linear"), "angular": real("angular"),  # v (m/s), ω (rad/s); "v" is the schema version
-    },
-    # robot i -> coordinator: its share of the running behavior's energy at a tick.
-    "energy": {
-        "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"), "share": real("share"),
+        "share": real("share"),
         "rejected": count("rejected"),  # how many payloads this robot has dropped so far
     },
     # coordinator -> all robots, at a switch: the behavior to run from ``tick`` on, and its graph.
@@ -195,6 +192,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "point": floats("point", 2), "poses": sequence("poses", floats("poses", 3), "robots"),
         "ended": flag("ended"), "reached": flag("reached"), "collisions": count("collisions"),
         "min_separation": real("min_separation"), "late": count("late"), "rejected": count("rejected"),
+        "ages": floats("ages", "robots"),
     },
     # coordinator -> watchers, a few times a second: what the live view shows.
     "status": {

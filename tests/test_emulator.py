@@ -100,8 +100,10 @@ def test_lockstep_poses_equal_the_engine_tick_by_tick(mission, policies, tmp_pat
 
 def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
     """One of each kind of bad payload, on every key a process of the swarm listens to."""
-    bad_cmd = msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0})
-    unknown = msgpack.packb({"v": 1, "k": "energy", "tick": 1, "epoch": 0, "robot": 99, "share": 0.0, "rejected": 0})
+    bad_cmd = msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0,
+                             "share": 0.0, "rejected": 0})
+    unknown = msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 99, "linear": 0.0, "angular": 0.0,
+                             "share": 0.0, "rejected": 0})
     wrong_type = msgpack.packb({"v": 1, "k": "params", "tick": "soon", "epoch": 0, "theta": 0.3, "phi": [0, 0]})
     stale = msgpack.packb({
         "v": 1, "k": "behavior", "tick": 0, "epoch": 0, "behavior": "cyclic_pursuit", "theta": 0.3, "phi": [0.0, 0.0],
@@ -110,10 +112,11 @@ def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
     })
     inf_env = msgpack.packb({"v": 1, "k": "env", "tick": 5, "episode": 0, "step": 5, "mission": "box",
                              "point": [math.inf, 0.0], "poses": [[0.0, 0.0, 0.0]] * robots, "ended": False,
-                             "reached": False, "collisions": 0, "min_separation": 1.0, "late": 0, "rejected": 0})
+                             "reached": False, "collisions": 0, "min_separation": 1.0, "late": 0, "rejected": 0,
+                             "ages": [0.0] * robots})
     return [
         (keys.robot(1, "cmd"), bad_cmd),  # NaN
-        (keys.robot(2, "energy"), unknown),  # unknown robot
+        (keys.robot(2, "cmd"), unknown),  # unknown robot
         (keys.params, wrong_type),  # wrong type
         (keys.behavior, stale),  # stale epoch
         (keys.env, inf_env),  # inf

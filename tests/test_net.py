@@ -31,7 +31,7 @@ def _wait_for(inbox: Inbox, count: int, timeout: float = 5.0) -> list[tuple[str,
 
 
 def _cmd(robot: int, tick: int) -> bytes:
-    return encode("cmd", tick=tick, epoch=0, robot=robot, linear=0.1, angular=0.0)
+    return encode("cmd", tick=tick, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.0, rejected=0)
 
 
 def test_payloads_cross_and_garbage_is_counted(endpoint):
@@ -44,9 +44,9 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
         time.sleep(0.5)  # let the subscription reach the sender
         garbage = [
             b"\xc1not msgpack",
-            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0}),
+            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0, "share": 0.0, "rejected": 0}),
             _cmd(0, 1)[:-3],
-            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 7, "linear": 0.0, "angular": 0.0}),
+            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 7, "linear": 0.0, "angular": 0.0, "share": 0.0, "rejected": 0}),
             b"\x00" * 70_000,
         ]
         block = zenoh.CongestionControl.BLOCK  # the default, DROP, may lose samples under load

@@ -15,8 +15,7 @@ CTX = Context(robots=3)
 GOOD = {
     "odom": dict(tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]]),
     "state": dict(tick=4, epoch=1, robot=1, point=[0.2, 0.3], pose=[0.15, 0.3, 0.0]),
-    "cmd": dict(tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0),
-    "energy": dict(tick=4, epoch=1, robot=0, share=0.002, rejected=0),
+    "cmd": dict(tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0, share=0.002, rejected=0),
     "behavior": dict(
         tick=4, epoch=2, behavior="cyclic_pursuit", theta=0.4, phi=[0.0, 0.1], cyclic=True,
         adjacency=[[0.0] * 3] * 3, lengths2=[[1.0] * 3] * 3, leader_gain=[0.0, 0.0, 0.0],
@@ -25,7 +24,7 @@ GOOD = {
     "params": dict(tick=5, epoch=2, theta=0.41, phi=[0.1, 0.0]),
     "env": dict(
         tick=4, episode=0, step=4, mission="box", point=[0.7, -0.3], poses=[[0.0, 0.0, 0.0]] * 3,
-        ended=False, reached=False, collisions=0, min_separation=0.3, late=0, rejected=0,
+        ended=False, reached=False, collisions=0, min_separation=0.3, late=0, rejected=0, ages=[0.001] * 3,
     ),
     "status": dict(
         tick=4, episode=0, behavior="cyclic_pursuit", epoch=2, theta=0.4, phi=[0.0, 0.1], energy=0.01,

@@ -44,6 +44,7 @@ class WorldProcess:
         self.episode = 0
         self.tick = 0
         self.sent_at: dict[int, float] = {}
+        self.odom: list[bytes] = [b""] * n  # this tick's odometry payloads, to send again if one is lost
         participant.mailbox.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
         participant.announce()
 
@@ -66,15 +67,16 @@ class WorldProcess:
         self.sent_at.pop(self.tick - 64, None)  # ages are measured over the last few ticks only
         for i in range(model.n):
             ids = np.flatnonzero(near[:, i])
-            out.put(keys.robot(i, "odom"), wire.encode(
+            self.odom[i] = wire.encode(
                 "odom", tick=self.tick, robot=i, pose=poses[i], ids=ids.tolist(), centres=xy[ids].tolist(),
-            ))
+            )
+            out.put(keys.robot(i, "odom"), self.odom[i])
         closest, collisions = w.safety_record(0)
         point = complex(w.env[model.mission.observed][0])
         out.put(keys.env, wire.encode(
             "env", tick=self.tick, episode=self.episode, step=int(w.step[0]), mission=model.mission.name,
             point=[point.real, point.imag], poses=poses, ended=ended, reached=reached, collisions=collisions,
-            min_separation=closest, late=self.late, rejected=self.p.mailbox.rejected.total,
+            min_separation=closest, late=self.late, rejected=self.p.mailbox.rejected.total, ages=self.ages.tolist(),
         ))
 
     def _take(self, msg: dict, at: float) -> None:
@@ -92,14 +94,20 @@ class WorldProcess:
             self.ages[i] = at - sent
 
     def _gather_lockstep(self) -> None:
-        """Wait until every robot's command for this tick is in."""
-        deadline = time.monotonic() + self.emulator["lockstep_timeout"]
+        """Wait until every robot's command for this tick is in; send the odometry again to the silent ones."""
+        start = time.monotonic()
+        deadline = start + self.emulator["lockstep_timeout"]
+        resend = start + self.emulator["resend_after"]
         while np.any(self.cmd_tick < self.tick):
             if self.p.stop.is_set():
                 return
-            got = self.p.mailbox.get(min(0.1, max(deadline - time.monotonic(), 0.0)))
+            got = self.p.mailbox.get(min(0.1, max(min(deadline, resend) - time.monotonic(), 0.0)))
             if got is not None:
                 self._take(got.msg, got.at)
+            elif time.monotonic() > resend:
+                resend = time.monotonic() + self.emulator["resend_after"]
+                for i in np.flatnonzero(self.cmd_tick < self.tick):
+                    self.p.out.put(self.p.keys.robot(int(i), "odom"), self.odom[i])
             elif time.monotonic() > deadline:
                 missing = np.flatnonzero(self.cmd_tick < self.tick).tolist()
                 raise SwarmError(f"lockstep: no command for tick {self.tick} from robot(s) {missing} "

@@ -1,0 +1,211 @@
+"""Benchmark: the emulator's lockstep ticks/s beside a bare Zenoh barrier, and real-time lateness.
+
+    python benchmarks/emulator_speed.py                  # N = 5, 20, 50, both clocks
+    python benchmarks/emulator_speed.py --robots 5 20 --seconds 20
+
+For each N it measures, in the same run and the same topology (a router in the
+launching process, every other process a peer that met the others there):
+
+* the bare barrier: a world process puts a tick to N robot processes, each puts
+  it back at once (no computation), and the world waits for all N;
+* lockstep: ``swarm up --clock lockstep`` (full controllers, collision avoidance,
+  the coordinator), ticks/s measured from the world's environment messages;
+* real time: ``swarm up --clock realtime`` at the 0.033 s step: the fraction of
+  late ticks (a robot's command for the tick not in when the world integrated it)
+  and the command latency (odometry out → command in, at the world) p50/p99.
+
+Robots are packed ``--per-process`` to a process (default: 1 up to 20 robots, 5 above).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from net.session import ZenohOptions, free_tcp_port  # noqa: E402
+
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+def _client(endpoint: str, mode: str = "peer") -> zenoh.Session:
+    """A session like the emulator's children: a peer that met the others at the router."""
+    return ZenohOptions(mode, (endpoint,)).open()
+
+
+# --- the bare barrier ---------------------------------------------------------------------
+
+
+def echo(endpoint: str, ids: list[int], ns: str) -> None:
+    """Robot processes of the barrier: a tick in, the same tick out, nothing computed."""
+    sessions = [_client(endpoint) for _ in ids]
+    inbox: "queue.SimpleQueue[tuple[int, bytes]]" = queue.SimpleQueue()
+    pubs, subs = {}, []
+    for s, i in zip(sessions, ids):
+        pubs[i] = s.declare_publisher(f"{ns}/robot/{i}/cmd", congestion_control=BLOCK, express=True)
+        subs.append(s.declare_subscriber(f"{ns}/robot/{i}/odom", lambda sample, i=i: inbox.put((i, sample.payload.to_bytes()))))
+    tokens = [s.liveliness().declare_token(f"{ns}/alive/echo/{i}") for s, i in zip(sessions, ids)]
+    try:
+        while True:
+            i, payload = inbox.get()
+            if payload == b"stop":
+                break
+            pubs[i].put(payload)
+    finally:
+        del tokens
+        for s in sessions:
+            s.close()
+
+
+def barrier_world(endpoint: str, n: int, ns: str, seconds: float) -> None:
+    """The world of the barrier: prints ticks/s over ``seconds``."""
+    with _client(endpoint) as s:
+        pubs = [s.declare_publisher(f"{ns}/robot/{i}/odom", congestion_control=BLOCK, express=True) for i in range(n)]
+        inbox: "queue.SimpleQueue[bytes]" = queue.SimpleQueue()
+        sub = s.declare_subscriber(f"{ns}/robot/*/cmd", lambda sample: inbox.put(sample.payload.to_bytes()))
+        deadline = time.monotonic() + 60
+        while len(list(s.liveliness().get(f"{ns}/alive/echo/*", timeout=1.0))) < n:
+            if time.monotonic() > deadline:
+                raise SystemExit("echo processes did not appear")
+            time.sleep(0.05)
+        ticks, start = 0, time.monotonic()
+        while time.monotonic() - start < seconds:
+            payload = ticks.to_bytes(8, "little")
+            for p in pubs:
+                p.put(payload)
+            for _ in range(n):
+                inbox.get(timeout=10)
+            ticks += 1
+        rate = ticks / (time.monotonic() - start)
+        for p in pubs:
+            p.put(b"stop")
+        sub.undeclare()
+        print(json.dumps({"ticks_per_s": rate}))
+
+
+def _groups(n: int, per: int) -> list[list[int]]:
+    return [list(range(a, min(a + per, n))) for a in range(0, n, per)]
+
+
+def bare_barrier(n: int, per: int, seconds: float) -> float:
+    endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench{os.getpid()}"
+    me = [sys.executable, __file__]
+    with ZenohOptions("router", (), (endpoint,)).open():
+        echoes = [subprocess.Popen([*me, "echo", endpoint, ns, ",".join(map(str, g))]) for g in _groups(n, per)]
+        try:
+            out = subprocess.run([*me, "barrier-world", endpoint, ns, str(n), str(seconds)], capture_output=True,
+                                 text=True, timeout=seconds + 120)
+        finally:
+            for p in echoes:
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+    if out.returncode != 0:
+        raise SystemExit(out.stderr)
+    return json.loads(out.stdout.strip().splitlines()[-1])["ticks_per_s"]
+
+
+# --- the emulator -------------------------------------------------------------------------------
+
+
+def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict:
+    """Run ``swarm up`` for about ``seconds`` and measure what its world publishes."""
+    endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench{os.getpid()}{clock}"
+    argv = [sys.executable, "-m", "swarm", "up", "--mission", "convoy", "--policy", str(policy), "--clock", clock,
+            "--namespace", ns, "--listen", endpoint, "--robots-per-process", str(per), "--json"]
+    up = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    arrivals: list[tuple[float, dict]] = []
+    lock = threading.Lock()
+    try:
+        time.sleep(1.0)
+        with _client(endpoint) as s:
+            import msgpack
+
+            def take(sample) -> None:
+                msg = msgpack.unpackb(sample.payload.to_bytes())
+                with lock:
+                    arrivals.append((time.monotonic(), msg))
+
+            sub = s.declare_subscriber(f"{ns}/world/env", take)
+            deadline = time.monotonic() + 120
+            while not arrivals and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(seconds)
+            sub.undeclare()
+    finally:
+        up.send_signal(2)
+        try:
+            up.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            up.kill()
+            up.communicate()
+    with lock:
+        got = list(arrivals)
+    skip = len(got) // 10  # the first ticks include the processes warming up
+    window = got[skip:]
+    (t0, m0), (t1, m1) = window[0], window[-1]
+    result = {"ticks_per_s": (m1["tick"] - m0["tick"]) / (t1 - t0), "ticks": m1["tick"] - m0["tick"]}
+    if clock == "realtime":
+        result["late_fraction"] = (m1["late"] - m0["late"]) / max(m1["tick"] - m0["tick"], 1)
+        ages = np.concatenate([np.asarray(m["ages"]) for _, m in window if "ages" in m])
+        ages = ages[ages > 0]
+        result["age_p50_ms"] = float(np.percentile(ages, 50) * 1e3)
+        result["age_p99_ms"] = float(np.percentile(ages, 99) * 1e3)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, nargs="+", default=[5, 20, 50])
+    parser.add_argument("--seconds", type=float, default=15.0)
+    parser.add_argument("--per-process", type=int, default=None)
+    parser.add_argument("--clocks", nargs="+", default=["lockstep", "realtime"])
+    args = parser.parse_args()
+    from swarm import config, policy_file
+    from swarm.model import Model
+    from swarm.policy_file import PolicyFile
+    from swarm.training import train
+
+    print(f"{'N':>3} {'per':>3} {'bare ticks/s':>12} {'lockstep':>9} {'ratio':>6} {'late %':>7} {'p50 ms':>7} {'p99 ms':>7}")
+    with tempfile.TemporaryDirectory() as work:
+        for n in args.robots:
+            model = Model.from_config(config.load("convoy", robots=n))
+            policy, _ = train(model, episodes=50, seed=0)
+            path = Path(work) / f"convoy{n}.json"
+            policy_file.save(path, PolicyFile("convoy", model.table, policy, 0, 50), model)
+            per = args.per_process or (1 if n <= 20 else 5)
+            bare = bare_barrier(n, per, args.seconds)
+            row = {"robots": n, "per_process": per, "bare": bare}
+            if "lockstep" in args.clocks:
+                row["lockstep"] = emulator(n, per, "lockstep", args.seconds, path)
+            if "realtime" in args.clocks:
+                row["realtime"] = emulator(n, per, "realtime", args.seconds, path)
+            lock = row.get("lockstep", {}).get("ticks_per_s", float("nan"))
+            rt = row.get("realtime", {})
+            print(f"{n:>3} {per:>3} {bare:>12.0f} {lock:>9.0f} {lock / bare:>6.2f} "
+                  f"{100 * rt.get('late_fraction', float('nan')):>7.2f} {rt.get('age_p50_ms', float('nan')):>7.2f} "
+                  f"{rt.get('age_p99_ms', float('nan')):>7.2f}", flush=True)
+            print(json.dumps(row), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "echo":
+        echo(sys.argv[2], [int(i) for i in sys.argv[4].split(",")], sys.argv[3])
+    elif len(sys.argv) > 1 and sys.argv[1] == "barrier-world":
+        barrier_world(sys.argv[2], int(sys.argv[4]), sys.argv[3], float(sys.argv[5]))
+    else:
+        main()
