@@ -73,10 +73,12 @@ class RobotAgent:
         self.last_cmd: bytes | None = None
         self.resend_after = self.model.table["emulator"]["resend_after"]
         self.asked_at = 0.0
+        self.failure: Exception | None = None
         self.seen = np.zeros(n, dtype=complex)
         self.x_team = np.zeros(n, dtype=complex)
         self.sensed = np.zeros(n, dtype=bool)
         keys, session, box = participant.keys, participant.session, participant.mailbox
+        box.serve(self.on_message)
         box.subscribe(session, keys.robot(i, "odom"), "odom")
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
@@ -207,24 +209,41 @@ class RobotAgent:
         for old in [t for t in self.params if t < k]:
             del self.params[old]
 
-    def run(self) -> None:
-        """Serve ticks until stopped."""
-        box, stop = self.p.mailbox, self.p.stop
-        while not stop.is_set():
-            wait = 0.1
-            if self.realtime and self.odom is not None and self.odom["tick"] > self.done_tick:
-                wait = max(self.patience - (time.monotonic() - self.odom_at), 0.0)
-            got = box.get(wait)
-            if got is not None:
-                self.handle(got)
+    def on_message(self, got: Received) -> None:
+        """A message, on the thread that received it (under the mailbox's lock): act on it at once."""
+        try:
+            self.handle(got)
             now = time.monotonic()
             if self.ready(now):
                 self.compute(now)
-            elif self._stuck(now):
-                self.asked_at = now
-                for j in self.running.needs.tolist():
-                    if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
-                        self._ask(j)
+        except Exception as exc:  # zenoh would swallow it on its thread: end the robot's loop with it
+            self.failure = exc
+            self.p.stop.set()
+
+    def run(self) -> None:
+        """Serve ticks until stopped: messages are handled as they arrive; this loop keeps the time."""
+        box, stop = self.p.mailbox, self.p.stop
+        while not stop.is_set():
+            wait = 0.1
+            with box.lock:
+                if self.realtime and self.odom is not None and self.odom["tick"] > self.done_tick:
+                    wait = max(self.patience - (time.monotonic() - self.odom_at), 0.0)
+            if stop.wait(min(wait, 0.1)):
+                break
+            with box.lock:
+                self._tend(time.monotonic())
+        if self.failure is not None:
+            raise self.failure
+
+    def _tend(self, now: float) -> None:
+        """What the time alone decides: a real-time tick whose neighbours are late; a lockstep one stuck."""
+        if self.ready(now):
+            self.compute(now)
+        elif self._stuck(now):
+            self.asked_at = now
+            for j in self.running.needs.tolist():
+                if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
+                    self._ask(j)
 
     def _stuck(self, now: float) -> bool:
         """Lockstep: waiting on neighbours' states for longer than a message should take."""

@@ -8,6 +8,9 @@ launching process, every other process a peer that met the others there):
 
 * the bare barrier: a world process puts a tick to N robot processes, each puts
   it back at once (no computation), and the world waits for all N;
+* the same with the emulator's extra hop: each robot first puts the tick on its
+  state key and waits for its two ring neighbours' before answering (the ceiling
+  of any design where robots hear from neighbours, not from the world);
 * lockstep: ``swarm up --clock lockstep`` (full controllers, collision avoidance,
   the coordinator), ticks/s measured from the world's environment messages;
 * real time: ``swarm up --clock realtime`` at the 0.033 s step: the fraction of
@@ -48,21 +51,41 @@ def _client(endpoint: str, mode: str = "peer") -> zenoh.Session:
 # --- the bare barrier ---------------------------------------------------------------------
 
 
-def echo(endpoint: str, ids: list[int], ns: str) -> None:
-    """Robot processes of the barrier: a tick in, the same tick out, nothing computed."""
+def echo(endpoint: str, ids: list[int], ns: str, n: int, exchange: bool) -> None:
+    """Robot processes of the barrier: a tick in, the same tick out, nothing computed.
+
+    With ``exchange``, each first puts the tick on its own state key and waits for
+    the states of its two neighbours on a ring (the emulator's extra hop).
+    """
     sessions = [_client(endpoint) for _ in ids]
-    inbox: "queue.SimpleQueue[tuple[int, bytes]]" = queue.SimpleQueue()
-    pubs, subs = {}, []
+    inbox: "queue.SimpleQueue[tuple[str, int, bytes]]" = queue.SimpleQueue()
+    pubs, states, subs = {}, {}, []
     for s, i in zip(sessions, ids):
         pubs[i] = s.declare_publisher(f"{ns}/robot/{i}/cmd", congestion_control=BLOCK, express=True)
-        subs.append(s.declare_subscriber(f"{ns}/robot/{i}/odom", lambda sample, i=i: inbox.put((i, sample.payload.to_bytes()))))
+        states[i] = s.declare_publisher(f"{ns}/robot/{i}/state", congestion_control=BLOCK, express=True)
+        subs.append(s.declare_subscriber(f"{ns}/robot/{i}/odom",
+                                         lambda sample, i=i: inbox.put(("odom", i, sample.payload.to_bytes()))))
+        if exchange:
+            for j in ((i - 1) % n, (i + 1) % n):
+                subs.append(s.declare_subscriber(f"{ns}/robot/{j}/state",
+                                                 lambda sample, i=i: inbox.put(("state", i, sample.payload.to_bytes()))))
     tokens = [s.liveliness().declare_token(f"{ns}/alive/echo/{i}") for s, i in zip(sessions, ids)]
+    heard: dict[tuple[int, bytes], int] = {}
     try:
         while True:
-            i, payload = inbox.get()
+            kind, i, payload = inbox.get()
             if payload == b"stop":
                 break
-            pubs[i].put(payload)
+            if not exchange:
+                pubs[i].put(payload)
+                continue
+            if kind == "odom":
+                states[i].put(payload)
+            count = heard.get((i, payload), 0) + (kind == "state")
+            heard[(i, payload)] = count
+            if count == 2:
+                del heard[(i, payload)]
+                pubs[i].put(payload)
     finally:
         del tokens
         for s in sessions:
@@ -99,11 +122,12 @@ def _groups(n: int, per: int) -> list[list[int]]:
     return [list(range(a, min(a + per, n))) for a in range(0, n, per)]
 
 
-def bare_barrier(n: int, per: int, seconds: float) -> float:
+def bare_barrier(n: int, per: int, seconds: float, exchange: bool = False) -> float:
     endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench{os.getpid()}"
     me = [sys.executable, __file__]
     with ZenohOptions("router", (), (endpoint,)).open():
-        echoes = [subprocess.Popen([*me, "echo", endpoint, ns, ",".join(map(str, g))]) for g in _groups(n, per)]
+        echoes = [subprocess.Popen([*me, "echo", endpoint, ns, ",".join(map(str, g)), str(n), str(int(exchange))])
+                  for g in _groups(n, per)]
         try:
             out = subprocess.run([*me, "barrier-world", endpoint, ns, str(n), str(seconds)], capture_output=True,
                                  text=True, timeout=seconds + 120)
@@ -180,7 +204,8 @@ def main() -> None:
     from swarm.policy_file import PolicyFile
     from swarm.training import train
 
-    print(f"{'N':>3} {'per':>3} {'bare ticks/s':>12} {'lockstep':>9} {'ratio':>6} {'late %':>7} {'p50 ms':>7} {'p99 ms':>7}")
+    print(f"{'N':>3} {'per':>3} {'bare ticks/s':>12} {'bare+exchange':>13} {'lockstep':>9} {'ratio':>6} "
+          f"{'late %':>7} {'p50 ms':>7} {'p99 ms':>7}")
     with tempfile.TemporaryDirectory() as work:
         for n in args.robots:
             model = Model.from_config(config.load("convoy", robots=n))
@@ -189,14 +214,15 @@ def main() -> None:
             policy_file.save(path, PolicyFile("convoy", model.table, policy, 0, 50), model)
             per = args.per_process or (1 if n <= 20 else 5)
             bare = bare_barrier(n, per, args.seconds)
-            row = {"robots": n, "per_process": per, "bare": bare}
+            exchange = bare_barrier(n, per, args.seconds, exchange=True)
+            row = {"robots": n, "per_process": per, "bare": bare, "bare_exchange": exchange}
             if "lockstep" in args.clocks:
                 row["lockstep"] = emulator(n, per, "lockstep", args.seconds, path)
             if "realtime" in args.clocks:
                 row["realtime"] = emulator(n, per, "realtime", args.seconds, path)
             lock = row.get("lockstep", {}).get("ticks_per_s", float("nan"))
             rt = row.get("realtime", {})
-            print(f"{n:>3} {per:>3} {bare:>12.0f} {lock:>9.0f} {lock / bare:>6.2f} "
+            print(f"{n:>3} {per:>3} {bare:>12.0f} {exchange:>13.0f} {lock:>9.0f} {lock / bare:>6.2f} "
                   f"{100 * rt.get('late_fraction', float('nan')):>7.2f} {rt.get('age_p50_ms', float('nan')):>7.2f} "
                   f"{rt.get('age_p99_ms', float('nan')):>7.2f}", flush=True)
             print(json.dumps(row), file=sys.stderr)
@@ -204,7 +230,7 @@ def main() -> None:
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "echo":
-        echo(sys.argv[2], [int(i) for i in sys.argv[4].split(",")], sys.argv[3])
+        echo(sys.argv[2], [int(i) for i in sys.argv[4].split(",")], sys.argv[3], int(sys.argv[5]), sys.argv[6] == "1")
     elif len(sys.argv) > 1 and sys.argv[1] == "barrier-world":
         barrier_world(sys.argv[2], int(sys.argv[4]), sys.argv[3], float(sys.argv[5]))
     else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import queue
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -160,33 +161,65 @@ class Received:
 
 
 class Mailbox:
-    """One queue for every subscription of a process, so a single loop serves them in arrival order.
+    """Every subscription of a process, in one place: queued for a loop, or handled as they arrive.
 
-    Payloads are checked when taken (:func:`swarm.wire.decode`); bad ones are
+    Payloads are checked on the way (:func:`swarm.wire.decode`); bad ones are
     dropped and counted in ``rejected`` and never reach the caller. A message
     whose ``robot`` field is not the robot its key names is refused too.
+
+    By default messages wait in one queue for :meth:`get`. After :meth:`serve`,
+    each good message is handed to the handler at once on the receiving thread,
+    under :attr:`lock` (hold it to touch what the handler touches): a thread
+    wake-up less per message, which is most of a lockstep tick's latency.
     """
 
     def __init__(self, context: Context):
         self.context = context
         self.rejected = RejectCounter()
+        self.lock = threading.RLock()
+        self._handler: Callable[[Received], None] | None = None
         self._queue: "queue.SimpleQueue[tuple[str, str, bytes, float]]" = queue.SimpleQueue()
 
+    def serve(self, handler: Callable[[Received], None]) -> None:
+        """Hand every good message to ``handler`` as it arrives (call before subscribing)."""
+        self._handler = handler
+
     def subscribe(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
-        put = self._queue.put
-        clock = time.monotonic
+        arrive, clock = self._arrive, time.monotonic
 
         def callback(sample: zenoh.Sample) -> None:
-            put((kind, str(sample.key_expr), sample.payload.to_bytes(), clock()))
+            arrive(kind, str(sample.key_expr), sample.payload.to_bytes(), clock())
 
         return session.declare_subscriber(key, callback)
 
     def post(self, kind: str, key: str, payload: bytes) -> None:
-        """Queue a payload that came another way (a query's reply)."""
-        self._queue.put((kind, key, payload, time.monotonic()))
+        """A payload that came another way (a query's reply)."""
+        self._arrive(kind, key, payload, time.monotonic())
+
+    def _arrive(self, kind: str, key: str, payload: bytes, at: float) -> None:
+        if self._handler is None:
+            self._queue.put((kind, key, payload, at))
+            return
+        with self.lock:
+            got = self._check(kind, key, payload, at)
+            if got is not None:
+                self._handler(got)
 
     def reject(self, reason: str) -> None:
-        self.rejected.add(reason)
+        with self.lock:
+            self.rejected.add(reason)
+
+    def _check(self, kind: str, key: str, payload: bytes, at: float) -> Received | None:
+        try:
+            msg = decode(kind, payload, self.context)
+        except Rejected as exc:
+            self.reject(exc.reason)
+            return None
+        robot = msg.get("robot")
+        if robot is not None and key_robot(key) != robot:
+            self.reject("wrong key")
+            return None
+        return Received(kind, key, msg, at)
 
     def get(self, timeout: float) -> Received | None:
         """The next good message within ``timeout`` seconds, or None."""
@@ -196,16 +229,9 @@ class Mailbox:
                 kind, key, payload, at = self._queue.get(timeout=max(deadline - time.monotonic(), 0.0))
             except queue.Empty:
                 return None
-            try:
-                msg = decode(kind, payload, self.context)
-            except Rejected as exc:
-                self.rejected.add(exc.reason)
-                continue
-            robot = msg.get("robot")
-            if robot is not None and key_robot(key) != robot:
-                self.rejected.add("wrong key")
-                continue
-            return Received(kind, key, msg, at)
+            got = self._check(kind, key, payload, at)
+            if got is not None:
+                return got
 
 
 def key_robot(key: str) -> int | None:
