@@ -29,7 +29,7 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
     stop = threading.Event()
     stop_on_signals(stop)
     keys = Keys(options.namespace)
-    with options.open() as session:
+    with options.open(wait) as session:
         spec = fetch_run(session, keys, wait, stop)
         WorldProcess(Participant(session, keys, spec.model().n, "world", 0, stop), spec).run()
 
@@ -39,7 +39,7 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
     stop_on_signals(stop)
     keys = Keys(options.namespace)
     with ExitStack() as stack:
-        sessions = [stack.enter_context(options.open()) for _ in ids]  # each robot its own participant
+        sessions = [stack.enter_context(options.open(wait)) for _ in ids]  # each robot its own participant
         spec = fetch_run(sessions[0], keys, wait, stop)
         n = spec.model().n
         bad = [i for i in ids if not 0 <= i < n]

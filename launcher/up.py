@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Callable, TextIO
 
 from net.process import Participant
-from net.session import Keys, ZenohOptions, free_tcp_port
+from net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
 from swarm import wire
 from swarm.errors import SwarmError
 
@@ -89,12 +89,23 @@ class Watch:
         self.status: dict | None = None
         self.env: dict | None = None
         self.record = record
-        self.lock = threading.Lock()
+        self.session, self.keys, self.robots = participant.session, participant.keys, participant.mailbox.context.robots
+        self._alive: dict[int, bool] = {}
+        self._alive_at = -1.0
         box = participant.mailbox
         box.subscribe(participant.session, participant.keys.status, "status")
         if env or record is not None:  # every tick's environment: only for a view or a recording
             box.subscribe(participant.session, participant.keys.env, "env")
         self.box = box
+
+    def alive(self) -> dict[int, bool]:
+        """Which robots hold their liveliness tokens (asked at most once a second)."""
+        now = time.monotonic()
+        if now - self._alive_at >= 1.0:
+            self._alive_at = now
+            up = alive_ids(self.session, self.keys, "agent", timeout=0.5)
+            self._alive = {i: str(i) in up for i in range(self.robots)}
+        return self._alive
 
     def pump(self, timeout: float) -> None:
         got = self.box.get(timeout)
@@ -112,7 +123,7 @@ def _child_argv(role: str, *args: str) -> list[str]:
     return [sys.executable, "-m", "swarm", role, *args]
 
 
-def run_swarm(plan: UpPlan, on_tick: Callable[[Watch, list[Child]], None] | None = None) -> Outcome:
+def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> Outcome:
     """Start the swarm, watch it until its run is done or it is interrupted, stop it; see the module docstring."""
     listen = plan.listen or [f"tcp/127.0.0.1:{free_tcp_port()}"]
     connect = [endpoint.replace("0.0.0.0", "127.0.0.1") for endpoint in listen]
@@ -160,12 +171,12 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch, list[Child]], None] | None
 
 
 def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event,
-               on_tick: Callable[[Watch, list[Child]], None] | None) -> str | None:
+               on_tick: Callable[[Watch], None] | None) -> str | None:
     """Watch until the coordinator says done, a child fails, or an interrupt; the failure, if any."""
     while not interrupted.is_set():
         watch.pump(0.1)
         if on_tick is not None:
-            on_tick(watch, children)
+            on_tick(watch)
         if watch.status is not None and watch.status["done"]:
             return None
         for child in children:

@@ -24,6 +24,7 @@ from rich.text import Text
 from swarm.model import Model
 
 ARENA_COLUMNS, ARENA_ROWS = 48, 15
+SIDE_BY_SIDE = 150  # terminal columns from which the two halves of the view sit side by side
 SPARK = "▁▂▃▄▅▆▇█"
 HEAT = ["grey23", "blue", "cyan", "green", "yellow", "red"]
 
@@ -62,7 +63,8 @@ class Reporter:
 
     # --- while running --------------------------------------------------------------
 
-    def tick(self, watch, children) -> None:
+    def tick(self, watch) -> None:
+        """Take what the watch has seen; redraw the live view at most five times a second."""
         status, env = watch.status, watch.env
         if status is not None and status["tick"] != self.last_status_tick:
             self.last_status_tick = status["tick"]
@@ -70,7 +72,7 @@ class Reporter:
             self._log_new(status)
         if self.live is not None and time.monotonic() - self.last_draw > 0.2:
             self.last_draw = time.monotonic()
-            self.live.update(self.render(status, env, children), refresh=True)
+            self.live.update(self.render(status, env, watch.alive()), refresh=True)
 
     def _log_new(self, status: dict) -> None:
         episodes = status["episodes"]
@@ -89,18 +91,29 @@ class Reporter:
 
     # --- the live view ----------------------------------------------------------------
 
-    def render(self, status: dict | None, env: dict | None, children=None) -> Group:
-        parts = []
+    def render(self, status: dict | None, env: dict | None, alive: dict[int, bool] | None = None):
+        """The whole view: the arena and the robots on the left, the coordinator's side on the right."""
+        left, right = [], []
         if env is not None:
-            parts.append(Panel(self._arena(env), title=f"{env['mission']}  episode {env['episode']}  "
-                               f"t = {env['step'] * self.model.dt:5.1f} s", expand=False))
-            parts.append(self._robots(env, status, children))
+            left.append(Panel(self._arena(env), title=f"{env['mission']}  episode {env['episode']}  "
+                              f"t = {env['step'] * self.model.dt:5.1f} s", expand=False))
+            left.append(self._robots(env, status, alive or {}))
+        else:
+            left.append(Text("waiting for the world…"))
         if status is not None:
-            parts.append(self._behavior(status))
+            right.append(self._behavior(status))
             if status["q"]:
-                parts.append(self._q_table(status))
-            parts.append(self._episodes(status))
-        return Group(*parts)
+                right.append(self._q_table(status))
+            right.append(self._episodes(status))
+        else:
+            right.append(Text("waiting for the coordinator…"))
+        if self.out.width < SIDE_BY_SIDE:
+            return Group(*left, *right)
+        grid = Table.grid(padding=(0, 2))
+        grid.add_column()
+        grid.add_column()
+        grid.add_row(Group(*left), Group(*right))
+        return grid
 
     def _arena(self, env: dict) -> Text:
         arena = self.model.arena
@@ -123,26 +136,25 @@ class Reporter:
             grid[r][c] = arrows[int(round(pose[2] / (math.pi / 4))) % 8]
         return Text("\n".join("".join(row) for row in grid))
 
-    def _robots(self, env: dict, status: dict | None, children) -> Table:
+    def _robots(self, env: dict, status: dict | None, alive: dict[int, bool]) -> Table:
         table = Table(title="robots", expand=False)
-        for column in ("id", "x", "y", "ψ", "v", "ω", "share", "alive"):
+        for column in ("id", "x", "y", "ψ", "v", "ω", "share", "age ms", "alive"):
             table.add_column(column, justify="right")
         shares = status["shares"] if status is not None else [0.0] * self.model.n
         prev = {i: p for i, p in enumerate(self.prev_env["poses"])} if self.prev_env else {}
         dt = self.model.dt
-        alive = {}
-        for child in children or []:
-            for r in child.robots:
-                alive[r] = child.alive
+        gap = env["tick"] - self.prev_env["tick"] if self.prev_env else 0
+        same = bool(self.prev_env) and self.prev_env["episode"] == env["episode"] and gap > 0
         for i, pose in enumerate(env["poses"]):
             v = w = float("nan")
-            if i in prev and self.prev_env["tick"] == env["tick"] - 1:
+            if same:  # speeds from the poses drawn last time (the view samples ticks, it does not see each)
                 old = prev[i]
-                v = math.hypot(pose[0] - old[0], pose[1] - old[1]) / dt
-                w = math.remainder(pose[2] - old[2], 2 * math.pi) / dt
+                v = math.hypot(pose[0] - old[0], pose[1] - old[1]) / (gap * dt)
+                w = math.remainder(pose[2] - old[2], 2 * math.pi) / (gap * dt)
             table.add_row(str(i), f"{pose[0]:+.2f}", f"{pose[1]:+.2f}", f"{pose[2]:+.2f}",
                           "—" if math.isnan(v) else f"{v:.3f}", "—" if math.isnan(w) else f"{w:+.2f}",
-                          f"{shares[i]:.2e}", {True: "yes", False: "[red]no[/red]"}.get(alive.get(i), "remote"))
+                          f"{shares[i]:.2e}", f"{1e3 * env['ages'][i]:.1f}",
+                          {True: "yes", False: "[red]no[/red]"}.get(alive.get(i), "?"))
         self.prev_env = env
         return table
 
@@ -162,7 +174,7 @@ class Reporter:
         q = np.asarray(status["q"], dtype=float)
         names = self.model.library.names
         table = Table(title="Q-table", expand=False)
-        table.add_column("state")
+        table.add_column("state", no_wrap=True)
         for name in names:
             table.add_column(name[:10], justify="right")
         lo, hi = float(q.min()), float(q.max())

@@ -57,9 +57,23 @@ class ZenohOptions:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         return conf
 
-    def open(self) -> zenoh.Session:
-        """Open a session; use it as ``with options.open() as session:`` so it always closes."""
-        return zenoh.open(self.config())
+    def open(self, wait: float = 0.0) -> zenoh.Session:
+        """Open a session, trying again for ``wait`` seconds while its endpoints cannot be reached.
+
+        Use it as ``with options.open() as session:`` so it always closes.
+        """
+        conf = self.config()
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                return zenoh.open(conf)
+            except zenoh.ZError as exc:
+                if time.monotonic() >= deadline:
+                    where = ", ".join(self.connect or self.listen) or "the network"
+                    reason = str(exc).split(" at /")[0].rstrip("!. ")  # zenoh appends its source location
+                    raise SwarmError(f"zenoh cannot open a session on {where}: {reason}") from None
+            time.sleep(0.2)
+            conf = self.config()  # a config is consumed by a failed open
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:

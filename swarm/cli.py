@@ -369,6 +369,23 @@ def up_command(
         raise SwarmError(outcome.failed)
 
 
+@app.command("status")
+def status_command(
+    mode: str = typer.Option("client", "--mode", help="zenoh mode: client (default here), peer or router"),
+    connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt,
+    wait: float = typer.Option(10.0, "--wait", help="seconds to wait for the swarm to answer"),
+    once: bool = typer.Option(False, "--once", help="print the swarm as it is now and exit"),
+    json_out: bool = typer.Option(False, "--json", help="with --once: one JSON object"),
+) -> None:
+    """Attach the live view to a running swarm, from any machine that can reach it."""
+    from launcher.status import attach
+
+    if not connect and not scouting:
+        raise SwarmError("give --connect ENDPOINT (the swarm's router, e.g. tcp/10.0.0.2:7447) or --multicast-scouting")
+    attach(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace), wait, once, json_out)
+
+
 def _say(message: str) -> None:
     err.print(message, markup=False, highlight=False, soft_wrap=True)
 
@@ -390,6 +407,11 @@ def main() -> None:
         else:
             _say(f"swarm: error: {exc.format_message()}")
         sys.exit(getattr(exc, "exit_code", 2))
+    except Exception as exc:
+        if type(exc).__name__ != "ZError":  # zenoh's own errors (a bad endpoint, a refused config) are user errors
+            raise
+        _say(f"swarm: error: zenoh: {str(exc).splitlines()[0]}")
+        sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+import os
+import sys
+import uuid
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from swarm import config
+from swarm import config, policy_file
+from swarm.engine import EVAL_STREAM, Engine, Job, episode_seed
 from swarm.model import Model
+from swarm.policy_file import PolicyFile
+from swarm.training import train
+
+SWARM = [sys.executable, "-m", "swarm"]
 
 
 def make_model(mission: str = "convoy", robots: int | None = None, **overrides: float) -> Model:
@@ -31,3 +41,45 @@ def box() -> Model:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+# --- for the emulator's tests ----------------------------------------------------------
+
+
+def namespace() -> str:
+    return f"t{uuid.uuid4().hex[:10]}"
+
+
+def leftovers(ns: str) -> list[int]:
+    """Processes still running whose command line names namespace ``ns``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if ns.encode() in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.fixture(scope="session")
+def policies(tmp_path_factory) -> dict[str, Path]:
+    """A briefly trained policy per mission (any policy will do: the engine runs the same one)."""
+    where = tmp_path_factory.mktemp("policies")
+    paths = {}
+    for mission in ("box", "convoy"):
+        model = Model.from_config(config.load(mission))
+        policy, _ = train(model, episodes=60, seed=3)
+        paths[mission] = where / f"{mission}.json"
+        policy_file.save(paths[mission], PolicyFile(mission, model.table, policy, 3, 60), model)
+    return paths
+
+
+def engine_episode(policy: Path, seed: int) -> tuple[np.ndarray, float]:
+    loaded, model = policy_file.load(policy)
+    engine = Engine(model, batch=1, record_poses=True)
+    result = engine.run([Job(episode_seed(seed, EVAL_STREAM, 0), loaded.policy.episode, 0)])[0]
+    return np.array(engine.poses[0]), result.ret

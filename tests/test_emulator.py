@@ -8,45 +8,16 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
-import sys
 import threading
 import time
-import uuid
-from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
 
 from net.session import Keys, ZenohOptions, free_tcp_port
-from swarm import config, policy_file
-from swarm.engine import EVAL_STREAM, Engine, Job, episode_seed
-from swarm.model import Model
-from swarm.policy_file import PolicyFile
-from swarm.training import train
-
-SWARM = [sys.executable, "-m", "swarm"]
-
-
-def namespace() -> str:
-    return f"t{uuid.uuid4().hex[:10]}"
-
-
-def leftovers(ns: str) -> list[int]:
-    """Processes still running whose command line names namespace ``ns``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if ns.encode() in cmdline:
-            found.append(int(entry.name))
-    return found
+from tests.conftest import SWARM, engine_episode, leftovers, namespace
 
 
 def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
@@ -54,26 +25,6 @@ def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess
                           stdin=subprocess.DEVNULL)
     assert leftovers(ns) == [], "swarm up left processes behind"
     return done
-
-
-@pytest.fixture(scope="module")
-def policies(tmp_path_factory) -> dict[str, Path]:
-    """A briefly trained policy per mission (any policy will do: the engine runs the same one)."""
-    where = tmp_path_factory.mktemp("policies")
-    paths = {}
-    for mission in ("box", "convoy"):
-        model = Model.from_config(config.load(mission))
-        policy, _ = train(model, episodes=60, seed=3)
-        paths[mission] = where / f"{mission}.json"
-        policy_file.save(paths[mission], PolicyFile(mission, model.table, policy, 3, 60), model)
-    return paths
-
-
-def engine_episode(policy: Path, seed: int) -> tuple[np.ndarray, float]:
-    loaded, model = policy_file.load(policy)
-    engine = Engine(model, batch=1, record_poses=True)
-    result = engine.run([Job(episode_seed(seed, EVAL_STREAM, 0), loaded.policy.episode, 0)])[0]
-    return np.array(engine.poses[0]), result.ret
 
 
 @pytest.mark.parametrize("mission", ["box", "convoy"])
@@ -212,3 +163,54 @@ def test_bad_options_are_one_line_errors(args, message, policies):
     done = subprocess.run([*SWARM, *args], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and message in done.stderr, done.stderr
+
+
+def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
+    """Real time (4× speed), no terminal: plain log lines, a summary table; `swarm status --once` from outside."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen(
+        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
+         "--speed", "4", "--listen", endpoint],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )
+    try:
+        status = subprocess.run([*SWARM, "status", "--connect", endpoint, "--namespace", ns, "--once", "--json",
+                                 "--wait", "60"], capture_output=True, text=True, timeout=90)
+        out, err = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert status.returncode == 0, status.stderr
+    seen = json.loads(status.stdout)
+    assert seen["mission"] == "box" and seen["robots"] == 5 and seen["alive"] == [0, 1, 2, 3, 4]
+    assert len(seen["poses"]) == 5 and seen["behavior"] in ("static_formation", "formation_with_leader",
+                                                           "cyclic_pursuit", "leader_follower", "triangulation_coverage")
+    assert proc.returncode == 0, err
+    assert "episode 0: return" in err and "goal" in err
+    assert "box: 1 episodes over Zenoh" in out and "rejected messages: 0" in out
+    assert leftovers(ns) == []
+
+
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
+def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, policies):
+    import signal as signals
+
+    ns = namespace()
+    proc = subprocess.Popen(
+        [*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy", str(policies["convoy"]), "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(6.0)  # started, and running in real time
+        proc.send_signal(getattr(signals, signal_name))
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["episodes"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0
+    assert leftovers(ns) == []

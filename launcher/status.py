@@ -1,0 +1,67 @@
+"""``swarm status``: the live view of a running swarm, from any machine that can reach it.
+
+It joins the swarm's Zenoh network as one more participant that only listens:
+it asks the coordinator for the run (to know the arena, the behaviors and the
+team), then follows the coordinator's status and the world's environment.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+import uuid
+
+from launcher.mains import fetch_run
+from launcher.up import Watch
+from launcher.view import Reporter
+from net.process import Participant, stop_on_signals
+from net.session import Keys, ZenohOptions
+from swarm.errors import SwarmError
+
+
+def attach(options: ZenohOptions, wait: float, once: bool, json_out: bool) -> None:
+    """Show the swarm until it is done or Ctrl-C; ``once``: print one snapshot and return."""
+    stop = threading.Event()
+    stop_on_signals(stop)
+    keys = Keys(options.namespace)
+    with options.open(wait) as session:
+        spec = fetch_run(session, keys, wait, stop)
+        model = spec.model()
+        watcher = Participant(session, keys, model.n, "watcher", uuid.uuid4().hex[:8], threading.Event())
+        watch = Watch(watcher, None, env=True)
+        reporter = Reporter(model, live=sys.stdout.isatty() and not once and not json_out, quiet=json_out)
+        deadline = time.monotonic() + wait
+        try:
+            while not stop.is_set():
+                watch.pump(0.1)
+                if once:
+                    if watch.status is not None and watch.env is not None:
+                        break
+                    if time.monotonic() > deadline:
+                        raise SwarmError(f"no status from the swarm '{options.namespace}' within {wait:g} s")
+                    continue
+                reporter.tick(watch)
+                if watch.status is not None and watch.status["done"]:
+                    break
+        finally:
+            reporter.close()
+        if once:
+            snapshot = snapshot_of(watch, model)
+            if json_out:
+                sys.stdout.write(json.dumps(snapshot) + "\n")
+            else:
+                reporter.out.print(reporter.render(watch.status, watch.env, watch.alive()))
+
+
+def snapshot_of(watch: Watch, model) -> dict:
+    """The swarm now, as one JSON object."""
+    status, env = watch.status, watch.env
+    return {
+        "mission": model.mission.name, "robots": model.n, "tick": env["tick"], "episode": env["episode"],
+        "step": env["step"], "behavior": status["behavior"], "epoch": status["epoch"], "theta": status["theta"],
+        "energy": status["energy"], "episodes_done": len(status["episodes"]),
+        "alive": sorted(i for i, up in watch.alive().items() if up), "rejected": status["rejected"],
+        "poses": env["poses"],
+    }
