@@ -215,12 +215,15 @@ def robot_control(
         radius = library.cycle_radius(np.array([theta]))
         u, share = cyclic_terms(x_team[i : i + 1], gap_next, gap_prev, np.array([phi]), radius, library)
         return complex(u[0]), float(share[0])
-    x_self = x_team[i : i + 1]
+    # Robot i twice, as two columns: numpy then sums over the neighbours one by one, in the
+    # engine's order, instead of pairwise along a contiguous axis (which moves the last bit).
+    pair = np.array([i, i])
+    x_self = x_team[pair]
     diff, dist2 = relative(x_self, x_team[:, None])
-    lengths2 = (theta * theta) * graph.lengths2[:, i : i + 1]
-    u, share = consensus_terms(diff, dist2, graph.adjacency[:, i : i + 1], lengths2)
+    lengths2 = (theta * theta) * graph.lengths2[:, pair]
+    u, share = consensus_terms(diff, dist2, graph.adjacency[:, pair], lengths2)
     if np.any(graph.leader_gain):
-        u_lead, share_lead = leader_terms(x_self, np.array([phi]), graph.leader_gain[i : i + 1])
+        u_lead, share_lead = leader_terms(x_self, np.array([phi, phi]), graph.leader_gain[pair])
         u, share = u + u_lead, share + share_lead
     return complex(u[0]), float(share[0])
 
@@ -250,8 +253,10 @@ def robot_speeds(model: Model, u: complex, centre: complex, head: complex, seen:
     elsewhere), ``sensed`` ``(N,)`` marks the sensed ones: the arrays
     :func:`robot_command` takes for one robot, with the closest sensed distance.
     """
-    d, d2 = relative(np.array([centre]), seen[:, None])
-    closest2 = np.array([np.min(d2[sensed, 0])]) if sensed.any() else np.array([np.inf])
-    v, omega = robot_command(model, np.array([u]), np.array([centre]), np.array([head]), d, d2, sensed[:, None],
-                             avoid_collisions, closest2)
+    # The robot twice, as two columns, for the engine's summation order (see robot_control).
+    twice = np.array([centre, centre])
+    d, d2 = relative(twice, seen[:, None])
+    closest2 = np.full(2, np.min(d2[sensed, 0]) if sensed.any() else np.inf)
+    v, omega = robot_command(model, np.array([u, u]), twice, np.array([head, head]), d, d2,
+                             np.column_stack((sensed, sensed)), avoid_collisions, closest2)
     return float(v[0]), float(omega[0])

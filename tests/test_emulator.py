@@ -214,3 +214,25 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, policies):
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["episodes"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0
     assert leftovers(ns) == []
+
+
+def test_learning_online_equals_the_engines_algorithm_1(tmp_path):
+    """`swarm up --learn`: the coordinator learns while the robots run, checkpointing after every episode;
+    in lockstep its Q-table is the engine's after the same episodes with one actor."""
+    from swarm import config, policy_file
+    from swarm.model import Model
+    from swarm.training import train
+
+    checkpoint = tmp_path / "learned.json"
+    done = up("--mission", "box", "--learn", "--episodes", "2", "--clock", "lockstep", "--seed", "5",
+              "--checkpoint", str(checkpoint), "--json", ns=namespace())
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["episodes"] == 2
+    learned, _ = policy_file.load(checkpoint, "box")
+    assert learned.episodes == 2 and learned.seed == 5
+    expected, results = train(Model.from_config(config.load("box")), episodes=2, seed=5, actors=1)
+    assert summary["returns"] == [r.ret for r in results]  # bit for bit: the same laws in the same order
+    assert np.array_equal(learned.policy.q, expected.q)
+    assert np.array_equal(learned.policy.store.theta, expected.store.theta)
+    assert np.array_equal(learned.policy.store.phi, expected.store.phi)

@@ -1,4 +1,4 @@
-"""What one robot computes from its neighbours alone equals the engine's batched rows (to rounding).
+"""What one robot computes from its neighbours alone equals the engine's batched rows, bit for bit.
 
 This is the law a robot process will run (issue 3): it sees only its own state and
 the states its graph neighbours send, and what it senses for collision avoidance.
@@ -11,7 +11,7 @@ import pytest
 
 from swarm.barrier import relative
 from swarm.behaviors import BEHAVIORS, start_graph
-from swarm.model import TeamGraphs, robot_command, robot_control, team_control
+from swarm.model import TeamGraphs, robot_command, robot_control, robot_speeds, team_control
 from swarm.robot import control_points, heading
 
 from conftest import make_model
@@ -24,7 +24,7 @@ def _teams(model, batch, rng, spread):
 
 
 @pytest.mark.parametrize("name", BEHAVIORS)
-@pytest.mark.parametrize("robots", [3, 5, 8])
+@pytest.mark.parametrize("robots", [3, 5, 8, 20])
 def test_robot_control_from_neighbours_equals_the_engine(name, robots):
     model = make_model("convoy", robots=robots)
     lib, m = model.library, model.library.index(name)
@@ -51,9 +51,8 @@ def test_robot_control_from_neighbours_equals_the_engine(name, robots):
                 heard = (graph.adjacency[:, i] > 0) | (np.arange(robots) == i)
             known = np.where(heard, x[b], 0.0)
             u_i, share_i = robot_control(lib, i, known, graph, bool(lib.cyclic[m]), float(theta[b]), complex(phi[b]))
-            # The same operations; numpy may sum a long axis in another order (last bit).
-            assert u_i == pytest.approx(u[b, i], rel=1e-12, abs=1e-15)
-            assert share_i == pytest.approx(share[b, i], rel=1e-12, abs=1e-15)
+            # The same operations in the same order: the very same bits.
+            assert u_i == u[b, i] and share_i == share[b, i]
 
 
 def test_robot_command_from_what_it_senses_equals_the_engine():
@@ -71,8 +70,6 @@ def test_robot_command_from_what_it_senses_equals_the_engine():
             # Robot i senses the centres within range (the world's sensed message); zeros elsewhere.
             near = np.abs(centre[b] - centre[b, i]) ** 2 < sensing2
             seen = np.where(near, centre[b], 0.0)
-            d_i, d2_i = relative(centre[b, i : i + 1], seen[:, None])
-            v_i, omega_i = robot_command(model, u[b, i : i + 1], centre[b, i : i + 1], head[b, i : i + 1],
-                                         d_i, d2_i, near[:, None])
-            assert v_i[0] == pytest.approx(v[b, i], rel=1e-12, abs=1e-15)
-            assert omega_i[0] == pytest.approx(omega[b, i], rel=1e-12, abs=1e-15)
+            v_i, omega_i = robot_speeds(model, complex(u[b, i]), complex(centre[b, i]), complex(head[b, i]), seen,
+                                        near & (np.arange(6) != i))
+            assert v_i == v[b, i] and omega_i == omega[b, i]
