@@ -96,8 +96,9 @@ def barrier_world(endpoint: str, n: int, ns: str, seconds: float) -> None:
     """The world of the barrier: prints ticks/s over ``seconds``."""
     with _client(endpoint) as s:
         pubs = [s.declare_publisher(f"{ns}/robot/{i}/odom", congestion_control=BLOCK, express=True) for i in range(n)]
-        inbox: "queue.SimpleQueue[bytes]" = queue.SimpleQueue()
-        sub = s.declare_subscriber(f"{ns}/robot/*/cmd", lambda sample: inbox.put(sample.payload.to_bytes()))
+        inbox: "queue.SimpleQueue[tuple[str, bytes]]" = queue.SimpleQueue()
+        sub = s.declare_subscriber(f"{ns}/robot/*/cmd",
+                                   lambda sample: inbox.put((str(sample.key_expr), sample.payload.to_bytes())))
         deadline = time.monotonic() + 60
         while len(list(s.liveliness().get(f"{ns}/alive/echo/*", timeout=1.0))) < n:
             if time.monotonic() > deadline:
@@ -108,8 +109,16 @@ def barrier_world(endpoint: str, n: int, ns: str, seconds: float) -> None:
             payload = ticks.to_bytes(8, "little")
             for p in pubs:
                 p.put(payload)
-            for _ in range(n):
-                inbox.get(timeout=10)
+            answered: set[str] = set()
+            while len(answered) < n:
+                try:
+                    key, got = inbox.get(timeout=0.5)
+                except queue.Empty:  # a subscription not yet in place when the tick went out: again
+                    for p in pubs:
+                        p.put(payload)
+                    continue
+                if got == payload:
+                    answered.add(key)
             ticks += 1
         rate = ticks / (time.monotonic() - start)
         for p in pubs:

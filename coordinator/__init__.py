@@ -21,7 +21,7 @@ import numpy as np
 import zenoh
 
 from net.process import Participant
-from net.session import wait_alive
+from net.session import Received, wait_alive
 from swarm import wire
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
 from swarm.learning import exploration_rate
@@ -103,7 +103,10 @@ class CoordinatorProcess:
         self.last_status = 0.0
         self.done = False
         self._run_payload = spec.encode()
+        self.failure: Exception | None = None
+        self.waiting_since = time.monotonic()
         box, session, keys = participant.mailbox, participant.session, participant.keys
+        box.serve(self._on_message)
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
         self._queryable = session.declare_queryable(keys.run, self._answer)
@@ -257,6 +260,25 @@ class CoordinatorProcess:
             switches=list(self.switches), rejected=rejected, done=self.done,
         )
 
+    def _advance(self) -> None:
+        """Every tick whose inputs are all in, in order."""
+        while not self.done and (ready := self._ready()) is not None:
+            self.step(*ready)
+            self.envs.pop(self.tick, None)
+            self.shares.pop(self.tick, None)
+            self.heard.pop(self.tick, None)
+            self.tick += 1
+            self.waiting_since = time.monotonic()
+
+    def _on_message(self, got: Received) -> None:
+        """A message, on the thread that received it (under the mailbox's lock): act on it at once."""
+        try:
+            self.handle(got.kind, got.msg)
+            self._advance()
+        except Exception as exc:  # zenoh would swallow it on its thread: end the loop with it
+            self.failure = exc
+            self.p.stop.set()
+
     def run(self) -> list[EpisodeSummary]:
         """Serve the run until its episodes are done (or until stopped); returns the episodes."""
         p, n = self.p, self.model.n
@@ -264,29 +286,24 @@ class CoordinatorProcess:
         wait_alive(p.session, p.keys, "agent", {str(i) for i in range(n)}, timeout, p.stop.is_set)
         wait_alive(p.session, p.keys, "world", {"0"}, timeout, p.stop.is_set)
         period = 1.0 / self.emulator["status_rate"]
-        resend_after, waiting_since = self.emulator["resend_after"], time.monotonic()
-        while not p.stop.is_set() and not self.done:
-            got = p.mailbox.get(0.05)
-            if got is not None:
-                self.handle(got.kind, got.msg)
-            elif self._stuck(time.monotonic() - waiting_since, resend_after):
-                waiting_since = time.monotonic()
-                self._publish_behavior(self.behavior_tick, log=False)
-                self._publish_params(self.tick)  # a robot may have missed them: they are idempotent
-            while (ready := self._ready()) is not None:
-                self.step(*ready)
-                self.envs.pop(self.tick, None)
-                self.shares.pop(self.tick, None)
-                self.heard.pop(self.tick, None)
-                self.tick += 1
-                waiting_since = time.monotonic()
-                if self.done:
-                    break
-            now = time.monotonic()
-            if now - self.last_status >= period:
-                self.last_status = now
-                p.out.put(p.keys.status, self.status())
-        p.out.put(p.keys.status, self.status())
-        if self.done:
-            p.out.put(p.keys.stop, wire.encode("stop", tick=self.tick, reason="done"))
-        return self.finished
+        resend_after = self.emulator["resend_after"]
+        lock = p.mailbox.lock
+        with lock:
+            self.waiting_since = time.monotonic()
+        while not p.stop.wait(0.05) and not self.done:
+            with lock:
+                if self._stuck(time.monotonic() - self.waiting_since, resend_after):
+                    self.waiting_since = time.monotonic()
+                    self._publish_behavior(self.behavior_tick, log=False)
+                    self._publish_params(self.tick)  # a robot may have missed them: they are idempotent
+                now = time.monotonic()
+                if now - self.last_status >= period:
+                    self.last_status = now
+                    p.out.put(p.keys.status, self.status())
+        if self.failure is not None:
+            raise self.failure
+        with lock:
+            p.out.put(p.keys.status, self.status())
+            if self.done:
+                p.out.put(p.keys.stop, wire.encode("stop", tick=self.tick, reason="done"))
+            return self.finished

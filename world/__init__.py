@@ -2,10 +2,11 @@
 
 A thin shell over :class:`swarm.physics.World` (a batch of one team). Every tick
 it publishes each robot's odometry (its pose and the centres it senses) and the
-environment, then integrates the robots' commands: in lockstep once every
-robot's command for the tick is in, in real time at the step's period with the
-latest command of each (a robot silent for ``emulator.command_timeout`` is
-stopped). When an episode ends it starts the run's next one.
+environment, then integrates the robots' commands: in lockstep as soon as the
+last command of the tick arrives (on the thread that received it), in real time
+at the step's period with the latest command of each (a robot silent for
+``emulator.command_timeout`` is stopped). When an episode ends it starts the
+run's next one.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import time
 import numpy as np
 
 from net.process import Participant
-from net.session import Keys, wait_alive
+from net.session import Received, wait_alive
 from swarm import wire
 from swarm.barrier import closest2, relative
 from swarm.errors import SwarmError
@@ -45,6 +46,11 @@ class WorldProcess:
         self.tick = 0
         self.sent_at: dict[int, float] = {}
         self.odom: list[bytes] = [b""] * n  # this tick's odometry payloads, to send again if one is lost
+        self.running = True
+        self.ended = False
+        self.failure: Exception | None = None
+        self._live = np.ones(1, dtype=bool)
+        participant.mailbox.serve(self._on_message)
         participant.mailbox.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
         participant.announce()
 
@@ -93,36 +99,9 @@ class WorldProcess:
         if sent is not None:
             self.ages[i] = at - sent
 
-    def _gather_lockstep(self) -> None:
-        """Wait until every robot's command for this tick is in; send the odometry again to the silent ones."""
-        start = time.monotonic()
-        deadline = start + self.emulator["lockstep_timeout"]
-        resend = start + self.emulator["resend_after"]
-        while np.any(self.cmd_tick < self.tick):
-            if self.p.stop.is_set():
-                return
-            got = self.p.mailbox.get(min(0.1, max(min(deadline, resend) - time.monotonic(), 0.0)))
-            if got is not None:
-                self._take(got.msg, got.at)
-            elif time.monotonic() > resend:
-                resend = time.monotonic() + self.emulator["resend_after"]
-                for i in np.flatnonzero(self.cmd_tick < self.tick):
-                    self.p.out.put(self.p.keys.robot(int(i), "odom"), self.odom[i])
-            elif time.monotonic() > deadline:
-                missing = np.flatnonzero(self.cmd_tick < self.tick).tolist()
-                raise SwarmError(f"lockstep: no command for tick {self.tick} from robot(s) {missing} "
-                                 f"within {self.emulator['lockstep_timeout']:g} s")
-
-    def _gather_realtime(self, deadline: float) -> None:
-        """Take commands until the tick's deadline; stop robots silent too long; count a late tick."""
-        while not self.p.stop.is_set():
-            left = deadline - time.monotonic()
-            if left <= 0.0:
-                break
-            got = self.p.mailbox.get(left)
-            if got is not None:
-                self._take(got.msg, got.at)
-        if np.any(self.cmd_tick < self.tick):
+    def _close_realtime_tick(self) -> None:
+        """Real time, at the tick's deadline: count it late if a command is missing; stop robots silent too long."""
+        if not self.ended and np.any(self.cmd_tick < self.tick):
             self.late += 1
         silent = time.monotonic() - self.cmd_at > self.emulator["command_timeout"]
         self.v[0, silent] = 0.0
@@ -134,36 +113,84 @@ class WorldProcess:
 
     # --- the run -----------------------------------------------------------------
 
+    def _begin_tick(self) -> None:
+        """Publish this tick; if it ends the episode, note it (its commands will not be used)."""
+        mission = self.model.mission
+        self.head, self.x, c_dist2, self.closest = self._geometry()
+        reached = bool(mission.reached(self.x, self.world.env)[0]) if mission.has_goal else False
+        self.ended = reached or bool(self.world.step[0] >= mission.steps)
+        self.publish(self.x, c_dist2, self.ended, reached)
+        self.tick_started = time.monotonic()
+        self.resend_at = self.tick_started + self.emulator["resend_after"]
+
+    def _end_tick(self) -> bool:
+        """Integrate this tick's commands (or start the next episode); False when the run's episodes are done."""
+        if self.ended:
+            self.episode += 1
+            self.tick += 1
+            if self.spec.episodes and self.episode >= self.spec.episodes:
+                return False  # the coordinator closes the run
+            self._reset()
+            return True
+        self.world.advance(self.v, self.omega, self.head, self.x, self.closest, self._live, True)
+        self.tick += 1
+        return True
+
+    def _lockstep_step(self) -> None:
+        """Lockstep, on the receiving thread: once every command of the tick is in, the next tick."""
+        while self.running and not self.p.stop.is_set() and (self.ended or np.all(self.cmd_tick >= self.tick)):
+            self.running = self._end_tick()
+            if self.running:
+                self._begin_tick()
+
+    def _on_message(self, got: Received) -> None:
+        try:
+            self._take(got.msg, got.at)
+            if self.spec.clock == "lockstep":
+                self._lockstep_step()
+        except Exception as exc:  # zenoh would swallow it on its thread: end the loop with it
+            self.failure = exc
+            self.p.stop.set()
+
+    def _tend_lockstep(self) -> None:
+        """What time alone decides in lockstep: ask silent robots again; give up after the timeout."""
+        now = time.monotonic()
+        silent = np.flatnonzero(self.cmd_tick < self.tick)
+        if now > self.tick_started + self.emulator["lockstep_timeout"]:
+            raise SwarmError(f"lockstep: no command for tick {self.tick} from robot(s) {silent.tolist()} "
+                             f"within {self.emulator['lockstep_timeout']:g} s")
+        if now > self.resend_at:
+            self.resend_at = now + self.emulator["resend_after"]
+            for i in silent:
+                self.p.out.put(self.p.keys.robot(int(i), "odom"), self.odom[i])
+
     def run(self) -> None:
         """Run the episodes of the run (or until stopped)."""
         p, n = self.p, self.model.n
         wait_alive(p.session, p.keys, "agent", {str(i) for i in range(n)}, self.emulator["startup_timeout"], p.stop.is_set)
         wait_alive(p.session, p.keys, "coordinator", {"0"}, self.emulator["startup_timeout"], p.stop.is_set)
-        mission, live = self.model.mission, np.ones(1, dtype=bool)
-        self._reset()
-        next_tick_at = time.monotonic()
-        while not p.stop.is_set():
-            head, x, c_dist2, closest = self._geometry()
-            ended = bool(self.world.step[0] >= mission.steps)
-            reached = bool(mission.reached(x, self.world.env)[0]) if mission.has_goal else False
-            self.publish(x, c_dist2, ended or reached, reached)
-            if self.spec.clock == "lockstep":
-                if not (ended or reached):  # an ended tick's commands are never used
-                    self._gather_lockstep()
-            else:
+        lock = p.mailbox.lock
+        with lock:
+            self._reset()
+            self._begin_tick()
+        if self.spec.clock == "lockstep":
+            with lock:
+                self._lockstep_step()  # an episode can end on its first tick
+            while self.running and not p.stop.wait(0.1):
+                with lock:
+                    self._tend_lockstep()
+        else:
+            next_tick_at = time.monotonic()
+            while self.running and not p.stop.is_set():
                 next_tick_at += self.period
-                self._gather_realtime(next_tick_at)
-                if time.monotonic() > next_tick_at + self.emulator["late_tolerance"] * self.period:
-                    next_tick_at = time.monotonic()  # the world itself fell behind: do not rush to catch up
-            if p.stop.is_set():
-                break
-            if ended or reached:
-                self.episode += 1
-                self.tick += 1
-                if self.spec.episodes and self.episode >= self.spec.episodes:
-                    break  # the coordinator closes the run
-                self._reset()
-                continue
-            self.world.advance(self.v, self.omega, head, x, closest, live, True)
-            self.tick += 1
+                p.stop.wait(max(next_tick_at - time.monotonic(), 0.0))
+                with lock:
+                    self._close_realtime_tick()
+                    if time.monotonic() > next_tick_at + self.emulator["late_tolerance"] * self.period:
+                        next_tick_at = time.monotonic()  # the world itself fell behind: do not rush to catch up
+                    self.running = self._end_tick()
+                    if self.running:
+                        self._begin_tick()
+        if self.failure is not None:
+            raise self.failure
         p.stop.wait(self.emulator["lockstep_timeout"])  # stay until the coordinator says stop
