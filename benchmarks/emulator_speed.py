@@ -17,7 +17,7 @@ launching process, every other process a peer that met the others there):
   late ticks (a robot's command for the tick not in when the world integrated it)
   and the command latency (odometry out → command in, at the world) p50/p99.
 
-Robots are packed ``--per-process`` to a process (default: 1 up to 20 robots, 5 above).
+Robots are packed ``--per-process`` to a process (default: 1 up to 20 robots, 10 above).
 """
 
 from __future__ import annotations
@@ -221,7 +221,7 @@ def main() -> None:
             policy, _ = train(model, episodes=50, seed=0)
             path = Path(work) / f"convoy{n}.json"
             policy_file.save(path, PolicyFile("convoy", model.table, policy, 0, 50), model)
-            per = args.per_process or (1 if n <= 20 else 5)
+            per = args.per_process or (1 if n <= 20 else 10)
             bare = bare_barrier(n, per, args.seconds)
             exchange = bare_barrier(n, per, args.seconds, exchange=True)
             row = {"robots": n, "per_process": per, "bare": bare, "bare_exchange": exchange}

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import threading
 from contextlib import ExitStack
-from pathlib import Path
 
 from agents import run_agents
 from coordinator import CoordinatorProcess, EpisodeSummary, Learning
 from net.process import Participant, stop_on_signals
 from net.session import Keys, ZenohOptions, query_one
-from swarm.policies import Learner, Policy
+from swarm.policies import Policy
 from swarm.run import RunSpec
 from world import WorldProcess
 

@@ -145,7 +145,10 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
     interrupted = threading.Event()
     previous = {sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     router = ZenohOptions("router", (), tuple(listen), False, plan.zenoh_config, plan.namespace)
-    record = open(plan.record, "w", encoding="utf-8") if plan.record is not None else None
+    try:
+        record = open(plan.record, "w", encoding="utf-8") if plan.record is not None else None
+    except OSError as exc:
+        raise SwarmError(f"cannot write --record {plan.record}: {exc.strerror}") from None
     failed = None
     try:
         with router.open() as session:

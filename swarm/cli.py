@@ -56,6 +56,8 @@ def _check_output(path: Path, what: str) -> None:
         raise SwarmError(f"{what} {path} is a directory")
     if parent.exists() and not parent.is_dir():
         raise SwarmError(f"{what} {path}: {parent} is not a directory")
+    if not parent.exists():
+        raise SwarmError(f"{what} {path}: directory {parent} does not exist")
     if parent.is_dir():
         try:  # find out now, not after minutes of training
             tempfile.TemporaryFile(dir=parent).close()
@@ -354,12 +356,15 @@ def up_command(
         remote = set(parse_ids(remote_agents)) if remote_agents else set()
         if any(i >= model.n for i in remote):
             raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
+        if remote and not listen:
+            raise SwarmError("--remote-agents needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447) for them to reach")
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
         plan = UpPlan(model.n, coordinator_args, list(listen), namespace, remote, zenoh_config, record, workdir,
                       per_process, watch_env=reporter.live is not None)
         if remote:
-            reporter.say(f"waiting for robot(s) {sorted(remote)}: start them with "
-                         f"swarm agent --id I --connect {(listen or ['tcp/HOST:PORT'])[0]} --namespace {namespace}")
+            where = listen[0].replace("0.0.0.0", "<this host>")
+            reporter.say(f"waiting for robot(s) {sorted(remote)}: start each with "
+                         f"swarm agent --id I --connect {where} --namespace {namespace}")
         outcome = run_swarm(plan, reporter.tick)
         reporter.close()
     reporter.summary(outcome)

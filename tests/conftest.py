@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
 import sys
 import uuid
 from pathlib import Path
@@ -83,3 +85,30 @@ def engine_episode(policy: Path, seed: int) -> tuple[np.ndarray, float]:
     engine = Engine(model, batch=1, record_poses=True)
     result = engine.run([Job(episode_seed(seed, EVAL_STREAM, 0), loaded.policy.episode, 0)])[0]
     return np.array(engine.poses[0]), result.ret
+
+
+class Children:
+    """Processes a test starts; on the way out, any still running is killed and reaped (a failed wait leaks none)."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, argv: list[str]) -> subprocess.Popen:
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                stdin=subprocess.DEVNULL)
+        self.procs.append(proc)
+        return proc
+
+    def __enter__(self) -> "Children":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+
+
+def last_json(out: str) -> dict:
+    """The JSON object on the last line of a command's output."""
+    return json.loads(out.strip().splitlines()[-1])

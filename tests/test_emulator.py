@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from net.session import Keys, ZenohOptions, free_tcp_port
-from tests.conftest import SWARM, engine_episode, leftovers, namespace
+from tests.conftest import SWARM, Children, engine_episode, last_json, leftovers, namespace
 
 
 def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
@@ -34,7 +34,7 @@ def test_lockstep_poses_equal_the_engine_tick_by_tick(mission, policies, tmp_pat
     done = up("--mission", mission, "--policy", str(policies[mission]), "--episodes", "1", "--clock", "lockstep",
               "--seed", str(seed), "--record", str(record), "--json", ns=namespace())
     assert done.returncode == 0, done.stderr
-    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    summary = last_json(done.stdout)
     ticks = [json.loads(line) for line in record.read_text().splitlines()]
     emulated = np.array([t["poses"] for t in ticks])
     assert [t["step"] for t in ticks] == list(range(len(ticks)))  # one whole episode, no tick missing
@@ -81,13 +81,10 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     keys = Keys(ns)
-    proc = subprocess.Popen(
-        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
-         "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-    )
     sent = 0
-    try:
+    with Children() as children:
+        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                               "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--json"])
         time.sleep(1.0)  # the router is up within this; the swarm is still starting
         options = ZenohOptions("client", (endpoint,))
         deadline = time.monotonic() + 60
@@ -104,12 +101,8 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
             sub.undeclare()
             assert time.monotonic() < deadline
         out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0, err
-    summary = json.loads(out.strip().splitlines()[-1])
+    summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1
     # Each bad payload reaches at least one process, which drops and counts it (behavior and params: every robot).
     assert summary["rejected_messages"] >= sent
@@ -121,23 +114,15 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     record = tmp_path / "ticks.jsonl"
-    proc = subprocess.Popen(
-        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
-         "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--remote-agents", "2-4", "--record", str(record)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-    )
-    agents = None
-    try:
+    with Children() as children:
+        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                               "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint,
+                               "--remote-agents", "2-4", "--record", str(record)])
         time.sleep(1.0)
-        agents = subprocess.Popen([*SWARM, "agent", "--ids", "2-4", "--mode", "client", "--connect", endpoint,
-                                   "--namespace", ns], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        agents = children.start([*SWARM, "agent", "--ids", "2-4", "--mode", "client", "--connect", endpoint,
+                                 "--namespace", ns])
         out, err = proc.communicate(timeout=120)
         agents.communicate(timeout=20)
-    finally:
-        for p in (proc, agents):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.communicate()
     assert proc.returncode == 0, err
     assert agents.returncode == 0
     emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
@@ -155,7 +140,12 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         (["up", "--mission", "box", "--clock", "sundial", "--policy", "{box}"], "unknown clock 'sundial'"),
         (["up", "--mission", "box", "--speed", "0", "--policy", "{box}"], "--speed must be above 0"),
         (["up", "--mission", "box", "--remote-agents", "9", "--policy", "{box}"], "this swarm has robots 0..4"),
+        (["up", "--mission", "box", "--remote-agents", "3", "--policy", "{box}"], "--remote-agents needs --listen"),
+        (["up", "--mission", "box", "--robots-per-process", "0", "--policy", "{box}"], "--robots-per-process must be at least 1"),
+        (["up", "--mission", "box", "--record", "/proc/nope/x.jsonl", "--policy", "{box}"], "--record"),
+        (["up", "--mission", "convoy", "--policy", "{box}"], "trained for mission 'box'"),
         (["world", "--mode", "satellite"], "unknown zenoh mode 'satellite'"),
+        (["status"], "give --connect ENDPOINT"),
     ],
 )
 def test_bad_options_are_one_line_errors(args, message, policies):
@@ -169,19 +159,12 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
     """Real time (4× speed), no terminal: plain log lines, a summary table; `swarm status --once` from outside."""
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen(
-        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
-         "--speed", "4", "--listen", endpoint],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-    )
-    try:
+    with Children() as children:
+        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                               "--episodes", "1", "--speed", "4", "--listen", endpoint])
         status = subprocess.run([*SWARM, "status", "--connect", endpoint, "--namespace", ns, "--once", "--json",
                                  "--wait", "60"], capture_output=True, text=True, timeout=90)
         out, err = proc.communicate(timeout=150)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert status.returncode == 0, status.stderr
     seen = json.loads(status.stdout)
     assert seen["mission"] == "box" and seen["robots"] == 5 and seen["alive"] == [0, 1, 2, 3, 4]
@@ -198,20 +181,14 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, policies):
     import signal as signals
 
     ns = namespace()
-    proc = subprocess.Popen(
-        [*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy", str(policies["convoy"]), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-    )
-    try:
+    with Children() as children:
+        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy",
+                               str(policies["convoy"]), "--json"])
         time.sleep(6.0)  # started, and running in real time
         proc.send_signal(getattr(signals, signal_name))
         out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0, err
-    summary = json.loads(out.strip().splitlines()[-1])
+    summary = last_json(out)
     assert summary["episodes"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0
     assert leftovers(ns) == []
 
@@ -227,7 +204,7 @@ def test_learning_online_equals_the_engines_algorithm_1(tmp_path):
     done = up("--mission", "box", "--learn", "--episodes", "2", "--clock", "lockstep", "--seed", "5",
               "--checkpoint", str(checkpoint), "--json", ns=namespace())
     assert done.returncode == 0, done.stderr
-    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    summary = last_json(done.stdout)
     assert summary["episodes"] == 2
     learned, _ = policy_file.load(checkpoint, "box")
     assert learned.episodes == 2 and learned.seed == 5

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from net.session import free_tcp_port
-from tests.conftest import SWARM, engine_episode, leftovers
+from tests.conftest import SWARM, Children, engine_episode, last_json, leftovers
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
@@ -66,37 +66,26 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
     netns, device, host = other_host
     ns, port = f"t{uuid.uuid4().hex[:10]}", free_tcp_port()
     record = tmp_path / "ticks.jsonl"
-    up = subprocess.Popen(
-        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
-         "--clock", "lockstep", "--seed", "7", "--listen", f"tcp/0.0.0.0:{port}", "--remote-agents", "3,4",
-         "--record", str(record), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-    )
-    remote: list[subprocess.Popen] = []
-    try:
+    with Children() as children:
+        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                             "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", f"tcp/0.0.0.0:{port}",
+                             "--remote-agents", "3,4", "--record", str(record), "--json"])
         time.sleep(1.0)
         before = _received_bytes(netns, device)
         elsewhere = ["ip", "netns", "exec", netns, sys.executable, "-m", "swarm"]
-        for i in (3, 4):
-            remote.append(subprocess.Popen([*elsewhere, "agent", "--id", str(i), "--connect", f"tcp/{host}:{port}",
-                                            "--namespace", ns], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        remote = [children.start([*elsewhere, "agent", "--id", str(i), "--connect", f"tcp/{host}:{port}",
+                                  "--namespace", ns]) for i in (3, 4)]
         status = subprocess.run([*elsewhere, "status", "--connect", f"tcp/{host}:{port}", "--namespace", ns, "--once",
                                  "--json", "--wait", "60"], capture_output=True, text=True, timeout=90)
         out, err = up.communicate(timeout=150)
-        for p in remote:
-            p.communicate(timeout=30)
-    finally:
-        for p in [up, *remote]:
-            if p.poll() is None:
-                p.kill()
-                p.communicate()
+        remote_errors = [p.communicate(timeout=30)[1] for p in remote]
     assert up.returncode == 0, err
-    assert all(p.returncode == 0 for p in remote), [p.stderr for p in remote]
+    assert all(p.returncode == 0 for p in remote), remote_errors
     assert status.returncode == 0, status.stderr
     seen = json.loads(status.stdout)
     assert seen["mission"] == "box" and seen["robots"] == 5 and set(seen["alive"]) == {0, 1, 2, 3, 4}
     assert _received_bytes(netns, device) - before > 100_000  # the robots' traffic crossed the interface
-    summary = json.loads(out.strip().splitlines()[-1])
+    summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1
     emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
     expected, _ = engine_episode(policies["box"], 7)
