@@ -126,7 +126,9 @@ class CoordinatorProcess:
         self.robot_rejects[i] = msg["rejected"]
         expected = self.epoch_at.get(k, self.epoch)
         if msg["epoch"] != expected:
-            # Shares of another behavior than the one running at that tick (a leftover, or forged).
+            if self.realtime and msg["epoch"] < expected:
+                return  # real time: a robot still on the previous behavior; late, not bad
+            # Lockstep, or a behavior not yet decided: no robot computing honestly sends that.
             self.p.mailbox.reject("stale epoch" if msg["epoch"] < expected else "wrong epoch")
             return
         if self.realtime:

@@ -59,7 +59,7 @@ class Reporter:
 
     def say(self, message: str) -> None:
         if not self.quiet:
-            self.err.print(message, markup=False, highlight=False)
+            self.err.print(message, markup=False, highlight=False, soft_wrap=True)
 
     # --- while running --------------------------------------------------------------
 
@@ -79,7 +79,7 @@ class Reporter:
         done = episodes[-1]["episode"] + 1 if episodes else 0
         if self.live is None and not self.quiet:
             for e in episodes[len(episodes) - (done - self.seen_episodes):] if done > self.seen_episodes else []:
-                self.err.print(self._episode_line(e), markup=False, highlight=False)
+                self.err.print(self._episode_line(e), markup=False, highlight=False, soft_wrap=True)
         self.seen_episodes = max(self.seen_episodes, done)
 
     def _episode_line(self, e: dict) -> str:
