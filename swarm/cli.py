@@ -278,6 +278,10 @@ def _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, spee
         return spec, loaded.policy, None
     path = Path(f"{model.mission.name}.learned.json") if checkpoint is None else checkpoint
     _check_output(path, "--checkpoint")
+    if path.exists() and (policy is None or path.resolve() != Path(policy).resolve()):
+        # Learning from scratch over an earlier run's checkpoint would lose it.
+        raise SwarmError(f"--checkpoint {path} exists: pass it as --policy to go on learning from it, "
+                         "or choose another --checkpoint")
     import numpy as np
 
     learner = Learner(model.library, model.mission, model.learning,

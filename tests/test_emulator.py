@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from net.session import Keys, ZenohOptions, free_tcp_port
-from tests.conftest import SWARM, Children, engine_episode, last_json, leftovers, namespace
+from conftest import SWARM, Children, engine_episode, last_json, leftovers, namespace
 
 
 def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
@@ -146,6 +146,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         (["up", "--mission", "convoy", "--policy", "{box}"], "trained for mission 'box'"),
         (["world", "--mode", "satellite"], "unknown zenoh mode 'satellite'"),
         (["status"], "give --connect ENDPOINT"),
+        (["up", "--mission", "box", "--learn", "--checkpoint", "{box}"], "exists: pass it as --policy"),
     ],
 )
 def test_bad_options_are_one_line_errors(args, message, policies):

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from net.session import free_tcp_port
-from tests.conftest import SWARM, Children, engine_episode, last_json, leftovers
+from conftest import SWARM, Children, engine_episode, last_json, leftovers
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
