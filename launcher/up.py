@@ -186,6 +186,8 @@ def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event
             code = child.proc.poll()
             if code is None:
                 continue
+            if interrupted.is_set():
+                return None  # Ctrl-C on a terminal reaches the children too: they leave first
             if child.name == "coordinator" and code == 0:
                 watch.pump(0.3)  # its last status is on the way
                 return None

@@ -177,16 +177,21 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
     assert leftovers(ns) == []
 
 
-@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
-def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, policies):
+@pytest.mark.parametrize("signal_name, group", [("SIGINT", False), ("SIGTERM", False), ("SIGINT", True)])
+def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, policies):
+    """SIGINT or SIGTERM to the launcher, or SIGINT to its whole process group (a terminal's Ctrl-C)."""
+    import os
     import signal as signals
 
     ns = namespace()
     with Children() as children:
         proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy",
-                               str(policies["convoy"]), "--json"])
+                               str(policies["convoy"]), "--json"], new_session=group)
         time.sleep(6.0)  # started, and running in real time
-        proc.send_signal(getattr(signals, signal_name))
+        if group:
+            os.killpg(proc.pid, signals.SIGINT)
+        else:
+            proc.send_signal(getattr(signals, signal_name))
         out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     summary = last_json(out)
