@@ -13,9 +13,9 @@ import queue
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable
 
 import zenoh
 
@@ -121,47 +121,6 @@ class Keys:
     @property
     def run(self) -> str:
         return f"{self.namespace}/coord/run"
-
-
-@dataclass
-class Inbox:
-    """A subscriber whose samples wait in a queue, read with a bounded wait.
-
-    Payloads are checked on the way out (:func:`swarm.wire.decode`); bad ones are
-    dropped and counted in ``rejected``, so a bad message never reaches the caller.
-    """
-
-    kind: str
-    context: Context
-    rejected: RejectCounter = field(default_factory=RejectCounter)
-    _queue: "queue.Queue[tuple[str, bytes]]" = field(default_factory=queue.Queue)
-
-    def callback(self, sample: zenoh.Sample) -> None:
-        self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
-
-    def subscribe(self, session: zenoh.Session, key: str) -> zenoh.Subscriber:
-        return session.declare_subscriber(key, self.callback)
-
-    def get(self, timeout: float) -> tuple[str, dict] | None:
-        """The next good message within ``timeout`` seconds, or None."""
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                key, payload = self._queue.get(timeout=max(deadline - time.monotonic(), 0.0))
-            except queue.Empty:
-                return None
-            try:
-                return key, decode(self.kind, payload, self.context)
-            except Rejected as exc:
-                self.rejected.add(exc.reason)  # dropped and counted; keep waiting for a good one
-
-    def drain(self) -> Iterator[tuple[str, dict]]:
-        """Every good message waiting now."""
-        while True:
-            item = self.get(0.0)
-            if item is None:
-                return
-            yield item
 
 
 @dataclass

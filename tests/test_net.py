@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import msgpack
 import pytest
 import zenoh
 
-from net.session import Inbox, Keys, ZenohOptions, free_tcp_port
+from net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
 from swarm.errors import SwarmError
 from swarm.wire import Context, encode
 
@@ -21,12 +22,12 @@ def endpoint():
     return f"tcp/127.0.0.1:{free_tcp_port()}"
 
 
-def _wait_for(inbox: Inbox, count: int, timeout: float = 5.0) -> list[tuple[str, dict]]:
+def _wait_for(inbox: Mailbox, count: int, timeout: float = 5.0) -> list[tuple[str, dict]]:
     got, deadline = [], time.monotonic() + timeout
     while len(got) < count and time.monotonic() < deadline:
         item = inbox.get(deadline - time.monotonic())
         if item is not None:
-            got.append(item)
+            got.append((item.key, item.msg))
     return got
 
 
@@ -38,9 +39,9 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
     router = ZenohOptions(mode="router", listen=(endpoint,))
     peer = ZenohOptions(mode="peer", connect=(endpoint,))
     keys = Keys("t1")
-    inbox = Inbox("cmd", CTX)
+    inbox = Mailbox(CTX)
     with router.open(), peer.open() as sender, peer.open() as receiver:
-        sub = inbox.subscribe(receiver, keys.all_robots("cmd"))
+        sub = inbox.subscribe(receiver, keys.all_robots("cmd"), "cmd")
         time.sleep(0.5)  # let the subscription reach the sender
         garbage = [
             b"\xc1not msgpack",
@@ -67,10 +68,10 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
 def test_two_namespaces_never_see_each_other(endpoint):
     router = ZenohOptions(mode="router", listen=(endpoint,))
     peer = ZenohOptions(mode="peer", connect=(endpoint,))
-    mine, theirs = Inbox("cmd", CTX), Inbox("cmd", CTX)
+    mine, theirs = Mailbox(CTX), Mailbox(CTX)
     with router.open(), peer.open() as a, peer.open() as b:
-        mine.subscribe(a, Keys("red").all_robots("cmd"))
-        theirs.subscribe(b, Keys("blue").all_robots("cmd"))
+        mine.subscribe(a, Keys("red").all_robots("cmd"), "cmd")
+        theirs.subscribe(b, Keys("blue").all_robots("cmd"), "cmd")
         time.sleep(0.5)
         block = zenoh.CongestionControl.BLOCK
         for tick in range(4):
@@ -78,8 +79,34 @@ def test_two_namespaces_never_see_each_other(endpoint):
             b.put(Keys("red").robot(1, "cmd"), _cmd(1, tick), congestion_control=block)
         assert len(_wait_for(mine, 4)) == 4 and len(_wait_for(theirs, 4)) == 4
         time.sleep(0.2)
-        assert all(msg["robot"] == 1 for _, msg in mine.drain())
-        assert all(msg["robot"] == 0 for _, msg in theirs.drain())
+        assert mine.get(0.0) is None and theirs.get(0.0) is None  # nothing of the other swarm's
+
+
+def test_a_served_mailbox_hands_good_messages_over_as_they_arrive(endpoint):
+    """After serve(), the handler gets each good message on the receiving thread; a robot speaking on
+    another robot's key is refused like any bad payload."""
+    router = ZenohOptions(mode="router", listen=(endpoint,))
+    peer = ZenohOptions(mode="peer", connect=(endpoint,))
+    keys, box, got = Keys("t3"), Mailbox(CTX), []
+    done = threading.Event()
+
+    def handler(received: Received) -> None:
+        got.append((received.key, received.msg["tick"]))
+        if len(got) == 3:
+            done.set()
+
+    box.serve(handler)
+    with router.open(), peer.open() as sender, peer.open() as receiver:
+        sub = box.subscribe(receiver, keys.all_robots("cmd"), "cmd")
+        time.sleep(0.5)
+        block = zenoh.CongestionControl.BLOCK
+        sender.put(keys.robot(1, "cmd"), _cmd(2, 0), congestion_control=block)  # robot 2 on robot 1's key
+        for tick in range(3):
+            sender.put(keys.robot(tick, "cmd"), _cmd(tick, tick), congestion_control=block)
+        assert done.wait(5.0)
+        sub.undeclare()
+    assert got == [(keys.robot(t, "cmd"), t) for t in range(3)]
+    assert dict(box.rejected.counts) == {"wrong key": 1}
 
 
 def test_bad_options_are_one_line_errors(tmp_path):

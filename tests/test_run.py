@@ -1,0 +1,53 @@
+"""The run's description travels to every process and back whole; robot id lists parse or are refused."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from launcher.mains import parse_ids
+from swarm import config, wire
+from swarm.errors import SwarmError
+from swarm.run import RunSpec
+
+
+def test_a_run_description_crosses_whole():
+    table = config.load("convoy", robots=7)
+    spec = RunSpec(table, seed=3, stream=1, episodes=4, clock="lockstep", speed=2.5)
+    back = RunSpec.decode(spec.encode())
+    assert back == spec and back.model().n == 7
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"config": "{not json"}, "run description is bad"),
+        ({"config": json.dumps({"robot": {}})}, "has no mission"),
+        ({"config": json.dumps({"mission": {"kind": "warehouse"}})}, "unknown mission 'warehouse'"),
+        ({"config": json.dumps({"mission": {"kind": "box", "robots": 1}})}, "mission.robots"),
+        ({"clock": "sundial"}, "unknown clock 'sundial'"),
+        ({"speed": -1.0}, "--speed must be above 0"),
+        ({"seed": -1}, "run description is bad"),
+    ],
+)
+def test_a_bad_run_description_is_a_one_line_error(change, message):
+    fields = dict(tick=0, config=json.dumps(config.load("box")), seed=0, stream=1, episodes=0, clock="realtime",
+                  speed=1.0)
+    fields.update(change)
+    payload = wire.msgpack.packb({"v": 1, "k": "run", **fields})
+    with pytest.raises(SwarmError, match=message):
+        RunSpec.decode(payload)
+
+
+def test_robot_ids_parse():
+    assert parse_ids("3") == [3]
+    assert parse_ids("0-4") == [0, 1, 2, 3, 4]
+    assert parse_ids("1,4,6-8") == [1, 4, 6, 7, 8]
+    assert parse_ids("2, 2,1") == [1, 2]
+
+
+@pytest.mark.parametrize("text", ["", "a", "1-", "-3", "4-2", "1;2"])
+def test_bad_robot_ids_are_refused(text):
+    with pytest.raises(SwarmError):
+        parse_ids(text)
