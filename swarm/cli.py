@@ -37,6 +37,7 @@ err = Console(stderr=True)
 MissionOpt = typer.Option(..., "--mission", "-m", help="convoy or box")
 RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")
 SeedOpt = typer.Option(0, "--seed", help="training seed")
+TrainEpisodesOpt = typer.Option(None, "--train-episodes", help="episodes when training first")
 ConfigOpt = typer.Option(None, "--config", help="TOML file overriding any constant of the mission, robot or library files")
 
 
@@ -47,6 +48,14 @@ def _model(mission: str, config_file: Optional[Path], robots: Optional[int]) -> 
 def _check_count(value: int, name: str, least: int) -> None:
     if value < least:
         raise SwarmError(f"{name} must be at least {least}, got {value}")
+
+
+def _check_run(episodes: int, least: int, seed: int, train_episodes: Optional[int]) -> None:
+    """The counts every command that runs episodes takes."""
+    _check_count(episodes, "--episodes", least)
+    _check_count(seed, "--seed", 0)
+    if train_episodes is not None:
+        _check_count(train_episodes, "--train-episodes", 1)
 
 
 def _check_output(path: Path, what: str) -> None:
@@ -139,13 +148,10 @@ def evaluate_command(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object instead of the table"),
     robots: Optional[int] = RobotsOpt,
     config_file: Optional[Path] = ConfigOpt,
-    train_episodes: Optional[int] = typer.Option(None, "--train-episodes", help="episodes when training first"),
+    train_episodes: Optional[int] = TrainEpisodesOpt,
 ) -> None:
     """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5)."""
-    _check_count(episodes, "--episodes", 1)
-    _check_count(seed, "--seed", 0)
-    if train_episodes is not None:
-        _check_count(train_episodes, "--train-episodes", 1)
+    _check_run(episodes, 1, seed, train_episodes)
     plot_path = Path(f"{mission}-eval.png") if plot_path is None else plot_path
     _check_output(plot_path, "--plot")
     if policy is not None:
@@ -312,18 +318,15 @@ def up_command(
     namespace: str = NamespaceOpt,
     zenoh_config: Optional[Path] = ZenohConfigOpt,
     config_file: Optional[Path] = ConfigOpt,
-    train_episodes: Optional[int] = typer.Option(None, "--train-episodes", help="episodes when training first"),
+    train_episodes: Optional[int] = TrainEpisodesOpt,
 ) -> None:
     """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
     from launcher.mains import parse_ids
     from launcher.up import UpPlan, run_swarm
     from launcher.view import Reporter
 
-    _check_count(episodes, "--episodes", 0)
-    _check_count(seed, "--seed", 0)
+    _check_run(episodes, 0, seed, train_episodes)
     _check_count(per_process, "--robots-per-process", 1)
-    if train_episodes is not None:
-        _check_count(train_episodes, "--train-episodes", 1)
     if record is not None:
         _check_output(record, "--record")
     _zenoh("router", [], listen, False, zenoh_config, namespace)
