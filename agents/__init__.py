@@ -65,6 +65,7 @@ class RobotAgent:
         self.odom_at = 0.0
         self.done_tick = -1
         self.running: Running | None = None
+        self.running_msg: dict | None = None  # the behavior message of the running behavior
         self.pending: dict[int, dict] = {}  # behaviors by epoch, before their tick comes
         self.params: dict[int, dict] = {}  # by tick
         self.heard: dict[int, tuple[int, complex, float]] = {}  # neighbour -> (tick, point, arrival)
@@ -109,7 +110,9 @@ class RobotAgent:
         elif kind == "behavior":
             newest = max([self.running.epoch if self.running else -1, *self.pending])
             if msg["epoch"] == newest:
-                return  # the coordinator sent it again
+                if msg != self.pending.get(newest, self.running_msg):
+                    self.p.mailbox.reject("conflicting behavior")  # another behavior under a known epoch
+                return  # else the coordinator sent it again
             if msg["epoch"] < newest:
                 self.p.mailbox.reject("stale epoch")  # an older behavior than one already known
                 return
@@ -133,6 +136,7 @@ class RobotAgent:
         needs = neighbours(graph, self.i, msg["cyclic"])
         needs = needs[needs != self.i]
         self.running = Running(msg["epoch"], msg["tick"], graph, msg["cyclic"], needs)
+        self.running_msg = msg
         keys, session = self.p.keys, self.p.session
         wanted = set(needs.tolist())
         for j in set(self.subs) - wanted:

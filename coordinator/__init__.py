@@ -86,7 +86,7 @@ class CoordinatorProcess:
         self.emulator = self.model.table["emulator"]
         self.realtime = spec.clock == "realtime"
         self.epoch = -1
-        self.behavior_tick = 0  # the tick the running behavior took effect
+        self.behavior_payload = b""  # the running behavior's message, to send again as it was
         self.epoch_at: dict[int, int] = {}  # tick -> epoch of the behavior the robots run at it
         self.envs: dict[int, dict] = {}
         self.shares: dict[int, np.ndarray] = {}
@@ -147,18 +147,17 @@ class CoordinatorProcess:
         """Lockstep: this tick's commands are overdue (a robot may have missed the behavior or parameters)."""
         return not self.realtime and self.epoch >= 0 and self.tick in self.envs and waited > resend_after
 
-    def _publish_behavior(self, tick: int, log: bool = True) -> None:
+    def _publish_behavior(self, tick: int) -> None:
         c, lib = self.c, self.model.library
         m, g = int(c.behavior[0]), c.graph
         phi = complex(c.phi[0])
-        self.p.out.put(self.p.keys.behavior, wire.encode(
+        self.behavior_payload = wire.encode(
             "behavior", tick=tick, epoch=self.epoch, behavior=lib.names[m], theta=float(c.theta[0]),
             phi=[phi.real, phi.imag], cyclic=bool(g.cyclic[0]), adjacency=g.adjacency[0].tolist(),
             lengths2=g.lengths2[0].tolist(), leader_gain=g.leader_gain[0].tolist(), prev=g.prev[0].tolist(),
             next=g.nxt[0].tolist(),
-        ))
-        if not log:
-            return
+        )
+        self.p.out.put(self.p.keys.behavior, self.behavior_payload)
         self.switches.append({"tick": tick, "episode": self.episode, "behavior": lib.names[m],
                               "theta": float(c.theta[0]), "state": int(c.state[0])})
 
@@ -173,7 +172,6 @@ class CoordinatorProcess:
 
     def _new_behavior(self, tick: int) -> None:
         self.epoch += 1
-        self.behavior_tick = tick
         self.latest_share[:] = np.nan
         self._publish_behavior(tick)
 
@@ -295,7 +293,7 @@ class CoordinatorProcess:
             with lock:
                 if self._stuck(time.monotonic() - self.waiting_since, resend_after):
                     self.waiting_since = time.monotonic()
-                    self._publish_behavior(self.behavior_tick, log=False)
+                    self.p.out.put(p.keys.behavior, self.behavior_payload)  # the very same bytes
                     self._publish_params(self.tick)  # a robot may have missed them: they are idempotent
                 now = time.monotonic()
                 if now - self.last_status >= period:

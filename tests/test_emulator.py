@@ -15,6 +15,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from net.session import Keys, ZenohOptions, free_tcp_port
 from conftest import SWARM, Children, engine_episode, last_json, leftovers, namespace
@@ -77,26 +78,30 @@ def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
     ]
 
 
-def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(policies):
+def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(policies, tmp_path):
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     keys = Keys(ns)
-    sent = 0
+    record = tmp_path / "ticks.jsonl"
     with Children() as children:
         proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                               "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--json"])
+                               "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--json",
+                               "--record", str(record)])
         time.sleep(1.0)  # the router is up within this; the swarm is still starting
         options = ZenohOptions("client", (endpoint,))
         deadline = time.monotonic() + 60
         with options.open() as session:
             seen = threading.Event()
-            sub = session.declare_subscriber(keys.env, lambda sample: seen.set())
+            # Tick 5: every robot has run the first behavior by then, so an epoch-0 behavior is stale. (Sent
+            # before the real one, a well-formed forgery would be taken for it: telling them apart is access
+            # control's work.)
+            sub = session.declare_subscriber(
+                keys.env, lambda sample: msgpack.unpackb(sample.payload.to_bytes())["tick"] >= 5 and seen.set())
             assert seen.wait(60), "the swarm never started ticking"
             garbage = _garbage(keys, 5)
             for _ in range(3):
                 for key, payload in garbage:
-                    session.put(key, payload)
-                    sent += 1
+                    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
                 time.sleep(0.05)
             sub.undeclare()
             assert time.monotonic() < deadline
@@ -104,8 +109,15 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
     assert proc.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1
-    # Each bad payload reaches at least one process, which drops and counts it (behavior and params: every robot).
-    assert summary["rejected_messages"] >= sent
+    # Each bad payload is dropped and counted by every process that listens on its key: the world and the
+    # coordinator for commands, every robot for behaviors and parameters, one robot for its odometry, the
+    # coordinator and the launcher (it records) for the environment.
+    listeners = {"cmd": 2, "odom": 1, "behavior": 5, "params": 5, "env": 2}
+    assert summary["rejected_messages"] == sum(listeners[key.rsplit("/", 1)[1]] for key, _ in _garbage(keys, 5)) * 3
+    # And nothing else changed: the episode is still the engine's, tick for tick.
+    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
+    expected, _ = engine_episode(policies["box"], 7)
+    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
     assert leftovers(ns) == []
 
 
