@@ -27,7 +27,7 @@ from net.session import Received
 from swarm import wire
 from swarm.model import Model, neighbours, robot_control, robot_speeds
 from swarm.behaviors import TeamGraph
-from swarm.robot import control_points
+from swarm.robot import control_points, heading
 from swarm.run import RunSpec
 
 
@@ -94,6 +94,8 @@ class RobotAgent:
     # --- what arrives --------------------------------------------------------------
 
     def handle(self, got: Received) -> None:
+        """Keep what a message says: odometry (and answer it with a state), a neighbour's state, parameters,
+        a behavior to come."""
         kind, msg = got.kind, got.msg
         if kind == "odom":
             if self.odom is None or msg["tick"] > self.odom["tick"]:
@@ -122,7 +124,7 @@ class RobotAgent:
         odom, i, keys = self.odom, self.i, self.p.keys
         x, y, psi = odom["pose"]
         self.centre = complex(x, y)
-        self.head = np.exp(1j * np.array([psi]))
+        self.head = heading(np.array([psi]))
         self.x = complex(control_points(np.array([self.centre]), self.head, self.model.robot.projection_distance)[0])
         epoch = self.running.epoch if self.running else 0
         self.latest_state = wire.encode(

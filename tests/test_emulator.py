@@ -105,7 +105,8 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
                 time.sleep(0.05)
             sub.undeclare()
             assert time.monotonic() < deadline
-        out, err = proc.communicate(timeout=120)
+            # Keep the session open until the run is over: closing it may drop puts still queued.
+            out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1
