@@ -20,7 +20,7 @@ import numpy as np
 import zenoh
 
 from net.process import Participant
-from net.session import Received, wait_alive
+from net.session import Presence, Received, wait_alive
 from swarm import wire
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
 from swarm.learning import exploration_rate
@@ -105,6 +105,7 @@ class CoordinatorProcess:
         self.failure: Exception | None = None
         self.waiting_since = time.monotonic()
         box, session, keys = participant.mailbox, participant.session, participant.keys
+        self.presence = Presence(session, keys)
         box.serve(self._on_message)
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
@@ -257,6 +258,9 @@ class CoordinatorProcess:
             q=[] if q is None else np.asarray(q).tolist(),
             episodes=[e.as_dict(self.model.dt) for e in self.finished[-KEEP_EPISODES:]],
             switches=list(self.switches), rejected=rejected, done=self.done,
+            alive={"world": "0" in self.presence.ids("world"),
+                   "robots": [int(i) for i in self.presence.ids("agent") if i.isdigit()]},
+            lost=self.presence.losses(),
         )
 
     def _advance(self) -> None:

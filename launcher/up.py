@@ -69,6 +69,7 @@ class UpPlan:
     workdir: Path = Path(".")
     per_process: int = 1
     watch_env: bool = True
+    lease: float | None = None
 
 
 @dataclass
@@ -99,7 +100,10 @@ class Watch:
         self.box = box
 
     def alive(self) -> dict[int, bool]:
-        """Which robots hold their liveliness tokens (asked at most once a second)."""
+        """Which robots hold their liveliness tokens: as the coordinator's status says, else asked once a second."""
+        if self.status is not None:
+            up = set(self.status["alive"].get("robots", []))
+            return {i: i in up for i in range(self.robots)}
         now = time.monotonic()
         if now - self._alive_at >= 1.0:
             self._alive_at = now
@@ -129,6 +133,8 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
     connect = [endpoint.replace("0.0.0.0", "127.0.0.1") for endpoint in listen]
     # Peers: after meeting at the router they talk directly, a transit less per message than as clients.
     common = ["--mode", "peer", "--namespace", plan.namespace]
+    if plan.lease is not None:
+        common += ["--lease", str(plan.lease)]
     for endpoint in connect:
         common += ["--connect", endpoint]
     if plan.zenoh_config is not None:
@@ -144,7 +150,7 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
                               logs / f"robot-{label}.log", tuple(group)))
     interrupted = threading.Event()
     previous = {sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    router = ZenohOptions("router", (), tuple(listen), False, plan.zenoh_config, plan.namespace)
+    router = ZenohOptions("router", (), tuple(listen), False, plan.zenoh_config, plan.namespace, plan.lease)
     try:
         record = open(plan.record, "w", encoding="utf-8") if plan.record is not None else None
     except OSError as exc:

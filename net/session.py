@@ -35,6 +35,7 @@ class ZenohOptions:
     multicast_scouting: bool = False
     config_file: Path | None = None
     namespace: str = "swarm"
+    lease: float | None = None  # s without a word from a peer before its link, and its tokens, are dropped
 
     def config(self) -> zenoh.Config:
         """The zenoh configuration these options describe."""
@@ -55,6 +56,10 @@ class ZenohOptions:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if self.lease is not None:
+            if not 0.1 <= self.lease <= 3600:
+                raise SwarmError(f"--lease must be between 0.1 and 3600 s, got {self.lease:g}")
+            conf.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease * 1000)))
         return conf
 
     def open(self, wait: float = 0.0) -> zenoh.Session:
@@ -232,6 +237,40 @@ class Outbox:
             )
             self._publishers[key] = publisher
         publisher.put(payload)
+
+
+class Presence:
+    """Who holds a liveliness token in a swarm now, and who lost theirs: a liveliness subscriber's view.
+
+    A token drops within milliseconds when its process dies, and after the lease
+    when it hangs or its link is cut (see ``ZenohOptions.lease``).
+    """
+
+    def __init__(self, session: zenoh.Session, keys: "Keys", keep: int = 50):
+        self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
+        self._lock = threading.Lock()
+        self.alive: dict[tuple[str, str], bool] = {}
+        self.lost: list[dict] = []
+        self._keep = keep
+        self._sub = session.liveliness().declare_subscriber(f"{self._prefix}**", self._on_sample, history=True)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        role, _, ident = str(sample.key_expr)[len(self._prefix):].partition("/")
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            self.alive[(role, ident)] = up
+            if not up:
+                self.lost.append({"role": role, "id": ident, "at": time.time()})
+                del self.lost[: -self._keep]
+
+    def ids(self, role: str) -> list[str]:
+        """The ids of ``role`` whose tokens are up, in natural order."""
+        with self._lock:
+            return sorted((i for (r, i), up in self.alive.items() if r == role and up), key=_natural)
+
+    def losses(self) -> list[dict]:
+        with self._lock:
+            return list(self.lost)
 
 
 def alive_ids(session: zenoh.Session, keys: "Keys", role: str, timeout: float = 1.0) -> set[str]:

@@ -188,14 +188,15 @@ ListenOpt = typer.Option([], "--listen", "-l", help="zenoh endpoint to listen on
 ScoutOpt = typer.Option(False, "--multicast-scouting/--no-multicast-scouting", help="find peers by multicast (off: explicit endpoints)")
 ZenohConfigOpt = typer.Option(None, "--zenoh-config", help="zenoh JSON5 config file (TLS, access control, ...)")
 NamespaceOpt = typer.Option("swarm", "--namespace", help="key prefix of this swarm; swarms in different namespaces never meet")
+LeaseOpt = typer.Option(2.0, "--lease", help="seconds of silence before a peer counts as gone (zenoh's link lease)")
 WaitOpt = typer.Option(60.0, "--wait", help="seconds to wait for the coordinator to answer")
 
 
 def _zenoh(mode: str, connect: list[str], listen: list[str], scouting: bool, zenoh_config: Optional[Path],
-           namespace: str):
+           namespace: str, lease: float | None = None):
     from net.session import ZenohOptions
 
-    options = ZenohOptions(mode, tuple(connect), tuple(listen), scouting, zenoh_config, namespace)
+    options = ZenohOptions(mode, tuple(connect), tuple(listen), scouting, zenoh_config, namespace, lease)
     options.config()  # a bad mode, namespace or config file is a one-line error now, not in a child
     return options
 
@@ -204,11 +205,12 @@ def _zenoh(mode: str, connect: list[str], listen: list[str], scouting: bool, zen
 def world_command(
     mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
     zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    lease: float = LeaseOpt,
 ) -> None:
     """The world process: integrates the robots' commands, moves the target or box, senses."""
     from launcher.mains import serve_world
 
-    serve_world(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace), wait)
+    serve_world(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait)
 
 
 @app.command("agent")
@@ -217,6 +219,7 @@ def agent_command(
     ids: Optional[str] = typer.Option(None, "--ids", help="several robots in one process: 0-9 or 1,4,6-8"),
     mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
     zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    lease: float = LeaseOpt,
 ) -> None:
     """A robot process: its neighbours' states in, its wheel command out."""
     from launcher.mains import parse_ids, serve_agents
@@ -225,7 +228,7 @@ def agent_command(
         raise SwarmError("give --id I or --ids RANGE")
     if robot is not None:
         _check_count(robot, "--id", 0)
-    serve_agents(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace),
+    serve_agents(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease),
                  [robot] if robot is not None else parse_ids(ids), wait)
 
 
@@ -249,12 +252,12 @@ def coordinator_command(
     robots: Optional[int] = RobotsOpt,
     config_file: Optional[Path] = ConfigOpt,
     mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, lease: float = LeaseOpt,
 ) -> None:
     """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
     from launcher.mains import serve_coordinator
 
-    options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace)
+    options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
     spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed,
                                                     robots, config_file)
     serve_coordinator(options, spec, run_policy, learning)
@@ -317,6 +320,7 @@ def up_command(
     record: Optional[Path] = typer.Option(None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"),
     namespace: str = NamespaceOpt,
     zenoh_config: Optional[Path] = ZenohConfigOpt,
+    lease: float = LeaseOpt,
     config_file: Optional[Path] = ConfigOpt,
     train_episodes: Optional[int] = TrainEpisodesOpt,
 ) -> None:
@@ -329,7 +333,7 @@ def up_command(
     _check_count(per_process, "--robots-per-process", 1)
     if record is not None:
         _check_output(record, "--record")
-    _zenoh("router", [], listen, False, zenoh_config, namespace)
+    _zenoh("router", [], listen, False, zenoh_config, namespace, lease)
     coordinator_args = ["--episodes", str(episodes), "--clock", clock, "--speed", str(speed), "--seed", str(seed)]
     with tempfile.TemporaryDirectory(prefix="swarm-up-") as work:
         workdir = Path(work)
@@ -367,7 +371,7 @@ def up_command(
             raise SwarmError("--remote-agents needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447) for them to reach")
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
         plan = UpPlan(model.n, coordinator_args, list(listen), namespace, remote, zenoh_config, record, workdir,
-                      per_process, watch_env=reporter.live is not None)
+                      per_process, watch_env=reporter.live is not None, lease=lease)
         if remote:
             where = listen[0].replace("0.0.0.0", "<this host>")
             reporter.say(f"waiting for robot(s) {sorted(remote)}: start each with "
@@ -385,7 +389,7 @@ def up_command(
 def status_command(
     mode: str = typer.Option("client", "--mode", help="zenoh mode: client (default here), peer or router"),
     connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, lease: float = LeaseOpt,
     wait: float = typer.Option(10.0, "--wait", help="seconds to wait for the swarm to answer"),
     once: bool = typer.Option(False, "--once", help="print the swarm as it is now and exit"),
     json_out: bool = typer.Option(False, "--json", help="with --once: one JSON object"),
@@ -395,7 +399,7 @@ def status_command(
 
     if not connect and not scouting:
         raise SwarmError("give --connect ENDPOINT (the swarm's router, e.g. tcp/10.0.0.2:7447) or --multicast-scouting")
-    attach(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace), wait, once, json_out)
+    attach(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, once, json_out)
 
 
 def _say(message: str) -> None:

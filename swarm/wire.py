@@ -200,6 +200,8 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "theta": real("theta"), "phi": floats("phi", 2), "energy": real("energy"), "threshold": real("threshold"),
         "shares": floats("shares", "robots"), "q": table("q"), "episodes": episode_list("episodes"),
         "switches": table("switches"), "rejected": table("rejected"), "done": flag("done"),
+        "alive": table("alive"),  # {"world": bool, "robots": [ids holding their liveliness tokens]}
+        "lost": table("lost"),  # the last tokens dropped: [{"role", "id", "at" (Unix time, s)}]
     },
     # coordinator -> everyone: the run is over; processes close their sessions and exit.
     "stop": {"tick": count("tick"), "reason": text("reason")},
