@@ -45,6 +45,16 @@ def _model(mission: str, config_file: Optional[Path], robots: Optional[int]) -> 
     return Model.from_config(config.load(mission, config_file, robots))
 
 
+def _policy_or_model(mission: Optional[str], policy: Optional[Path], config_file: Optional[Path],
+                     robots: Optional[int]) -> tuple[Optional[PolicyFile], Model]:
+    """The policy file and its model, or (without ``--policy``) the model of the mission's configuration."""
+    if policy is None:
+        return None, _model(mission, config_file, robots)
+    if config_file is not None or robots is not None:
+        raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
+    return policy_file.load(policy, mission)
+
+
 def _check_count(value: int, name: str, least: int) -> None:
     if value < least:
         raise SwarmError(f"{name} must be at least {least}, got {value}")
@@ -97,6 +107,13 @@ def _train(model: Model, episodes: int, seed: int, quiet: bool) -> PolicyFile:
     if not quiet:
         err.print(f"trained {episodes} episodes in {time.perf_counter() - start:.1f} s")
     return PolicyFile(model.mission.name, model.table, policy, seed, episodes)
+
+
+def _train_first(model: Model, episodes: Optional[int], quiet: bool, why: str) -> PolicyFile:
+    """Train before running, saying so (unless quiet)."""
+    if not quiet:
+        err.print(why)
+    return _train(model, model.learning.episodes if episodes is None else episodes, 0, quiet=quiet)
 
 
 @app.command()
@@ -154,16 +171,9 @@ def evaluate_command(
     _check_run(episodes, 1, seed, train_episodes)
     plot_path = Path(f"{mission}-eval.png") if plot_path is None else plot_path
     _check_output(plot_path, "--plot")
-    if policy is not None:
-        if config_file is not None or robots is not None:
-            raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
-        trained, model = policy_file.load(policy, mission)
-    else:
-        model = _model(mission, config_file, robots)
-        if not json_out:
-            err.print("no --policy given: training one first")
-        n = model.learning.episodes if train_episodes is None else train_episodes
-        trained = _train(model, n, 0, quiet=json_out)
+    trained, model = _policy_or_model(mission, policy, config_file, robots)
+    if trained is None:
+        trained = _train_first(model, train_episodes, json_out, "no --policy given: training one first")
     start = time.perf_counter()
     rep = report(model, evaluate(model, policies_to_compare(model, trained.policy), episodes, seed))
     try:
@@ -272,16 +282,11 @@ def _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, spee
 
     _check_count(episodes, "--episodes", 0)
     _check_count(seed, "--seed", 0)
-    if policy is not None:
-        if config_file is not None or robots is not None:
-            raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
-        loaded, model = policy_file.load(policy, mission)
-    elif not learn:
+    if policy is None and not learn:
         raise SwarmError("give --policy FILE to run, or --learn to learn online")
-    else:
-        if mission is None:
-            raise SwarmError("--learn without --policy needs --mission")
-        loaded, model = None, _model(mission, config_file, robots)
+    if policy is None and mission is None:
+        raise SwarmError("--learn without --policy needs --mission")
+    loaded, model = _policy_or_model(mission, policy, config_file, robots)
     spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, clock, speed)
     if not learn:
         return spec, loaded.policy, None
@@ -337,18 +342,11 @@ def up_command(
     coordinator_args = ["--episodes", str(episodes), "--clock", clock, "--speed", str(speed), "--seed", str(seed)]
     with tempfile.TemporaryDirectory(prefix="swarm-up-") as work:
         workdir = Path(work)
-        if policy is not None:
-            if config_file is not None or robots is not None:
-                raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
-            loaded, model = policy_file.load(policy, mission)
-        else:
-            model = _model(mission, config_file, robots)
-            loaded = None
+        loaded, model = _policy_or_model(mission, policy, config_file, robots)
+        if loaded is None:
             if not learn:
-                if not json_out:
-                    err.print("no --policy given: training one first, in the engine")
-                n = model.learning.episodes if train_episodes is None else train_episodes
-                loaded = _train(model, n, 0, quiet=json_out)
+                loaded = _train_first(model, train_episodes, json_out,
+                                      "no --policy given: training one first, in the engine")
                 policy = workdir / "policy.json"
                 policy_file.save(policy, loaded, model)
         # Everything the coordinator will check, checked here, before any process starts.
