@@ -26,6 +26,8 @@ from swarm import wire
 from swarm.errors import SwarmError
 
 STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTERM
+RESTARTS = 3  # times a robot process is started again after it dies
+RESTART_BACKOFF = 0.5  # s before the first restart; doubled for each further one
 TERM_GRACE = 3.0  # s after SIGTERM, before SIGKILL
 
 
@@ -38,13 +40,14 @@ class Child:
     log: Path
     robots: tuple[int, ...] = ()
     proc: subprocess.Popen | None = None
+    restarts: int = 0
 
     @property
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
     def start(self) -> None:
-        with open(self.log, "wb") as out:
+        with open(self.log, "ab") as out:  # a restart appends: the log keeps why it died
             self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
 
     def last_line(self) -> str:
@@ -156,6 +159,7 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
     except OSError as exc:
         raise SwarmError(f"cannot write --record {plan.record}: {exc.strerror}") from None
     failed = None
+    restarted: list[str] = []
     try:
         with router.open() as session:
             keys = Keys(plan.namespace)
@@ -164,14 +168,14 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
             try:
                 for child in children:
                     child.start()
-                failed = _supervise(watch, children, interrupted, on_tick)
+                failed = _supervise(watch, children, interrupted, on_tick, restarted)
             finally:
                 participant.out.put(keys.stop, wire.encode("stop", tick=0, reason="launcher"))
                 _reap(children, lambda: watch.pump(0.05))
                 watch.pump(0.2)
             status = watch.status or {}
             rejected = int(status.get("rejected", {}).get("total", 0)) + participant.mailbox.rejected.total
-            return Outcome(status.get("episodes", []), rejected, 0, interrupted.is_set(), failed)
+            return Outcome(status.get("episodes", []), rejected, len(restarted), interrupted.is_set(), failed)
     finally:
         if record is not None:
             record.close()
@@ -180,8 +184,12 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
 
 
 def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event,
-               on_tick: Callable[[Watch], None] | None) -> str | None:
-    """Watch until the coordinator says done, a child fails, or an interrupt; the failure, if any."""
+               on_tick: Callable[[Watch], None] | None, restarts: list[str]) -> str | None:
+    """Watch until the coordinator says done, a child fails for good, or an interrupt; the failure, if any.
+
+    A robot process that dies is started again (each at most ``RESTARTS`` times, waiting
+    longer each time); it rejoins on the running behavior. ``restarts`` collects the names.
+    """
     while not interrupted.is_set():
         watch.pump(0.1)
         if on_tick is not None:
@@ -197,6 +205,12 @@ def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event
             if child.name == "coordinator" and code == 0:
                 watch.pump(0.3)  # its last status is on the way
                 return None
+            if child.robots and child.restarts < RESTARTS:
+                time.sleep(RESTART_BACKOFF * 2**child.restarts)
+                child.restarts += 1
+                restarts.append(child.name)
+                child.start()
+                continue
             return f"{child.name} exited with code {code}: {child.last_line()}"
     return None
 

@@ -1,0 +1,62 @@
+"""Faults (issue 4, second part): a robot process killed mid-episode is started again and rejoins.
+
+In lockstep the world waits for the missing robot's command and asks again, the
+coordinator sends the running behavior again, the neighbours query the robot's
+state: the restarted robot picks the tick up where it was, and the episode is
+still the engine's, tick for tick.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+from conftest import SWARM, Children, engine_episode, last_json, leftovers, namespace
+from net.session import Keys, ZenohOptions, free_tcp_port
+
+
+def robot_process(ns: str, robot: int) -> int:
+    """The pid of the agent process hosting ``robot`` in swarm ``ns``."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = [a.decode() for a in (entry / "cmdline").read_bytes().split(b"\0")]
+        except OSError:
+            continue
+        if ns in argv and "agent" in argv and "--ids" in argv and argv[argv.index("--ids") + 1] == str(robot):
+            return int(entry.name)
+    raise AssertionError(f"no process hosts robot {robot}")
+
+
+def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(policies, tmp_path):
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    record = tmp_path / "ticks.jsonl"
+    with Children() as children:
+        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                             "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint,
+                             "--record", str(record), "--json"])
+        time.sleep(1.0)
+        with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
+            mid = threading.Event()
+            sub = session.declare_subscriber(
+                Keys(ns).env, lambda s: msgpack.unpackb(s.payload.to_bytes())["tick"] >= 100 and mid.set())
+            assert mid.wait(60), "the swarm never reached tick 100"
+            os.kill(robot_process(ns, 2), signal.SIGKILL)
+            sub.undeclare()
+            out, err = up.communicate(timeout=120)
+    assert up.returncode == 0, err
+    summary = last_json(out)
+    assert summary["episodes"] == 1 and summary["successes"] == 1 and summary["restarts"] == 1
+    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
+    expected, _ = engine_episode(policies["box"], 7)
+    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
+    assert leftovers(ns) == []
