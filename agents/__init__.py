@@ -74,6 +74,7 @@ class RobotAgent:
         self.last_cmd: bytes | None = None
         self.resend_after = self.model.table["emulator"]["resend_after"]
         self.asked_at = 0.0
+        self.asked_behavior_at = -float("inf")
         self.failure: Exception | None = None
         self.seen = np.zeros(n, dtype=complex)
         self.x_team = np.zeros(n, dtype=complex)
@@ -151,9 +152,9 @@ class RobotAgent:
         """Query robot ``j`` for its latest state; the answer arrives like a published one."""
         self.p.session.get(self.p.keys.robot(j, "state"), lambda reply: self._reply(reply), timeout=5.0)
 
-    def _reply(self, reply: zenoh.Reply) -> None:
+    def _reply(self, reply: zenoh.Reply, kind: str = "state") -> None:
         if reply.ok is not None:
-            self.p.mailbox.post("state", str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+            self.p.mailbox.post(kind, str(reply.ok.key_expr), reply.ok.payload.to_bytes())
 
     # --- the tick --------------------------------------------------------------------
 
@@ -172,6 +173,10 @@ class RobotAgent:
             if epoch <= params["epoch"]:
                 self._switch(self.pending.pop(epoch))
         if self.running is None or self.running.epoch != params["epoch"]:
+            if params["epoch"] not in self.pending and now - self.asked_behavior_at > self.resend_after:
+                # Parameters of a behavior never received (a robot joining or restarted mid-behavior): ask.
+                self.asked_behavior_at = now
+                self.p.session.get(self.p.keys.behavior, lambda reply: self._reply(reply, "behavior"), timeout=5.0)
             return False
         have = all(j in self.heard and self.heard[j][0] >= k for j in self.running.needs.tolist())
         return have or (self.realtime and now - self.odom_at >= self.patience)

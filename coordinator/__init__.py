@@ -110,10 +110,17 @@ class CoordinatorProcess:
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
         self._queryable = session.declare_queryable(keys.run, self._answer)
+        # A robot that (re)joins mid-behavior asks for it: behaviors are put only at a switch.
+        self._behavior_queryable = session.declare_queryable(keys.behavior, self._answer_behavior)
         participant.announce()
 
     def _answer(self, query: zenoh.Query) -> None:
         query.reply(self.p.keys.run, self._run_payload)
+
+    def _answer_behavior(self, query: zenoh.Query) -> None:
+        payload = self.behavior_payload  # one read: a switch may replace it meanwhile
+        if payload:
+            query.reply(self.p.keys.behavior, payload)
 
     # --- what arrives --------------------------------------------------------------
 

@@ -60,3 +60,42 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     expected, _ = engine_episode(policies["box"], 7)
     assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
     assert leftovers(ns) == []
+
+
+def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies):
+    """It asks the coordinator for the behavior it missed and commands again under the current epoch."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    keys = Keys(ns)
+    with Children() as children:
+        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy",
+                             str(policies["convoy"]), "--listen", endpoint, "--json"])
+        time.sleep(1.0)
+        with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
+            latest: dict = {}
+            commanded = threading.Event()
+
+            def on_status(sample) -> None:
+                latest.update(msgpack.unpackb(sample.payload.to_bytes()))
+
+            def on_cmd(sample) -> None:
+                cmd = msgpack.unpackb(sample.payload.to_bytes())
+                if latest.get("restarted") and cmd["epoch"] == latest.get("epoch"):
+                    commanded.set()
+
+            subs = [session.declare_subscriber(keys.status, on_status),
+                    session.declare_subscriber(keys.robot(1, "cmd"), on_cmd)]
+            deadline = time.monotonic() + 60
+            while latest.get("alive", {}).get("robots") != [0, 1, 2, 3, 4] and time.monotonic() < deadline:
+                time.sleep(0.05)
+            os.kill(robot_process(ns, 1), signal.SIGKILL)
+            time.sleep(0.3)
+            latest["restarted"] = True
+            assert commanded.wait(20), "the restarted robot never commanded under the running behavior"
+            for sub in subs:
+                sub.undeclare()
+        up.send_signal(signal.SIGINT)
+        out, err = up.communicate(timeout=60)
+    assert up.returncode == 0, err
+    assert last_json(out)["restarts"] == 1
+    assert leftovers(ns) == []
