@@ -80,6 +80,13 @@ def policies(tmp_path_factory) -> dict[str, Path]:
     return paths
 
 
+def assert_the_engines_episode(record: Path, policy: Path, seed: int) -> None:
+    """The poses a swarm recorded (``swarm up --record``) are the engine's episode 0 of ``seed``, tick for tick."""
+    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
+    expected, _ = engine_episode(policy, seed)
+    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
+
+
 def engine_episode(policy: Path, seed: int) -> tuple[np.ndarray, float]:
     loaded, model = policy_file.load(policy)
     engine = Engine(model, batch=1, record_poses=True)

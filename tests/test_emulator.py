@@ -18,7 +18,8 @@ import pytest
 import zenoh
 
 from net.session import Keys, ZenohOptions, free_tcp_port
-from conftest import SWARM, Children, engine_episode, last_json, leftovers, namespace
+from conftest import (SWARM, Children, assert_the_engines_episode, engine_episode, last_json, leftovers,
+                      namespace)
 
 
 def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
@@ -116,9 +117,7 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
     listeners = {"cmd": 2, "odom": 1, "behavior": 5, "params": 5, "env": 2}
     assert summary["rejected_messages"] == sum(listeners[key.rsplit("/", 1)[1]] for key, _ in _garbage(keys, 5)) * 3
     # And nothing else changed: the episode is still the engine's, tick for tick.
-    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
-    expected, _ = engine_episode(policies["box"], 7)
-    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
+    assert_the_engines_episode(record, policies["box"], 7)
     assert leftovers(ns) == []
 
 
@@ -138,9 +137,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         agents.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert agents.returncode == 0
-    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
-    expected, _ = engine_episode(policies["box"], 7)
-    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
+    assert_the_engines_episode(record, policies["box"], 7)
     assert leftovers(ns) == []
 
 

@@ -8,7 +8,6 @@ still the engine's, tick for tick.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import threading
@@ -16,9 +15,8 @@ import time
 from pathlib import Path
 
 import msgpack
-import numpy as np
 
-from conftest import SWARM, Children, engine_episode, last_json, leftovers, namespace
+from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
 from net.session import Keys, ZenohOptions, free_tcp_port
 
 
@@ -56,9 +54,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     assert up.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1 and summary["restarts"] == 1
-    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
-    expected, _ = engine_episode(policies["box"], 7)
-    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
+    assert_the_engines_episode(record, policies["box"], 7)
     assert leftovers(ns) == []
 
 

@@ -16,11 +16,10 @@ import sys
 import time
 import uuid
 
-import numpy as np
 import pytest
 
 from net.session import free_tcp_port
-from conftest import SWARM, Children, engine_episode, last_json, leftovers
+from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
@@ -87,7 +86,5 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
     assert _received_bytes(netns, device) - before > 100_000  # the robots' traffic crossed the interface
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1
-    emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
-    expected, _ = engine_episode(policies["box"], 7)
-    assert emulated.shape == expected.shape and np.max(np.abs(emulated - expected)) <= 1e-9
+    assert_the_engines_episode(record, policies["box"], 7)
     assert leftovers(ns) == []
