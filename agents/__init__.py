@@ -27,7 +27,7 @@ from net.session import Received
 from swarm import wire
 from swarm.model import Model, neighbours, robot_control, robot_speeds
 from swarm.behaviors import TeamGraph
-from swarm.robot import control_points, heading
+from swarm.robot import from_poses
 from swarm.run import RunSpec
 
 
@@ -36,7 +36,6 @@ class Running:
     """The behavior a robot runs: its epoch, graph and the robots it must hear from."""
 
     epoch: int
-    start: int
     graph: TeamGraph
     cyclic: bool
     needs: np.ndarray
@@ -123,10 +122,8 @@ class RobotAgent:
 
     def _publish_state(self) -> None:
         odom, i, keys = self.odom, self.i, self.p.keys
-        x, y, psi = odom["pose"]
-        self.centre = complex(x, y)
-        self.head = heading(np.array([psi]))
-        self.x = complex(control_points(np.array([self.centre]), self.head, self.model.robot.projection_distance)[0])
+        centre, self.head, x = from_poses([odom["pose"]], self.model.robot.projection_distance)
+        self.centre, self.x = complex(centre[0]), complex(x[0])
         epoch = self.running.epoch if self.running else 0
         self.latest_state = wire.encode(
             "state", tick=odom["tick"], epoch=epoch, robot=i, point=[self.x.real, self.x.imag], pose=odom["pose"]
@@ -138,7 +135,7 @@ class RobotAgent:
         graph = graph_of(msg)
         needs = neighbours(graph, self.i, msg["cyclic"])
         needs = needs[needs != self.i]
-        self.running = Running(msg["epoch"], msg["tick"], graph, msg["cyclic"], needs)
+        self.running = Running(msg["epoch"], graph, msg["cyclic"], needs)
         self.running_msg = msg
         keys, session = self.p.keys, self.p.session
         wanted = set(needs.tolist())

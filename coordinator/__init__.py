@@ -26,7 +26,7 @@ from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
 from swarm.learning import exploration_rate
 from swarm.model import Model
 from swarm.policies import EpisodePolicy, Learner, Policy
-from swarm.robot import control_points, heading
+from swarm.robot import from_poses
 from swarm.run import RunSpec
 
 KEEP_EPISODES = 200  # finished episodes the status carries (the live view's returns plot)
@@ -204,9 +204,7 @@ class CoordinatorProcess:
         """Tick ``env_msg['tick']``: the engine's coordinator part, in the engine's order."""
         c, model, mission = self.c, self.model, self.model.mission
         k, step = env_msg["tick"], env_msg["step"]
-        pose = np.asarray(env_msg["poses"])
-        x = control_points((pose[:, 0] + 1j * pose[:, 1])[None], heading(pose[:, 2])[None],
-                           model.robot.projection_distance)
+        _, _, x = from_poses([env_msg["poses"]], model.robot.projection_distance)
         env = mission.observed_env(complex(*env_msg["point"]))
         ended = env_msg["ended"]
         if step == 0:

@@ -42,10 +42,6 @@ class Child:
     proc: subprocess.Popen | None = None
     restarts: int = 0
 
-    @property
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
     def start(self) -> None:
         with open(self.log, "ab") as out:  # a restart appends: the log keeps why it died
             self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)

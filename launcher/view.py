@@ -54,7 +54,6 @@ class Reporter:
         self.energy: deque[float] = deque(maxlen=60)
         self.last_status_tick = -1
         self.last_draw = 0.0
-        self.cmd_seen: dict[int, float] = {}
         self.prev_env: dict | None = None
 
     def say(self, message: str) -> None:

@@ -96,8 +96,12 @@ class World:
         self.step += live
         return head_next, x_next
 
-    def safety_record(self, b: int) -> tuple[float, int]:
-        """Team ``b``'s closest approach and collision count, its final state included."""
-        last = float(min_separation(self.centre[b]))  # the final state, which no step started from
+    def safety_record(self, b: int, closest2_now: float | None = None) -> tuple[float, int]:
+        """Team ``b``'s closest approach and collision count, its final state included.
+
+        ``closest2_now``: the squared smallest centre distance of the current state, if already known.
+        """
+        # The final state, which no step started from.
+        last = float(min_separation(self.centre[b])) if closest2_now is None else float(np.sqrt(closest2_now))
         closest = min(float(np.sqrt(self.min_sep2[b])), last)
         return closest, int(self.collisions[b]) + int(last < self.model.barrier.safety_distance * (1.0 - 1e-12))

@@ -102,6 +102,14 @@ def control_points(centre: np.ndarray, head: np.ndarray, projection_distance: fl
     return centre + projection_distance * head
 
 
+def from_poses(poses: np.ndarray, projection_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres, headings ``e^{iψ}`` and control points of poses ``(..., 3)`` ``[x, y, ψ]`` (as on the wire)."""
+    poses = np.asarray(poses, dtype=float)
+    centre = poses[..., 0] + 1j * poses[..., 1]
+    head = heading(poses[..., 2])
+    return centre, head, control_points(centre, head, projection_distance)
+
+
 def saturate(u: np.ndarray, limit: float) -> np.ndarray:
     """Scale each command down to magnitude at most ``limit`` (direction kept)."""
     size = np.abs(u)

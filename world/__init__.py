@@ -63,7 +63,7 @@ class WorldProcess:
         _, c_dist2 = relative(w.centre, w.centre[:, :, None])
         return head, x, c_dist2, closest2(c_dist2, self._off_diagonal)
 
-    def publish(self, x: np.ndarray, c_dist2: np.ndarray, ended: bool, reached: bool) -> None:
+    def publish(self, x: np.ndarray, c_dist2: np.ndarray, closest2_now: np.ndarray, ended: bool, reached: bool) -> None:
         """Odometry of every robot and the environment for this tick."""
         w, keys, out, model = self.world, self.p.keys, self.p.out, self.model
         poses = w.pose(0).tolist()
@@ -77,7 +77,7 @@ class WorldProcess:
                 "odom", tick=self.tick, robot=i, pose=poses[i], ids=ids.tolist(), centres=xy[ids].tolist(),
             )
             out.put(keys.robot(i, "odom"), self.odom[i])
-        closest, collisions = w.safety_record(0)
+        closest, collisions = w.safety_record(0, float(closest2_now[0]))  # the N × N distances, computed once
         point = complex(w.env[model.mission.observed][0])
         out.put(keys.env, wire.encode(
             "env", tick=self.tick, episode=self.episode, step=int(w.step[0]), mission=model.mission.name,
@@ -119,7 +119,7 @@ class WorldProcess:
         self.head, self.x, c_dist2, self.closest = self._geometry()
         reached = bool(mission.reached(self.x, self.world.env)[0]) if mission.has_goal else False
         self.ended = reached or bool(self.world.step[0] >= mission.steps)
-        self.publish(self.x, c_dist2, self.ended, reached)
+        self.publish(self.x, c_dist2, self.closest, self.ended, reached)
         self.tick_started = time.monotonic()
         self.resend_at = self.tick_started + self.emulator["resend_after"]
 
