@@ -195,9 +195,10 @@ class CoordinatorProcess:
             env_msg["episode"], float(c.ret[0]), env_msg["step"], env_msg["reached"], env_msg["collisions"],
             env_msg["min_separation"], len(c.intervals[0]),
         ))
+        done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
         if self.learning is not None:
-            self.learning.checkpoint(self.learning.learner, len(self.finished))
-        if self.spec.episodes and len(self.finished) >= self.spec.episodes:
+            self.learning.checkpoint(self.learning.learner, done)
+        if self.spec.episodes and done >= self.spec.episodes:
             self.done = True
 
     def step(self, env_msg: dict, shares: np.ndarray | None) -> None:

@@ -242,11 +242,15 @@ def agent_command(
                  [robot] if robot is not None else parse_ids(ids), wait)
 
 
-def _checkpointer(path: Path, model: Model, seed: int):
+def _checkpointer(path: Path, model: Model, seed: int, schedule: int):
     def checkpoint(learner, episodes: int) -> None:
-        policy_file.save(path, PolicyFile(model.mission.name, model.table, learner.trained(), seed, episodes), model)
+        policy_file.save(path, PolicyFile(model.mission.name, model.table, learner.trained(), seed, episodes, schedule),
+                         model)
 
     return checkpoint
+
+
+ResumeOpt = typer.Option(False, "--resume", help="with --learn: go on from --checkpoint, at the episode after its last")
 
 
 @app.command("coordinator")
@@ -255,10 +259,11 @@ def coordinator_command(
     policy: Optional[Path] = typer.Option(None, "--policy", help="policy file to run (or to start learning from)"),
     learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online, checkpointing after each episode"),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
-    episodes: int = typer.Option(0, "--episodes", help="episodes to run (0: until stopped)"),
+    resume: bool = ResumeOpt,
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="episodes to run (default 0: until stopped)"),
     clock: str = typer.Option("realtime", "--clock", help="lockstep or realtime"),
     speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
-    seed: int = typer.Option(0, "--seed", help="seed of the episodes (the engine's evaluation stream)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     robots: Optional[int] = RobotsOpt,
     config_file: Optional[Path] = ConfigOpt,
     mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
@@ -268,20 +273,23 @@ def coordinator_command(
     from launcher.mains import serve_coordinator
 
     options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
-    spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed,
-                                                    robots, config_file)
+    spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed,
+                                                    seed, robots, config_file)
     serve_coordinator(options, spec, run_policy, learning)
 
 
-def _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file):
+def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
     """The run, and the policy or learner, a coordinator starts with (all checks before any session)."""
     from coordinator import Learning
     from swarm.engine import EVAL_STREAM, TRAIN_STREAM, LEARNER_STREAM
     from swarm.policies import Learner
     from swarm.run import RunSpec
 
-    _check_count(episodes, "--episodes", 0)
-    _check_count(seed, "--seed", 0)
+    _check_count(episodes or 0, "--episodes", 0)
+    _check_count(seed or 0, "--seed", 0)
+    if resume:
+        return _resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file)
+    episodes, seed = episodes or 0, seed or 0
     if policy is None and not learn:
         raise SwarmError("give --policy FILE to run, or --learn to learn online")
     if policy is None and mission is None:
@@ -290,21 +298,69 @@ def _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, spee
     spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, clock, speed)
     if not learn:
         return spec, loaded.policy, None
-    path = Path(f"{model.mission.name}.learned.json") if checkpoint is None else checkpoint
+    path = _checkpoint_path(checkpoint, model.mission.name)
     _check_output(path, "--checkpoint")
     if path.exists() and (policy is None or path.resolve() != Path(policy).resolve()):
         # Learning from scratch over an earlier run's checkpoint would lose it.
         raise SwarmError(f"--checkpoint {path} exists: pass it as --policy to go on learning from it, "
-                         "or choose another --checkpoint")
+                         "--resume to continue its run, or choose another --checkpoint")
     import numpy as np
 
     learner = Learner(model.library, model.mission, model.learning,
                       np.random.Generator(np.random.PCG64([seed, LEARNER_STREAM])))
     if loaded is not None:  # continue from what the file learned
-        learner.q[:] = loaded.policy.q
-        learner.store.theta[:], learner.store.phi[:] = loaded.policy.store.theta, loaded.policy.store.phi
+        _restore(learner, loaded)
     schedule = episodes or model.learning.episodes
-    return spec, None, Learning(learner, schedule, _checkpointer(path, model, seed))
+    return spec, None, Learning(learner, schedule, _checkpointer(path, model, seed, schedule))
+
+
+def _checkpoint_path(checkpoint: Optional[Path], mission: str) -> Path:
+    return Path(f"{mission}.learned.json") if checkpoint is None else checkpoint
+
+
+def _restore(learner, loaded: PolicyFile) -> None:
+    """A learner's state (its Q-table and parameter store) as a policy file holds it."""
+    learner.q[:] = loaded.policy.q
+    learner.store.theta[:], learner.store.phi[:] = loaded.policy.store.theta, loaded.policy.store.phi
+
+
+def _resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file):
+    """``--learn --resume``: the checkpoint's run, from the episode after the last one it holds.
+
+    The learner's whole state is the Q-table and the parameter store, and each episode's
+    generators come from the run's seed and the episode's index, so the resumed run goes
+    on exactly as the interrupted one would have.
+    """
+    from coordinator import Learning
+    from swarm.engine import TRAIN_STREAM
+    from swarm.policies import Learner
+    from swarm.run import RunSpec
+
+    if not learn:
+        raise SwarmError("--resume continues a --learn run: give --learn too")
+    if policy is not None or robots is not None or config_file is not None:
+        raise SwarmError("--resume takes the policy, robots and configuration from --checkpoint; do not give them")
+    if checkpoint is None and mission is None:
+        raise SwarmError("--resume needs --checkpoint FILE (or --mission, for <mission>.learned.json)")
+    path = _checkpoint_path(checkpoint, mission)
+    if not path.exists():
+        raise SwarmError(f"--resume: no checkpoint at {path}")
+    try:
+        loaded, model = policy_file.load(path, mission)
+    except SwarmError as exc:
+        raise SwarmError(f"cannot resume: {exc} (the file is left as it is)") from None
+    if seed is not None and seed != loaded.seed:
+        raise SwarmError(f"--resume: {path} is a run of seed {loaded.seed}, not --seed {seed}")
+    if episodes is not None and episodes != loaded.schedule:
+        raise SwarmError(f"--resume: {path} is a run of {loaded.schedule} episodes, not --episodes {episodes}")
+    if loaded.episodes >= loaded.schedule:
+        raise SwarmError(f"--resume: {path} already holds all {loaded.schedule} episodes of its run")
+    import numpy as np
+
+    spec = RunSpec(model.table, loaded.seed, TRAIN_STREAM, loaded.schedule, clock, speed, first=loaded.episodes)
+    learner = Learner(model.library, model.mission, model.learning, np.random.default_rng(0))  # state restored next
+    _restore(learner, loaded)
+    return spec, None, Learning(learner, loaded.schedule, _checkpointer(path, model, loaded.seed, loaded.schedule))
 
 
 @app.command("up")
@@ -312,12 +368,13 @@ def up_command(
     mission: str = MissionOpt,
     robots: Optional[int] = RobotsOpt,
     policy: Optional[Path] = typer.Option(None, "--policy", help="policy file to run (default: train one first, in the engine)"),
-    episodes: int = typer.Option(0, "--episodes", help="episodes to run, then stop (0: until Ctrl-C)"),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="episodes to run, then stop (default 0: until Ctrl-C)"),
     clock: str = typer.Option("realtime", "--clock", help="realtime (the 0.033 s step, scaled by --speed) or lockstep"),
     speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
     learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
-    seed: int = typer.Option(0, "--seed", help="seed of the episodes"),
+    resume: bool = ResumeOpt,
+    seed: Optional[int] = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
     listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
     remote_agents: Optional[str] = typer.Option(None, "--remote-agents", help="robots started elsewhere (swarm agent --id I --connect ...): 3,4"),
@@ -334,34 +391,42 @@ def up_command(
     from launcher.up import UpPlan, run_swarm
     from launcher.view import Reporter
 
-    _check_run(episodes, 0, seed, train_episodes)
+    _check_run(episodes or 0, 0, seed or 0, train_episodes)
     _check_count(per_process, "--robots-per-process", 1)
     if record is not None:
         _check_output(record, "--record")
     _zenoh("router", [], listen, False, zenoh_config, namespace, lease)
-    coordinator_args = ["--episodes", str(episodes), "--clock", clock, "--speed", str(speed), "--seed", str(seed)]
+    coordinator_args = ["--clock", clock, "--speed", str(speed)]
     with tempfile.TemporaryDirectory(prefix="swarm-up-") as work:
         workdir = Path(work)
-        loaded, model = _policy_or_model(mission, policy, config_file, robots)
-        if loaded is None:
-            if not learn:
+        if resume:  # the checkpoint holds the run: its configuration, seed and episodes
+            spec, _, _ = _coordinator_setup(mission, policy, learn, checkpoint, True, episodes, clock, speed, seed,
+                                            robots, config_file)
+            model = spec.model()
+            coordinator_args += ["--mission", mission, "--learn", "--resume", "--checkpoint",
+                                 str(_checkpoint_path(checkpoint, mission))]
+        else:
+            episodes, seed = episodes or 0, seed or 0
+            coordinator_args += ["--episodes", str(episodes), "--seed", str(seed)]
+            loaded, model = _policy_or_model(mission, policy, config_file, robots)
+            if loaded is None and not learn:
                 loaded = _train_first(model, train_episodes, json_out,
                                       "no --policy given: training one first, in the engine")
                 policy = workdir / "policy.json"
                 policy_file.save(policy, loaded, model)
-        # Everything the coordinator will check, checked here, before any process starts.
-        _coordinator_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed,
-                           None if policy else robots, None if policy else config_file)
-        if policy is not None:
-            coordinator_args += ["--policy", str(policy)]
-        else:
-            coordinator_args += ["--mission", mission]
-            if robots is not None:
-                coordinator_args += ["--robots", str(robots)]
-            if config_file is not None:
-                coordinator_args += ["--config", str(config_file)]
-        if learn:
-            coordinator_args += ["--learn", "--checkpoint", str(checkpoint or Path(f"{mission}.learned.json"))]
+            # Everything the coordinator will check, checked here, before any process starts.
+            _coordinator_setup(mission, policy, learn, checkpoint, False, episodes, clock, speed, seed,
+                               None if policy else robots, None if policy else config_file)
+            if policy is not None:
+                coordinator_args += ["--policy", str(policy)]
+            else:
+                coordinator_args += ["--mission", mission]
+                if robots is not None:
+                    coordinator_args += ["--robots", str(robots)]
+                if config_file is not None:
+                    coordinator_args += ["--config", str(config_file)]
+            if learn:
+                coordinator_args += ["--learn", "--checkpoint", str(_checkpoint_path(checkpoint, mission))]
         remote = set(parse_ids(remote_agents)) if remote_agents else set()
         if any(i >= model.n for i in remote):
             raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")

@@ -35,6 +35,7 @@ class PolicyFile:
     policy: TrainedPolicy
     seed: int
     episodes: int
+    schedule: int = 0  # the episodes ε and α decay over (0: ``episodes``); a checkpoint's run resumes on it
 
     def to_json(self, model: Model) -> dict:
         return {
@@ -45,6 +46,7 @@ class PolicyFile:
             "robots": model.n,
             "seed": self.seed,
             "episodes": self.episodes,
+            "schedule": self.schedule or self.episodes,
             "behaviors": list(model.library.names),
             "states": list(model.mission.state_names),
             "q": self.policy.q.tolist(),
@@ -142,6 +144,7 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     store = ParameterStore(theta=theta, phi=phi_xy[:, 0] + 1j * phi_xy[:, 1])
     seed = _field(data, "seed", int, where)
     episodes = _field(data, "episodes", int, where)
-    if not math.isfinite(seed) or episodes < 0:
-        raise SwarmError(f"policy file {where}: bad 'seed' or 'episodes'")
-    return PolicyFile(name, table, TrainedPolicy(q, store), seed, episodes), model
+    schedule = _field(data, "schedule", int, where) if "schedule" in data else episodes
+    if not math.isfinite(seed) or episodes < 0 or schedule < 0:
+        raise SwarmError(f"policy file {where}: bad 'seed', 'episodes' or 'schedule'")
+    return PolicyFile(name, table, TrainedPolicy(q, store), seed, episodes, schedule), model

@@ -23,8 +23,10 @@ class RunSpec:
     """What the processes of one swarm share: the model's configuration and the episodes to run.
 
     Episode ``e`` of a run is episode ``e`` of seed stream ``stream`` of ``seed``
-    (:func:`swarm.engine.episode_seed`), the same the engine would run; ``episodes``
-    0 means run until stopped. ``speed`` scales real time (2 = twice as fast).
+    (:func:`swarm.engine.episode_seed`), the same the engine would run. The run starts
+    at episode ``first`` (a resumed run: the episodes before it are done) and ends
+    before episode ``episodes`` (0: runs until stopped). ``speed`` scales real time
+    (2 = twice as fast).
     """
 
     table: config.Table
@@ -33,12 +35,15 @@ class RunSpec:
     episodes: int = 0
     clock: str = "realtime"
     speed: float = 1.0
+    first: int = 0
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
             raise SwarmError(f"unknown clock '{self.clock}' (choose from: {', '.join(CLOCKS)})")
         if not self.speed > 0.0:
             raise SwarmError(f"--speed must be above 0, got {self.speed}")
+        if self.episodes and not 0 <= self.first < self.episodes:
+            raise SwarmError(f"the run's first episode {self.first} is not before its last ({self.episodes})")
 
     def model(self) -> Model:
         return Model.from_config(self.table)
@@ -50,7 +55,7 @@ class RunSpec:
     def encode(self) -> bytes:
         return wire.encode(
             "run", tick=0, config=json.dumps(self.table), seed=self.seed, stream=self.stream,
-            episodes=self.episodes, clock=self.clock, speed=self.speed,
+            episodes=self.episodes, first=self.first, clock=self.clock, speed=self.speed,
         )
 
     @classmethod
@@ -67,4 +72,4 @@ class RunSpec:
         if name not in config.MISSIONS:
             raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
         table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))
-        return cls(table, msg["seed"], msg["stream"], msg["episodes"], msg["clock"], msg["speed"])
+        return cls(table, msg["seed"], msg["stream"], msg["episodes"], msg["clock"], msg["speed"], msg["first"])

@@ -208,7 +208,8 @@ SCHEMAS: dict[str, dict[str, Check]] = {
     # coordinator's answer to a query on its run key: what every other process needs to join.
     "run": {
         "tick": count("tick"), "config": text("config"), "seed": count("seed"), "stream": count("stream"),
-        "episodes": count("episodes"), "clock": text("clock"), "speed": real("speed"),
+        "episodes": count("episodes"), "first": count("first"), "clock": text("clock"),
+        "speed": real("speed"),
     },
 }
 

@@ -157,6 +157,14 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         (["world", "--mode", "satellite"], "unknown zenoh mode 'satellite'"),
         (["status"], "give --connect ENDPOINT"),
         (["up", "--mission", "box", "--learn", "--checkpoint", "{box}"], "exists: pass it as --policy"),
+        (["up", "--mission", "box", "--resume", "--checkpoint", "{box}"], "--resume continues a --learn run"),
+        (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "/nope/x.json"], "no checkpoint at /nope"),
+        (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--policy", "{box}"],
+         "takes the policy, robots and configuration from --checkpoint"),
+        (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--seed", "9"], "not --seed 9"),
+        (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}"], "already holds all 60 episodes"),
+        (["coordinator", "--mission", "convoy", "--learn", "--resume", "--checkpoint", "{box}"],
+         "trained for mission 'box'"),
     ],
 )
 def test_bad_options_are_one_line_errors(args, message, policies):

@@ -14,14 +14,17 @@ import threading
 import time
 from pathlib import Path
 
+import subprocess
+
 import msgpack
+import pytest
 
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
 from net.session import Keys, ZenohOptions, free_tcp_port
 
 
-def robot_process(ns: str, robot: int) -> int:
-    """The pid of the agent process hosting ``robot`` in swarm ``ns``."""
+def process_of(ns: str, role: str, *args: str) -> int:
+    """The pid of the ``swarm ROLE`` process of swarm ``ns`` whose command line holds ``args`` in a row."""
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
@@ -29,9 +32,16 @@ def robot_process(ns: str, robot: int) -> int:
             argv = [a.decode() for a in (entry / "cmdline").read_bytes().split(b"\0")]
         except OSError:
             continue
-        if ns in argv and "agent" in argv and "--ids" in argv and argv[argv.index("--ids") + 1] == str(robot):
+        if ns in argv and argv[2:4] == ["swarm", role] and any(
+            argv[k : k + len(args)] == list(args) for k in range(len(argv))
+        ):
             return int(entry.name)
-    raise AssertionError(f"no process hosts robot {robot}")
+    raise AssertionError(f"no {role} process {' '.join(args)} in swarm {ns}")
+
+
+def robot_process(ns: str, robot: int) -> int:
+    """The pid of the agent process hosting ``robot`` in swarm ``ns``."""
+    return process_of(ns, "agent", "--ids", str(robot))
 
 
 def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(policies, tmp_path):
@@ -95,3 +105,59 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
     assert up.returncode == 0, err
     assert last_json(out)["restarts"] == 1
     assert leftovers(ns) == []
+
+
+def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_progress(tmp_path):
+    """`swarm up --learn`, its coordinator killed with SIGKILL in episode 1 of 3; `--resume` runs episodes 1 and 2,
+    and the learned Q-table is the engine's after 3 uninterrupted episodes (one actor)."""
+    import numpy as np
+
+    from swarm import config, policy_file
+    from swarm.model import Model
+    from swarm.training import train
+
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    checkpoint = tmp_path / "learned.json"
+    run = ["--namespace", ns, "--mission", "box", "--clock", "lockstep", "--checkpoint", str(checkpoint), "--json"]
+    with Children() as children:
+        up = children.start([*SWARM, "up", *run, "--learn", "--episodes", "3", "--seed", "5", "--listen", endpoint])
+        time.sleep(1.0)
+        with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
+            mid = threading.Event()
+            sub = session.declare_subscriber(Keys(ns).env, lambda s: (lambda m: m["episode"] == 1 and m["step"] >= 50
+                                                                      and mid.set())(msgpack.unpackb(s.payload.to_bytes())))
+            assert mid.wait(120), "the swarm never reached episode 1"
+            os.kill(process_of(ns, "coordinator"), signal.SIGKILL)
+            sub.undeclare()
+            out, err = up.communicate(timeout=60)
+    assert up.returncode == 2 and "coordinator exited with code -9" in err, err
+    assert leftovers(ns) == []
+    kept, _ = policy_file.load(checkpoint, "box")
+    assert kept.episodes == 1 and kept.schedule == 3 and kept.seed == 5  # only the episode in progress is lost
+
+    resumed = subprocess.run([*SWARM, "up", *run, "--learn", "--resume"], capture_output=True, text=True,
+                             timeout=180, stdin=subprocess.DEVNULL)
+    assert resumed.returncode == 0, resumed.stderr
+    summary = last_json(resumed.stdout)
+    learned, _ = policy_file.load(checkpoint, "box")
+    expected, results = train(Model.from_config(config.load("box")), episodes=3, seed=5, actors=1)
+    assert summary["episodes"] == 2 and learned.episodes == 3
+    assert summary["returns"] == [r.ret for r in results[1:]]
+    assert np.array_equal(learned.policy.q, expected.q)
+    assert np.array_equal(learned.policy.store.theta, expected.store.theta)
+    assert leftovers(ns) == []
+
+
+@pytest.mark.parametrize("damage", ["truncated", "not json", "wrong shape"])
+def test_resuming_from_a_corrupt_checkpoint_is_a_one_line_error_and_the_file_is_kept(damage, policies, tmp_path):
+    checkpoint = tmp_path / "learned.json"
+    good = policies["box"].read_text()
+    bad = {"truncated": good[: len(good) // 2], "not json": "\x00\x01garbage",
+           "wrong shape": good.replace('"q": [', '"q": [[1.0], ', 1)}[damage]
+    checkpoint.write_text(bad)
+    done = subprocess.run([*SWARM, "up", "--mission", "box", "--learn", "--resume", "--checkpoint", str(checkpoint)],
+                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "cannot resume" in done.stderr and "left as it is" in done.stderr
+    assert checkpoint.read_text() == bad

@@ -42,7 +42,7 @@ class WorldProcess:
         self.cmd_at = np.full(n, -np.inf)  # when it arrived (monotonic s)
         self.ages = np.zeros(n)  # latest odometry -> command latency of each robot, s
         self.late = 0
-        self.episode = 0
+        self.episode = spec.first
         self.tick = 0
         self.sent_at: dict[int, float] = {}
         self.odom: list[bytes] = [b""] * n  # this tick's odometry payloads, to send again if one is lost
