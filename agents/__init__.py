@@ -11,6 +11,11 @@ half a step has passed, then it uses the latest ones younger than
 It subscribes only to its neighbours' state keys, again at every switch; a
 neighbour new to it is also asked for its latest state, because a state it put
 before the subscription reached it would otherwise be missed.
+
+It commands only while the world and the coordinator hold their liveliness
+tokens: without the world its odometry may come from elsewhere (a vehicle) but
+nothing keeps the team safe; without the coordinator its behavior and parameters
+go stale. It holds — sends nothing — until both are back.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import numpy as np
 import zenoh
 
 from net.process import Participant
-from net.session import Received
+from net.session import Presence, Received
 from swarm import wire
 from swarm.model import Model, neighbours, robot_control, robot_speeds
 from swarm.behaviors import TeamGraph
@@ -78,7 +83,10 @@ class RobotAgent:
         self.seen = np.zeros(n, dtype=complex)
         self.x_team = np.zeros(n, dtype=complex)
         self.sensed = np.zeros(n, dtype=bool)
+        self.held_tick = -1
+        self.held = 0  # ticks not commanded because the world or the coordinator was gone
         keys, session, box = participant.keys, participant.session, participant.mailbox
+        self.presence = Presence(session, keys, roles=("world", "coordinator"))
         box.serve(self.on_message)
         box.subscribe(session, keys.robot(i, "odom"), "odom")
         box.subscribe(session, keys.behavior, "behavior")
@@ -160,6 +168,8 @@ class RobotAgent:
         odom = self.odom
         if odom is None or odom["tick"] <= self.done_tick:
             return False
+        if not self.commanding():
+            return False
         k = odom["tick"]
         params = self.params.get(k)
         if params is None:
@@ -177,6 +187,15 @@ class RobotAgent:
             return False
         have = all(j in self.heard and self.heard[j][0] >= k for j in self.running.needs.tolist())
         return have or (self.realtime and now - self.odom_at >= self.patience)
+
+    def commanding(self) -> bool:
+        """Whether the world and the coordinator are up (see the module docstring); counts the ticks held."""
+        if self.presence.up("world", "0") and self.presence.up("coordinator", "0"):
+            return True
+        if self.odom["tick"] > self.held_tick:
+            self.held_tick = self.odom["tick"]
+            self.held += 1
+        return False
 
     def compute(self, now: float) -> None:
         """This tick's command and energy share, from the robot's own odometry and its neighbours' states."""

@@ -1,7 +1,7 @@
 """What every process of a swarm has: a session, its keys, one mailbox, publishers, a token, a stop flag.
 
-A process stops when its stop flag is set: by a ``stop`` message on the swarm's
-stop key, by SIGTERM or SIGINT (see :func:`stop_on_signals`), or by its own loop.
+A process stops when its stop flag is set: by a well-formed ``stop`` message on
+the swarm's stop key, by SIGTERM or SIGINT (see :func:`stop_on_signals`), or by its own loop.
 """
 
 from __future__ import annotations
@@ -24,8 +24,17 @@ class Participant:
         self.mailbox = Mailbox(wire.Context(robots))
         self.out = Outbox(session)
         self.stop = stop
-        self._stop_sub = session.declare_subscriber(keys.stop, lambda sample: stop.set())
+        self._stop_sub = session.declare_subscriber(keys.stop, self._on_stop)
         self._token: zenoh.LivelinessToken | None = None
+
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        """Only a well-formed stop message stops the process; anything else on the key is dropped and counted."""
+        try:
+            wire.decode("stop", sample.payload.to_bytes(), self.mailbox.context)
+        except wire.Rejected as exc:
+            self.mailbox.reject(exc.reason)
+            return
+        self.stop.set()
 
     def announce(self) -> None:
         """Hold this participant's liveliness token: it is up and subscribed."""

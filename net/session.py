@@ -246,13 +246,14 @@ class Presence:
     when it hangs or its link is cut (see ``ZenohOptions.lease``).
     """
 
-    def __init__(self, session: zenoh.Session, keys: "Keys", keep: int = 50):
+    def __init__(self, session: zenoh.Session, keys: "Keys", keep: int = 50, roles: tuple[str, ...] = ()):
         self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
         self._lock = threading.Lock()
         self.alive: dict[tuple[str, str], bool] = {}
         self.lost: list[dict] = []
         self._keep = keep
-        self._sub = session.liveliness().declare_subscriber(f"{self._prefix}**", self._on_sample, history=True)
+        patterns = [f"{self._prefix}{role}/*" for role in roles] or [f"{self._prefix}**"]  # just these roles, or all
+        self._subs = [session.liveliness().declare_subscriber(p, self._on_sample, history=True) for p in patterns]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         role, _, ident = str(sample.key_expr)[len(self._prefix):].partition("/")
@@ -267,6 +268,10 @@ class Presence:
         """The ids of ``role`` whose tokens are up, in natural order."""
         with self._lock:
             return sorted((i for (r, i), up in self.alive.items() if r == role and up), key=_natural)
+
+    def up(self, role: str, ident: str) -> bool:
+        """Whether ``role``/``ident`` holds its token now (one dictionary read: cheap enough for every message)."""
+        return self.alive.get((role, ident), False)
 
     def losses(self) -> list[dict]:
         with self._lock:

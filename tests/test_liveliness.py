@@ -77,3 +77,88 @@ def test_a_killed_robot_is_seen_gone_within_a_second_and_a_hung_one_within_the_l
             for child in children.procs:
                 child.communicate(timeout=30)
     assert leftovers(ns) == []
+
+
+class Commands:
+    """When each robot's commands arrive, from a session of our own."""
+
+    def __init__(self, session, keys: Keys):
+        self.at: list[tuple[float, int, int]] = []  # (arrival, robot, tick)
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.all_robots("cmd"), self._on)
+
+    def _on(self, sample) -> None:
+        cmd = msgpack.unpackb(sample.payload.to_bytes())
+        with self._lock:
+            self.at.append((time.monotonic(), cmd["robot"], cmd["tick"]))
+
+    def after(self, t: float) -> list[tuple[float, int, int]]:
+        with self._lock:
+            return [c for c in self.at if c[0] > t]
+
+
+def _swarm(children: Children, policy, endpoint: str, ns: str) -> list:
+    common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns, "--lease", str(LEASE)]
+    return [children.start([*SWARM, "coordinator", "--policy", str(policy), *common]),
+            children.start([*SWARM, "world", *common]),
+            *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]]
+
+
+def test_robots_stop_commanding_when_the_coordinator_dies_and_the_world_stops_them(policies):
+    """The world goes on sending odometry; the robots hold (no parameters come, and the coordinator's token is
+    gone); after the command timeout the world has them stopped."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
+    with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
+        watch, commands = StatusWatch(router, keys), Commands(router, keys)
+        envs: list[tuple[float, dict]] = []
+        env_sub = router.declare_subscriber(keys.env, lambda s: envs.append((time.monotonic(),
+                                                                               msgpack.unpackb(s.payload.to_bytes()))))
+        coordinator, *_ = procs = _swarm(children, policies["convoy"], endpoint, ns)
+        try:
+            watch.wait_for(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["tick"] > 30, 60)
+            assert commands.after(time.monotonic() - 0.5), "the robots were not commanding"
+            coordinator.send_signal(signal.SIGKILL)
+            killed = time.monotonic()
+            time.sleep(2.0)
+            late = commands.after(killed + 0.5)  # a token drops in milliseconds; allow what was in flight
+            assert late == [], f"robots commanded after the coordinator died: {late[:5]}"
+            after = [m for t, m in envs if t > killed + 1.0]
+            assert len(after) > 20, "the world stopped sending odometry"  # so the robots chose to hold
+            assert after[0]["poses"] == after[-1]["poses"]  # the world stopped the silent robots
+        finally:
+            env_sub.undeclare()
+            router.put(keys.stop, wire.encode("stop", tick=0, reason="test"))
+            for child in procs:
+                child.communicate(timeout=30)
+    assert leftovers(ns) == []
+
+
+def test_robots_stop_commanding_when_the_world_dies_even_with_odometry_from_elsewhere(policies):
+    """Odometry a vehicle bridge could send goes on reaching robot 0; without the world it does not command."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
+    with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
+        watch, commands = StatusWatch(router, keys), Commands(router, keys)
+        last_odom: list[dict] = []
+        odom_sub = router.declare_subscriber(keys.robot(0, "odom"),
+                                             lambda s: last_odom.append(msgpack.unpackb(s.payload.to_bytes())))
+        _, world, *_ = procs = _swarm(children, policies["convoy"], endpoint, ns)
+        try:
+            watch.wait_for(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["tick"] > 30, 60)
+            world.send_signal(signal.SIGKILL)
+            watch.wait_for(lambda s: not s["alive"]["world"], 5)
+            seen = time.monotonic()
+            odom = dict(last_odom[-1])
+            for k in range(1, 31):
+                odom["tick"] += 1
+                router.put(keys.robot(0, "odom"), msgpack.packb(odom))
+                time.sleep(0.033)
+            late = [c for c in commands.after(seen) if c[1] == 0]
+            assert late == [], f"robot 0 commanded without the world: {late[:5]}"
+        finally:
+            odom_sub.undeclare()
+            router.put(keys.stop, wire.encode("stop", tick=0, reason="test"))
+            for child in procs:
+                child.communicate(timeout=30)
+    assert leftovers(ns) == []
