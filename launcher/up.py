@@ -2,7 +2,8 @@
 
 The launcher holds the swarm's Zenoh router (a session in router mode on a free
 loopback port, or on ``--listen``), starts the coordinator, the world and one
-process per robot as children connected to it as clients, shows what the
+process per robot as children connected to it (as peers; as clients with a
+``--member-config``), shows what the
 coordinator and world publish, and stops everything when the run's episodes are
 done or on Ctrl-C / SIGTERM: a stop message first, then SIGTERM, then SIGKILL,
 each after a bounded wait, and every child reaped.
@@ -69,6 +70,7 @@ class UpPlan:
     per_process: int = 1
     watch_env: bool = True
     lease: float | None = None
+    member_config: Path | None = None  # the children's zenoh config; they are then clients of the router
 
 
 @dataclass
@@ -131,13 +133,16 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
     listen = plan.listen or [f"tcp/127.0.0.1:{free_tcp_port()}"]
     connect = [endpoint.replace("0.0.0.0", "127.0.0.1") for endpoint in listen]
     # Peers: after meeting at the router they talk directly, a transit less per message than as clients.
-    common = ["--mode", "peer", "--namespace", plan.namespace]
+    # With a member config (credentials, access control) they are clients: every message passes the router,
+    # where access control is enforced, and no participant listens for links of its own.
+    member = plan.member_config or plan.zenoh_config
+    common = ["--mode", "client" if plan.member_config else "peer", "--namespace", plan.namespace]
     if plan.lease is not None:
         common += ["--lease", str(plan.lease)]
     for endpoint in connect:
         common += ["--connect", endpoint]
-    if plan.zenoh_config is not None:
-        common += ["--zenoh-config", str(plan.zenoh_config)]
+    if member is not None:
+        common += ["--zenoh-config", str(member)]
     logs = plan.workdir
     children = [Child("coordinator", _child_argv("coordinator", *plan.coordinator_args, *common), logs / "coordinator.log"),
                 Child("world", _child_argv("world", *common), logs / "world.log")]

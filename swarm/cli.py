@@ -381,7 +381,8 @@ def up_command(
     per_process: int = typer.Option(1, "--robots-per-process", help="robots hosted by each agent process (each still its own participant)"),
     record: Optional[Path] = typer.Option(None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"),
     namespace: str = NamespaceOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", help="zenoh config file of the router (and of the other processes, without --member-config)"),
+    member_config: Optional[Path] = typer.Option(None, "--member-config", help="zenoh config file of the swarm's processes (credentials); they then connect as clients, through the router's access control"),
     lease: float = LeaseOpt,
     config_file: Optional[Path] = ConfigOpt,
     train_episodes: Optional[int] = TrainEpisodesOpt,
@@ -396,6 +397,8 @@ def up_command(
     if record is not None:
         _check_output(record, "--record")
     _zenoh("router", [], listen, False, zenoh_config, namespace, lease)
+    if member_config is not None:
+        _zenoh("client", [], [], False, member_config, namespace, lease)
     coordinator_args = ["--clock", clock, "--speed", str(speed)]
     with tempfile.TemporaryDirectory(prefix="swarm-up-") as work:
         workdir = Path(work)
@@ -434,7 +437,8 @@ def up_command(
             raise SwarmError("--remote-agents needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447) for them to reach")
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
         plan = UpPlan(model.n, coordinator_args, list(listen), namespace, remote, zenoh_config, record, workdir,
-                      per_process, watch_env=reporter.live is not None, lease=lease)
+                      per_process, watch_env=reporter.live is not None, lease=lease,
+                      member_config=member_config)
         if remote:
             where = listen[0].replace("0.0.0.0", "<this host>")
             reporter.say(f"waiting for robot(s) {sorted(remote)}: start each with "

@@ -1,0 +1,122 @@
+"""Security (issue 4): a swarm over real TLS with access control, from the shipped examples.
+
+The certificates come from ``examples/secure/make-certs.sh`` (openssl); the
+router and member configs are the examples', their namespace rewritten to the
+test's. Without the right credentials a participant cannot join; with a
+watcher's it joins and hears the swarm, but nothing it puts reaches anyone:
+not a forged command, not a stop. A member's put does arrive (it is counted),
+so the test would see a leak.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+import zenoh
+
+from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
+from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm import wire
+from swarm.errors import SwarmError
+
+REPO = Path(__file__).resolve().parent.parent
+EXAMPLES = REPO / "examples" / "secure"
+
+
+@pytest.fixture(scope="module")
+def certificates(tmp_path_factory) -> Path:
+    """The examples' directory, copied, with throwaway certificates made by its script (and a rogue CA's)."""
+    where = tmp_path_factory.mktemp("secure")
+    shutil.copytree(EXAMPLES, where, dirs_exist_ok=True)
+    for directory, names in (("certs", ["member", "viewer"]), ("rogue", ["member"])):
+        done = subprocess.run(["sh", str(where / "make-certs.sh"), directory, *names], cwd=where,
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+    return where
+
+
+def configs(where: Path, scheme: str, ns: str) -> Path:
+    """The example configs of ``scheme`` with access control on namespace ``ns``, and two intruders' configs."""
+    out = where / f"{scheme}-{ns}"
+    out.mkdir()
+    for name in ("router", "member", "viewer"):
+        text = (where / scheme / f"{name}.json5").read_text()
+        (out / f"{name}.json5").write_text(text.replace('"swarm/**"', f'"{ns}/**"'))
+    tls: dict = {"root_ca_certificate": "certs/ca.pem"}
+    if scheme == "mtls":  # no certificate at all; a member's name on a certificate of another CA
+        tls["enable_mtls"] = True
+        strangers = {"intruder": {"link": {"tls": tls}},
+                     "forger": {"link": {"tls": {**tls, "connect_private_key": "rogue/member-key.pem",
+                                                 "connect_certificate": "rogue/member.pem"}}}}
+    else:  # no password at all; a member's name with a wrong password
+        strangers = {"intruder": {"link": {"tls": tls}},
+                     "forger": {"link": {"tls": tls}, "auth": {"usrpwd": {"user": "member", "password": "guess"}}}}
+    for name, transport in strangers.items():
+        (out / f"{name}.json5").write_text(json.dumps({"transport": transport}))
+    return out
+
+
+def session_as(where: Path, config: Path, endpoint: str, wait: float = 2.0):
+    """A client session with ``config`` (run in ``where``: the configs' paths are relative to it)."""
+    here = os.getcwd()
+    os.chdir(where)
+    try:
+        return ZenohOptions("client", (endpoint,), config_file=config).open(wait=wait)
+    finally:
+        os.chdir(here)
+
+
+@pytest.mark.parametrize("scheme", ["mtls", "password"])
+def test_with_access_control_only_members_join_and_command(scheme, certificates, policies, tmp_path):
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tls/127.0.0.1:{port}", Keys(ns)
+    conf = configs(certificates, scheme, ns)
+    record = tmp_path / "ticks.jsonl"
+    with Children() as children:
+        up = subprocess.Popen(
+            [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
+             "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--zenoh-config", str(conf / "router.json5"),
+             "--member-config", str(conf / "member.json5"), "--record", str(record), "--json"],
+            cwd=certificates, env={**os.environ, "PYTHONPATH": str(REPO)},  # this tree's swarm, from another directory
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+        children.procs.append(up)
+        time.sleep(1.0)
+        for stranger in ("intruder", "forger"):
+            with pytest.raises(SwarmError, match="cannot open a session"):
+                session_as(certificates, conf / f"{stranger}.json5", endpoint).close()
+        with session_as(certificates, conf / "viewer.json5", endpoint, wait=30) as viewer, \
+                session_as(certificates, conf / "member.json5", endpoint, wait=30) as member:
+            ticks: list[int] = []
+            heard = threading.Event()
+
+            def on_env(sample) -> None:
+                ticks.append(msgpack.unpackb(sample.payload.to_bytes())["tick"])
+                if ticks[-1] >= 5:
+                    heard.set()
+
+            sub = viewer.declare_subscriber(keys.env, on_env)
+            assert heard.wait(60), "the viewer heard nothing: it should be let in to listen"
+            forged = wire.encode("cmd", tick=ticks[-1] + 1000, epoch=0, robot=1, linear=0.2, angular=1.0, share=0.0,
+                                 rejected=0)  # had it reached the world: a "future tick", counted
+            block = zenoh.CongestionControl.BLOCK
+            for _ in range(3):
+                viewer.put(keys.robot(1, "cmd"), forged, congestion_control=block)
+                viewer.put(keys.robot(0, "odom"), b"\xc1 garbage", congestion_control=block)
+                viewer.put(keys.stop, wire.encode("stop", tick=0, reason="forged"), congestion_control=block)
+            member.put(keys.robot(0, "odom"), b"\xc1 garbage", congestion_control=block)  # a member's arrives
+            out, err = up.communicate(timeout=120)
+            sub.undeclare()
+    assert up.returncode == 0, err
+    summary = last_json(out)
+    assert summary["episodes"] == 1 and summary["successes"] == 1  # the forged stop stopped nothing
+    assert summary["rejected_messages"] == 1  # the member's garbage, by robot 0; nothing of the viewer's
+    assert_the_engines_episode(record, policies["box"], 7)  # the forged command drove nothing
+    assert leftovers(ns) == []
