@@ -44,12 +44,13 @@ class EpisodeSummary:
     collisions: int
     min_separation: float
     switches: int
+    paused: float = 0.0  # s the world held the episode, waiting for a robot or the coordinator
 
     def as_dict(self, dt: float) -> dict:
         return {
             "episode": self.episode, "return": self.ret, "steps": self.steps, "reached": self.reached,
             "time_to_goal": self.steps * dt if self.reached else None, "collisions": self.collisions,
-            "min_separation": self.min_separation, "switches": self.switches,
+            "min_separation": self.min_separation, "switches": self.switches, "paused": self.paused,
         }
 
 
@@ -193,7 +194,7 @@ class CoordinatorProcess:
         c = self.c
         self.finished.append(EpisodeSummary(
             env_msg["episode"], float(c.ret[0]), env_msg["step"], env_msg["reached"], env_msg["collisions"],
-            env_msg["min_separation"], len(c.intervals[0]),
+            env_msg["min_separation"], len(c.intervals[0]), env_msg["paused"],
         ))
         done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
         if self.learning is not None:
@@ -266,8 +267,14 @@ class CoordinatorProcess:
             switches=list(self.switches), rejected=rejected, done=self.done,
             alive={"world": "0" in self.presence.ids("world"),
                    "robots": [int(i) for i in self.presence.ids("agent") if i.isdigit()]},
-            lost=self.presence.losses(),
+            lost=self.presence.losses(), waiting=self.waiting(),
         )
+
+    def waiting(self) -> list[str]:
+        """Whom the run waits for now: robots and the world whose liveliness tokens are down."""
+        up = self.presence.up
+        gone = [f"robot {i}" for i in range(self.model.n) if not up("agent", str(i))]
+        return gone if up("world", "0") else [*gone, "the world"]
 
     def _advance(self) -> None:
         """Every tick whose inputs are all in, in order."""

@@ -85,8 +85,9 @@ class Reporter:
         goal = ""
         if self.model.mission.has_goal:
             goal = f", goal in {e['time_to_goal']:.1f} s" if e["reached"] else ", goal not reached"
+        paused = f", paused {e['paused']:.1f} s" if e.get("paused") else ""
         return (f"episode {e['episode']}: return {e['return']:.2f}{goal}, {e['switches']} behaviors, "
-                f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m")
+                f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m{paused}")
 
     # --- the live view ----------------------------------------------------------------
 
@@ -165,6 +166,8 @@ class Reporter:
         text.append(f"energy {status['energy']:.2e}  ε = {status['threshold']:.1e}  {sparkline(list(self.energy))}\n")
         rejected = status["rejected"]
         text.append(f"rejected messages: {rejected.get('total', 0)}  {rejected.get('reasons', {})}\n")
+        if status.get("waiting"):
+            text.append(f"PAUSED: waiting for {', '.join(status['waiting'])}\n", style="bold red")
         for s in status["switches"][-5:]:
             text.append(f"  tick {s['tick']:>6}  episode {s['episode']}  → {s['behavior']} (θ {s['theta']:.2f})\n")
         return Panel(text, title="behavior", expand=False)
@@ -221,4 +224,5 @@ class Reporter:
             "collisions": sum(e["collisions"] for e in outcome.episodes),
             "rejected_messages": outcome.rejected,
             "restarts": outcome.restarts,
+            "paused": [e.get("paused", 0.0) for e in outcome.episodes],
         }

@@ -193,6 +193,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "ended": flag("ended"), "reached": flag("reached"), "collisions": count("collisions"),
         "min_separation": real("min_separation"), "late": count("late"), "rejected": count("rejected"),
         "ages": floats("ages", "robots"),
+        "paused": real("paused"),  # s this episode has been paused, waiting for a robot or the coordinator
     },
     # coordinator -> watchers, a few times a second: what the live view shows.
     "status": {
@@ -202,6 +203,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "switches": table("switches"), "rejected": table("rejected"), "done": flag("done"),
         "alive": table("alive"),  # {"world": bool, "robots": [ids holding their liveliness tokens]}
         "lost": table("lost"),  # the last tokens dropped: [{"role", "id", "at" (Unix time, s)}]
+        "waiting": table("waiting"),  # whom the run waits for (tokens down): ["robot 2", "the world"], [] if no one
     },
     # coordinator -> everyone: the run is over; processes close their sessions and exit.
     "stop": {"tick": count("tick"), "reason": text("reason")},

@@ -66,7 +66,7 @@ def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
     inf_env = msgpack.packb({"v": 1, "k": "env", "tick": 5, "episode": 0, "step": 5, "mission": "box",
                              "point": [math.inf, 0.0], "poses": [[0.0, 0.0, 0.0]] * robots, "ended": False,
                              "reached": False, "collisions": 0, "min_separation": 1.0, "late": 0, "rejected": 0,
-                             "ages": [0.0] * robots})
+                             "ages": [0.0] * robots, "paused": 0.0})
     return [
         (keys.robot(1, "cmd"), bad_cmd),  # NaN
         (keys.robot(2, "cmd"), unknown),  # unknown robot

@@ -104,9 +104,9 @@ def _swarm(children: Children, policy, endpoint: str, ns: str) -> list:
             *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]]
 
 
-def test_robots_stop_commanding_when_the_coordinator_dies_and_the_world_stops_them(policies):
-    """The world goes on sending odometry; the robots hold (no parameters come, and the coordinator's token is
-    gone); after the command timeout the world has them stopped."""
+def test_robots_stop_commanding_when_the_coordinator_dies_and_the_world_pauses(policies):
+    """The robots hold (no parameters come, and the coordinator's token is gone); the world pauses the
+    episode: no tick after the token dropped."""
     ns, port = namespace(), free_tcp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
@@ -123,9 +123,8 @@ def test_robots_stop_commanding_when_the_coordinator_dies_and_the_world_stops_th
             time.sleep(2.0)
             late = commands.after(killed + 0.5)  # a token drops in milliseconds; allow what was in flight
             assert late == [], f"robots commanded after the coordinator died: {late[:5]}"
-            after = [m for t, m in envs if t > killed + 1.0]
-            assert len(after) > 20, "the world stopped sending odometry"  # so the robots chose to hold
-            assert after[0]["poses"] == after[-1]["poses"]  # the world stopped the silent robots
+            after = [m["tick"] for t, m in envs if t > killed + 0.5]
+            assert after == [], f"the world went on without the coordinator: ticks {after[:5]}"
         finally:
             env_sub.undeclare()
             router.put(keys.stop, wire.encode("stop", tick=0, reason="test"))

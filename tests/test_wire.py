@@ -24,13 +24,13 @@ GOOD = {
     "params": dict(tick=5, epoch=2, theta=0.41, phi=[0.1, 0.0]),
     "env": dict(
         tick=4, episode=0, step=4, mission="box", point=[0.7, -0.3], poses=[[0.0, 0.0, 0.0]] * 3,
-        ended=False, reached=False, collisions=0, min_separation=0.3, late=0, rejected=0, ages=[0.001] * 3,
+        ended=False, reached=False, collisions=0, min_separation=0.3, late=0, rejected=0, ages=[0.001] * 3, paused=0.0,
     ),
     "status": dict(
         tick=4, episode=0, behavior="cyclic_pursuit", epoch=2, theta=0.4, phi=[0.0, 0.1], energy=0.01,
         threshold=0.001, shares=[0.0, 0.005, 0.005], q=[[0.0, 1.0]], episodes=[{"return": -3.0}],
         switches=[{"tick": 3, "behavior": "cyclic_pursuit"}], rejected={"not msgpack": 1}, done=False,
-        alive={"world": True, "robots": [0, 1, 2]}, lost=[{"role": "agent", "id": "1", "at": 1.0}],
+        alive={"world": True, "robots": [0, 1, 2]}, lost=[{"role": "agent", "id": "1", "at": 1.0}], waiting=["robot 2"],
     ),
     "stop": dict(tick=9, reason="done"),
     "run": dict(tick=0, config="{}", seed=0, stream=1, episodes=3, first=1, clock="lockstep", speed=1.0),

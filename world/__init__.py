@@ -7,6 +7,11 @@ last command of the tick arrives (on the thread that received it), in real time
 at the step's period with the latest command of each (a robot silent for
 ``emulator.command_timeout`` is stopped). When an episode ends it starts the
 run's next one.
+
+While a robot of the run or the coordinator has lost its liveliness token the
+episode is paused: in real time the world holds the tick (every robot stopped)
+until the token is back; in lockstep it waits without timing out. The paused
+time is marked in every environment message of the episode (``paused``).
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import time
 import numpy as np
 
 from net.process import Participant
-from net.session import Received, wait_alive
+from net.session import Presence, Received, wait_alive
 from swarm import wire
 from swarm.barrier import closest2, relative
 from swarm.errors import SwarmError
@@ -50,6 +55,9 @@ class WorldProcess:
         self.ended = False
         self.failure: Exception | None = None
         self._live = np.ones(1, dtype=bool)
+        self.paused = 0.0  # s this episode has been paused
+        self.robot_ids = [str(i) for i in range(n)]
+        self.presence = Presence(participant.session, participant.keys, roles=("agent", "coordinator"))
         participant.mailbox.serve(self._on_message)
         participant.mailbox.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
         participant.announce()
@@ -83,6 +91,7 @@ class WorldProcess:
             "env", tick=self.tick, episode=self.episode, step=int(w.step[0]), mission=model.mission.name,
             point=[point.real, point.imag], poses=poses, ended=ended, reached=reached, collisions=collisions,
             min_separation=closest, late=self.late, rejected=self.p.mailbox.rejected.total, ages=self.ages.tolist(),
+            paused=self.paused,
         ))
 
     def _take(self, msg: dict, at: float) -> None:
@@ -110,6 +119,13 @@ class WorldProcess:
     def _reset(self) -> None:
         world_rng, _ = self.spec.generators(self.episode)
         self.world.reset(0, world_rng)
+        self.paused = 0.0
+
+    def missing(self) -> list[str]:
+        """Who the run waits for: robots and the coordinator whose liveliness tokens are down."""
+        up = self.presence.up
+        gone = [f"robot {i}" for i in self.robot_ids if not up("agent", i)]
+        return gone if up("coordinator", "0") else [*gone, "the coordinator"]
 
     # --- the run -----------------------------------------------------------------
 
@@ -155,6 +171,10 @@ class WorldProcess:
     def _tend_lockstep(self) -> None:
         """What time alone decides in lockstep: ask silent robots again; give up after the timeout."""
         now = time.monotonic()
+        if self.missing():  # paused: wait for them as long as it takes
+            self.paused += now - self.tended_at
+            self.tick_started = now
+        self.tended_at = now
         silent = np.flatnonzero(self.cmd_tick < self.tick)
         if now > self.tick_started + self.emulator["lockstep_timeout"]:
             raise SwarmError(f"lockstep: no command for tick {self.tick} from robot(s) {silent.tolist()} "
@@ -175,6 +195,7 @@ class WorldProcess:
             self._begin_tick()
         if self.spec.clock == "lockstep":
             with lock:
+                self.tended_at = time.monotonic()
                 self._lockstep_step()  # an episode can end on its first tick
             while self.running and not p.stop.wait(0.1):
                 with lock:
@@ -185,6 +206,11 @@ class WorldProcess:
                 next_tick_at += self.period
                 p.stop.wait(max(next_tick_at - time.monotonic(), 0.0))
                 with lock:
+                    if self.missing():  # paused: hold the tick, every robot stopped
+                        self.paused += self.period
+                        self.v[:], self.omega[:] = 0.0, 0.0
+                        self.cmd_tick[:] = self.tick  # the tick is not late for robots that cannot answer it
+                        continue
                     self._close_realtime_tick()
                     if time.monotonic() > next_tick_at + self.emulator["late_tolerance"] * self.period:
                         next_tick_at = time.monotonic()  # the world itself fell behind: do not rush to catch up
