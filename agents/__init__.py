@@ -28,6 +28,7 @@ import numpy as np
 import zenoh
 
 from net.process import Participant
+from net.impair import Impairment
 from net.session import Presence, Received
 from swarm import wire
 from swarm.model import Model, neighbours, robot_control, robot_speeds
@@ -88,6 +89,9 @@ class RobotAgent:
         keys, session, box = participant.keys, participant.session, participant.mailbox
         self.presence = Presence(session, keys, roles=("world", "coordinator"))
         box.serve(self.on_message)
+        if spec.impaired:  # everything that reaches a robot comes over its impaired link
+            box.impair(Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(i)),
+                       {"odom", "state", "behavior", "params"})
         box.subscribe(session, keys.robot(i, "odom"), "odom")
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")

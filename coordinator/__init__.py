@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 import zenoh
 
+from net.impair import Impairment
 from net.process import Participant
 from net.session import Presence, Received, wait_alive
 from swarm import wire
@@ -108,6 +109,8 @@ class CoordinatorProcess:
         box, session, keys = participant.mailbox, participant.session, participant.keys
         self.presence = Presence(session, keys)
         box.serve(self._on_message)
+        if spec.impaired:  # the robots' commands (and shares) come over their impaired links
+            box.impair(Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(n + 1)), {"cmd"})
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
         self._queryable = session.declare_queryable(keys.run, self._answer)

@@ -156,6 +156,8 @@ class Mailbox:
         self.rejected = RejectCounter()
         self.lock = threading.RLock()
         self._handler: Callable[[Received], None] | None = None
+        self._impairment = None  # net.impair.Impairment of the kinds in _impaired, if the run impairs links
+        self._impaired: frozenset[str] = frozenset()
         self._queue: "queue.SimpleQueue[tuple[str, str, bytes, float]]" = queue.SimpleQueue()
 
     def serve(self, handler: Callable[[Received], None]) -> None:
@@ -174,7 +176,18 @@ class Mailbox:
         """A payload that came another way (a query's reply)."""
         self._arrive(kind, key, payload, time.monotonic())
 
+    def impair(self, impairment, kinds: set[str]) -> None:
+        """Pass messages of ``kinds`` through ``impairment`` (dropped or delayed) before anything else."""
+        impairment.deliver = lambda kind, key, payload: self._receive(kind, key, payload, time.monotonic())
+        self._impairment, self._impaired = impairment, frozenset(kinds)
+
     def _arrive(self, kind: str, key: str, payload: bytes, at: float) -> None:
+        if kind in self._impaired:
+            self._impairment.pass_on(kind, key, payload)
+            return
+        self._receive(kind, key, payload, at)
+
+    def _receive(self, kind: str, key: str, payload: bytes, at: float) -> None:
         if self._handler is None:
             self._queue.put((kind, key, payload, at))
             return

@@ -251,6 +251,9 @@ def _checkpointer(path: Path, model: Model, seed: int, schedule: int):
 
 
 ResumeOpt = typer.Option(False, "--resume", help="with --learn: go on from --checkpoint, at the episode after its last")
+DropOpt = typer.Option(0.0, "--drop", help="real time: probability each message to or from a robot is lost")
+DelayOpt = typer.Option(0.0, "--delay", help="real time: ms each message to or from a robot takes")
+JitterOpt = typer.Option(0.0, "--jitter", help="real time: ms of uniform jitter on --delay")
 
 
 @app.command("coordinator")
@@ -260,6 +263,7 @@ def coordinator_command(
     learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online, checkpointing after each episode"),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
     resume: bool = ResumeOpt,
+    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt,
     episodes: Optional[int] = typer.Option(None, "--episodes", help="episodes to run (default 0: until stopped)"),
     clock: str = typer.Option("realtime", "--clock", help="lockstep or realtime"),
     speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
@@ -274,12 +278,25 @@ def coordinator_command(
 
     options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
     spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed,
-                                                    seed, robots, config_file)
+                                                    seed, robots, config_file, (drop, delay, jitter))
     serve_coordinator(options, spec, run_policy, learning)
 
 
-def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
-    """The run, and the policy or learner, a coordinator starts with (all checks before any session)."""
+def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file,
+                       links=(0.0, 0.0, 0.0)):
+    """The run, and the policy or learner, a coordinator starts with (all checks before any session).
+
+    ``links``: ``--drop`` (probability), ``--delay`` and ``--jitter`` (ms) of the robots' links.
+    """
+    from dataclasses import replace
+
+    spec, policy, learning = _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed,
+                                        robots, config_file)
+    drop, delay, jitter = links
+    return replace(spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3), policy, learning
+
+
+def _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
     from coordinator import Learning
     from swarm.engine import EVAL_STREAM, TRAIN_STREAM, LEARNER_STREAM
     from swarm.policies import Learner
@@ -374,6 +391,7 @@ def up_command(
     learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
     resume: bool = ResumeOpt,
+    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt,
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
     listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
@@ -399,12 +417,17 @@ def up_command(
     _zenoh("router", [], listen, False, zenoh_config, namespace, lease)
     if member_config is not None:
         _zenoh("client", [], [], False, member_config, namespace, lease)
-    coordinator_args = ["--clock", clock, "--speed", str(speed)]
+    coordinator_args = ["--clock", clock, "--speed", str(speed), "--drop", str(drop), "--delay", str(delay),
+                        "--jitter", str(jitter)]
+    links = (drop, delay, jitter)
+    from swarm.run import check_links
+
+    check_links(drop, delay / 1e3, jitter / 1e3, clock)  # before any training
     with tempfile.TemporaryDirectory(prefix="swarm-up-") as work:
         workdir = Path(work)
         if resume:  # the checkpoint holds the run: its configuration, seed and episodes
             spec, _, _ = _coordinator_setup(mission, policy, learn, checkpoint, True, episodes, clock, speed, seed,
-                                            robots, config_file)
+                                            robots, config_file, links)
             model = spec.model()
             coordinator_args += ["--mission", mission, "--learn", "--resume", "--checkpoint",
                                  str(_checkpoint_path(checkpoint, mission))]
@@ -419,7 +442,7 @@ def up_command(
                 policy_file.save(policy, loaded, model)
             # Everything the coordinator will check, checked here, before any process starts.
             _coordinator_setup(mission, policy, learn, checkpoint, False, episodes, clock, speed, seed,
-                               None if policy else robots, None if policy else config_file)
+                               None if policy else robots, None if policy else config_file, links)
             if policy is not None:
                 coordinator_args += ["--policy", str(policy)]
             else:

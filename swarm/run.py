@@ -10,12 +10,27 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+import numpy as np
+
 from swarm import config, wire
 from swarm.engine import EVAL_STREAM, episode_generators, episode_seed
 from swarm.errors import SwarmError
 from swarm.model import Model
 
 CLOCKS = ("lockstep", "realtime")
+IMPAIR_STREAM = 7  # seed stream of the impaired links' generators (apart from the episodes')
+
+
+def check_links(drop: float, delay: float, jitter: float, clock: str) -> None:
+    """Refuse impaired links that make no sense: ``drop`` a probability, ``delay`` and ``jitter`` (s) bounded,
+    and real time only (lockstep would only wait them out)."""
+    if not 0.0 <= drop < 1.0:
+        raise SwarmError(f"--drop must be a probability in [0, 1), got {drop:g}")
+    if not (0.0 <= delay <= 10.0 and 0.0 <= jitter <= 10.0):
+        raise SwarmError(f"--delay and --jitter must be between 0 and 10000 ms, got {delay * 1e3:g} and "
+                         f"{jitter * 1e3:g}")
+    if (drop > 0.0 or delay > 0.0 or jitter > 0.0) and clock != "realtime":
+        raise SwarmError("--drop, --delay and --jitter impair real-time links: use --clock realtime")
 
 
 @dataclass(frozen=True)
@@ -36,14 +51,28 @@ class RunSpec:
     clock: str = "realtime"
     speed: float = 1.0
     first: int = 0
+    drop: float = 0.0  # real time: the probability each message to or from a robot is lost
+    delay: float = 0.0  # s each of them takes (plus or minus ``jitter``)
+    jitter: float = 0.0
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
             raise SwarmError(f"unknown clock '{self.clock}' (choose from: {', '.join(CLOCKS)})")
         if not self.speed > 0.0:
             raise SwarmError(f"--speed must be above 0, got {self.speed}")
+        check_links(self.drop, self.delay, self.jitter, self.clock)
         if self.episodes and not 0 <= self.first < self.episodes:
             raise SwarmError(f"the run's first episode {self.first} is not before its last ({self.episodes})")
+
+    @property
+    def impaired(self) -> bool:
+        """Whether the robots' links drop or delay messages."""
+        return self.drop > 0.0 or self.delay > 0.0 or self.jitter > 0.0
+
+    def link_rng(self, receiver: int) -> np.random.Generator:
+        """The generator of ``receiver``'s impaired link (a robot's id; the world and the coordinator: ids past
+        the robots), apart from the episodes' streams."""
+        return np.random.Generator(np.random.PCG64([self.seed, IMPAIR_STREAM, receiver]))
 
     def model(self) -> Model:
         return Model.from_config(self.table)
@@ -56,6 +85,7 @@ class RunSpec:
         return wire.encode(
             "run", tick=0, config=json.dumps(self.table), seed=self.seed, stream=self.stream,
             episodes=self.episodes, first=self.first, clock=self.clock, speed=self.speed,
+            drop=self.drop, delay=self.delay, jitter=self.jitter,
         )
 
     @classmethod
@@ -72,4 +102,5 @@ class RunSpec:
         if name not in config.MISSIONS:
             raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
         table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))
-        return cls(table, msg["seed"], msg["stream"], msg["episodes"], msg["clock"], msg["speed"], msg["first"])
+        return cls(table, msg["seed"], msg["stream"], msg["episodes"], msg["clock"], msg["speed"], msg["first"],
+                   msg["drop"], msg["delay"], msg["jitter"])

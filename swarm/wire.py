@@ -211,7 +211,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
     "run": {
         "tick": count("tick"), "config": text("config"), "seed": count("seed"), "stream": count("stream"),
         "episodes": count("episodes"), "first": count("first"), "clock": text("clock"),
-        "speed": real("speed"),
+        "speed": real("speed"), "drop": real("drop"), "delay": real("delay"), "jitter": real("jitter"),
     },
 }
 

@@ -237,3 +237,23 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_p
         record.write_text("".join(json.dumps(m) + "\n" for _, m in watch.envs))
         assert_the_engines_episode(record, policy, 7)
     assert leftovers(ns) == []
+
+
+def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(policies, tmp_path):
+    """`--drop 0.1 --delay 20 --jitter 5` in real time: every odometry → command round trip at the world takes
+    two impaired hops (≥ 30 ms, against a few ms unimpaired), commands go missing, and the episode still ends."""
+    import numpy as np
+
+    ns, record = namespace(), tmp_path / "ticks.jsonl"
+    done = subprocess.run([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                           "--episodes", "1", "--speed", "2", "--drop", "0.1", "--delay", "20", "--jitter", "5",
+                           "--record", str(record), "--json"], capture_output=True, text=True, timeout=180,
+                          stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stderr
+    ticks = [json.loads(line) for line in record.read_text().splitlines()]
+    ages = np.array([t["ages"] for t in ticks[30:]])
+    assert np.median(ages) >= 0.030, f"median odometry → command latency {np.median(ages) * 1e3:.1f} ms"
+    assert ticks[-1]["late"] > 0.05 * len(ticks)  # lost and late commands
+    summary = last_json(done.stdout)
+    assert summary["episodes"] == 1 and summary["rejected_messages"] == 0
+    assert leftovers(ns) == []

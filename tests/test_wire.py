@@ -33,7 +33,8 @@ GOOD = {
         alive={"world": True, "robots": [0, 1, 2]}, lost=[{"role": "agent", "id": "1", "at": 1.0}], waiting=["robot 2"],
     ),
     "stop": dict(tick=9, reason="done"),
-    "run": dict(tick=0, config="{}", seed=0, stream=1, episodes=3, first=1, clock="lockstep", speed=1.0),
+    "run": dict(tick=0, config="{}", seed=0, stream=1, episodes=3, first=1, clock="lockstep", speed=1.0, drop=0.0,
+                delay=0.0, jitter=0.0),
 }
 
 

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from net.impair import Impairment
 from net.process import Participant
 from net.session import Presence, Received, wait_alive
 from swarm import wire
@@ -59,6 +60,8 @@ class WorldProcess:
         self.robot_ids = [str(i) for i in range(n)]
         self.presence = Presence(participant.session, participant.keys, roles=("agent", "coordinator"))
         participant.mailbox.serve(self._on_message)
+        if spec.impaired:  # the robots' commands come over their impaired links
+            participant.mailbox.impair(Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(n)), {"cmd"})
         participant.mailbox.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
         participant.announce()
 

@@ -1,0 +1,88 @@
+"""Mission success and return against impaired links: `swarm up --drop P --delay MS` in real time.
+
+For each drop rate and delay, runs the box mission's episodes over Zenoh with a
+briefly trained policy and prints the success rate, the mean return, the median
+odometry → command latency at the world and the share of late ticks; writes a
+plot (success and return against drop rate, a line per delay).
+
+    python benchmarks/degraded_links.py [--episodes 2] [--speed 2] [--plot docs/degraded-links.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+SWARM = [sys.executable, "-m", "swarm"]
+
+
+def run(policy: Path, drop: float, delay: float, episodes: int, speed: float, work: Path) -> dict:
+    record = work / f"ticks-{uuid.uuid4().hex[:6]}.jsonl"
+    done = subprocess.run([*SWARM, "up", "--mission", "box", "--policy", str(policy), "--episodes", str(episodes),
+                           "--speed", str(speed), "--drop", str(drop), "--delay", str(delay), "--jitter",
+                           str(delay / 4), "--seed", "11", "--record", str(record), "--json",
+                           "--namespace", f"bench{uuid.uuid4().hex[:8]}"],
+                          capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+    if done.returncode != 0:
+        raise SystemExit(f"swarm up failed: {done.stderr.strip().splitlines()[-1]}")
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    ticks = [json.loads(line) for line in record.read_text().splitlines()]
+    ages = np.array([t["ages"] for t in ticks if t["step"] > 30])
+    late = max(t["late"] for t in ticks)
+    return {"drop": drop, "delay": delay, "success": summary["successes"] / summary["episodes"],
+            "return": float(np.mean(summary["returns"])), "age_ms": float(np.median(ages) * 1e3),
+            "late": late / len(ticks)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=2)
+    parser.add_argument("--speed", type=float, default=2.0)
+    parser.add_argument("--drops", default="0,0.1,0.3,0.5")
+    parser.add_argument("--delays", default="0,30,100", help="ms")
+    parser.add_argument("--plot", type=Path, default=None)
+    args = parser.parse_args()
+    drops = [float(d) for d in args.drops.split(",")]
+    delays = [float(d) for d in args.delays.split(",")]
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        policy = work / "box.json"
+        subprocess.run([*SWARM, "train", "--mission", "box", "--episodes", "300", "--out", str(policy)],
+                       check=True, capture_output=True)
+        rows = []
+        print(f"box, {args.episodes} episodes a cell, real time × {args.speed:g}, jitter = delay / 4")
+        print(f"{'drop':>5} {'delay ms':>8} {'success':>8} {'return':>8} {'latency ms':>10} {'late':>6}")
+        for delay in delays:
+            for drop in drops:
+                r = run(policy, drop, delay, args.episodes, args.speed, work)
+                rows.append(r)
+                print(f"{drop:5.2f} {delay:8.0f} {r['success']:8.0%} {r['return']:8.2f} {r['age_ms']:10.1f} "
+                      f"{r['late']:6.1%}", flush=True)
+    if args.plot is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.5))
+        for delay in delays:
+            cells = [r for r in rows if r["delay"] == delay]
+            ax1.plot([r["drop"] for r in cells], [r["success"] for r in cells], "o-", label=f"delay {delay:g} ms")
+            ax2.plot([r["drop"] for r in cells], [r["return"] for r in cells], "o-", label=f"delay {delay:g} ms")
+        ax1.set(xlabel="drop rate", ylabel="success", title="box at the goal")
+        ax2.set(xlabel="drop rate", ylabel="return J", title="mean return")
+        ax2.legend()
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+        print(f"plot: {args.plot}")
+
+
+if __name__ == "__main__":
+    main()
