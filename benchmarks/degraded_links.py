@@ -76,7 +76,7 @@ def main() -> None:
             cells = [r for r in rows if r["delay"] == delay]
             ax1.plot([r["drop"] for r in cells], [r["success"] for r in cells], "o-", label=f"delay {delay:g} ms")
             ax2.plot([r["drop"] for r in cells], [r["return"] for r in cells], "o-", label=f"delay {delay:g} ms")
-        ax1.set(xlabel="drop rate", ylabel="success", title="box at the goal")
+        ax1.set(xlabel="drop rate", ylabel="success", title="box at the goal", ylim=(-0.05, 1.05))
         ax2.set(xlabel="drop rate", ylabel="return J", title="mean return")
         ax2.legend()
         fig.tight_layout()
