@@ -28,7 +28,6 @@ import numpy as np
 import zenoh
 
 from net.process import Participant
-from net.impair import Impairment
 from net.session import Presence, Received
 from swarm import wire
 from swarm.model import Model, neighbours, robot_control, robot_speeds
@@ -84,14 +83,10 @@ class RobotAgent:
         self.seen = np.zeros(n, dtype=complex)
         self.x_team = np.zeros(n, dtype=complex)
         self.sensed = np.zeros(n, dtype=bool)
-        self.held_tick = -1
-        self.held = 0  # ticks not commanded because the world or the coordinator was gone
         keys, session, box = participant.keys, participant.session, participant.mailbox
         self.presence = Presence(session, keys, roles=("world", "coordinator"))
         box.serve(self.on_message)
-        if spec.impaired:  # everything that reaches a robot comes over its impaired link
-            box.impair(Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(i)),
-                       {"odom", "state", "behavior", "params"})
+        box.impair(spec, i, {"odom", "state", "behavior", "params"})  # all that reaches a robot
         box.subscribe(session, keys.robot(i, "odom"), "odom")
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
@@ -193,13 +188,8 @@ class RobotAgent:
         return have or (self.realtime and now - self.odom_at >= self.patience)
 
     def commanding(self) -> bool:
-        """Whether the world and the coordinator are up (see the module docstring); counts the ticks held."""
-        if self.presence.up("world", "0") and self.presence.up("coordinator", "0"):
-            return True
-        if self.odom["tick"] > self.held_tick:
-            self.held_tick = self.odom["tick"]
-            self.held += 1
-        return False
+        """Whether the world and the coordinator are up (see the module docstring)."""
+        return self.presence.up("world", "0") and self.presence.up("coordinator", "0")
 
     def compute(self, now: float) -> None:
         """This tick's command and energy share, from the robot's own odometry and its neighbours' states."""

@@ -19,7 +19,6 @@ from typing import Callable
 import numpy as np
 import zenoh
 
-from net.impair import Impairment
 from net.process import Participant
 from net.session import Presence, Received, wait_alive
 from swarm import wire
@@ -109,8 +108,7 @@ class CoordinatorProcess:
         box, session, keys = participant.mailbox, participant.session, participant.keys
         self.presence = Presence(session, keys)
         box.serve(self._on_message)
-        if spec.impaired:  # the robots' commands (and shares) come over their impaired links
-            box.impair(Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(n + 1)), {"cmd"})
+        box.impair(spec, n + 1, {"cmd"})  # the robots' commands (and shares) come over their links
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
         self._queryable = session.declare_queryable(keys.run, self._answer)
@@ -270,14 +268,8 @@ class CoordinatorProcess:
             switches=list(self.switches), rejected=rejected, done=self.done,
             alive={"world": "0" in self.presence.ids("world"),
                    "robots": [int(i) for i in self.presence.ids("agent") if i.isdigit()]},
-            lost=self.presence.losses(), waiting=self.waiting(),
+            lost=self.presence.losses(), waiting=self.presence.missing(self.model.n, "world"),
         )
-
-    def waiting(self) -> list[str]:
-        """Whom the run waits for now: robots and the world whose liveliness tokens are down."""
-        up = self.presence.up
-        gone = [f"robot {i}" for i in range(self.model.n) if not up("agent", str(i))]
-        return gone if up("world", "0") else [*gone, "the world"]
 
     def _advance(self) -> None:
         """Every tick whose inputs are all in, in order."""

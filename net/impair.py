@@ -28,7 +28,7 @@ class Impairment:
     delay: float  # s each other one takes, ± ``jitter``
     jitter: float
     rng: np.random.Generator
-    deliver: Callable[[str, str, bytes], None] = lambda kind, key, payload: None  # set by the mailbox
+    deliver: Callable[[str, str, bytes], None]  # the receiver's own path, from the checks on
     dropped: int = 0
     _due: list = field(default_factory=list)
     _order: itertools.count = field(default_factory=itertools.count)

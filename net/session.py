@@ -15,12 +15,15 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import zenoh
 
 from swarm.errors import SwarmError
 from swarm.wire import Context, Rejected, RejectCounter, decode
+
+if TYPE_CHECKING:
+    from swarm.run import RunSpec
 
 MODES = ("peer", "client", "router")
 
@@ -176,10 +179,16 @@ class Mailbox:
         """A payload that came another way (a query's reply)."""
         self._arrive(kind, key, payload, time.monotonic())
 
-    def impair(self, impairment, kinds: set[str]) -> None:
-        """Pass messages of ``kinds`` through ``impairment`` (dropped or delayed) before anything else."""
-        impairment.deliver = lambda kind, key, payload: self._receive(kind, key, payload, time.monotonic())
-        self._impairment, self._impaired = impairment, frozenset(kinds)
+    def impair(self, spec: "RunSpec", receiver: int, kinds: set[str]) -> None:
+        """If the run impairs the robots' links, pass messages of ``kinds`` through receiver ``receiver``'s
+        impaired link (:mod:`net.impair`: dropped or delayed) before anything else."""
+        if not spec.impaired:
+            return
+        from net.impair import Impairment
+
+        deliver = lambda kind, key, payload: self._receive(kind, key, payload, time.monotonic())  # noqa: E731
+        self._impairment = Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(receiver), deliver)
+        self._impaired = frozenset(kinds)
 
     def _arrive(self, kind: str, key: str, payload: bytes, at: float) -> None:
         if kind in self._impaired:
@@ -285,6 +294,12 @@ class Presence:
     def up(self, role: str, ident: str) -> bool:
         """Whether ``role``/``ident`` holds its token now (one dictionary read: cheap enough for every message)."""
         return self.alive.get((role, ident), False)
+
+    def missing(self, robots: int, peer: str) -> list[str]:
+        """Whom a run waits for: its robots ``0..robots-1`` and the process ``peer`` (``world`` or
+        ``coordinator``) whose tokens are down, as the status names them (``robot 3``, ``the world``)."""
+        gone = [f"robot {i}" for i in range(robots) if not self.up("agent", str(i))]
+        return gone if self.up(peer, "0") else [*gone, f"the {peer}"]
 
     def losses(self) -> list[dict]:
         with self._lock:

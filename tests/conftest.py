@@ -6,6 +6,8 @@ import json
 import os
 import subprocess
 import sys
+import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -119,3 +121,50 @@ class Children:
 def last_json(out: str) -> dict:
     """The JSON object on the last line of a command's output."""
     return json.loads(out.strip().splitlines()[-1])
+
+
+class SwarmWatch:
+    """Every environment message and the latest status of a swarm, from a session of our own."""
+
+    def __init__(self, session, keys):
+        import msgpack
+
+        self._unpack = msgpack.unpackb
+        self.envs: list[tuple[float, dict]] = []  # (arrival, message)
+        self.status: dict = {}
+        self.changed = threading.Condition()
+        self._subs = [session.declare_subscriber(keys.env, self._on_env),
+                      session.declare_subscriber(keys.status, self._on_status)]
+
+    def _on_env(self, sample) -> None:
+        with self.changed:
+            self.envs.append((time.monotonic(), self._unpack(sample.payload.to_bytes())))
+            self.changed.notify_all()
+
+    def _on_status(self, sample) -> None:
+        with self.changed:
+            self.status = self._unpack(sample.payload.to_bytes())
+            self.changed.notify_all()
+
+    def wait_for(self, test, timeout: float) -> None:
+        """Until ``test(self)`` holds (fails the test after ``timeout`` s)."""
+        with self.changed:
+            assert self.changed.wait_for(lambda: test(self), timeout), (self.status, self.envs[-1:])
+
+    def wait_for_status(self, test, timeout: float) -> dict:
+        """Until a status for which ``test(status)`` holds; that status."""
+        self.wait_for(lambda w: bool(w.status) and test(w.status), timeout)
+        return self.status
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+
+
+def stop_swarm(session, keys, procs: list[subprocess.Popen]) -> None:
+    """Tell a swarm started by hand to stop, and wait for each of its processes."""
+    from swarm import wire
+
+    session.put(keys.stop, wire.encode("stop", tick=0, reason="test"))
+    for proc in procs:
+        proc.communicate(timeout=30)

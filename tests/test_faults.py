@@ -11,16 +11,15 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
 import threading
 import time
 from pathlib import Path
 
-import subprocess
-
 import msgpack
 import pytest
 
-from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
+from conftest import SWARM, Children, SwarmWatch, assert_the_engines_episode, last_json, leftovers, namespace
 from net.session import Keys, ZenohOptions, free_tcp_port
 
 
@@ -164,35 +163,6 @@ def test_resuming_from_a_corrupt_checkpoint_is_a_one_line_error_and_the_file_is_
     assert checkpoint.read_text() == bad
 
 
-class Watcher:
-    """Every environment message and the latest status of a swarm, from a session of our own."""
-
-    def __init__(self, session, keys: Keys):
-        self.envs: list[tuple[float, dict]] = []
-        self.status: dict = {}
-        self.changed = threading.Condition()
-        self._subs = [session.declare_subscriber(keys.env, self._on_env),
-                      session.declare_subscriber(keys.status, self._on_status)]
-
-    def _on_env(self, sample) -> None:
-        with self.changed:
-            self.envs.append((time.monotonic(), msgpack.unpackb(sample.payload.to_bytes())))
-            self.changed.notify_all()
-
-    def _on_status(self, sample) -> None:
-        with self.changed:
-            self.status = msgpack.unpackb(sample.payload.to_bytes())
-            self.changed.notify_all()
-
-    def wait_for(self, test, timeout: float) -> None:
-        with self.changed:
-            assert self.changed.wait_for(lambda: test(self), timeout), (self.status, self.envs[-1:])
-
-    def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
-
-
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_path):
     """Robot 3 killed and started again by hand 4 s later (no launcher to restart it): the world holds the
@@ -209,7 +179,7 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_p
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
     with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
-        watch = Watcher(router, keys)
+        watch = SwarmWatch(router, keys)
         procs = [children.start([*SWARM, "coordinator", "--policy", str(policy), "--episodes", "1", "--clock", clock,
                                  "--speed", "2", "--seed", "7", *common]),
                  children.start([*SWARM, "world", *common]),
@@ -217,14 +187,14 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_p
         try:
             watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 100, 60)
             procs[2 + 3].send_signal(signal.SIGKILL)
-            watch.wait_for(lambda w: w.status.get("waiting") == ["robot 3"], 5)
+            watch.wait_for_status(lambda s: s["waiting"] == ["robot 3"], 5)
             seen = time.monotonic()
             time.sleep(4.0)
             held = [m["tick"] for t, m in watch.envs if t > seen + 0.2]
             assert len(set(held)) <= 1, f"the world went on without robot 3: ticks {held[:10]}"
             assert procs[1].poll() is None, "the world gave up waiting"
             procs.append(children.start([*SWARM, "agent", "--ids", "3", *common]))
-            watch.wait_for(lambda w: w.status.get("done"), 120)
+            watch.wait_for_status(lambda s: s["done"], 120)
             for proc in procs:
                 proc.communicate(timeout=30)
         finally:

@@ -13,30 +13,10 @@ import time
 
 import msgpack
 
-from conftest import SWARM, Children, leftovers, namespace
+from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
 from net.session import Keys, ZenohOptions, free_tcp_port
-from swarm import wire
 
 LEASE = 2.0  # s, the default of --lease
-
-
-class StatusWatch:
-    """The coordinator's latest status, from a client session of our own."""
-
-    def __init__(self, session, keys: Keys):
-        self.latest: dict | None = None
-        self.changed = threading.Condition()
-        self._sub = session.declare_subscriber(keys.status, self._on)
-
-    def _on(self, sample) -> None:
-        with self.changed:
-            self.latest = msgpack.unpackb(sample.payload.to_bytes())
-            self.changed.notify_all()
-
-    def wait_for(self, test, timeout: float) -> dict:
-        with self.changed:
-            assert self.changed.wait_for(lambda: self.latest is not None and test(self.latest), timeout), self.latest
-            return self.latest
 
 
 def _lost_at(status: dict, robot: int) -> float:
@@ -50,22 +30,22 @@ def test_a_killed_robot_is_seen_gone_within_a_second_and_a_hung_one_within_the_l
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns, "--lease", str(LEASE)]
     stopped = None
     with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
-        watch = StatusWatch(router, keys)
+        watch = SwarmWatch(router, keys)
         children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), *common])
         children.start([*SWARM, "world", *common])
         robots = [children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]
         try:
-            watch.wait_for(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["alive"]["world"], 60)
+            watch.wait_for_status(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["alive"]["world"], 60)
 
             killed_at = time.time()
             robots[2].send_signal(signal.SIGKILL)
-            status = watch.wait_for(lambda s: 2 not in s["alive"]["robots"], 5)
+            status = watch.wait_for_status(lambda s: 2 not in s["alive"]["robots"], 5)
             assert _lost_at(status, 2) - killed_at <= 1.0  # seen gone within 1 s
 
             stopped = robots[3]
             stopped_at = time.time()
             stopped.send_signal(signal.SIGSTOP)
-            status = watch.wait_for(lambda s: 3 not in s["alive"]["robots"], 3 * LEASE)
+            status = watch.wait_for_status(lambda s: 3 not in s["alive"]["robots"], 3 * LEASE)
             seen = _lost_at(status, 3) - stopped_at
             assert 0.5 * LEASE <= seen <= LEASE + 1.0  # gone by the lease, not at once: it is only silent
             assert status["alive"]["robots"] == [0, 1, 4]
@@ -73,9 +53,8 @@ def test_a_killed_robot_is_seen_gone_within_a_second_and_a_hung_one_within_the_l
             if stopped is not None:
                 stopped.send_signal(signal.SIGCONT)
                 stopped.send_signal(signal.SIGTERM)  # its links were dropped: it may not hear the stop message
-            router.put(keys.stop, wire.encode("stop", tick=0, reason="test"))
-            for child in children.procs:
-                child.communicate(timeout=30)
+            watch.close()
+            stop_swarm(router, keys, children.procs)
     assert leftovers(ns) == []
 
 
@@ -110,26 +89,21 @@ def test_robots_stop_commanding_when_the_coordinator_dies_and_the_world_pauses(p
     ns, port = namespace(), free_tcp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
-        watch, commands = StatusWatch(router, keys), Commands(router, keys)
-        envs: list[tuple[float, dict]] = []
-        env_sub = router.declare_subscriber(keys.env, lambda s: envs.append((time.monotonic(),
-                                                                               msgpack.unpackb(s.payload.to_bytes()))))
+        watch, commands = SwarmWatch(router, keys), Commands(router, keys)
         coordinator, *_ = procs = _swarm(children, policies["convoy"], endpoint, ns)
         try:
-            watch.wait_for(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["tick"] > 30, 60)
+            watch.wait_for_status(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["tick"] > 30, 60)
             assert commands.after(time.monotonic() - 0.5), "the robots were not commanding"
             coordinator.send_signal(signal.SIGKILL)
             killed = time.monotonic()
             time.sleep(2.0)
             late = commands.after(killed + 0.5)  # a token drops in milliseconds; allow what was in flight
             assert late == [], f"robots commanded after the coordinator died: {late[:5]}"
-            after = [m["tick"] for t, m in envs if t > killed + 0.5]
+            after = [m["tick"] for t, m in watch.envs if t > killed + 0.5]
             assert after == [], f"the world went on without the coordinator: ticks {after[:5]}"
         finally:
-            env_sub.undeclare()
-            router.put(keys.stop, wire.encode("stop", tick=0, reason="test"))
-            for child in procs:
-                child.communicate(timeout=30)
+            watch.close()
+            stop_swarm(router, keys, procs)
     assert leftovers(ns) == []
 
 
@@ -138,15 +112,15 @@ def test_robots_stop_commanding_when_the_world_dies_even_with_odometry_from_else
     ns, port = namespace(), free_tcp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
-        watch, commands = StatusWatch(router, keys), Commands(router, keys)
+        watch, commands = SwarmWatch(router, keys), Commands(router, keys)
         last_odom: list[dict] = []
         odom_sub = router.declare_subscriber(keys.robot(0, "odom"),
                                              lambda s: last_odom.append(msgpack.unpackb(s.payload.to_bytes())))
         _, world, *_ = procs = _swarm(children, policies["convoy"], endpoint, ns)
         try:
-            watch.wait_for(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["tick"] > 30, 60)
+            watch.wait_for_status(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["tick"] > 30, 60)
             world.send_signal(signal.SIGKILL)
-            watch.wait_for(lambda s: not s["alive"]["world"], 5)
+            watch.wait_for_status(lambda s: not s["alive"]["world"], 5)
             seen = time.monotonic()
             odom = dict(last_odom[-1])
             for k in range(1, 31):
@@ -157,7 +131,6 @@ def test_robots_stop_commanding_when_the_world_dies_even_with_odometry_from_else
             assert late == [], f"robot 0 commanded without the world: {late[:5]}"
         finally:
             odom_sub.undeclare()
-            router.put(keys.stop, wire.encode("stop", tick=0, reason="test"))
-            for child in procs:
-                child.communicate(timeout=30)
+            watch.close()
+            stop_swarm(router, keys, procs)
     assert leftovers(ns) == []

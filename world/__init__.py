@@ -20,7 +20,6 @@ import time
 
 import numpy as np
 
-from net.impair import Impairment
 from net.process import Participant
 from net.session import Presence, Received, wait_alive
 from swarm import wire
@@ -57,11 +56,9 @@ class WorldProcess:
         self.failure: Exception | None = None
         self._live = np.ones(1, dtype=bool)
         self.paused = 0.0  # s this episode has been paused
-        self.robot_ids = [str(i) for i in range(n)]
         self.presence = Presence(participant.session, participant.keys, roles=("agent", "coordinator"))
         participant.mailbox.serve(self._on_message)
-        if spec.impaired:  # the robots' commands come over their impaired links
-            participant.mailbox.impair(Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(n)), {"cmd"})
+        participant.mailbox.impair(spec, n, {"cmd"})  # the robots' commands come over their links
         participant.mailbox.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
         participant.announce()
 
@@ -126,9 +123,7 @@ class WorldProcess:
 
     def missing(self) -> list[str]:
         """Who the run waits for: robots and the coordinator whose liveliness tokens are down."""
-        up = self.presence.up
-        gone = [f"robot {i}" for i in self.robot_ids if not up("agent", i)]
-        return gone if up("coordinator", "0") else [*gone, "the coordinator"]
+        return self.presence.missing(self.model.n, "coordinator")
 
     # --- the run -----------------------------------------------------------------
 
