@@ -167,8 +167,8 @@ def test_resuming_from_a_corrupt_checkpoint_is_a_one_line_error_and_the_file_is_
 def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_path):
     """Robot 3 killed and started again by hand 4 s later (no launcher to restart it): the world holds the
     episode meanwhile — in lockstep past a 2 s lockstep timeout, in real time with no tick published — the
-    status says whom it waits for, the episode completes and is marked paused (and in lockstep it is still
-    the engine's, tick for tick)."""
+    status says whom it waits for, the episode ends and is marked paused (and in lockstep it reaches the goal
+    and is still the engine's, tick for tick)."""
     from swarm import policy_file
 
     loaded, model = policy_file.load(policies["box"])
@@ -201,8 +201,9 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_p
             watch.close()
     assert [p.returncode for p in procs] == [0, 0, 0, 0, 0, -9, 0, 0]
     episode = watch.status["episodes"][0]
-    assert episode["reached"] and 3.5 <= episode["paused"] <= 10.0
-    if clock == "lockstep":
+    assert 3.5 <= episode["paused"] <= 10.0, episode
+    if clock == "lockstep":  # the engine's episode, which reaches the goal (in real time the trajectory, and with
+        assert episode["reached"], episode  # this briefly trained policy the outcome, varies from run to run)
         record = tmp_path / "ticks.jsonl"
         record.write_text("".join(json.dumps(m) + "\n" for _, m in watch.envs))
         assert_the_engines_episode(record, policy, 7)
