@@ -16,13 +16,19 @@ It commands only while the world and the coordinator hold their liveliness
 tokens: without the world its odometry may come from elsewhere (a vehicle) but
 nothing keeps the team safe; without the coordinator its behavior and parameters
 go stale. It holds — sends nothing — until both are back.
+
+In a run that degrades (``--degrade``) it does not wait for a neighbour whose
+token has dropped (that neighbour's last state stands in until the coordinator
+rebuilds the graph, a tick later), and while the running graph leaves it out
+(it came back, and is not in the team yet) it stands by: a zero command and a
+zero share each tick.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import zenoh
@@ -44,6 +50,7 @@ class Running:
     graph: TeamGraph
     cyclic: bool
     needs: np.ndarray
+    member: bool  # whether the graph spans this robot (else it stands by)
 
 
 def graph_of(msg: dict) -> TeamGraph:
@@ -52,6 +59,7 @@ def graph_of(msg: dict) -> TeamGraph:
     return TeamGraph(
         slot=np.arange(n), adjacency=np.array(msg["adjacency"]), lengths2=np.array(msg["lengths2"]),
         leader_gain=np.array(msg["leader_gain"]), prev=np.array(msg["prev"]), nxt=np.array(msg["next"]),
+        members=np.array(msg["members"]),
     )
 
 
@@ -84,7 +92,8 @@ class RobotAgent:
         self.x_team = np.zeros(n, dtype=complex)
         self.sensed = np.zeros(n, dtype=bool)
         keys, session, box = participant.keys, participant.session, participant.mailbox
-        self.presence = Presence(session, keys, roles=("world", "coordinator"))
+        # A degraded run also watches the other robots: it does not wait for lost neighbours.
+        self.presence = Presence(session, keys, roles=("world", "coordinator", *(("agent",) if spec.degrade else ())))
         box.serve(self.on_message)
         box.impair(spec, i, {"odom", "state", "behavior", "params"})  # all that reaches a robot
         box.subscribe(session, keys.robot(i, "odom"), "odom")
@@ -142,7 +151,7 @@ class RobotAgent:
         graph = graph_of(msg)
         needs = neighbours(graph, self.i, msg["cyclic"])
         needs = needs[needs != self.i]
-        self.running = Running(msg["epoch"], graph, msg["cyclic"], needs)
+        self.running = Running(msg["epoch"], graph, msg["cyclic"], needs, self.i in msg["members"])
         self.running_msg = msg
         keys, session = self.p.keys, self.p.session
         wanted = set(needs.tolist())
@@ -184,8 +193,12 @@ class RobotAgent:
                 self.asked_behavior_at = now
                 self.p.session.get(self.p.keys.behavior, lambda reply: self._reply(reply, "behavior"), timeout=5.0)
             return False
-        have = all(j in self.heard and self.heard[j][0] >= k for j in self.running.needs.tolist())
+        have = all((j in self.heard and self.heard[j][0] >= k) or self._lost(j) for j in self.running.needs.tolist())
         return have or (self.realtime and now - self.odom_at >= self.patience)
+
+    def _lost(self, j: int) -> bool:
+        """Degraded run: whether neighbour ``j`` has lost its token (the tick does not wait for it)."""
+        return self.spec.degrade and not self.presence.up("agent", str(j))
 
     def commanding(self) -> bool:
         """Whether the world and the coordinator are up (see the module docstring)."""
@@ -205,10 +218,12 @@ class RobotAgent:
             if heard is not None and (not self.realtime or now - heard[2] <= self.max_age):
                 x_team[j] = heard[1]
             elif not run.cyclic:  # real time: a neighbour not heard from lately is left out
-                graph = TeamGraph(graph.slot, graph.adjacency.copy(), graph.lengths2, graph.leader_gain,
-                                  graph.prev, graph.nxt)
+                graph = replace(graph, adjacency=graph.adjacency.copy())
                 graph.adjacency[j, i] = 0.0
         phi = complex(*params["phi"])
+        if not run.member:  # left out of the running graph: stand by until the coordinator takes it in
+            self._command(k, run.epoch, 0.0, 0.0, 0.0)
+            return
         u, share = robot_control(model.library, i, x_team, graph, run.cyclic, params["theta"], phi)
         seen, sensed = self.seen, self.sensed
         seen[:] = 0.0
@@ -220,12 +235,15 @@ class RobotAgent:
             sensed[ids] = True
         seen[i] = self.centre
         v, omega = robot_speeds(model, u, self.centre, complex(self.head[0]), seen, sensed)
-        keys, out = self.p.keys, self.p.out
+        self._command(k, run.epoch, v, omega, share)
+
+    def _command(self, k: int, epoch: int, v: float, omega: float, share: float) -> None:
+        """Put tick ``k``'s command (kept, to send again if the world asks)."""
         self.last_cmd = wire.encode(
-            "cmd", tick=k, epoch=run.epoch, robot=i, linear=v, angular=omega, share=share,
+            "cmd", tick=k, epoch=epoch, robot=self.i, linear=v, angular=omega, share=share,
             rejected=self.p.mailbox.rejected.total,
         )
-        out.put(keys.robot(i, "cmd"), self.last_cmd)
+        self.p.out.put(self.p.keys.robot(self.i, "cmd"), self.last_cmd)
         self.done_tick = k
         for old in [t for t in self.params if t < k]:
             del self.params[old]

@@ -7,6 +7,12 @@ robot's energy share; it sums the shares, decides whether the behavior's interva
 ends, and publishes the parameters for the next tick — and the next behavior,
 with its graph, at a switch. It answers queries for the run's description, and
 publishes a status for the live view.
+
+A run that degrades (``--degrade``) carries on without a lost robot: at the next
+tick the running behavior's graph is built again for the robots left (a new
+epoch; the interval, its parameters and the learning go on), the energy is theirs
+alone, and so are the state, reward and tuning. A robot that comes back joins
+again, the same way, once it has sent a command.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from net.process import Participant
 from net.session import Presence, Received, wait_alive
 from swarm import wire
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
+from swarm.graphs import MIN_TEAM
 from swarm.learning import exploration_rate
 from swarm.model import Model
 from swarm.policies import EpisodePolicy, Learner, Policy
@@ -45,12 +52,14 @@ class EpisodeSummary:
     min_separation: float
     switches: int
     paused: float = 0.0  # s the world held the episode, waiting for a robot or the coordinator
+    degraded: float = 0.0  # s the episode ran without some of its robots (--degrade)
 
     def as_dict(self, dt: float) -> dict:
         return {
             "episode": self.episode, "return": self.ret, "steps": self.steps, "reached": self.reached,
             "time_to_goal": self.steps * dt if self.reached else None, "collisions": self.collisions,
             "min_separation": self.min_separation, "switches": self.switches, "paused": self.paused,
+            "degraded": self.degraded,
         }
 
 
@@ -105,6 +114,7 @@ class CoordinatorProcess:
         self._run_payload = spec.encode()
         self.failure: Exception | None = None
         self.waiting_since = time.monotonic()
+        self.degraded_steps = 0  # of this episode
         box, session, keys = participant.mailbox, participant.session, participant.keys
         self.presence = Presence(session, keys)
         box.serve(self._on_message)
@@ -134,6 +144,8 @@ class CoordinatorProcess:
             return
         i, k = msg["robot"], msg["tick"]
         self.robot_rejects[i] = msg["rejected"]
+        if self.spec.degrade:
+            self.presence.answered(i)
         expected = self.epoch_at.get(k, self.epoch)
         if msg["epoch"] != expected:
             if self.realtime and msg["epoch"] < expected:
@@ -165,7 +177,7 @@ class CoordinatorProcess:
             "behavior", tick=tick, epoch=self.epoch, behavior=lib.names[m], theta=float(c.theta[0]),
             phi=[phi.real, phi.imag], cyclic=bool(g.cyclic[0]), adjacency=g.adjacency[0].tolist(),
             lengths2=g.lengths2[0].tolist(), leader_gain=g.leader_gain[0].tolist(), prev=g.prev[0].tolist(),
-            next=g.nxt[0].tolist(),
+            next=g.nxt[0].tolist(), members=self.members().tolist(),
         )
         self.p.out.put(self.p.keys.behavior, self.behavior_payload)
         self.switches.append({"tick": tick, "episode": self.episode, "behavior": lib.names[m],
@@ -180,6 +192,18 @@ class CoordinatorProcess:
             "params", tick=tick, epoch=self.epoch, theta=float(c.theta[0]), phi=[phi.real, phi.imag]
         ))
 
+    def members(self) -> np.ndarray:
+        """The robots the running behavior's graph spans (ascending)."""
+        return np.arange(self.model.n) if self.c.members is None else self.c.members
+
+    def _regroup(self) -> bool:
+        """Degraded run: whether the team changed since the graphs were built (and if so, take it)."""
+        team = self.presence.team()
+        if team.size < MIN_TEAM or np.array_equal(team, self.members()):
+            return False
+        self.c.carry_on(team)
+        return True
+
     def _new_behavior(self, tick: int) -> None:
         self.epoch += 1
         self.latest_share[:] = np.nan
@@ -189,13 +213,14 @@ class CoordinatorProcess:
         self.episode = env_msg["episode"]
         _, policy_rng = self.spec.generators(self.episode)
         policy = self.learning.episode(self.episode) if self.learning else self.policy.episode(policy_rng)
+        self.degraded_steps = 0
         self.c.begin(0, policy, policy_rng, x[0], env)
 
     def _finish(self, env_msg: dict) -> None:
         c = self.c
         self.finished.append(EpisodeSummary(
             env_msg["episode"], float(c.ret[0]), env_msg["step"], env_msg["reached"], env_msg["collisions"],
-            env_msg["min_separation"], len(c.intervals[0]), env_msg["paused"],
+            env_msg["min_separation"], len(c.intervals[0]), env_msg["paused"], self.degraded_steps * self.model.dt,
         ))
         done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
         if self.learning is not None:
@@ -210,13 +235,14 @@ class CoordinatorProcess:
         _, _, x = from_poses([env_msg["poses"]], model.robot.projection_distance)
         env = mission.observed_env(complex(*env_msg["point"]))
         ended = env_msg["ended"]
+        regrouped = self.spec.degrade and not ended and self._regroup()
         if step == 0:
             self._begin(env_msg, x, env)
             if not ended:
                 self._new_behavior(k)
                 self._publish_params(k)
         if ended:
-            s_now = int(mission.observe(x, env)[0])
+            s_now = int(mission.observe(c.team(x), env)[0])
             c.close(0, step, s_now, ENDED)
             self._finish(env_msg)
             return
@@ -225,11 +251,16 @@ class CoordinatorProcess:
             self.energy = float(energy[0])
             due, converged = c.due(energy, np.array([step]), np.zeros(1, dtype=bool))
             if due[0]:
-                s_now = int(mission.observe(x, env)[0])
+                s_now = int(mission.observe(c.team(x), env)[0])
                 c.close(0, step, s_now, CONVERGED if converged[0] else DWELL)
                 c.decide(0, s_now, x[0], env, step)
                 self._new_behavior(k + 1)  # a switch decided at tick k takes effect at tick k + 1
-        c.accrue(mission.reward(x, env) * model.dt)
+            elif regrouped:  # the same behavior, its graph for the robots left (or back)
+                c.regraph(0, x[0])
+                self._new_behavior(k + 1)
+        if c.members is not None:
+            self.degraded_steps += 1
+        c.accrue(mission.reward(c.team(x), env) * model.dt)
         c.tune(x, env, c.tuning)
         self._publish_params(k + 1)
 
@@ -241,11 +272,26 @@ class CoordinatorProcess:
             return env_msg, None
         if self.realtime:
             shares = np.where(np.isnan(self.latest_share), np.inf, self.latest_share)  # unheard: not converged
-            return env_msg, shares
+            return env_msg, self._of_members(shares)
         heard = self.heard.get(self.tick)
-        if heard is None or not heard.all():
+        if heard is None or not heard[self._awaited()].all():
             return None
-        return env_msg, self.shares[self.tick]
+        return env_msg, self._of_members(self.shares[self.tick])
+
+    def _awaited(self) -> np.ndarray:
+        """Whose shares a lockstep tick waits for: every robot's, or in a degraded run the members' still in the
+        team."""
+        if not self.spec.degrade:
+            return slice(None)
+        return np.intersect1d(self.members(), self.presence.team())
+
+    def _of_members(self, shares: np.ndarray) -> np.ndarray:
+        """The shares that make the energy: the members' (the others stand by, or are gone)."""
+        if self.c.members is None:
+            return shares
+        kept = np.zeros_like(shares)
+        kept[self.c.members] = shares[self.c.members]
+        return kept
 
     # --- status and the run ------------------------------------------------------------
 
@@ -268,7 +314,8 @@ class CoordinatorProcess:
             switches=list(self.switches), rejected=rejected, done=self.done,
             alive={"world": "0" in self.presence.ids("world"),
                    "robots": [int(i) for i in self.presence.ids("agent") if i.isdigit()]},
-            lost=self.presence.losses(), waiting=self.presence.missing(self.model.n, "world"),
+            lost=self.presence.losses(), waiting=self.presence.missing(self.model.n, "world", self.spec.degrade),
+            team=self.members().tolist(),
         )
 
     def _advance(self) -> None:
@@ -296,6 +343,7 @@ class CoordinatorProcess:
         timeout = self.emulator["startup_timeout"]
         wait_alive(p.session, p.keys, "agent", {str(i) for i in range(n)}, timeout, p.stop.is_set)
         wait_alive(p.session, p.keys, "world", {"0"}, timeout, p.stop.is_set)
+        self.presence.enlist(n)
         period = 1.0 / self.emulator["status_rate"]
         resend_after = self.emulator["resend_after"]
         lock = p.mailbox.lock
@@ -303,6 +351,8 @@ class CoordinatorProcess:
             self.waiting_since = time.monotonic()
         while not p.stop.wait(0.05) and not self.done:
             with lock:
+                if self.spec.degrade:
+                    self._advance()  # a robot lost while its tick's share was awaited: go on without it
                 if self._stuck(time.monotonic() - self.waiting_since, resend_after):
                     self.waiting_since = time.monotonic()
                     self.p.out.put(p.keys.behavior, self.behavior_payload)  # the very same bytes

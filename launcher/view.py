@@ -86,6 +86,7 @@ class Reporter:
         if self.model.mission.has_goal:
             goal = f", goal in {e['time_to_goal']:.1f} s" if e["reached"] else ", goal not reached"
         paused = f", paused {e['paused']:.1f} s" if e.get("paused") else ""
+        paused += f", {e['degraded']:.1f} s without some robots" if e.get("degraded") else ""
         return (f"episode {e['episode']}: return {e['return']:.2f}{goal}, {e['switches']} behaviors, "
                 f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m{paused}")
 
@@ -168,6 +169,10 @@ class Reporter:
         text.append(f"rejected messages: {rejected.get('total', 0)}  {rejected.get('reasons', {})}\n")
         if status.get("waiting"):
             text.append(f"PAUSED: waiting for {', '.join(status['waiting'])}\n", style="bold red")
+        team = status.get("team", [])
+        if 0 < len(team) < self.model.n:
+            left_out = sorted(set(range(self.model.n)) - set(team))
+            text.append(f"DEGRADED: carrying on without robot(s) {', '.join(map(str, left_out))}\n", style="bold yellow")
         for s in status["switches"][-5:]:
             text.append(f"  tick {s['tick']:>6}  episode {s['episode']}  → {s['behavior']} (θ {s['theta']:.2f})\n")
         return Panel(text, title="behavior", expand=False)
@@ -225,4 +230,5 @@ class Reporter:
             "rejected_messages": outcome.rejected,
             "restarts": outcome.restarts,
             "paused": [e.get("paused", 0.0) for e in outcome.episodes],
+            "degraded": [e.get("degraded", 0.0) for e in outcome.episodes],
         }

@@ -17,9 +17,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+import numpy as np
 import zenoh
 
 from swarm.errors import SwarmError
+from swarm.graphs import MIN_TEAM
 from swarm.wire import Context, Rejected, RejectCounter, decode
 
 if TYPE_CHECKING:
@@ -266,6 +268,10 @@ class Presence:
 
     A token drops within milliseconds when its process dies, and after the lease
     when it hangs or its link is cut (see ``ZenohOptions.lease``).
+
+    It also keeps the *team* a run that carries on without lost robots works with:
+    the robots enlisted at the start, less those whose tokens dropped, plus those
+    that came back and have answered (sent a command) since.
     """
 
     def __init__(self, session: zenoh.Session, keys: "Keys", keep: int = 50, roles: tuple[str, ...] = ()):
@@ -274,6 +280,7 @@ class Presence:
         self.alive: dict[tuple[str, str], bool] = {}
         self.lost: list[dict] = []
         self._keep = keep
+        self._answering: set[int] = set()
         patterns = [f"{self._prefix}{role}/*" for role in roles] or [f"{self._prefix}**"]  # just these roles, or all
         self._subs = [session.liveliness().declare_subscriber(p, self._on_sample, history=True) for p in patterns]
 
@@ -282,6 +289,8 @@ class Presence:
         up = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             self.alive[(role, ident)] = up
+            if not up and role == "agent" and ident.isdigit():
+                self._answering.discard(int(ident))
             if not up:
                 self.lost.append({"role": role, "id": ident, "at": time.time()})
                 del self.lost[: -self._keep]
@@ -295,11 +304,33 @@ class Presence:
         """Whether ``role``/``ident`` holds its token now (one dictionary read: cheap enough for every message)."""
         return self.alive.get((role, ident), False)
 
-    def missing(self, robots: int, peer: str) -> list[str]:
+    def missing(self, robots: int, peer: str, degrade: bool = False) -> list[str]:
         """Whom a run waits for: its robots ``0..robots-1`` and the process ``peer`` (``world`` or
-        ``coordinator``) whose tokens are down, as the status names them (``robot 3``, ``the world``)."""
+        ``coordinator``) whose tokens are down, as the status names them (``robot 3``, ``the world``).
+
+        A run that carries on without lost robots (``degrade``) waits for them only when fewer than
+        :data:`swarm.graphs.MIN_TEAM` are left."""
         gone = [f"robot {i}" for i in range(robots) if not self.up("agent", str(i))]
+        if degrade and robots - len(gone) >= MIN_TEAM:
+            gone = []
         return gone if self.up(peer, "0") else [*gone, f"the {peer}"]
+
+    def enlist(self, robots: int) -> None:
+        """The run starts with robots ``0..robots-1`` in its team."""
+        with self._lock:
+            self._answering = set(range(robots))
+
+    def answered(self, robot: int) -> None:
+        """Robot ``robot`` sent a command: it is in the team again, if its token is up."""
+        if robot not in self._answering:  # the common case, without the lock
+            with self._lock:
+                if self.alive.get(("agent", str(robot)), False):
+                    self._answering.add(robot)
+
+    def team(self) -> np.ndarray:
+        """The robots of the team now (ascending): enlisted or answered since their token came back, token up."""
+        with self._lock:
+            return np.array(sorted(i for i in self._answering if self.alive.get(("agent", str(i)), False)), dtype=int)
 
     def losses(self) -> list[dict]:
         with self._lock:

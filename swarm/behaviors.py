@@ -16,7 +16,7 @@ its neighbours sent (zeros elsewhere). The same code runs both ways.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -100,6 +100,7 @@ class Library:
     behaviors: tuple[Behavior, ...]
     n: int
     leader: int
+    leader_gain: float
     theta_lo: float
     theta_hi: float
     phi_lo: complex
@@ -134,9 +135,24 @@ class Library:
             raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(self.names)})")
         return self.names.index(name)
 
-    def cycle_radius(self, theta: np.ndarray) -> np.ndarray:
-        """Cyclic-pursuit radius ``r = θ / (2 sin(π/N))`` (θ is the chord)."""
-        return theta / (2.0 * np.sin(np.pi / self.n))
+    def cycle_radius(self, theta: np.ndarray, size: int | None = None) -> np.ndarray:
+        """Cyclic-pursuit radius ``r = θ / (2 sin(π/N))`` (θ is the chord) for a cycle of ``size`` robots
+        (default: the team)."""
+        return theta / (2.0 * np.sin(np.pi / (size or self.n)))
+
+
+def team_library(library: Library, members: np.ndarray) -> Library:
+    """The library for the robots ``members`` (ascending ids) of a team that carries on without the others.
+
+    Its behaviors are made for that many robots (templates, graphs, the cycle's
+    spacing) with Θ, Φ and the switching rule unchanged; robot ``k`` of it is robot
+    ``members[k]`` of the team. The leader is the team's if it is among them, else
+    the first of them.
+    """
+    graphs.check_team(members.size, 0)
+    leader = int(np.searchsorted(members, library.leader)) if library.leader in members else 0
+    behaviors = tuple(make_behavior(b.name, members.size, leader, library.leader_gain) for b in library.behaviors)
+    return replace(library, behaviors=behaviors, n=int(members.size), leader=leader)
 
 
 def parameter_sets(table: Table, n: int, arena: Arena) -> tuple[float, float, complex, complex]:
@@ -169,6 +185,7 @@ def build_library(table: Table) -> Library:
         behaviors=behaviors,
         n=n,
         leader=int(lib["leader"]),
+        leader_gain=float(lib["leader_gain"]),
         theta_lo=theta_lo,
         theta_hi=theta_hi,
         phi_lo=phi_lo,
@@ -188,7 +205,9 @@ class TeamGraph:
 
     Robot ``i`` has taken template slot ``slot[i]``; ``adjacency`` and ``lengths2``
     (squared desired lengths per unit θ²) are indexed by robots. ``prev``/``nxt``
-    are the cyclic-pursuit cycle (each robot's own index otherwise).
+    are the cyclic-pursuit cycle (each robot's own index otherwise). ``members``
+    are the robots the graph spans: the whole team, or those left when a run
+    carries on without some (:func:`embed`); the others have no edges.
     """
 
     slot: np.ndarray
@@ -197,6 +216,7 @@ class TeamGraph:
     leader_gain: np.ndarray
     prev: np.ndarray
     nxt: np.ndarray
+    members: np.ndarray
 
 
 def slot_order(behavior: Behavior, x: np.ndarray, phi: complex, leader: int) -> np.ndarray:
@@ -234,7 +254,25 @@ def start_graph(library: Library, m: int, x: np.ndarray, phi: complex) -> TeamGr
         leader_gain=behavior.leader_gain,
         prev=prev,
         nxt=nxt,
+        members=np.arange(order.size),
     )
+
+
+def embed(graph: TeamGraph, members: np.ndarray, n: int) -> TeamGraph:
+    """The graph of the robots ``members`` (built on :func:`team_library`) as a graph of the whole team of ``n``.
+
+    Robot ``k`` of the subteam is robot ``members[k]`` of the team; the robots left
+    out have no edges, no leader term, no slot (-1) and are their own neighbours on
+    the cycle.
+    """
+    among = np.ix_(members, members)
+    adjacency, lengths2 = np.zeros((n, n)), np.ones((n, n))
+    adjacency[among], lengths2[among] = graph.adjacency, graph.lengths2
+    leader_gain, slot = np.zeros(n), np.full(n, -1)
+    leader_gain[members], slot[members] = graph.leader_gain, graph.slot
+    prev, nxt = np.arange(n), np.arange(n)
+    prev[members], nxt[members] = members[graph.prev], members[graph.nxt]
+    return TeamGraph(slot, adjacency, lengths2, leader_gain, prev, nxt, members.copy())
 
 
 # --- the laws, for rows of robots -------------------------------------------------
@@ -277,8 +315,10 @@ def cyclic_terms(
     phi: np.ndarray,
     radius: np.ndarray,
     library: Library,
+    size: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Cyclic-pursuit control and energy share of each row (SPEC §1).
+    """Cyclic-pursuit control and energy share of each row (SPEC §1), on a cycle of ``size`` robots
+    (default: the team).
 
     ``u = k_ρ (r - ρ) ê_ρ + min(ρ, r) [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ`` with ``g_i`` the angle
     about φ from robot i to the next robot of the cycle (:func:`cycle_gap`) and
@@ -294,7 +334,7 @@ def cyclic_terms(
     # the circle). With ρ it grows with the distance and, saturated, makes a far robot orbit
     # at full speed instead of coming in: 72 % of runs converged at θ = 0.2 instead of 100 %.
     tangential = np.minimum(rho, radius) * (library.rotation + library.angular_gain * (gap_next - gap_prev))
-    even = TWO_PI / library.n
+    even = TWO_PI / (size or library.n)
     share = 0.5 * (rho - radius) ** 2 + 0.25 * radius**2 * ((gap_next - even) ** 2 + (gap_prev - even) ** 2)
     return (radial + 1j * tangential) * e_rho, share
 

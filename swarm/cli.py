@@ -254,6 +254,7 @@ ResumeOpt = typer.Option(False, "--resume", help="with --learn: go on from --che
 DropOpt = typer.Option(0.0, "--drop", help="real time: probability each message to or from a robot is lost")
 DelayOpt = typer.Option(0.0, "--delay", help="real time: ms each message to or from a robot takes")
 JitterOpt = typer.Option(0.0, "--jitter", help="real time: ms of uniform jitter on --delay")
+DegradeOpt = typer.Option(False, "--degrade", help="a lost robot: carry on with the others, the graphs rebuilt for them (default: pause until it is back)")
 
 
 @app.command("coordinator")
@@ -263,7 +264,7 @@ def coordinator_command(
     learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online, checkpointing after each episode"),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
     resume: bool = ResumeOpt,
-    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt,
+    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt, degrade: bool = DegradeOpt,
     episodes: Optional[int] = typer.Option(None, "--episodes", help="episodes to run (default 0: until stopped)"),
     clock: str = typer.Option("realtime", "--clock", help="lockstep or realtime"),
     speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
@@ -278,22 +279,23 @@ def coordinator_command(
 
     options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
     spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed,
-                                                    seed, robots, config_file, (drop, delay, jitter))
+                                                    seed, robots, config_file, (drop, delay, jitter), degrade)
     serve_coordinator(options, spec, run_policy, learning)
 
 
 def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file,
-                       links=(0.0, 0.0, 0.0)):
+                       links=(0.0, 0.0, 0.0), degrade=False):
     """The run, and the policy or learner, a coordinator starts with (all checks before any session).
 
-    ``links``: ``--drop`` (probability), ``--delay`` and ``--jitter`` (ms) of the robots' links.
+    ``links``: ``--drop`` (probability), ``--delay`` and ``--jitter`` (ms) of the robots' links; ``degrade``:
+    ``--degrade``.
     """
     from dataclasses import replace
 
     spec, policy, learning = _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed,
                                         robots, config_file)
     drop, delay, jitter = links
-    return replace(spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3), policy, learning
+    return replace(spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3, degrade=degrade), policy, learning
 
 
 def _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
@@ -391,7 +393,7 @@ def up_command(
     learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
     resume: bool = ResumeOpt,
-    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt,
+    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt, degrade: bool = DegradeOpt,
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
     listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
@@ -418,7 +420,7 @@ def up_command(
     if member_config is not None:
         _zenoh("client", [], [], False, member_config, namespace, lease)
     coordinator_args = ["--clock", clock, "--speed", str(speed), "--drop", str(drop), "--delay", str(delay),
-                        "--jitter", str(jitter)]
+                        "--jitter", str(jitter), *(["--degrade"] if degrade else [])]
     links = (drop, delay, jitter)
     from swarm.run import check_links
 

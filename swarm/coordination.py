@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.behaviors import start_graph
+from swarm.behaviors import Library, TeamGraph, embed, start_graph, team_library
 from swarm.learning import tuning_step
 from swarm.missions import Env
 from swarm.model import Model, TeamGraphs
@@ -60,17 +60,44 @@ class Coordinator:
         self.policies: list[EpisodePolicy | None] = [None] * batch
         self.rngs: list[np.random.Generator | None] = [None] * batch
         self.intervals: list[list[Interval]] = [[] for _ in range(batch)]
+        self.members: np.ndarray | None = None  # the robots the graphs span; None: the whole team (see carry_on)
+        self.library: Library = lib  # the library for them
+
+    def carry_on(self, members: np.ndarray | None) -> None:
+        """From now on the graphs, the state, reward and tuning take in only the robots ``members``
+        (ascending ids; ``None`` or all of them: the whole team again). A run that goes on without its
+        lost robots does this; it is one team's (a batch of one) and needs at least 2 robots."""
+        n, lib = self.model.n, self.model.library
+        if members is not None and members.size == n:
+            members = None
+        self.members = members
+        self.library = lib if members is None else team_library(lib, members)
+
+    def team(self, x: np.ndarray) -> np.ndarray:
+        """The members' columns of control points ``x`` ``(..., N)`` (``x`` itself for the whole team)."""
+        return x if self.members is None else x[..., self.members]
+
+    def _graph(self, m: int, x: np.ndarray, phi: complex) -> TeamGraph:
+        if self.members is None:
+            return start_graph(self.library, m, x, phi)
+        return embed(start_graph(self.library, m, x[self.members], phi), self.members, self.model.n)
+
+    def regraph(self, b: int, x: np.ndarray) -> None:
+        """Team ``b``'s running behavior's graph built again, for the members, at control points ``x`` ``(N,)``;
+        its interval, parameters and policy go on as they were."""
+        m = int(self.behavior[b])
+        self.graph.set(b, self._graph(m, x, complex(self.phi[b])), bool(self.library.cyclic[m]))
 
     def begin(self, b: int, policy: EpisodePolicy, rng: np.random.Generator, x: np.ndarray, env: Env) -> None:
         """A new episode for team ``b`` at control points ``x`` ``(N,)``: its first decision."""
         self.policies[b], self.rngs[b] = policy, rng
         self.intervals[b] = []
         self.ret[b] = 0.0
-        self.decide(b, int(self.model.mission.observe(x[None], env)[0]), x, env, step=0)
+        self.decide(b, int(self.model.mission.observe(self.team(x[None]), env)[0]), x, env, step=0)
 
     def decide(self, b: int, s: int, x: np.ndarray, env: Env, step: int) -> None:
         """Team ``b``'s next behavior, chosen by its policy in state ``s`` at control points ``x``."""
-        lib = self.model.library
+        lib = self.library
         decision = self.policies[b].decide(s, env, self.rngs[b])
         m = decision.behavior
         self.behavior[b] = m
@@ -81,12 +108,12 @@ class Coordinator:
         self.start[b] = step
         self.interval_reward[b] = 0.0
         self.state[b] = s
-        self.graph.set(b, start_graph(lib, m, x, decision.phi), bool(lib.cyclic[m]))
+        self.graph.set(b, self._graph(m, x, decision.phi), bool(lib.cyclic[m]))
 
     def due(self, energy: np.ndarray, step: np.ndarray, ended: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which teams' intervals end at this tick, and which of those converged."""
         dwell = step - self.start
-        converged = (energy <= self.threshold) & (dwell >= self.model.library.min_dwell_steps)
+        converged = (energy <= self.threshold) & (dwell >= self.library.min_dwell_steps)
         return converged | ended | (dwell >= self.dwell_limit), converged
 
     def close(self, b: int, step: int, s_next: int, reason: str) -> None:
@@ -106,10 +133,10 @@ class Coordinator:
         """One projected gradient step on the parameters of the ``tuned`` teams."""
         if not tuned.any():
             return
-        model = self.model
+        model, x = self.model, self.team(x)
         target = model.mission.tuning_target(x, env)
         theta, phi = tuning_step(
-            model.library, self.behavior, self.theta, self.phi, x, target, model.tuning_rate * model.dt
+            self.library, self.behavior, self.theta, self.phi, x, target, model.tuning_rate * model.dt
         )
         if tuned.all():
             self.theta, self.phi = theta, phi

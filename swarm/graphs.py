@@ -12,6 +12,8 @@ import numpy as np
 
 from swarm.errors import SwarmError
 
+MIN_TEAM = 2  # robots a graph needs: the fewest a run can carry on with when it loses some
+
 
 def polygon(n: int) -> np.ndarray:
     """Vertices of the regular ``n``-gon of unit side, centred, counter-clockwise."""
@@ -83,7 +85,7 @@ def cycle_neighbours(order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def check_team(n: int, leader: int) -> None:
     """Raise a one-line error when a team of ``n`` cannot carry the library's graphs."""
-    if n < 2:
-        raise SwarmError(f"a team needs at least 2 robots, got {n}")
+    if n < MIN_TEAM:
+        raise SwarmError(f"a team needs at least {MIN_TEAM} robots, got {n}")
     if not 0 <= leader < n:
         raise SwarmError(f"leader {leader} does not fit a team of {n} robots (0..{n - 1})")

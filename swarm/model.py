@@ -212,8 +212,9 @@ def robot_control(
         gap_next = cycle_gap(rel[i : i + 1], rel[graph.nxt[i] : graph.nxt[i] + 1])
         prev = graph.prev[i]
         gap_prev = cycle_gap(rel[prev : prev + 1], rel[i : i + 1])
-        radius = library.cycle_radius(np.array([theta]))
-        u, share = cyclic_terms(x_team[i : i + 1], gap_next, gap_prev, np.array([phi]), radius, library)
+        size = graph.members.size  # the cycle: the whole team, or the robots left
+        radius = library.cycle_radius(np.array([theta]), size)
+        u, share = cyclic_terms(x_team[i : i + 1], gap_next, gap_prev, np.array([phi]), radius, library, size)
         return complex(u[0]), float(share[0])
     # Robot i twice, as two columns: numpy then sums over the neighbours one by one, in the
     # engine's order, instead of pairwise along a contiguous axis (which moves the last bit).

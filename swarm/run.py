@@ -54,6 +54,7 @@ class RunSpec:
     drop: float = 0.0  # real time: the probability each message to or from a robot is lost
     delay: float = 0.0  # s each of them takes (plus or minus ``jitter``)
     jitter: float = 0.0
+    degrade: bool = False  # a lost robot: carry on with the others (graphs rebuilt for them), not pause
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
@@ -85,7 +86,7 @@ class RunSpec:
         return wire.encode(
             "run", tick=0, config=json.dumps(self.table), seed=self.seed, stream=self.stream,
             episodes=self.episodes, first=self.first, clock=self.clock, speed=self.speed,
-            drop=self.drop, delay=self.delay, jitter=self.jitter,
+            drop=self.drop, delay=self.delay, jitter=self.jitter, degrade=self.degrade,
         )
 
     @classmethod
@@ -103,4 +104,4 @@ class RunSpec:
             raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
         table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))
         return cls(table, msg["seed"], msg["stream"], msg["episodes"], msg["clock"], msg["speed"], msg["first"],
-                   msg["drop"], msg["delay"], msg["jitter"])
+                   msg["drop"], msg["delay"], msg["jitter"], msg["degrade"])

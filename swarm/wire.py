@@ -183,6 +183,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "theta": real("theta"), "phi": floats("phi", 2), "cyclic": flag("cyclic"),
         "adjacency": matrix("adjacency"), "lengths2": matrix("lengths2"), "leader_gain": floats("leader_gain", "robots"),
         "prev": robot_ids("prev", "robots"), "next": robot_ids("next", "robots"),
+        "members": robot_ids("members"),  # the robots the graph spans (ascending): all, or those left (--degrade)
     },
     # coordinator -> all robots, every tick: the running behavior's parameters at ``tick`` (they move when tuned).
     "params": {"tick": count("tick"), "epoch": count("epoch"), "theta": real("theta"), "phi": floats("phi", 2)},
@@ -204,6 +205,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "alive": table("alive"),  # {"world": bool, "robots": [ids holding their liveliness tokens]}
         "lost": table("lost"),  # the last tokens dropped: [{"role", "id", "at" (Unix time, s)}]
         "waiting": table("waiting"),  # whom the run waits for (tokens down): ["robot 2", "the world"], [] if no one
+        "team": robot_ids("team"),  # the robots the running behavior's graph spans (all of them unless degraded)
     },
     # coordinator -> everyone: the run is over; processes close their sessions and exit.
     "stop": {"tick": count("tick"), "reason": text("reason")},
@@ -212,6 +214,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "tick": count("tick"), "config": text("config"), "seed": count("seed"), "stream": count("stream"),
         "episodes": count("episodes"), "first": count("first"), "clock": text("clock"),
         "speed": real("speed"), "drop": real("drop"), "delay": real("delay"), "jitter": real("jitter"),
+        "degrade": flag("degrade"),  # carry on without lost robots instead of pausing
     },
 }
 
@@ -248,6 +251,10 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
         checked[name] = check(data[name], ctx)
     if kind == "odom" and len(checked["ids"]) != len(checked["centres"]):
         raise Rejected("wrong shape", "ids and centres differ in length")
+    if kind == "behavior":
+        members = checked["members"]
+        if len(members) < 2 or any(a >= b for a, b in zip(members, members[1:])):
+            raise Rejected("wrong shape", "members must be 2 or more ascending robot ids")
     return checked
 
 

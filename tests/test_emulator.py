@@ -62,6 +62,7 @@ def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
         "v": 1, "k": "behavior", "tick": 0, "epoch": 0, "behavior": "cyclic_pursuit", "theta": 0.3, "phi": [0.0, 0.0],
         "cyclic": True, "adjacency": [[0.0] * robots] * robots, "lengths2": [[1.0] * robots] * robots,
         "leader_gain": [0.0] * robots, "prev": list(range(robots)), "next": list(range(robots)),
+        "members": list(range(robots)),
     })
     inf_env = msgpack.packb({"v": 1, "k": "env", "tick": 5, "episode": 0, "step": 5, "mission": "box",
                              "point": [math.inf, 0.0], "poses": [[0.0, 0.0, 0.0]] * robots, "ended": False,

@@ -228,3 +228,53 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
     summary = last_json(done.stdout)
     assert summary["episodes"] == 1 and summary["rejected_messages"] == 0
     assert leftovers(ns) == []
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_with_degrade_a_lost_robot_is_left_out_and_the_rest_carry_on(clock, policies, tmp_path):
+    """`--degrade`: robot 3 killed at tick 100 (no launcher to restart it). The run does not pause: within a
+    tick of the loss the coordinator rebuilds the running behavior's graph for robots 0, 1, 2 and 4 (a new epoch,
+    robot 3 without an edge), the world goes on ticking and holds robot 3 where it stands. Started again by hand,
+    robot 3 stands by until it is taken back in; the episode ends unpaused, marked as run partly degraded."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
+    common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
+    with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
+        watch = SwarmWatch(router, keys)
+        behaviors: list[dict] = []
+        sub = router.declare_subscriber(keys.behavior, lambda s: behaviors.append(msgpack.unpackb(s.payload.to_bytes())))
+        procs = [children.start([*SWARM, "coordinator", "--policy", str(policies["box"]), "--episodes", "1",
+                                 "--clock", clock, "--speed", "2", "--seed", "7", "--degrade", *common]),
+                 children.start([*SWARM, "world", *common]),
+                 *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]]
+        try:
+            watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 100, 60)
+            procs[2 + 3].send_signal(signal.SIGKILL)
+            killed_at = watch.envs[-1][1]["tick"]
+            watch.wait_for_status(lambda s: s["team"] == [0, 1, 2, 4], 5)
+            tick_then = watch.envs[-1][1]["tick"]
+            watch.wait_for(lambda w: w.envs[-1][1]["tick"] >= tick_then + 30 or w.envs[-1][1]["ended"], 20)
+            assert watch.status["waiting"] == []
+            held = [m["poses"][3] for _, m in watch.envs if m["tick"] > tick_then]
+            assert held and all(p == held[0] for p in held), "robot 3 moved while it was out"
+            procs.append(children.start([*SWARM, "agent", "--ids", "3", *common]))
+            if not watch.envs[-1][1]["ended"]:
+                watch.wait_for_status(lambda s: s["team"] == [0, 1, 2, 3, 4] or s["done"], 30)
+            watch.wait_for_status(lambda s: s["done"], 120)
+            for proc in procs:
+                proc.communicate(timeout=30)
+        finally:
+            sub.undeclare()
+            watch.close()
+    assert [p.returncode for p in procs] == [0, 0, 0, 0, 0, -9, 0, 0]
+    episode = watch.status["episodes"][0]
+    assert episode["paused"] == 0.0 and episode["degraded"] > 0.0, episode
+    degraded = [b for b in behaviors if b["members"] == [0, 1, 2, 4]]
+    assert degraded, [b["members"] for b in behaviors]
+    for b in degraded:
+        adjacency = b["adjacency"]
+        assert not any(adjacency[3]) and not any(row[3] for row in adjacency) and b["prev"][3] == b["next"][3] == 3
+        assert b["leader_gain"][3] == 0.0
+    print(f"\n{clock}: killed at tick ~{killed_at}, left out from tick {degraded[0]['tick']}; {episode}; "
+          f"members over the episode: {[b['members'] for b in behaviors]}")
+    assert leftovers(ns) == []

@@ -37,13 +37,13 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
         "cmd": dict(tick=3, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.5, rejected=0),
         "behavior": dict(tick=3, epoch=0, behavior="cyclic_pursuit", theta=0.3, phi=[0.0, 0.0], cyclic=True,
                          adjacency=[[0.0] * N] * N, lengths2=[[1.0] * N] * N, leader_gain=[0.0] * N,
-                         prev=list(range(N)), next=list(range(N))),
+                         prev=list(range(N)), next=list(range(N)), members=list(range(N))),
         "params": dict(tick=3, epoch=0, theta=0.3, phi=[0.0, 0.0]),
         "env": dict(tick=3, episode=0, step=3, mission="box", point=[0.0, 0.0], poses=[pose] * N, ended=False,
                     reached=False, collisions=0, min_separation=1.0, late=0, rejected=0, ages=[0.0] * N, paused=0.0),
         "status": dict(tick=3, episode=0, behavior="cyclic_pursuit", epoch=0, theta=0.3, phi=[0.0, 0.0], energy=1.0,
                        threshold=0.1, shares=[0.0] * N, q=[], episodes=[], switches=[], rejected={}, done=False,
-                       alive={}, lost=[], waiting=[]),
+                       alive={}, lost=[], waiting=[], team=list(range(N))),
         "stop": dict(tick=0, reason="fuzz"),
     }[kind]
     return {"v": wire.SCHEMA_VERSION, "k": kind, **fields}

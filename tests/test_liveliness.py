@@ -134,3 +134,48 @@ def test_robots_stop_commanding_when_the_world_dies_even_with_odometry_from_else
             watch.close()
             stop_swarm(router, keys, procs)
     assert leftovers(ns) == []
+
+
+def test_a_degraded_run_keeps_its_team_from_the_tokens_and_waits_only_below_two_robots():
+    """Presence, over real tokens: a robot whose token drops leaves the team at once; back, it rejoins only once
+    it has answered; the run waits for robots only when fewer than two are left (or always, not degraded)."""
+    from net.session import Presence
+
+    ns, port = namespace(), free_tcp_port()
+    keys = Keys(ns)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with ZenohOptions("router", (), (endpoint,)).open() as router, \
+            ZenohOptions("client", (endpoint,)).open(wait=10) as member:
+        tokens = {i: member.liveliness().declare_token(keys.alive("agent", i)) for i in range(3)}
+        world = member.liveliness().declare_token(keys.alive("world", 0))
+        presence = Presence(router, keys)
+
+        def settle(test) -> None:
+            deadline = time.monotonic() + 5
+            while not test() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert test()
+
+        settle(lambda: presence.ids("agent") == ["0", "1", "2"] and presence.up("world", "0"))
+        presence.enlist(3)
+        assert presence.team().tolist() == [0, 1, 2] and presence.missing(3, "world", degrade=True) == []
+        tokens.pop(1).undeclare()
+        settle(lambda: presence.team().tolist() == [0, 2])
+        assert presence.missing(3, "world", degrade=True) == []
+        assert presence.missing(3, "world") == ["robot 1"]
+        presence.answered(1)  # a command still on its way from the robot that died: not taken back in
+        assert presence.team().tolist() == [0, 2]
+        tokens[1] = member.liveliness().declare_token(keys.alive("agent", 1))
+        settle(lambda: presence.up("agent", "1"))
+        assert presence.team().tolist() == [0, 2]  # back, but not yet answering
+        presence.answered(1)
+        assert presence.team().tolist() == [0, 1, 2]
+        tokens.pop(0).undeclare()
+        tokens.pop(2).undeclare()
+        settle(lambda: presence.team().tolist() == [1])
+        assert presence.missing(3, "world", degrade=True) == ["robot 0", "robot 2"]  # one left: wait
+        world.undeclare()
+        settle(lambda: not presence.up("world", "0"))
+        assert presence.missing(3, "world", degrade=True) == ["robot 0", "robot 2", "the world"]
+        for token in tokens.values():
+            token.undeclare()

@@ -73,3 +73,44 @@ def test_robot_command_from_what_it_senses_equals_the_engine():
             v_i, omega_i = robot_speeds(model, complex(u[b, i]), complex(centre[b, i]), complex(head[b, i]), seen,
                                         near & (np.arange(6) != i))
             assert v_i == v[b, i] and omega_i == omega[b, i]
+
+
+@pytest.mark.parametrize("name", BEHAVIORS)
+@pytest.mark.parametrize("lost", [[3], [0, 4], [1, 2, 3]])
+def test_the_robots_left_run_the_smaller_teams_laws(name, lost):
+    """A team of 5 carrying on without ``lost`` (``--degrade``): each robot left, from its neighbours on the
+    rebuilt graph, computes what the engine computes for a team of that many robots standing where they stand
+    (templates, graph, leader, the cycle's spacing all made for the smaller team); the lost ones have no edges."""
+    from swarm.behaviors import embed, team_library
+
+    full = make_model("convoy", robots=5)
+    members = np.setdiff1d(np.arange(5), lost)
+    leader = full.library.leader
+    expected_leader = int(np.searchsorted(members, leader)) if leader in members else 0  # else the first left
+    small = make_model("convoy", robots=members.size, library__leader=expected_leader)
+    lib, m = team_library(full.library, members), full.library.index(name)
+    assert lib.leader == expected_leader and lib.n == members.size
+    rng = np.random.default_rng(len(lost))
+    for trial in range(6):
+        centre, psi = _teams(full, 1, rng, 1.2)
+        x = control_points(centre, heading(psi), full.robot.projection_distance)[0]
+        theta = float(rng.uniform(lib.theta_lo, lib.theta_hi))
+        phi = complex(rng.uniform(-1, 1), rng.uniform(-0.8, 0.8))
+        sub = start_graph(lib, m, x[members], phi)
+        graph = embed(sub, members, 5)
+        graphs = TeamGraphs.empty(1, members.size)
+        graphs.set(0, sub, bool(lib.cyclic[m]))
+        xs = x[members][None]
+        diff, dist2 = relative(xs, xs[:, :, None])
+        u, share = team_control(small.library, xs, diff, dist2, graphs, np.array([theta]), np.array([phi]))
+        for k, i in enumerate(members):
+            known = np.zeros(5, dtype=complex)
+            heard = [i, graph.prev[i], graph.nxt[i]] if lib.cyclic[m] else [i, *np.flatnonzero(graph.adjacency[:, i])]
+            known[heard] = x[heard]
+            assert set(heard) <= set(members.tolist())
+            u_i, share_i = robot_control(full.library, i, known, graph, bool(lib.cyclic[m]), theta, phi)
+            assert np.isclose(u_i, u[0, k], rtol=1e-12, atol=1e-12) and np.isclose(share_i, share[0, k], rtol=1e-12,
+                                                                                    atol=1e-12)
+        for i in lost:
+            assert not graph.adjacency[i].any() and not graph.adjacency[:, i].any() and graph.leader_gain[i] == 0
+            assert graph.prev[i] == graph.nxt[i] == i and graph.slot[i] == -1

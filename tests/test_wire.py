@@ -19,7 +19,7 @@ GOOD = {
     "behavior": dict(
         tick=4, epoch=2, behavior="cyclic_pursuit", theta=0.4, phi=[0.0, 0.1], cyclic=True,
         adjacency=[[0.0] * 3] * 3, lengths2=[[1.0] * 3] * 3, leader_gain=[0.0, 0.0, 0.0],
-        prev=[2, 0, 1], next=[1, 2, 0],
+        prev=[2, 0, 1], next=[1, 2, 0], members=[0, 1, 2],
     ),
     "params": dict(tick=5, epoch=2, theta=0.41, phi=[0.1, 0.0]),
     "env": dict(
@@ -30,11 +30,11 @@ GOOD = {
         tick=4, episode=0, behavior="cyclic_pursuit", epoch=2, theta=0.4, phi=[0.0, 0.1], energy=0.01,
         threshold=0.001, shares=[0.0, 0.005, 0.005], q=[[0.0, 1.0]], episodes=[{"return": -3.0}],
         switches=[{"tick": 3, "behavior": "cyclic_pursuit"}], rejected={"not msgpack": 1}, done=False,
-        alive={"world": True, "robots": [0, 1, 2]}, lost=[{"role": "agent", "id": "1", "at": 1.0}], waiting=["robot 2"],
+        alive={"world": True, "robots": [0, 1, 2]}, lost=[{"role": "agent", "id": "1", "at": 1.0}], waiting=["robot 2"], team=[0, 1, 2],
     ),
     "stop": dict(tick=9, reason="done"),
     "run": dict(tick=0, config="{}", seed=0, stream=1, episodes=3, first=1, clock="lockstep", speed=1.0, drop=0.0,
-                delay=0.0, jitter=0.0),
+                delay=0.0, jitter=0.0, degrade=False),
 }
 
 
@@ -91,6 +91,9 @@ def test_behavior_tables_must_fit_the_team():
     bad = dict(GOOD["behavior"], next=[1, 2, 7])
     with pytest.raises(Rejected, match="unknown robot"):
         decode("behavior", encode("behavior", **bad), CTX)
+    for members in ([1], [2, 0], [0, 0, 1], [0, 3]):  # fewer than 2, not ascending, repeated, past the team
+        with pytest.raises(Rejected):
+            decode("behavior", encode("behavior", **dict(GOOD["behavior"], members=members)), CTX)
 
 
 def test_encode_refuses_a_payload_that_does_not_fit_its_schema():

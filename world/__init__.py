@@ -12,6 +12,11 @@ While a robot of the run or the coordinator has lost its liveliness token the
 episode is paused: in real time the world holds the tick (every robot stopped)
 until the token is back; in lockstep it waits without timing out. The paused
 time is marked in every environment message of the episode (``paused``).
+
+A run that degrades (``--degrade``) pauses only for the coordinator, or when
+fewer than two robots are left: the world integrates the team — the robots whose
+tokens are up, a returning one once it commands again — and holds the others
+where they stand.
 """
 
 from __future__ import annotations
@@ -100,6 +105,8 @@ class WorldProcess:
         if tick > self.tick:
             self.p.mailbox.reject("future tick")  # no robot can answer odometry not yet sent
             return
+        if self.spec.degrade:
+            self.presence.answered(i)
         if tick <= self.cmd_tick[i]:
             return  # an older or repeated command: a leftover of a tick already integrated
         self.cmd_tick[i], self.cmd_at[i] = tick, at
@@ -110,11 +117,20 @@ class WorldProcess:
 
     def _close_realtime_tick(self) -> None:
         """Real time, at the tick's deadline: count it late if a command is missing; stop robots silent too long."""
-        if not self.ended and np.any(self.cmd_tick < self.tick):
+        team = self.team()
+        if not self.ended and np.any(self.cmd_tick[team] < self.tick):
             self.late += 1
         silent = time.monotonic() - self.cmd_at > self.emulator["command_timeout"]
         self.v[0, silent] = 0.0
         self.omega[0, silent] = 0.0
+
+    def team(self) -> np.ndarray:
+        """The robots the world integrates (``(N,)`` mask): all, or in a degraded run the team left."""
+        team = np.ones(self.model.n, dtype=bool)
+        if self.spec.degrade:
+            team[:] = False
+            team[self.presence.team()] = True
+        return team
 
     def _reset(self) -> None:
         world_rng, _ = self.spec.generators(self.episode)
@@ -123,7 +139,7 @@ class WorldProcess:
 
     def missing(self) -> list[str]:
         """Who the run waits for: robots and the coordinator whose liveliness tokens are down."""
-        return self.presence.missing(self.model.n, "coordinator")
+        return self.presence.missing(self.model.n, "coordinator", self.spec.degrade)
 
     # --- the run -----------------------------------------------------------------
 
@@ -146,16 +162,25 @@ class WorldProcess:
                 return False  # the coordinator closes the run
             self._reset()
             return True
+        if self.spec.degrade:  # the robots left out stand where they are
+            out = ~self.team()
+            self.v[0, out], self.omega[0, out] = 0.0, 0.0
         self.world.advance(self.v, self.omega, self.head, self.x, self.closest, self._live, True)
         self.tick += 1
         return True
 
     def _lockstep_step(self) -> None:
         """Lockstep, on the receiving thread: once every command of the tick is in, the next tick."""
-        while self.running and not self.p.stop.is_set() and (self.ended or np.all(self.cmd_tick >= self.tick)):
+        while self.running and not self.p.stop.is_set() and (self.ended or self._all_in()):
             self.running = self._end_tick()
             if self.running:
                 self._begin_tick()
+
+    def _all_in(self) -> bool:
+        """Lockstep: every command of the tick is in — of the team left, in a degraded run that has one."""
+        if not self.spec.degrade:
+            return bool(np.all(self.cmd_tick >= self.tick))
+        return not self.missing() and bool(np.all(self.cmd_tick[self.team()] >= self.tick))
 
     def _on_message(self, got: Received) -> None:
         try:
@@ -173,6 +198,10 @@ class WorldProcess:
             self.paused += now - self.tended_at
             self.tick_started = now
         self.tended_at = now
+        if self.spec.degrade:
+            self._lockstep_step()  # a robot lost while the tick waited for it: go on without it
+            if not self.running:
+                return
         silent = np.flatnonzero(self.cmd_tick < self.tick)
         if now > self.tick_started + self.emulator["lockstep_timeout"]:
             raise SwarmError(f"lockstep: no command for tick {self.tick} from robot(s) {silent.tolist()} "
@@ -187,6 +216,7 @@ class WorldProcess:
         p, n = self.p, self.model.n
         wait_alive(p.session, p.keys, "agent", {str(i) for i in range(n)}, self.emulator["startup_timeout"], p.stop.is_set)
         wait_alive(p.session, p.keys, "coordinator", {"0"}, self.emulator["startup_timeout"], p.stop.is_set)
+        self.presence.enlist(n)
         lock = p.mailbox.lock
         with lock:
             self._reset()

@@ -1,0 +1,30 @@
+"""The live view says when the run is paused or degraded, and whom it misses."""
+
+from __future__ import annotations
+
+from rich.console import Console
+
+from conftest import make_model
+from launcher.view import Reporter
+
+
+def _status(**changes) -> dict:
+    status = dict(tick=4, episode=0, behavior="cyclic_pursuit", epoch=2, theta=0.4, phi=[0.0, 0.1], energy=0.01,
+                  threshold=0.001, shares=[0.0] * 5, q=[], episodes=[], switches=[], rejected={"total": 0},
+                  done=False, alive={"world": True, "robots": [0, 1, 2, 3, 4]}, lost=[], waiting=[],
+                  team=[0, 1, 2, 3, 4])
+    status.update(changes)
+    return status
+
+
+def _shown(status: dict) -> str:
+    reporter = Reporter(make_model("box"), live=False, quiet=True)
+    console = Console(width=160, record=True)
+    console.print(reporter.render(status, None))
+    return console.export_text()
+
+
+def test_the_view_says_whom_a_paused_or_degraded_run_misses():
+    assert "PAUSED" not in _shown(_status()) and "DEGRADED" not in _shown(_status())
+    assert "PAUSED: waiting for robot 3" in _shown(_status(waiting=["robot 3"]))
+    assert "DEGRADED: carrying on without robot(s) 1, 3" in _shown(_status(team=[0, 2, 4]))
