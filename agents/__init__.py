@@ -22,6 +22,11 @@ token has dropped (that neighbour's last state stands in until the coordinator
 rebuilds the graph, a tick later), and while the running graph leaves it out
 (it came back, and is not in the team yet) it stands by: a zero command and a
 zero share each tick.
+
+An operator's override (from ``swarm bridge gcs``) takes precedence over the
+behavior while a bridge holds its token: disarmed or in HOLD the robot stands
+still, in GUIDED it drives at the operator's velocity through the same safety
+filter; its share is still the behavior's.
 """
 
 from __future__ import annotations
@@ -93,12 +98,15 @@ class RobotAgent:
         self.sensed = np.zeros(n, dtype=bool)
         keys, session, box = participant.keys, participant.session, participant.mailbox
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
-        self.presence = Presence(session, keys, roles=("world", "coordinator", *(("agent",) if spec.degrade else ())))
+        self.presence = Presence(session, keys, roles=("world", "coordinator", "bridge",
+                                                       *(("agent",) if spec.degrade else ())))
+        self.override: dict | None = None  # the operator's latest, from a bridge
         box.serve(self.on_message)
         box.impair(spec, i, {"odom", "state", "behavior", "params"})  # all that reaches a robot
         box.subscribe(session, keys.robot(i, "odom"), "odom")
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
+        box.subscribe(session, keys.robot(i, "override"), "override")
         self._queryable = session.declare_queryable(keys.robot(i, "state"), self._answer)
         participant.announce()
 
@@ -125,6 +133,8 @@ class RobotAgent:
                 self.heard[j] = (msg["tick"], complex(*msg["point"]), got.at)
         elif kind == "params":
             self.params[msg["tick"]] = msg
+        elif kind == "override":
+            self.override = msg
         elif kind == "behavior":
             newest = max([self.running.epoch if self.running else -1, *self.pending])
             if msg["epoch"] == newest:
@@ -225,6 +235,12 @@ class RobotAgent:
             self._command(k, run.epoch, 0.0, 0.0, 0.0)
             return
         u, share = robot_control(model.library, i, x_team, graph, run.cyclic, params["theta"], phi)
+        operator = self._operator()
+        if operator is not None:
+            if operator["mode"] == "hold" or not operator["armed"]:
+                self._command(k, run.epoch, 0.0, 0.0, share)
+                return
+            u = complex(*operator["velocity"])  # guided
         seen, sensed = self.seen, self.sensed
         seen[:] = 0.0
         sensed[:] = False
@@ -236,6 +252,14 @@ class RobotAgent:
         seen[i] = self.centre
         v, omega = robot_speeds(model, u, self.centre, complex(self.head[0]), seen, sensed)
         self._command(k, run.epoch, v, omega, share)
+
+    def _operator(self) -> dict | None:
+        """The operator's override in force, if any: the latest, while a bridge is up, unless it gives the robot
+        back to the swarm (armed, AUTO)."""
+        override = self.override
+        if override is None or (override["mode"] == "auto" and override["armed"]) or not self.presence.ids("bridge"):
+            return None
+        return override
 
     def _command(self, k: int, epoch: int, v: float, omega: float, share: float) -> None:
         """Put tick ``k``'s command (kept, to send again if the world asks)."""

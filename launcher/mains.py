@@ -60,6 +60,23 @@ def serve_coordinator(options: ZenohOptions, spec: RunSpec, policy: Policy | Non
         return CoordinatorProcess(participant, spec, policy, learning).run()
 
 
+def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float) -> None:
+    from bridge.gcs import GroundStationBridge
+    from swarm.errors import SwarmError
+
+    stop = threading.Event()
+    stop_on_signals(stop)
+    keys = Keys(options.namespace)
+    with options.open(wait) as session:
+        spec = fetch_run(session, keys, wait, stop)
+        n = spec.model().n
+        if sysid_base + n - 1 > 255:
+            raise SwarmError(f"--sysid-base {sysid_base}: {n} robots need system ids up to {sysid_base + n - 1}, "
+                             "past 255")
+        participant = Participant(session, keys, n, "bridge", "gcs", stop)
+        GroundStationBridge(participant, spec, url, sysid_base, origin, rate).run()
+
+
 def parse_ids(text: str) -> list[int]:
     """``3``, ``0-9`` or ``1,4,6-8`` as a sorted list of robot ids."""
     from swarm.errors import SwarmError

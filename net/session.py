@@ -132,6 +132,9 @@ class Keys:
     def run(self) -> str:
         return f"{self.namespace}/coord/run"
 
+    def bridge_status(self, name: str) -> str:
+        return f"{self.namespace}/bridge/{name}/status"
+
 
 @dataclass
 class Received:

@@ -242,6 +242,44 @@ def agent_command(
                  [robot] if robot is not None else parse_ids(ids), wait)
 
 
+bridge_app = typer.Typer(no_args_is_help=True, help="MAVLink 2 bridges: ground stations and real vehicles (docs/mavlink.md).")
+app.add_typer(bridge_app, name="bridge")
+MAVLINK_SCHEMES = ("udpout", "udpin", "udp", "tcp", "tcpin")
+
+
+def _check_mavlink_url(url: str, option: str) -> None:
+    """A pymavlink endpoint ``scheme:HOST:PORT`` (one-line error otherwise)."""
+    scheme, _, rest = url.partition(":")
+    host, _, port = rest.rpartition(":")
+    if scheme not in MAVLINK_SCHEMES or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise SwarmError(f"{option} {url!r}: expected {'|'.join(MAVLINK_SCHEMES)}:HOST:PORT, e.g. udpout:127.0.0.1:14550")
+
+
+@bridge_app.command("gcs")
+def bridge_gcs_command(
+    mavlink: str = typer.Option("udpout:127.0.0.1:14550", "--mavlink", help="where ground stations listen (pymavlink endpoint)"),
+    sysid_base: int = typer.Option(1, "--sysid-base", help="MAVLink system id of robot 0 (robot i is this + i)"),
+    origin: str = typer.Option("0,0,0", "--origin", help="LAT,LON,ALT of the arena's (0, 0), for GLOBAL_POSITION_INT"),
+    rate: float = typer.Option(5.0, "--rate", help="telemetry messages per second, each (until a ground station sets it)"),
+    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    lease: float = LeaseOpt,
+) -> None:
+    """Every robot of a running swarm as its own MAVLink vehicle for ground stations; their commands as overrides."""
+    from swarm.mavlink import Origin
+
+    _check_mavlink_url(mavlink, "--mavlink")
+    where = Origin.parse(origin)
+    if not 1 <= sysid_base <= 255:
+        raise SwarmError(f"--sysid-base must be a MAVLink system id, 1..255, got {sysid_base}")
+    if not 0.0 < rate <= 50.0:
+        raise SwarmError(f"--rate must be above 0 and at most 50 per second, got {rate:g}")
+    from launcher.mains import serve_gcs_bridge
+
+    serve_gcs_bridge(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, mavlink,
+                     sysid_base, where, rate)
+
+
 def _checkpointer(path: Path, model: Model, seed: int, schedule: int):
     def checkpoint(learner, episodes: int) -> None:
         policy_file.save(path, PolicyFile(model.mission.name, model.table, learner.trained(), seed, episodes, schedule),

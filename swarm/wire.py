@@ -21,6 +21,8 @@ from typing import Any, Callable
 
 import msgpack
 
+from swarm.mavlink import OPERATOR_MODES
+
 SCHEMA_VERSION = 1
 MAX_PAYLOAD = 64 * 1024  # bytes: a behavior message for 50 robots is ~25 kB
 
@@ -207,6 +209,13 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "waiting": table("waiting"),  # whom the run waits for (tokens down): ["robot 2", "the world"], [] if no one
         "team": robot_ids("team"),  # the robots the running behavior's graph spans (all of them unless degraded)
     },
+    # bridge -> robot i, at each change and twice a second: what a ground station's operator asks of it.
+    "override": {
+        "tick": count("tick"), "robot": robot_id("robot"), "mode": text("mode"),  # auto, hold or guided
+        "armed": flag("armed"), "velocity": floats("velocity", 2),  # GUIDED: the arena velocity (m/s) to drive at
+    },
+    # a bridge -> watchers, twice a second: what it has dropped or clipped, and each vehicle's state.
+    "bridge": {"tick": count("tick"), "rejected": table("rejected"), "vehicles": table("vehicles")},
     # coordinator -> everyone: the run is over; processes close their sessions and exit.
     "stop": {"tick": count("tick"), "reason": text("reason")},
     # coordinator's answer to a query on its run key: what every other process needs to join.
@@ -251,6 +260,8 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
         checked[name] = check(data[name], ctx)
     if kind == "odom" and len(checked["ids"]) != len(checked["centres"]):
         raise Rejected("wrong shape", "ids and centres differ in length")
+    if kind == "override" and checked["mode"] not in OPERATOR_MODES:
+        raise Rejected("out of range", f"mode {checked['mode']!r}")
     if kind == "behavior":
         members = checked["members"]
         if len(members) < 2 or any(a >= b for a, b in zip(members, members[1:])):

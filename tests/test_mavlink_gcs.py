@@ -1,0 +1,191 @@
+"""`swarm bridge gcs` against MAVSDK (4.x, from PyPI) as the ground station: a program not written here.
+
+A real swarm runs in real time; the bridge speaks MAVLink 2 over loopback UDP to a
+MAVSDK instance configured as a ground station. MAVSDK must see every robot as its
+own system, read the emulator's positions, reach the right robot with arm and
+disarm, and see a robot whose process is stopped disconnect and come back.
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
+from net.session import Keys, ZenohOptions, free_tcp_port
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.plugins.action.action import Action  # noqa: E402
+from mavsdk.plugins.telemetry.telemetry import Telemetry  # noqa: E402
+
+BASE = 11  # system id of robot 0
+LEASE = 1.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def until(test, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = test()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"{what} within {timeout:g} s")
+
+
+def test_a_ground_station_sees_every_robot_and_commands_the_right_one(policies):
+    ns, port, udp = namespace(), free_tcp_port(), free_udp_port()
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
+    common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns, "--lease", str(LEASE)]
+    station = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    station.add_any_connection(f"udpin://127.0.0.1:{udp}")
+    with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
+        watch = SwarmWatch(router, keys)
+        overrides: dict[int, dict] = {}
+        sub = router.declare_subscriber(keys.all_robots("override"), lambda s: overrides.__setitem__(
+            int(str(s.key_expr).split("/")[-2]), msgpack.unpackb(s.payload.to_bytes())))
+        children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), *common])
+        children.start([*SWARM, "world", *common])
+        robots = [children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]
+        bridge = children.start([*SWARM, "bridge", "gcs", "--mavlink", f"udpout:127.0.0.1:{udp}", "--sysid-base",
+                                 str(BASE), "--origin", "47.397742,8.545594,488", *common])
+        stopped = None
+        try:
+            systems = until(lambda: (lambda s: s if len(s) == 5 else None)(station.get_systems()), 30,
+                            "MAVSDK did not see 5 systems")
+            by_robot = {s.get_system_id() - BASE: s for s in systems}
+            assert sorted(by_robot) == [0, 1, 2, 3, 4]
+            telemetry = {i: Telemetry(s) for i, s in by_robot.items()}
+            until(lambda: all(s.is_connected() for s in systems), 10, "not every system connected")
+
+            # Positions: MAVSDK's NED against the world's poses at the same moment (robots move < 0.2 m/s).
+            time.sleep(1.0)
+            watch.wait_for(lambda w: len(w.envs) > 10, 10)
+            poses = np.array(watch.envs[-1][1]["poses"])
+            for i, t in telemetry.items():
+                ned = t.position_velocity_ned().position
+                assert abs(ned.north_m - poses[i, 1]) < 0.1 and abs(ned.east_m - poses[i, 0]) < 0.1, (i, ned, poses[i])
+
+            # Disarm robot 2 through MAVSDK: robot 2, and no other, is held; armed again, it moves again.
+            Action(by_robot[2]).disarm()
+            until(lambda: overrides.get(2, {}).get("armed") is False, 5, "robot 2's override never said disarmed")
+            until(lambda: not telemetry[2].armed(), 5, "MAVSDK never saw robot 2 disarmed")
+            assert all(overrides.get(i, {}).get("armed", True) for i in (0, 1, 3, 4))
+            assert all(telemetry[i].armed() for i in (0, 1, 3, 4))
+            time.sleep(0.5)
+            start = len(watch.envs)
+            time.sleep(2.0)
+            moves = np.array([m["poses"] for _, m in watch.envs[start:]])
+            travelled = np.abs(moves[-1, :, :2] - moves[0, :, :2]).sum(axis=1)
+            assert travelled[2] == 0.0, travelled
+            assert (travelled[[0, 1, 3, 4]] > 0.0).all(), travelled
+            Action(by_robot[2]).arm()
+            until(lambda: overrides[2]["armed"] and telemetry[2].armed(), 5, "robot 2 never armed again")
+
+            # A robot whose process stops (SIGSTOP) is reported disconnected, and connected again (SIGCONT).
+            stopped = robots[3]
+            stopped.send_signal(signal.SIGSTOP)
+            until(lambda: not by_robot[3].is_connected(), 15, "MAVSDK never saw robot 3 disconnect")
+            assert all(by_robot[i].is_connected() for i in (0, 1, 2, 4))
+            stopped.send_signal(signal.SIGCONT)
+            stopped = None
+            until(lambda: by_robot[3].is_connected(), 15, "robot 3 never came back")
+        finally:
+            if stopped is not None:
+                stopped.send_signal(signal.SIGCONT)
+            sub.undeclare()
+            watch.close()
+            station.destroy()
+            stop_swarm(router, keys, children.procs)
+    assert bridge.returncode == 0
+    assert leftovers(ns) == []
+
+
+def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_returns_it_to_hold(policies):
+    """pymavlink as a bare ground station: GUIDED with velocity setpoints drives robot 1 north; 3 s without a
+    setpoint put it in HOLD. Garbage bytes, a command for a system that is none of the robots, a NaN setpoint and
+    one far over the robot's speed are dropped or clipped, counted on the bridge's status, and crash nothing."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink
+    ns, port, udp = namespace(), free_tcp_port(), free_udp_port()
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
+    common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp}", source_system=255, source_component=190,
+                                     dialect="ardupilotmega")
+    with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
+        watch = SwarmWatch(router, keys)
+        bridge_status: dict = {}
+        sub = router.declare_subscriber(keys.bridge_status("gcs"),
+                                        lambda s: bridge_status.update(msgpack.unpackb(s.payload.to_bytes())))
+        children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), *common])
+        children.start([*SWARM, "world", *common])
+        for i in range(5):
+            children.start([*SWARM, "agent", "--ids", str(i), *common])
+        bridge = children.start([*SWARM, "bridge", "gcs", "--mavlink", f"udpout:127.0.0.1:{udp}", "--sysid-base",
+                                 str(BASE), *common])
+        heartbeats: dict[int, object] = {}
+
+        def pump(seconds: float) -> None:
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                msg = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)
+                if msg is not None:
+                    heartbeats[msg.get_srcSystem()] = msg
+
+        try:
+            until(lambda: pump(0.2) or len(heartbeats) == 5, 30, "no heartbeat from every robot")
+            assert sorted(heartbeats) == list(range(BASE, BASE + 5))
+            raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            rng = np.random.default_rng(5)
+            for _ in range(200):
+                raw.sendto(rng.bytes(int(rng.integers(1, 280))), next(iter(gcs.clients)))  # the bridge's address
+            raw.close()
+            gcs.mav.command_long_send(99, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+
+            robot = 1
+            gcs.mav.set_mode_send(BASE + robot, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15)  # GUIDED
+            until(lambda: pump(0.2) or heartbeats[BASE + robot].custom_mode == 15, 5, "robot 1 never in GUIDED")
+            velocity_only = 0b110111000111  # ignore position, acceleration, yaw and yaw rate
+            setpoint = lambda vx, vy: gcs.mav.set_position_target_local_ned_send(  # noqa: E731
+                0, BASE + robot, 1, mav.MAV_FRAME_LOCAL_NED, velocity_only, 0, 0, 0, vx, vy, 0, 0, 0, 0, 0, 0)
+            setpoint(float("nan"), 0.0)
+            setpoint(5.0, 0.0)  # 5 m/s north: clipped to the robot's speed
+            before = np.array(watch.envs[-1][1]["poses"][robot])
+            for _ in range(15):  # 3 s at 5 Hz
+                setpoint(0.1, 0.0)
+                pump(0.2)
+            after = np.array(watch.envs[-1][1]["poses"][robot])
+            assert after[1] - before[1] > 0.1, (before, after)  # north
+            assert abs(after[0] - before[0]) < 0.1, (before, after)
+            silent_from = time.monotonic()
+            until(lambda: pump(0.1) or heartbeats[BASE + robot].custom_mode == 4, 6, "robot 1 never went to HOLD")
+            assert 3.0 <= time.monotonic() - silent_from <= 5.0
+            assert all(heartbeats[BASE + i].custom_mode == 10 for i in (0, 2, 3, 4))  # the others: AUTO
+            time.sleep(2 * 0.5)
+            counts = bridge_status["rejected"]
+            assert counts.get("wrong target") == 1 and counts.get("not finite") == 1, counts
+            assert counts.get("clipped") == 1 and counts.get("setpoint timeout") == 1, counts
+            assert counts.get("not mavlink", 0) >= 100, counts
+            assert bridge.poll() is None
+        finally:
+            sub.undeclare()
+            watch.close()
+            stop_swarm(router, keys, children.procs)
+            gcs.close()
+    assert bridge.returncode == 0
+    assert leftovers(ns) == []
