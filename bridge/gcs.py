@@ -15,6 +15,10 @@ without one). Anything it cannot take — bytes that are not MAVLink, a target t
 is none of its robots, setpoints that are not finite or not velocities — is
 ignored and counted; setpoints faster than a robot can go are clipped and counted.
 The counts are on the bridge's status key.
+
+With a signing key every message it sends is signed (MAVLink 2 signing) and every
+message it takes must be signed with that key, but HEARTBEAT and RADIO_STATUS:
+an unsigned command is refused and counted (``unsigned``).
 """
 
 from __future__ import annotations
@@ -84,6 +88,22 @@ def receive(conn, timeout: float) -> list:
         return [mav.MAVLink_bad_data(bytes(data), "unparsable")]
 
 
+def allow_unsigned(parser, msg_id: int) -> bool:
+    """With signing on, the messages taken unsigned: a station's heartbeat and its radio's status only."""
+    return msg_id in (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_RADIO_STATUS)
+
+
+def signing_key(text: str) -> bytes:
+    """A signing key from a key file's text: 64 hex digits (the key), or a passphrase as MAVProxy's
+    ``signing setup`` takes it (the key is its SHA-256)."""
+    line = text.strip().splitlines()[0].strip() if text.strip() else ""
+    if not line:
+        raise ValueError("the key file is empty")
+    if len(line) == 64 and all(c in "0123456789abcdefABCDEF" for c in line):
+        return bytes.fromhex(line)
+    return hashlib.sha256(line.encode()).digest()
+
+
 def robot_uid(namespace: str, robot: int) -> int:
     """AUTOPILOT_VERSION's 64-bit uid of a robot: its own, stable for a namespace."""
     return int.from_bytes(hashlib.sha256(f"{namespace}/{robot}".encode()).digest()[:8], "little") >> 1
@@ -93,7 +113,7 @@ class GroundStationBridge:
     """The ground-station side of one swarm (see the module docstring)."""
 
     def __init__(self, participant: Participant, spec: RunSpec, url: str, sysid_base: int, origin: Origin,
-                 rate: float):
+                 rate: float, signing_key: bytes | None = None):
         self.p, self.spec, self.origin = participant, spec, origin
         self.model = spec.model()
         n = self.model.n
@@ -101,6 +121,10 @@ class GroundStationBridge:
         self.conn = mavutil.mavlink_connection(url, source_system=sysid_base, source_component=1,
                                                dialect="ardupilotmega", robust_parsing=True)
         self.encoders = [mav.MAVLink(self.conn, srcSystem=sysid_base + i, srcComponent=1) for i in range(n)]
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
+            for enc in self.encoders:
+                enc.signing = self.conn.mav.signing  # one key, one timestamp: every robot signs
         self.operators = [Operator() for _ in range(n)]
         self.published: list[tuple | None] = [None] * n
         self.published_at = np.full(n, -math.inf)
@@ -159,7 +183,7 @@ class GroundStationBridge:
         """One message from a ground station."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            self.counts["not mavlink"] += 1
+            self.counts["unsigned" if "signature" in str(getattr(msg, "reason", "")) else "not mavlink"] += 1
             return
         if kind == "HEARTBEAT":
             return

@@ -60,7 +60,8 @@ def serve_coordinator(options: ZenohOptions, spec: RunSpec, policy: Policy | Non
         return CoordinatorProcess(participant, spec, policy, learning).run()
 
 
-def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float) -> None:
+def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float,
+                     signing_key: bytes | None = None) -> None:
     from bridge.gcs import GroundStationBridge
     from swarm.errors import SwarmError
 
@@ -74,7 +75,27 @@ def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: i
             raise SwarmError(f"--sysid-base {sysid_base}: {n} robots need system ids up to {sysid_base + n - 1}, "
                              "past 255")
         participant = Participant(session, keys, n, "bridge", "gcs", stop)
-        GroundStationBridge(participant, spec, url, sysid_base, origin, rate).run()
+        GroundStationBridge(participant, spec, url, sysid_base, origin, rate, signing_key).run()
+
+
+def serve_vehicle_bridge(options: ZenohOptions, wait: float, endpoints: dict[int, str], autopilot: str,
+                         signing_key: bytes | None = None) -> None:
+    from bridge.vehicles import VehicleBridge
+    from swarm.errors import SwarmError
+
+    stop = threading.Event()
+    stop_on_signals(stop)
+    keys = Keys(options.namespace)
+    with options.open(wait) as session:
+        spec = fetch_run(session, keys, wait, stop)
+        n = spec.model().n
+        if spec.clock != "realtime":
+            raise SwarmError("real vehicles run in real time: start the swarm with --clock realtime")
+        bad = sorted(i for i in endpoints if i >= n)
+        if bad:
+            raise SwarmError(f"--vehicle: robot(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
+        participant = Participant(session, keys, n, "bridge", "vehicles", stop)
+        VehicleBridge(participant, spec, endpoints, autopilot, signing_key).run()
 
 
 def parse_ids(text: str) -> list[int]:

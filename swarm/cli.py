@@ -261,6 +261,7 @@ def bridge_gcs_command(
     sysid_base: int = typer.Option(1, "--sysid-base", help="MAVLink system id of robot 0 (robot i is this + i)"),
     origin: str = typer.Option("0,0,0", "--origin", help="LAT,LON,ALT of the arena's (0, 0), for GLOBAL_POSITION_INT"),
     rate: float = typer.Option(5.0, "--rate", help="telemetry messages per second, each (until a ground station sets it)"),
+    signing: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing: a file with the passphrase (as MAVProxy's 'signing setup' takes it) or 64 hex digits; unsigned commands are then refused"),
     mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
     zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
     lease: float = LeaseOpt,
@@ -274,10 +275,50 @@ def bridge_gcs_command(
         raise SwarmError(f"--sysid-base must be a MAVLink system id, 1..255, got {sysid_base}")
     if not 0.0 < rate <= 50.0:
         raise SwarmError(f"--rate must be above 0 and at most 50 per second, got {rate:g}")
+    key = _signing_key(signing) if signing is not None else None
     from launcher.mains import serve_gcs_bridge
 
     serve_gcs_bridge(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, mavlink,
-                     sysid_base, where, rate)
+                     sysid_base, where, rate, key)
+
+
+@bridge_app.command("vehicles")
+def bridge_vehicles_command(
+    vehicle: list[str] = typer.Option(..., "--vehicle", help="ROBOT=ENDPOINT: a real vehicle in place of that robot, e.g. 0=udpin:0.0.0.0:14540 (again for more)"),
+    autopilot: str = typer.Option("ardupilot", "--autopilot", help="ardupilot (Rover, GUIDED) or px4 (OFFBOARD)"),
+    signing: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file, as for bridge gcs"),
+    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    lease: float = LeaseOpt,
+) -> None:
+    """Real vehicles in place of robots: their positions are the robots', the robots' commands their setpoints."""
+    from bridge.vehicles import AUTOPILOTS
+
+    if autopilot not in AUTOPILOTS:
+        raise SwarmError(f"--autopilot {autopilot!r}: choose from {', '.join(AUTOPILOTS)}")
+    endpoints: dict[int, str] = {}
+    for entry in vehicle:
+        robot, sep, url = entry.partition("=")
+        if not sep or not robot.isdigit():
+            raise SwarmError(f"--vehicle {entry!r}: expected ROBOT=ENDPOINT, e.g. 0=udpin:0.0.0.0:14540")
+        _check_mavlink_url(url, "--vehicle")
+        if int(robot) in endpoints:
+            raise SwarmError(f"--vehicle: robot {robot} is given twice")
+        endpoints[int(robot)] = url
+    key = _signing_key(signing) if signing is not None else None
+    from launcher.mains import serve_vehicle_bridge
+
+    serve_vehicle_bridge(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, endpoints,
+                         autopilot, key)
+
+
+def _signing_key(path: Path) -> bytes:
+    from bridge.gcs import signing_key
+
+    try:
+        return signing_key(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise SwarmError(f"--signing-key {path}: {exc}") from None
 
 
 def _checkpointer(path: Path, model: Model, seed: int, schedule: int):

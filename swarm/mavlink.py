@@ -28,8 +28,10 @@ from swarm.errors import SwarmError
 ROVER_MODES = {"manual": 0, "hold": 4, "auto": 10, "guided": 15}
 ROVER_MODE_NAMES = {number: name for name, number in ROVER_MODES.items()}
 # PX4's main modes sit in bits 16–23 of custom_mode.
-PX4_OFFBOARD = 6 << 16
-PX4_POSITION = 3 << 16  # what a PX4 rover holds in, for want of HOLD
+PX4_MAIN_MODES = {"offboard": 6, "auto": 4}
+PX4_HOLD_SUB_MODE = 3  # AUTO_LOITER: what a PX4 rover holds in
+VEHICLE_TIMEOUT = 3.0  # s without a vehicle's heartbeat: it is lost
+OFFBOARD_LEAD = 1.0  # s of setpoints PX4 wants before it takes OFFBOARD
 OPERATOR_MODES = ("auto", "hold", "guided")  # what an override can ask of a robot
 SETPOINT_TIMEOUT = 3.0  # s: a GUIDED robot with no newer setpoint goes to HOLD
 EARTH_RADIUS = 6378137.0  # m (WGS-84 equatorial): the flat-earth scale at the origin
@@ -131,6 +133,17 @@ class Operator:
         if self.mode == "guided":
             return "guided", self.setpoint
         return "auto", 0j
+
+
+def pose_of(north: float, east: float, yaw: float) -> list[float]:
+    """The arena pose ``[x, y, ψ]`` of a vehicle's local NED position and yaw (the inverse of :func:`local_ned`)."""
+    return [east, north, float(np.angle(np.exp(1j * (0.5 * np.pi - yaw))))]
+
+
+def body_setpoint(linear: float, angular: float, psi: float) -> tuple[float, float, float]:
+    """A unicycle command ``(v, ω)`` at heading ψ as a local NED velocity setpoint: ``(v_north, v_east, yaw_rate)``
+    (yaw rate clockwise, as NED has it)."""
+    return linear * math.sin(psi), linear * math.cos(psi), -angular
 
 
 def clip_speed(velocity: complex, limit: float) -> tuple[complex, bool]:

@@ -214,6 +214,8 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "tick": count("tick"), "robot": robot_id("robot"), "mode": text("mode"),  # auto, hold or guided
         "armed": flag("armed"), "velocity": floats("velocity", 2),  # GUIDED: the arena velocity (m/s) to drive at
     },
+    # the vehicles bridge -> world, at each of the vehicle's positions: the real vehicle standing in for robot i.
+    "vehicle": {"tick": count("tick"), "robot": robot_id("robot"), "pose": floats("pose", 3)},
     # a bridge -> watchers, twice a second: what it has dropped or clipped, and each vehicle's state.
     "bridge": {"tick": count("tick"), "rejected": table("rejected"), "vehicles": table("vehicles")},
     # coordinator -> everyone: the run is over; processes close their sessions and exit.

@@ -120,10 +120,17 @@ def test_missing_config_file(tmp_path):
         (("train", "--mission", "box", "--out", "."), "is a directory"),
         (("train", "--mission", "box", "--out", "/proc/p.json"), "cannot write in /proc"),
         (("eval", "--mission", "box", "--plot", "/proc/p.png"), "cannot write in /proc"),
+        (("bridge", "gcs", "--mavlink", "udp:nowhere"), "expected udpout|udpin|udp|tcp|tcpin:HOST:PORT"),
+        (("bridge", "gcs", "--mavlink", "serial:/dev/ttyS0:57600"), "--mavlink 'serial:/dev/ttyS0:57600'"),
+        (("bridge", "gcs", "--origin", "47.3,8.5"), "expected LAT,LON,ALT"),
+        (("bridge", "gcs", "--sysid-base", "0"), "--sysid-base must be a MAVLink system id"),
+        (("bridge", "gcs", "--rate", "0"), "--rate must be above 0"),
+        (("bridge", "gcs", "--signing-key", "missing.key"), "--signing-key missing.key"),
+        (("bridge", "gcs", "--signing-key", "empty.key"), "the key file is empty"),
     ],
 )
 def test_bad_counts_and_paths(tmp_path, args, expected):
-    assert expected in _bad(tmp_path, *args)
+    assert expected in _bad(tmp_path, *args, files={"empty.key": "\n"})
 
 
 def test_too_few_robots(tmp_path):

@@ -46,6 +46,7 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
                        alive={}, lost=[], waiting=[], team=list(range(N))),
         "stop": dict(tick=0, reason="fuzz"),
         "override": dict(tick=3, robot=robot, mode="guided", armed=True, velocity=[0.1, 0.0]),
+        "vehicle": dict(tick=0, robot=robot, pose=pose),
     }[kind]
     return {"v": wire.SCHEMA_VERSION, "k": kind, **fields}
 
@@ -81,7 +82,7 @@ def broken(kind: str, rng: np.random.Generator, robot: int) -> bytes:
 
 def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
     """``PAYLOADS`` bad payloads, each checked to be refused by the stateless checks: (key, kind, payload)."""
-    targets = [(keys.robot(i, part), part, i) for i in range(N) for part in ("odom", "state", "cmd", "override")]
+    targets = [(keys.robot(i, part), part, i) for i in range(N) for part in ("odom", "state", "cmd", "override", "vehicle")]
     targets += [(keys.robot(N + 2, "cmd"), "cmd", N + 2), (keys.behavior, "behavior", 0), (keys.params, "params", 0),
                 (keys.env, "env", 0), (keys.status, "status", 0), (keys.stop, "stop", 0)]
     context = wire.Context(N)
@@ -99,9 +100,9 @@ def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
 # Who listens on each kind of key in `swarm up --record` with a robot a process: the world and the coordinator
 # hear commands; a robot its odometry; its two neighbours on the cycle its state; every robot behaviors and
 # parameters; the coordinator and the recording launcher the environment; the launcher the status; all eight
-# participants the stop key; a robot its operator's overrides.
+# participants the stop key; a robot its operator's overrides; the world the vehicles' poses.
 LISTENERS = {"odom": 1, "state": 2, "cmd": 2, "behavior": N, "params": N, "env": 2, "status": 1, "stop": N + 3,
-             "override": 1}
+             "override": 1, "vehicle": 1}
 
 
 @pytest.fixture

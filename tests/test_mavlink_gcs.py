@@ -14,15 +14,13 @@ import time
 
 import msgpack
 import numpy as np
-import pytest
 
 from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
 from net.session import Keys, ZenohOptions, free_tcp_port
 
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.plugins.action.action import Action  # noqa: E402
-from mavsdk.plugins.telemetry.telemetry import Telemetry  # noqa: E402
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action.action import Action
+from mavsdk.plugins.telemetry.telemetry import Telemetry
 
 BASE = 11  # system id of robot 0
 LEASE = 1.0
@@ -168,11 +166,11 @@ def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_retur
             before = np.array(watch.envs[-1][1]["poses"][robot])
             for _ in range(15):  # 3 s at 5 Hz
                 setpoint(0.1, 0.0)
+                silent_from = time.monotonic()  # the last setpoint's send: the timeout runs from its arrival
                 pump(0.2)
             after = np.array(watch.envs[-1][1]["poses"][robot])
             assert after[1] - before[1] > 0.1, (before, after)  # north
             assert abs(after[0] - before[0]) < 0.1, (before, after)
-            silent_from = time.monotonic()
             until(lambda: pump(0.1) or heartbeats[BASE + robot].custom_mode == 4, 6, "robot 1 never went to HOLD")
             assert 3.0 <= time.monotonic() - silent_from <= 5.0
             assert all(heartbeats[BASE + i].custom_mode == 10 for i in (0, 2, 3, 4))  # the others: AUTO

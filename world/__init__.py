@@ -17,6 +17,10 @@ A run that degrades (``--degrade``) pauses only for the coordinator, or when
 fewer than two robots are left: the world integrates the team — the robots whose
 tokens are up, a returning one once it commands again — and holds the others
 where they stand.
+
+A robot a real vehicle stands in for (``swarm bridge vehicles``) is not
+simulated: from the first ``vehicle`` message on, its pose each tick is the
+vehicle's latest, and the world only senses and records it.
 """
 
 from __future__ import annotations
@@ -61,10 +65,12 @@ class WorldProcess:
         self.failure: Exception | None = None
         self._live = np.ones(1, dtype=bool)
         self.paused = 0.0  # s this episode has been paused
+        self.vehicles: dict[int, list[float]] = {}  # robot -> the latest pose of the real vehicle standing in for it
         self.presence = Presence(participant.session, participant.keys, roles=("agent", "coordinator"))
         participant.mailbox.serve(self._on_message)
         participant.mailbox.impair(spec, n, {"cmd"})  # the robots' commands come over their links
         participant.mailbox.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
+        participant.mailbox.subscribe(participant.session, participant.keys.all_robots("vehicle"), "vehicle")
         participant.announce()
 
     # --- one tick ----------------------------------------------------------------
@@ -146,6 +152,8 @@ class WorldProcess:
     def _begin_tick(self) -> None:
         """Publish this tick; if it ends the episode, note it (its commands will not be used)."""
         mission = self.model.mission
+        for i, pose in self.vehicles.items():  # real vehicles are where they say they are
+            self.world.centre[0, i], self.world.psi[0, i] = complex(pose[0], pose[1]), pose[2]
         self.head, self.x, c_dist2, self.closest = self._geometry()
         reached = bool(mission.reached(self.x, self.world.env)[0]) if mission.has_goal else False
         self.ended = reached or bool(self.world.step[0] >= mission.steps)
@@ -165,6 +173,8 @@ class WorldProcess:
         if self.spec.degrade:  # the robots left out stand where they are
             out = ~self.team()
             self.v[0, out], self.omega[0, out] = 0.0, 0.0
+        for i in self.vehicles:  # not simulated: the vehicle moves itself
+            self.v[0, i], self.omega[0, i] = 0.0, 0.0
         self.world.advance(self.v, self.omega, self.head, self.x, self.closest, self._live, True)
         self.tick += 1
         return True
@@ -184,6 +194,9 @@ class WorldProcess:
 
     def _on_message(self, got: Received) -> None:
         try:
+            if got.kind == "vehicle":
+                self.vehicles[got.msg["robot"]] = got.msg["pose"]
+                return
             self._take(got.msg, got.at)
             if self.spec.clock == "lockstep":
                 self._lockstep_step()
