@@ -202,7 +202,8 @@ class GroundStationBridge:
                 self.encoders[i].mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0,
                                                     getattr(msg, "mission_type", 0))
         elif kind == "PARAM_REQUEST_LIST":
-            self._robots_of(msg)  # no parameters: nothing to send
+            for i in self._robots_of(msg):  # no parameters: a count of 0 (index 65535: no parameter in it)
+                self.encoders[i].param_value_send(b"", 0.0, mav.MAV_PARAM_TYPE_REAL32, 0, 65535)
         else:
             self.counts["ignored"] += 1
 

@@ -60,22 +60,31 @@ def serve_coordinator(options: ZenohOptions, spec: RunSpec, policy: Policy | Non
         return CoordinatorProcess(participant, spec, policy, learning).run()
 
 
-def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float,
-                     signing_key: bytes | None = None) -> None:
-    from bridge.gcs import GroundStationBridge
-    from swarm.errors import SwarmError
-
+def serve_bridge(options: ZenohOptions, wait: float, name: str, make) -> None:
+    """A bridge's main: join the swarm as ``bridge/<name>``, learn the run, and serve ``make(participant, spec)``
+    (which raises :class:`SwarmError` if the run does not suit it)."""
     stop = threading.Event()
     stop_on_signals(stop)
     keys = Keys(options.namespace)
     with options.open(wait) as session:
         spec = fetch_run(session, keys, wait, stop)
+        participant = Participant(session, keys, spec.model().n, "bridge", name, stop)
+        make(participant, spec).run()
+
+
+def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float,
+                     signing_key: bytes | None = None) -> None:
+    from bridge.gcs import GroundStationBridge
+    from swarm.errors import SwarmError
+
+    def make(participant: Participant, spec: RunSpec) -> GroundStationBridge:
         n = spec.model().n
         if sysid_base + n - 1 > 255:
             raise SwarmError(f"--sysid-base {sysid_base}: {n} robots need system ids up to {sysid_base + n - 1}, "
                              "past 255")
-        participant = Participant(session, keys, n, "bridge", "gcs", stop)
-        GroundStationBridge(participant, spec, url, sysid_base, origin, rate, signing_key).run()
+        return GroundStationBridge(participant, spec, url, sysid_base, origin, rate, signing_key)
+
+    serve_bridge(options, wait, "gcs", make)
 
 
 def serve_vehicle_bridge(options: ZenohOptions, wait: float, endpoints: dict[int, str], autopilot: str,
@@ -83,19 +92,16 @@ def serve_vehicle_bridge(options: ZenohOptions, wait: float, endpoints: dict[int
     from bridge.vehicles import VehicleBridge
     from swarm.errors import SwarmError
 
-    stop = threading.Event()
-    stop_on_signals(stop)
-    keys = Keys(options.namespace)
-    with options.open(wait) as session:
-        spec = fetch_run(session, keys, wait, stop)
+    def make(participant: Participant, spec: RunSpec) -> VehicleBridge:
         n = spec.model().n
         if spec.clock != "realtime":
             raise SwarmError("real vehicles run in real time: start the swarm with --clock realtime")
         bad = sorted(i for i in endpoints if i >= n)
         if bad:
             raise SwarmError(f"--vehicle: robot(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
-        participant = Participant(session, keys, n, "bridge", "vehicles", stop)
-        VehicleBridge(participant, spec, endpoints, autopilot, signing_key).run()
+        return VehicleBridge(participant, spec, endpoints, autopilot, signing_key)
+
+    serve_bridge(options, wait, "vehicles", make)
 
 
 def parse_ids(text: str) -> list[int]:

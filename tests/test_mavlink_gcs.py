@@ -20,6 +20,7 @@ from net.session import Keys, ZenohOptions, free_tcp_port
 
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action.action import Action
+from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
 from mavsdk.plugins.telemetry.telemetry import Telemetry
 
 BASE = 11  # system id of robot 0
@@ -74,6 +75,10 @@ def test_a_ground_station_sees_every_robot_and_commands_the_right_one(policies):
             for i, t in telemetry.items():
                 ned = t.position_velocity_ned().position
                 assert abs(ned.north_m - poses[i, 1]) < 0.1 and abs(ned.east_m - poses[i, 0]) < 0.1, (i, ned, poses[i])
+
+            # Its mission list is empty (answered: a download of nothing, not a timeout).
+            started = time.monotonic()
+            assert MissionRaw(by_robot[1]).download_mission() == [] and time.monotonic() - started < 2.0
 
             # Disarm robot 2 through MAVSDK: robot 2, and no other, is held; armed again, it moves again.
             Action(by_robot[2]).disarm()
@@ -154,6 +159,19 @@ def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_retur
                 raw.sendto(rng.bytes(int(rng.integers(1, 280))), next(iter(gcs.clients)))  # the bridge's address
             raw.close()
             gcs.mav.command_long_send(99, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+            # No parameters: a PARAM_VALUE that counts 0.
+            gcs.mav.param_request_list_send(BASE + 4, 1)
+            counted = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+            assert counted is not None and counted.get_srcSystem() == BASE + 4 and counted.param_count == 0
+            # Its AUTOPILOT_VERSION: MAVLink 2, and a uid of its own.
+            uids = set()
+            for i in (0, 1):
+                gcs.mav.command_long_send(BASE + i, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                          mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+                version = gcs.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5)
+                assert version is not None and version.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                uids.add((version.get_srcSystem(), version.uid))
+            assert len({uid for _, uid in uids}) == 2 and {s for s, _ in uids} == {BASE, BASE + 1}
 
             robot = 1
             gcs.mav.set_mode_send(BASE + robot, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15)  # GUIDED

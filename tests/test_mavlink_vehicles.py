@@ -181,3 +181,21 @@ def test_with_signing_an_unsigned_vehicle_is_not_taken_for_robot_0(policies, tmp
             watch.close()
             stop_swarm(router, keys, children.procs)
     assert leftovers(ns) == []
+
+
+def test_a_bridge_refuses_a_run_it_cannot_serve_in_one_line(policies):
+    """Checked against the run the coordinator describes: vehicles need real time; 5 robots from system 252 would
+    need ids past 255."""
+    import subprocess
+
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
+    with ZenohOptions("router", (), (endpoint,)).open(), Children() as children:
+        children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), "--clock", "lockstep", *common])
+        for args, expected in ((["vehicles", "--vehicle", "0=udpin:127.0.0.1:1"], "real vehicles run in real time"),
+                               (["gcs", "--sysid-base", "252"], "need system ids up to 256, past 255")):
+            done = subprocess.run([*SWARM, "bridge", *args, *common], capture_output=True, text=True, timeout=60,
+                                  stdin=subprocess.DEVNULL)
+            assert done.returncode == 2 and done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
+    assert leftovers(ns) == []
