@@ -24,7 +24,7 @@ rebuilds the graph, a tick later), and while the running graph leaves it out
 zero share each tick.
 
 An operator's override (from ``swarm bridge gcs``) takes precedence over the
-behavior while a bridge holds its token: disarmed or in HOLD the robot stands
+behavior while that bridge holds its token: disarmed or in HOLD the robot stands
 still, in GUIDED it drives at the operator's velocity through the same safety
 filter; its share is still the behavior's.
 """
@@ -254,11 +254,13 @@ class RobotAgent:
         self._command(k, run.epoch, v, omega, share)
 
     def _operator(self) -> dict | None:
-        """The operator's override in force, if any: the latest, while a bridge is up, unless it gives the robot
-        back to the swarm (armed, AUTO)."""
+        """The operator's override in force, if any: the latest, while the ground-station bridge is up, unless it
+        gives the robot back to the swarm (armed, AUTO)."""
         override = self.override
-        if override is None or (override["mode"] == "auto" and override["armed"]) or not self.presence.ids("bridge"):
+        if override is None or (override["mode"] == "auto" and override["armed"]):
             return None
+        if not self.presence.up("bridge", "gcs"):
+            return None  # the operator's bridge is gone: the swarm drives the robot again
         return override
 
     def _command(self, k: int, epoch: int, v: float, omega: float, share: float) -> None:
