@@ -25,15 +25,14 @@ from __future__ import annotations
 
 import hashlib
 import math
-import select
 import threading
 import time
 from collections import Counter
 
-import bridge  # noqa: F401  (MAVLink 2 before pymavlink loads)
 import numpy as np
 from pymavlink import mavutil
 
+from bridge.link import open_link, receiving, refusal
 from net.process import Participant
 from net.session import Presence, Received
 from swarm import wire
@@ -63,47 +62,6 @@ LOCAL_FRAMES = {mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED}
 IGNORE_VELOCITY = 0b111000
 
 
-def receive(conn, timeout: float) -> list:
-    """The messages of the next datagram (or stream bytes) within ``timeout`` s; bad bytes as BAD_DATA.
-
-    Over UDP a frame never spans datagrams, so what a datagram leaves unparsed is
-    dropped before the next: a garbage datagram that looks like the start of a
-    frame must not swallow the good one after it.
-    """
-    if not select.select([conn.fd], [], [], timeout)[0]:
-        return []
-    try:
-        data = conn.recv()
-    except OSError:
-        return []
-    if not data:
-        return []
-    parser = conn.mav
-    if isinstance(conn, mavutil.mavudp):
-        parser.buf, parser.buf_index, parser.have_prefix_error = bytearray(), 0, False
-        parser.expected_length = mav.HEADER_LEN_V1 + 2
-    try:
-        return parser.parse_buffer(data) or []
-    except Exception:  # pymavlink raises on some malformed input; none of it may end the bridge
-        return [mav.MAVLink_bad_data(bytes(data), "unparsable")]
-
-
-def allow_unsigned(parser, msg_id: int) -> bool:
-    """With signing on, the messages taken unsigned: a station's heartbeat and its radio's status only."""
-    return msg_id in (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_RADIO_STATUS)
-
-
-def signing_key(text: str) -> bytes:
-    """A signing key from a key file's text: 64 hex digits (the key), or a passphrase as MAVProxy's
-    ``signing setup`` takes it (the key is its SHA-256)."""
-    line = text.strip().splitlines()[0].strip() if text.strip() else ""
-    if not line:
-        raise ValueError("the key file is empty")
-    if len(line) == 64 and all(c in "0123456789abcdefABCDEF" for c in line):
-        return bytes.fromhex(line)
-    return hashlib.sha256(line.encode()).digest()
-
-
 def robot_uid(namespace: str, robot: int) -> int:
     """AUTOPILOT_VERSION's 64-bit uid of a robot: its own, stable for a namespace."""
     return int.from_bytes(hashlib.sha256(f"{namespace}/{robot}".encode()).digest()[:8], "little") >> 1
@@ -118,13 +76,10 @@ class GroundStationBridge:
         self.model = spec.model()
         n = self.model.n
         self.n, self.base = n, sysid_base
-        self.conn = mavutil.mavlink_connection(url, source_system=sysid_base, source_component=1,
-                                               dialect="ardupilotmega", robust_parsing=True)
+        self.conn = open_link(url, sysid_base, 1, signing_key)
         self.encoders = [mav.MAVLink(self.conn, srcSystem=sysid_base + i, srcComponent=1) for i in range(n)]
-        if signing_key is not None:
-            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
-            for enc in self.encoders:
-                enc.signing = self.conn.mav.signing  # one key, one timestamp: every robot signs
+        for enc in self.encoders:
+            enc.signing = self.conn.mav.signing  # one key, one timestamp: every robot signs (or none does)
         self.operators = [Operator() for _ in range(n)]
         self.published: list[tuple | None] = [None] * n
         self.published_at = np.full(n, -math.inf)
@@ -135,7 +90,6 @@ class GroundStationBridge:
         self.velocity = (np.zeros(n), np.zeros(n))
         self.env_tick = -1
         self.counts: Counter = Counter()
-        self.sent = Counter()
         self.lock = threading.Lock()  # the encoders, the operators, the poses
         self.started = time.monotonic()
         self.presence = Presence(participant.session, participant.keys, roles=("agent",))
@@ -183,7 +137,7 @@ class GroundStationBridge:
         """One message from a ground station."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            self.counts["unsigned" if "signature" in str(getattr(msg, "reason", "")) else "not mavlink"] += 1
+            self.counts[refusal(msg)] += 1
             return
         if kind == "HEARTBEAT":
             return
@@ -233,7 +187,7 @@ class GroundStationBridge:
             self.encoders[i].command_ack_send(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
     def _run_command(self, i: int, msg, now: float) -> int:
-        c, enc = msg.command, self.encoders[i]
+        c = msg.command
         if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 not in (0.0, 1.0):
                 self.counts["bad parameter"] += 1
@@ -348,17 +302,8 @@ class GroundStationBridge:
 
     # --- the loops -------------------------------------------------------------------
 
-    def _receive(self) -> None:
-        while not self.p.stop.is_set():
-            msgs = receive(self.conn, 0.05)
-            if msgs:
-                with self.lock:
-                    for msg in msgs:
-                        self.handle(msg, time.monotonic())
-
     def run(self) -> None:
-        receiver = threading.Thread(target=self._receive, name="mavlink-receive", daemon=True)
-        receiver.start()
+        receiver = receiving(self.conn, self.p.stop, self.lock, self.handle, "mavlink-receive")
         next_status = 0.0
         try:
             while not self.p.stop.wait(LOOP_PERIOD):

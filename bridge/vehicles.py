@@ -25,22 +25,22 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import partial
 
-import bridge  # noqa: F401  (MAVLink 2 before pymavlink loads)
 from pymavlink import mavutil
 
-from bridge.gcs import allow_unsigned, receive
+from bridge.link import open_link, receiving, refusal
 from net.process import Participant
 from net.session import Presence, Received
 from swarm import wire
 from swarm.mavlink import (
     OFFBOARD_LEAD,
-    PX4_HOLD_SUB_MODE,
-    PX4_MAIN_MODES,
-    ROVER_MODES,
     VEHICLE_TIMEOUT,
     body_setpoint,
+    drive_and_hold,
     pose_of,
+    set_mode_parameters,
+    yaw_of,
 )
 from swarm.run import RunSpec
 
@@ -89,10 +89,7 @@ class VehicleBridge:
         self.command_timeout = self.model.table["emulator"]["command_timeout"] / spec.speed
         self.vehicles: dict[int, Vehicle] = {}
         for robot, url in endpoints.items():
-            conn = mavutil.mavlink_connection(url, source_system=1, source_component=mav.MAV_COMP_ID_ONBOARD_COMPUTER,
-                                              dialect="ardupilotmega", robust_parsing=True)
-            if signing_key is not None:
-                conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
+            conn = open_link(url, 1, mav.MAV_COMP_ID_ONBOARD_COMPUTER, signing_key)
             self.vehicles[robot] = Vehicle(robot, conn, conn.mav)
         self.commands: dict[int, tuple[float, float, float]] = {}  # robot -> (v, ω, arrival)
         self.lock = threading.Lock()
@@ -125,7 +122,7 @@ class VehicleBridge:
     def handle(self, vehicle: Vehicle, msg, now: float) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            vehicle.counts["unsigned" if "signature" in str(getattr(msg, "reason", "")) else "not mavlink"] += 1
+            vehicle.counts[refusal(msg)] += 1
             return
         if vehicle.system and msg.get_srcSystem() != vehicle.system:
             vehicle.counts["another system"] += 1
@@ -155,26 +152,17 @@ class VehicleBridge:
         self.p.out.put(self.p.keys.robot(vehicle.robot, "vehicle"), wire.encode(
             "vehicle", tick=0, robot=vehicle.robot, pose=pose_of(vehicle.north, vehicle.east, vehicle.yaw)))
 
-    def _modes(self) -> tuple[int, int]:
-        """(the mode that drives, the mode that holds) as the vehicle's custom_mode reports them."""
-        if self.autopilot == "px4":
-            return PX4_MAIN_MODES["offboard"] << 16, (PX4_MAIN_MODES["auto"] << 16) | (PX4_HOLD_SUB_MODE << 24)
-        return ROVER_MODES["guided"], ROVER_MODES["hold"]
-
     def _ask_mode(self, vehicle: Vehicle, mode: int, now: float) -> None:
         """MAV_CMD_DO_SET_MODE, again every :data:`MODE_RETRY` until the vehicle reports it."""
         if vehicle.custom_mode == mode or now - vehicle.mode_asked_at < MODE_RETRY:
             return
         vehicle.mode_asked_at = now
-        if self.autopilot == "px4":
-            main, sub = (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
-        else:
-            main, sub = mode, 0
+        main, sub = set_mode_parameters(self.autopilot, mode)
         vehicle.encoder.command_long_send(vehicle.system, vehicle.component, mav.MAV_CMD_DO_SET_MODE, 0,
                                           mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0)
 
     def _setpoint(self, vehicle: Vehicle, linear: float, angular: float) -> None:
-        psi = 0.5 * math.pi - vehicle.yaw
+        psi = float(yaw_of(vehicle.yaw))  # the map between yaw and heading is its own inverse
         v_north, v_east, yaw_rate = body_setpoint(linear, angular, psi)
         boot_ms = int((time.monotonic() - self.started) * 1e3) & 0xFFFFFFFF
         vehicle.encoder.set_position_target_local_ned_send(
@@ -188,7 +176,7 @@ class VehicleBridge:
         if not vehicle.system or vehicle.lost(now):
             vehicle.streaming_since = None
             return
-        drive_mode, hold_mode = self._modes()
+        drive_mode, hold_mode = drive_and_hold(self.autopilot)
         command = self.fresh_command(vehicle.robot, now)
         if command is None:
             vehicle.streaming_since = None
@@ -212,19 +200,9 @@ class VehicleBridge:
 
     # --- the loops -------------------------------------------------------------------
 
-    def _receive(self, vehicle: Vehicle) -> None:
-        while not self.p.stop.is_set():
-            msgs = receive(vehicle.conn, 0.05)
-            if msgs:
-                with self.lock:
-                    for msg in msgs:
-                        self.handle(vehicle, msg, time.monotonic())
-
     def run(self) -> None:
-        threads = [threading.Thread(target=self._receive, args=(v,), name=f"vehicle-{v.robot}", daemon=True)
+        threads = [receiving(v.conn, self.p.stop, self.lock, partial(self.handle, v), f"vehicle-{v.robot}")
                    for v in self.vehicles.values()]
-        for t in threads:
-            t.start()
         next_heartbeat = next_status = 0.0
         period = 1.0 / SETPOINT_RATE
         next_setpoint = time.monotonic()

@@ -313,7 +313,7 @@ def bridge_vehicles_command(
 
 
 def _signing_key(path: Path) -> bytes:
-    from bridge.gcs import signing_key
+    from bridge.link import signing_key
 
     try:
         return signing_key(path.read_text())

@@ -59,7 +59,8 @@ class Origin:
 
 
 def yaw_of(psi: np.ndarray | float) -> np.ndarray:
-    """NED yaw (clockwise from north, in (-π, π]) of an arena heading (counter-clockwise from east)."""
+    """NED yaw (clockwise from north, in (-π, π]) of an arena heading (counter-clockwise from east); the map is
+    its own inverse, so it also gives the heading of a yaw."""
     yaw = 0.5 * np.pi - np.asarray(psi, dtype=float)
     return np.angle(np.exp(1j * yaw))
 
@@ -137,13 +138,28 @@ class Operator:
 
 def pose_of(north: float, east: float, yaw: float) -> list[float]:
     """The arena pose ``[x, y, ψ]`` of a vehicle's local NED position and yaw (the inverse of :func:`local_ned`)."""
-    return [east, north, float(np.angle(np.exp(1j * (0.5 * np.pi - yaw))))]
+    return [east, north, float(yaw_of(yaw))]
 
 
 def body_setpoint(linear: float, angular: float, psi: float) -> tuple[float, float, float]:
     """A unicycle command ``(v, ω)`` at heading ψ as a local NED velocity setpoint: ``(v_north, v_east, yaw_rate)``
     (yaw rate clockwise, as NED has it)."""
     return linear * math.sin(psi), linear * math.cos(psi), -angular
+
+
+def drive_and_hold(autopilot: str) -> tuple[int, int]:
+    """The custom_mode numbers of the mode a bridged vehicle is driven in and the one it holds in:
+    ArduPilot Rover GUIDED and HOLD; PX4 OFFBOARD and AUTO_LOITER (main mode in bits 16–23, sub mode 24–31)."""
+    if autopilot == "px4":
+        return PX4_MAIN_MODES["offboard"] << 16, (PX4_MAIN_MODES["auto"] << 16) | (PX4_HOLD_SUB_MODE << 24)
+    return ROVER_MODES["guided"], ROVER_MODES["hold"]
+
+
+def set_mode_parameters(autopilot: str, custom_mode: int) -> tuple[int, int]:
+    """MAV_CMD_DO_SET_MODE's param2 and param3 for a custom_mode: ArduPilot's mode number; PX4's main and sub mode."""
+    if autopilot == "px4":
+        return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    return custom_mode, 0
 
 
 def clip_speed(velocity: complex, limit: float) -> tuple[complex, bool]:

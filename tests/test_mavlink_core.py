@@ -85,3 +85,12 @@ def test_an_override_with_an_unknown_mode_is_rejected():
         wire.decode("override", wire.encode("override", **dict(good, mode="rtl")), ctx)
     with pytest.raises(wire.Rejected, match="not finite"):
         wire.decode("override", wire.encode("override", **dict(good, velocity=[math.nan, 0.0])), ctx)
+
+
+def test_the_modes_a_bridged_vehicle_is_driven_and_held_in():
+    from swarm.mavlink import drive_and_hold, set_mode_parameters
+
+    assert drive_and_hold("ardupilot") == (15, 4) and set_mode_parameters("ardupilot", 15) == (15, 0)
+    drive, hold = drive_and_hold("px4")
+    assert set_mode_parameters("px4", drive) == (6, 0)  # OFFBOARD
+    assert set_mode_parameters("px4", hold) == (4, 3)  # AUTO, LOITER
