@@ -38,9 +38,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 import zenoh
 
-from net.process import Participant
+from net.process import Participant, log
 from net.session import Presence, Received
 from swarm import wire
+from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model, neighbours, robot_control, robot_speeds
 from swarm.behaviors import TeamGraph
 from swarm.robot import from_poses
@@ -101,6 +102,8 @@ class RobotAgent:
         self.presence = Presence(session, keys, roles=("world", "coordinator", "bridge",
                                                        *(("agent",) if spec.degrade else ())))
         self.override: dict | None = None  # the operator's latest, from a bridge
+        self.override_source: str | None = None  # the session it said it came from
+        self.obeying: tuple[str, str | None] | None = None  # the override obeyed now (logged when it changes)
         box.serve(self.on_message)
         box.impair(spec, i, {"odom", "state", "behavior", "params"})  # all that reaches a robot
         box.subscribe(session, keys.robot(i, "odom"), "odom")
@@ -134,7 +137,7 @@ class RobotAgent:
         elif kind == "params":
             self.params[msg["tick"]] = msg
         elif kind == "override":
-            self.override = msg
+            self._take_override(msg, got.source)
         elif kind == "behavior":
             newest = max([self.running.epoch if self.running else -1, *self.pending])
             if msg["epoch"] == newest:
@@ -253,15 +256,21 @@ class RobotAgent:
         v, omega = robot_speeds(model, u, self.centre, complex(self.head[0]), seen, sensed)
         self._command(k, run.epoch, v, omega, share)
 
+    def _take_override(self, msg: dict, source: str | None) -> None:
+        """Keep the operator's latest override, and the session it says it came from."""
+        self.override, self.override_source = msg, source
+
     def _operator(self) -> dict | None:
-        """The operator's override in force, if any: the latest, while the ground-station bridge is up, unless it
-        gives the robot back to the swarm (armed, AUTO)."""
+        """The operator's override in force, if any (:func:`swarm.mavlink.in_force`); each change is logged, with
+        the session the override came from."""
         override = self.override
-        if override is None or (override["mode"] == "auto" and override["armed"]):
-            return None
-        if not self.presence.up("bridge", "gcs"):
-            return None  # the operator's bridge is gone: the swarm drives the robot again
-        return override
+        obeyed = override if in_force(override, self.presence.up("bridge", OVERRIDING_BRIDGE)) else None
+        said = None if obeyed is None else (describe(obeyed), self.override_source)
+        if said != self.obeying:
+            self.obeying = said
+            log(f"robot {self.i}: " + ("back to the swarm" if said is None else
+                                      f"override {said[0]}, from session {said[1]} (bridge/{OVERRIDING_BRIDGE})"))
+        return obeyed
 
     def _command(self, k: int, epoch: int, v: float, omega: float, share: float) -> None:
         """Put tick ``k``'s command (kept, to send again if the world asks)."""

@@ -118,7 +118,7 @@ class GroundStationBridge:
         self.published[i], self.published_at[i] = said, now
         self.p.out.put(self.p.keys.robot(i, "override"), wire.encode(
             "override", tick=max(self.env_tick, 0), robot=i, mode=mode if op.armed else "hold", armed=op.armed,
-            velocity=[velocity.real, velocity.imag]))
+            velocity=[velocity.real, velocity.imag]), sourced=True)  # robots log who overrode them
 
     # --- the ground station's side ---------------------------------------------------
 

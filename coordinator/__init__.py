@@ -31,6 +31,7 @@ from swarm import wire
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
 from swarm.graphs import MIN_TEAM
 from swarm.learning import exploration_rate
+from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model
 from swarm.policies import EpisodePolicy, Learner, Policy
 from swarm.robot import from_poses
@@ -121,6 +122,8 @@ class CoordinatorProcess:
         box.impair(spec, n + 1, {"cmd"})  # the robots' commands (and shares) come over their links
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
+        box.subscribe(session, keys.all_robots("override"), "override")  # shown: who takes robots from the swarm
+        self.overrides: dict[int, tuple[dict, str]] = {}  # robot -> its latest override and the session it came from
         self._queryable = session.declare_queryable(keys.run, self._answer)
         # A robot that (re)joins mid-behavior asks for it: behaviors are put only at a switch.
         self._behavior_queryable = session.declare_queryable(keys.behavior, self._answer_behavior)
@@ -136,7 +139,10 @@ class CoordinatorProcess:
 
     # --- what arrives --------------------------------------------------------------
 
-    def handle(self, kind: str, msg: dict) -> None:
+    def handle(self, kind: str, msg: dict, source: str | None = None) -> None:
+        if kind == "override":
+            self.overrides[msg["robot"]] = (msg, source)
+            return
         if kind == "env":
             if msg["tick"] >= self.tick:
                 self.envs[msg["tick"]] = msg
@@ -295,14 +301,32 @@ class CoordinatorProcess:
 
     # --- status and the run ------------------------------------------------------------
 
-    def status(self) -> bytes:
-        c, lib = self.c, self.model.library
-        phi = complex(c.phi[0])
-        q = self.learning.learner.q if self.learning else getattr(self.policy, "q", None)
+    def rejected(self) -> dict:
+        """The payloads dropped so far: the coordinator's own (by reason), the world's and the robots'."""
         own = dict(self.p.mailbox.rejected.counts)
         rejected = {"coordinator": sum(own.values()), "world": self.world_rejects,
                     "robots": int(self.robot_rejects.sum()), "reasons": own}
         rejected["total"] = rejected["coordinator"] + rejected["world"] + rejected["robots"]
+        return rejected
+
+    def overridden(self) -> list[dict]:
+        """The robots an operator has taken from the swarm now, by the rule the robots obey, and by whom."""
+        bridge_up = self.presence.up("bridge", OVERRIDING_BRIDGE)
+        return [{"robot": i, "override": describe(msg), "session": source,
+                 "bridge": f"bridge/{OVERRIDING_BRIDGE}"}
+                for i, (msg, source) in sorted(self.overrides.items()) if in_force(msg, bridge_up)]
+
+    def outcome(self) -> dict:
+        """The run as it ended: every finished episode, whether its episodes are all done, the stop that ended it
+        otherwise (its reason and the session it came from), and the payloads dropped."""
+        return {"episodes": [e.as_dict(self.model.dt) for e in self.finished], "done": self.done,
+                "stopped_by": self.p.stopped_by, "rejected": self.rejected()}
+
+    def status(self) -> bytes:
+        c, lib = self.c, self.model.library
+        phi = complex(c.phi[0])
+        q = self.learning.learner.q if self.learning else getattr(self.policy, "q", None)
+        rejected = self.rejected()
         shares = self.latest_share if self.realtime else self.shares.get(self.tick - 1, np.zeros(self.model.n))
         return wire.encode(
             "status", tick=self.tick, episode=max(self.episode, 0), behavior=lib.names[int(c.behavior[0])],
@@ -315,7 +339,7 @@ class CoordinatorProcess:
             alive={"world": "0" in self.presence.ids("world"),
                    "robots": [int(i) for i in self.presence.ids("agent") if i.isdigit()]},
             lost=self.presence.losses(), waiting=self.presence.missing(self.model.n, "world", self.spec.degrade),
-            team=self.members().tolist(),
+            team=self.members().tolist(), overrides=self.overridden(),
         )
 
     def _advance(self) -> None:
@@ -331,7 +355,7 @@ class CoordinatorProcess:
     def _on_message(self, got: Received) -> None:
         """A message, on the thread that received it (under the mailbox's lock): act on it at once."""
         try:
-            self.handle(got.kind, got.msg)
+            self.handle(got.kind, got.msg, got.source)
             self._advance()
         except Exception as exc:  # zenoh would swallow it on its thread: end the loop with it
             self.failure = exc
@@ -366,5 +390,5 @@ class CoordinatorProcess:
         with lock:
             p.out.put(p.keys.status, self.status())
             if self.done:
-                p.out.put(p.keys.stop, wire.encode("stop", tick=self.tick, reason="done"))
+                p.say_stop(self.tick, "done")
             return self.finished

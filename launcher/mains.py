@@ -7,13 +7,16 @@ open with callback subscribers would hang the interpreter's exit).
 
 from __future__ import annotations
 
+import json
 import threading
 from contextlib import ExitStack
+from pathlib import Path
 
 from agents import run_agents
 from coordinator import CoordinatorProcess, EpisodeSummary, Learning
-from net.process import Participant, stop_on_signals
+from net.process import Participant, supervise
 from net.session import Keys, ZenohOptions, query_one
+from swarm import policy_file
 from swarm.policies import Policy
 from swarm.run import RunSpec
 from world import WorldProcess
@@ -26,7 +29,7 @@ def fetch_run(session, keys: Keys, wait: float, stop: threading.Event) -> RunSpe
 
 def serve_world(options: ZenohOptions, wait: float) -> None:
     stop = threading.Event()
-    stop_on_signals(stop)
+    supervise(stop)
     keys = Keys(options.namespace)
     with options.open(wait) as session:
         spec = fetch_run(session, keys, wait, stop)
@@ -35,7 +38,7 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
 
 def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
     stop = threading.Event()
-    stop_on_signals(stop)
+    supervise(stop)
     keys = Keys(options.namespace)
     with ExitStack() as stack:
         sessions = [stack.enter_context(options.open(wait)) for _ in ids]  # each robot its own participant
@@ -51,20 +54,30 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
 
 
 def serve_coordinator(options: ZenohOptions, spec: RunSpec, policy: Policy | None,
-                      learning: Learning | None) -> list[EpisodeSummary]:
+                      learning: Learning | None, summary: Path | None = None) -> list[EpisodeSummary]:
+    """The coordinator's main. A learner holds its checkpoint's lock the whole run (one learner per
+    file); ``summary``: where to leave the run's outcome for the launcher, however the run ends."""
     stop = threading.Event()
-    stop_on_signals(stop)
+    supervise(stop)
     keys = Keys(options.namespace)
-    with options.open() as session:
+    with ExitStack() as stack:
+        if learning is not None:
+            stack.enter_context(policy_file.learner_lock(learning.checkpoint.path))
+        session = stack.enter_context(options.open())
         participant = Participant(session, keys, spec.model().n, "coordinator", 0, stop)
-        return CoordinatorProcess(participant, spec, policy, learning).run()
+        process = CoordinatorProcess(participant, spec, policy, learning)
+        try:
+            return process.run()
+        finally:
+            if summary is not None:  # read by the launcher after the run, even one that missed every status
+                policy_file.write_atomic(summary, json.dumps(process.outcome()) + "\n")
 
 
 def serve_bridge(options: ZenohOptions, wait: float, name: str, make) -> None:
     """A bridge's main: join the swarm as ``bridge/<name>``, learn the run, and serve ``make(participant, spec)``
     (which raises :class:`SwarmError` if the run does not suit it)."""
     stop = threading.Event()
-    stop_on_signals(stop)
+    supervise(stop)
     keys = Keys(options.namespace)
     with options.open(wait) as session:
         spec = fetch_run(session, keys, wait, stop)

@@ -16,7 +16,7 @@ import uuid
 from launcher.mains import fetch_run
 from launcher.up import Watch
 from launcher.view import Reporter
-from net.process import Participant, stop_on_signals
+from net.process import Participant, supervise
 from net.session import Keys, ZenohOptions
 from swarm.errors import SwarmError
 
@@ -24,7 +24,7 @@ from swarm.errors import SwarmError
 def attach(options: ZenohOptions, wait: float, once: bool, json_out: bool) -> None:
     """Show the swarm until it is done or Ctrl-C; ``once``: print one snapshot and return."""
     stop = threading.Event()
-    stop_on_signals(stop)
+    supervise(stop)
     keys = Keys(options.namespace)
     with options.open(wait) as session:
         spec = fetch_run(session, keys, wait, stop)

@@ -12,18 +12,23 @@ each after a bounded wait, and every child reaped.
 from __future__ import annotations
 
 import json
+import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
-from net.process import Participant
+import zenoh
+
+from net.process import LAUNCHER_ENV, Participant
 from net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
-from swarm import wire
 from swarm.errors import SwarmError
 
 STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTERM
@@ -44,8 +49,10 @@ class Child:
     restarts: int = 0
 
     def start(self) -> None:
+        env = {**os.environ, LAUNCHER_ENV: str(os.getpid())}  # it stops when this process is gone
         with open(self.log, "ab") as out:  # a restart appends: the log keeps why it died
-            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
+            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                         env=env)
 
     def last_line(self) -> str:
         try:
@@ -61,7 +68,7 @@ class UpPlan:
 
     robots: int
     coordinator_args: list[str]
-    listen: list[str]
+    listen: list[str]  # the router's endpoints (see open_router)
     namespace: str
     remote: set[int] = field(default_factory=set)
     zenoh_config: Path | None = None
@@ -71,6 +78,7 @@ class UpPlan:
     watch_env: bool = True
     lease: float | None = None
     member_config: Path | None = None  # the children's zenoh config; they are then clients of the router
+    episodes: int = 0  # the episodes asked for (0: until stopped)
 
 
 @dataclass
@@ -128,11 +136,52 @@ def _child_argv(role: str, *args: str) -> list[str]:
     return [sys.executable, "-m", "swarm", role, *args]
 
 
-def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> Outcome:
-    """Start the swarm, watch it until its run is done or it is interrupted, stop it; see the module docstring."""
-    listen = plan.listen or [f"tcp/127.0.0.1:{free_tcp_port()}"]
-    connect = [endpoint.replace("0.0.0.0", "127.0.0.1") for endpoint in listen]
+def router_endpoints(listen: list[str], zenoh_config: Path | None) -> list[str]:
+    """Where the swarm's router listens: ``--listen``, else the zenoh config's own listen endpoints, else a free
+    port on loopback (nothing of the swarm is reachable from elsewhere unless the user asks)."""
+    if listen:
+        return list(listen)
+    if zenoh_config is not None:
+        configured = json.loads(ZenohOptions(config_file=zenoh_config).config().get_json("listen/endpoints") or "[]")
+        if configured:
+            return list(configured)
+    return [f"tcp/127.0.0.1:{free_tcp_port()}"]
+
+
+_ENDPOINT = re.compile(r"^(?P<proto>[a-z0-9-]+)/(?P<host>.*):(?P<port>\d+)(?P<rest>[?#].*)?$")
+_WILDCARDS = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+
+
+def any_port(endpoint: str) -> str:
+    """The same protocol and interface as ``endpoint``, on a port the system picks: where a child listens, so that
+    the swarm's processes are reachable only where its router is (an unusual endpoint: loopback)."""
+    m = _ENDPOINT.match(endpoint)
+    if m is None:
+        return "tcp/127.0.0.1:0"
+    return f"{m['proto']}/{m['host']}:0{m['rest'] or ''}"
+
+
+def reachable(endpoint: str) -> str:
+    """Where a process on this machine connects to reach a router listening on ``endpoint``."""
+    m = _ENDPOINT.match(endpoint)
+    if m is None or m["host"] not in _WILDCARDS:
+        return endpoint
+    return f"{m['proto']}/{_WILDCARDS[m['host']]}:{m['port']}{m['rest'] or ''}"
+
+
+def open_router(listen: list[str], zenoh_config: Path | None, namespace: str, lease: float | None):
+    """The swarm's router session and the endpoints it listens on (a bad or taken endpoint: a one-line error)."""
+    endpoints = router_endpoints(listen, zenoh_config)
+    options = ZenohOptions("router", (), tuple(endpoints), False, zenoh_config, namespace, lease)
+    return options.open(), endpoints
+
+
+def run_swarm(plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], None] | None = None) -> Outcome:
+    """Start the swarm on ``router`` (from :func:`open_router`, listening on ``plan.listen``), watch it until its run
+    is done or it is interrupted, stop it; see the module docstring."""
+    connect = [reachable(endpoint) for endpoint in plan.listen]
     # Peers: after meeting at the router they talk directly, a transit less per message than as clients.
+    # They listen only on the router's interfaces (zenoh's own default is every interface).
     # With a member config (credentials, access control) they are clients: every message passes the router,
     # where access control is enforced, and no participant listens for links of its own.
     member = plan.member_config or plan.zenoh_config
@@ -141,10 +190,15 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
         common += ["--lease", str(plan.lease)]
     for endpoint in connect:
         common += ["--connect", endpoint]
+    if not plan.member_config:
+        for endpoint in dict.fromkeys(any_port(e) for e in plan.listen):
+            common += ["--listen", endpoint]
     if member is not None:
         common += ["--zenoh-config", str(member)]
     logs = plan.workdir
-    children = [Child("coordinator", _child_argv("coordinator", *plan.coordinator_args, *common), logs / "coordinator.log"),
+    summary = logs / "summary.json"
+    children = [Child("coordinator", _child_argv("coordinator", *plan.coordinator_args, "--summary", str(summary),
+                                                 *common), logs / "coordinator.log"),
                 Child("world", _child_argv("world", *common), logs / "world.log")]
     local = [i for i in range(plan.robots) if i not in plan.remote]
     for a in range(0, len(local), plan.per_process):
@@ -154,7 +208,6 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
                               logs / f"robot-{label}.log", tuple(group)))
     interrupted = threading.Event()
     previous = {sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    router = ZenohOptions("router", (), tuple(listen), False, plan.zenoh_config, plan.namespace, plan.lease)
     try:
         record = open(plan.record, "w", encoding="utf-8") if plan.record is not None else None
     except OSError as exc:
@@ -162,21 +215,26 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
     failed = None
     restarted: list[str] = []
     try:
-        with router.open() as session:
-            keys = Keys(plan.namespace)
-            participant = Participant(session, keys, plan.robots, "launcher", 0, threading.Event())
-            watch = Watch(participant, record, plan.watch_env)
-            try:
-                for child in children:
-                    child.start()
-                failed = _supervise(watch, children, interrupted, on_tick, restarted)
-            finally:
-                participant.out.put(keys.stop, wire.encode("stop", tick=0, reason="launcher"))
-                _reap(children, lambda: watch.pump(0.05))
-                watch.pump(0.2)
-            status = watch.status or {}
-            rejected = int(status.get("rejected", {}).get("total", 0)) + participant.mailbox.rejected.total
-            return Outcome(status.get("episodes", []), rejected, len(restarted), interrupted.is_set(), failed)
+        keys = Keys(plan.namespace)
+        participant = Participant(router, keys, plan.robots, "launcher", 0, threading.Event())
+        watch = Watch(participant, record, plan.watch_env)
+        try:
+            for child in children:
+                child.start()
+            failed = _supervise(watch, children, interrupted, on_tick, restarted, participant.stop)
+        finally:
+            participant.say_stop(0, "launcher")
+            _reap(children, lambda: watch.pump(0.05))
+            watch.pump(0.2)
+        status = watch.status or {}
+        # The coordinator's own account, written as it left: complete, however long the launcher was paused.
+        result = _read_json(summary) or {"episodes": status.get("episodes", []), "done": status.get("done", False),
+                                         "stopped_by": None, "rejected": status.get("rejected", {})}
+        rejected = int(result["rejected"].get("total", 0)) + participant.mailbox.rejected.total
+        episodes = result["episodes"]
+        if failed is None and not interrupted.is_set() and not result["done"]:
+            failed = _ended_early(result["stopped_by"], len(episodes), plan.episodes)
+        return Outcome(episodes, rejected, len(restarted), interrupted.is_set(), failed)
     finally:
         if record is not None:
             record.close()
@@ -184,27 +242,51 @@ def run_swarm(plan: UpPlan, on_tick: Callable[[Watch], None] | None = None) -> O
             signal.signal(sig, handler)
 
 
-def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event,
-               on_tick: Callable[[Watch], None] | None, restarts: list[str]) -> str | None:
-    """Watch until the coordinator says done, a child fails for good, or an interrupt; the failure, if any.
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
 
-    A robot process that dies is started again (each at most ``RESTARTS`` times, waiting
-    longer each time); it rejoins on the running behavior. ``restarts`` collects the names.
+
+def _ended_early(stopped_by: dict | None, done: int, asked: int) -> str:
+    """Why a run that nobody interrupted ended before its episodes were done (one line)."""
+    if stopped_by is not None and stopped_by["reason"] != "launcher":
+        why = f"a stop message ({stopped_by['reason']!r}) from session {stopped_by['session']}"
+    else:
+        why = "the coordinator left"
+    of = f"{done} of {asked}" if asked else f"{done}"
+    return f"the run was stopped from outside: {why}, after {of} episodes"
+
+
+def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event,
+               on_tick: Callable[[Watch], None] | None, restarts: list[str], stopped: threading.Event) -> str | None:
+    """Watch until the coordinator says done, a stop message is heard (``stopped``), a child fails for good, or an
+    interrupt; the failure, if any.
+
+    A robot process that dies on its own (a non-zero exit: a crash, a signal it did not
+    handle) is started again, each at most ``RESTARTS`` times, waiting longer each time; it
+    rejoins on the running behavior. ``restarts`` collects the names. One that leaves
+    cleanly (exit 0: told to stop) is not.
     """
+    left: set[str] = set()
     while not interrupted.is_set():
         watch.pump(0.1)
         if on_tick is not None:
             on_tick(watch)
-        if watch.status is not None and watch.status["done"]:
+        if (watch.status is not None and watch.status["done"]) or stopped.is_set():
             return None
         for child in children:
             code = child.proc.poll()
-            if code is None:
+            if code is None or child.name in left:
                 continue
             if interrupted.is_set():
                 return None  # Ctrl-C on a terminal reaches the children too: they leave first
-            if child.name == "coordinator" and code == 0:
-                watch.pump(0.3)  # its last status is on the way
+            if code == 0:
+                if child.robots:  # stopped by someone (a signal of its own): the run waits for it, or degrades
+                    left.add(child.name)
+                    continue
+                watch.pump(0.3)  # the coordinator's or the world's last messages are on the way
                 return None
             if child.robots and child.restarts < RESTARTS:
                 time.sleep(RESTART_BACKOFF * 2**child.restarts)
@@ -231,3 +313,44 @@ def _reap(children: list[Child], idle: Callable[[], None]) -> None:
                 getattr(c.proc, action)()
     names = ", ".join(c.name for c in started if c.proc.poll() is None)
     raise SwarmError(f"could not stop {names}")
+
+
+LOGS_PREFIX = "swarm-up-"
+
+
+def make_logs() -> Path:
+    """A new folder for a run's logs, in the temporary directory, named after this launcher's pid; the folders of
+    launchers that are gone (killed: nobody could remove them) are removed first."""
+    sweep_logs(Path(tempfile.gettempdir()))
+    return Path(tempfile.mkdtemp(prefix=f"{LOGS_PREFIX}{os.getpid()}-"))
+
+
+FAILED_MARK = "FAILED"  # in a run's log folder: why it failed; the folder is then kept
+
+
+def keep_logs(folder: Path, why: str) -> None:
+    """Keep a failed run's log folder (no later launcher removes it), with why it failed."""
+    (folder / FAILED_MARK).write_text(why + "\n", encoding="utf-8")
+
+
+def sweep_logs(where: Path) -> list[Path]:
+    """Remove the log folders in ``where`` whose launcher is no longer running and that no failure keeps; the
+    ones removed."""
+    removed = []
+    for folder in where.glob(f"{LOGS_PREFIX}*-*"):
+        pid = folder.name[len(LOGS_PREFIX):].partition("-")[0]
+        if not pid.isdigit() or _running(int(pid)) or not folder.is_dir() or (folder / FAILED_MARK).exists():
+            continue
+        shutil.rmtree(folder, ignore_errors=True)
+        removed.append(folder)
+    return removed
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's
+    return True

@@ -173,6 +173,9 @@ class Reporter:
         if 0 < len(team) < self.model.n:
             left_out = sorted(set(range(self.model.n)) - set(team))
             text.append(f"DEGRADED: carrying on without robot(s) {', '.join(map(str, left_out))}\n", style="bold yellow")
+        for o in status["overrides"]:
+            text.append(f"OVERRIDE: robot {o['robot']} {o['override']}, by session {o['session']} "
+                        f"({o['bridge']})\n", style="bold magenta")
         for s in status["switches"][-5:]:
             text.append(f"  tick {s['tick']:>6}  episode {s['episode']}  → {s['behavior']} (θ {s['theta']:.2f})\n")
         return Panel(text, title="behavior", expand=False)

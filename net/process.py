@@ -1,18 +1,24 @@
 """What every process of a swarm has: a session, its keys, one mailbox, publishers, a token, a stop flag.
 
 A process stops when its stop flag is set: by a well-formed ``stop`` message on
-the swarm's stop key, by SIGTERM or SIGINT (see :func:`stop_on_signals`), or by its own loop.
+the swarm's stop key, by SIGTERM or SIGINT, by the death of the launcher that
+started it (see :func:`supervise`), or by its own loop.
 """
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import threading
 
 import zenoh
 
-from net.session import Keys, Mailbox, Outbox
+from net.session import Keys, Mailbox, Outbox, source_of
 from swarm import wire
+
+LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with
+LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still there
 
 
 class Participant:
@@ -24,24 +30,57 @@ class Participant:
         self.mailbox = Mailbox(wire.Context(robots))
         self.out = Outbox(session)
         self.stop = stop
+        self.stopped_by: dict | None = None  # the first stop message heard: its reason and the session it came from
+        self.zid = str(session.info.zid())
         self._stop_sub = session.declare_subscriber(keys.stop, self._on_stop)
         self._token: zenoh.LivelinessToken | None = None
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
-        """Only a well-formed stop message stops the process; anything else on the key is dropped and counted."""
+        """Only a well-formed stop message stops the process; anything else on the key is dropped and counted.
+        Who sent it is kept, and logged unless it is the run ending as planned."""
         try:
-            wire.decode("stop", sample.payload.to_bytes(), self.mailbox.context)
+            msg = wire.decode("stop", sample.payload.to_bytes(), self.mailbox.context)
         except wire.Rejected as exc:
             self.mailbox.reject(exc.reason)
             return
+        if self.stopped_by is None:
+            self.stopped_by = {"reason": msg["reason"], "session": source_of(sample)}
+            if msg["reason"] != "done" and self.stopped_by["session"] != self.zid:
+                log(f"{self.role} {self.ident}: stop ({msg['reason']!r}) from session {self.stopped_by['session']}")
         self.stop.set()
+
+    def say_stop(self, tick: int, reason: str) -> None:
+        """Tell every process of the swarm to stop, naming this session as the one that asked."""
+        self.out.put(self.keys.stop, wire.encode("stop", tick=tick, reason=reason), sourced=True)
 
     def announce(self) -> None:
         """Hold this participant's liveliness token: it is up and subscribed."""
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.ident))
 
 
-def stop_on_signals(stop: threading.Event) -> None:
-    """SIGTERM and SIGINT set ``stop``: loops end at their next bounded wait and close their sessions."""
+def log(line: str) -> None:
+    """One line on the process's standard error (its log file, under ``swarm up``)."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def supervise(stop: threading.Event) -> None:
+    """SIGTERM and SIGINT set ``stop``, and so does the end of the launcher the process was started by.
+
+    Loops end at their next bounded wait and close their sessions. A child of ``swarm up``
+    (:data:`LAUNCHER_ENV` names its launcher) must not outlive it: killed with SIGKILL, the
+    launcher cannot stop anyone, so each child watches its parent itself; its parent becomes
+    another process (init, a subreaper) the moment the launcher dies.
+    """
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, frame: stop.set())
+    launcher = os.environ.get(LAUNCHER_ENV)
+    if launcher is None or not launcher.isdigit():
+        return
+
+    def watch() -> None:
+        while not stop.wait(LAUNCHER_POLL):
+            if os.getppid() != int(launcher):
+                log(f"the launcher (pid {launcher}) is gone: stopping")
+                stop.set()
+
+    threading.Thread(target=watch, name="launcher-watch", daemon=True).start()

@@ -57,6 +57,9 @@ class ZenohOptions:
             conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        # No shared memory: the swarm's messages are small, and with it on every process maps the memory pools of
+        # whoever sends it large payloads (a flood of them cost each process ~45 MB of RSS, kept for good).
+        conf.insert_json5("transport/shared_memory/enabled", "false")
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen:
@@ -136,14 +139,28 @@ class Keys:
         return f"{self.namespace}/bridge/{name}/status"
 
 
+SOURCED = frozenset({"override", "stop"})  # kinds whose senders name their session (zenoh's source info)
+
+
+def source_of(sample: zenoh.Sample) -> str:
+    """The session a sample says it came from (its sender's zenoh id), or ``unknown`` when it names none.
+
+    A claim, not a proof: without access control anyone may name any session; with it, the
+    router decides who may put what (docs/operations.md)."""
+    info = sample.source_info
+    return "unknown" if info is None else str(info.source_id.zid)
+
+
 @dataclass
 class Received:
-    """One good message: its kind, key, checked fields, and when it arrived (monotonic s)."""
+    """One good message: its kind, key, checked fields, when it arrived (monotonic s), and, for the
+    :data:`SOURCED` kinds, the session it says it came from."""
 
     kind: str
     key: str
     msg: dict
     at: float
+    source: str | None = None
 
 
 class Mailbox:
@@ -166,17 +183,18 @@ class Mailbox:
         self._handler: Callable[[Received], None] | None = None
         self._impairment = None  # net.impair.Impairment of the kinds in _impaired, if the run impairs links
         self._impaired: frozenset[str] = frozenset()
-        self._queue: "queue.SimpleQueue[tuple[str, str, bytes, float]]" = queue.SimpleQueue()
+        self._queue: "queue.SimpleQueue[tuple[str, str, bytes, float, str | None]]" = queue.SimpleQueue()
 
     def serve(self, handler: Callable[[Received], None]) -> None:
         """Hand every good message to ``handler`` as it arrives (call before subscribing)."""
         self._handler = handler
 
     def subscribe(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
-        arrive, clock = self._arrive, time.monotonic
+        arrive, clock, sourced = self._arrive, time.monotonic, kind in SOURCED
 
         def callback(sample: zenoh.Sample) -> None:
-            arrive(kind, str(sample.key_expr), sample.payload.to_bytes(), clock())
+            source = source_of(sample) if sourced else None
+            arrive(kind, str(sample.key_expr), sample.payload.to_bytes(), clock(), source)
 
         return session.declare_subscriber(key, callback)
 
@@ -191,22 +209,22 @@ class Mailbox:
             return
         from net.impair import Impairment
 
-        deliver = lambda kind, key, payload: self._receive(kind, key, payload, time.monotonic())  # noqa: E731
+        deliver = lambda kind, key, payload: self._receive(kind, key, payload, time.monotonic(), None)  # noqa: E731
         self._impairment = Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(receiver), deliver)
         self._impaired = frozenset(kinds)
 
-    def _arrive(self, kind: str, key: str, payload: bytes, at: float) -> None:
+    def _arrive(self, kind: str, key: str, payload: bytes, at: float, source: str | None = None) -> None:
         if kind in self._impaired:
             self._impairment.pass_on(kind, key, payload)
             return
-        self._receive(kind, key, payload, at)
+        self._receive(kind, key, payload, at, source)
 
-    def _receive(self, kind: str, key: str, payload: bytes, at: float) -> None:
+    def _receive(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> None:
         if self._handler is None:
-            self._queue.put((kind, key, payload, at))
+            self._queue.put((kind, key, payload, at, source))
             return
         with self.lock:
-            got = self._check(kind, key, payload, at)
+            got = self._check(kind, key, payload, at, source)
             if got is not None:
                 self._handler(got)
 
@@ -214,7 +232,7 @@ class Mailbox:
         with self.lock:
             self.rejected.add(reason)
 
-    def _check(self, kind: str, key: str, payload: bytes, at: float) -> Received | None:
+    def _check(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> Received | None:
         try:
             msg = decode(kind, payload, self.context)
         except Rejected as exc:
@@ -224,17 +242,17 @@ class Mailbox:
         if robot is not None and key_robot(key) != robot:
             self.reject("wrong key")
             return None
-        return Received(kind, key, msg, at)
+        return Received(kind, key, msg, at, source)
 
     def get(self, timeout: float) -> Received | None:
         """The next good message within ``timeout`` seconds, or None."""
         deadline = time.monotonic() + timeout
         while True:
             try:
-                kind, key, payload, at = self._queue.get(timeout=max(deadline - time.monotonic(), 0.0))
+                kind, key, payload, at, source = self._queue.get(timeout=max(deadline - time.monotonic(), 0.0))
             except queue.Empty:
                 return None
-            got = self._check(kind, key, payload, at)
+            got = self._check(kind, key, payload, at, source)
             if got is not None:
                 return got
 
@@ -254,8 +272,11 @@ class Outbox:
     def __init__(self, session: zenoh.Session):
         self.session = session
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._sent = 0  # sourced puts so far (their sequence numbers)
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, sourced: bool = False) -> None:
+        """Put ``payload`` on ``key``; ``sourced``: name this session as its source (for overrides and stops,
+        so that whoever obeys them can say who asked)."""
         publisher = self._publishers.get(key)
         if publisher is None:
             # BLOCK: lockstep must not lose a sample; express: send at once, do not wait to batch.
@@ -263,7 +284,11 @@ class Outbox:
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
             )
             self._publishers[key] = publisher
-        publisher.put(payload)
+        if sourced:
+            self._sent += 1
+            publisher.put(payload, source_info=zenoh.SourceInfo(publisher.id, self._sent))
+        else:
+            publisher.put(payload)
 
 
 class Presence:

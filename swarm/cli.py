@@ -7,10 +7,12 @@ line and exits with code 2, and no file is written.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import tempfile
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -20,7 +22,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from swarm import config, policy_file
-from swarm.errors import SwarmError
+from swarm.errors import RunFailed, SwarmError
 from swarm.evaluation import evaluate, plot, policies_to_compare, report
 from swarm.model import Model
 from swarm.policy_file import PolicyFile
@@ -55,9 +57,14 @@ def _policy_or_model(mission: Optional[str], policy: Optional[Path], config_file
     return policy_file.load(policy, mission)
 
 
+MAX_COUNT = 2**63 - 1  # counts and seeds travel as 64-bit integers (msgpack, JSON readers, numpy)
+
+
 def _check_count(value: int, name: str, least: int) -> None:
     if value < least:
         raise SwarmError(f"{name} must be at least {least}, got {value}")
+    if value > MAX_COUNT:
+        raise SwarmError(f"{name} must be at most {MAX_COUNT} (a 64-bit integer), got {value}")
 
 
 def _check_run(episodes: int, least: int, seed: int, train_episodes: Optional[int]) -> None:
@@ -321,12 +328,20 @@ def _signing_key(path: Path) -> bytes:
         raise SwarmError(f"--signing-key {path}: {exc}") from None
 
 
-def _checkpointer(path: Path, model: Model, seed: int, schedule: int):
-    def checkpoint(learner, episodes: int) -> None:
-        policy_file.save(path, PolicyFile(model.mission.name, model.table, learner.trained(), seed, episodes, schedule),
-                         model)
+@dataclass(frozen=True)
+class Checkpointer:
+    """Writes a learner's policy to ``path`` after each episode (the run's seed and schedule with it)."""
 
-    return checkpoint
+    path: Path
+    model: Model
+    seed: int
+    schedule: int
+
+    def __call__(self, learner, episodes: int) -> None:
+        policy = PolicyFile(self.model.mission.name, self.model.table, learner.trained(), self.seed, episodes,
+                            self.schedule)
+        policy_file.save(self.path, policy, self.model)
+
 
 
 ResumeOpt = typer.Option(False, "--resume", help="with --learn: go on from --checkpoint, at the episode after its last")
@@ -352,14 +367,17 @@ def coordinator_command(
     config_file: Optional[Path] = ConfigOpt,
     mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
     zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, lease: float = LeaseOpt,
+    summary: Optional[Path] = typer.Option(None, "--summary", help="write the run's outcome here as JSON when the coordinator leaves (how swarm up learns it)"),
 ) -> None:
     """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
     from launcher.mains import serve_coordinator
 
     options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
+    if summary is not None:
+        _check_output(summary, "--summary")
     spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed,
                                                     seed, robots, config_file, (drop, delay, jitter), degrade)
-    serve_coordinator(options, spec, run_policy, learning)
+    serve_coordinator(options, spec, run_policy, learning, summary)
 
 
 def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file,
@@ -409,7 +427,7 @@ def _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, spee
     if loaded is not None:  # continue from what the file learned
         _restore(learner, loaded)
     schedule = episodes or model.learning.episodes
-    return spec, None, Learning(learner, schedule, _checkpointer(path, model, seed, schedule))
+    return spec, None, Learning(learner, schedule, Checkpointer(path, model, seed, schedule))
 
 
 def _checkpoint_path(checkpoint: Optional[Path], mission: str) -> Path:
@@ -458,7 +476,7 @@ def _resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, se
     spec = RunSpec(model.table, loaded.seed, TRAIN_STREAM, loaded.schedule, clock, speed, first=loaded.episodes)
     learner = Learner(model.library, model.mission, model.learning, np.random.default_rng(0))  # state restored next
     _restore(learner, loaded)
-    return spec, None, Learning(learner, loaded.schedule, _checkpointer(path, model, loaded.seed, loaded.schedule))
+    return spec, None, Learning(learner, loaded.schedule, Checkpointer(path, model, loaded.seed, loaded.schedule))
 
 
 @app.command("up")
@@ -488,42 +506,57 @@ def up_command(
 ) -> None:
     """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
     from launcher.mains import parse_ids
-    from launcher.up import UpPlan, run_swarm
+    from launcher.up import UpPlan, keep_logs, make_logs, open_router, run_swarm
     from launcher.view import Reporter
+    from swarm.run import check_clock, check_links
 
+    # Every option is checked here, before any training, router or process.
     _check_run(episodes or 0, 0, seed or 0, train_episodes)
     _check_count(per_process, "--robots-per-process", 1)
+    check_clock(clock, speed)
+    check_links(drop, delay / 1e3, jitter / 1e3, clock)
     if record is not None:
         _check_output(record, "--record")
     _zenoh("router", [], listen, False, zenoh_config, namespace, lease)
     if member_config is not None:
         _zenoh("client", [], [], False, member_config, namespace, lease)
+    remote = set(parse_ids(remote_agents)) if remote_agents else set()
     coordinator_args = ["--clock", clock, "--speed", str(speed), "--drop", str(drop), "--delay", str(delay),
                         "--jitter", str(jitter), *(["--degrade"] if degrade else [])]
     links = (drop, delay, jitter)
-    from swarm.run import check_links
-
-    check_links(drop, delay / 1e3, jitter / 1e3, clock)  # before any training
-    with tempfile.TemporaryDirectory(prefix="swarm-up-") as work:
-        workdir = Path(work)
-        if resume:  # the checkpoint holds the run: its configuration, seed and episodes
-            spec, _, _ = _coordinator_setup(mission, policy, learn, checkpoint, True, episodes, clock, speed, seed,
-                                            robots, config_file, links)
-            model = spec.model()
-            coordinator_args += ["--mission", mission, "--learn", "--resume", "--checkpoint",
-                                 str(_checkpoint_path(checkpoint, mission))]
-        else:
-            episodes, seed = episodes or 0, seed or 0
-            coordinator_args += ["--episodes", str(episodes), "--seed", str(seed)]
-            loaded, model = _policy_or_model(mission, policy, config_file, robots)
-            if loaded is None and not learn:
-                loaded = _train_first(model, train_episodes, json_out,
-                                      "no --policy given: training one first, in the engine")
-                policy = workdir / "policy.json"
-                policy_file.save(policy, loaded, model)
-            # Everything the coordinator will check, checked here, before any process starts.
+    loaded = None
+    if resume:  # the checkpoint holds the run: its configuration, seed and episodes
+        spec, _, _ = _coordinator_setup(mission, policy, learn, checkpoint, True, episodes, clock, speed, seed,
+                                        robots, config_file, links)
+        model, asked = spec.model(), spec.episodes
+        coordinator_args += ["--mission", mission, "--learn", "--resume", "--checkpoint",
+                             str(_checkpoint_path(checkpoint, mission))]
+    else:
+        episodes, seed, asked = episodes or 0, seed or 0, episodes or 0
+        coordinator_args += ["--episodes", str(episodes), "--seed", str(seed)]
+        loaded, model = _policy_or_model(mission, policy, config_file, robots)
+        if policy is not None or learn:  # everything the coordinator will check (a policy trained first: below)
             _coordinator_setup(mission, policy, learn, checkpoint, False, episodes, clock, speed, seed,
                                None if policy else robots, None if policy else config_file, links)
+        if learn:
+            coordinator_args += ["--learn", "--checkpoint", str(_checkpoint_path(checkpoint, mission))]
+    if any(i >= model.n for i in remote):
+        raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
+    if remote and not listen:
+        raise SwarmError("--remote-agents needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447) for them to reach")
+    if learn:
+        with policy_file.learner_lock(_checkpoint_path(checkpoint, mission)):
+            pass  # no other learner writes it now (the coordinator holds it for the run)
+    router, endpoints = open_router(listen, zenoh_config, namespace, lease)  # a bad or taken endpoint fails here
+    with router:
+        trained = None
+        if not resume and loaded is None and not learn:
+            trained = _train_first(model, train_episodes, json_out, "no --policy given: training one first, in the engine")
+        workdir = make_logs()
+        if trained is not None:
+            policy = workdir / "policy.json"
+            policy_file.save(policy, trained, model)
+        if not resume:
             if policy is not None:
                 coordinator_args += ["--policy", str(policy)]
             else:
@@ -532,28 +565,23 @@ def up_command(
                     coordinator_args += ["--robots", str(robots)]
                 if config_file is not None:
                     coordinator_args += ["--config", str(config_file)]
-            if learn:
-                coordinator_args += ["--learn", "--checkpoint", str(_checkpoint_path(checkpoint, mission))]
-        remote = set(parse_ids(remote_agents)) if remote_agents else set()
-        if any(i >= model.n for i in remote):
-            raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
-        if remote and not listen:
-            raise SwarmError("--remote-agents needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447) for them to reach")
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
-        plan = UpPlan(model.n, coordinator_args, list(listen), namespace, remote, zenoh_config, record, workdir,
+        plan = UpPlan(model.n, coordinator_args, endpoints, namespace, remote, zenoh_config, record, workdir,
                       per_process, watch_env=reporter.live is not None, lease=lease,
-                      member_config=member_config)
+                      member_config=member_config, episodes=asked)
         if remote:
-            where = listen[0].replace("0.0.0.0", "<this host>")
+            where = endpoints[0].replace("0.0.0.0", "<this host>")
             reporter.say(f"waiting for robot(s) {sorted(remote)}: start each with "
                          f"swarm agent --id I --connect {where} --namespace {namespace}")
-        outcome = run_swarm(plan, reporter.tick)
+        outcome = run_swarm(plan, router, reporter.tick)
         reporter.close()
     reporter.summary(outcome)
     if json_out:
         sys.stdout.write(json.dumps(reporter.summary_json(outcome)) + "\n")
     if outcome.failed:
-        raise SwarmError(outcome.failed)
+        keep_logs(workdir, outcome.failed)
+        raise RunFailed(f"{outcome.failed} (logs kept in {workdir})")
+    shutil.rmtree(workdir, ignore_errors=True)
 
 
 @app.command("status")
@@ -583,7 +611,7 @@ def main() -> None:
         app(standalone_mode=False)
     except SwarmError as exc:
         _say(f"swarm: error: {exc}")
-        sys.exit(2)
+        sys.exit(exc.exit_code)
     except (KeyboardInterrupt, typer.Abort):
         _say("swarm: interrupted")
         sys.exit(130)

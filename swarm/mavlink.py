@@ -136,6 +136,27 @@ class Operator:
         return "auto", 0j
 
 
+OVERRIDING_BRIDGE = "gcs"  # the bridge whose liveliness token an override needs (alive/bridge/gcs)
+
+
+def in_force(override: dict | None, bridge_up: bool) -> bool:
+    """Whether an ``override`` message takes its robot from the swarm: it holds it (disarmed or HOLD) or guides it,
+    and the ground-station bridge that sends overrides holds its token (gone, the swarm drives the robot again)."""
+    if override is None or (override["mode"] == "auto" and override["armed"]):
+        return False
+    return bridge_up
+
+
+def describe(override: dict) -> str:
+    """An override in force, in a few words: ``hold``, ``hold (disarmed)``, ``guided at (0.10, 0.00) m/s``."""
+    if not override["armed"]:
+        return "hold (disarmed)"
+    if override["mode"] == "guided":
+        east, north = override["velocity"]
+        return f"guided at ({east:.2f}, {north:.2f}) m/s"
+    return override["mode"]
+
+
 def pose_of(north: float, east: float, yaw: float) -> list[float]:
     """The arena pose ``[x, y, ψ]`` of a vehicle's local NED position and yaw (the inverse of :func:`local_ned`)."""
     return [east, north, float(yaw_of(yaw))]

@@ -7,12 +7,15 @@ that does not fit raises :class:`SwarmError` naming the problem.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -79,6 +82,50 @@ def write_atomic(path: Path, text: str) -> None:
         os.fsync(dir_fd)  # the rename itself survives a crash
     finally:
         os.close(dir_fd)
+
+
+def lock_path(path: Path) -> Path:
+    """The lock file of the learner writing checkpoint ``path`` (beside it, hidden)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.lock")
+
+
+@contextmanager
+def learner_lock(path: Path) -> Iterator[None]:
+    """Hold checkpoint ``path`` for one learner while the block runs; raise :class:`SwarmError` naming the
+    learner that holds it already.
+
+    An advisory ``flock`` on :func:`lock_path` (with the holder's pid in it): the kernel lets it
+    go when its process dies however it dies, so a crashed learner never blocks the next; the
+    file is removed when the block ends.
+    """
+    lock = lock_path(path)
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise SwarmError(f"--checkpoint {path}: cannot lock it ({exc.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(fd)
+            raise SwarmError(f"--checkpoint {path} is being written by another learner (pid {holder}): "
+                             "stop it first, or choose another --checkpoint") from None
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # its last holder removed it between our open and our lock: lock the one there now
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+        os.close(fd)
 
 
 def save(path: Path, policy_file: PolicyFile, model: Model) -> None:

@@ -8,6 +8,7 @@ where to connect. Pure: a dataclass and its payload, both ways.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +19,16 @@ from swarm.errors import SwarmError
 from swarm.model import Model
 
 CLOCKS = ("lockstep", "realtime")
+MAX_SPEED = 100.0  # real-time factor: past it a tick lasts under 0.33 ms, less than a message takes to arrive
 IMPAIR_STREAM = 7  # seed stream of the impaired links' generators (apart from the episodes')
+
+
+def check_clock(clock: str, speed: float) -> None:
+    """Refuse an unknown clock, and a real-time factor that is not a finite number in (0, MAX_SPEED]."""
+    if clock not in CLOCKS:
+        raise SwarmError(f"unknown clock '{clock}' (choose from: {', '.join(CLOCKS)})")
+    if not (math.isfinite(speed) and 0.0 < speed <= MAX_SPEED):
+        raise SwarmError(f"--speed must be above 0 and at most {MAX_SPEED:g} (a real-time factor), got {speed:g}")
 
 
 def check_links(drop: float, delay: float, jitter: float, clock: str) -> None:
@@ -57,10 +67,7 @@ class RunSpec:
     degrade: bool = False  # a lost robot: carry on with the others (graphs rebuilt for them), not pause
 
     def __post_init__(self) -> None:
-        if self.clock not in CLOCKS:
-            raise SwarmError(f"unknown clock '{self.clock}' (choose from: {', '.join(CLOCKS)})")
-        if not self.speed > 0.0:
-            raise SwarmError(f"--speed must be above 0, got {self.speed}")
+        check_clock(self.clock, self.speed)
         check_links(self.drop, self.delay, self.jitter, self.clock)
         if self.episodes and not 0 <= self.first < self.episodes:
             raise SwarmError(f"the run's first episode {self.first} is not before its last ({self.episodes})")

@@ -208,6 +208,8 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "lost": table("lost"),  # the last tokens dropped: [{"role", "id", "at" (Unix time, s)}]
         "waiting": table("waiting"),  # whom the run waits for (tokens down): ["robot 2", "the world"], [] if no one
         "team": robot_ids("team"),  # the robots the running behavior's graph spans (all of them unless degraded)
+        "overrides": table("overrides"),  # robots an operator holds or guides: [{"robot", "override", "session",
+        # "bridge"}]
     },
     # bridge -> robot i, at each change and twice a second: what a ground station's operator asks of it.
     "override": {

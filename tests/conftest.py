@@ -32,6 +32,20 @@ def make_model(mission: str = "convoy", robots: int | None = None, **overrides: 
     return Model.from_config(config.validate(table))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def temporary_directory(tmp_path_factory):
+    """The processes the tests start keep their temporary files (a failed run's logs) under pytest's own
+    temporary directory, not in the machine's."""
+    where = tmp_path_factory.mktemp("children-tmp")
+    before = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(where)
+    yield where
+    if before is None:
+        del os.environ["TMPDIR"]
+    else:
+        os.environ["TMPDIR"] = before
+
+
 @pytest.fixture(scope="session")
 def convoy() -> Model:
     return make_model("convoy")

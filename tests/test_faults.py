@@ -131,7 +131,7 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
             os.kill(process_of(ns, "coordinator"), signal.SIGKILL)
             sub.undeclare()
             out, err = up.communicate(timeout=60)
-    assert up.returncode == 2 and "coordinator exited with code -9" in err, err
+    assert up.returncode == 1 and "coordinator exited with code -9" in err, err  # a run that failed
     assert leftovers(ns) == []
     kept, _ = policy_file.load(checkpoint, "box")
     assert kept.episodes == 1 and kept.schedule == 3 and kept.seed == 5  # only the episode in progress is lost

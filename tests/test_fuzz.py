@@ -43,7 +43,7 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
                     reached=False, collisions=0, min_separation=1.0, late=0, rejected=0, ages=[0.0] * N, paused=0.0),
         "status": dict(tick=3, episode=0, behavior="cyclic_pursuit", epoch=0, theta=0.3, phi=[0.0, 0.0], energy=1.0,
                        threshold=0.1, shares=[0.0] * N, q=[], episodes=[], switches=[], rejected={}, done=False,
-                       alive={}, lost=[], waiting=[], team=list(range(N))),
+                       alive={}, lost=[], waiting=[], team=list(range(N)), overrides=[]),
         "stop": dict(tick=0, reason="fuzz"),
         "override": dict(tick=3, robot=robot, mode="guided", armed=True, velocity=[0.1, 0.0]),
         "vehicle": dict(tick=0, robot=robot, pose=pose),
@@ -100,9 +100,9 @@ def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
 # Who listens on each kind of key in `swarm up --record` with a robot a process: the world and the coordinator
 # hear commands; a robot its odometry; its two neighbours on the cycle its state; every robot behaviors and
 # parameters; the coordinator and the recording launcher the environment; the launcher the status; all eight
-# participants the stop key; a robot its operator's overrides; the world the vehicles' poses.
+# participants the stop key; a robot and the coordinator its operator's overrides; the world the vehicles' poses.
 LISTENERS = {"odom": 1, "state": 2, "cmd": 2, "behavior": N, "params": N, "env": 2, "status": 1, "stop": N + 3,
-             "override": 1, "vehicle": 1}
+             "override": 2, "vehicle": 1}
 
 
 @pytest.fixture

@@ -13,9 +13,11 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import threading
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import msgpack
@@ -23,7 +25,7 @@ import pytest
 import zenoh
 
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
-from net.session import Keys, ZenohOptions, free_tcp_port
+from net.session import Keys, Outbox, ZenohOptions, free_tcp_port
 from swarm import wire
 from swarm.errors import SwarmError
 
@@ -36,7 +38,7 @@ def certificates(tmp_path_factory) -> Path:
     """The examples' directory, copied, with throwaway certificates made by its script (and a rogue CA's)."""
     where = tmp_path_factory.mktemp("secure")
     shutil.copytree(EXAMPLES, where, dirs_exist_ok=True)
-    for directory, names in (("certs", ["member", "viewer"]), ("rogue", ["member"])):
+    for directory, names in (("certs", ["member", "viewer", "bridge"]), ("rogue", ["member"])):
         done = subprocess.run(["sh", str(where / "make-certs.sh"), directory, *names], cwd=where,
                               capture_output=True, text=True, timeout=60)
         assert done.returncode == 0, done.stderr
@@ -47,9 +49,9 @@ def configs(where: Path, scheme: str, ns: str) -> Path:
     """The example configs of ``scheme`` with access control on namespace ``ns``, and two intruders' configs."""
     out = where / f"{scheme}-{ns}"
     out.mkdir()
-    for name in ("router", "member", "viewer"):
+    for name in ("router", "member", "viewer", "bridge"):
         text = (where / scheme / f"{name}.json5").read_text()
-        (out / f"{name}.json5").write_text(text.replace('"swarm/**"', f'"{ns}/**"'))
+        (out / f"{name}.json5").write_text(text.replace('"swarm/', f'"{ns}/'))
     tls: dict = {"root_ca_certificate": "certs/ca.pem"}
     if scheme == "mtls":  # no certificate at all; a member's name on a certificate of another CA
         tls["enable_mtls"] = True
@@ -88,12 +90,7 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
             cwd=certificates, env={**os.environ, "PYTHONPATH": str(REPO)},  # this tree's swarm, from another directory
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
         children.procs.append(up)
-        time.sleep(1.0)
-        for stranger in ("intruder", "forger"):
-            with pytest.raises(SwarmError, match="cannot open a session"):
-                session_as(certificates, conf / f"{stranger}.json5", endpoint).close()
-        with session_as(certificates, conf / "viewer.json5", endpoint, wait=30) as viewer, \
-                session_as(certificates, conf / "member.json5", endpoint, wait=30) as member:
+        with session_as(certificates, conf / "viewer.json5", endpoint, wait=30) as viewer, ExitStack() as later:
             ticks: list[int] = []
             heard = threading.Event()
 
@@ -102,7 +99,10 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
                 if ticks[-1] >= 5:
                     heard.set()
 
-            sub = viewer.declare_subscriber(keys.env, on_env)
+            sub = viewer.declare_subscriber(keys.env, on_env)  # first: a lockstep episode is over in seconds
+            member = later.enter_context(session_as(certificates, conf / "member.json5", endpoint, wait=30))
+            bridge = later.enter_context(session_as(certificates, conf / "bridge.json5", endpoint, wait=30))
+            token = bridge.liveliness().declare_token(keys.alive("bridge", "gcs"))  # an operator's bridge is up
             assert heard.wait(60), "the viewer heard nothing: it should be let in to listen"
             forged = wire.encode("cmd", tick=ticks[-1] + 1000, epoch=0, robot=1, linear=0.2, angular=1.0, share=0.0,
                                  rejected=0)  # had it reached the world: a "future tick", counted
@@ -112,11 +112,57 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
                 viewer.put(keys.robot(0, "odom"), b"\xc1 garbage", congestion_control=block)
                 viewer.put(keys.stop, wire.encode("stop", tick=0, reason="forged"), congestion_control=block)
             member.put(keys.robot(0, "odom"), b"\xc1 garbage", congestion_control=block)  # a member's arrives
+            hold = wire.encode("override", tick=0, robot=1, mode="hold", armed=False, velocity=[0.0, 0.0])
+            for _ in range(3):  # had it reached robot 1: held still, and the episode not the engine's
+                member.put(keys.robot(1, "override"), hold, congestion_control=block)
+            forged_at = ticks[-1]
+            for stranger in ("intruder", "forger"):
+                with pytest.raises(SwarmError, match="cannot open a session"):
+                    session_as(certificates, conf / f"{stranger}.json5", endpoint).close()
             out, err = up.communicate(timeout=120)
             sub.undeclare()
+            token.undeclare()
+    assert ticks[-1] > forged_at + 30  # the episode ran on after the forgeries (100 ms or more): they had time to act
     assert up.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1  # the forged stop stopped nothing
     assert summary["rejected_messages"] == 1  # the member's garbage, by robot 0; nothing of the viewer's
     assert_the_engines_episode(record, policies["box"], 7)  # the forged command drove nothing
+    assert leftovers(ns) == []
+
+
+@pytest.mark.parametrize("scheme", ["mtls", "password"])
+def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, certificates, policies):
+    """The ACL's bridge identity holds a robot: it obeys, and the status (the live view) names the override and the
+    session it came from."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tls/127.0.0.1:{port}", Keys(ns)
+    conf = configs(certificates, scheme, ns)
+    with Children() as children:
+        up = subprocess.Popen(
+            [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "0",
+             "--listen", endpoint, "--zenoh-config", str(conf / "router.json5"),
+             "--member-config", str(conf / "member.json5"), "--json"],
+            cwd=certificates, env={**os.environ, "PYTHONPATH": str(REPO)},
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+        children.procs.append(up)
+        with session_as(certificates, conf / "bridge.json5", endpoint, wait=30) as bridge:
+            from conftest import SwarmWatch
+
+            watch = SwarmWatch(bridge, keys)
+            watch.wait_for_status(lambda s: s["tick"] > 10, 60)
+            token = bridge.liveliness().declare_token(keys.alive("bridge", "gcs"))
+            hold = wire.encode("override", tick=0, robot=2, mode="hold", armed=False, velocity=[0.0, 0.0])
+            Outbox(bridge).put(keys.robot(2, "override"), hold, sourced=True)
+            status = watch.wait_for_status(lambda s: s["overrides"], 30)
+            assert status["overrides"] == [{"robot": 2, "override": "hold (disarmed)",
+                                            "session": str(bridge.info.zid()), "bridge": "bridge/gcs"}]
+            first = watch.envs[-1][1]["poses"][2]
+            time.sleep(1.0)
+            assert watch.envs[-1][1]["poses"][2] == first  # robot 2 stands still
+            watch.close()
+            token.undeclare()
+        up.send_signal(signal.SIGINT)
+        out, err = up.communicate(timeout=60)
+    assert up.returncode == 0, err
     assert leftovers(ns) == []

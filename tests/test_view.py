@@ -1,4 +1,4 @@
-"""The live view says when the run is paused or degraded, and whom it misses."""
+"""The live view says when the run is paused or degraded, and whom it misses; and who overrides a robot."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ def _status(**changes) -> dict:
     status = dict(tick=4, episode=0, behavior="cyclic_pursuit", epoch=2, theta=0.4, phi=[0.0, 0.1], energy=0.01,
                   threshold=0.001, shares=[0.0] * 5, q=[], episodes=[], switches=[], rejected={"total": 0},
                   done=False, alive={"world": True, "robots": [0, 1, 2, 3, 4]}, lost=[], waiting=[],
-                  team=[0, 1, 2, 3, 4])
+                  team=[0, 1, 2, 3, 4], overrides=[])
     status.update(changes)
     return status
 
@@ -28,3 +28,9 @@ def test_the_view_says_whom_a_paused_or_degraded_run_misses():
     assert "PAUSED" not in _shown(_status()) and "DEGRADED" not in _shown(_status())
     assert "PAUSED: waiting for robot 3" in _shown(_status(waiting=["robot 3"]))
     assert "DEGRADED: carrying on without robot(s) 1, 3" in _shown(_status(team=[0, 2, 4]))
+
+
+def test_the_view_names_who_overrides_a_robot():
+    assert "OVERRIDE" not in _shown(_status())
+    held = {"robot": 2, "override": "hold (disarmed)", "session": "3055d94c", "bridge": "bridge/gcs"}
+    assert "OVERRIDE: robot 2 hold (disarmed), by session 3055d94c (bridge/gcs)" in _shown(_status(overrides=[held]))

@@ -31,6 +31,7 @@ GOOD = {
         threshold=0.001, shares=[0.0, 0.005, 0.005], q=[[0.0, 1.0]], episodes=[{"return": -3.0}],
         switches=[{"tick": 3, "behavior": "cyclic_pursuit"}], rejected={"not msgpack": 1}, done=False,
         alive={"world": True, "robots": [0, 1, 2]}, lost=[{"role": "agent", "id": "1", "at": 1.0}], waiting=["robot 2"], team=[0, 1, 2],
+        overrides=[{"robot": 1, "override": "hold", "session": "unknown", "bridge": "bridge/gcs"}],
     ),
     "stop": dict(tick=9, reason="done"),
     "run": dict(tick=0, config="{}", seed=0, stream=1, episodes=3, first=1, clock="lockstep", speed=1.0, drop=0.0,

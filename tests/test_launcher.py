@@ -1,0 +1,287 @@
+"""`swarm up` as an operator meets it: where its processes listen, what is left when its launcher dies, what its
+exit status says, what it restarts, and what it refuses before starting anything (issue 11)."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from conftest import SWARM, Children, SwarmWatch, engine_episode, last_json, leftovers, namespace
+from launcher.up import any_port, reachable, sweep_logs
+from net.session import Keys, Outbox, ZenohOptions
+from swarm import policy_file, wire
+
+LOOPBACK = (ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1"))
+
+
+def swarm_processes(launcher: int, count: int, timeout: float) -> list[psutil.Process]:
+    """The launcher and its ``count`` children, once all of them are there."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        children = psutil.Process(launcher).children()
+        if len(children) >= count:
+            return [psutil.Process(launcher), *children]
+        time.sleep(0.1)
+    raise AssertionError(f"the launcher started {len(psutil.Process(launcher).children())} of {count} children")
+
+
+def listening(proc: psutil.Process) -> list[tuple[str, int]]:
+    """The addresses a process listens on: TCP sockets listening, and every bound UDP socket."""
+    found = []
+    for conn in proc.net_connections(kind="inet"):
+        if (conn.type == 1 and conn.status == psutil.CONN_LISTEN) or (conn.type == 2 and not conn.raddr):
+            found.append((conn.laddr.ip, conn.laddr.port))
+    return found
+
+
+def wait_listening(procs: list[psutil.Process], timeout: float) -> dict[int, list[tuple[str, int]]]:
+    """Every process's listening addresses, once each has at least one (a peer listens once its session opens)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        found = {p.pid: listening(p) for p in procs}
+        if all(found.values()) or time.monotonic() > deadline:
+            return found
+        time.sleep(0.2)
+
+
+def exited(procs: list[psutil.Process], timeout: float) -> list[psutil.Process]:
+    """Wait until every process has exited (reaped or not); the ones that have not."""
+    deadline = time.monotonic() + timeout
+    while True:
+        running = []
+        for p in procs:
+            try:
+                if p.status() != psutil.STATUS_ZOMBIE:
+                    running.append(p)
+            except psutil.NoSuchProcess:
+                pass
+        if not running or time.monotonic() > deadline:
+            return running
+        time.sleep(0.1)
+
+
+def test_every_process_listens_only_on_loopback_and_a_stop_from_outside_is_a_failed_run(policies, tmp_path):
+    """Without --listen no process of the swarm is bound to a wildcard address (zenoh's own default for a
+    peer is every interface). A stop put from outside ends the run with exit 1 naming who stopped it, and the
+    robots that left on it are not restarted."""
+    ns = namespace()
+    with Children() as children:
+        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                             "--episodes", "0", "--json"])
+        procs = swarm_processes(up.pid, 7, timeout=60)
+        bound = wait_listening(procs, timeout=60)
+        assert all(bound.values()), bound
+        for pid, addresses in bound.items():
+            for ip, port in addresses:
+                assert ipaddress.ip_address(ip) in LOOPBACK, (pid, ip, port, psutil.Process(pid).cmdline())
+        (router_port,) = {port for _, port in listening(procs[0])}
+        keys = Keys(ns)
+        with ZenohOptions("client", (f"tcp/127.0.0.1:{router_port}",)).open(wait=10) as session:
+            # Without access control a stranger may pose as the operator's bridge: it is obeyed, but not unseen.
+            watch = SwarmWatch(session, keys)
+            watch.wait_for_status(lambda s: s["tick"] > 10, 60)
+            token = session.liveliness().declare_token(keys.alive("bridge", "gcs"))
+            session.put(keys.robot(0, "override"), wire.encode("override", tick=0, robot=0, mode="hold", armed=True,
+                                                               velocity=[0.0, 0.0]))
+            status = watch.wait_for_status(lambda s: s["overrides"], 30)
+            assert status["overrides"] == [{"robot": 0, "override": "hold", "session": "unknown",
+                                            "bridge": "bridge/gcs"}]  # a plain put names no session
+            token.undeclare()
+            watch.close()
+            zid = str(session.info.zid())  # named by the sender (zenoh's source info)
+            Outbox(session).put(keys.stop, wire.encode("stop", tick=0, reason="intruder"), sourced=True)
+            out, err = up.communicate(timeout=60)
+    assert up.returncode == 1, err
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("swarm: error: the run was stopped from outside: a stop "
+                                                  f"message ('intruder') from session {zid}, after 0 episodes")
+    assert last_json(out)["restarts"] == 0
+    logs = Path(line.rpartition("(logs kept in ")[2].rstrip(")"))
+    assert "robot 0: override hold, from session unknown (bridge/gcs)" in (logs / "robot-0.log").read_text()
+    shutil.rmtree(logs)
+    assert leftovers(ns) == []
+
+
+def test_children_listen_where_the_router_does():
+    assert any_port("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:0"
+    assert any_port("tcp/0.0.0.0:7447") == "tcp/0.0.0.0:0"  # all interfaces: the user asked for them
+    assert any_port("tls/[::1]:7447#iface=lo") == "tls/[::1]:0#iface=lo"
+    assert any_port("unixsock-stream/tmp/sock") == "tcp/127.0.0.1:0"
+    assert reachable("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
+    assert reachable("tcp/[::]:7447") == "tcp/[::1]:7447"
+    assert reachable("tls/10.0.0.2:7447") == "tls/10.0.0.2:7447"
+
+
+def test_a_killed_launcher_takes_its_swarm_and_its_learners_lock_with_it(tmp_path):
+    """SIGKILL of `swarm up --learn`: every child stops within the lease, the checkpoint's lock goes with the
+    learner, and the log folder left behind is removed by the next launcher. While the learner runs, a second
+    learner on its checkpoint is refused before it starts anything."""
+    ns, checkpoint, temp = namespace(), tmp_path / "learned.json", tmp_path / "tmp"
+    temp.mkdir()
+    env = {**os.environ, "TMPDIR": str(temp)}
+    with Children() as children:
+        up = subprocess.Popen([*SWARM, "up", "--namespace", ns, "--mission", "box", "--learn", "--episodes", "50",
+                               "--checkpoint", str(checkpoint), "--clock", "lockstep", "--json"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env)
+        children.procs.append(up)
+        procs = swarm_processes(up.pid, 7, timeout=60)
+        lock = policy_file.lock_path(checkpoint)
+        deadline = time.monotonic() + 60
+        while not checkpoint.exists() and time.monotonic() < deadline:  # it has learned an episode
+            time.sleep(0.2)
+        assert checkpoint.exists() and lock.read_text().strip() == str(procs[1].pid)  # the coordinator holds it
+        second = subprocess.run([*SWARM, "up", "--namespace", namespace(), "--mission", "box", "--learn",
+                                 "--resume", "--checkpoint", str(checkpoint)], capture_output=True, text=True,
+                                timeout=60, stdin=subprocess.DEVNULL)
+        assert second.returncode == 2
+        assert second.stderr.strip() == (f"swarm: error: --checkpoint {checkpoint} is being written by another "
+                                         f"learner (pid {procs[1].pid}): stop it first, or choose another "
+                                         "--checkpoint")
+        up.kill()
+        up.communicate(timeout=10)
+        killed = time.monotonic()
+        alive = exited(procs[1:], timeout=5.0)
+        took = time.monotonic() - killed
+    assert alive == [] and took < 2.0, (alive, took)  # the lease is 2 s
+    assert leftovers(ns) == []
+    assert not lock.exists()
+    left = list(temp.glob("swarm-up-*"))
+    assert len(left) == 1 and left[0].name.startswith(f"swarm-up-{up.pid}-")
+    mine = temp / f"swarm-up-{os.getpid()}-x"  # a launcher still running keeps its folder
+    mine.mkdir()
+    assert sweep_logs(temp) == left and list(temp.glob("swarm-up-*")) == [mine]
+
+
+def test_a_paused_launcher_still_reports_every_episode(policies):
+    """SIGSTOP of the launcher for its whole run: the children finish the episode without it; after SIGCONT it
+    reports that episode (from the coordinator's own account) and exits 0."""
+    ns = namespace()
+    with Children() as children:
+        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                             "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--json"])
+        procs = swarm_processes(up.pid, 7, timeout=60)
+        wait_listening(procs, timeout=60)
+        up.send_signal(signal.SIGSTOP)
+        try:
+            alive = exited(procs[1:], timeout=90)  # zombies: their parent cannot reap them while stopped
+        finally:
+            up.send_signal(signal.SIGCONT)
+        out, err = up.communicate(timeout=60)
+    assert alive == []
+    assert up.returncode == 0, err
+    summary = last_json(out)
+    assert summary["episodes"] == 1 and summary["successes"] == 1 and summary["restarts"] == 0
+    assert summary["returns"] == [engine_episode(policies["box"], 7)[1]]  # the very episode the swarm ran
+    assert leftovers(ns) == []
+
+
+def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
+    """The world killed: exit 1, the line names the folder its logs are kept in; a finished run leaves none."""
+    ns, temp = namespace(), tmp_path / "tmp"
+    temp.mkdir()
+    env = {**os.environ, "TMPDIR": str(temp)}
+    with Children() as children:
+        up = subprocess.Popen([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                               "--episodes", "0", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              stdin=subprocess.DEVNULL, env=env, text=True)
+        children.procs.append(up)
+        procs = swarm_processes(up.pid, 7, timeout=60)
+        wait_listening(procs, timeout=60)
+        world = next(p for p in procs[1:] if p.cmdline()[2:4] == ["swarm", "world"])
+        world.kill()
+        out, err = up.communicate(timeout=60)
+    assert up.returncode == 1, err
+    (logs,) = temp.glob("swarm-up-*")
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("swarm: error: world exited with code -9") and line.endswith(f"(logs kept in {logs})")
+    assert (logs / "world.log").exists() and (logs / "coordinator.log").exists()
+    done = subprocess.run([*SWARM, "up", "--namespace", namespace(), "--mission", "box", "--policy",
+                           str(policies["box"]), "--episodes", "1", "--clock", "lockstep", "--json"],
+                          capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL, env=env)
+    assert done.returncode == 0, done.stderr
+    assert list(temp.glob("swarm-up-*")) == [logs]  # the finished run's folder is gone; the failed one's kept
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--clock", "lockstep", "--speed", "inf"], "--speed must be above 0 and at most 100"),
+        (["--speed", "nan"], "--speed must be above 0 and at most 100"),
+        (["--speed", "1e9"], "--speed must be above 0 and at most 100"),
+        (["--seed", "99999999999999999999999"], "--seed must be at most 9223372036854775807"),
+        (["--episodes", "99999999999999999999999"], "--episodes must be at most 9223372036854775807"),
+        (["--seed", "-1"], "--seed must be at least 0"),
+        (["--zenoh-config", "{bad_listen}"], "zenoh cannot open a session on tcp/999.1.1.1:7447"),
+        (["--listen", "tcp/999.1.1.1:7447"], "zenoh cannot open a session on tcp/999.1.1.1:7447"),
+        (["--listen", "{taken}"], "zenoh cannot open a session on {taken}"),
+    ],
+)
+def test_bad_options_are_refused_before_anything_starts(args, message, tmp_path):
+    """Each a one-line error and exit 2, before training (none was asked for: no --policy) or any process."""
+    import socket
+
+    bad_listen = tmp_path / "bad.json5"
+    bad_listen.write_text('{ listen: { endpoints: ["tcp/999.1.1.1:7447"] } }')
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        taken = f"tcp/127.0.0.1:{holder.getsockname()[1]}"
+        fill = {"bad_listen": str(bad_listen), "taken": taken}
+        args = [a.format(**fill) for a in args]
+        temp = tmp_path / "tmp"
+        temp.mkdir()
+        started = time.monotonic()
+        done = subprocess.run([*SWARM, "up", "--mission", "box", *args], capture_output=True, text=True,
+                              timeout=60, stdin=subprocess.DEVNULL, env={**os.environ, "TMPDIR": str(temp)})
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and message.format(**fill) in done.stderr, done.stderr
+    assert "training" not in done.stderr and list(temp.iterdir()) == []
+    assert time.monotonic() - started < 15  # no training, no swarm: only the interpreter's start and the check
+
+
+def test_memory_stays_bounded_under_a_flood(policies):
+    """Waves of hostile payloads (some oversized) on every key: each counted, and the swarm's resident memory
+    after them within 20 % of before (benchmarks/flood_memory.py prints the full figure)."""
+    import numpy as np
+    import zenoh
+
+    ns = namespace()
+    keys = Keys(ns)
+    rng = np.random.default_rng(3)
+    targets = [keys.robot(i, part) for i in range(5) for part in ("odom", "state", "cmd", "override")]
+    targets += [keys.behavior, keys.params]  # (not the env and status keys: the test's own watch listens there)
+    with Children() as children:
+        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
+                             "--episodes", "0", "--json"])
+        procs = swarm_processes(up.pid, 7, timeout=60)
+        (router_port,) = {port for _, port in wait_listening(procs, timeout=60)[up.pid]}
+        with ZenohOptions("client", (f"tcp/127.0.0.1:{router_port}",)).open(wait=10) as session:
+            watch = SwarmWatch(session, keys)
+            watch.wait_for_status(lambda s: s["tick"] > 10, 60)
+            before = sum(p.memory_info().rss for p in procs)
+            sent = 0
+            for _ in range(2):
+                for _ in range(10_000):
+                    big = rng.random() < 0.04
+                    payload = rng.bytes(wire.MAX_PAYLOAD + 1000 if big else int(rng.integers(1, 300)))
+                    session.put(targets[int(rng.integers(len(targets)))], payload,
+                                congestion_control=zenoh.CongestionControl.BLOCK)
+                    sent += 1
+            # each payload is refused by every listener of its key: at least once
+            watch.wait_for_status(lambda s: s["rejected"]["total"] >= sent, 60)
+            time.sleep(2.0)
+            after = sum(p.memory_info().rss for p in procs)
+            watch.close()
+        up.send_signal(signal.SIGINT)
+        up.communicate(timeout=60)
+    assert up.returncode == 0
+    assert after <= 1.2 * before, (before / 1e6, after / 1e6)
+    assert leftovers(ns) == []
