@@ -38,8 +38,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 import zenoh
 
-from net.process import Participant, log
-from net.session import Presence, Received
+from swarm.net.process import Participant, log
+from swarm.net.session import Presence, Received
 from swarm import wire
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model, neighbours, robot_control, robot_speeds

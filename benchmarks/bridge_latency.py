@@ -27,12 +27,11 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from net.session import Keys, ZenohOptions, free_tcp_port  # noqa: E402
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
-SWARM = [sys.executable, "-m", "swarm"]
+SWARM = [sys.executable, "-P", "-m", "swarm"]
 mav = mavutil.mavlink
 
 

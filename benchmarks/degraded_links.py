@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-SWARM = [sys.executable, "-m", "swarm"]
+SWARM = [sys.executable, "-P", "-m", "swarm"]
 
 
 def run(policy: Path, drop: float, delay: float, episodes: int, speed: float, work: Path) -> dict:

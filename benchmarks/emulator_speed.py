@@ -36,9 +36,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from net.session import ZenohOptions, free_tcp_port  # noqa: E402
+from swarm.net.session import ZenohOptions, free_tcp_port
 
 BLOCK = zenoh.CongestionControl.BLOCK
 
@@ -158,7 +157,7 @@ def bare_barrier(n: int, per: int, seconds: float, exchange: bool = False) -> fl
 def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict:
     """Run ``swarm up`` for about ``seconds`` and measure what its world publishes."""
     endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench{os.getpid()}{clock}"
-    argv = [sys.executable, "-m", "swarm", "up", "--mission", "convoy", "--policy", str(policy), "--clock", clock,
+    argv = [sys.executable, "-P", "-m", "swarm", "up", "--mission", "convoy", "--policy", str(policy), "--clock", clock,
             "--namespace", ns, "--listen", endpoint, "--robots-per-process", str(per), "--json"]
     up = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     arrivals: list[tuple[float, dict]] = []

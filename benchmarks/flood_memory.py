@@ -24,11 +24,10 @@ import numpy as np
 import psutil
 import zenoh
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from net.session import Keys, ZenohOptions  # noqa: E402
-from swarm import wire  # noqa: E402
+from swarm.net.session import Keys, ZenohOptions
+from swarm import wire
 
-SWARM = [sys.executable, "-m", "swarm"]
+SWARM = [sys.executable, "-P", "-m", "swarm"]
 N = 5
 
 
@@ -56,7 +55,7 @@ def rss(procs: list[psutil.Process]) -> dict[str, float]:
     for p in procs:
         try:
             argv = p.cmdline()
-            role = " ".join(argv[3:6]) if argv[2:3] == ["swarm"] else "launcher"
+            role = " ".join(argv[4:7]) if argv[3:4] == ["swarm"] else "launcher"
             out[f"{p.pid} {role}"] = p.memory_info().rss / 1e6
         except psutil.NoSuchProcess:
             pass

@@ -25,8 +25,8 @@ from typing import Callable
 import numpy as np
 import zenoh
 
-from net.process import Participant
-from net.session import Presence, Received, wait_alive
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received, wait_alive
 from swarm import wire
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
 from swarm.graphs import MIN_TEAM

@@ -64,9 +64,14 @@ def relative(x_self: np.ndarray, x_team: np.ndarray) -> tuple[np.ndarray, np.nda
     return diff, diff.real * diff.real + diff.imag * diff.imag
 
 
+def within_range(dist2: np.ndarray, barrier: BarrierSpec) -> np.ndarray:
+    """Which robots sense which: the others whose centres lie within the sensing range (squared distances in)."""
+    return (dist2 > 0.0) & (dist2 < barrier.sensing_range**2)
+
+
 def pair_weights(dist2: np.ndarray, sensed: np.ndarray | bool, barrier: BarrierSpec) -> np.ndarray:
     """``1/‖c_i - c_j‖`` for each sensed robot within range, 0 for the rest (and oneself)."""
-    near = (dist2 > 0.0) & (dist2 < barrier.sensing_range**2)
+    near = within_range(dist2, barrier)
     if sensed is not True:
         near &= sensed
     inv = np.zeros(dist2.shape)

@@ -7,8 +7,8 @@ weighted-consensus gradient laws on a graph with normalised edge weights
 ``k_l (φ - x_l)`` for the led ones. The fifth, cyclic pursuit, is the radius and
 spacing law of SPEC §1.
 
-Every law is written for *rows*: the robots being computed, ``x_self`` of shape
-``(..., 2)``, against the team ``x_team`` of shape ``(..., N, 2)`` with an
+Every law is written for *rows*: the robots being computed, ``x_self`` (complex
+points, shape ``(...)``), against the team ``x_team`` of shape ``(..., N)`` with an
 adjacency row ``(..., N)`` saying which of them are neighbours. The engine passes
 every robot of every episode at once; a robot process passes itself and the states
 its neighbours sent (zeros elsewhere). The same code runs both ways.

@@ -211,7 +211,7 @@ WaitOpt = typer.Option(60.0, "--wait", help="seconds to wait for the coordinator
 
 def _zenoh(mode: str, connect: list[str], listen: list[str], scouting: bool, zenoh_config: Optional[Path],
            namespace: str, lease: float | None = None):
-    from net.session import ZenohOptions
+    from swarm.net.session import ZenohOptions
 
     options = ZenohOptions(mode, tuple(connect), tuple(listen), scouting, zenoh_config, namespace, lease)
     options.config()  # a bad mode, namespace or config file is a one-line error now, not in a child
@@ -225,7 +225,7 @@ def world_command(
     lease: float = LeaseOpt,
 ) -> None:
     """The world process: integrates the robots' commands, moves the target or box, senses."""
-    from launcher.mains import serve_world
+    from swarm.launcher.mains import serve_world
 
     serve_world(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait)
 
@@ -239,7 +239,7 @@ def agent_command(
     lease: float = LeaseOpt,
 ) -> None:
     """A robot process: its neighbours' states in, its wheel command out."""
-    from launcher.mains import parse_ids, serve_agents
+    from swarm.launcher.mains import parse_ids, serve_agents
 
     if (robot is None) == (ids is None):
         raise SwarmError("give --id I or --ids RANGE")
@@ -283,7 +283,7 @@ def bridge_gcs_command(
     if not 0.0 < rate <= 50.0:
         raise SwarmError(f"--rate must be above 0 and at most 50 per second, got {rate:g}")
     key = _signing_key(signing) if signing is not None else None
-    from launcher.mains import serve_gcs_bridge
+    from swarm.launcher.mains import serve_gcs_bridge
 
     serve_gcs_bridge(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, mavlink,
                      sysid_base, where, rate, key)
@@ -299,7 +299,7 @@ def bridge_vehicles_command(
     lease: float = LeaseOpt,
 ) -> None:
     """Real vehicles in place of robots: their positions are the robots', the robots' commands their setpoints."""
-    from bridge.vehicles import AUTOPILOTS
+    from swarm.bridge.vehicles import AUTOPILOTS
 
     if autopilot not in AUTOPILOTS:
         raise SwarmError(f"--autopilot {autopilot!r}: choose from {', '.join(AUTOPILOTS)}")
@@ -313,14 +313,14 @@ def bridge_vehicles_command(
             raise SwarmError(f"--vehicle: robot {robot} is given twice")
         endpoints[int(robot)] = url
     key = _signing_key(signing) if signing is not None else None
-    from launcher.mains import serve_vehicle_bridge
+    from swarm.launcher.mains import serve_vehicle_bridge
 
     serve_vehicle_bridge(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, endpoints,
                          autopilot, key)
 
 
 def _signing_key(path: Path) -> bytes:
-    from bridge.link import signing_key
+    from swarm.bridge.link import signing_key
 
     try:
         return signing_key(path.read_text())
@@ -370,7 +370,7 @@ def coordinator_command(
     summary: Optional[Path] = typer.Option(None, "--summary", help="write the run's outcome here as JSON when the coordinator leaves (how swarm up learns it)"),
 ) -> None:
     """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
-    from launcher.mains import serve_coordinator
+    from swarm.launcher.mains import serve_coordinator
 
     options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
     if summary is not None:
@@ -396,7 +396,7 @@ def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clo
 
 
 def _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
-    from coordinator import Learning
+    from swarm.coordinator import Learning
     from swarm.engine import EVAL_STREAM, TRAIN_STREAM, LEARNER_STREAM
     from swarm.policies import Learner
     from swarm.run import RunSpec
@@ -447,7 +447,7 @@ def _resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, se
     generators come from the run's seed and the episode's index, so the resumed run goes
     on exactly as the interrupted one would have.
     """
-    from coordinator import Learning
+    from swarm.coordinator import Learning
     from swarm.engine import TRAIN_STREAM
     from swarm.policies import Learner
     from swarm.run import RunSpec
@@ -505,9 +505,9 @@ def up_command(
     train_episodes: Optional[int] = TrainEpisodesOpt,
 ) -> None:
     """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
-    from launcher.mains import parse_ids
-    from launcher.up import UpPlan, keep_logs, make_logs, open_router, run_swarm
-    from launcher.view import Reporter
+    from swarm.launcher.mains import parse_ids
+    from swarm.launcher.up import UpPlan, keep_logs, make_logs, open_router, run_swarm
+    from swarm.launcher.view import Reporter
     from swarm.run import check_clock, check_links
 
     # Every option is checked here, before any training, router or process.
@@ -594,7 +594,7 @@ def status_command(
     json_out: bool = typer.Option(False, "--json", help="with --once: one JSON object"),
 ) -> None:
     """Attach the live view to a running swarm, from any machine that can reach it."""
-    from launcher.status import attach
+    from swarm.launcher.status import attach
 
     if not connect and not scouting:
         raise SwarmError("give --connect ENDPOINT (the swarm's router, e.g. tcp/10.0.0.2:7447) or --multicast-scouting")

@@ -1,8 +1,8 @@
 """The coordinator's part of a tick, for a batch of teams: switching, learning, tuning.
 
 Pure state and laws, no transport: the batched engine composes it with the
-robots' laws and the world's, and the coordinator process (issue 3) will run the
-same class on what it receives. Per team it holds the running behavior, its
+robots' laws and the world's, and the coordinator process runs the same class on
+what it receives. Per team it holds the running behavior, its
 parameters and graph, the interval being accumulated, and the episode's policy.
 
 A tick, in order: :meth:`Coordinator.due` tells from the energy which intervals

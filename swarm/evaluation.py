@@ -25,7 +25,7 @@ def policies_to_compare(model: Model, trained: TrainedPolicy) -> list[Policy]:
     """Trained, random, ad-hoc (convoy), and every behavior alone, fixed and tuned."""
     lib = model.library
     policies: list[Policy] = [trained, RandomPolicy(lib)]
-    if model.mission.name == "convoy":
+    if model.mission.has_adhoc:
         policies.append(AdhocPolicy(lib, model.mission))
     for m in range(len(lib.behaviors)):
         policies.append(SinglePolicy(lib, m, tune=False, name=f"single:{lib.names[m]}"))
@@ -78,7 +78,7 @@ class PolicySummary:
 def summarise(model: Model, results: list[EpisodeResult]) -> PolicySummary:
     """Mean and spread of the returns; success and time to goal where the mission has a goal."""
     returns = [r.ret for r in results]
-    has_goal = model.mission.name == "box"
+    has_goal = model.mission.has_goal
     times = [r.time_to_goal for r in results if r.reached]
     return PolicySummary(
         mean_return=float(np.mean(returns)),

@@ -83,7 +83,9 @@ class Mission:
 
     name: str
     state_names: tuple[str, ...]
-    has_goal = False  # whether an episode can end early by completing the mission
+    has_goal = False  # whether an episode can end early by completing the mission (and so has a success rate)
+    has_adhoc = False  # whether the mission has an ad-hoc ideal solution (:meth:`adhoc`) to compare with
+    marker = "●"  # how the live view draws the observed point
     observed = ""  # the environment entry the coordinator sees (the target or the box); the rest is the world's
 
     def observed_env(self, point: complex) -> Env:
@@ -139,6 +141,8 @@ class Convoy(Mission):
     """Convoy protection: surround a target ``z`` moving as ``dz = v_z dt + σ dW`` at distance Δ."""
 
     name = "convoy"
+    has_adhoc = True
+    marker = "◎"
     observed = "target"
 
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
@@ -220,6 +224,7 @@ class Box(Mission):
 
     name = "box"
     observed = "box"
+    marker = "■"
     state_names = ("no contact", "contact, far", "contact, near")
     has_goal = True
 

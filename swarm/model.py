@@ -240,12 +240,6 @@ def neighbours(graph: TeamGraph, i: int, cyclic: bool) -> np.ndarray:
     return np.flatnonzero(graph.adjacency[:, i])
 
 
-def sensed_by(centres: np.ndarray, sensing_range: float) -> np.ndarray:
-    """``(N, N)`` mask: which other robots each robot senses (centres within range)."""
-    _, dist2 = relative(centres, centres[:, None])
-    return (dist2 > 0.0) & (dist2 < sensing_range**2)
-
-
 def robot_speeds(model: Model, u: complex, centre: complex, head: complex, seen: np.ndarray, sensed: np.ndarray,
                  avoid_collisions: bool = True) -> tuple[float, float]:
     """Robot ``(v, ω)`` from its command ``u`` and the centres it senses.

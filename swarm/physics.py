@@ -3,8 +3,8 @@
 Pure state and laws, no transport: robot centres and headings, the mission's
 environment (target or box), the tick counter, and the safety record — closest
 approach, collisions, wheel-limit breaches. The batched engine composes it with
-the robots' laws and the coordinator's; the world process (issue 3) will run the
-same class on the commands it receives.
+the robots' laws and the coordinator's; the world process runs the same class on
+the commands it receives.
 """
 
 from __future__ import annotations

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import fcntl
 import json
-import math
 import os
 import tempfile
 from contextlib import contextmanager
@@ -27,6 +26,7 @@ from swarm.policies import ParameterStore, TrainedPolicy
 
 FORMAT = "swarm-policy"
 FORMAT_VERSION = 1
+MAX_SEED = 2**63 - 1  # seeds are 64-bit integers wherever they travel (msgpack, numpy, JSON readers)
 
 
 @dataclass
@@ -192,6 +192,6 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     seed = _field(data, "seed", int, where)
     episodes = _field(data, "episodes", int, where)
     schedule = _field(data, "schedule", int, where) if "schedule" in data else episodes
-    if not math.isfinite(seed) or episodes < 0 or schedule < 0:
+    if not 0 <= seed <= MAX_SEED or episodes < 0 or schedule < 0:
         raise SwarmError(f"policy file {where}: bad 'seed', 'episodes' or 'schedule'")
     return PolicyFile(name, table, TrainedPolicy(q, store), seed, episodes, schedule), model

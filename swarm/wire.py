@@ -273,11 +273,6 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
     return checked
 
 
-def is_stale(message_epoch: int, current_epoch: int) -> bool:
-    """Whether a message belongs to a behavior that has already been replaced."""
-    return message_epoch < current_epoch
-
-
 @dataclass
 class RejectCounter:
     """Counts dropped payloads by reason; ``first`` says whether a reason is new (log it once)."""

@@ -20,7 +20,7 @@ from swarm.model import Model
 from swarm.policy_file import PolicyFile
 from swarm.training import train
 
-SWARM = [sys.executable, "-m", "swarm"]
+SWARM = [sys.executable, "-P", "-m", "swarm"]
 
 
 def make_model(mission: str = "convoy", robots: int | None = None, **overrides: float) -> Model:

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 from conftest import (SWARM, Children, assert_the_engines_episode, engine_episode, last_json, leftovers,
                       namespace)
 
@@ -238,3 +238,15 @@ def test_learning_online_equals_the_engines_algorithm_1(tmp_path):
     assert np.array_equal(learned.policy.q, expected.q)
     assert np.array_equal(learned.policy.store.theta, expected.store.theta)
     assert np.array_equal(learned.policy.store.phi, expected.store.phi)
+
+
+def test_every_episode_of_a_long_run_reaches_the_summary(tmp_path):
+    """More episodes than the status carries (200): `--json` and the table have them all, the coordinator's own
+    account (issue 12: the summary used to stop at the status's last 200). Episodes of 0.2 s keep it short."""
+    short = tmp_path / "short.toml"
+    short.write_text("[mission]\nduration = 0.2\n")
+    done = up("--mission", "box", "--learn", "--episodes", "205", "--clock", "lockstep", "--config", str(short),
+              "--checkpoint", str(tmp_path / "learned.json"), "--json", ns=namespace())
+    assert done.returncode == 0, done.stderr
+    summary = last_json(done.stdout)
+    assert summary["episodes"] == 205 and len(summary["returns"]) == 205

@@ -20,7 +20,7 @@ import msgpack
 import pytest
 
 from conftest import SWARM, Children, SwarmWatch, assert_the_engines_episode, last_json, leftovers, namespace
-from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
 def process_of(ns: str, role: str, *args: str) -> int:
@@ -32,7 +32,7 @@ def process_of(ns: str, role: str, *args: str) -> int:
             argv = [a.decode() for a in (entry / "cmdline").read_bytes().split(b"\0")]
         except OSError:
             continue
-        if ns in argv and argv[2:4] == ["swarm", role] and any(
+        if ns in argv and argv[3:5] == ["swarm", role] and any(
             argv[k : k + len(args)] == list(args) for k in range(len(argv))
         ):
             return int(entry.name)

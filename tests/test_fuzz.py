@@ -19,7 +19,7 @@ import pytest
 import zenoh
 
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
-from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 from swarm import policy_file, wire
 
 N = 5

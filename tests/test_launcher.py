@@ -15,8 +15,8 @@ import psutil
 import pytest
 
 from conftest import SWARM, Children, SwarmWatch, engine_episode, last_json, leftovers, namespace
-from launcher.up import any_port, reachable, sweep_logs
-from net.session import Keys, Outbox, ZenohOptions
+from swarm.launcher.up import any_port, reachable, sweep_logs
+from swarm.net.session import Keys, Outbox, ZenohOptions
 from swarm import policy_file, wire
 
 LOOPBACK = (ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1"))
@@ -195,7 +195,7 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
         children.procs.append(up)
         procs = swarm_processes(up.pid, 7, timeout=60)
         wait_listening(procs, timeout=60)
-        world = next(p for p in procs[1:] if p.cmdline()[2:4] == ["swarm", "world"])
+        world = next(p for p in procs[1:] if p.cmdline()[3:5] == ["swarm", "world"])
         world.kill()
         out, err = up.communicate(timeout=60)
     assert up.returncode == 1, err

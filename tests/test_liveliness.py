@@ -14,7 +14,7 @@ import time
 import msgpack
 
 from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
-from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 LEASE = 2.0  # s, the default of --lease
 
@@ -139,7 +139,7 @@ def test_robots_stop_commanding_when_the_world_dies_even_with_odometry_from_else
 def test_a_degraded_run_keeps_its_team_from_the_tokens_and_waits_only_below_two_robots():
     """Presence, over real tokens: a robot whose token drops leaves the team at once; back, it rejoins only once
     it has answered; the run waits for robots only when fewer than two are left (or always, not degraded)."""
-    from net.session import Presence
+    from swarm.net.session import Presence
 
     ns, port = namespace(), free_tcp_port()
     keys = Keys(ns)

@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 
 from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
-from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action.action import Action

@@ -19,7 +19,7 @@ import pytest
 
 from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
 from fake_vehicle import GUIDED, HOLD, PX4_LOITER, PX4_OFFBOARD, FakeVehicle
-from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 from test_mavlink_gcs import free_udp_port, until
 
 

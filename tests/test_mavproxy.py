@@ -18,7 +18,7 @@ import msgpack
 import numpy as np
 
 from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
-from net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 from test_mavlink_gcs import free_udp_port, until
 
 import MAVProxy  # noqa: E402,F401  (installed by the test command: pip install --no-deps MAVProxy)

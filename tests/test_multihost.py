@@ -18,7 +18,7 @@ import uuid
 
 import pytest
 
-from net.session import free_tcp_port
+from swarm.net.session import free_tcp_port
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers
 
 
@@ -71,7 +71,7 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
                              "--remote-agents", "3,4", "--record", str(record), "--json"])
         time.sleep(1.0)
         before = _received_bytes(netns, device)
-        elsewhere = ["ip", "netns", "exec", netns, sys.executable, "-m", "swarm"]
+        elsewhere = ["ip", "netns", "exec", netns, sys.executable, "-P", "-m", "swarm"]
         remote = [children.start([*elsewhere, "agent", "--id", str(i), "--connect", f"tcp/{host}:{port}",
                                   "--namespace", ns]) for i in (3, 4)]
         status = subprocess.run([*elsewhere, "status", "--connect", f"tcp/{host}:{port}", "--namespace", ns, "--once",

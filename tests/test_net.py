@@ -10,7 +10,7 @@ import msgpack
 import pytest
 import zenoh
 
-from net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
 from swarm.errors import SwarmError
 from swarm.wire import Context, encode
 

@@ -49,3 +49,29 @@ def test_theta_outside_its_set_is_refused(tmp_path):
     path.write_text(json.dumps(data))
     with pytest.raises(SwarmError, match="outside Θ"):
         policy_file.load(path)
+
+
+@pytest.mark.parametrize("seed", [-1, 2**63])
+def test_a_seed_out_of_range_is_refused(seed, tmp_path):
+    """A seed is a count (issue 12: a negative one used to load, `math.isfinite` of an int being true)."""
+    model = make_model("convoy")
+    trained, _ = train(model, episodes=4, seed=0, actors=4)
+    path = tmp_path / "p.json"
+    policy_file.save(path, PolicyFile("convoy", model.table, trained, 0, 4), model)
+    data = json.loads(path.read_text())
+    data["seed"] = seed
+    path.write_text(json.dumps(data))
+    with pytest.raises(SwarmError, match="bad 'seed'"):
+        policy_file.load(path)
+
+
+def test_a_checkpoint_has_one_learner_at_a_time(tmp_path):
+    path = tmp_path / "learned.json"
+    with policy_file.learner_lock(path):
+        assert policy_file.lock_path(path).read_text().strip() == str(__import__("os").getpid())
+        with pytest.raises(SwarmError, match="being written by another learner"):
+            with policy_file.learner_lock(path):  # a second open file description: refused, as another process is
+                pass
+    assert not policy_file.lock_path(path).exists()
+    with policy_file.learner_lock(path):  # free again
+        pass

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from launcher.mains import parse_ids
+from swarm.launcher.mains import parse_ids
 from swarm import config, wire
 from swarm.errors import SwarmError
 from swarm.run import RunSpec

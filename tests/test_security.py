@@ -25,7 +25,7 @@ import pytest
 import zenoh
 
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
-from net.session import Keys, Outbox, ZenohOptions, free_tcp_port
+from swarm.net.session import Keys, Outbox, ZenohOptions, free_tcp_port
 from swarm import wire
 from swarm.errors import SwarmError
 
@@ -87,7 +87,7 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
             [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
              "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--zenoh-config", str(conf / "router.json5"),
              "--member-config", str(conf / "member.json5"), "--record", str(record), "--json"],
-            cwd=certificates, env={**os.environ, "PYTHONPATH": str(REPO)},  # this tree's swarm, from another directory
+            cwd=certificates,  # the installed swarm, from the examples' directory
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
         children.procs.append(up)
         with session_as(certificates, conf / "viewer.json5", endpoint, wait=30) as viewer, ExitStack() as later:
@@ -143,7 +143,7 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
             [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "0",
              "--listen", endpoint, "--zenoh-config", str(conf / "router.json5"),
              "--member-config", str(conf / "member.json5"), "--json"],
-            cwd=certificates, env={**os.environ, "PYTHONPATH": str(REPO)},
+            cwd=certificates,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
         children.procs.append(up)
         with session_as(certificates, conf / "bridge.json5", endpoint, wait=30) as bridge:

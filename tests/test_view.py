@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 
 from conftest import make_model
-from launcher.view import Reporter
+from swarm.launcher.view import Reporter
 
 
 def _status(**changes) -> dict:

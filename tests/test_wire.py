@@ -104,8 +104,7 @@ def test_encode_refuses_a_payload_that_does_not_fit_its_schema():
         encode("dance", tick=1)
 
 
-def test_stale_epochs_and_the_counter():
-    assert wire.is_stale(2, 3) and not wire.is_stale(3, 3)
+def test_the_reject_counter():
     counter = RejectCounter()
     assert counter.add("not msgpack") is True
     assert counter.add("not msgpack") is False

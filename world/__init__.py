@@ -29,10 +29,10 @@ import time
 
 import numpy as np
 
-from net.process import Participant
-from net.session import Presence, Received, wait_alive
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received, wait_alive
 from swarm import wire
-from swarm.barrier import closest2, relative
+from swarm.barrier import closest2, relative, within_range
 from swarm.errors import SwarmError
 from swarm.model import Model
 from swarm.physics import World
@@ -87,7 +87,7 @@ class WorldProcess:
         w, keys, out, model = self.world, self.p.keys, self.p.out, self.model
         poses = w.pose(0).tolist()
         xy = np.column_stack((w.centre[0].real, w.centre[0].imag))
-        near = (c_dist2[0] > 0.0) & (c_dist2[0] < model.barrier.sensing_range**2)
+        near = within_range(c_dist2[0], model.barrier)
         self.sent_at[self.tick] = time.monotonic()
         self.sent_at.pop(self.tick - 64, None)  # ages are measured over the last few ticks only
         for i in range(model.n):

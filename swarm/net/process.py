@@ -14,7 +14,7 @@ import threading
 
 import zenoh
 
-from net.session import Keys, Mailbox, Outbox, source_of
+from swarm.net.session import Keys, Mailbox, Outbox, source_of
 from swarm import wire
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with

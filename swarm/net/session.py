@@ -207,7 +207,7 @@ class Mailbox:
         impaired link (:mod:`net.impair`: dropped or delayed) before anything else."""
         if not spec.impaired:
             return
-        from net.impair import Impairment
+        from swarm.net.impair import Impairment
 
         deliver = lambda kind, key, payload: self._receive(kind, key, payload, time.monotonic(), None)  # noqa: E731
         self._impairment = Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(receiver), deliver)
@@ -379,7 +379,6 @@ def wait_alive(session: zenoh.Session, keys: "Keys", role: str, ids: set[str], t
                stop: "Callable[[], bool] | None" = None) -> None:
     """Wait until every id of ``role`` holds its token; raise :class:`SwarmError` naming who is missing."""
     deadline = time.monotonic() + timeout
-    missing = set(ids)
     while True:
         missing = set(ids) - alive_ids(session, keys, role)
         if not missing:

@@ -12,14 +12,14 @@ import threading
 from contextlib import ExitStack
 from pathlib import Path
 
-from agents import run_agents
-from coordinator import CoordinatorProcess, EpisodeSummary, Learning
-from net.process import Participant, supervise
-from net.session import Keys, ZenohOptions, query_one
+from swarm.agents import run_agents
+from swarm.coordinator import CoordinatorProcess, EpisodeSummary, Learning
+from swarm.net.process import Participant, supervise
+from swarm.net.session import Keys, ZenohOptions, query_one
 from swarm import policy_file
 from swarm.policies import Policy
 from swarm.run import RunSpec
-from world import WorldProcess
+from swarm.world import WorldProcess
 
 
 def fetch_run(session, keys: Keys, wait: float, stop: threading.Event) -> RunSpec:
@@ -87,7 +87,7 @@ def serve_bridge(options: ZenohOptions, wait: float, name: str, make) -> None:
 
 def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float,
                      signing_key: bytes | None = None) -> None:
-    from bridge.gcs import GroundStationBridge
+    from swarm.bridge.gcs import GroundStationBridge
     from swarm.errors import SwarmError
 
     def make(participant: Participant, spec: RunSpec) -> GroundStationBridge:
@@ -102,7 +102,7 @@ def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: i
 
 def serve_vehicle_bridge(options: ZenohOptions, wait: float, endpoints: dict[int, str], autopilot: str,
                          signing_key: bytes | None = None) -> None:
-    from bridge.vehicles import VehicleBridge
+    from swarm.bridge.vehicles import VehicleBridge
     from swarm.errors import SwarmError
 
     def make(participant: Participant, spec: RunSpec) -> VehicleBridge:

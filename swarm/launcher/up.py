@@ -27,8 +27,8 @@ from typing import Callable, TextIO
 
 import zenoh
 
-from net.process import LAUNCHER_ENV, Participant
-from net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
+from swarm.net.process import LAUNCHER_ENV, Participant
+from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
 from swarm.errors import SwarmError
 
 STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTERM
@@ -133,7 +133,7 @@ class Watch:
 
 
 def _child_argv(role: str, *args: str) -> list[str]:
-    return [sys.executable, "-m", "swarm", role, *args]
+    return [sys.executable, "-P", "-m", "swarm", role, *args]
 
 
 def router_endpoints(listen: list[str], zenoh_config: Path | None) -> list[str]:

@@ -130,7 +130,7 @@ class Reporter:
             r, c = cell(mission.goal.real, mission.goal.imag)
             grid[r][c] = "G"
         r, c = cell(*env["point"])
-        grid[r][c] = "■" if mission.name == "box" else "◎"
+        grid[r][c] = mission.marker
         arrows = "→↗↑↖←↙↓↘"
         for pose in env["poses"]:
             r, c = cell(pose[0], pose[1])

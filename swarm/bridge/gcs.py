@@ -32,9 +32,9 @@ from collections import Counter
 import numpy as np
 from pymavlink import mavutil
 
-from bridge.link import open_link, receiving, refusal
-from net.process import Participant
-from net.session import Presence, Received
+from swarm.bridge.link import open_link, receiving, refusal
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received
 from swarm import wire
 from swarm.mavlink import (
     ROVER_MODE_NAMES,

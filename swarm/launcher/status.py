@@ -13,11 +13,11 @@ import threading
 import time
 import uuid
 
-from launcher.mains import fetch_run
-from launcher.up import Watch
-from launcher.view import Reporter
-from net.process import Participant, supervise
-from net.session import Keys, ZenohOptions
+from swarm.launcher.mains import fetch_run
+from swarm.launcher.up import Watch
+from swarm.launcher.view import Reporter
+from swarm.net.process import Participant, supervise
+from swarm.net.session import Keys, ZenohOptions
 from swarm.errors import SwarmError
 
 

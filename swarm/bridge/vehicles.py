@@ -29,9 +29,9 @@ from functools import partial
 
 from pymavlink import mavutil
 
-from bridge.link import open_link, receiving, refusal
-from net.process import Participant
-from net.session import Presence, Received
+from swarm.bridge.link import open_link, receiving, refusal
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received
 from swarm import wire
 from swarm.mavlink import (
     OFFBOARD_LEAD,
