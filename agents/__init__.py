@@ -38,12 +38,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import zenoh
 
-from swarm.net.process import Participant, log
-from swarm.net.session import Presence, Received
 from swarm import wire
+from swarm.behaviors import TeamGraph
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model, neighbours, robot_control, robot_speeds
-from swarm.behaviors import TeamGraph
+from swarm.net.process import Participant, log
+from swarm.net.session import Presence, Received
 from swarm.robot import from_poses
 from swarm.run import RunSpec
 
@@ -63,8 +63,12 @@ def graph_of(msg: dict) -> TeamGraph:
     """The graph a behavior message carries (the slots are the coordinator's business)."""
     n = len(msg["prev"])
     return TeamGraph(
-        slot=np.arange(n), adjacency=np.array(msg["adjacency"]), lengths2=np.array(msg["lengths2"]),
-        leader_gain=np.array(msg["leader_gain"]), prev=np.array(msg["prev"]), nxt=np.array(msg["next"]),
+        slot=np.arange(n),
+        adjacency=np.array(msg["adjacency"]),
+        lengths2=np.array(msg["lengths2"]),
+        leader_gain=np.array(msg["leader_gain"]),
+        prev=np.array(msg["prev"]),
+        nxt=np.array(msg["next"]),
         members=np.array(msg["members"]),
     )
 
@@ -99,8 +103,9 @@ class RobotAgent:
         self.sensed = np.zeros(n, dtype=bool)
         keys, session, box = participant.keys, participant.session, participant.mailbox
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
-        self.presence = Presence(session, keys, roles=("world", "coordinator", "bridge",
-                                                       *(("agent",) if spec.degrade else ())))
+        self.presence = Presence(
+            session, keys, roles=("world", "coordinator", "bridge", *(("agent",) if spec.degrade else ()))
+        )
         self.override: dict | None = None  # the operator's latest, from a bridge
         self.override_source: str | None = None  # the session it said it came from
         self.obeying: tuple[str, str | None] | None = None  # the override obeyed now (logged when it changes)
@@ -151,6 +156,7 @@ class RobotAgent:
 
     def _publish_state(self) -> None:
         odom, i, keys = self.odom, self.i, self.p.keys
+        assert odom is not None, "a state answers odometry"
         centre, self.head, x = from_poses([odom["pose"]], self.model.robot.projection_distance)
         self.centre, self.x = complex(centre[0]), complex(x[0])
         epoch = self.running.epoch if self.running else 0
@@ -220,6 +226,7 @@ class RobotAgent:
     def compute(self, now: float) -> None:
         """This tick's command and energy share, from the robot's own odometry and its neighbours' states."""
         odom, run, i, model = self.odom, self.running, self.i, self.model
+        assert odom is not None and run is not None, "compute only when ready"
         k = odom["tick"]
         params = self.params.get(k) or self.params[max(self.params)]
         x_team = self.x_team
@@ -268,14 +275,26 @@ class RobotAgent:
         said = None if obeyed is None else (describe(obeyed), self.override_source)
         if said != self.obeying:
             self.obeying = said
-            log(f"robot {self.i}: " + ("back to the swarm" if said is None else
-                                      f"override {said[0]}, from session {said[1]} (bridge/{OVERRIDING_BRIDGE})"))
+            log(
+                f"robot {self.i}: "
+                + (
+                    "back to the swarm"
+                    if said is None
+                    else f"override {said[0]}, from session {said[1]} (bridge/{OVERRIDING_BRIDGE})"
+                )
+            )
         return obeyed
 
     def _command(self, k: int, epoch: int, v: float, omega: float, share: float) -> None:
         """Put tick ``k``'s command (kept, to send again if the world asks)."""
         self.last_cmd = wire.encode(
-            "cmd", tick=k, epoch=epoch, robot=self.i, linear=v, angular=omega, share=share,
+            "cmd",
+            tick=k,
+            epoch=epoch,
+            robot=self.i,
+            linear=v,
+            angular=omega,
+            share=share,
             rejected=self.p.mailbox.rejected.total,
         )
         self.p.out.put(self.p.keys.robot(self.i, "cmd"), self.last_cmd)
@@ -313,7 +332,7 @@ class RobotAgent:
         """What the time alone decides: a real-time tick whose neighbours are late; a lockstep one stuck."""
         if self.ready(now):
             self.compute(now)
-        elif self._stuck(now):
+        elif self._stuck(now) and self.running is not None and self.odom is not None:
             self.asked_at = now
             for j in self.running.needs.tolist():
                 if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
@@ -321,8 +340,13 @@ class RobotAgent:
 
     def _stuck(self, now: float) -> bool:
         """Lockstep: waiting on neighbours' states for longer than a message should take."""
-        return (not self.realtime and self.odom is not None and self.odom["tick"] > self.done_tick
-                and self.running is not None and now - max(self.odom_at, self.asked_at) > self.resend_after)
+        return (
+            not self.realtime
+            and self.odom is not None
+            and self.odom["tick"] > self.done_tick
+            and self.running is not None
+            and now - max(self.odom_at, self.asked_at) > self.resend_after
+        )
 
 
 def run_agents(participants: list[Participant], spec: RunSpec, ids: list[int]) -> None:

@@ -43,8 +43,9 @@ def free_udp_port() -> int:
 
 def vehicle(port: int, setpoints: list, stop: threading.Event) -> None:
     """A rover that stands still, armed in GUIDED, and notes when each setpoint arrives."""
-    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7, source_component=1,
-                                      dialect="ardupilotmega")
+    conn = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=7, source_component=1, dialect="ardupilotmega"
+    )
     next_beat = 0.0
     while not stop.is_set():
         msg = conn.recv_match(blocking=True, timeout=0.005)
@@ -55,9 +56,13 @@ def vehicle(port: int, setpoints: list, stop: threading.Event) -> None:
             msg = conn.recv_match(blocking=False)
         if now >= next_beat:
             next_beat = now + 0.1  # position at 10 Hz, heartbeat with it
-            conn.mav.heartbeat_send(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                    mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED, 15,
-                                    mav.MAV_STATE_ACTIVE)
+            conn.mav.heartbeat_send(
+                mav.MAV_TYPE_GROUND_ROVER,
+                mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED,
+                15,
+                mav.MAV_STATE_ACTIVE,
+            )
             conn.mav.local_position_ned_send(0, 0.3, -0.2, 0.0, 0.0, 0.0, 0.0)
             conn.mav.attitude_send(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     conn.close()
@@ -83,11 +88,32 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as work:
         policy = Path(work) / "convoy.json"
-        subprocess.run([*SWARM, "train", "--mission", "convoy", "--episodes", "60", "--out", str(policy)],
-                       check=True, capture_output=True, stdin=subprocess.DEVNULL)
-        procs = [subprocess.Popen([*SWARM, "up", "--mission", "convoy", "--policy", str(policy), "--listen", endpoint,
-                                   "--namespace", ns, "--json"], stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)]
+        subprocess.run(
+            [*SWARM, "train", "--mission", "convoy", "--episodes", "60", "--out", str(policy)],
+            check=True,
+            capture_output=True,
+            stdin=subprocess.DEVNULL,
+        )
+        procs = [
+            subprocess.Popen(
+                [
+                    *SWARM,
+                    "up",
+                    "--mission",
+                    "convoy",
+                    "--policy",
+                    str(policy),
+                    "--listen",
+                    endpoint,
+                    "--namespace",
+                    ns,
+                    "--json",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                stdin=subprocess.DEVNULL,
+            )
+        ]
         stop = threading.Event()
         setpoints: list[tuple[float, float]] = []
         commands: list[tuple[float, float]] = []
@@ -97,11 +123,28 @@ def main() -> None:
             with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
                 import msgpack
 
-                sub = session.declare_subscriber(Keys(ns).robot(0, "cmd"), lambda s: commands.append(
-                    (time.monotonic(), msgpack.unpackb(s.payload.to_bytes())["angular"])))
-                procs.append(subprocess.Popen([*SWARM, "bridge", "vehicles", "--vehicle", f"0=udpin:127.0.0.1:{udp}",
-                                               "--connect", endpoint, "--mode", "client", "--namespace", ns],
-                                              stdin=subprocess.DEVNULL))
+                sub = session.declare_subscriber(
+                    Keys(ns).robot(0, "cmd"),
+                    lambda s: commands.append((time.monotonic(), msgpack.unpackb(s.payload.to_bytes())["angular"])),
+                )
+                procs.append(
+                    subprocess.Popen(
+                        [
+                            *SWARM,
+                            "bridge",
+                            "vehicles",
+                            "--vehicle",
+                            f"0=udpin:127.0.0.1:{udp}",
+                            "--connect",
+                            endpoint,
+                            "--mode",
+                            "client",
+                            "--namespace",
+                            ns,
+                        ],
+                        stdin=subprocess.DEVNULL,
+                    )
+                )
                 deadline = time.monotonic() + 60
                 while not setpoints and time.monotonic() < deadline:
                     time.sleep(0.1)
@@ -116,10 +159,14 @@ def main() -> None:
     lat = latencies(commands, setpoints) * 1e3
     if lat.size == 0:
         raise SystemExit("no command reached the vehicle")
-    print(f"commands {len(commands)}, matched {lat.size}, setpoints {len(setpoints)}, "
-          f"heard first by the bridge {np.mean(lat < 0) * 100:.1f} %")
-    print(f"command on Zenoh -> setpoint on the wire: p50 {np.percentile(lat, 50):.2f} ms, "
-          f"p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms")
+    print(
+        f"commands {len(commands)}, matched {lat.size}, setpoints {len(setpoints)}, "
+        f"heard first by the bridge {np.mean(lat < 0) * 100:.1f} %"
+    )
+    print(
+        f"command on Zenoh -> setpoint on the wire: p50 {np.percentile(lat, 50):.2f} ms, "
+        f"p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms"
+    )
 
 
 if __name__ == "__main__":

@@ -25,20 +25,51 @@ SWARM = [sys.executable, "-P", "-m", "swarm"]
 
 def run(policy: Path, drop: float, delay: float, episodes: int, speed: float, work: Path) -> dict:
     record = work / f"ticks-{uuid.uuid4().hex[:6]}.jsonl"
-    done = subprocess.run([*SWARM, "up", "--mission", "box", "--policy", str(policy), "--episodes", str(episodes),
-                           "--speed", str(speed), "--drop", str(drop), "--delay", str(delay), "--jitter",
-                           str(delay / 4), "--seed", "11", "--record", str(record), "--json",
-                           "--namespace", f"bench{uuid.uuid4().hex[:8]}"],
-                          capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+    done = subprocess.run(
+        [
+            *SWARM,
+            "up",
+            "--mission",
+            "box",
+            "--policy",
+            str(policy),
+            "--episodes",
+            str(episodes),
+            "--speed",
+            str(speed),
+            "--drop",
+            str(drop),
+            "--delay",
+            str(delay),
+            "--jitter",
+            str(delay / 4),
+            "--seed",
+            "11",
+            "--record",
+            str(record),
+            "--json",
+            "--namespace",
+            f"bench{uuid.uuid4().hex[:8]}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        stdin=subprocess.DEVNULL,
+    )
     if done.returncode != 0:
         raise SystemExit(f"swarm up failed: {done.stderr.strip().splitlines()[-1]}")
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     ticks = [json.loads(line) for line in record.read_text().splitlines()]
     ages = np.array([t["ages"] for t in ticks if t["step"] > 30])
     late = max(t["late"] for t in ticks)
-    return {"drop": drop, "delay": delay, "success": summary["successes"] / summary["episodes"],
-            "return": float(np.mean(summary["returns"])), "age_ms": float(np.median(ages) * 1e3),
-            "late": late / len(ticks)}
+    return {
+        "drop": drop,
+        "delay": delay,
+        "success": summary["successes"] / summary["episodes"],
+        "return": float(np.mean(summary["returns"])),
+        "age_ms": float(np.median(ages) * 1e3),
+        "late": late / len(ticks),
+    }
 
 
 def main() -> None:
@@ -54,8 +85,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         policy = work / "box.json"
-        subprocess.run([*SWARM, "train", "--mission", "box", "--episodes", "300", "--out", str(policy)],
-                       check=True, capture_output=True)
+        subprocess.run(
+            [*SWARM, "train", "--mission", "box", "--episodes", "300", "--out", str(policy)],
+            check=True,
+            capture_output=True,
+        )
         rows = []
         print(f"box, {args.episodes} episodes a cell, real time × {args.speed:g}, jitter = delay / 4")
         print(f"{'drop':>5} {'delay ms':>8} {'success':>8} {'return':>8} {'latency ms':>10} {'late':>6}")
@@ -63,8 +97,11 @@ def main() -> None:
             for drop in drops:
                 r = run(policy, drop, delay, args.episodes, args.speed, work)
                 rows.append(r)
-                print(f"{drop:5.2f} {delay:8.0f} {r['success']:8.0%} {r['return']:8.2f} {r['age_ms']:10.1f} "
-                      f"{r['late']:6.1%}", flush=True)
+                print(
+                    f"{drop:5.2f} {delay:8.0f} {r['success']:8.0%} {r['return']:8.2f} {r['age_ms']:10.1f} "
+                    f"{r['late']:6.1%}",
+                    flush=True,
+                )
     if args.plot is not None:
         import matplotlib
 

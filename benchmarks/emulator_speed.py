@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-
 from swarm.net.session import ZenohOptions, free_tcp_port
 
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -57,17 +56,23 @@ def echo(endpoint: str, ids: list[int], ns: str, n: int, exchange: bool) -> None
     the states of its two neighbours on a ring (the emulator's extra hop).
     """
     sessions = [_client(endpoint) for _ in ids]
-    inbox: "queue.SimpleQueue[tuple[str, int, bytes]]" = queue.SimpleQueue()
+    inbox: queue.SimpleQueue[tuple[str, int, bytes]] = queue.SimpleQueue()
     pubs, states, subs = {}, {}, []
     for s, i in zip(sessions, ids):
         pubs[i] = s.declare_publisher(f"{ns}/robot/{i}/cmd", congestion_control=BLOCK, express=True)
         states[i] = s.declare_publisher(f"{ns}/robot/{i}/state", congestion_control=BLOCK, express=True)
-        subs.append(s.declare_subscriber(f"{ns}/robot/{i}/odom",
-                                         lambda sample, i=i: inbox.put(("odom", i, sample.payload.to_bytes()))))
+        subs.append(
+            s.declare_subscriber(
+                f"{ns}/robot/{i}/odom", lambda sample, i=i: inbox.put(("odom", i, sample.payload.to_bytes()))
+            )
+        )
         if exchange:
             for j in ((i - 1) % n, (i + 1) % n):
-                subs.append(s.declare_subscriber(f"{ns}/robot/{j}/state",
-                                                 lambda sample, i=i: inbox.put(("state", i, sample.payload.to_bytes()))))
+                subs.append(
+                    s.declare_subscriber(
+                        f"{ns}/robot/{j}/state", lambda sample, i=i: inbox.put(("state", i, sample.payload.to_bytes()))
+                    )
+                )
     tokens = [s.liveliness().declare_token(f"{ns}/alive/echo/{i}") for s, i in zip(sessions, ids)]
     heard: dict[tuple[int, bytes], int] = {}
     try:
@@ -95,9 +100,10 @@ def barrier_world(endpoint: str, n: int, ns: str, seconds: float) -> None:
     """The world of the barrier: prints ticks/s over ``seconds``."""
     with _client(endpoint) as s:
         pubs = [s.declare_publisher(f"{ns}/robot/{i}/odom", congestion_control=BLOCK, express=True) for i in range(n)]
-        inbox: "queue.SimpleQueue[tuple[str, bytes]]" = queue.SimpleQueue()
-        sub = s.declare_subscriber(f"{ns}/robot/*/cmd",
-                                   lambda sample: inbox.put((str(sample.key_expr), sample.payload.to_bytes())))
+        inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        sub = s.declare_subscriber(
+            f"{ns}/robot/*/cmd", lambda sample: inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+        )
         deadline = time.monotonic() + 60
         while len(list(s.liveliness().get(f"{ns}/alive/echo/*", timeout=1.0))) < n:
             if time.monotonic() > deadline:
@@ -134,11 +140,17 @@ def bare_barrier(n: int, per: int, seconds: float, exchange: bool = False) -> fl
     endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench{os.getpid()}"
     me = [sys.executable, __file__]
     with ZenohOptions("router", (), (endpoint,)).open():
-        echoes = [subprocess.Popen([*me, "echo", endpoint, ns, ",".join(map(str, g)), str(n), str(int(exchange))])
-                  for g in _groups(n, per)]
+        echoes = [
+            subprocess.Popen([*me, "echo", endpoint, ns, ",".join(map(str, g)), str(n), str(int(exchange))])
+            for g in _groups(n, per)
+        ]
         try:
-            out = subprocess.run([*me, "barrier-world", endpoint, ns, str(n), str(seconds)], capture_output=True,
-                                 text=True, timeout=seconds + 120)
+            out = subprocess.run(
+                [*me, "barrier-world", endpoint, ns, str(n), str(seconds)],
+                capture_output=True,
+                text=True,
+                timeout=seconds + 120,
+            )
         finally:
             for p in echoes:
                 try:
@@ -157,8 +169,26 @@ def bare_barrier(n: int, per: int, seconds: float, exchange: bool = False) -> fl
 def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict:
     """Run ``swarm up`` for about ``seconds`` and measure what its world publishes."""
     endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench{os.getpid()}{clock}"
-    argv = [sys.executable, "-P", "-m", "swarm", "up", "--mission", "convoy", "--policy", str(policy), "--clock", clock,
-            "--namespace", ns, "--listen", endpoint, "--robots-per-process", str(per), "--json"]
+    argv = [
+        sys.executable,
+        "-P",
+        "-m",
+        "swarm",
+        "up",
+        "--mission",
+        "convoy",
+        "--policy",
+        str(policy),
+        "--clock",
+        clock,
+        "--namespace",
+        ns,
+        "--listen",
+        endpoint,
+        "--robots-per-process",
+        str(per),
+        "--json",
+    ]
     up = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     arrivals: list[tuple[float, dict]] = []
     lock = threading.Lock()
@@ -212,8 +242,10 @@ def main() -> None:
     from swarm.policy_file import PolicyFile
     from swarm.training import train
 
-    print(f"{'N':>3} {'per':>3} {'bare ticks/s':>12} {'bare+exchange':>13} {'lockstep':>9} {'ratio':>6} "
-          f"{'late %':>7} {'p50 ms':>7} {'p99 ms':>7}")
+    print(
+        f"{'N':>3} {'per':>3} {'bare ticks/s':>12} {'bare+exchange':>13} {'lockstep':>9} {'ratio':>6} "
+        f"{'late %':>7} {'p50 ms':>7} {'p99 ms':>7}"
+    )
     with tempfile.TemporaryDirectory() as work:
         for n in args.robots:
             model = Model.from_config(config.load("convoy", robots=n))
@@ -230,9 +262,12 @@ def main() -> None:
                 row["realtime"] = emulator(n, per, "realtime", args.seconds, path)
             lock = row.get("lockstep", {}).get("ticks_per_s", float("nan"))
             rt = row.get("realtime", {})
-            print(f"{n:>3} {per:>3} {bare:>12.0f} {exchange:>13.0f} {lock:>9.0f} {lock / bare:>6.2f} "
-                  f"{100 * rt.get('late_fraction', float('nan')):>7.2f} {rt.get('age_p50_ms', float('nan')):>7.2f} "
-                  f"{rt.get('age_p99_ms', float('nan')):>7.2f}", flush=True)
+            print(
+                f"{n:>3} {per:>3} {bare:>12.0f} {exchange:>13.0f} {lock:>9.0f} {lock / bare:>6.2f} "
+                f"{100 * rt.get('late_fraction', float('nan')):>7.2f} {rt.get('age_p50_ms', float('nan')):>7.2f} "
+                f"{rt.get('age_p99_ms', float('nan')):>7.2f}",
+                flush=True,
+            )
             print(json.dumps(row), file=sys.stderr)
 
 

@@ -26,8 +26,9 @@ def measure(robots: int, batch: int, seconds: float, repeat: int) -> tuple[float
     model = Model.from_config(table)
     rng = np.random.default_rng(0)
     # An untrained table: ties broken at random, so every behavior runs, with tuning on.
-    policy = TrainedPolicy(np.zeros((model.mission.n_states, len(model.library.behaviors))),
-                           ParameterStore.uniform(model.library, rng))
+    policy = TrainedPolicy(
+        np.zeros((model.mission.n_states, len(model.library.behaviors))), ParameterStore.uniform(model.library, rng)
+    )
     best = 0.0
     for r in range(repeat):
         jobs = [Job(episode_seed(r, 9, i), policy.episode, i) for i in range(batch)]

@@ -24,8 +24,8 @@ import numpy as np
 import psutil
 import zenoh
 
-from swarm.net.session import Keys, ZenohOptions
 from swarm import wire
+from swarm.net.session import Keys, ZenohOptions
 
 SWARM = [sys.executable, "-P", "-m", "swarm"]
 N = 5
@@ -70,11 +70,16 @@ def main() -> None:
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="flood-"))
     policy = work / "box.json"
-    subprocess.run([*SWARM, "train", "--mission", "box", "--episodes", "30", "--out", str(policy)], check=True,
-                   capture_output=True)
+    subprocess.run(
+        [*SWARM, "train", "--mission", "box", "--episodes", "30", "--out", str(policy)], check=True, capture_output=True
+    )
     ns = f"flood{uuid.uuid4().hex[:8]}"
-    up = subprocess.Popen([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policy),
-                           "--episodes", "0", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    up = subprocess.Popen(
+        [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policy), "--episodes", "0", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         launcher = psutil.Process(up.pid)
         deadline = time.monotonic() + 60
@@ -107,10 +112,12 @@ def main() -> None:
                 time.sleep(args.settle)
                 now = rss(procs)
                 total = sum(now.values())
-                print(f"wave {wave + 1}: {args.payloads} payloads, {size:.0f} MB in {took:.1f} s; "
-                      f"RSS {total:8.1f} MB ({100 * (total / sum(before.values()) - 1):+.1f} %), "
-                      f"rejected {status.get('rejected', {}).get('total', '?')}   "
-                      + "  ".join(f"{k}: {v:.0f}" for k, v in now.items()))
+                print(
+                    f"wave {wave + 1}: {args.payloads} payloads, {size:.0f} MB in {took:.1f} s; "
+                    f"RSS {total:8.1f} MB ({100 * (total / sum(before.values()) - 1):+.1f} %), "
+                    f"rejected {status.get('rejected', {}).get('total', '?')}   "
+                    + "  ".join(f"{k}: {v:.0f}" for k, v in now.items())
+                )
             sub.undeclare()
     finally:
         up.terminate()

@@ -25,13 +25,26 @@ def main() -> None:
     times = []
     with tempfile.TemporaryDirectory() as where:
         for _ in range(args.repeat):
-            command = [sys.executable, "-m", "swarm.cli", "train", "--mission", args.mission,
-                       "--episodes", str(args.episodes), "--out", str(Path(where) / "policy.json")]
+            command = [
+                sys.executable,
+                "-m",
+                "swarm.cli",
+                "train",
+                "--mission",
+                args.mission,
+                "--episodes",
+                str(args.episodes),
+                "--out",
+                str(Path(where) / "policy.json"),
+            ]
             start = time.perf_counter()
             subprocess.run(command, check=True, capture_output=True)
             times.append(time.perf_counter() - start)
-    print(f"swarm train --mission {args.mission} --episodes {args.episodes}: "
-          + ", ".join(f"{t:.1f} s" for t in times) + f" (best {min(times):.1f} s)")
+    print(
+        f"swarm train --mission {args.mission} --episodes {args.episodes}: "
+        + ", ".join(f"{t:.1f} s" for t in times)
+        + f" (best {min(times):.1f} s)"
+    )
 
 
 if __name__ == "__main__":

@@ -19,20 +19,20 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import zenoh
 
-from swarm.net.process import Participant
-from swarm.net.session import Presence, Received, wait_alive
 from swarm import wire
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator
 from swarm.graphs import MIN_TEAM
-from swarm.learning import exploration_rate
+from swarm.learning import schedules
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received, wait_alive
 from swarm.policies import EpisodePolicy, Learner, Policy
 from swarm.robot import from_poses
 from swarm.run import RunSpec
@@ -57,9 +57,15 @@ class EpisodeSummary:
 
     def as_dict(self, dt: float) -> dict:
         return {
-            "episode": self.episode, "return": self.ret, "steps": self.steps, "reached": self.reached,
-            "time_to_goal": self.steps * dt if self.reached else None, "collisions": self.collisions,
-            "min_separation": self.min_separation, "switches": self.switches, "paused": self.paused,
+            "episode": self.episode,
+            "return": self.ret,
+            "steps": self.steps,
+            "reached": self.reached,
+            "time_to_goal": self.steps * dt if self.reached else None,
+            "collisions": self.collisions,
+            "min_separation": self.min_separation,
+            "switches": self.switches,
+            "paused": self.paused,
             "degraded": self.degraded,
         }
 
@@ -75,9 +81,7 @@ class Learning:
     alphas: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        spec, k = self.learner.spec, np.arange(self.episodes)
-        self.epsilons = exploration_rate(k, self.episodes, spec.epsilon_start, spec.epsilon_end)
-        self.alphas = exploration_rate(k, self.episodes, spec.alpha, spec.alpha_end)
+        self.epsilons, self.alphas = schedules(self.learner.spec, self.episodes)
 
     def episode(self, e: int) -> EpisodePolicy:
         k = min(e, self.episodes - 1)
@@ -87,7 +91,9 @@ class Learning:
 class CoordinatorProcess:
     """The coordinator of one swarm run (see the module docstring)."""
 
-    def __init__(self, participant: Participant, spec: RunSpec, policy: Policy | None, learning: Learning | None = None):
+    def __init__(
+        self, participant: Participant, spec: RunSpec, policy: Policy | None, learning: Learning | None = None
+    ):
         if (policy is None) == (learning is None):
             raise ValueError("give a policy to run or a learner, not both")
         self.p, self.spec, self.policy, self.learning = participant, spec, policy, learning
@@ -123,7 +129,9 @@ class CoordinatorProcess:
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
         box.subscribe(session, keys.all_robots("override"), "override")  # shown: who takes robots from the swarm
-        self.overrides: dict[int, tuple[dict, str]] = {}  # robot -> its latest override and the session it came from
+        self.overrides: dict[
+            int, tuple[dict, str | None]
+        ] = {}  # robot -> its latest override and the session it came from
         self._queryable = session.declare_queryable(keys.run, self._answer)
         # A robot that (re)joins mid-behavior asks for it: behaviors are put only at a switch.
         self._behavior_queryable = session.declare_queryable(keys.behavior, self._answer_behavior)
@@ -180,23 +188,40 @@ class CoordinatorProcess:
         m, g = int(c.behavior[0]), c.graph
         phi = complex(c.phi[0])
         self.behavior_payload = wire.encode(
-            "behavior", tick=tick, epoch=self.epoch, behavior=lib.names[m], theta=float(c.theta[0]),
-            phi=[phi.real, phi.imag], cyclic=bool(g.cyclic[0]), adjacency=g.adjacency[0].tolist(),
-            lengths2=g.lengths2[0].tolist(), leader_gain=g.leader_gain[0].tolist(), prev=g.prev[0].tolist(),
-            next=g.nxt[0].tolist(), members=self.members().tolist(),
+            "behavior",
+            tick=tick,
+            epoch=self.epoch,
+            behavior=lib.names[m],
+            theta=float(c.theta[0]),
+            phi=[phi.real, phi.imag],
+            cyclic=bool(g.cyclic[0]),
+            adjacency=g.adjacency[0].tolist(),
+            lengths2=g.lengths2[0].tolist(),
+            leader_gain=g.leader_gain[0].tolist(),
+            prev=g.prev[0].tolist(),
+            next=g.nxt[0].tolist(),
+            members=self.members().tolist(),
         )
         self.p.out.put(self.p.keys.behavior, self.behavior_payload)
-        self.switches.append({"tick": tick, "episode": self.episode, "behavior": lib.names[m],
-                              "theta": float(c.theta[0]), "state": int(c.state[0])})
+        self.switches.append(
+            {
+                "tick": tick,
+                "episode": self.episode,
+                "behavior": lib.names[m],
+                "theta": float(c.theta[0]),
+                "state": int(c.state[0]),
+            }
+        )
 
     def _publish_params(self, tick: int) -> None:
         c = self.c
         phi = complex(c.phi[0])
         self.epoch_at[tick] = self.epoch
         self.epoch_at.pop(tick - 64, None)
-        self.p.out.put(self.p.keys.params, wire.encode(
-            "params", tick=tick, epoch=self.epoch, theta=float(c.theta[0]), phi=[phi.real, phi.imag]
-        ))
+        self.p.out.put(
+            self.p.keys.params,
+            wire.encode("params", tick=tick, epoch=self.epoch, theta=float(c.theta[0]), phi=[phi.real, phi.imag]),
+        )
 
     def members(self) -> np.ndarray:
         """The robots the running behavior's graph spans (ascending)."""
@@ -218,16 +243,29 @@ class CoordinatorProcess:
     def _begin(self, env_msg: dict, x: np.ndarray, env: dict) -> None:
         self.episode = env_msg["episode"]
         _, policy_rng = self.spec.generators(self.episode)
-        policy = self.learning.episode(self.episode) if self.learning else self.policy.episode(policy_rng)
+        if self.learning is not None:
+            policy = self.learning.episode(self.episode)
+        else:
+            assert self.policy is not None  # one of the two (checked when built)
+            policy = self.policy.episode(policy_rng)
         self.degraded_steps = 0
         self.c.begin(0, policy, policy_rng, x[0], env)
 
     def _finish(self, env_msg: dict) -> None:
         c = self.c
-        self.finished.append(EpisodeSummary(
-            env_msg["episode"], float(c.ret[0]), env_msg["step"], env_msg["reached"], env_msg["collisions"],
-            env_msg["min_separation"], len(c.intervals[0]), env_msg["paused"], self.degraded_steps * self.model.dt,
-        ))
+        self.finished.append(
+            EpisodeSummary(
+                env_msg["episode"],
+                float(c.ret[0]),
+                env_msg["step"],
+                env_msg["reached"],
+                env_msg["collisions"],
+                env_msg["min_separation"],
+                len(c.intervals[0]),
+                env_msg["paused"],
+                self.degraded_steps * self.model.dt,
+            )
+        )
         done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
         if self.learning is not None:
             self.learning.checkpoint(self.learning.learner, done)
@@ -253,6 +291,7 @@ class CoordinatorProcess:
             self._finish(env_msg)
             return
         if step > 0:
+            assert shares is not None, "a tick after the first comes with the robots' shares"
             energy = np.add.reduce(shares[None], axis=-1)
             self.energy = float(energy[0])
             due, converged = c.due(energy, np.array([step]), np.zeros(1, dtype=bool))
@@ -284,7 +323,7 @@ class CoordinatorProcess:
             return None
         return env_msg, self._of_members(self.shares[self.tick])
 
-    def _awaited(self) -> np.ndarray:
+    def _awaited(self) -> np.ndarray | slice:
         """Whose shares a lockstep tick waits for: every robot's, or in a degraded run the members' still in the
         team."""
         if not self.spec.degrade:
@@ -304,23 +343,33 @@ class CoordinatorProcess:
     def rejected(self) -> dict:
         """The payloads dropped so far: the coordinator's own (by reason), the world's and the robots'."""
         own = dict(self.p.mailbox.rejected.counts)
-        rejected = {"coordinator": sum(own.values()), "world": self.world_rejects,
-                    "robots": int(self.robot_rejects.sum()), "reasons": own}
-        rejected["total"] = rejected["coordinator"] + rejected["world"] + rejected["robots"]
-        return rejected
+        coordinator, world, robots = sum(own.values()), self.world_rejects, int(self.robot_rejects.sum())
+        return {
+            "coordinator": coordinator,
+            "world": world,
+            "robots": robots,
+            "reasons": own,
+            "total": coordinator + world + robots,
+        }
 
     def overridden(self) -> list[dict]:
         """The robots an operator has taken from the swarm now, by the rule the robots obey, and by whom."""
         bridge_up = self.presence.up("bridge", OVERRIDING_BRIDGE)
-        return [{"robot": i, "override": describe(msg), "session": source,
-                 "bridge": f"bridge/{OVERRIDING_BRIDGE}"}
-                for i, (msg, source) in sorted(self.overrides.items()) if in_force(msg, bridge_up)]
+        return [
+            {"robot": i, "override": describe(msg), "session": source, "bridge": f"bridge/{OVERRIDING_BRIDGE}"}
+            for i, (msg, source) in sorted(self.overrides.items())
+            if in_force(msg, bridge_up)
+        ]
 
     def outcome(self) -> dict:
         """The run as it ended: every finished episode, whether its episodes are all done, the stop that ended it
         otherwise (its reason and the session it came from), and the payloads dropped."""
-        return {"episodes": [e.as_dict(self.model.dt) for e in self.finished], "done": self.done,
-                "stopped_by": self.p.stopped_by, "rejected": self.rejected()}
+        return {
+            "episodes": [e.as_dict(self.model.dt) for e in self.finished],
+            "done": self.done,
+            "stopped_by": self.p.stopped_by,
+            "rejected": self.rejected(),
+        }
 
     def status(self) -> bytes:
         c, lib = self.c, self.model.library
@@ -329,17 +378,29 @@ class CoordinatorProcess:
         rejected = self.rejected()
         shares = self.latest_share if self.realtime else self.shares.get(self.tick - 1, np.zeros(self.model.n))
         return wire.encode(
-            "status", tick=self.tick, episode=max(self.episode, 0), behavior=lib.names[int(c.behavior[0])],
-            epoch=max(self.epoch, 0), theta=float(c.theta[0]), phi=[phi.real, phi.imag],
-            energy=self.energy if np.isfinite(self.energy) else 0.0, threshold=float(c.threshold[0]),
+            "status",
+            tick=self.tick,
+            episode=max(self.episode, 0),
+            behavior=lib.names[int(c.behavior[0])],
+            epoch=max(self.epoch, 0),
+            theta=float(c.theta[0]),
+            phi=[phi.real, phi.imag],
+            energy=self.energy if np.isfinite(self.energy) else 0.0,
+            threshold=float(c.threshold[0]),
             shares=np.nan_to_num(shares, nan=0.0, posinf=0.0).tolist(),
             q=[] if q is None else np.asarray(q).tolist(),
             episodes=[e.as_dict(self.model.dt) for e in self.finished[-KEEP_EPISODES:]],
-            switches=list(self.switches), rejected=rejected, done=self.done,
-            alive={"world": "0" in self.presence.ids("world"),
-                   "robots": [int(i) for i in self.presence.ids("agent") if i.isdigit()]},
-            lost=self.presence.losses(), waiting=self.presence.missing(self.model.n, "world", self.spec.degrade),
-            team=self.members().tolist(), overrides=self.overridden(),
+            switches=list(self.switches),
+            rejected=rejected,
+            done=self.done,
+            alive={
+                "world": "0" in self.presence.ids("world"),
+                "robots": [int(i) for i in self.presence.ids("agent") if i.isdigit()],
+            },
+            lost=self.presence.losses(),
+            waiting=self.presence.missing(self.model.n, "world", self.spec.degrade),
+            team=self.members().tolist(),
+            overrides=self.overridden(),
         )
 
     def _advance(self) -> None:

@@ -47,7 +47,7 @@ class BarrierSpec:
     right_hand: float
 
     @classmethod
-    def from_config(cls, table: Table) -> "BarrierSpec":
+    def from_config(cls, table: Table) -> BarrierSpec:
         raw = dict(table["barrier"])
         passes = int(raw.pop("steering_passes"))
         return cls(steering_passes=passes, **{k: float(v) for k, v in raw.items()})
@@ -113,7 +113,9 @@ def steer(
             short = np.maximum(slack + _dot(diff, u), 0.0) * inv_dist2  # shortfall / ‖diff‖, per unit of diff
             u = u + turn * np.add.reduce(short * diff, axis=-2)
         # Per axis: -γ_w·(c - lo) ≤ u ≤ γ_w·(hi - c).
-        u = np.minimum(np.maximum(u.real, low.real), high.real) + 1j * np.minimum(np.maximum(u.imag, low.imag), high.imag)
+        u = np.minimum(np.maximum(u.real, low.real), high.real) + 1j * np.minimum(
+            np.maximum(u.imag, low.imag), high.imag
+        )
     return u
 
 

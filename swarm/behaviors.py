@@ -77,7 +77,9 @@ def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavio
         return Behavior(name, adj, lengths, gain if led else none, template, False, led, led, "around_centroid")
     if name == "cyclic_pursuit":
         # No consensus edges: the directed cycle is fixed when the behavior starts.
-        return Behavior(name, np.zeros((n, n)), np.ones((n, n)), none, graphs.polygon(n), True, True, False, "around_phi")
+        return Behavior(
+            name, np.zeros((n, n)), np.ones((n, n)), none, graphs.polygon(n), True, True, False, "around_phi"
+        )
     if name == "leader_follower":
         adj, template = graphs.chain(n), graphs.line(n)
         return Behavior(name, adj, graphs.edge_lengths(adj, template), gain, template, False, True, True, "from_leader")

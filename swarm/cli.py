@@ -40,17 +40,22 @@ MissionOpt = typer.Option(..., "--mission", "-m", help="convoy or box")
 RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")
 SeedOpt = typer.Option(0, "--seed", help="training seed")
 TrainEpisodesOpt = typer.Option(None, "--train-episodes", help="episodes when training first")
-ConfigOpt = typer.Option(None, "--config", help="TOML file overriding any constant of the mission, robot or library files")
+ConfigOpt = typer.Option(
+    None, "--config", help="TOML file overriding any constant of the mission, robot or library files"
+)
 
 
 def _model(mission: str, config_file: Optional[Path], robots: Optional[int]) -> Model:
     return Model.from_config(config.load(mission, config_file, robots))
 
 
-def _policy_or_model(mission: Optional[str], policy: Optional[Path], config_file: Optional[Path],
-                     robots: Optional[int]) -> tuple[Optional[PolicyFile], Model]:
+def _policy_or_model(
+    mission: Optional[str], policy: Optional[Path], config_file: Optional[Path], robots: Optional[int]
+) -> tuple[Optional[PolicyFile], Model]:
     """The policy file and its model, or (without ``--policy``) the model of the mission's configuration."""
     if policy is None:
+        if mission is None:
+            raise SwarmError("give --mission (or --policy)")
         return None, _model(mission, config_file, robots)
     if config_file is not None or robots is not None:
         raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
@@ -127,7 +132,9 @@ def _train_first(model: Model, episodes: Optional[int], quiet: bool, why: str) -
 def train(
     mission: str = MissionOpt,
     robots: Optional[int] = RobotsOpt,
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="training episodes (default: the mission file's, 1000)"),
+    episodes: Optional[int] = typer.Option(
+        None, "--episodes", help="training episodes (default: the mission file's, 1000)"
+    ),
     seed: int = SeedOpt,
     out: Optional[Path] = typer.Option(None, "--out", help="policy file to write (default: <mission>.policy.json)"),
     config_file: Optional[Path] = ConfigOpt,
@@ -157,7 +164,13 @@ def _table(rep: dict) -> Table:
         ttg = "—" if row["mean_time_to_goal"] is None else f"{row['mean_time_to_goal']:.1f}"
         style = "bold" if name == "trained" else None
         table.add_row(
-            name, f"{row['mean_return']:.2f}", f"{row['std_return']:.2f}", success, ttg, str(row["collisions"]), style=style
+            name,
+            f"{row['mean_return']:.2f}",
+            f"{row['std_return']:.2f}",
+            success,
+            ttg,
+            str(row["collisions"]),
+            style=style,
         )
     return table
 
@@ -200,17 +213,30 @@ def evaluate_command(
 # --- the emulator's processes ------------------------------------------------------
 
 ModeOpt = typer.Option("peer", "--mode", help="zenoh mode: peer, client or router")
-ConnectOpt = typer.Option([], "--connect", "-e", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+ConnectOpt = typer.Option(
+    [], "--connect", "-e", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)"
+)
 ListenOpt = typer.Option([], "--listen", "-l", help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-ScoutOpt = typer.Option(False, "--multicast-scouting/--no-multicast-scouting", help="find peers by multicast (off: explicit endpoints)")
+ScoutOpt = typer.Option(
+    False, "--multicast-scouting/--no-multicast-scouting", help="find peers by multicast (off: explicit endpoints)"
+)
 ZenohConfigOpt = typer.Option(None, "--zenoh-config", help="zenoh JSON5 config file (TLS, access control, ...)")
-NamespaceOpt = typer.Option("swarm", "--namespace", help="key prefix of this swarm; swarms in different namespaces never meet")
+NamespaceOpt = typer.Option(
+    "swarm", "--namespace", help="key prefix of this swarm; swarms in different namespaces never meet"
+)
 LeaseOpt = typer.Option(2.0, "--lease", help="seconds of silence before a peer counts as gone (zenoh's link lease)")
 WaitOpt = typer.Option(60.0, "--wait", help="seconds to wait for the coordinator to answer")
 
 
-def _zenoh(mode: str, connect: list[str], listen: list[str], scouting: bool, zenoh_config: Optional[Path],
-           namespace: str, lease: float | None = None):
+def _zenoh(
+    mode: str,
+    connect: list[str],
+    listen: list[str],
+    scouting: bool,
+    zenoh_config: Optional[Path],
+    namespace: str,
+    lease: float | None = None,
+):
     from swarm.net.session import ZenohOptions
 
     options = ZenohOptions(mode, tuple(connect), tuple(listen), scouting, zenoh_config, namespace, lease)
@@ -220,8 +246,13 @@ def _zenoh(mode: str, connect: list[str], listen: list[str], scouting: bool, zen
 
 @app.command("world")
 def world_command(
-    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    mode: str = ModeOpt,
+    connect: list[str] = ConnectOpt,
+    listen: list[str] = ListenOpt,
+    scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    namespace: str = NamespaceOpt,
+    wait: float = WaitOpt,
     lease: float = LeaseOpt,
 ) -> None:
     """The world process: integrates the robots' commands, moves the target or box, senses."""
@@ -234,8 +265,13 @@ def world_command(
 def agent_command(
     robot: Optional[int] = typer.Option(None, "--id", help="the robot this process is"),
     ids: Optional[str] = typer.Option(None, "--ids", help="several robots in one process: 0-9 or 1,4,6-8"),
-    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    mode: str = ModeOpt,
+    connect: list[str] = ConnectOpt,
+    listen: list[str] = ListenOpt,
+    scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    namespace: str = NamespaceOpt,
+    wait: float = WaitOpt,
     lease: float = LeaseOpt,
 ) -> None:
     """A robot process: its neighbours' states in, its wheel command out."""
@@ -245,11 +281,16 @@ def agent_command(
         raise SwarmError("give --id I or --ids RANGE")
     if robot is not None:
         _check_count(robot, "--id", 0)
-    serve_agents(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease),
-                 [robot] if robot is not None else parse_ids(ids), wait)
+    serve_agents(
+        _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease),
+        [robot] if robot is not None else parse_ids(str(ids)),  # one of the two is given (checked above)
+        wait,
+    )
 
 
-bridge_app = typer.Typer(no_args_is_help=True, help="MAVLink 2 bridges: ground stations and real vehicles (docs/mavlink.md).")
+bridge_app = typer.Typer(
+    no_args_is_help=True, help="MAVLink 2 bridges: ground stations and real vehicles (docs/mavlink.md)."
+)
 app.add_typer(bridge_app, name="bridge")
 MAVLINK_SCHEMES = ("udpout", "udpin", "udp", "tcp", "tcpin")
 
@@ -259,18 +300,34 @@ def _check_mavlink_url(url: str, option: str) -> None:
     scheme, _, rest = url.partition(":")
     host, _, port = rest.rpartition(":")
     if scheme not in MAVLINK_SCHEMES or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise SwarmError(f"{option} {url!r}: expected {'|'.join(MAVLINK_SCHEMES)}:HOST:PORT, e.g. udpout:127.0.0.1:14550")
+        raise SwarmError(
+            f"{option} {url!r}: expected {'|'.join(MAVLINK_SCHEMES)}:HOST:PORT, e.g. udpout:127.0.0.1:14550"
+        )
 
 
 @bridge_app.command("gcs")
 def bridge_gcs_command(
-    mavlink: str = typer.Option("udpout:127.0.0.1:14550", "--mavlink", help="where ground stations listen (pymavlink endpoint)"),
+    mavlink: str = typer.Option(
+        "udpout:127.0.0.1:14550", "--mavlink", help="where ground stations listen (pymavlink endpoint)"
+    ),
     sysid_base: int = typer.Option(1, "--sysid-base", help="MAVLink system id of robot 0 (robot i is this + i)"),
     origin: str = typer.Option("0,0,0", "--origin", help="LAT,LON,ALT of the arena's (0, 0), for GLOBAL_POSITION_INT"),
-    rate: float = typer.Option(5.0, "--rate", help="telemetry messages per second, each (until a ground station sets it)"),
-    signing: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing: a file with the passphrase (as MAVProxy's 'signing setup' takes it) or 64 hex digits; unsigned commands are then refused"),
-    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    rate: float = typer.Option(
+        5.0, "--rate", help="telemetry messages per second, each (until a ground station sets it)"
+    ),
+    signing: Optional[Path] = typer.Option(
+        None,
+        "--signing-key",
+        help="MAVLink 2 signing: a file with the passphrase (as MAVProxy's 'signing setup' takes it) or 64 hex "
+        "digits; unsigned commands are then refused",
+    ),
+    mode: str = ModeOpt,
+    connect: list[str] = ConnectOpt,
+    listen: list[str] = ListenOpt,
+    scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    namespace: str = NamespaceOpt,
+    wait: float = WaitOpt,
     lease: float = LeaseOpt,
 ) -> None:
     """Every robot of a running swarm as its own MAVLink vehicle for ground stations; their commands as overrides."""
@@ -285,17 +342,33 @@ def bridge_gcs_command(
     key = _signing_key(signing) if signing is not None else None
     from swarm.launcher.mains import serve_gcs_bridge
 
-    serve_gcs_bridge(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, mavlink,
-                     sysid_base, where, rate, key)
+    serve_gcs_bridge(
+        _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease),
+        wait,
+        mavlink,
+        sysid_base,
+        where,
+        rate,
+        key,
+    )
 
 
 @bridge_app.command("vehicles")
 def bridge_vehicles_command(
-    vehicle: list[str] = typer.Option(..., "--vehicle", help="ROBOT=ENDPOINT: a real vehicle in place of that robot, e.g. 0=udpin:0.0.0.0:14540 (again for more)"),
+    vehicle: list[str] = typer.Option(
+        ...,
+        "--vehicle",
+        help="ROBOT=ENDPOINT: a real vehicle in place of that robot, e.g. 0=udpin:0.0.0.0:14540 (again for more)",
+    ),
     autopilot: str = typer.Option("ardupilot", "--autopilot", help="ardupilot (Rover, GUIDED) or px4 (OFFBOARD)"),
     signing: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file, as for bridge gcs"),
-    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, wait: float = WaitOpt,
+    mode: str = ModeOpt,
+    connect: list[str] = ConnectOpt,
+    listen: list[str] = ListenOpt,
+    scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    namespace: str = NamespaceOpt,
+    wait: float = WaitOpt,
     lease: float = LeaseOpt,
 ) -> None:
     """Real vehicles in place of robots: their positions are the robots', the robots' commands their setpoints."""
@@ -315,8 +388,9 @@ def bridge_vehicles_command(
     key = _signing_key(signing) if signing is not None else None
     from swarm.launcher.mains import serve_vehicle_bridge
 
-    serve_vehicle_bridge(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, endpoints,
-                         autopilot, key)
+    serve_vehicle_bridge(
+        _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, endpoints, autopilot, key
+    )
 
 
 def _signing_key(path: Path) -> bytes:
@@ -338,17 +412,21 @@ class Checkpointer:
     schedule: int
 
     def __call__(self, learner, episodes: int) -> None:
-        policy = PolicyFile(self.model.mission.name, self.model.table, learner.trained(), self.seed, episodes,
-                            self.schedule)
+        policy = PolicyFile(
+            self.model.mission.name, self.model.table, learner.trained(), self.seed, episodes, self.schedule
+        )
         policy_file.save(self.path, policy, self.model)
-
 
 
 ResumeOpt = typer.Option(False, "--resume", help="with --learn: go on from --checkpoint, at the episode after its last")
 DropOpt = typer.Option(0.0, "--drop", help="real time: probability each message to or from a robot is lost")
 DelayOpt = typer.Option(0.0, "--delay", help="real time: ms each message to or from a robot takes")
 JitterOpt = typer.Option(0.0, "--jitter", help="real time: ms of uniform jitter on --delay")
-DegradeOpt = typer.Option(False, "--degrade", help="a lost robot: carry on with the others, the graphs rebuilt for them (default: pause until it is back)")
+DegradeOpt = typer.Option(
+    False,
+    "--degrade",
+    help="a lost robot: carry on with the others, the graphs rebuilt for them (default: pause until it is back)",
+)
 
 
 @app.command("coordinator")
@@ -356,18 +434,32 @@ def coordinator_command(
     mission: Optional[str] = typer.Option(None, "--mission", "-m", help="convoy or box (default: the policy file's)"),
     policy: Optional[Path] = typer.Option(None, "--policy", help="policy file to run (or to start learning from)"),
     learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online, checkpointing after each episode"),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
+    checkpoint: Optional[Path] = typer.Option(
+        None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"
+    ),
     resume: bool = ResumeOpt,
-    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt, degrade: bool = DegradeOpt,
+    drop: float = DropOpt,
+    delay: float = DelayOpt,
+    jitter: float = JitterOpt,
+    degrade: bool = DegradeOpt,
     episodes: Optional[int] = typer.Option(None, "--episodes", help="episodes to run (default 0: until stopped)"),
     clock: str = typer.Option("realtime", "--clock", help="lockstep or realtime"),
     speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     robots: Optional[int] = RobotsOpt,
     config_file: Optional[Path] = ConfigOpt,
-    mode: str = ModeOpt, connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, lease: float = LeaseOpt,
-    summary: Optional[Path] = typer.Option(None, "--summary", help="write the run's outcome here as JSON when the coordinator leaves (how swarm up learns it)"),
+    mode: str = ModeOpt,
+    connect: list[str] = ConnectOpt,
+    listen: list[str] = ListenOpt,
+    scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    namespace: str = NamespaceOpt,
+    lease: float = LeaseOpt,
+    summary: Optional[Path] = typer.Option(
+        None,
+        "--summary",
+        help="write the run's outcome here as JSON when the coordinator leaves (how swarm up learns it)",
+    ),
 ) -> None:
     """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
     from swarm.launcher.mains import serve_coordinator
@@ -375,13 +467,39 @@ def coordinator_command(
     options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
     if summary is not None:
         _check_output(summary, "--summary")
-    spec, run_policy, learning = _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed,
-                                                    seed, robots, config_file, (drop, delay, jitter), degrade)
+    spec, run_policy, learning = _coordinator_setup(
+        mission,
+        policy,
+        learn,
+        checkpoint,
+        resume,
+        episodes,
+        clock,
+        speed,
+        seed,
+        robots,
+        config_file,
+        (drop, delay, jitter),
+        degrade,
+    )
     serve_coordinator(options, spec, run_policy, learning, summary)
 
 
-def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file,
-                       links=(0.0, 0.0, 0.0), degrade=False):
+def _coordinator_setup(
+    mission,
+    policy,
+    learn,
+    checkpoint,
+    resume,
+    episodes,
+    clock,
+    speed,
+    seed,
+    robots,
+    config_file,
+    links=(0.0, 0.0, 0.0),
+    degrade=False,
+):
     """The run, and the policy or learner, a coordinator starts with (all checks before any session).
 
     ``links``: ``--drop`` (probability), ``--delay`` and ``--jitter`` (ms) of the robots' links; ``degrade``:
@@ -389,15 +507,16 @@ def _coordinator_setup(mission, policy, learn, checkpoint, resume, episodes, clo
     """
     from dataclasses import replace
 
-    spec, policy, learning = _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed,
-                                        robots, config_file)
+    spec, policy, learning = _run_setup(
+        mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file
+    )
     drop, delay, jitter = links
     return replace(spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3, degrade=degrade), policy, learning
 
 
 def _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
     from swarm.coordinator import Learning
-    from swarm.engine import EVAL_STREAM, TRAIN_STREAM, LEARNER_STREAM
+    from swarm.engine import EVAL_STREAM, TRAIN_STREAM, learner_generator
     from swarm.policies import Learner
     from swarm.run import RunSpec
 
@@ -418,12 +537,12 @@ def _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, spee
     _check_output(path, "--checkpoint")
     if path.exists() and (policy is None or path.resolve() != Path(policy).resolve()):
         # Learning from scratch over an earlier run's checkpoint would lose it.
-        raise SwarmError(f"--checkpoint {path} exists: pass it as --policy to go on learning from it, "
-                         "--resume to continue its run, or choose another --checkpoint")
-    import numpy as np
+        raise SwarmError(
+            f"--checkpoint {path} exists: pass it as --policy to go on learning from it, "
+            "--resume to continue its run, or choose another --checkpoint"
+        )
 
-    learner = Learner(model.library, model.mission, model.learning,
-                      np.random.Generator(np.random.PCG64([seed, LEARNER_STREAM])))
+    learner = Learner(model.library, model.mission, model.learning, learner_generator(seed))
     if loaded is not None:  # continue from what the file learned
         _restore(learner, loaded)
     schedule = episodes or model.learning.episodes
@@ -483,23 +602,49 @@ def _resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, se
 def up_command(
     mission: str = MissionOpt,
     robots: Optional[int] = RobotsOpt,
-    policy: Optional[Path] = typer.Option(None, "--policy", help="policy file to run (default: train one first, in the engine)"),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="episodes to run, then stop (default 0: until Ctrl-C)"),
+    policy: Optional[Path] = typer.Option(
+        None, "--policy", help="policy file to run (default: train one first, in the engine)"
+    ),
+    episodes: Optional[int] = typer.Option(
+        None, "--episodes", help="episodes to run, then stop (default 0: until Ctrl-C)"
+    ),
     clock: str = typer.Option("realtime", "--clock", help="realtime (the 0.033 s step, scaled by --speed) or lockstep"),
     speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
-    learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"),
+    learn: bool = typer.Option(
+        False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"
+    ),
+    checkpoint: Optional[Path] = typer.Option(
+        None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"
+    ),
     resume: bool = ResumeOpt,
-    drop: float = DropOpt, delay: float = DelayOpt, jitter: float = JitterOpt, degrade: bool = DegradeOpt,
+    drop: float = DropOpt,
+    delay: float = DelayOpt,
+    jitter: float = JitterOpt,
+    degrade: bool = DegradeOpt,
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
     listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
-    remote_agents: Optional[str] = typer.Option(None, "--remote-agents", help="robots started elsewhere (swarm agent --id I --connect ...): 3,4"),
-    per_process: int = typer.Option(1, "--robots-per-process", help="robots hosted by each agent process (each still its own participant)"),
-    record: Optional[Path] = typer.Option(None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"),
+    remote_agents: Optional[str] = typer.Option(
+        None, "--remote-agents", help="robots started elsewhere (swarm agent --id I --connect ...): 3,4"
+    ),
+    per_process: int = typer.Option(
+        1, "--robots-per-process", help="robots hosted by each agent process (each still its own participant)"
+    ),
+    record: Optional[Path] = typer.Option(
+        None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"
+    ),
     namespace: str = NamespaceOpt,
-    zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", help="zenoh config file of the router (and of the other processes, without --member-config)"),
-    member_config: Optional[Path] = typer.Option(None, "--member-config", help="zenoh config file of the swarm's processes (credentials); they then connect as clients, through the router's access control"),
+    zenoh_config: Optional[Path] = typer.Option(
+        None,
+        "--zenoh-config",
+        help="zenoh config file of the router (and of the other processes, without --member-config)",
+    ),
+    member_config: Optional[Path] = typer.Option(
+        None,
+        "--member-config",
+        help="zenoh config file of the swarm's processes (credentials); they then connect as clients, through the "
+        "router's access control",
+    ),
     lease: float = LeaseOpt,
     config_file: Optional[Path] = ConfigOpt,
     train_episodes: Optional[int] = TrainEpisodesOpt,
@@ -521,23 +666,53 @@ def up_command(
     if member_config is not None:
         _zenoh("client", [], [], False, member_config, namespace, lease)
     remote = set(parse_ids(remote_agents)) if remote_agents else set()
-    coordinator_args = ["--clock", clock, "--speed", str(speed), "--drop", str(drop), "--delay", str(delay),
-                        "--jitter", str(jitter), *(["--degrade"] if degrade else [])]
+    coordinator_args = [
+        "--clock",
+        clock,
+        "--speed",
+        str(speed),
+        "--drop",
+        str(drop),
+        "--delay",
+        str(delay),
+        "--jitter",
+        str(jitter),
+        *(["--degrade"] if degrade else []),
+    ]
     links = (drop, delay, jitter)
     loaded = None
     if resume:  # the checkpoint holds the run: its configuration, seed and episodes
-        spec, _, _ = _coordinator_setup(mission, policy, learn, checkpoint, True, episodes, clock, speed, seed,
-                                        robots, config_file, links)
+        spec, _, _ = _coordinator_setup(
+            mission, policy, learn, checkpoint, True, episodes, clock, speed, seed, robots, config_file, links
+        )
         model, asked = spec.model(), spec.episodes
-        coordinator_args += ["--mission", mission, "--learn", "--resume", "--checkpoint",
-                             str(_checkpoint_path(checkpoint, mission))]
+        coordinator_args += [
+            "--mission",
+            mission,
+            "--learn",
+            "--resume",
+            "--checkpoint",
+            str(_checkpoint_path(checkpoint, mission)),
+        ]
     else:
         episodes, seed, asked = episodes or 0, seed or 0, episodes or 0
         coordinator_args += ["--episodes", str(episodes), "--seed", str(seed)]
         loaded, model = _policy_or_model(mission, policy, config_file, robots)
         if policy is not None or learn:  # everything the coordinator will check (a policy trained first: below)
-            _coordinator_setup(mission, policy, learn, checkpoint, False, episodes, clock, speed, seed,
-                               None if policy else robots, None if policy else config_file, links)
+            _coordinator_setup(
+                mission,
+                policy,
+                learn,
+                checkpoint,
+                False,
+                episodes,
+                clock,
+                speed,
+                seed,
+                None if policy else robots,
+                None if policy else config_file,
+                links,
+            )
         if learn:
             coordinator_args += ["--learn", "--checkpoint", str(_checkpoint_path(checkpoint, mission))]
     if any(i >= model.n for i in remote):
@@ -551,7 +726,9 @@ def up_command(
     with router:
         trained = None
         if not resume and loaded is None and not learn:
-            trained = _train_first(model, train_episodes, json_out, "no --policy given: training one first, in the engine")
+            trained = _train_first(
+                model, train_episodes, json_out, "no --policy given: training one first, in the engine"
+            )
         workdir = make_logs()
         if trained is not None:
             policy = workdir / "policy.json"
@@ -566,13 +743,27 @@ def up_command(
                 if config_file is not None:
                     coordinator_args += ["--config", str(config_file)]
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
-        plan = UpPlan(model.n, coordinator_args, endpoints, namespace, remote, zenoh_config, record, workdir,
-                      per_process, watch_env=reporter.live is not None, lease=lease,
-                      member_config=member_config, episodes=asked)
+        plan = UpPlan(
+            model.n,
+            coordinator_args,
+            endpoints,
+            namespace,
+            remote,
+            zenoh_config,
+            record,
+            workdir,
+            per_process,
+            watch_env=reporter.live is not None,
+            lease=lease,
+            member_config=member_config,
+            episodes=asked,
+        )
         if remote:
             where = endpoints[0].replace("0.0.0.0", "<this host>")
-            reporter.say(f"waiting for robot(s) {sorted(remote)}: start each with "
-                         f"swarm agent --id I --connect {where} --namespace {namespace}")
+            reporter.say(
+                f"waiting for robot(s) {sorted(remote)}: start each with "
+                f"swarm agent --id I --connect {where} --namespace {namespace}"
+            )
         outcome = run_swarm(plan, router, reporter.tick)
         reporter.close()
     reporter.summary(outcome)
@@ -587,8 +778,12 @@ def up_command(
 @app.command("status")
 def status_command(
     mode: str = typer.Option("client", "--mode", help="zenoh mode: client (default here), peer or router"),
-    connect: list[str] = ConnectOpt, listen: list[str] = ListenOpt, scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt, namespace: str = NamespaceOpt, lease: float = LeaseOpt,
+    connect: list[str] = ConnectOpt,
+    listen: list[str] = ListenOpt,
+    scouting: bool = ScoutOpt,
+    zenoh_config: Optional[Path] = ZenohConfigOpt,
+    namespace: str = NamespaceOpt,
+    lease: float = LeaseOpt,
     wait: float = typer.Option(10.0, "--wait", help="seconds to wait for the swarm to answer"),
     once: bool = typer.Option(False, "--once", help="print the swarm as it is now and exit"),
     json_out: bool = typer.Option(False, "--json", help="with --once: one JSON object"),

@@ -158,9 +158,7 @@ def merge(base: Table, override: Table, where: str) -> Table:
                 raise SwarmError(f"{where}: unknown constant {path}")
             default = merged[section][key]
             if not _same_type(default, value):
-                raise SwarmError(
-                    f"{where}: {path} must be {type(default).__name__}, got {type(value).__name__}"
-                )
+                raise SwarmError(f"{where}: {path} must be {type(default).__name__}, got {type(value).__name__}")
             if isinstance(default, list) and path == "mission.goal" and len(value) != len(default):
                 raise SwarmError(f"{where}: {path} must have {len(default)} entries")
             merged[section][key] = float(value) if isinstance(default, float) else value

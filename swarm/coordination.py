@@ -98,7 +98,9 @@ class Coordinator:
     def decide(self, b: int, s: int, x: np.ndarray, env: Env, step: int) -> None:
         """Team ``b``'s next behavior, chosen by its policy in state ``s`` at control points ``x``."""
         lib = self.library
-        decision = self.policies[b].decide(s, env, self.rngs[b])
+        policy, rng = self.policies[b], self.rngs[b]
+        assert policy is not None and rng is not None, "decide before begin"
+        decision = policy.decide(s, env, rng)
         m = decision.behavior
         self.behavior[b] = m
         self.theta[b], self.phi[b] = decision.theta, decision.phi
@@ -120,9 +122,9 @@ class Coordinator:
         """End team ``b``'s interval at ``step``; its policy learns from it."""
         m, s, reward = int(self.behavior[b]), int(self.state[b]), float(self.interval_reward[b])
         self.intervals[b].append(Interval(m, int(self.start[b]), step, reason, s, reward))
-        self.policies[b].interval_ended(
-            s, m, reward, s_next, reason == ENDED, float(self.theta[b]), complex(self.phi[b])
-        )
+        policy = self.policies[b]
+        assert policy is not None, "close before begin"
+        policy.interval_ended(s, m, reward, s_next, reason == ENDED, float(self.theta[b]), complex(self.phi[b]))
 
     def accrue(self, reward: np.ndarray) -> None:
         """Add a tick's reward × dt (0 for teams not running) to the intervals and returns."""

@@ -11,8 +11,8 @@ its policy learns into a table that other slots share (training's parallel actor
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -28,6 +28,11 @@ from swarm.robot import control_points, heading
 TRAIN_STREAM, EVAL_STREAM, LEARNER_STREAM = 0, 1, 2
 
 __all__ = ["CONVERGED", "DWELL", "ENDED", "Engine", "EpisodeResult", "Interval", "Job", "episode_seed"]
+
+
+def learner_generator(seed: int) -> np.random.Generator:
+    """The generator of a run's learner (its initial Q-table and parameters, its ties and explorations)."""
+    return np.random.Generator(np.random.PCG64([seed, LEARNER_STREAM]))
 
 
 def episode_seed(seed: int, stream: int, index: int) -> np.random.SeedSequence:
@@ -99,11 +104,16 @@ class Engine:
             self.poses[job.index] = [world.pose(b)]
         self.coordinator.begin(b, job.policy(policy_rng), policy_rng, world.points(b), world.env_row(b))
 
+    def _job(self, b: int) -> Job:
+        job = self._jobs[b]
+        assert job is not None, f"slot {b} runs no episode"
+        return job
+
     def _finish(self, b: int, reached: bool) -> EpisodeResult:
         steps = int(self.world.step[b])
         closest, collisions = self.world.safety_record(b)
         return EpisodeResult(
-            index=self._jobs[b].index,
+            index=self._job(b).index,
             ret=float(self.coordinator.ret[b]),
             steps=steps,
             reached=bool(reached),
@@ -114,13 +124,21 @@ class Engine:
             intervals=self.coordinator.intervals[b],
         )
 
-    def _events(self, due: np.ndarray, s_now: np.ndarray, ended: np.ndarray, reached: np.ndarray,
-                converged: np.ndarray, queue: Iterator[Job], results: list[EpisodeResult],
-                on_result: Callable[[EpisodeResult], None] | None) -> np.ndarray:
+    def _events(
+        self,
+        due: np.ndarray,
+        s_now: np.ndarray,
+        ended: np.ndarray,
+        reached: np.ndarray,
+        converged: np.ndarray,
+        queue: Iterator[Job],
+        results: list[EpisodeResult],
+        on_result: Callable[[EpisodeResult], None] | None,
+    ) -> np.ndarray:
         """Close the due intervals, finish or continue their episodes; return the slots that began a new one."""
         begun = []
         coordinator, world = self.coordinator, self.world
-        for b in np.flatnonzero(due):
+        for b in np.flatnonzero(due).tolist():
             reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
             coordinator.close(b, int(world.step[b]), int(s_now[b]), reason)
             if not ended[b]:
@@ -193,17 +211,19 @@ class Engine:
                     x[begun] = control_points(world.centre[begun], head[begun], ahead)
                     u[begun], _, x_diff[begun], x_dist2[begun] = self._control(x[begun], begun)
             live = self.active
-            everyone = live.all()  # the common case: no masking needed
+            everyone = bool(live.all())  # the common case: no masking needed
             r = mission.reward(x, world.env) * dt
             coordinator.accrue(r if everyone else np.where(live, r, 0.0))
             coordinator.tune(x, world.env, coordinator.tuning if everyone else live & coordinator.tuning)
             # The robots again: what each does within its safety and wheel limits.
             c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
             closest = closest2(c_dist2, off_diagonal)
-            v, omega = robot_command(model, u, world.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest)
+            v, omega = robot_command(
+                model, u, world.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest
+            )
             # The world's part: move, and keep the safety record.
             head, x = world.advance(v, omega, head, x, closest, live, everyone)
             if self.record_poses:
-                for b in np.flatnonzero(live):
-                    self.poses[self._jobs[b].index].append(world.pose(b))
+                for b in np.flatnonzero(live).tolist():
+                    self.poses[self._job(b).index].append(world.pose(b))
         return results

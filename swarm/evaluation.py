@@ -8,9 +8,9 @@ learned, so a result does not depend on which other episodes shared its batch.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -79,7 +79,7 @@ def summarise(model: Model, results: list[EpisodeResult]) -> PolicySummary:
     """Mean and spread of the returns; success and time to goal where the mission has a goal."""
     returns = [r.ret for r in results]
     has_goal = model.mission.has_goal
-    times = [r.time_to_goal for r in results if r.reached]
+    times = [r.time_to_goal for r in results if r.time_to_goal is not None]  # the episodes that reached it
     return PolicySummary(
         mean_return=float(np.mean(returns)),
         std_return=float(np.std(returns)),

@@ -65,7 +65,7 @@ def edge_lengths(adjacency: np.ndarray, template: np.ndarray) -> np.ndarray:
     return np.where(adjacency > 0, distances(template), 1.0)
 
 
-def ccw_order(points: np.ndarray, centre: np.ndarray) -> np.ndarray:
+def ccw_order(points: np.ndarray, centre: np.ndarray | complex) -> np.ndarray:
     """Robot indices in counter-clockwise order of their angle about ``centre``.
 
     ``points`` ``(..., N)``, ``centre`` ``(...)`` (complex) → ``(..., N)`` indices.

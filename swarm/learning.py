@@ -34,7 +34,7 @@ class LearningSpec:
     q_init_high: float
 
     @classmethod
-    def from_config(cls, table: Table) -> "LearningSpec":
+    def from_config(cls, table: Table) -> LearningSpec:
         raw = table["learning"]
         return cls(
             episodes=int(raw["episodes"]),
@@ -56,6 +56,16 @@ def exploration_rate(episode: int | np.ndarray, episodes: int, start: float, end
     return start * (end / start) ** frac
 
 
+def schedules(spec: LearningSpec, episodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """ε and α of each of a run's ``episodes`` episodes: both decay exponentially from their start to their end
+    (early updates move fast, late ones average out the noise)."""
+    k = np.arange(episodes)
+    return (
+        exploration_rate(k, episodes, spec.epsilon_start, spec.epsilon_end),
+        exploration_rate(k, episodes, spec.alpha, spec.alpha_end),
+    )
+
+
 def initial_q(n_states: int, n_behaviors: int, spec: LearningSpec, rng: np.random.Generator) -> np.ndarray:
     """A new Q-table, ``Q(s, m) ~ U(q_init_low, q_init_high)``."""
     return rng.uniform(spec.q_init_low, spec.q_init_high, size=(n_states, n_behaviors))
@@ -74,7 +84,9 @@ def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) 
     return greedy(q_row, rng)
 
 
-def q_update(q: np.ndarray, s: int, m: int, reward: float, s_next: int, terminal: bool, alpha: float, gamma: float) -> None:
+def q_update(
+    q: np.ndarray, s: int, m: int, reward: float, s_next: int, terminal: bool, alpha: float, gamma: float
+) -> None:
     """One Q-learning update of ``q`` in place."""
     future = 0.0 if terminal else float(q[s_next].max())
     q[s, m] += alpha * (reward + gamma * future - q[s, m])
@@ -110,7 +122,9 @@ def tuning_gradient(
 
 def project(library: Library, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Projection onto Θ × Φ (a box, so a clip)."""
-    return np.minimum(np.maximum(theta, library.theta_lo), library.theta_hi), clip_box(phi, library.phi_lo, library.phi_hi)
+    return np.minimum(np.maximum(theta, library.theta_lo), library.theta_hi), clip_box(
+        phi, library.phi_lo, library.phi_hi
+    )
 
 
 def tuning_step(

@@ -46,7 +46,7 @@ class Origin:
     alt: float = 0.0
 
     @classmethod
-    def parse(cls, text: str) -> "Origin":
+    def parse(cls, text: str) -> Origin:
         """``LAT,LON,ALT`` as ``--origin`` takes it; a one-line error otherwise."""
         parts = text.split(",")
         try:
@@ -77,7 +77,9 @@ def velocity_ned(before: np.ndarray, after: np.ndarray, dt: float) -> tuple[np.n
     return step[..., 1], step[..., 0]
 
 
-def global_position(origin: Origin, north: np.ndarray, east: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def global_position(
+    origin: Origin, north: np.ndarray | float, east: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray]:
     """Latitude and longitude (degrees) of local positions, on a flat earth at ``origin``."""
     lat = origin.lat + np.degrees(np.asarray(north) / EARTH_RADIUS)
     lon = origin.lon + np.degrees(np.asarray(east) / (EARTH_RADIUS * math.cos(math.radians(origin.lat))))
@@ -129,10 +131,11 @@ class Operator:
     def command(self) -> tuple[str, complex]:
         """What the robot is to do: ``("auto", 0)`` (the swarm drives it), ``("hold", 0)`` (stand still) or
         ``("guided", velocity)``."""
-        if not self.armed or self.mode == "hold" or (self.mode == "guided" and self.setpoint is None):
+        setpoint = self.setpoint
+        if not self.armed or self.mode == "hold" or (self.mode == "guided" and setpoint is None):
             return "hold", 0j
-        if self.mode == "guided":
-            return "guided", self.setpoint
+        if self.mode == "guided" and setpoint is not None:
+            return "guided", setpoint
         return "auto", 0j
 
 

@@ -84,6 +84,7 @@ class Mission:
     name: str
     state_names: tuple[str, ...]
     has_goal = False  # whether an episode can end early by completing the mission (and so has a success rate)
+    goal: complex  # where the mission ends, for a mission that has a goal
     has_adhoc = False  # whether the mission has an ad-hoc ideal solution (:meth:`adhoc`) to compare with
     marker = "●"  # how the live view draws the observed point
     observed = ""  # the environment entry the coordinator sees (the target or the box); the rest is the world's
@@ -232,7 +233,9 @@ class Box(Mission):
         super().__init__(table, robot, arena)
         self.goal = complex(*self.mission["goal"])
         self.box_lo, self.box_hi = arena.shrunk(table["library"]["phi_margin"], "library.phi_margin")
-        corners = [complex(x, y) for x in (self.box_lo.real, self.box_hi.real) for y in (self.box_lo.imag, self.box_hi.imag)]
+        corners = [
+            complex(x, y) for x in (self.box_lo.real, self.box_hi.real) for y in (self.box_lo.imag, self.box_hi.imag)
+        ]
         if max(abs(c - self.goal) for c in corners) <= self.mission["box_start_min_distance"]:
             raise SwarmError("mission.box_start_min_distance: no start in the arena is that far from the goal")
 

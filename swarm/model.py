@@ -15,11 +15,11 @@ import numpy as np
 
 from swarm.barrier import (
     BarrierSpec,
-    relative,
     binding_distance,
     filter_speed,
     near_walls,
     pair_weights,
+    relative,
     safe_speed_interval,
     steer,
 )
@@ -43,7 +43,7 @@ class Model:
     learning: LearningSpec
 
     @classmethod
-    def from_config(cls, table: Table) -> "Model":
+    def from_config(cls, table: Table) -> Model:
         robot, arena, barrier = RobotSpec.from_config(table), Arena.from_config(table), BarrierSpec.from_config(table)
         start_separation(int(table["mission"]["robots"]), arena, barrier)  # refuses a team that cannot fit
         return cls(
@@ -118,7 +118,7 @@ class TeamGraphs:
     led: np.ndarray
 
     @classmethod
-    def empty(cls, batch: int, n: int) -> "TeamGraphs":
+    def empty(cls, batch: int, n: int) -> TeamGraphs:
         index = np.tile(np.arange(n), (batch, 1))
         return cls(
             adjacency=np.zeros((batch, n, n)),
@@ -144,7 +144,7 @@ class TeamGraphs:
         """``nxt`` as indices into the flattened ``(B·N,)`` team array."""
         return self.nxt + self.nxt.shape[1] * np.arange(self.nxt.shape[0])[:, None]
 
-    def rows(self, rows: np.ndarray) -> "TeamGraphs":
+    def rows(self, rows: np.ndarray) -> TeamGraphs:
         fields = ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt", "led")
         return TeamGraphs(*(getattr(self, f)[rows] for f in fields))
 
@@ -176,14 +176,18 @@ def robot_command(
     # bit for bit, and most teams most of the time have no robot or wall within reach).
     speed = 1.01 * robot.max_linear_speed
     if closest2 is None:
-        closest2 = np.min(np.where(dist2 > 0.0, dist2, np.inf), axis=(-1, -2)) if dist2.size else np.inf
+        closest2 = np.asarray(np.min(np.where(dist2 > 0.0, dist2, np.inf), axis=(-1, -2)) if dist2.size else np.inf)
     pairs_bind = np.asarray(closest2 < binding_distance(barrier, speed) ** 2)
     need = pairs_bind | near_walls(centre, model.arena, robot.radius + speed / barrier.wall_gain)
     v, omega = near_identity(u, head, robot.projection_distance)
     if need.any():
         rows = slice(None) if need.all() else np.flatnonzero(need)
         c, h, d, d2 = centre[rows], head[rows], diff[rows], dist2[rows]
-        inv_dist = pair_weights(d2, sensed if sensed is True else sensed[rows], barrier) if pairs_bind.any() else None
+        inv_dist = (
+            pair_weights(d2, sensed if isinstance(sensed, bool) else sensed[rows], barrier)
+            if pairs_bind.any()
+            else None
+        )
         steered = steer(u[rows], c, d, d2, inv_dist, model.arena, robot.radius, barrier)
         v_rows, omega[rows] = near_identity(steered, h, robot.projection_distance)
         lo, hi = safe_speed_interval(c, h, d, d2, inv_dist, model.arena, robot.radius, barrier)
@@ -240,8 +244,15 @@ def neighbours(graph: TeamGraph, i: int, cyclic: bool) -> np.ndarray:
     return np.flatnonzero(graph.adjacency[:, i])
 
 
-def robot_speeds(model: Model, u: complex, centre: complex, head: complex, seen: np.ndarray, sensed: np.ndarray,
-                 avoid_collisions: bool = True) -> tuple[float, float]:
+def robot_speeds(
+    model: Model,
+    u: complex,
+    centre: complex,
+    head: complex,
+    seen: np.ndarray,
+    sensed: np.ndarray,
+    avoid_collisions: bool = True,
+) -> tuple[float, float]:
     """Robot ``(v, ω)`` from its command ``u`` and the centres it senses.
 
     ``seen`` ``(N,)`` holds the sensed robots' centres and the robot's own (zeros
@@ -252,6 +263,15 @@ def robot_speeds(model: Model, u: complex, centre: complex, head: complex, seen:
     twice = np.array([centre, centre])
     d, d2 = relative(twice, seen[:, None])
     closest2 = np.full(2, np.min(d2[sensed, 0]) if sensed.any() else np.inf)
-    v, omega = robot_command(model, np.array([u, u]), twice, np.array([head, head]), d, d2,
-                             np.column_stack((sensed, sensed)), avoid_collisions, closest2)
+    v, omega = robot_command(
+        model,
+        np.array([u, u]),
+        twice,
+        np.array([head, head]),
+        d,
+        d2,
+        np.column_stack((sensed, sensed)),
+        avoid_collisions,
+        closest2,
+    )
     return float(v[0]), float(omega[0])

@@ -31,7 +31,7 @@ class World:
         self.min_sep2 = np.full(batch, np.inf)  # squared, over the states steps started from
         self.breaches = np.zeros(batch, dtype=int)
         self._safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)  # rounding is not a collision
-        self._rim_limit = robot.max_wheel_speed * robot.wheel_radius * (1.0 + 1e-9)
+        self._rim_limit = robot.rim_speed * (1.0 + 1e-9)
         self._half_axle = 0.5 * robot.axle_length
 
     def reset(self, b: int, rng: np.random.Generator) -> None:

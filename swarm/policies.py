@@ -36,7 +36,7 @@ class ParameterStore:
     phi: np.ndarray
 
     @classmethod
-    def uniform(cls, library: Library, rng: np.random.Generator) -> "ParameterStore":
+    def uniform(cls, library: Library, rng: np.random.Generator) -> ParameterStore:
         """``θ_m ~ U(Θ)``, ``φ_m ~ U(Φ)`` for every behavior (Algorithm 1)."""
         m = len(library.behaviors)
         return cls(
@@ -44,7 +44,7 @@ class ParameterStore:
             phi=uniform_point(rng, library.phi_lo, library.phi_hi, m),
         )
 
-    def copy(self) -> "ParameterStore":
+    def copy(self) -> ParameterStore:
         return ParameterStore(self.theta.copy(), self.phi.copy())
 
     def keep(self, m: int, theta: float, phi: complex) -> None:

@@ -11,10 +11,10 @@ import fcntl
 import json
 import os
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -110,8 +110,10 @@ def learner_lock(path: Path) -> Iterator[None]:
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
             os.close(fd)
-            raise SwarmError(f"--checkpoint {path} is being written by another learner (pid {holder}): "
-                             "stop it first, or choose another --checkpoint") from None
+            raise SwarmError(
+                f"--checkpoint {path} is being written by another learner (pid {holder}): "
+                "stop it first, or choose another --checkpoint"
+            ) from None
         try:
             same = os.path.samestat(os.fstat(fd), os.stat(lock))
         except FileNotFoundError:

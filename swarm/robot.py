@@ -35,8 +35,13 @@ class RobotSpec:
     time_step: float
 
     @classmethod
-    def from_config(cls, table: Table) -> "RobotSpec":
+    def from_config(cls, table: Table) -> RobotSpec:
         return cls(**{k: float(v) for k, v in table["robot"].items()})
+
+    @property
+    def rim_speed(self) -> float:
+        """The fastest a wheel's rim moves (m/s): its speed limit times its radius."""
+        return self.max_wheel_speed * self.wheel_radius
 
     @property
     def radius(self) -> float:
@@ -54,7 +59,7 @@ class Arena:
     start_margin: float
 
     @classmethod
-    def from_config(cls, table: Table) -> "Arena":
+    def from_config(cls, table: Table) -> Arena:
         return cls(**{k: float(v) for k, v in table["arena"].items()})
 
     def shrunk(self, margin: float, what: str = "") -> tuple[complex, complex]:
@@ -102,7 +107,7 @@ def control_points(centre: np.ndarray, head: np.ndarray, projection_distance: fl
     return centre + projection_distance * head
 
 
-def from_poses(poses: np.ndarray, projection_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def from_poses(poses: np.ndarray | list, projection_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres, headings ``e^{iψ}`` and control points of poses ``(..., 3)`` ``[x, y, ψ]`` (as on the wire)."""
     poses = np.asarray(poses, dtype=float)
     centre = poses[..., 0] + 1j * poses[..., 1]
@@ -133,7 +138,7 @@ def limit_wheels(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np
     interval that contains zero (the barrier certificate's) satisfied.
     """
     spin = 0.5 * robot.axle_length * omega
-    limit = robot.max_wheel_speed * robot.wheel_radius  # rim speed
+    limit = robot.rim_speed
     left = np.minimum(np.maximum(v - spin, -limit), limit)
     right = np.minimum(np.maximum(v + spin, -limit), limit)
     return 0.5 * (left + right), (right - left) / robot.axle_length

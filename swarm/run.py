@@ -37,8 +37,9 @@ def check_links(drop: float, delay: float, jitter: float, clock: str) -> None:
     if not 0.0 <= drop < 1.0:
         raise SwarmError(f"--drop must be a probability in [0, 1), got {drop:g}")
     if not (0.0 <= delay <= 10.0 and 0.0 <= jitter <= 10.0):
-        raise SwarmError(f"--delay and --jitter must be between 0 and 10000 ms, got {delay * 1e3:g} and "
-                         f"{jitter * 1e3:g}")
+        raise SwarmError(
+            f"--delay and --jitter must be between 0 and 10000 ms, got {delay * 1e3:g} and {jitter * 1e3:g}"
+        )
     if (drop > 0.0 or delay > 0.0 or jitter > 0.0) and clock != "realtime":
         raise SwarmError("--drop, --delay and --jitter impair real-time links: use --clock realtime")
 
@@ -91,13 +92,23 @@ class RunSpec:
 
     def encode(self) -> bytes:
         return wire.encode(
-            "run", tick=0, config=json.dumps(self.table), seed=self.seed, stream=self.stream,
-            episodes=self.episodes, first=self.first, clock=self.clock, speed=self.speed,
-            drop=self.drop, delay=self.delay, jitter=self.jitter, degrade=self.degrade,
+            "run",
+            tick=0,
+            config=json.dumps(self.table),
+            seed=self.seed,
+            stream=self.stream,
+            episodes=self.episodes,
+            first=self.first,
+            clock=self.clock,
+            speed=self.speed,
+            drop=self.drop,
+            delay=self.delay,
+            jitter=self.jitter,
+            degrade=self.degrade,
         )
 
     @classmethod
-    def decode(cls, payload: bytes) -> "RunSpec":
+    def decode(cls, payload: bytes) -> RunSpec:
         """The run in a coordinator's answer; raises :class:`SwarmError` if it does not hold together."""
         try:
             msg = wire.decode("run", payload, wire.Context(robots=0))
@@ -110,5 +121,16 @@ class RunSpec:
         if name not in config.MISSIONS:
             raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
         table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))
-        return cls(table, msg["seed"], msg["stream"], msg["episodes"], msg["clock"], msg["speed"], msg["first"],
-                   msg["drop"], msg["delay"], msg["jitter"], msg["degrade"])
+        return cls(
+            table,
+            msg["seed"],
+            msg["stream"],
+            msg["episodes"],
+            msg["clock"],
+            msg["speed"],
+            msg["first"],
+            msg["drop"],
+            msg["delay"],
+            msg["jitter"],
+            msg["degrade"],
+        )

@@ -9,14 +9,14 @@ its own schedule (both decay exponentially over the episodes).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
-from swarm.engine import LEARNER_STREAM, TRAIN_STREAM, Engine, EpisodeResult, Job, episode_seed
-from swarm.learning import exploration_rate
+from swarm.engine import TRAIN_STREAM, Engine, EpisodeResult, Job, episode_seed, learner_generator
+from swarm.learning import schedules
 from swarm.model import Model
-from swarm.policies import Learner, TrainedPolicy
+from swarm.policies import EpisodePolicy, Learner, TrainedPolicy
 
 
 def train(
@@ -30,14 +30,12 @@ def train(
     spec = model.learning
     episodes = spec.episodes if episodes is None else episodes
     actors = spec.actors if actors is None else actors
-    learner = Learner(model.library, model.mission, spec, np.random.Generator(np.random.PCG64([seed, LEARNER_STREAM])))
-    epsilons = exploration_rate(np.arange(episodes), episodes, spec.epsilon_start, spec.epsilon_end)
-    # The learning rate decays the same way: early updates move fast, late ones average out the noise.
-    alphas = exploration_rate(np.arange(episodes), episodes, spec.alpha, spec.alpha_end)
+    learner = Learner(model.library, model.mission, spec, learner_generator(seed))
+    epsilons, alphas = schedules(spec, episodes)
     jobs = [
         Job(
             episode_seed(seed, TRAIN_STREAM, k),
-            (lambda rng, e=float(epsilons[k]), a=float(alphas[k]): learner.episode_with(e, a)),
+            _scheduled(learner, float(epsilons[k]), float(alphas[k])),
             k,
         )
         for k in range(episodes)
@@ -45,3 +43,8 @@ def train(
     callback = None if on_episode is None else (lambda result: on_episode(result, float(epsilons[result.index])))
     results = Engine(model, batch=min(actors, episodes)).run(jobs, on_result=callback)
     return learner.trained(), sorted(results, key=lambda r: r.index)
+
+
+def _scheduled(learner: Learner, epsilon: float, alpha: float) -> Callable[[np.random.Generator], EpisodePolicy]:
+    """An episode's policy: the shared learner at this episode's ε and α (its generator is not needed)."""
+    return lambda rng: learner.episode_with(epsilon, alpha)

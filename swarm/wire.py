@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import msgpack
 
@@ -139,6 +140,7 @@ def flag(name: str) -> Check:
 
 # --- the messages -------------------------------------------------------------------
 
+
 def episode_list(name: str) -> Check:
     """The coordinator's finished episodes: maps of a few numbers (checked loosely: only shown)."""
 
@@ -164,46 +166,80 @@ def table(name: str) -> Check:
 SCHEMAS: dict[str, dict[str, Check]] = {
     # world -> robot i, every tick: its own pose and the centres of the robots it senses.
     "odom": {
-        "tick": count("tick"), "robot": robot_id("robot"), "pose": floats("pose", 3),
-        "ids": robot_ids("ids"), "centres": points("centres"),
+        "tick": count("tick"),
+        "robot": robot_id("robot"),
+        "pose": floats("pose", 3),
+        "ids": robot_ids("ids"),
+        "centres": points("centres"),
     },
     # robot i -> its neighbours: its control point and pose at a tick.
     "state": {
-        "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"),
-        "point": floats("point", 2), "pose": floats("pose", 3),
+        "tick": count("tick"),
+        "epoch": count("epoch"),
+        "robot": robot_id("robot"),
+        "point": floats("point", 2),
+        "pose": floats("pose", 3),
     },
     # robot i -> world and coordinator: its unicycle command for a tick and its share of the behavior's energy.
     "cmd": {
-        "tick": count("tick"), "epoch": count("epoch"), "robot": robot_id("robot"),
-        "linear": real("linear"), "angular": real("angular"),  # v (m/s), ω (rad/s); "v" is the schema version
+        "tick": count("tick"),
+        "epoch": count("epoch"),
+        "robot": robot_id("robot"),
+        "linear": real("linear"),
+        "angular": real("angular"),  # v (m/s), ω (rad/s); "v" is the schema version
         "share": real("share"),
         "rejected": count("rejected"),  # how many payloads this robot has dropped so far
     },
     # coordinator -> all robots, at a switch: the behavior to run from ``tick`` on, and its graph.
     "behavior": {
-        "tick": count("tick"), "epoch": count("epoch"), "behavior": text("behavior"),
-        "theta": real("theta"), "phi": floats("phi", 2), "cyclic": flag("cyclic"),
-        "adjacency": matrix("adjacency"), "lengths2": matrix("lengths2"), "leader_gain": floats("leader_gain", "robots"),
-        "prev": robot_ids("prev", "robots"), "next": robot_ids("next", "robots"),
+        "tick": count("tick"),
+        "epoch": count("epoch"),
+        "behavior": text("behavior"),
+        "theta": real("theta"),
+        "phi": floats("phi", 2),
+        "cyclic": flag("cyclic"),
+        "adjacency": matrix("adjacency"),
+        "lengths2": matrix("lengths2"),
+        "leader_gain": floats("leader_gain", "robots"),
+        "prev": robot_ids("prev", "robots"),
+        "next": robot_ids("next", "robots"),
         "members": robot_ids("members"),  # the robots the graph spans (ascending): all, or those left (--degrade)
     },
     # coordinator -> all robots, every tick: the running behavior's parameters at ``tick`` (they move when tuned).
     "params": {"tick": count("tick"), "epoch": count("epoch"), "theta": real("theta"), "phi": floats("phi", 2)},
     # world -> coordinator and watchers, every tick: the episode, every pose, the target or box, the safety record.
     "env": {
-        "tick": count("tick"), "episode": count("episode"), "step": count("step"), "mission": text("mission"),
-        "point": floats("point", 2), "poses": sequence("poses", floats("poses", 3), "robots"),
-        "ended": flag("ended"), "reached": flag("reached"), "collisions": count("collisions"),
-        "min_separation": real("min_separation"), "late": count("late"), "rejected": count("rejected"),
+        "tick": count("tick"),
+        "episode": count("episode"),
+        "step": count("step"),
+        "mission": text("mission"),
+        "point": floats("point", 2),
+        "poses": sequence("poses", floats("poses", 3), "robots"),
+        "ended": flag("ended"),
+        "reached": flag("reached"),
+        "collisions": count("collisions"),
+        "min_separation": real("min_separation"),
+        "late": count("late"),
+        "rejected": count("rejected"),
         "ages": floats("ages", "robots"),
         "paused": real("paused"),  # s this episode has been paused, waiting for a robot or the coordinator
     },
     # coordinator -> watchers, a few times a second: what the live view shows.
     "status": {
-        "tick": count("tick"), "episode": count("episode"), "behavior": text("behavior"), "epoch": count("epoch"),
-        "theta": real("theta"), "phi": floats("phi", 2), "energy": real("energy"), "threshold": real("threshold"),
-        "shares": floats("shares", "robots"), "q": table("q"), "episodes": episode_list("episodes"),
-        "switches": table("switches"), "rejected": table("rejected"), "done": flag("done"),
+        "tick": count("tick"),
+        "episode": count("episode"),
+        "behavior": text("behavior"),
+        "epoch": count("epoch"),
+        "theta": real("theta"),
+        "phi": floats("phi", 2),
+        "energy": real("energy"),
+        "threshold": real("threshold"),
+        "shares": floats("shares", "robots"),
+        "q": table("q"),
+        "episodes": episode_list("episodes"),
+        "switches": table("switches"),
+        "rejected": table("rejected"),
+        "done": flag("done"),
         "alive": table("alive"),  # {"world": bool, "robots": [ids holding their liveliness tokens]}
         "lost": table("lost"),  # the last tokens dropped: [{"role", "id", "at" (Unix time, s)}]
         "waiting": table("waiting"),  # whom the run waits for (tokens down): ["robot 2", "the world"], [] if no one
@@ -213,8 +249,11 @@ SCHEMAS: dict[str, dict[str, Check]] = {
     },
     # bridge -> robot i, at each change and twice a second: what a ground station's operator asks of it.
     "override": {
-        "tick": count("tick"), "robot": robot_id("robot"), "mode": text("mode"),  # auto, hold or guided
-        "armed": flag("armed"), "velocity": floats("velocity", 2),  # GUIDED: the arena velocity (m/s) to drive at
+        "tick": count("tick"),
+        "robot": robot_id("robot"),
+        "mode": text("mode"),  # auto, hold or guided
+        "armed": flag("armed"),
+        "velocity": floats("velocity", 2),  # GUIDED: the arena velocity (m/s) to drive at
     },
     # the vehicles bridge -> world, at each of the vehicle's positions: the real vehicle standing in for robot i.
     "vehicle": {"tick": count("tick"), "robot": robot_id("robot"), "pose": floats("pose", 3)},
@@ -224,9 +263,17 @@ SCHEMAS: dict[str, dict[str, Check]] = {
     "stop": {"tick": count("tick"), "reason": text("reason")},
     # coordinator's answer to a query on its run key: what every other process needs to join.
     "run": {
-        "tick": count("tick"), "config": text("config"), "seed": count("seed"), "stream": count("stream"),
-        "episodes": count("episodes"), "first": count("first"), "clock": text("clock"),
-        "speed": real("speed"), "drop": real("drop"), "delay": real("delay"), "jitter": real("jitter"),
+        "tick": count("tick"),
+        "config": text("config"),
+        "seed": count("seed"),
+        "stream": count("stream"),
+        "episodes": count("episodes"),
+        "first": count("first"),
+        "clock": text("clock"),
+        "speed": real("speed"),
+        "drop": real("drop"),
+        "delay": real("delay"),
+        "jitter": real("jitter"),
         "degrade": flag("degrade"),  # carry on without lost robots instead of pausing
     },
 }

@@ -117,12 +117,18 @@ class Children:
         self.procs: list[subprocess.Popen] = []
 
     def start(self, argv: list[str], new_session: bool = False) -> subprocess.Popen:
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                stdin=subprocess.DEVNULL, start_new_session=new_session)
+        proc = subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            stdin=subprocess.DEVNULL,
+            start_new_session=new_session,
+        )
         self.procs.append(proc)
         return proc
 
-    def __enter__(self) -> "Children":
+    def __enter__(self) -> Children:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -147,8 +153,10 @@ class SwarmWatch:
         self.envs: list[tuple[float, dict]] = []  # (arrival, message)
         self.status: dict = {}
         self.changed = threading.Condition()
-        self._subs = [session.declare_subscriber(keys.env, self._on_env),
-                      session.declare_subscriber(keys.status, self._on_status)]
+        self._subs = [
+            session.declare_subscriber(keys.env, self._on_env),
+            session.declare_subscriber(keys.status, self._on_status),
+        ]
 
     def _on_env(self, sample) -> None:
         with self.changed:

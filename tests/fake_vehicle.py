@@ -24,10 +24,19 @@ PX4_LOITER = (4 << 16) | (3 << 24)
 
 
 class FakeVehicle:
-    def __init__(self, port: int, autopilot: str = "ardupilot", system: int = 7, north: float = 0.3,
-                 east: float = -0.2, yaw: float = 0.0, armed: bool = True):
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=system, source_component=1,
-                                               dialect="ardupilotmega")
+    def __init__(
+        self,
+        port: int,
+        autopilot: str = "ardupilot",
+        system: int = 7,
+        north: float = 0.3,
+        east: float = -0.2,
+        yaw: float = 0.0,
+        armed: bool = True,
+    ):
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=system, source_component=1, dialect="ardupilotmega"
+        )
         self.autopilot = autopilot
         self.north, self.east, self.yaw = north, east, yaw
         self.armed = armed
@@ -43,7 +52,7 @@ class FakeVehicle:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def __enter__(self) -> "FakeVehicle":
+    def __enter__(self) -> FakeVehicle:
         self._thread.start()
         return self
 
@@ -74,8 +83,11 @@ class FakeVehicle:
         elif kind == "COMMAND_LONG":
             result = mav.MAV_RESULT_UNSUPPORTED
             if msg.command == mav.MAV_CMD_DO_SET_MODE:
-                custom = int(msg.param2) if self.autopilot == "ardupilot" else (int(msg.param2) << 16) | (
-                    int(msg.param3) << 24)
+                custom = (
+                    int(msg.param2)
+                    if self.autopilot == "ardupilot"
+                    else (int(msg.param2) << 16) | (int(msg.param3) << 24)
+                )
                 result = self._set_mode(custom, now)
             elif msg.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.arm_requests += 1
@@ -105,8 +117,9 @@ class FakeVehicle:
                     next_heartbeat = now + 1.0
                     self.heartbeat_at = now
                     base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                    self.conn.mav.heartbeat_send(mav.MAV_TYPE_GROUND_ROVER, autopilot, base, self.custom_mode,
-                                                 mav.MAV_STATE_ACTIVE)
+                    self.conn.mav.heartbeat_send(
+                        mav.MAV_TYPE_GROUND_ROVER, autopilot, base, self.custom_mode, mav.MAV_STATE_ACTIVE
+                    )
                 if now >= next_position:
                     next_position = now + 0.1
                     boot = int(now * 1e3) & 0xFFFFFFFF

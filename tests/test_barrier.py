@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import make_model
 from swarm.barrier import min_separation, relative
 from swarm.engine import EVAL_STREAM, Engine, Job, episode_seed
 from swarm.model import robot_command
 from swarm.policies import RandomPolicy
 from swarm.robot import heading, unicycle_step, wheel_speeds
-
-from conftest import make_model
 
 
 def _drive(model, centre, psi, targets_of, steps):

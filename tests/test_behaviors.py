@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import make_model
 from swarm.barrier import relative
 from swarm.behaviors import BEHAVIORS, start_graph
 from swarm.model import TeamGraphs, team_control
-
-from conftest import make_model
 
 GRADIENT_BEHAVIORS = ("static_formation", "formation_with_leader", "leader_follower", "triangulation_coverage")
 
@@ -56,7 +55,9 @@ def test_controller_is_negative_energy_gradient(name, robots, rng):
                 plus, minus = x.copy(), x.copy()
                 plus[i] += step * direction
                 minus[i] -= step * direction
-                slope = (_edge_energy(model, m, plus, theta, phi) - _edge_energy(model, m, minus, theta, phi)) / (2 * step)
+                slope = (_edge_energy(model, m, plus, theta, phi) - _edge_energy(model, m, minus, theta, phi)) / (
+                    2 * step
+                )
                 component = (np.conj(direction) * u[0, i]).real
                 assert component == pytest.approx(-slope, rel=1e-5, abs=1e-7)
 

@@ -38,8 +38,19 @@ def test_train_writes_a_policy_file(trained):
 
 
 def test_eval_json_has_the_documented_shape(trained, tmp_path):
-    done = swarm("eval", "--mission", "convoy", "--policy", str(trained), "--episodes", "3", "--json",
-                 "--plot", "fig.png", cwd=tmp_path)
+    done = swarm(
+        "eval",
+        "--mission",
+        "convoy",
+        "--policy",
+        str(trained),
+        "--episodes",
+        "3",
+        "--json",
+        "--plot",
+        "fig.png",
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert set(report) == {"mission", "episodes", "rho", "policies"}
@@ -82,8 +93,17 @@ def test_unknown_mission(tmp_path):
 
 
 def test_unknown_behavior_in_config(tmp_path):
-    line = _bad(tmp_path, "train", "--mission", "box", "--config", "c.toml", "--out", "keep.json",
-                files={"c.toml": '[library]\nbehaviors = ["static_formation", "moonwalk"]\n'})
+    line = _bad(
+        tmp_path,
+        "train",
+        "--mission",
+        "box",
+        "--config",
+        "c.toml",
+        "--out",
+        "keep.json",
+        files={"c.toml": '[library]\nbehaviors = ["static_formation", "moonwalk"]\n'},
+    )
     assert "unknown behavior 'moonwalk'" in line
 
 
@@ -96,12 +116,13 @@ def test_unknown_behavior_in_config(tmp_path):
         ("[mission]\nstandoff = -0.4\n", "mission.standoff = -0.4: out of range"),
         ("[learning]\nalpha = 1.5\n", "learning.alpha = 1.5: out of range"),
         ("[mission]\nstandoff =\n", "not valid TOML"),
-        ("[library]\nparameter_sets = \"huge\"\n", "library.parameter_sets = 'huge'"),
+        ('[library]\nparameter_sets = "huge"\n', "library.parameter_sets = 'huge'"),
     ],
 )
 def test_bad_config_constant(tmp_path, text, expected):
-    line = _bad(tmp_path, "train", "--mission", "convoy", "--config", "c.toml", "--out", "keep.json",
-                files={"c.toml": text})
+    line = _bad(
+        tmp_path, "train", "--mission", "convoy", "--config", "c.toml", "--out", "keep.json", files={"c.toml": text}
+    )
     assert expected in line
 
 
@@ -138,8 +159,17 @@ def test_too_few_robots(tmp_path):
 
 
 def test_graph_that_does_not_fit_the_team(tmp_path):
-    line = _bad(tmp_path, "train", "--mission", "box", "--robots", "3", "--config", "c.toml",
-                files={"c.toml": "[library]\nleader = 4\n"})
+    line = _bad(
+        tmp_path,
+        "train",
+        "--mission",
+        "box",
+        "--robots",
+        "3",
+        "--config",
+        "c.toml",
+        files={"c.toml": "[library]\nleader = 4\n"},
+    )
     assert "leader 4 does not fit a team of 3 robots" in line
 
 
@@ -157,25 +187,32 @@ def test_usage_errors_are_one_line_too(tmp_path):
     ],
 )
 def test_corrupt_policy_file(tmp_path, text, expected):
-    line = _bad(tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", "--plot", "keep.png",
-                files={"p.json": text})
+    line = _bad(
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", "--plot", "keep.png", files={"p.json": text}
+    )
     assert expected in line
 
 
 def test_mismatched_policy_files(trained, tmp_path):
     data = json.loads(trained.read_text())
     assert "trained for mission 'convoy', not 'box'" in _bad(
-        tmp_path, "eval", "--mission", "box", "--policy", str(trained))
+        tmp_path, "eval", "--mission", "box", "--policy", str(trained)
+    )
     wrong_shape = dict(data, q=data["q"][:2])
     assert "'q' is (2, 5), expected (4, 5)" in _bad(
-        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(wrong_shape)})
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(wrong_shape)}
+    )
     nan = dict(data, q=[[float("nan")] * 5] * 4)
-    assert "NaN" in _bad(tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(nan)})
+    assert "NaN" in _bad(
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(nan)}
+    )
     other_team = dict(data, robots=7)
     assert "robots = 7" in _bad(
-        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(other_team)})
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(other_team)}
+    )
     no_seed = {k: v for k, v in data.items() if k != "seed"}
     assert "missing field 'seed'" in _bad(
-        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(no_seed)})
+        tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": json.dumps(no_seed)}
+    )
     truncated = trained.read_text()[: len(trained.read_text()) // 2]
     assert "corrupt" in _bad(tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": truncated})

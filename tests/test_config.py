@@ -44,7 +44,7 @@ def test_every_numeric_constant_has_a_range(name):
 
 def test_override_changes_the_model(tmp_path):
     override = tmp_path / "c.toml"
-    override.write_text("[mission]\nstandoff = 0.3\n[library]\nparameter_sets = \"paper\"\n")
+    override.write_text('[mission]\nstandoff = 0.3\n[library]\nparameter_sets = "paper"\n')
     model = Model.from_config(config.load("convoy", override))
     assert model.mission.standoff == 0.3
     assert (model.library.theta_lo, model.library.theta_hi) == (0.05, 1.1)

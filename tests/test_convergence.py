@@ -10,11 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import make_model
 from swarm.behaviors import BEHAVIORS
 from swarm.engine import CONVERGED, Engine, Job, episode_seed
 from swarm.policies import Decision, EpisodePolicy
-
-from conftest import make_model
 
 SEEDS = 40
 

@@ -17,14 +17,18 @@ import numpy as np
 import pytest
 import zenoh
 
+from conftest import SWARM, Children, assert_the_engines_episode, engine_episode, last_json, leftovers, namespace
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
-from conftest import (SWARM, Children, assert_the_engines_episode, engine_episode, last_json, leftovers,
-                      namespace)
 
 
 def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
-    done = subprocess.run([*SWARM, "up", "--namespace", ns, *args], capture_output=True, text=True, timeout=timeout,
-                          stdin=subprocess.DEVNULL)
+    done = subprocess.run(
+        [*SWARM, "up", "--namespace", ns, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
     assert leftovers(ns) == [], "swarm up left processes behind"
     return done
 
@@ -33,8 +37,22 @@ def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess
 def test_lockstep_poses_equal_the_engine_tick_by_tick(mission, policies, tmp_path):
     seed = 7
     record = tmp_path / "ticks.jsonl"
-    done = up("--mission", mission, "--policy", str(policies[mission]), "--episodes", "1", "--clock", "lockstep",
-              "--seed", str(seed), "--record", str(record), "--json", ns=namespace())
+    done = up(
+        "--mission",
+        mission,
+        "--policy",
+        str(policies[mission]),
+        "--episodes",
+        "1",
+        "--clock",
+        "lockstep",
+        "--seed",
+        str(seed),
+        "--record",
+        str(record),
+        "--json",
+        ns=namespace(),
+    )
     assert done.returncode == 0, done.stderr
     summary = last_json(done.stdout)
     ticks = [json.loads(line) for line in record.read_text().splitlines()]
@@ -53,21 +71,71 @@ def test_lockstep_poses_equal_the_engine_tick_by_tick(mission, policies, tmp_pat
 
 def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
     """One of each kind of bad payload, on every key a process of the swarm listens to."""
-    bad_cmd = msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0,
-                             "share": 0.0, "rejected": 0})
-    unknown = msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 99, "linear": 0.0, "angular": 0.0,
-                             "share": 0.0, "rejected": 0})
+    bad_cmd = msgpack.packb(
+        {
+            "v": 1,
+            "k": "cmd",
+            "tick": 1,
+            "epoch": 0,
+            "robot": 1,
+            "linear": math.nan,
+            "angular": 0.0,
+            "share": 0.0,
+            "rejected": 0,
+        }
+    )
+    unknown = msgpack.packb(
+        {
+            "v": 1,
+            "k": "cmd",
+            "tick": 1,
+            "epoch": 0,
+            "robot": 99,
+            "linear": 0.0,
+            "angular": 0.0,
+            "share": 0.0,
+            "rejected": 0,
+        }
+    )
     wrong_type = msgpack.packb({"v": 1, "k": "params", "tick": "soon", "epoch": 0, "theta": 0.3, "phi": [0, 0]})
-    stale = msgpack.packb({
-        "v": 1, "k": "behavior", "tick": 0, "epoch": 0, "behavior": "cyclic_pursuit", "theta": 0.3, "phi": [0.0, 0.0],
-        "cyclic": True, "adjacency": [[0.0] * robots] * robots, "lengths2": [[1.0] * robots] * robots,
-        "leader_gain": [0.0] * robots, "prev": list(range(robots)), "next": list(range(robots)),
-        "members": list(range(robots)),
-    })
-    inf_env = msgpack.packb({"v": 1, "k": "env", "tick": 5, "episode": 0, "step": 5, "mission": "box",
-                             "point": [math.inf, 0.0], "poses": [[0.0, 0.0, 0.0]] * robots, "ended": False,
-                             "reached": False, "collisions": 0, "min_separation": 1.0, "late": 0, "rejected": 0,
-                             "ages": [0.0] * robots, "paused": 0.0})
+    stale = msgpack.packb(
+        {
+            "v": 1,
+            "k": "behavior",
+            "tick": 0,
+            "epoch": 0,
+            "behavior": "cyclic_pursuit",
+            "theta": 0.3,
+            "phi": [0.0, 0.0],
+            "cyclic": True,
+            "adjacency": [[0.0] * robots] * robots,
+            "lengths2": [[1.0] * robots] * robots,
+            "leader_gain": [0.0] * robots,
+            "prev": list(range(robots)),
+            "next": list(range(robots)),
+            "members": list(range(robots)),
+        }
+    )
+    inf_env = msgpack.packb(
+        {
+            "v": 1,
+            "k": "env",
+            "tick": 5,
+            "episode": 0,
+            "step": 5,
+            "mission": "box",
+            "point": [math.inf, 0.0],
+            "poses": [[0.0, 0.0, 0.0]] * robots,
+            "ended": False,
+            "reached": False,
+            "collisions": 0,
+            "min_separation": 1.0,
+            "late": 0,
+            "rejected": 0,
+            "ages": [0.0] * robots,
+            "paused": 0.0,
+        }
+    )
     return [
         (keys.robot(1, "cmd"), bad_cmd),  # NaN
         (keys.robot(2, "cmd"), unknown),  # unknown robot
@@ -86,9 +154,29 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
     keys = Keys(ns)
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
-        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                               "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--json",
-                               "--record", str(record)])
+        proc = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "1",
+                "--clock",
+                "lockstep",
+                "--seed",
+                "7",
+                "--listen",
+                endpoint,
+                "--json",
+                "--record",
+                str(record),
+            ]
+        )
         time.sleep(1.0)  # the router is up within this; the swarm is still starting
         options = ZenohOptions("client", (endpoint,))
         deadline = time.monotonic() + 60
@@ -98,7 +186,8 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
             # before the real one, a well-formed forgery would be taken for it: telling them apart is access
             # control's work.)
             sub = session.declare_subscriber(
-                keys.env, lambda sample: msgpack.unpackb(sample.payload.to_bytes())["tick"] >= 5 and seen.set())
+                keys.env, lambda sample: msgpack.unpackb(sample.payload.to_bytes())["tick"] >= 5 and seen.set()
+            )
             assert seen.wait(60), "the swarm never started ticking"
             garbage = _garbage(keys, 5)
             for _ in range(3):
@@ -128,12 +217,34 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
     endpoint = f"tcp/127.0.0.1:{port}"
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
-        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                               "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint,
-                               "--remote-agents", "2-4", "--record", str(record)])
+        proc = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "1",
+                "--clock",
+                "lockstep",
+                "--seed",
+                "7",
+                "--listen",
+                endpoint,
+                "--remote-agents",
+                "2-4",
+                "--record",
+                str(record),
+            ]
+        )
         time.sleep(1.0)
-        agents = children.start([*SWARM, "agent", "--ids", "2-4", "--mode", "client", "--connect", endpoint,
-                                 "--namespace", ns])
+        agents = children.start(
+            [*SWARM, "agent", "--ids", "2-4", "--mode", "client", "--connect", endpoint, "--namespace", ns]
+        )
         out, err = proc.communicate(timeout=120)
         agents.communicate(timeout=20)
     assert proc.returncode == 0, err
@@ -152,7 +263,10 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         (["up", "--mission", "box", "--speed", "0", "--policy", "{box}"], "--speed must be above 0"),
         (["up", "--mission", "box", "--remote-agents", "9", "--policy", "{box}"], "this swarm has robots 0..4"),
         (["up", "--mission", "box", "--remote-agents", "3", "--policy", "{box}"], "--remote-agents needs --listen"),
-        (["up", "--mission", "box", "--robots-per-process", "0", "--policy", "{box}"], "--robots-per-process must be at least 1"),
+        (
+            ["up", "--mission", "box", "--robots-per-process", "0", "--policy", "{box}"],
+            "--robots-per-process must be at least 1",
+        ),
         (["up", "--mission", "box", "--record", "/proc/nope/x.jsonl", "--policy", "{box}"], "--record"),
         (["up", "--mission", "convoy", "--policy", "{box}"], "trained for mission 'box'"),
         (["world", "--mode", "satellite"], "unknown zenoh mode 'satellite'"),
@@ -160,12 +274,16 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         (["up", "--mission", "box", "--learn", "--checkpoint", "{box}"], "exists: pass it as --policy"),
         (["up", "--mission", "box", "--resume", "--checkpoint", "{box}"], "--resume continues a --learn run"),
         (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "/nope/x.json"], "no checkpoint at /nope"),
-        (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--policy", "{box}"],
-         "takes the policy, robots and configuration from --checkpoint"),
+        (
+            ["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--policy", "{box}"],
+            "takes the policy, robots and configuration from --checkpoint",
+        ),
         (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--seed", "9"], "not --seed 9"),
         (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}"], "already holds all 60 episodes"),
-        (["coordinator", "--mission", "convoy", "--learn", "--resume", "--checkpoint", "{box}"],
-         "trained for mission 'box'"),
+        (
+            ["coordinator", "--mission", "convoy", "--learn", "--resume", "--checkpoint", "{box}"],
+            "trained for mission 'box'",
+        ),
     ],
 )
 def test_bad_options_are_one_line_errors(args, message, policies):
@@ -180,16 +298,41 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     with Children() as children:
-        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                               "--episodes", "1", "--speed", "4", "--listen", endpoint])
-        status = subprocess.run([*SWARM, "status", "--connect", endpoint, "--namespace", ns, "--once", "--json",
-                                 "--wait", "60"], capture_output=True, text=True, timeout=90)
+        proc = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "1",
+                "--speed",
+                "4",
+                "--listen",
+                endpoint,
+            ]
+        )
+        status = subprocess.run(
+            [*SWARM, "status", "--connect", endpoint, "--namespace", ns, "--once", "--json", "--wait", "60"],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
         out, err = proc.communicate(timeout=150)
     assert status.returncode == 0, status.stderr
     seen = json.loads(status.stdout)
     assert seen["mission"] == "box" and seen["robots"] == 5 and seen["alive"] == [0, 1, 2, 3, 4]
-    assert len(seen["poses"]) == 5 and seen["behavior"] in ("static_formation", "formation_with_leader",
-                                                           "cyclic_pursuit", "leader_follower", "triangulation_coverage")
+    assert len(seen["poses"]) == 5 and seen["behavior"] in (
+        "static_formation",
+        "formation_with_leader",
+        "cyclic_pursuit",
+        "leader_follower",
+        "triangulation_coverage",
+    )
     assert proc.returncode == 0, err
     assert "episode 0: return" in err and "goal" in err
     assert "box: 1 episodes over Zenoh" in out and "rejected messages: 0" in out
@@ -204,8 +347,10 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
 
     ns = namespace()
     with Children() as children:
-        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy",
-                               str(policies["convoy"]), "--json"], new_session=group)
+        proc = children.start(
+            [*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy", str(policies["convoy"]), "--json"],
+            new_session=group,
+        )
         time.sleep(6.0)  # started, and running in real time
         if group:
             os.killpg(proc.pid, signals.SIGINT)
@@ -226,8 +371,21 @@ def test_learning_online_equals_the_engines_algorithm_1(tmp_path):
     from swarm.training import train
 
     checkpoint = tmp_path / "learned.json"
-    done = up("--mission", "box", "--learn", "--episodes", "2", "--clock", "lockstep", "--seed", "5",
-              "--checkpoint", str(checkpoint), "--json", ns=namespace())
+    done = up(
+        "--mission",
+        "box",
+        "--learn",
+        "--episodes",
+        "2",
+        "--clock",
+        "lockstep",
+        "--seed",
+        "5",
+        "--checkpoint",
+        str(checkpoint),
+        "--json",
+        ns=namespace(),
+    )
     assert done.returncode == 0, done.stderr
     summary = last_json(done.stdout)
     assert summary["episodes"] == 2
@@ -245,8 +403,21 @@ def test_every_episode_of_a_long_run_reaches_the_summary(tmp_path):
     account (issue 12: the summary used to stop at the status's last 200). Episodes of 0.2 s keep it short."""
     short = tmp_path / "short.toml"
     short.write_text("[mission]\nduration = 0.2\n")
-    done = up("--mission", "box", "--learn", "--episodes", "205", "--clock", "lockstep", "--config", str(short),
-              "--checkpoint", str(tmp_path / "learned.json"), "--json", ns=namespace())
+    done = up(
+        "--mission",
+        "box",
+        "--learn",
+        "--episodes",
+        "205",
+        "--clock",
+        "lockstep",
+        "--config",
+        str(short),
+        "--checkpoint",
+        str(tmp_path / "learned.json"),
+        "--json",
+        ns=namespace(),
+    )
     assert done.returncode == 0, done.stderr
     summary = last_json(done.stdout)
     assert summary["episodes"] == 205 and len(summary["returns"]) == 205

@@ -5,17 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import make_model
 from swarm.engine import CONVERGED, DWELL, ENDED, EVAL_STREAM, Engine, Job, episode_seed
 from swarm.evaluation import evaluate
 from swarm.policies import RandomPolicy, SinglePolicy
 from swarm.training import train
 
-from conftest import make_model
-
 
 def _signature(results):
-    return [(r.index, r.ret, r.steps, r.reached, [(i.behavior, i.start, i.end, i.reason) for i in r.intervals])
-            for r in sorted(results, key=lambda r: r.index)]
+    return [
+        (r.index, r.ret, r.steps, r.reached, [(i.behavior, i.start, i.end, i.reason) for i in r.intervals])
+        for r in sorted(results, key=lambda r: r.index)
+    ]
 
 
 @pytest.mark.parametrize("mission", ["convoy", "box"])
@@ -33,7 +34,9 @@ def test_same_seed_same_run_and_other_seed_other_run():
     policy = RandomPolicy(model.library)
 
     def run(seed):
-        return _signature(Engine(model, 3).run([Job(episode_seed(seed, EVAL_STREAM, i), policy.episode, i) for i in range(3)]))
+        return _signature(
+            Engine(model, 3).run([Job(episode_seed(seed, EVAL_STREAM, i), policy.episode, i) for i in range(3)])
+        )
 
     assert run(4) == run(4)
     assert run(4) != run(5)

@@ -32,8 +32,10 @@ def process_of(ns: str, role: str, *args: str) -> int:
             argv = [a.decode() for a in (entry / "cmdline").read_bytes().split(b"\0")]
         except OSError:
             continue
-        if ns in argv and argv[3:5] == ["swarm", role] and any(
-            argv[k : k + len(args)] == list(args) for k in range(len(argv))
+        if (
+            ns in argv
+            and argv[3:5] == ["swarm", role]
+            and any(argv[k : k + len(args)] == list(args) for k in range(len(argv)))
         ):
             return int(entry.name)
     raise AssertionError(f"no {role} process {' '.join(args)} in swarm {ns}")
@@ -49,14 +51,35 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     endpoint = f"tcp/127.0.0.1:{port}"
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
-        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                             "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint,
-                             "--record", str(record), "--json"])
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "1",
+                "--clock",
+                "lockstep",
+                "--seed",
+                "7",
+                "--listen",
+                endpoint,
+                "--record",
+                str(record),
+                "--json",
+            ]
+        )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             mid = threading.Event()
             sub = session.declare_subscriber(
-                Keys(ns).env, lambda s: msgpack.unpackb(s.payload.to_bytes())["tick"] >= 100 and mid.set())
+                Keys(ns).env, lambda s: msgpack.unpackb(s.payload.to_bytes())["tick"] >= 100 and mid.set()
+            )
             assert mid.wait(60), "the swarm never reached tick 100"
             os.kill(robot_process(ns, 2), signal.SIGKILL)
             sub.undeclare()
@@ -74,8 +97,21 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
     endpoint = f"tcp/127.0.0.1:{port}"
     keys = Keys(ns)
     with Children() as children:
-        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy",
-                             str(policies["convoy"]), "--listen", endpoint, "--json"])
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "convoy",
+                "--policy",
+                str(policies["convoy"]),
+                "--listen",
+                endpoint,
+                "--json",
+            ]
+        )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             latest: dict = {}
@@ -89,8 +125,10 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
                 if latest.get("restarted") and cmd["epoch"] == latest.get("epoch"):
                     commanded.set()
 
-            subs = [session.declare_subscriber(keys.status, on_status),
-                    session.declare_subscriber(keys.robot(1, "cmd"), on_cmd)]
+            subs = [
+                session.declare_subscriber(keys.status, on_status),
+                session.declare_subscriber(keys.robot(1, "cmd"), on_cmd),
+            ]
             deadline = time.monotonic() + 60
             while latest.get("alive", {}).get("robots") != [0, 1, 2, 3, 4] and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -125,8 +163,12 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             mid = threading.Event()
-            sub = session.declare_subscriber(Keys(ns).env, lambda s: (lambda m: m["episode"] == 1 and m["step"] >= 50
-                                                                      and mid.set())(msgpack.unpackb(s.payload.to_bytes())))
+            sub = session.declare_subscriber(
+                Keys(ns).env,
+                lambda s: (lambda m: m["episode"] == 1 and m["step"] >= 50 and mid.set())(
+                    msgpack.unpackb(s.payload.to_bytes())
+                ),
+            )
             assert mid.wait(120), "the swarm never reached episode 1"
             os.kill(process_of(ns, "coordinator"), signal.SIGKILL)
             sub.undeclare()
@@ -136,8 +178,13 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
     kept, _ = policy_file.load(checkpoint, "box")
     assert kept.episodes == 1 and kept.schedule == 3 and kept.seed == 5  # only the episode in progress is lost
 
-    resumed = subprocess.run([*SWARM, "up", *run, "--learn", "--resume"], capture_output=True, text=True,
-                             timeout=180, stdin=subprocess.DEVNULL)
+    resumed = subprocess.run(
+        [*SWARM, "up", *run, "--learn", "--resume"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        stdin=subprocess.DEVNULL,
+    )
     assert resumed.returncode == 0, resumed.stderr
     summary = last_json(resumed.stdout)
     learned, _ = policy_file.load(checkpoint, "box")
@@ -153,11 +200,19 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
 def test_resuming_from_a_corrupt_checkpoint_is_a_one_line_error_and_the_file_is_kept(damage, policies, tmp_path):
     checkpoint = tmp_path / "learned.json"
     good = policies["box"].read_text()
-    bad = {"truncated": good[: len(good) // 2], "not json": "\x00\x01garbage",
-           "wrong shape": good.replace('"q": [', '"q": [[1.0], ', 1)}[damage]
+    bad = {
+        "truncated": good[: len(good) // 2],
+        "not json": "\x00\x01garbage",
+        "wrong shape": good.replace('"q": [', '"q": [[1.0], ', 1),
+    }[damage]
     checkpoint.write_text(bad)
-    done = subprocess.run([*SWARM, "up", "--mission", "box", "--learn", "--resume", "--checkpoint", str(checkpoint)],
-                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    done = subprocess.run(
+        [*SWARM, "up", "--mission", "box", "--learn", "--resume", "--checkpoint", str(checkpoint)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "cannot resume" in done.stderr and "left as it is" in done.stderr
     assert checkpoint.read_text() == bad
@@ -180,10 +235,27 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_p
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
     with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
         watch = SwarmWatch(router, keys)
-        procs = [children.start([*SWARM, "coordinator", "--policy", str(policy), "--episodes", "1", "--clock", clock,
-                                 "--speed", "2", "--seed", "7", *common]),
-                 children.start([*SWARM, "world", *common]),
-                 *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]]
+        procs = [
+            children.start(
+                [
+                    *SWARM,
+                    "coordinator",
+                    "--policy",
+                    str(policy),
+                    "--episodes",
+                    "1",
+                    "--clock",
+                    clock,
+                    "--speed",
+                    "2",
+                    "--seed",
+                    "7",
+                    *common,
+                ]
+            ),
+            children.start([*SWARM, "world", *common]),
+            *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)],
+        ]
         try:
             watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 100, 60)
             procs[2 + 3].send_signal(signal.SIGKILL)
@@ -216,10 +288,35 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
     import numpy as np
 
     ns, record = namespace(), tmp_path / "ticks.jsonl"
-    done = subprocess.run([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                           "--episodes", "1", "--speed", "2", "--drop", "0.1", "--delay", "20", "--jitter", "5",
-                           "--record", str(record), "--json"], capture_output=True, text=True, timeout=180,
-                          stdin=subprocess.DEVNULL)
+    done = subprocess.run(
+        [
+            *SWARM,
+            "up",
+            "--namespace",
+            ns,
+            "--mission",
+            "box",
+            "--policy",
+            str(policies["box"]),
+            "--episodes",
+            "1",
+            "--speed",
+            "2",
+            "--drop",
+            "0.1",
+            "--delay",
+            "20",
+            "--jitter",
+            "5",
+            "--record",
+            str(record),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        stdin=subprocess.DEVNULL,
+    )
     assert done.returncode == 0, done.stderr
     ticks = [json.loads(line) for line in record.read_text().splitlines()]
     ages = np.array([t["ages"] for t in ticks[30:]])
@@ -242,11 +339,31 @@ def test_with_degrade_a_lost_robot_is_left_out_and_the_rest_carry_on(clock, poli
     with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
         watch = SwarmWatch(router, keys)
         behaviors: list[dict] = []
-        sub = router.declare_subscriber(keys.behavior, lambda s: behaviors.append(msgpack.unpackb(s.payload.to_bytes())))
-        procs = [children.start([*SWARM, "coordinator", "--policy", str(policies["box"]), "--episodes", "1",
-                                 "--clock", clock, "--speed", "2", "--seed", "7", "--degrade", *common]),
-                 children.start([*SWARM, "world", *common]),
-                 *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]]
+        sub = router.declare_subscriber(
+            keys.behavior, lambda s: behaviors.append(msgpack.unpackb(s.payload.to_bytes()))
+        )
+        procs = [
+            children.start(
+                [
+                    *SWARM,
+                    "coordinator",
+                    "--policy",
+                    str(policies["box"]),
+                    "--episodes",
+                    "1",
+                    "--clock",
+                    clock,
+                    "--speed",
+                    "2",
+                    "--seed",
+                    "7",
+                    "--degrade",
+                    *common,
+                ]
+            ),
+            children.start([*SWARM, "world", *common]),
+            *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)],
+        ]
         try:
             watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 100, 60)
             procs[2 + 3].send_signal(signal.SIGKILL)
@@ -275,6 +392,8 @@ def test_with_degrade_a_lost_robot_is_left_out_and_the_rest_carry_on(clock, poli
         adjacency = b["adjacency"]
         assert not any(adjacency[3]) and not any(row[3] for row in adjacency) and b["prev"][3] == b["next"][3] == 3
         assert b["leader_gain"][3] == 0.0
-    print(f"\n{clock}: killed at tick ~{killed_at}, left out from tick {degraded[0]['tick']}; {episode}; "
-          f"members over the episode: {[b['members'] for b in behaviors]}")
+    print(
+        f"\n{clock}: killed at tick ~{killed_at}, left out from tick {degraded[0]['tick']}; {episode}; "
+        f"members over the episode: {[b['members'] for b in behaviors]}"
+    )
     assert leftovers(ns) == []

@@ -19,8 +19,8 @@ import pytest
 import zenoh
 
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
-from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 from swarm import policy_file, wire
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 N = 5
 PAYLOADS = 10_000
@@ -35,15 +35,58 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
         "odom": dict(tick=3, robot=robot, pose=pose, ids=[1], centres=[[0.1, 0.2]]),
         "state": dict(tick=3, epoch=0, robot=robot, point=[0.1, 0.2], pose=pose),
         "cmd": dict(tick=3, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.5, rejected=0),
-        "behavior": dict(tick=3, epoch=0, behavior="cyclic_pursuit", theta=0.3, phi=[0.0, 0.0], cyclic=True,
-                         adjacency=[[0.0] * N] * N, lengths2=[[1.0] * N] * N, leader_gain=[0.0] * N,
-                         prev=list(range(N)), next=list(range(N)), members=list(range(N))),
+        "behavior": dict(
+            tick=3,
+            epoch=0,
+            behavior="cyclic_pursuit",
+            theta=0.3,
+            phi=[0.0, 0.0],
+            cyclic=True,
+            adjacency=[[0.0] * N] * N,
+            lengths2=[[1.0] * N] * N,
+            leader_gain=[0.0] * N,
+            prev=list(range(N)),
+            next=list(range(N)),
+            members=list(range(N)),
+        ),
         "params": dict(tick=3, epoch=0, theta=0.3, phi=[0.0, 0.0]),
-        "env": dict(tick=3, episode=0, step=3, mission="box", point=[0.0, 0.0], poses=[pose] * N, ended=False,
-                    reached=False, collisions=0, min_separation=1.0, late=0, rejected=0, ages=[0.0] * N, paused=0.0),
-        "status": dict(tick=3, episode=0, behavior="cyclic_pursuit", epoch=0, theta=0.3, phi=[0.0, 0.0], energy=1.0,
-                       threshold=0.1, shares=[0.0] * N, q=[], episodes=[], switches=[], rejected={}, done=False,
-                       alive={}, lost=[], waiting=[], team=list(range(N)), overrides=[]),
+        "env": dict(
+            tick=3,
+            episode=0,
+            step=3,
+            mission="box",
+            point=[0.0, 0.0],
+            poses=[pose] * N,
+            ended=False,
+            reached=False,
+            collisions=0,
+            min_separation=1.0,
+            late=0,
+            rejected=0,
+            ages=[0.0] * N,
+            paused=0.0,
+        ),
+        "status": dict(
+            tick=3,
+            episode=0,
+            behavior="cyclic_pursuit",
+            epoch=0,
+            theta=0.3,
+            phi=[0.0, 0.0],
+            energy=1.0,
+            threshold=0.1,
+            shares=[0.0] * N,
+            q=[],
+            episodes=[],
+            switches=[],
+            rejected={},
+            done=False,
+            alive={},
+            lost=[],
+            waiting=[],
+            team=list(range(N)),
+            overrides=[],
+        ),
         "stop": dict(tick=0, reason="fuzz"),
         "override": dict(tick=3, robot=robot, mode="guided", armed=True, velocity=[0.1, 0.0]),
         "vehicle": dict(tick=0, robot=robot, pose=pose),
@@ -82,9 +125,17 @@ def broken(kind: str, rng: np.random.Generator, robot: int) -> bytes:
 
 def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
     """``PAYLOADS`` bad payloads, each checked to be refused by the stateless checks: (key, kind, payload)."""
-    targets = [(keys.robot(i, part), part, i) for i in range(N) for part in ("odom", "state", "cmd", "override", "vehicle")]
-    targets += [(keys.robot(N + 2, "cmd"), "cmd", N + 2), (keys.behavior, "behavior", 0), (keys.params, "params", 0),
-                (keys.env, "env", 0), (keys.status, "status", 0), (keys.stop, "stop", 0)]
+    targets = [
+        (keys.robot(i, part), part, i) for i in range(N) for part in ("odom", "state", "cmd", "override", "vehicle")
+    ]
+    targets += [
+        (keys.robot(N + 2, "cmd"), "cmd", N + 2),
+        (keys.behavior, "behavior", 0),
+        (keys.params, "params", 0),
+        (keys.env, "env", 0),
+        (keys.status, "status", 0),
+        (keys.stop, "stop", 0),
+    ]
     context = wire.Context(N)
     out = []
     while len(out) < PAYLOADS:
@@ -101,8 +152,18 @@ def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
 # hear commands; a robot its odometry; its two neighbours on the cycle its state; every robot behaviors and
 # parameters; the coordinator and the recording launcher the environment; the launcher the status; all eight
 # participants the stop key; a robot and the coordinator its operator's overrides; the world the vehicles' poses.
-LISTENERS = {"odom": 1, "state": 2, "cmd": 2, "behavior": N, "params": N, "env": 2, "status": 1, "stop": N + 3,
-             "override": 2, "vehicle": 1}
+LISTENERS = {
+    "odom": 1,
+    "state": 2,
+    "cmd": 2,
+    "behavior": N,
+    "params": N,
+    "env": 2,
+    "status": 1,
+    "stop": N + 3,
+    "override": 2,
+    "vehicle": 1,
+}
 
 
 @pytest.fixture
@@ -123,9 +184,29 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
     record = tmp_path / "ticks.jsonl"
     payloads = fuzz(keys, np.random.default_rng(2026))
     with Children() as children:
-        proc = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(cyclic_only),
-                               "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", endpoint,
-                               "--json", "--record", str(record)])
+        proc = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(cyclic_only),
+                "--episodes",
+                "1",
+                "--clock",
+                "lockstep",
+                "--seed",
+                "7",
+                "--listen",
+                endpoint,
+                "--json",
+                "--record",
+                str(record),
+            ]
+        )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             ticks: list[int] = []
@@ -148,7 +229,10 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
                 if (msg := real("behavior", sample)) is not None:
                     rings.add((tuple(msg["prev"]), tuple(msg["next"])))
 
-            subs = [session.declare_subscriber(keys.env, on_env), session.declare_subscriber(keys.behavior, on_behavior)]
+            subs = [
+                session.declare_subscriber(keys.env, on_env),
+                session.declare_subscriber(keys.behavior, on_behavior),
+            ]
             assert started.wait(60), "the swarm never started ticking"
             for a in range(0, len(payloads), 500):
                 for key, _, payload in payloads[a : a + 500]:

@@ -15,9 +15,9 @@ import psutil
 import pytest
 
 from conftest import SWARM, Children, SwarmWatch, engine_episode, last_json, leftovers, namespace
+from swarm import policy_file, wire
 from swarm.launcher.up import any_port, reachable, sweep_logs
 from swarm.net.session import Keys, Outbox, ZenohOptions
-from swarm import policy_file, wire
 
 LOOPBACK = (ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1"))
 
@@ -74,8 +74,21 @@ def test_every_process_listens_only_on_loopback_and_a_stop_from_outside_is_a_fai
     robots that left on it are not restarted."""
     ns = namespace()
     with Children() as children:
-        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                             "--episodes", "0", "--json"])
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "0",
+                "--json",
+            ]
+        )
         procs = swarm_processes(up.pid, 7, timeout=60)
         bound = wait_listening(procs, timeout=60)
         assert all(bound.values()), bound
@@ -89,11 +102,14 @@ def test_every_process_listens_only_on_loopback_and_a_stop_from_outside_is_a_fai
             watch = SwarmWatch(session, keys)
             watch.wait_for_status(lambda s: s["tick"] > 10, 60)
             token = session.liveliness().declare_token(keys.alive("bridge", "gcs"))
-            session.put(keys.robot(0, "override"), wire.encode("override", tick=0, robot=0, mode="hold", armed=True,
-                                                               velocity=[0.0, 0.0]))
+            session.put(
+                keys.robot(0, "override"),
+                wire.encode("override", tick=0, robot=0, mode="hold", armed=True, velocity=[0.0, 0.0]),
+            )
             status = watch.wait_for_status(lambda s: s["overrides"], 30)
-            assert status["overrides"] == [{"robot": 0, "override": "hold", "session": "unknown",
-                                            "bridge": "bridge/gcs"}]  # a plain put names no session
+            assert status["overrides"] == [
+                {"robot": 0, "override": "hold", "session": "unknown", "bridge": "bridge/gcs"}
+            ]  # a plain put names no session
             token.undeclare()
             watch.close()
             zid = str(session.info.zid())  # named by the sender (zenoh's source info)
@@ -101,8 +117,10 @@ def test_every_process_listens_only_on_loopback_and_a_stop_from_outside_is_a_fai
             out, err = up.communicate(timeout=60)
     assert up.returncode == 1, err
     line = err.strip().splitlines()[-1]
-    assert line.startswith("swarm: error: the run was stopped from outside: a stop "
-                                                  f"message ('intruder') from session {zid}, after 0 episodes")
+    assert line.startswith(
+        "swarm: error: the run was stopped from outside: a stop "
+        f"message ('intruder') from session {zid}, after 0 episodes"
+    )
     assert last_json(out)["restarts"] == 0
     logs = Path(line.rpartition("(logs kept in ")[2].rstrip(")"))
     assert "robot 0: override hold, from session unknown (bridge/gcs)" in (logs / "robot-0.log").read_text()
@@ -128,9 +146,28 @@ def test_a_killed_launcher_takes_its_swarm_and_its_learners_lock_with_it(tmp_pat
     temp.mkdir()
     env = {**os.environ, "TMPDIR": str(temp)}
     with Children() as children:
-        up = subprocess.Popen([*SWARM, "up", "--namespace", ns, "--mission", "box", "--learn", "--episodes", "50",
-                               "--checkpoint", str(checkpoint), "--clock", "lockstep", "--json"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env)
+        up = subprocess.Popen(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--learn",
+                "--episodes",
+                "50",
+                "--checkpoint",
+                str(checkpoint),
+                "--clock",
+                "lockstep",
+                "--json",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            env=env,
+        )
         children.procs.append(up)
         procs = swarm_processes(up.pid, 7, timeout=60)
         lock = policy_file.lock_path(checkpoint)
@@ -138,13 +175,30 @@ def test_a_killed_launcher_takes_its_swarm_and_its_learners_lock_with_it(tmp_pat
         while not checkpoint.exists() and time.monotonic() < deadline:  # it has learned an episode
             time.sleep(0.2)
         assert checkpoint.exists() and lock.read_text().strip() == str(procs[1].pid)  # the coordinator holds it
-        second = subprocess.run([*SWARM, "up", "--namespace", namespace(), "--mission", "box", "--learn",
-                                 "--resume", "--checkpoint", str(checkpoint)], capture_output=True, text=True,
-                                timeout=60, stdin=subprocess.DEVNULL)
+        second = subprocess.run(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                namespace(),
+                "--mission",
+                "box",
+                "--learn",
+                "--resume",
+                "--checkpoint",
+                str(checkpoint),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            stdin=subprocess.DEVNULL,
+        )
         assert second.returncode == 2
-        assert second.stderr.strip() == (f"swarm: error: --checkpoint {checkpoint} is being written by another "
-                                         f"learner (pid {procs[1].pid}): stop it first, or choose another "
-                                         "--checkpoint")
+        assert second.stderr.strip() == (
+            f"swarm: error: --checkpoint {checkpoint} is being written by another "
+            f"learner (pid {procs[1].pid}): stop it first, or choose another "
+            "--checkpoint"
+        )
         up.kill()
         up.communicate(timeout=10)
         killed = time.monotonic()
@@ -165,8 +219,25 @@ def test_a_paused_launcher_still_reports_every_episode(policies):
     reports that episode (from the coordinator's own account) and exits 0."""
     ns = namespace()
     with Children() as children:
-        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                             "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--json"])
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "1",
+                "--clock",
+                "lockstep",
+                "--seed",
+                "7",
+                "--json",
+            ]
+        )
         procs = swarm_processes(up.pid, 7, timeout=60)
         wait_listening(procs, timeout=60)
         up.send_signal(signal.SIGSTOP)
@@ -189,9 +260,26 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
     temp.mkdir()
     env = {**os.environ, "TMPDIR": str(temp)}
     with Children() as children:
-        up = subprocess.Popen([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                               "--episodes", "0", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              stdin=subprocess.DEVNULL, env=env, text=True)
+        up = subprocess.Popen(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "0",
+                "--json",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            text=True,
+        )
         children.procs.append(up)
         procs = swarm_processes(up.pid, 7, timeout=60)
         wait_listening(procs, timeout=60)
@@ -203,9 +291,28 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
     line = err.strip().splitlines()[-1]
     assert line.startswith("swarm: error: world exited with code -9") and line.endswith(f"(logs kept in {logs})")
     assert (logs / "world.log").exists() and (logs / "coordinator.log").exists()
-    done = subprocess.run([*SWARM, "up", "--namespace", namespace(), "--mission", "box", "--policy",
-                           str(policies["box"]), "--episodes", "1", "--clock", "lockstep", "--json"],
-                          capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL, env=env)
+    done = subprocess.run(
+        [
+            *SWARM,
+            "up",
+            "--namespace",
+            namespace(),
+            "--mission",
+            "box",
+            "--policy",
+            str(policies["box"]),
+            "--episodes",
+            "1",
+            "--clock",
+            "lockstep",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+        env=env,
+    )
     assert done.returncode == 0, done.stderr
     assert list(temp.glob("swarm-up-*")) == [logs]  # the finished run's folder is gone; the failed one's kept
 
@@ -239,8 +346,14 @@ def test_bad_options_are_refused_before_anything_starts(args, message, tmp_path)
         temp = tmp_path / "tmp"
         temp.mkdir()
         started = time.monotonic()
-        done = subprocess.run([*SWARM, "up", "--mission", "box", *args], capture_output=True, text=True,
-                              timeout=60, stdin=subprocess.DEVNULL, env={**os.environ, "TMPDIR": str(temp)})
+        done = subprocess.run(
+            [*SWARM, "up", "--mission", "box", *args],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            stdin=subprocess.DEVNULL,
+            env={**os.environ, "TMPDIR": str(temp)},
+        )
     assert done.returncode == 2, done.stderr
     assert done.stderr.count("\n") == 1 and message.format(**fill) in done.stderr, done.stderr
     assert "training" not in done.stderr and list(temp.iterdir()) == []
@@ -259,8 +372,21 @@ def test_memory_stays_bounded_under_a_flood(policies):
     targets = [keys.robot(i, part) for i in range(5) for part in ("odom", "state", "cmd", "override")]
     targets += [keys.behavior, keys.params]  # (not the env and status keys: the test's own watch listens there)
     with Children() as children:
-        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                             "--episodes", "0", "--json"])
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "0",
+                "--json",
+            ]
+        )
         procs = swarm_processes(up.pid, 7, timeout=60)
         (router_port,) = {port for _, port in wait_listening(procs, timeout=60)[up.pid]}
         with ZenohOptions("client", (f"tcp/127.0.0.1:{router_port}",)).open(wait=10) as session:
@@ -272,8 +398,11 @@ def test_memory_stays_bounded_under_a_flood(policies):
                 for _ in range(10_000):
                     big = rng.random() < 0.04
                     payload = rng.bytes(wire.MAX_PAYLOAD + 1000 if big else int(rng.integers(1, 300)))
-                    session.put(targets[int(rng.integers(len(targets)))], payload,
-                                congestion_control=zenoh.CongestionControl.BLOCK)
+                    session.put(
+                        targets[int(rng.integers(len(targets)))],
+                        payload,
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                    )
                     sent += 1
             # each payload is refused by every listener of its key: at least once
             watch.wait_for_status(lambda s: s["rejected"]["total"] >= sent, 60)

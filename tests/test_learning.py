@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import make_model
 from swarm.behaviors import BEHAVIORS
 from swarm.learning import epsilon_greedy, exploration_rate, greedy, q_update, tuning_cost, tuning_step
 from swarm.missions import sample_team
 from swarm.robot import control_points, heading
-
-from conftest import make_model
 
 
 def test_exploration_rate_decays_exponentially_from_start_to_end():
@@ -66,7 +65,9 @@ def test_tuning_lowers_the_cost_and_stays_inside_the_parameter_sets(mission, nam
             env[key][b] = value
     behavior = np.full(batch, m)
     theta = rng.uniform(lib.theta_lo, lib.theta_hi, batch)
-    phi = rng.uniform(lib.phi_lo.real, lib.phi_hi.real, batch) + 1j * rng.uniform(lib.phi_lo.imag, lib.phi_hi.imag, batch)
+    phi = rng.uniform(lib.phi_lo.real, lib.phi_hi.real, batch) + 1j * rng.uniform(
+        lib.phi_lo.imag, lib.phi_hi.imag, batch
+    )
     target = model.mission.tuning_target(x, env)
     cost = tuning_cost(lib, behavior, theta, phi, x, target)
     start = cost.copy()

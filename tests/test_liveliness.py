@@ -78,9 +78,11 @@ class Commands:
 
 def _swarm(children: Children, policy, endpoint: str, ns: str) -> list:
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns, "--lease", str(LEASE)]
-    return [children.start([*SWARM, "coordinator", "--policy", str(policy), *common]),
-            children.start([*SWARM, "world", *common]),
-            *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]]
+    return [
+        children.start([*SWARM, "coordinator", "--policy", str(policy), *common]),
+        children.start([*SWARM, "world", *common]),
+        *[children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)],
+    ]
 
 
 def test_robots_stop_commanding_when_the_coordinator_dies_and_the_world_pauses(policies):
@@ -114,8 +116,9 @@ def test_robots_stop_commanding_when_the_world_dies_even_with_odometry_from_else
     with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
         watch, commands = SwarmWatch(router, keys), Commands(router, keys)
         last_odom: list[dict] = []
-        odom_sub = router.declare_subscriber(keys.robot(0, "odom"),
-                                             lambda s: last_odom.append(msgpack.unpackb(s.payload.to_bytes())))
+        odom_sub = router.declare_subscriber(
+            keys.robot(0, "odom"), lambda s: last_odom.append(msgpack.unpackb(s.payload.to_bytes()))
+        )
         _, world, *_ = procs = _swarm(children, policies["convoy"], endpoint, ns)
         try:
             watch.wait_for_status(lambda s: s["alive"]["robots"] == [0, 1, 2, 3, 4] and s["tick"] > 30, 60)
@@ -123,7 +126,7 @@ def test_robots_stop_commanding_when_the_world_dies_even_with_odometry_from_else
             watch.wait_for_status(lambda s: not s["alive"]["world"], 5)
             seen = time.monotonic()
             odom = dict(last_odom[-1])
-            for k in range(1, 31):
+            for _ in range(1, 31):
                 odom["tick"] += 1
                 router.put(keys.robot(0, "odom"), msgpack.packb(odom))
                 time.sleep(0.033)
@@ -144,8 +147,10 @@ def test_a_degraded_run_keeps_its_team_from_the_tokens_and_waits_only_below_two_
     ns, port = namespace(), free_tcp_port()
     keys = Keys(ns)
     endpoint = f"tcp/127.0.0.1:{port}"
-    with ZenohOptions("router", (), (endpoint,)).open() as router, \
-            ZenohOptions("client", (endpoint,)).open(wait=10) as member:
+    with (
+        ZenohOptions("router", (), (endpoint,)).open() as router,
+        ZenohOptions("client", (endpoint,)).open(wait=10) as member,
+    ):
         tokens = {i: member.liveliness().declare_token(keys.alive("agent", i)) for i in range(3)}
         world = member.liveliness().declare_token(keys.alive("world", 0))
         presence = Presence(router, keys)

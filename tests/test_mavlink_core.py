@@ -39,8 +39,9 @@ def test_global_positions_are_laid_on_a_flat_earth_at_the_origin():
     lat, lon = global_position(origin, np.array([0.0, 111.0]), np.array([0.0, 75.0]))
     assert lat[0] == origin.lat and lon[0] == origin.lon
     assert math.isclose((lat[1] - origin.lat) * math.pi / 180 * EARTH_RADIUS, 111.0, rel_tol=1e-9)
-    assert math.isclose((lon[1] - origin.lon) * math.pi / 180 * EARTH_RADIUS * math.cos(math.radians(origin.lat)),
-                        75.0, rel_tol=1e-9)
+    assert math.isclose(
+        (lon[1] - origin.lon) * math.pi / 180 * EARTH_RADIUS * math.cos(math.radians(origin.lat)), 75.0, rel_tol=1e-9
+    )
 
 
 @pytest.mark.parametrize("text", ["47,8", "a,b,c", "95,0,0", "0,200,0", "0,0,nan", ""])

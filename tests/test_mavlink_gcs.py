@@ -14,14 +14,13 @@ import time
 
 import msgpack
 import numpy as np
-
-from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
-from swarm.net.session import Keys, ZenohOptions, free_tcp_port
-
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action.action import Action
 from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
 from mavsdk.plugins.telemetry.telemetry import Telemetry
+
+from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 BASE = 11  # system id of robot 0
 LEASE = 1.0
@@ -52,17 +51,34 @@ def test_a_ground_station_sees_every_robot_and_commands_the_right_one(policies):
     with ZenohOptions("router", (), (endpoint,), lease=LEASE).open() as router, Children() as children:
         watch = SwarmWatch(router, keys)
         overrides: dict[int, dict] = {}
-        sub = router.declare_subscriber(keys.all_robots("override"), lambda s: overrides.__setitem__(
-            int(str(s.key_expr).split("/")[-2]), msgpack.unpackb(s.payload.to_bytes())))
+        sub = router.declare_subscriber(
+            keys.all_robots("override"),
+            lambda s: overrides.__setitem__(int(str(s.key_expr).split("/")[-2]), msgpack.unpackb(s.payload.to_bytes())),
+        )
         children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), *common])
         children.start([*SWARM, "world", *common])
         robots = [children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]
-        bridge = children.start([*SWARM, "bridge", "gcs", "--mavlink", f"udpout:127.0.0.1:{udp}", "--sysid-base",
-                                 str(BASE), "--origin", "47.397742,8.545594,488", *common])
+        bridge = children.start(
+            [
+                *SWARM,
+                "bridge",
+                "gcs",
+                "--mavlink",
+                f"udpout:127.0.0.1:{udp}",
+                "--sysid-base",
+                str(BASE),
+                "--origin",
+                "47.397742,8.545594,488",
+                *common,
+            ]
+        )
         stopped = None
         try:
-            systems = until(lambda: (lambda s: s if len(s) == 5 else None)(station.get_systems()), 30,
-                            "MAVSDK did not see 5 systems")
+            systems = until(
+                lambda: (lambda s: s if len(s) == 5 else None)(station.get_systems()),
+                30,
+                "MAVSDK did not see 5 systems",
+            )
             by_robot = {s.get_system_id() - BASE: s for s in systems}
             assert sorted(by_robot) == [0, 1, 2, 3, 4]
             telemetry = {i: Telemetry(s) for i, s in by_robot.items()}
@@ -128,19 +144,22 @@ def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_retur
     ns, port, udp = namespace(), free_tcp_port(), free_udp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp}", source_system=255, source_component=190,
-                                     dialect="ardupilotmega")
+    gcs = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{udp}", source_system=255, source_component=190, dialect="ardupilotmega"
+    )
     with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
         watch = SwarmWatch(router, keys)
         bridge_status: dict = {}
-        sub = router.declare_subscriber(keys.bridge_status("gcs"),
-                                        lambda s: bridge_status.update(msgpack.unpackb(s.payload.to_bytes())))
+        sub = router.declare_subscriber(
+            keys.bridge_status("gcs"), lambda s: bridge_status.update(msgpack.unpackb(s.payload.to_bytes()))
+        )
         children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), *common])
         children.start([*SWARM, "world", *common])
         for i in range(5):
             children.start([*SWARM, "agent", "--ids", str(i), *common])
-        bridge = children.start([*SWARM, "bridge", "gcs", "--mavlink", f"udpout:127.0.0.1:{udp}", "--sysid-base",
-                                 str(BASE), *common])
+        bridge = children.start(
+            [*SWARM, "bridge", "gcs", "--mavlink", f"udpout:127.0.0.1:{udp}", "--sysid-base", str(BASE), *common]
+        )
         heartbeats: dict[int, object] = {}
 
         def pump(seconds: float) -> None:
@@ -166,8 +185,9 @@ def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_retur
             # Its AUTOPILOT_VERSION: MAVLink 2, and a uid of its own.
             uids = set()
             for i in (0, 1):
-                gcs.mav.command_long_send(BASE + i, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                                          mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+                gcs.mav.command_long_send(
+                    BASE + i, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+                )
                 version = gcs.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5)
                 assert version is not None and version.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 uids.add((version.get_srcSystem(), version.uid))
@@ -178,7 +198,8 @@ def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_retur
             until(lambda: pump(0.2) or heartbeats[BASE + robot].custom_mode == 15, 5, "robot 1 never in GUIDED")
             velocity_only = 0b110111000111  # ignore position, acceleration, yaw and yaw rate
             setpoint = lambda vx, vy: gcs.mav.set_position_target_local_ned_send(  # noqa: E731
-                0, BASE + robot, 1, mav.MAV_FRAME_LOCAL_NED, velocity_only, 0, 0, 0, vx, vy, 0, 0, 0, 0, 0, 0)
+                0, BASE + robot, 1, mav.MAV_FRAME_LOCAL_NED, velocity_only, 0, 0, 0, vx, vy, 0, 0, 0, 0, 0, 0
+            )
             setpoint(float("nan"), 0.0)
             setpoint(5.0, 0.0)  # 5 m/s north: clipped to the robot's speed
             before = np.array(watch.envs[-1][1]["poses"][robot])

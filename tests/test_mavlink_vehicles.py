@@ -16,11 +16,11 @@ import time
 import msgpack
 import numpy as np
 import pytest
+from fake_vehicle import GUIDED, HOLD, PX4_LOITER, PX4_OFFBOARD, FakeVehicle
+from test_mavlink_gcs import free_udp_port, until
 
 from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
-from fake_vehicle import GUIDED, HOLD, PX4_LOITER, PX4_OFFBOARD, FakeVehicle
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
-from test_mavlink_gcs import free_udp_port, until
 
 
 def start_swarm(children: Children, policies, common: list[str]) -> list:
@@ -37,12 +37,16 @@ def test_an_ardupilot_rover_stands_in_for_robot_0(policies):
     ns, port, udp = namespace(), free_tcp_port(), free_udp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
-    with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children, \
-            FakeVehicle(udp, "ardupilot") as rover:
+    with (
+        ZenohOptions("router", (), (endpoint,)).open() as router,
+        Children() as children,
+        FakeVehicle(udp, "ardupilot") as rover,
+    ):
         watch = SwarmWatch(router, keys)
         status: dict = {}
-        sub = router.declare_subscriber(keys.bridge_status("vehicles"),
-                                        lambda s: status.update(msgpack.unpackb(s.payload.to_bytes())))
+        sub = router.declare_subscriber(
+            keys.bridge_status("vehicles"), lambda s: status.update(msgpack.unpackb(s.payload.to_bytes()))
+        )
         robots = start_swarm(children, policies, common)
         bridge = children.start([*SWARM, "bridge", "vehicles", "--vehicle", f"0=udpin:127.0.0.1:{udp}", *common])
         stopped = None
@@ -114,11 +118,15 @@ def test_a_px4_rover_gets_setpoints_a_second_before_offboard(policies):
     ns, port, udp = namespace(), free_tcp_port(), free_udp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
-    with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children, \
-            FakeVehicle(udp, "px4") as rover:
+    with (
+        ZenohOptions("router", (), (endpoint,)).open() as router,
+        Children() as children,
+        FakeVehicle(udp, "px4") as rover,
+    ):
         start_swarm(children, policies, common)
-        bridge = children.start([*SWARM, "bridge", "vehicles", "--vehicle", f"0=udpin:127.0.0.1:{udp}",
-                                 "--autopilot", "px4", *common])
+        bridge = children.start(
+            [*SWARM, "bridge", "vehicles", "--vehicle", f"0=udpin:127.0.0.1:{udp}", "--autopilot", "px4", *common]
+        )
         try:
             until(lambda: rover.custom_mode == PX4_OFFBOARD, 30, "the rover never went OFFBOARD")
             switched = rover.modes[-1][0]
@@ -136,16 +144,20 @@ def test_a_px4_rover_gets_setpoints_a_second_before_offboard(policies):
     assert leftovers(ns) == []
 
 
-@pytest.mark.parametrize("args, expected", [
-    (["--vehicle", "zero=udpin:127.0.0.1:1"], "expected ROBOT=ENDPOINT"),
-    (["--vehicle", "0=udpin:127.0.0.1:1", "--vehicle", "0=udpin:127.0.0.1:2"], "robot 0 is given twice"),
-    (["--vehicle", "0=udpin:127.0.0.1:1", "--autopilot", "inav"], "--autopilot 'inav'"),
-])
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["--vehicle", "zero=udpin:127.0.0.1:1"], "expected ROBOT=ENDPOINT"),
+        (["--vehicle", "0=udpin:127.0.0.1:1", "--vehicle", "0=udpin:127.0.0.1:2"], "robot 0 is given twice"),
+        (["--vehicle", "0=udpin:127.0.0.1:1", "--autopilot", "inav"], "--autopilot 'inav'"),
+    ],
+)
 def test_bad_vehicle_options_are_one_line_errors(args, expected):
     import subprocess
 
-    done = subprocess.run([*SWARM, "bridge", "vehicles", *args], capture_output=True, text=True, timeout=60,
-                          stdin=subprocess.DEVNULL)
+    done = subprocess.run(
+        [*SWARM, "bridge", "vehicles", *args], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL
+    )
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
 
 
@@ -159,23 +171,42 @@ def test_with_signing_an_unsigned_vehicle_is_not_taken_for_robot_0(policies, tmp
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
     key_file = tmp_path / "signing.key"
     key_file.write_text("rover-passphrase\n")
-    with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children, \
-            FakeVehicle(udp, "ardupilot", north=1.1, east=-0.9) as rover:
+    with (
+        ZenohOptions("router", (), (endpoint,)).open() as router,
+        Children() as children,
+        FakeVehicle(udp, "ardupilot", north=1.1, east=-0.9) as rover,
+    ):
         watch = SwarmWatch(router, keys)
         status: dict = {}
-        sub = router.declare_subscriber(keys.bridge_status("vehicles"),
-                                        lambda s: status.update(msgpack.unpackb(s.payload.to_bytes())))
+        sub = router.declare_subscriber(
+            keys.bridge_status("vehicles"), lambda s: status.update(msgpack.unpackb(s.payload.to_bytes()))
+        )
         start_swarm(children, policies, common)
-        children.start([*SWARM, "bridge", "vehicles", "--vehicle", f"0=udpin:127.0.0.1:{udp}", "--signing-key",
-                        str(key_file), *common])
+        children.start(
+            [
+                *SWARM,
+                "bridge",
+                "vehicles",
+                "--vehicle",
+                f"0=udpin:127.0.0.1:{udp}",
+                "--signing-key",
+                str(key_file),
+                *common,
+            ]
+        )
         try:
             until(lambda: status.get("rejected", {}).get("unsigned", 0) >= 20, 30, "unsigned positions not counted")
             pose = watch.envs[-1][1]["poses"][0]
             assert abs(pose[0] - -0.9) + abs(pose[1] - 1.1) > 0.05, pose  # not the vehicle's
             with rover.lock:
                 rover.conn.setup_signing(hashlib.sha256(b"rover-passphrase").digest(), sign_outgoing=True)
-            until(lambda: (lambda p: abs(p[0] - rover.pose()[1]) < 0.05 and abs(p[1] - rover.pose()[0]) < 0.05)(
-                watch.envs[-1][1]["poses"][0]), 10, "the signed vehicle was never robot 0")
+            until(
+                lambda: (lambda p: abs(p[0] - rover.pose()[1]) < 0.05 and abs(p[1] - rover.pose()[0]) < 0.05)(
+                    watch.envs[-1][1]["poses"][0]
+                ),
+                10,
+                "the signed vehicle was never robot 0",
+            )
         finally:
             sub.undeclare()
             watch.close()
@@ -193,9 +224,12 @@ def test_a_bridge_refuses_a_run_it_cannot_serve_in_one_line(policies):
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
     with ZenohOptions("router", (), (endpoint,)).open(), Children() as children:
         children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), "--clock", "lockstep", *common])
-        for args, expected in ((["vehicles", "--vehicle", "0=udpin:127.0.0.1:1"], "real vehicles run in real time"),
-                               (["gcs", "--sysid-base", "252"], "need system ids up to 256, past 255")):
-            done = subprocess.run([*SWARM, "bridge", *args, *common], capture_output=True, text=True, timeout=60,
-                                  stdin=subprocess.DEVNULL)
+        for args, expected in (
+            (["vehicles", "--vehicle", "0=udpin:127.0.0.1:1"], "real vehicles run in real time"),
+            (["gcs", "--sysid-base", "252"], "need system ids up to 256, past 255"),
+        ):
+            done = subprocess.run(
+                [*SWARM, "bridge", *args, *common], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL
+            )
             assert done.returncode == 2 and done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
     assert leftovers(ns) == []

@@ -14,14 +14,14 @@ import sys
 import threading
 import time
 
+import MAVProxy  # noqa: E402,F401  (installed by the test command: pip install --no-deps MAVProxy)
 import msgpack
 import numpy as np
+from test_mavlink_gcs import free_udp_port, until
 
 from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
-from test_mavlink_gcs import free_udp_port, until
 
-import MAVProxy  # noqa: E402,F401  (installed by the test command: pip install --no-deps MAVProxy)
 PASSPHRASE = "swarm-test-passphrase"
 
 
@@ -34,18 +34,33 @@ def test_mavproxy_drives_the_robot_it_names_and_its_unsigned_arm_is_refused(poli
     with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
         watch = SwarmWatch(router, keys)
         vehicles: dict = {}
-        sub = router.declare_subscriber(keys.bridge_status("gcs"), lambda s: vehicles.update(
-            msgpack.unpackb(s.payload.to_bytes())))
+        sub = router.declare_subscriber(
+            keys.bridge_status("gcs"), lambda s: vehicles.update(msgpack.unpackb(s.payload.to_bytes()))
+        )
         children.start([*SWARM, "coordinator", "--policy", str(policies["convoy"]), *common])
         children.start([*SWARM, "world", *common])
         for i in range(5):
             children.start([*SWARM, "agent", "--ids", str(i), *common])
-        bridge = children.start([*SWARM, "bridge", "gcs", "--mavlink", f"udpout:127.0.0.1:{udp}",
-                                 "--signing-key", str(key_file), *common])
+        bridge = children.start(
+            [*SWARM, "bridge", "gcs", "--mavlink", f"udpout:127.0.0.1:{udp}", "--signing-key", str(key_file), *common]
+        )
         env = dict(os.environ, HOME=str(tmp_path))  # no ~/.mavproxy of the user's
-        mavproxy = subprocess.Popen([sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{udp}",
-                                     "--no-state", "--mav20", "--nowait"], stdin=subprocess.PIPE,
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        mavproxy = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "MAVProxy.mavproxy",
+                f"--master=udpin:127.0.0.1:{udp}",
+                "--no-state",
+                "--mav20",
+                "--nowait",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
         children.procs.append(mavproxy)
         said: list[str] = []
         threading.Thread(target=lambda: said.extend(mavproxy.stdout), daemon=True).start()

@@ -18,8 +18,8 @@ import uuid
 
 import pytest
 
-from swarm.net.session import free_tcp_port
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers
+from swarm.net.session import free_tcp_port
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
@@ -66,16 +66,55 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
     ns, port = f"t{uuid.uuid4().hex[:10]}", free_tcp_port()
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
-        up = children.start([*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]),
-                             "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--listen", f"tcp/0.0.0.0:{port}",
-                             "--remote-agents", "3,4", "--record", str(record), "--json"])
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "1",
+                "--clock",
+                "lockstep",
+                "--seed",
+                "7",
+                "--listen",
+                f"tcp/0.0.0.0:{port}",
+                "--remote-agents",
+                "3,4",
+                "--record",
+                str(record),
+                "--json",
+            ]
+        )
         time.sleep(1.0)
         before = _received_bytes(netns, device)
         elsewhere = ["ip", "netns", "exec", netns, sys.executable, "-P", "-m", "swarm"]
-        remote = [children.start([*elsewhere, "agent", "--id", str(i), "--connect", f"tcp/{host}:{port}",
-                                  "--namespace", ns]) for i in (3, 4)]
-        status = subprocess.run([*elsewhere, "status", "--connect", f"tcp/{host}:{port}", "--namespace", ns, "--once",
-                                 "--json", "--wait", "60"], capture_output=True, text=True, timeout=90)
+        remote = [
+            children.start([*elsewhere, "agent", "--id", str(i), "--connect", f"tcp/{host}:{port}", "--namespace", ns])
+            for i in (3, 4)
+        ]
+        status = subprocess.run(
+            [
+                *elsewhere,
+                "status",
+                "--connect",
+                f"tcp/{host}:{port}",
+                "--namespace",
+                ns,
+                "--once",
+                "--json",
+                "--wait",
+                "60",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
         out, err = up.communicate(timeout=150)
         remote_errors = [p.communicate(timeout=30)[1] for p in remote]
     assert up.returncode == 0, err

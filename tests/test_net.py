@@ -10,8 +10,8 @@ import msgpack
 import pytest
 import zenoh
 
-from swarm.net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
 from swarm.errors import SwarmError
+from swarm.net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
 from swarm.wire import Context, encode
 
 CTX = Context(robots=3)
@@ -45,9 +45,33 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
         time.sleep(0.5)  # let the subscription reach the sender
         garbage = [
             b"\xc1not msgpack",
-            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 1, "linear": math.nan, "angular": 0.0, "share": 0.0, "rejected": 0}),
+            msgpack.packb(
+                {
+                    "v": 1,
+                    "k": "cmd",
+                    "tick": 1,
+                    "epoch": 0,
+                    "robot": 1,
+                    "linear": math.nan,
+                    "angular": 0.0,
+                    "share": 0.0,
+                    "rejected": 0,
+                }
+            ),
             _cmd(0, 1)[:-3],
-            msgpack.packb({"v": 1, "k": "cmd", "tick": 1, "epoch": 0, "robot": 7, "linear": 0.0, "angular": 0.0, "share": 0.0, "rejected": 0}),
+            msgpack.packb(
+                {
+                    "v": 1,
+                    "k": "cmd",
+                    "tick": 1,
+                    "epoch": 0,
+                    "robot": 7,
+                    "linear": 0.0,
+                    "angular": 0.0,
+                    "share": 0.0,
+                    "rejected": 0,
+                }
+            ),
             b"\x00" * 70_000,
         ]
         block = zenoh.CongestionControl.BLOCK  # the default, DROP, may lose samples under load

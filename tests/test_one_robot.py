@@ -9,16 +9,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import make_model
 from swarm.barrier import relative
 from swarm.behaviors import BEHAVIORS, start_graph
 from swarm.model import TeamGraphs, robot_command, robot_control, robot_speeds, team_control
 from swarm.robot import control_points, heading
 
-from conftest import make_model
-
 
 def _teams(model, batch, rng, spread):
-    centre = rng.uniform(-spread, spread, (batch, model.n)) + 1j * rng.uniform(-spread * 0.6, spread * 0.6, (batch, model.n))
+    centre = rng.uniform(-spread, spread, (batch, model.n)) + 1j * rng.uniform(
+        -spread * 0.6, spread * 0.6, (batch, model.n)
+    )
     psi = rng.uniform(-np.pi, np.pi, (batch, model.n))
     return centre, psi
 
@@ -70,8 +71,9 @@ def test_robot_command_from_what_it_senses_equals_the_engine():
             # Robot i senses the centres within range (the world's sensed message); zeros elsewhere.
             near = np.abs(centre[b] - centre[b, i]) ** 2 < sensing2
             seen = np.where(near, centre[b], 0.0)
-            v_i, omega_i = robot_speeds(model, complex(u[b, i]), complex(centre[b, i]), complex(head[b, i]), seen,
-                                        near & (np.arange(6) != i))
+            v_i, omega_i = robot_speeds(
+                model, complex(u[b, i]), complex(centre[b, i]), complex(head[b, i]), seen, near & (np.arange(6) != i)
+            )
             assert v_i == v[b, i] and omega_i == omega[b, i]
 
 
@@ -91,7 +93,7 @@ def test_the_robots_left_run_the_smaller_teams_laws(name, lost):
     lib, m = team_library(full.library, members), full.library.index(name)
     assert lib.leader == expected_leader and lib.n == members.size
     rng = np.random.default_rng(len(lost))
-    for trial in range(6):
+    for _ in range(6):
         centre, psi = _teams(full, 1, rng, 1.2)
         x = control_points(centre, heading(psi), full.robot.projection_distance)[0]
         theta = float(rng.uniform(lib.theta_lo, lib.theta_hi))
@@ -109,8 +111,9 @@ def test_the_robots_left_run_the_smaller_teams_laws(name, lost):
             known[heard] = x[heard]
             assert set(heard) <= set(members.tolist())
             u_i, share_i = robot_control(full.library, i, known, graph, bool(lib.cyclic[m]), theta, phi)
-            assert np.isclose(u_i, u[0, k], rtol=1e-12, atol=1e-12) and np.isclose(share_i, share[0, k], rtol=1e-12,
-                                                                                    atol=1e-12)
+            assert np.isclose(u_i, u[0, k], rtol=1e-12, atol=1e-12) and np.isclose(
+                share_i, share[0, k], rtol=1e-12, atol=1e-12
+            )
         for i in lost:
             assert not graph.adjacency[i].any() and not graph.adjacency[:, i].any() and graph.leader_gain[i] == 0
             assert graph.prev[i] == graph.nxt[i] == i and graph.slot[i] == -1

@@ -7,12 +7,11 @@ import json
 import numpy as np
 import pytest
 
+from conftest import make_model
 from swarm import policy_file
 from swarm.errors import SwarmError
 from swarm.policy_file import PolicyFile
 from swarm.training import train
-
-from conftest import make_model
 
 
 def test_round_trip(tmp_path):

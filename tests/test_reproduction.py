@@ -15,9 +15,24 @@ import pytest
 
 def run_eval(mission: str, tmp_path) -> dict:
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "eval", "--mission", mission, "--episodes", "50", "--seed", "0",
-         "--json", "--plot", str(tmp_path / f"{mission}.png")],
-        capture_output=True, text=True, timeout=280,
+        [
+            sys.executable,
+            "-m",
+            "swarm.cli",
+            "eval",
+            "--mission",
+            mission,
+            "--episodes",
+            "50",
+            "--seed",
+            "0",
+            "--json",
+            "--plot",
+            str(tmp_path / f"{mission}.png"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=280,
     )
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout)

@@ -6,16 +6,27 @@ import json
 
 import pytest
 
-from swarm.launcher.mains import parse_ids
 from swarm import config, wire
 from swarm.errors import SwarmError
+from swarm.launcher.mains import parse_ids
 from swarm.run import RunSpec
 
 
 def test_a_run_description_crosses_whole():
     table = config.load("convoy", robots=7)
-    spec = RunSpec(table, seed=3, stream=1, episodes=4, clock="realtime", speed=2.5, first=2, drop=0.1, delay=0.03,
-                   jitter=0.01, degrade=True)
+    spec = RunSpec(
+        table,
+        seed=3,
+        stream=1,
+        episodes=4,
+        clock="realtime",
+        speed=2.5,
+        first=2,
+        drop=0.1,
+        delay=0.03,
+        jitter=0.01,
+        degrade=True,
+    )
     back = RunSpec.decode(spec.encode())
     assert back == spec and back.model().n == 7
 
@@ -36,8 +47,20 @@ def test_a_run_description_crosses_whole():
     ],
 )
 def test_a_bad_run_description_is_a_one_line_error(change, message):
-    fields = dict(tick=0, config=json.dumps(config.load("box")), seed=0, stream=1, episodes=0, first=0, drop=0.0, delay=0.0,
-                  jitter=0.0, degrade=False, clock="realtime", speed=1.0)
+    fields = dict(
+        tick=0,
+        config=json.dumps(config.load("box")),
+        seed=0,
+        stream=1,
+        episodes=0,
+        first=0,
+        drop=0.0,
+        delay=0.0,
+        jitter=0.0,
+        degrade=False,
+        clock="realtime",
+        speed=1.0,
+    )
     fields.update(change)
     payload = wire.msgpack.packb({"v": 1, "k": "run", **fields})
     with pytest.raises(SwarmError, match=message):

@@ -25,9 +25,9 @@ import pytest
 import zenoh
 
 from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
-from swarm.net.session import Keys, Outbox, ZenohOptions, free_tcp_port
 from swarm import wire
 from swarm.errors import SwarmError
+from swarm.net.session import Keys, Outbox, ZenohOptions, free_tcp_port
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = REPO / "examples" / "secure"
@@ -39,8 +39,13 @@ def certificates(tmp_path_factory) -> Path:
     where = tmp_path_factory.mktemp("secure")
     shutil.copytree(EXAMPLES, where, dirs_exist_ok=True)
     for directory, names in (("certs", ["member", "viewer", "bridge"]), ("rogue", ["member"])):
-        done = subprocess.run(["sh", str(where / "make-certs.sh"), directory, *names], cwd=where,
-                              capture_output=True, text=True, timeout=60)
+        done = subprocess.run(
+            ["sh", str(where / "make-certs.sh"), directory, *names],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert done.returncode == 0, done.stderr
     return where
 
@@ -55,12 +60,23 @@ def configs(where: Path, scheme: str, ns: str) -> Path:
     tls: dict = {"root_ca_certificate": "certs/ca.pem"}
     if scheme == "mtls":  # no certificate at all; a member's name on a certificate of another CA
         tls["enable_mtls"] = True
-        strangers = {"intruder": {"link": {"tls": tls}},
-                     "forger": {"link": {"tls": {**tls, "connect_private_key": "rogue/member-key.pem",
-                                                 "connect_certificate": "rogue/member.pem"}}}}
+        strangers = {
+            "intruder": {"link": {"tls": tls}},
+            "forger": {
+                "link": {
+                    "tls": {
+                        **tls,
+                        "connect_private_key": "rogue/member-key.pem",
+                        "connect_certificate": "rogue/member.pem",
+                    }
+                }
+            },
+        }
     else:  # no password at all; a member's name with a wrong password
-        strangers = {"intruder": {"link": {"tls": tls}},
-                     "forger": {"link": {"tls": tls}, "auth": {"usrpwd": {"user": "member", "password": "guess"}}}}
+        strangers = {
+            "intruder": {"link": {"tls": tls}},
+            "forger": {"link": {"tls": tls}, "auth": {"usrpwd": {"user": "member", "password": "guess"}}},
+        }
     for name, transport in strangers.items():
         (out / f"{name}.json5").write_text(json.dumps({"transport": transport}))
     return out
@@ -84,11 +100,37 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = subprocess.Popen(
-            [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1",
-             "--clock", "lockstep", "--seed", "7", "--listen", endpoint, "--zenoh-config", str(conf / "router.json5"),
-             "--member-config", str(conf / "member.json5"), "--record", str(record), "--json"],
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "1",
+                "--clock",
+                "lockstep",
+                "--seed",
+                "7",
+                "--listen",
+                endpoint,
+                "--zenoh-config",
+                str(conf / "router.json5"),
+                "--member-config",
+                str(conf / "member.json5"),
+                "--record",
+                str(record),
+                "--json",
+            ],
             cwd=certificates,  # the installed swarm, from the examples' directory
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            stdin=subprocess.DEVNULL,
+        )
         children.procs.append(up)
         with session_as(certificates, conf / "viewer.json5", endpoint, wait=30) as viewer, ExitStack() as later:
             ticks: list[int] = []
@@ -104,8 +146,9 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
             bridge = later.enter_context(session_as(certificates, conf / "bridge.json5", endpoint, wait=30))
             token = bridge.liveliness().declare_token(keys.alive("bridge", "gcs"))  # an operator's bridge is up
             assert heard.wait(60), "the viewer heard nothing: it should be let in to listen"
-            forged = wire.encode("cmd", tick=ticks[-1] + 1000, epoch=0, robot=1, linear=0.2, angular=1.0, share=0.0,
-                                 rejected=0)  # had it reached the world: a "future tick", counted
+            forged = wire.encode(
+                "cmd", tick=ticks[-1] + 1000, epoch=0, robot=1, linear=0.2, angular=1.0, share=0.0, rejected=0
+            )  # had it reached the world: a "future tick", counted
             block = zenoh.CongestionControl.BLOCK
             for _ in range(3):
                 viewer.put(keys.robot(1, "cmd"), forged, congestion_control=block)
@@ -140,11 +183,31 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
     conf = configs(certificates, scheme, ns)
     with Children() as children:
         up = subprocess.Popen(
-            [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "0",
-             "--listen", endpoint, "--zenoh-config", str(conf / "router.json5"),
-             "--member-config", str(conf / "member.json5"), "--json"],
+            [
+                *SWARM,
+                "up",
+                "--namespace",
+                ns,
+                "--mission",
+                "box",
+                "--policy",
+                str(policies["box"]),
+                "--episodes",
+                "0",
+                "--listen",
+                endpoint,
+                "--zenoh-config",
+                str(conf / "router.json5"),
+                "--member-config",
+                str(conf / "member.json5"),
+                "--json",
+            ],
             cwd=certificates,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            stdin=subprocess.DEVNULL,
+        )
         children.procs.append(up)
         with session_as(certificates, conf / "bridge.json5", endpoint, wait=30) as bridge:
             from conftest import SwarmWatch
@@ -155,8 +218,9 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
             hold = wire.encode("override", tick=0, robot=2, mode="hold", armed=False, velocity=[0.0, 0.0])
             Outbox(bridge).put(keys.robot(2, "override"), hold, sourced=True)
             status = watch.wait_for_status(lambda s: s["overrides"], 30)
-            assert status["overrides"] == [{"robot": 2, "override": "hold (disarmed)",
-                                            "session": str(bridge.info.zid()), "bridge": "bridge/gcs"}]
+            assert status["overrides"] == [
+                {"robot": 2, "override": "hold (disarmed)", "session": str(bridge.info.zid()), "bridge": "bridge/gcs"}
+            ]
             first = watch.envs[-1][1]["poses"][2]
             time.sleep(1.0)
             assert watch.envs[-1][1]["poses"][2] == first  # robot 2 stands still

@@ -9,10 +9,27 @@ from swarm.launcher.view import Reporter
 
 
 def _status(**changes) -> dict:
-    status = dict(tick=4, episode=0, behavior="cyclic_pursuit", epoch=2, theta=0.4, phi=[0.0, 0.1], energy=0.01,
-                  threshold=0.001, shares=[0.0] * 5, q=[], episodes=[], switches=[], rejected={"total": 0},
-                  done=False, alive={"world": True, "robots": [0, 1, 2, 3, 4]}, lost=[], waiting=[],
-                  team=[0, 1, 2, 3, 4], overrides=[])
+    status = dict(
+        tick=4,
+        episode=0,
+        behavior="cyclic_pursuit",
+        epoch=2,
+        theta=0.4,
+        phi=[0.0, 0.1],
+        energy=0.01,
+        threshold=0.001,
+        shares=[0.0] * 5,
+        q=[],
+        episodes=[],
+        switches=[],
+        rejected={"total": 0},
+        done=False,
+        alive={"world": True, "robots": [0, 1, 2, 3, 4]},
+        lost=[],
+        waiting=[],
+        team=[0, 1, 2, 3, 4],
+        overrides=[],
+    )
     status.update(changes)
     return status
 

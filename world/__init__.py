@@ -29,12 +29,12 @@ import time
 
 import numpy as np
 
-from swarm.net.process import Participant
-from swarm.net.session import Presence, Received, wait_alive
 from swarm import wire
 from swarm.barrier import closest2, relative, within_range
 from swarm.errors import SwarmError
 from swarm.model import Model
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received, wait_alive
 from swarm.physics import World
 from swarm.robot import control_points, heading
 from swarm.run import RunSpec
@@ -65,6 +65,7 @@ class WorldProcess:
         self.failure: Exception | None = None
         self._live = np.ones(1, dtype=bool)
         self.paused = 0.0  # s this episode has been paused
+        self.tended_at = self.tick_started = self.resend_at = 0.0  # lockstep: monotonic s (set as it runs)
         self.vehicles: dict[int, list[float]] = {}  # robot -> the latest pose of the real vehicle standing in for it
         self.presence = Presence(participant.session, participant.keys, roles=("agent", "coordinator"))
         participant.mailbox.serve(self._on_message)
@@ -93,17 +94,36 @@ class WorldProcess:
         for i in range(model.n):
             ids = np.flatnonzero(near[:, i])
             self.odom[i] = wire.encode(
-                "odom", tick=self.tick, robot=i, pose=poses[i], ids=ids.tolist(), centres=xy[ids].tolist(),
+                "odom",
+                tick=self.tick,
+                robot=i,
+                pose=poses[i],
+                ids=ids.tolist(),
+                centres=xy[ids].tolist(),
             )
             out.put(keys.robot(i, "odom"), self.odom[i])
         closest, collisions = w.safety_record(0, float(closest2_now[0]))  # the N × N distances, computed once
         point = complex(w.env[model.mission.observed][0])
-        out.put(keys.env, wire.encode(
-            "env", tick=self.tick, episode=self.episode, step=int(w.step[0]), mission=model.mission.name,
-            point=[point.real, point.imag], poses=poses, ended=ended, reached=reached, collisions=collisions,
-            min_separation=closest, late=self.late, rejected=self.p.mailbox.rejected.total, ages=self.ages.tolist(),
-            paused=self.paused,
-        ))
+        out.put(
+            keys.env,
+            wire.encode(
+                "env",
+                tick=self.tick,
+                episode=self.episode,
+                step=int(w.step[0]),
+                mission=model.mission.name,
+                point=[point.real, point.imag],
+                poses=poses,
+                ended=ended,
+                reached=reached,
+                collisions=collisions,
+                min_separation=closest,
+                late=self.late,
+                rejected=self.p.mailbox.rejected.total,
+                ages=self.ages.tolist(),
+                paused=self.paused,
+            ),
+        )
 
     def _take(self, msg: dict, at: float) -> None:
         """A command: kept if it is the robot's newest."""
@@ -217,8 +237,10 @@ class WorldProcess:
                 return
         silent = np.flatnonzero(self.cmd_tick < self.tick)
         if now > self.tick_started + self.emulator["lockstep_timeout"]:
-            raise SwarmError(f"lockstep: no command for tick {self.tick} from robot(s) {silent.tolist()} "
-                             f"within {self.emulator['lockstep_timeout']:g} s")
+            raise SwarmError(
+                f"lockstep: no command for tick {self.tick} from robot(s) {silent.tolist()} "
+                f"within {self.emulator['lockstep_timeout']:g} s"
+            )
         if now > self.resend_at:
             self.resend_at = now + self.emulator["resend_after"]
             for i in silent:
@@ -227,7 +249,9 @@ class WorldProcess:
     def run(self) -> None:
         """Run the episodes of the run (or until stopped)."""
         p, n = self.p, self.model.n
-        wait_alive(p.session, p.keys, "agent", {str(i) for i in range(n)}, self.emulator["startup_timeout"], p.stop.is_set)
+        wait_alive(
+            p.session, p.keys, "agent", {str(i) for i in range(n)}, self.emulator["startup_timeout"], p.stop.is_set
+        )
         wait_alive(p.session, p.keys, "coordinator", {"0"}, self.emulator["startup_timeout"], p.stop.is_set)
         self.presence.enlist(n)
         lock = p.mailbox.lock

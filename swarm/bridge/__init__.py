@@ -1,4 +1,4 @@
-"""The MAVLink bridges: ground stations watch the swarm (:mod:`bridge.gcs`), real vehicles join it.
+"""The MAVLink bridges: ground stations watch the swarm (:mod:`swarm.bridge.gcs`), real vehicles join it.
 
 Thin shells over :mod:`swarm.mavlink` that speak MAVLink 2 through pymavlink on
 one side and the swarm's Zenoh keys on the other (docs/mavlink.md).

@@ -32,10 +32,8 @@ from collections import Counter
 import numpy as np
 from pymavlink import mavutil
 
-from swarm.bridge.link import open_link, receiving, refusal
-from swarm.net.process import Participant
-from swarm.net.session import Presence, Received
 from swarm import wire
+from swarm.bridge.link import open_link, receiving, refusal
 from swarm.mavlink import (
     ROVER_MODE_NAMES,
     ROVER_MODES,
@@ -47,11 +45,17 @@ from swarm.mavlink import (
     setpoint_velocity,
     velocity_ned,
 )
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received
 from swarm.run import RunSpec
 
 mav = mavutil.mavlink
-TELEMETRY = (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE,
-             mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_SYS_STATUS)
+TELEMETRY = (
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mav.MAVLINK_MSG_ID_ATTITUDE,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mav.MAVLINK_MSG_ID_SYS_STATUS,
+)
 HEARTBEAT_PERIOD = 1.0  # s
 OVERRIDE_REFRESH = 0.5  # s: overrides are put again this often (a robot that joins late hears them)
 STATUS_PERIOD = 0.5  # s
@@ -70,8 +74,16 @@ def robot_uid(namespace: str, robot: int) -> int:
 class GroundStationBridge:
     """The ground-station side of one swarm (see the module docstring)."""
 
-    def __init__(self, participant: Participant, spec: RunSpec, url: str, sysid_base: int, origin: Origin,
-                 rate: float, signing_key: bytes | None = None):
+    def __init__(
+        self,
+        participant: Participant,
+        spec: RunSpec,
+        url: str,
+        sysid_base: int,
+        origin: Origin,
+        rate: float,
+        signing_key: bytes | None = None,
+    ):
         self.p, self.spec, self.origin = participant, spec, origin
         self.model = spec.model()
         n = self.model.n
@@ -116,9 +128,18 @@ class GroundStationBridge:
         if said == self.published[i] and now - self.published_at[i] < OVERRIDE_REFRESH:
             return
         self.published[i], self.published_at[i] = said, now
-        self.p.out.put(self.p.keys.robot(i, "override"), wire.encode(
-            "override", tick=max(self.env_tick, 0), robot=i, mode=mode if op.armed else "hold", armed=op.armed,
-            velocity=[velocity.real, velocity.imag]), sourced=True)  # robots log who overrode them
+        self.p.out.put(
+            self.p.keys.robot(i, "override"),
+            wire.encode(
+                "override",
+                tick=max(self.env_tick, 0),
+                robot=i,
+                mode=mode if op.armed else "hold",
+                armed=op.armed,
+                velocity=[velocity.real, velocity.imag],
+            ),
+            sourced=True,
+        )  # robots log who overrode them
 
     # --- the ground station's side ---------------------------------------------------
 
@@ -153,8 +174,9 @@ class GroundStationBridge:
                 self._setpoint(i, msg, now)
         elif kind == "MISSION_REQUEST_LIST":
             for i in self._robots_of(msg):
-                self.encoders[i].mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                    getattr(msg, "mission_type", 0))
+                self.encoders[i].mission_count_send(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
+                )
         elif kind == "PARAM_REQUEST_LIST":
             for i in self._robots_of(msg):  # no parameters: a count of 0 (index 65535: no parameter in it)
                 self.encoders[i].param_value_send(b"", 0.0, mav.MAV_PARAM_TYPE_REAL32, 0, 65535)
@@ -177,11 +199,10 @@ class GroundStationBridge:
     def _command(self, msg, now: float) -> None:
         c = msg.command
         changes = c in (mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_SET_MODE)
-        robots = [self._robot(msg, changes)]
-        if robots[0] is None:
+        robot = self._robot(msg, changes)
+        if robot is None:
             return
-        if robots[0] == -1:
-            robots = list(range(self.n))
+        robots = list(range(self.n)) if robot == -1 else [robot]
         for i in robots:
             result = self._run_command(i, msg, now)
             self.encoders[i].command_ack_send(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
@@ -201,8 +222,9 @@ class GroundStationBridge:
             wanted, interval = int(msg.param1), msg.param2
             if wanted not in TELEMETRY or not math.isfinite(interval):
                 return mav.MAV_RESULT_UNSUPPORTED
-            self.intervals[i][wanted] = math.inf if interval < 0 else (
-                self.default_interval if interval == 0 else interval * 1e-6)
+            self.intervals[i][wanted] = (
+                math.inf if interval < 0 else (self.default_interval if interval == 0 else interval * 1e-6)
+            )
             self.due[i][wanted] = now
             return mav.MAV_RESULT_ACCEPTED
         if c in (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
@@ -239,11 +261,16 @@ class GroundStationBridge:
     # --- what each robot sends -------------------------------------------------------
 
     def _autopilot_version(self, i: int) -> None:
-        caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+        caps = (
+            mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        )
         uid = robot_uid(self.p.keys.namespace, i)
-        self.encoders[i].autopilot_version_send(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid,
-                                                list(uid.to_bytes(8, "little")) + [0] * 10)
+        self.encoders[i].autopilot_version_send(
+            caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, list(uid.to_bytes(8, "little")) + [0] * 10
+        )
 
     def _heartbeat(self, i: int) -> None:
         op = self.operators[i]
@@ -274,9 +301,17 @@ class GroundStationBridge:
         else:
             lat, lon = global_position(self.origin, north, east)
             heading = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
-            enc.global_position_int_send(boot_ms, int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
-                                         int(round(self.origin.alt * 1e3)), 0, int(round(v_north * 100)),
-                                         int(round(v_east * 100)), 0, heading)
+            enc.global_position_int_send(
+                boot_ms,
+                int(round(float(lat) * 1e7)),
+                int(round(float(lon) * 1e7)),
+                int(round(self.origin.alt * 1e3)),
+                0,
+                int(round(v_north * 100)),
+                int(round(v_east * 100)),
+                0,
+                heading,
+            )
 
     def send_due(self, now: float) -> None:
         """Every message whose time has come, of every robot whose process is up."""
@@ -296,9 +331,15 @@ class GroundStationBridge:
             self._publish_override(i, now)
 
     def status(self) -> bytes:
-        return wire.encode("bridge", tick=max(self.env_tick, 0), rejected=dict(self.counts), vehicles=[
-            {"robot": i, "system": self.base + i, "armed": op.armed, "mode": op.mode} for i, op in
-            enumerate(self.operators)])
+        return wire.encode(
+            "bridge",
+            tick=max(self.env_tick, 0),
+            rejected=dict(self.counts),
+            vehicles=[
+                {"robot": i, "system": self.base + i, "armed": op.armed, "mode": op.mode}
+                for i, op in enumerate(self.operators)
+            ],
+        )
 
     # --- the loops -------------------------------------------------------------------
 

@@ -7,7 +7,7 @@ import hashlib
 import select
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from pymavlink import mavutil
 
@@ -17,8 +17,9 @@ mav = mavutil.mavlink
 def open_link(url: str, system: int, component: int, key: bytes | None):
     """A pymavlink connection on ``url`` speaking as ``system``/``component``; with ``key``, MAVLink 2 signing
     (everything sent signed; unsigned messages taken only as :func:`allow_unsigned` says)."""
-    conn = mavutil.mavlink_connection(url, source_system=system, source_component=component,
-                                      dialect="ardupilotmega", robust_parsing=True)
+    conn = mavutil.mavlink_connection(
+        url, source_system=system, source_component=component, dialect="ardupilotmega", robust_parsing=True
+    )
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
     return conn
@@ -70,8 +71,9 @@ def refusal(msg) -> str:
     return "unsigned" if "signature" in str(getattr(msg, "reason", "")) else "not mavlink"
 
 
-def receiving(conn, stop: threading.Event, lock: threading.Lock, handle: Callable[[object, float], None],
-              name: str) -> threading.Thread:
+def receiving(
+    conn, stop: threading.Event, lock: threading.Lock, handle: Callable[[object, float], None], name: str
+) -> threading.Thread:
     """A started thread that hands every message of ``conn`` to ``handle(msg, now)`` under ``lock`` until
     ``stop``."""
 

@@ -26,13 +26,12 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 from pymavlink import mavutil
 
-from swarm.bridge.link import open_link, receiving, refusal
-from swarm.net.process import Participant
-from swarm.net.session import Presence, Received
 from swarm import wire
+from swarm.bridge.link import open_link, receiving, refusal
 from swarm.mavlink import (
     OFFBOARD_LEAD,
     VEHICLE_TIMEOUT,
@@ -42,6 +41,8 @@ from swarm.mavlink import (
     set_mode_parameters,
     yaw_of,
 )
+from swarm.net.process import Participant
+from swarm.net.session import Presence, Received
 from swarm.run import RunSpec
 
 mav = mavutil.mavlink
@@ -59,8 +60,8 @@ class Vehicle:
     """One real vehicle and what the bridge knows of it."""
 
     robot: int
-    conn: object
-    encoder: object = None
+    conn: Any  # pymavlink's connection and encoder (untyped)
+    encoder: Any = None
     system: int = 0  # the vehicle's system id, from its heartbeat
     component: int = 1
     heard_at: float = -math.inf  # its latest heartbeat (monotonic s)
@@ -73,7 +74,7 @@ class Vehicle:
     mode_asked_at: float = -math.inf
     setpoints: int = 0
     setpoint_at: float = -math.inf
-    counts: Counter = field(default_factory=Counter)
+    counts: Counter[str] = field(default_factory=Counter)
 
     def lost(self, now: float) -> bool:
         return now - self.heard_at > VEHICLE_TIMEOUT
@@ -82,8 +83,14 @@ class Vehicle:
 class VehicleBridge:
     """The vehicles side of one swarm (see the module docstring)."""
 
-    def __init__(self, participant: Participant, spec: RunSpec, endpoints: dict[int, str], autopilot: str,
-                 signing_key: bytes | None = None):
+    def __init__(
+        self,
+        participant: Participant,
+        spec: RunSpec,
+        endpoints: dict[int, str],
+        autopilot: str,
+        signing_key: bytes | None = None,
+    ):
         self.p, self.spec, self.autopilot = participant, spec, autopilot
         self.model = spec.model()
         self.command_timeout = self.model.table["emulator"]["command_timeout"] / spec.speed
@@ -149,8 +156,11 @@ class VehicleBridge:
             vehicle.yaw = msg.yaw
 
     def _publish_pose(self, vehicle: Vehicle) -> None:
-        self.p.out.put(self.p.keys.robot(vehicle.robot, "vehicle"), wire.encode(
-            "vehicle", tick=0, robot=vehicle.robot, pose=pose_of(vehicle.north, vehicle.east, vehicle.yaw)))
+        assert vehicle.north is not None and vehicle.east is not None, "a pose once the vehicle gave its position"
+        self.p.out.put(
+            self.p.keys.robot(vehicle.robot, "vehicle"),
+            wire.encode("vehicle", tick=0, robot=vehicle.robot, pose=pose_of(vehicle.north, vehicle.east, vehicle.yaw)),
+        )
 
     def _ask_mode(self, vehicle: Vehicle, mode: int, now: float) -> None:
         """MAV_CMD_DO_SET_MODE, again every :data:`MODE_RETRY` until the vehicle reports it."""
@@ -158,16 +168,42 @@ class VehicleBridge:
             return
         vehicle.mode_asked_at = now
         main, sub = set_mode_parameters(self.autopilot, mode)
-        vehicle.encoder.command_long_send(vehicle.system, vehicle.component, mav.MAV_CMD_DO_SET_MODE, 0,
-                                          mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0)
+        vehicle.encoder.command_long_send(
+            vehicle.system,
+            vehicle.component,
+            mav.MAV_CMD_DO_SET_MODE,
+            0,
+            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            main,
+            sub,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def _setpoint(self, vehicle: Vehicle, linear: float, angular: float) -> None:
         psi = float(yaw_of(vehicle.yaw))  # the map between yaw and heading is its own inverse
         v_north, v_east, yaw_rate = body_setpoint(linear, angular, psi)
         boot_ms = int((time.monotonic() - self.started) * 1e3) & 0xFFFFFFFF
         vehicle.encoder.set_position_target_local_ned_send(
-            boot_ms, vehicle.system, vehicle.component, mav.MAV_FRAME_LOCAL_NED, VELOCITY_AND_YAW_RATE,
-            0, 0, 0, v_north, v_east, 0, 0, 0, 0, 0, yaw_rate)
+            boot_ms,
+            vehicle.system,
+            vehicle.component,
+            mav.MAV_FRAME_LOCAL_NED,
+            VELOCITY_AND_YAW_RATE,
+            0,
+            0,
+            0,
+            v_north,
+            v_east,
+            0,
+            0,
+            0,
+            0,
+            0,
+            yaw_rate,
+        )
         vehicle.setpoints += 1
         vehicle.setpoint_at = time.monotonic()
 
@@ -191,18 +227,33 @@ class VehicleBridge:
             self._ask_mode(vehicle, drive_mode, now)
 
     def status(self, now: float) -> bytes:
-        counts = Counter()
+        counts: Counter[str] = Counter()
         for v in self.vehicles.values():
             counts.update(v.counts)
-        return wire.encode("bridge", tick=0, rejected=dict(counts), vehicles=[
-            {"robot": v.robot, "system": v.system, "armed": v.armed, "mode": v.custom_mode, "lost": v.lost(now),
-             "setpoints": v.setpoints} for v in self.vehicles.values()])
+        return wire.encode(
+            "bridge",
+            tick=0,
+            rejected=dict(counts),
+            vehicles=[
+                {
+                    "robot": v.robot,
+                    "system": v.system,
+                    "armed": v.armed,
+                    "mode": v.custom_mode,
+                    "lost": v.lost(now),
+                    "setpoints": v.setpoints,
+                }
+                for v in self.vehicles.values()
+            ],
+        )
 
     # --- the loops -------------------------------------------------------------------
 
     def run(self) -> None:
-        threads = [receiving(v.conn, self.p.stop, self.lock, partial(self.handle, v), f"vehicle-{v.robot}")
-                   for v in self.vehicles.values()]
+        threads = [
+            receiving(v.conn, self.p.stop, self.lock, partial(self.handle, v), f"vehicle-{v.robot}")
+            for v in self.vehicles.values()
+        ]
         next_heartbeat = next_status = 0.0
         period = 1.0 / SETPOINT_RATE
         next_setpoint = time.monotonic()
@@ -214,8 +265,9 @@ class VehicleBridge:
                 with self.lock:
                     for vehicle in self.vehicles.values():
                         if now >= next_heartbeat:
-                            vehicle.encoder.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                                                           0, 0, mav.MAV_STATE_ACTIVE)
+                            vehicle.encoder.heartbeat_send(
+                                mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE
+                            )
                         if now - vehicle.setpoint_at >= 0.9 * period:
                             self.drive(vehicle, now)
                     if now >= next_heartbeat:

@@ -12,11 +12,11 @@ import threading
 from contextlib import ExitStack
 from pathlib import Path
 
+from swarm import policy_file
 from swarm.agents import run_agents
 from swarm.coordinator import CoordinatorProcess, EpisodeSummary, Learning
 from swarm.net.process import Participant, supervise
 from swarm.net.session import Keys, ZenohOptions, query_one
-from swarm import policy_file
 from swarm.policies import Policy
 from swarm.run import RunSpec
 from swarm.world import WorldProcess
@@ -53,8 +53,9 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
         run_agents(participants, spec, ids)
 
 
-def serve_coordinator(options: ZenohOptions, spec: RunSpec, policy: Policy | None,
-                      learning: Learning | None, summary: Path | None = None) -> list[EpisodeSummary]:
+def serve_coordinator(
+    options: ZenohOptions, spec: RunSpec, policy: Policy | None, learning: Learning | None, summary: Path | None = None
+) -> list[EpisodeSummary]:
     """The coordinator's main. A learner holds its checkpoint's lock the whole run (one learner per
     file); ``summary``: where to leave the run's outcome for the launcher, however the run ends."""
     stop = threading.Event()
@@ -85,23 +86,26 @@ def serve_bridge(options: ZenohOptions, wait: float, name: str, make) -> None:
         make(participant, spec).run()
 
 
-def serve_gcs_bridge(options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float,
-                     signing_key: bytes | None = None) -> None:
+def serve_gcs_bridge(
+    options: ZenohOptions, wait: float, url: str, sysid_base: int, origin, rate: float, signing_key: bytes | None = None
+) -> None:
     from swarm.bridge.gcs import GroundStationBridge
     from swarm.errors import SwarmError
 
     def make(participant: Participant, spec: RunSpec) -> GroundStationBridge:
         n = spec.model().n
         if sysid_base + n - 1 > 255:
-            raise SwarmError(f"--sysid-base {sysid_base}: {n} robots need system ids up to {sysid_base + n - 1}, "
-                             "past 255")
+            raise SwarmError(
+                f"--sysid-base {sysid_base}: {n} robots need system ids up to {sysid_base + n - 1}, past 255"
+            )
         return GroundStationBridge(participant, spec, url, sysid_base, origin, rate, signing_key)
 
     serve_bridge(options, wait, "gcs", make)
 
 
-def serve_vehicle_bridge(options: ZenohOptions, wait: float, endpoints: dict[int, str], autopilot: str,
-                         signing_key: bytes | None = None) -> None:
+def serve_vehicle_bridge(
+    options: ZenohOptions, wait: float, endpoints: dict[int, str], autopilot: str, signing_key: bytes | None = None
+) -> None:
     from swarm.bridge.vehicles import VehicleBridge
     from swarm.errors import SwarmError
 

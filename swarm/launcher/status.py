@@ -13,12 +13,12 @@ import threading
 import time
 import uuid
 
+from swarm.errors import SwarmError
 from swarm.launcher.mains import fetch_run
 from swarm.launcher.up import Watch
 from swarm.launcher.view import Reporter
 from swarm.net.process import Participant, supervise
 from swarm.net.session import Keys, ZenohOptions
-from swarm.errors import SwarmError
 
 
 def attach(options: ZenohOptions, wait: float, once: bool, json_out: bool) -> None:
@@ -58,10 +58,19 @@ def attach(options: ZenohOptions, wait: float, once: bool, json_out: bool) -> No
 def snapshot_of(watch: Watch, model) -> dict:
     """The swarm now, as one JSON object."""
     status, env = watch.status, watch.env
+    assert status is not None and env is not None, "a snapshot needs the status and an environment"
     return {
-        "mission": model.mission.name, "robots": model.n, "tick": env["tick"], "episode": env["episode"],
-        "step": env["step"], "behavior": status["behavior"], "epoch": status["epoch"], "theta": status["theta"],
-        "energy": status["energy"], "episodes_done": len(status["episodes"]),
-        "alive": sorted(i for i, up in watch.alive().items() if up), "rejected": status["rejected"],
+        "mission": model.mission.name,
+        "robots": model.n,
+        "tick": env["tick"],
+        "episode": env["episode"],
+        "step": env["step"],
+        "behavior": status["behavior"],
+        "epoch": status["epoch"],
+        "theta": status["theta"],
+        "energy": status["energy"],
+        "episodes_done": len(status["episodes"]),
+        "alive": sorted(i for i, up in watch.alive().items() if up),
+        "rejected": status["rejected"],
         "poses": env["poses"],
     }

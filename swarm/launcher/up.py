@@ -21,15 +21,16 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
 import zenoh
 
+from swarm.errors import SwarmError
 from swarm.net.process import LAUNCHER_ENV, Participant
 from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
-from swarm.errors import SwarmError
 
 STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTERM
 RESTARTS = 3  # times a robot process is started again after it dies
@@ -51,8 +52,13 @@ class Child:
     def start(self) -> None:
         env = {**os.environ, LAUNCHER_ENV: str(os.getpid())}  # it stops when this process is gone
         with open(self.log, "ab") as out:  # a restart appends: the log keeps why it died
-            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                         env=env)
+            self.proc = subprocess.Popen(
+                self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env
+            )
+
+    def poll(self) -> int | None:
+        """Its exit code, or None while it runs (or before it started)."""
+        return None if self.proc is None else self.proc.poll()
 
     def last_line(self) -> str:
         try:
@@ -197,17 +203,30 @@ def run_swarm(plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], No
         common += ["--zenoh-config", str(member)]
     logs = plan.workdir
     summary = logs / "summary.json"
-    children = [Child("coordinator", _child_argv("coordinator", *plan.coordinator_args, "--summary", str(summary),
-                                                 *common), logs / "coordinator.log"),
-                Child("world", _child_argv("world", *common), logs / "world.log")]
+    children = [
+        Child(
+            "coordinator",
+            _child_argv("coordinator", *plan.coordinator_args, "--summary", str(summary), *common),
+            logs / "coordinator.log",
+        ),
+        Child("world", _child_argv("world", *common), logs / "world.log"),
+    ]
     local = [i for i in range(plan.robots) if i not in plan.remote]
     for a in range(0, len(local), plan.per_process):
         group = local[a : a + plan.per_process]
         label = ",".join(map(str, group))
-        children.append(Child(f"robot {label}", _child_argv("agent", "--ids", label, *common),
-                              logs / f"robot-{label}.log", tuple(group)))
+        children.append(
+            Child(
+                f"robot {label}",
+                _child_argv("agent", "--ids", label, *common),
+                logs / f"robot-{label}.log",
+                tuple(group),
+            )
+        )
     interrupted = threading.Event()
-    previous = {sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {
+        sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         record = open(plan.record, "w", encoding="utf-8") if plan.record is not None else None
     except OSError as exc:
@@ -228,8 +247,12 @@ def run_swarm(plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], No
             watch.pump(0.2)
         status = watch.status or {}
         # The coordinator's own account, written as it left: complete, however long the launcher was paused.
-        result = _read_json(summary) or {"episodes": status.get("episodes", []), "done": status.get("done", False),
-                                         "stopped_by": None, "rejected": status.get("rejected", {})}
+        result = _read_json(summary) or {
+            "episodes": status.get("episodes", []),
+            "done": status.get("done", False),
+            "stopped_by": None,
+            "rejected": status.get("rejected", {}),
+        }
         rejected = int(result["rejected"].get("total", 0)) + participant.mailbox.rejected.total
         episodes = result["episodes"]
         if failed is None and not interrupted.is_set() and not result["done"]:
@@ -259,8 +282,14 @@ def _ended_early(stopped_by: dict | None, done: int, asked: int) -> str:
     return f"the run was stopped from outside: {why}, after {of} episodes"
 
 
-def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event,
-               on_tick: Callable[[Watch], None] | None, restarts: list[str], stopped: threading.Event) -> str | None:
+def _supervise(
+    watch: Watch,
+    children: list[Child],
+    interrupted: threading.Event,
+    on_tick: Callable[[Watch], None] | None,
+    restarts: list[str],
+    stopped: threading.Event,
+) -> str | None:
     """Watch until the coordinator says done, a stop message is heard (``stopped``), a child fails for good, or an
     interrupt; the failure, if any.
 
@@ -277,7 +306,7 @@ def _supervise(watch: Watch, children: list[Child], interrupted: threading.Event
         if (watch.status is not None and watch.status["done"]) or stopped.is_set():
             return None
         for child in children:
-            code = child.proc.poll()
+            code = child.poll()
             if code is None or child.name in left:
                 continue
             if interrupted.is_set():
@@ -303,15 +332,15 @@ def _reap(children: list[Child], idle: Callable[[], None]) -> None:
     started = [c for c in children if c.proc is not None]
     for grace, action in ((STOP_GRACE, "terminate"), (TERM_GRACE, "kill"), (TERM_GRACE, None)):
         deadline = time.monotonic() + grace
-        while time.monotonic() < deadline and any(c.proc.poll() is None for c in started):
+        while time.monotonic() < deadline and any(c.poll() is None for c in started):
             idle()
-        left = [c for c in started if c.proc.poll() is None]
+        left = [c for c in started if c.poll() is None]
         if not left:
             return
         if action is not None:
             for c in left:
                 getattr(c.proc, action)()
-    names = ", ".join(c.name for c in started if c.proc.poll() is None)
+    names = ", ".join(c.name for c in started if c.poll() is None)
     raise SwarmError(f"could not stop {names}")
 
 
@@ -338,7 +367,7 @@ def sweep_logs(where: Path) -> list[Path]:
     ones removed."""
     removed = []
     for folder in where.glob(f"{LOGS_PREFIX}*-*"):
-        pid = folder.name[len(LOGS_PREFIX):].partition("-")[0]
+        pid = folder.name[len(LOGS_PREFIX) :].partition("-")[0]
         if not pid.isdigit() or _running(int(pid)) or not folder.is_dir() or (folder / FAILED_MARK).exists():
             continue
         shutil.rmtree(folder, ignore_errors=True)

@@ -15,7 +15,7 @@ import time
 from collections import deque
 
 import numpy as np
-from rich.console import Console, Group
+from rich.console import Console, Group, RenderableType
 from rich.live import Live
 from rich.panel import Panel
 from rich.table import Table
@@ -77,7 +77,7 @@ class Reporter:
         episodes = status["episodes"]
         done = episodes[-1]["episode"] + 1 if episodes else 0
         if self.live is None and not self.quiet:
-            for e in episodes[len(episodes) - (done - self.seen_episodes):] if done > self.seen_episodes else []:
+            for e in episodes[len(episodes) - (done - self.seen_episodes) :] if done > self.seen_episodes else []:
                 self.err.print(self._episode_line(e), markup=False, highlight=False, soft_wrap=True)
         self.seen_episodes = max(self.seen_episodes, done)
 
@@ -87,17 +87,25 @@ class Reporter:
             goal = f", goal in {e['time_to_goal']:.1f} s" if e["reached"] else ", goal not reached"
         paused = f", paused {e['paused']:.1f} s" if e.get("paused") else ""
         paused += f", {e['degraded']:.1f} s without some robots" if e.get("degraded") else ""
-        return (f"episode {e['episode']}: return {e['return']:.2f}{goal}, {e['switches']} behaviors, "
-                f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m{paused}")
+        return (
+            f"episode {e['episode']}: return {e['return']:.2f}{goal}, {e['switches']} behaviors, "
+            f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m{paused}"
+        )
 
     # --- the live view ----------------------------------------------------------------
 
     def render(self, status: dict | None, env: dict | None, alive: dict[int, bool] | None = None):
         """The whole view: the arena and the robots on the left, the coordinator's side on the right."""
-        left, right = [], []
+        left: list[RenderableType] = []
+        right: list[RenderableType] = []
         if env is not None:
-            left.append(Panel(self._arena(env), title=f"{env['mission']}  episode {env['episode']}  "
-                              f"t = {env['step'] * self.model.dt:5.1f} s", expand=False))
+            left.append(
+                Panel(
+                    self._arena(env),
+                    title=f"{env['mission']}  episode {env['episode']}  t = {env['step'] * self.model.dt:5.1f} s",
+                    expand=False,
+                )
+            )
             left.append(self._robots(env, status, alive or {}))
         else:
             left.append(Text("waiting for the world…"))
@@ -142,20 +150,28 @@ class Reporter:
         for column in ("id", "x", "y", "ψ", "v", "ω", "share", "age ms", "alive"):
             table.add_column(column, justify="right")
         shares = status["shares"] if status is not None else [0.0] * self.model.n
-        prev = {i: p for i, p in enumerate(self.prev_env["poses"])} if self.prev_env else {}
+        before = self.prev_env
+        prev = dict(enumerate(before["poses"])) if before else {}
         dt = self.model.dt
-        gap = env["tick"] - self.prev_env["tick"] if self.prev_env else 0
-        same = bool(self.prev_env) and self.prev_env["episode"] == env["episode"] and gap > 0
+        gap = env["tick"] - before["tick"] if before else 0
+        same = before is not None and before["episode"] == env["episode"] and gap > 0
         for i, pose in enumerate(env["poses"]):
             v = w = float("nan")
             if same:  # speeds from the poses drawn last time (the view samples ticks, it does not see each)
                 old = prev[i]
                 v = math.hypot(pose[0] - old[0], pose[1] - old[1]) / (gap * dt)
                 w = math.remainder(pose[2] - old[2], 2 * math.pi) / (gap * dt)
-            table.add_row(str(i), f"{pose[0]:+.2f}", f"{pose[1]:+.2f}", f"{pose[2]:+.2f}",
-                          "—" if math.isnan(v) else f"{v:.3f}", "—" if math.isnan(w) else f"{w:+.2f}",
-                          f"{shares[i]:.2e}", f"{1e3 * env['ages'][i]:.1f}",
-                          {True: "yes", False: "[red]no[/red]"}.get(alive.get(i), "?"))
+            table.add_row(
+                str(i),
+                f"{pose[0]:+.2f}",
+                f"{pose[1]:+.2f}",
+                f"{pose[2]:+.2f}",
+                "—" if math.isnan(v) else f"{v:.3f}",
+                "—" if math.isnan(w) else f"{w:+.2f}",
+                f"{shares[i]:.2e}",
+                f"{1e3 * env['ages'][i]:.1f}",
+                {True: "yes", False: "[red]no[/red]", None: "?"}[alive.get(i)],
+            )
         self.prev_env = env
         return table
 
@@ -172,10 +188,14 @@ class Reporter:
         team = status.get("team", [])
         if 0 < len(team) < self.model.n:
             left_out = sorted(set(range(self.model.n)) - set(team))
-            text.append(f"DEGRADED: carrying on without robot(s) {', '.join(map(str, left_out))}\n", style="bold yellow")
+            text.append(
+                f"DEGRADED: carrying on without robot(s) {', '.join(map(str, left_out))}\n", style="bold yellow"
+            )
         for o in status["overrides"]:
-            text.append(f"OVERRIDE: robot {o['robot']} {o['override']}, by session {o['session']} "
-                        f"({o['bridge']})\n", style="bold magenta")
+            text.append(
+                f"OVERRIDE: robot {o['robot']} {o['override']}, by session {o['session']} ({o['bridge']})\n",
+                style="bold magenta",
+            )
         for s in status["switches"][-5:]:
             text.append(f"  tick {s['tick']:>6}  episode {s['episode']}  → {s['behavior']} (θ {s['theta']:.2f})\n")
         return Panel(text, title="behavior", expand=False)
@@ -217,11 +237,19 @@ class Reporter:
             table.add_column(column, justify="right")
         for e in outcome.episodes:
             goal = "—" if not self.model.mission.has_goal else (f"{e['time_to_goal']:.1f}" if e["reached"] else "no")
-            table.add_row(str(e["episode"]), f"{e['return']:.2f}", goal, str(e["switches"]), str(e["collisions"]),
-                          f"{e['min_separation']:.3f}")
+            table.add_row(
+                str(e["episode"]),
+                f"{e['return']:.2f}",
+                goal,
+                str(e["switches"]),
+                str(e["collisions"]),
+                f"{e['min_separation']:.3f}",
+            )
         self.out.print(table)
-        self.out.print(f"rejected messages: {outcome.rejected}  restarts: {outcome.restarts}"
-                       + ("  (interrupted)" if outcome.interrupted else ""))
+        self.out.print(
+            f"rejected messages: {outcome.rejected}  restarts: {outcome.restarts}"
+            + ("  (interrupted)" if outcome.interrupted else "")
+        )
 
     def summary_json(self, outcome) -> dict:
         has_goal = self.model.mission.has_goal

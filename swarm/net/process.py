@@ -14,8 +14,8 @@ import threading
 
 import zenoh
 
-from swarm.net.session import Keys, Mailbox, Outbox, source_of
 from swarm import wire
+from swarm.net.session import Keys, Mailbox, Outbox, source_of
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with
 LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still there
@@ -24,8 +24,9 @@ LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still ther
 class Participant:
     """One Zenoh participant of a swarm: a role (``world``, ``coordinator``, ``agent``) and an id."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, robots: int, role: str, ident: int | str,
-                 stop: threading.Event):
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, robots: int, role: str, ident: int | str, stop: threading.Event
+    ):
         self.session, self.keys, self.role, self.ident = session, keys, role, ident
         self.mailbox = Mailbox(wire.Context(robots))
         self.out = Outbox(session)

@@ -13,18 +13,20 @@ import queue
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
 
 from swarm.errors import SwarmError
 from swarm.graphs import MIN_TEAM
-from swarm.wire import Context, Rejected, RejectCounter, decode
+from swarm.wire import Context, RejectCounter, Rejected, decode
 
 if TYPE_CHECKING:
+    from swarm.net.impair import Impairment
     from swarm.run import RunSpec
 
 MODES = ("peer", "client", "router")
@@ -181,9 +183,9 @@ class Mailbox:
         self.rejected = RejectCounter()
         self.lock = threading.RLock()
         self._handler: Callable[[Received], None] | None = None
-        self._impairment = None  # net.impair.Impairment of the kinds in _impaired, if the run impairs links
+        self._impairment: Impairment | None = None  # of the kinds in _impaired, if the run impairs links
         self._impaired: frozenset[str] = frozenset()
-        self._queue: "queue.SimpleQueue[tuple[str, str, bytes, float, str | None]]" = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[str, str, bytes, float, str | None]] = queue.SimpleQueue()
 
     def serve(self, handler: Callable[[Received], None]) -> None:
         """Hand every good message to ``handler`` as it arrives (call before subscribing)."""
@@ -202,9 +204,9 @@ class Mailbox:
         """A payload that came another way (a query's reply)."""
         self._arrive(kind, key, payload, time.monotonic())
 
-    def impair(self, spec: "RunSpec", receiver: int, kinds: set[str]) -> None:
+    def impair(self, spec: RunSpec, receiver: int, kinds: set[str]) -> None:
         """If the run impairs the robots' links, pass messages of ``kinds`` through receiver ``receiver``'s
-        impaired link (:mod:`net.impair`: dropped or delayed) before anything else."""
+        impaired link (:mod:`swarm.net.impair`: dropped or delayed) before anything else."""
         if not spec.impaired:
             return
         from swarm.net.impair import Impairment
@@ -214,7 +216,7 @@ class Mailbox:
         self._impaired = frozenset(kinds)
 
     def _arrive(self, kind: str, key: str, payload: bytes, at: float, source: str | None = None) -> None:
-        if kind in self._impaired:
+        if self._impairment is not None and kind in self._impaired:
             self._impairment.pass_on(kind, key, payload)
             return
         self._receive(kind, key, payload, at, source)
@@ -302,7 +304,7 @@ class Presence:
     that came back and have answered (sent a command) since.
     """
 
-    def __init__(self, session: zenoh.Session, keys: "Keys", keep: int = 50, roles: tuple[str, ...] = ()):
+    def __init__(self, session: zenoh.Session, keys: Keys, keep: int = 50, roles: tuple[str, ...] = ()):
         self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
         self._lock = threading.Lock()
         self.alive: dict[tuple[str, str], bool] = {}
@@ -313,7 +315,7 @@ class Presence:
         self._subs = [session.liveliness().declare_subscriber(p, self._on_sample, history=True) for p in patterns]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        role, _, ident = str(sample.key_expr)[len(self._prefix):].partition("/")
+        role, _, ident = str(sample.key_expr)[len(self._prefix) :].partition("/")
         up = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             self.alive[(role, ident)] = up
@@ -365,18 +367,24 @@ class Presence:
             return list(self.lost)
 
 
-def alive_ids(session: zenoh.Session, keys: "Keys", role: str, timeout: float = 1.0) -> set[str]:
+def alive_ids(session: zenoh.Session, keys: Keys, role: str, timeout: float = 1.0) -> set[str]:
     """The ids of role ``role`` whose liveliness tokens are up now."""
     prefix = keys.alive(role, "")
     found = set()
     for reply in session.liveliness().get(keys.alive(role, "*"), timeout=timeout):
         if reply.ok is not None:
-            found.add(str(reply.ok.key_expr)[len(prefix):])
+            found.add(str(reply.ok.key_expr)[len(prefix) :])
     return found
 
 
-def wait_alive(session: zenoh.Session, keys: "Keys", role: str, ids: set[str], timeout: float,
-               stop: "Callable[[], bool] | None" = None) -> None:
+def wait_alive(
+    session: zenoh.Session,
+    keys: Keys,
+    role: str,
+    ids: set[str],
+    timeout: float,
+    stop: Callable[[], bool] | None = None,
+) -> None:
     """Wait until every id of ``role`` holds its token; raise :class:`SwarmError` naming who is missing."""
     deadline = time.monotonic() + timeout
     while True:
@@ -392,8 +400,9 @@ def _natural(text: str) -> tuple:
     return (0, int(text)) if text.isdigit() else (1, text)
 
 
-def query_one(session: zenoh.Session, key: str, timeout: float, what: str,
-              stop: "Callable[[], bool] | None" = None) -> bytes:
+def query_one(
+    session: zenoh.Session, key: str, timeout: float, what: str, stop: Callable[[], bool] | None = None
+) -> bytes:
     """The payload of the first answer to a query on ``key``, asking again until ``timeout``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not (stop is not None and stop()):
