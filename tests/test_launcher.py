@@ -22,6 +22,11 @@ from swarm.net.session import Keys, Outbox, ZenohOptions
 LOOPBACK = (ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1"))
 
 
+def up_box(ns: str, policy: Path, *args: str) -> list[str]:
+    """`swarm up` of the box mission in namespace ``ns`` with ``policy``, and ``args``."""
+    return [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policy), *args]
+
+
 def swarm_processes(launcher: int, count: int, timeout: float) -> list[psutil.Process]:
     """The launcher and its ``count`` children, once all of them are there."""
     deadline = time.monotonic() + timeout
@@ -74,21 +79,7 @@ def test_every_process_listens_only_on_loopback_and_a_stop_from_outside_is_a_fai
     robots that left on it are not restarted."""
     ns = namespace()
     with Children() as children:
-        up = children.start(
-            [
-                *SWARM,
-                "up",
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "0",
-                "--json",
-            ]
-        )
+        up = children.start(up_box(ns, policies["box"], "--episodes", "0", "--json"))
         procs = swarm_processes(up.pid, 7, timeout=60)
         bound = wait_listening(procs, timeout=60)
         assert all(bound.values()), bound
@@ -220,23 +211,7 @@ def test_a_paused_launcher_still_reports_every_episode(policies):
     ns = namespace()
     with Children() as children:
         up = children.start(
-            [
-                *SWARM,
-                "up",
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "1",
-                "--clock",
-                "lockstep",
-                "--seed",
-                "7",
-                "--json",
-            ]
+            up_box(ns, policies["box"], "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--json")
         )
         procs = swarm_processes(up.pid, 7, timeout=60)
         wait_listening(procs, timeout=60)
@@ -372,21 +347,7 @@ def test_memory_stays_bounded_under_a_flood(policies):
     targets = [keys.robot(i, part) for i in range(5) for part in ("odom", "state", "cmd", "override")]
     targets += [keys.behavior, keys.params]  # (not the env and status keys: the test's own watch listens there)
     with Children() as children:
-        up = children.start(
-            [
-                *SWARM,
-                "up",
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "0",
-                "--json",
-            ]
-        )
+        up = children.start(up_box(ns, policies["box"], "--episodes", "0", "--json"))
         procs = swarm_processes(up.pid, 7, timeout=60)
         (router_port,) = {port for _, port in wait_listening(procs, timeout=60)[up.pid]}
         with ZenohOptions("client", (f"tcp/127.0.0.1:{router_port}",)).open(wait=10) as session:

@@ -304,12 +304,20 @@ class Presence:
     that came back and have answered (sent a command) since.
     """
 
-    def __init__(self, session: zenoh.Session, keys: Keys, keep: int = 50, roles: tuple[str, ...] = ()):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        keep: int = 50,
+        roles: tuple[str, ...] = (),
+        on_change: Callable[[str, str, bool], None] | None = None,
+    ):
         self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
         self._lock = threading.Lock()
         self.alive: dict[tuple[str, str], bool] = {}
         self.lost: list[dict] = []
         self._keep = keep
+        self._on_change = on_change  # told of every token that appears or drops, outside our lock
         self._answering: set[int] = set()
         patterns = [f"{self._prefix}{role}/*" for role in roles] or [f"{self._prefix}**"]  # just these roles, or all
         self._subs = [session.liveliness().declare_subscriber(p, self._on_sample, history=True) for p in patterns]
@@ -324,6 +332,8 @@ class Presence:
             if not up:
                 self.lost.append({"role": role, "id": ident, "at": time.time()})
                 del self.lost[: -self._keep]
+        if self._on_change is not None:
+            self._on_change(role, ident, up)
 
     def ids(self, role: str) -> list[str]:
         """The ids of ``role`` whose tokens are up, in natural order."""

@@ -1,0 +1,47 @@
+"""What a node asks its shell to do: each a small value, carried out in the order returned."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Put:
+    """Put ``payload`` on robot ``robot``'s ``topic`` key (``robot/<robot>/<topic>``)."""
+
+    topic: str
+    robot: int
+    payload: bytes
+
+
+@dataclass(frozen=True)
+class Follow:
+    """Start hearing robot ``robot``'s states."""
+
+    robot: int
+
+
+@dataclass(frozen=True)
+class Unfollow:
+    """Stop hearing robot ``robot``'s states."""
+
+    robot: int
+
+
+@dataclass(frozen=True)
+class Ask:
+    """Query for ``what`` (``state`` of robot ``robot``, or the running ``behavior``); the answer comes back as a
+    message of that kind."""
+
+    what: str
+    robot: int | None
+
+
+@dataclass(frozen=True)
+class Log:
+    """A line for the process's log."""
+
+    line: str
+
+
+Effect = Put | Follow | Unfollow | Ask | Log

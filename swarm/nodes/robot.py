@@ -1,0 +1,311 @@
+"""Robot ``i`` as a pure state machine: what it hears and the time go in, what it says and asks come out.
+
+It knows only its own odometry (pose and the centres it senses), the behavior the
+coordinator told it to run, and the states its graph neighbours publish. For each
+tick it answers its odometry with its state, waits for its neighbours' states of
+that tick (in real time only until half a step has passed, then it uses the latest
+ones younger than ``emulator.state_max_age``), and commands: its unicycle speeds and
+its energy share, from :func:`swarm.model.robot_control` and
+:func:`swarm.model.robot_speeds`.
+
+It follows exactly its neighbours' state keys, again at every switch; a neighbour
+new to it is also asked for its latest state, because a state it put before the
+subscription reached it would otherwise be missed.
+
+It commands only while the world and the coordinator hold their liveliness tokens:
+without the world its odometry may come from elsewhere (a vehicle) but nothing
+keeps the team safe; without the coordinator its behavior and parameters go stale.
+
+In a run that degrades (``--degrade``) it does not wait for a neighbour whose token
+has dropped (that neighbour's last state stands in until the coordinator rebuilds
+the graph, a tick later), and while the running graph leaves it out (it came back,
+and is not in the team yet) it stands by: a zero command and a zero share each tick.
+
+An operator's override (from ``swarm bridge gcs``) takes precedence over the
+behavior while that bridge holds its token: disarmed or in HOLD the robot stands
+still, in GUIDED it drives at the operator's velocity through the same safety
+filter; its share is still the behavior's. Each change of the override it obeys is
+logged, with the session it came from.
+
+No Zenoh, no clock, no thread here: the shell (``swarm.agents``) feeds
+:meth:`RobotNode.receive`, :meth:`RobotNode.alive` and :meth:`RobotNode.tend` and
+carries out the :class:`~swarm.nodes.effects.Effect` list each returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from swarm import wire
+from swarm.behaviors import TeamGraph
+from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
+from swarm.model import Model, neighbours, robot_control, robot_speeds
+from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
+from swarm.robot import from_poses
+from swarm.run import RunSpec
+from swarm.wire import RejectCounter
+
+
+@dataclass
+class Running:
+    """The behavior a robot runs: its epoch, graph and the robots it must hear from."""
+
+    epoch: int
+    graph: TeamGraph
+    cyclic: bool
+    needs: np.ndarray
+    member: bool  # whether the graph spans this robot (else it stands by)
+
+
+def graph_of(msg: dict) -> TeamGraph:
+    """The graph a behavior message carries (the slots are the coordinator's business)."""
+    n = len(msg["prev"])
+    return TeamGraph(
+        slot=np.arange(n),
+        adjacency=np.array(msg["adjacency"]),
+        lengths2=np.array(msg["lengths2"]),
+        leader_gain=np.array(msg["leader_gain"]),
+        prev=np.array(msg["prev"]),
+        nxt=np.array(msg["next"]),
+        members=np.array(msg["members"]),
+    )
+
+
+class RobotNode:
+    """Robot ``i`` of a swarm run (see the module docstring). ``rejected`` counts what it drops."""
+
+    def __init__(self, spec: RunSpec, i: int, rejected: RejectCounter):
+        self.spec, self.i, self.rejected = spec, i, rejected
+        self.model: Model = spec.model()
+        n = self.model.n
+        self.realtime = spec.clock == "realtime"
+        self.patience = 0.5 * self.model.dt / spec.speed  # real time: how long to wait for neighbours' states
+        self.max_age = self.model.table["emulator"]["state_max_age"] / spec.speed
+        self.resend_after = self.model.table["emulator"]["resend_after"]
+        self.odom: dict | None = None
+        self.odom_at = 0.0
+        self.done_tick = -1
+        self.running: Running | None = None
+        self.running_msg: dict | None = None  # the behavior message of the running behavior
+        self.pending: dict[int, dict] = {}  # behaviors by epoch, before their tick comes
+        self.params: dict[int, dict] = {}  # by tick
+        self.heard: dict[int, tuple[int, complex, float]] = {}  # neighbour -> (tick, point, arrival)
+        self.following: set[int] = set()
+        self.latest_state: bytes | None = None  # what it answers a query for its state with
+        self.last_cmd: bytes | None = None
+        self.asked_at = 0.0
+        self.asked_behavior_at = -float("inf")
+        self.up: dict[tuple[str, str], bool] = {}  # liveliness: (role, id) -> token up
+        self.override: dict | None = None  # the operator's latest, from a bridge
+        self.override_source: str | None = None  # the session it said it came from
+        self.obeying: tuple[str, str | None] | None = None  # the override obeyed now (logged when it changes)
+        self.seen = np.zeros(n, dtype=complex)
+        self.x_team = np.zeros(n, dtype=complex)
+        self.sensed = np.zeros(n, dtype=bool)
+        self.centre = self.x = 0j
+        self.head = np.zeros(1, dtype=complex)
+
+    # --- what comes in ----------------------------------------------------------------
+
+    def alive(self, role: str, ident: str, up: bool) -> None:
+        """A liveliness token appeared (``up``) or dropped."""
+        self.up[(role, ident)] = up
+
+    def receive(self, kind: str, msg: dict, at: float, source: str | None = None) -> list[Effect]:
+        """A checked message of ``kind`` that arrived at ``at`` (s); what to do about it, and the command if the
+        tick can be computed now."""
+        out: list[Effect] = []
+        self._take(kind, msg, at, source, out)
+        if self.ready(at, out):
+            self.compute(at, out)
+        return out
+
+    def tend(self, now: float) -> list[Effect]:
+        """What the time alone decides: a real-time tick whose neighbours are late; a lockstep one stuck."""
+        out: list[Effect] = []
+        if self.ready(now, out):
+            self.compute(now, out)
+        elif self._stuck(now) and self.running is not None and self.odom is not None:
+            self.asked_at = now
+            for j in self.running.needs.tolist():
+                if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
+                    out.append(Ask("state", j))
+        return out
+
+    def wake_at(self) -> float | None:
+        """When :meth:`tend` has something to decide (real time: the patience for this tick runs out)."""
+        if self.realtime and self.odom is not None and self.odom["tick"] > self.done_tick:
+            return self.odom_at + self.patience
+        return None
+
+    def _take(self, kind: str, msg: dict, at: float, source: str | None, out: list[Effect]) -> None:
+        """Keep what a message says: odometry (answered with a state), a neighbour's state, parameters, a behavior
+        to come, an override."""
+        if kind == "odom":
+            if self.odom is None or msg["tick"] > self.odom["tick"]:
+                self.odom, self.odom_at = msg, at
+                out.append(self._state())
+            elif msg["tick"] == self.done_tick and self.last_cmd is not None:
+                out.append(Put("cmd", self.i, self.last_cmd))  # the world asks again: ours was lost
+        elif kind == "state":
+            j = msg["robot"]
+            if j != self.i and (j not in self.heard or msg["tick"] > self.heard[j][0]):
+                self.heard[j] = (msg["tick"], complex(*msg["point"]), at)
+        elif kind == "params":
+            self.params[msg["tick"]] = msg
+        elif kind == "override":
+            self.override, self.override_source = msg, source
+        elif kind == "behavior":
+            newest = max([self.running.epoch if self.running else -1, *self.pending])
+            if msg["epoch"] == newest:
+                if msg != self.pending.get(newest, self.running_msg):
+                    self.rejected.add("conflicting behavior")  # another behavior under a known epoch
+                return  # else the coordinator sent it again
+            if msg["epoch"] < newest:
+                self.rejected.add("stale epoch")  # an older behavior than one already known
+                return
+            self.pending[msg["epoch"]] = msg
+
+    def _state(self) -> Put:
+        """This tick's state, answering the odometry just taken."""
+        odom, i = self.odom, self.i
+        assert odom is not None, "a state answers odometry"
+        centre, self.head, x = from_poses([odom["pose"]], self.model.robot.projection_distance)
+        self.centre, self.x = complex(centre[0]), complex(x[0])
+        epoch = self.running.epoch if self.running else 0
+        self.latest_state = wire.encode(
+            "state", tick=odom["tick"], epoch=epoch, robot=i, point=[self.x.real, self.x.imag], pose=odom["pose"]
+        )
+        return Put("state", i, self.latest_state)
+
+    def _switch(self, msg: dict, out: list[Effect]) -> None:
+        """Start running a behavior: its graph, and following exactly its neighbours."""
+        graph = graph_of(msg)
+        needs = neighbours(graph, self.i, msg["cyclic"])
+        needs = needs[needs != self.i]
+        self.running = Running(msg["epoch"], graph, msg["cyclic"], needs, self.i in msg["members"])
+        self.running_msg = msg
+        wanted = set(needs.tolist())
+        for j in sorted(self.following - wanted):
+            out.append(Unfollow(j))
+        for j in sorted(wanted - self.following):
+            out.append(Follow(j))
+            out.append(Ask("state", j))  # its state for this tick may have gone out before we followed it
+        self.following = wanted
+
+    # --- the tick --------------------------------------------------------------------
+
+    def ready(self, now: float, out: list[Effect]) -> bool:
+        """Whether the command for the latest odometry can be computed now (switching to a behavior whose tick has
+        come, or asking for one never received, on the way)."""
+        odom = self.odom
+        if odom is None or odom["tick"] <= self.done_tick:
+            return False
+        if not self.commanding():
+            return False
+        k = odom["tick"]
+        params = self.params.get(k)
+        if params is None:
+            if not self.realtime or not self.params:
+                return False
+            params = self.params[max(self.params)]  # real time: the latest parameters
+        for epoch in sorted(self.pending):
+            if epoch <= params["epoch"]:
+                self._switch(self.pending.pop(epoch), out)
+        if self.running is None or self.running.epoch != params["epoch"]:
+            if params["epoch"] not in self.pending and now - self.asked_behavior_at > self.resend_after:
+                # Parameters of a behavior never received (a robot joining or restarted mid-behavior): ask.
+                self.asked_behavior_at = now
+                out.append(Ask("behavior", None))
+            return False
+        have = all((j in self.heard and self.heard[j][0] >= k) or self._lost(j) for j in self.running.needs.tolist())
+        return have or (self.realtime and now - self.odom_at >= self.patience)
+
+    def _lost(self, j: int) -> bool:
+        """Degraded run: whether neighbour ``j`` has lost its token (the tick does not wait for it)."""
+        return self.spec.degrade and not self.up.get(("agent", str(j)), False)
+
+    def commanding(self) -> bool:
+        """Whether the world and the coordinator are up (see the module docstring)."""
+        return self.up.get(("world", "0"), False) and self.up.get(("coordinator", "0"), False)
+
+    def compute(self, now: float, out: list[Effect]) -> None:
+        """This tick's command and energy share, from the robot's own odometry and its neighbours' states."""
+        odom, run, i, model = self.odom, self.running, self.i, self.model
+        assert odom is not None and run is not None, "compute only when ready"
+        k = odom["tick"]
+        params = self.params.get(k) or self.params[max(self.params)]
+        x_team = self.x_team
+        x_team[:] = 0.0
+        x_team[i] = self.x
+        graph = run.graph
+        for j in run.needs.tolist():
+            heard = self.heard.get(j)
+            if heard is not None and (not self.realtime or now - heard[2] <= self.max_age):
+                x_team[j] = heard[1]
+            elif not run.cyclic:  # real time: a neighbour not heard from lately is left out
+                graph = replace(graph, adjacency=graph.adjacency.copy())
+                graph.adjacency[j, i] = 0.0
+        phi = complex(*params["phi"])
+        if not run.member:  # left out of the running graph: stand by until the coordinator takes it in
+            self._command(k, run.epoch, 0.0, 0.0, 0.0, out)
+            return
+        u, share = robot_control(model.library, i, x_team, graph, run.cyclic, params["theta"], phi)
+        operator = self._operator(out)
+        if operator is not None:
+            if operator["mode"] == "hold" or not operator["armed"]:
+                self._command(k, run.epoch, 0.0, 0.0, share, out)
+                return
+            u = complex(*operator["velocity"])  # guided
+        seen, sensed = self.seen, self.sensed
+        seen[:] = 0.0
+        sensed[:] = False
+        ids = odom["ids"]
+        if ids:
+            centres = np.array(odom["centres"])
+            seen[ids] = centres[:, 0] + 1j * centres[:, 1]
+            sensed[ids] = True
+        seen[i] = self.centre
+        v, omega = robot_speeds(model, u, self.centre, complex(self.head[0]), seen, sensed)
+        self._command(k, run.epoch, v, omega, share, out)
+
+    def _operator(self, out: list[Effect]) -> dict | None:
+        """The operator's override in force, if any (:func:`swarm.mavlink.in_force`); each change is logged, with
+        the session the override came from."""
+        override = self.override
+        obeyed = override if in_force(override, self.up.get(("bridge", OVERRIDING_BRIDGE), False)) else None
+        said = None if obeyed is None else (describe(obeyed), self.override_source)
+        if said != self.obeying:
+            self.obeying = said
+            what = "back to the swarm" if said is None else f"override {said[0]}, from session {said[1]}"
+            out.append(Log(f"robot {self.i}: {what}" + ("" if said is None else f" (bridge/{OVERRIDING_BRIDGE})")))
+        return obeyed
+
+    def _command(self, k: int, epoch: int, v: float, omega: float, share: float, out: list[Effect]) -> None:
+        """Tick ``k``'s command (kept, to send again if the world asks)."""
+        self.last_cmd = wire.encode(
+            "cmd",
+            tick=k,
+            epoch=epoch,
+            robot=self.i,
+            linear=v,
+            angular=omega,
+            share=share,
+            rejected=self.rejected.total,
+        )
+        out.append(Put("cmd", self.i, self.last_cmd))
+        self.done_tick = k
+        for old in [t for t in self.params if t < k]:
+            del self.params[old]
+
+    def _stuck(self, now: float) -> bool:
+        """Lockstep: waiting on neighbours' states for longer than a message should take."""
+        return (
+            not self.realtime
+            and self.odom is not None
+            and self.odom["tick"] > self.done_tick
+            and self.running is not None
+            and now - max(self.odom_at, self.asked_at) > self.resend_after
+        )

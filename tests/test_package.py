@@ -1,0 +1,33 @@
+"""The install (issue 12): one import package of ours in site-packages, holding every part of the tree."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import json
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _editable() -> bool:
+    direct = importlib.metadata.distribution("swarm").read_text("direct_url.json")
+    return bool(direct) and json.loads(direct).get("dir_info", {}).get("editable", False)
+
+
+def test_every_subpackage_of_the_tree_is_installed():
+    """Each folder with an ``__init__.py`` under swarm/ (and the mapped shells) imports from the installed swarm."""
+    names = [p.parent.name for p in (REPO / "swarm").glob("*/__init__.py")] + ["agents", "world", "coordinator"]
+    for name in names:
+        module = importlib.import_module(f"swarm.{name}")
+        assert module.__name__ == f"swarm.{name}"
+
+
+def test_site_packages_holds_one_package_of_ours():
+    if _editable():
+        pytest.skip("an editable install maps the tree; the check is for a real install (CI's)")
+    files = importlib.metadata.distribution("swarm").files or []
+    tops = {f.parts[0] for f in files if f.parts[0] not in ("..",)}  # ../../bin/swarm: the entry point
+    assert tops == {"swarm", f"swarm-{importlib.metadata.version('swarm')}.dist-info"}, tops

@@ -1,0 +1,197 @@
+"""The robot's protocol on the pure node (issue 12): fed messages, liveliness and the time, in milliseconds.
+
+Each test drives :class:`swarm.nodes.robot.RobotNode` as its shell would and reads
+the effects it returns; no Zenoh, no process, no clock.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarm import config
+from swarm.nodes.effects import Ask, Follow, Log, Put, Unfollow
+from swarm.nodes.robot import RobotNode
+from swarm.run import RunSpec
+from swarm.wire import Context, RejectCounter, decode
+
+N = 5
+CTX = Context(N)
+
+
+def ring(epoch: int = 0, members: list[int] | None = None, behavior: str = "cyclic_pursuit") -> dict:
+    """A cyclic-pursuit behavior message over robots 0..4 in order (robot i follows i - 1 and i + 1)."""
+    zeros = [[0.0] * N for _ in range(N)]
+    return dict(
+        tick=0,
+        epoch=epoch,
+        behavior=behavior,
+        theta=0.4,
+        phi=[0.0, 0.0],
+        cyclic=True,
+        adjacency=zeros,
+        lengths2=zeros,
+        leader_gain=[0.0] * N,
+        prev=[(i - 1) % N for i in range(N)],
+        next=[(i + 1) % N for i in range(N)],
+        members=list(range(N)) if members is None else members,
+    )
+
+
+def odom(tick: int, robot: int = 0) -> dict:
+    return dict(tick=tick, robot=robot, pose=[0.5 * np.cos(robot), 0.5 * np.sin(robot), 0.0], ids=[], centres=[])
+
+
+def params(tick: int, epoch: int = 0) -> dict:
+    return dict(tick=tick, epoch=epoch, theta=0.4, phi=[0.0, 0.0])
+
+
+def state(robot: int, tick: int) -> dict:
+    angle = 2 * np.pi * robot / N
+    return dict(tick=tick, epoch=0, robot=robot, point=[0.5 * np.cos(angle), 0.5 * np.sin(angle)], pose=[0, 0, 0])
+
+
+def node(clock: str = "lockstep", degrade: bool = False, robot: int = 0) -> RobotNode:
+    spec = RunSpec(config.load("box"), clock=clock, degrade=degrade)
+    n = RobotNode(spec, robot, RejectCounter())
+    for role in ("world", "coordinator"):
+        n.alive(role, "0", True)
+    return n
+
+
+def commands(effects) -> list[dict]:
+    return [decode("cmd", e.payload, CTX) for e in effects if isinstance(e, Put) and e.topic == "cmd"]
+
+
+def running(n: RobotNode, tick: int = 0, at: float = 0.0) -> list:
+    """Behavior, parameters and odometry of ``tick``: the effects, in order."""
+    out = n.receive("behavior", ring(), at)
+    out += n.receive("params", params(tick), at)
+    return out + n.receive("odom", odom(tick), at)
+
+
+def test_odometry_is_answered_with_a_state_and_the_neighbours_are_followed_and_asked():
+    n = node()
+    out = running(n)
+    puts = [e for e in out if isinstance(e, Put)]
+    assert [(p.topic, p.robot) for p in puts] == [("state", 0)]
+    assert decode("state", puts[0].payload, CTX)["tick"] == 0
+    assert [e for e in out if isinstance(e, (Follow, Ask))] == [Follow(1), Ask("state", 1), Follow(4), Ask("state", 4)]
+    assert commands(out) == []  # lockstep: it waits for both neighbours' states of the tick
+
+
+def test_lockstep_commands_once_every_neighbour_of_the_tick_is_heard():
+    n = node()
+    running(n)
+    assert commands(n.receive("state", state(1, 0), 0.0)) == []
+    (cmd,) = commands(n.receive("state", state(4, 0), 0.0))
+    assert cmd["tick"] == 0 and cmd["epoch"] == 0 and cmd["robot"] == 0 and cmd["share"] > 0.0
+    assert commands(n.receive("state", state(4, 0), 0.0)) == []  # once a tick
+
+
+def test_the_world_asking_again_gets_the_same_command():
+    n = node()
+    running(n)
+    n.receive("state", state(1, 0), 0.0)
+    (first,) = [e for e in n.receive("state", state(4, 0), 0.0) if isinstance(e, Put)]
+    again = n.receive("odom", odom(0), 1.0)  # the same tick's odometry: its command was lost
+    assert again == [Put("cmd", 0, first.payload)]
+
+
+def test_a_stuck_lockstep_tick_asks_the_silent_neighbours_again():
+    n = node()
+    running(n, at=0.0)
+    n.receive("state", state(1, 0), 0.0)
+    assert n.tend(0.4) == []  # not yet: resend_after is 0.5 s
+    assert n.tend(0.6) == [Ask("state", 4)]
+    assert n.tend(0.7) == []  # and not again at once
+
+
+def test_real_time_commands_without_late_neighbours_once_its_patience_runs_out():
+    n = node("realtime")
+    running(n, at=10.0)
+    assert n.wake_at() == pytest.approx(10.0 + 0.5 * n.model.dt)
+    assert commands(n.tend(10.0 + 0.1 * n.model.dt)) == []
+    (cmd,) = commands(n.tend(10.0 + 0.6 * n.model.dt))
+    assert cmd["tick"] == 0
+    assert n.wake_at() is None  # the tick is done
+
+
+def test_without_the_world_or_the_coordinator_it_commands_nothing():
+    for gone in ("world", "coordinator"):
+        n = node("realtime")
+        n.alive(gone, "0", False)
+        running(n, at=0.0)
+        assert commands(n.tend(1.0)) == []
+        n.alive(gone, "0", True)
+        assert len(commands(n.tend(1.0))) == 1
+
+
+def test_another_behavior_under_a_known_epoch_and_an_older_one_are_refused_and_counted():
+    n = node()
+    running(n)
+    n.receive("behavior", ring(epoch=0), 0.0)  # the coordinator sent it again: fine
+    assert n.rejected.total == 0
+    n.receive("behavior", ring(epoch=0, behavior="static_formation"), 0.0)
+    assert n.rejected.counts == {"conflicting behavior": 1}
+    n.receive("behavior", ring(epoch=2), 0.0)
+    n.receive("behavior", ring(epoch=1), 0.0)
+    assert n.rejected.counts == {"conflicting behavior": 1, "stale epoch": 1}
+
+
+def test_parameters_of_a_behavior_never_received_make_it_ask_for_the_behavior():
+    n = node()
+    out = n.receive("params", params(0, epoch=3), 0.0) + n.receive("odom", odom(0), 0.0)
+    assert out.count(Ask("behavior", None)) == 1
+    assert Ask("behavior", None) not in n.tend(0.2)  # at most every resend_after
+    later = n.receive("params", params(1, epoch=3), 0.7) + n.receive("odom", odom(1), 0.7)
+    assert later.count(Ask("behavior", None)) == 1
+
+
+def test_a_switch_follows_exactly_the_new_neighbours():
+    n = node()
+    running(n)
+    moved = ring(epoch=1)
+    moved["prev"] = [2, 0, 3, 1, 4]  # robot 0 now between 2 and 1 ... as the cycle says
+    moved["next"] = [1, 3, 0, 2, 4]
+    n.receive("behavior", moved, 0.0)
+    out = n.receive("params", params(1, epoch=1), 0.0) + n.receive("odom", odom(1), 0.0)
+    assert [e for e in out if isinstance(e, (Follow, Unfollow))] == [Unfollow(4), Follow(2)]
+
+
+def test_a_robot_the_graph_leaves_out_stands_by():
+    n = node()
+    n.receive("behavior", ring(members=[1, 2, 3, 4]), 0.0)
+    n.receive("params", params(0), 0.0)
+    n.receive("odom", odom(0), 0.0)
+    n.receive("state", state(1, 0), 0.0)
+    (cmd,) = commands(n.receive("state", state(4, 0), 0.0))
+    assert (cmd["linear"], cmd["angular"], cmd["share"]) == (0.0, 0.0, 0.0)
+
+
+def test_degraded_it_does_not_wait_for_a_neighbour_whose_token_dropped():
+    n = node(degrade=True)
+    for j in range(N):
+        n.alive("agent", str(j), True)
+    running(n)
+    n.receive("state", state(1, 0), 0.0)
+    n.alive("agent", "4", False)
+    assert len(commands(n.tend(0.1))) == 1
+
+
+def test_an_operators_hold_stops_it_while_the_bridge_is_up_and_is_logged_with_its_session():
+    n = node()
+    hold = dict(tick=0, robot=0, mode="hold", armed=True, velocity=[0.0, 0.0])
+    n.receive("override", hold, 0.0, source="abc123")
+    running(n)
+    n.receive("state", state(1, 0), 0.0)
+    free = n.receive("state", state(4, 0), 0.0)
+    assert commands(free)[0]["linear"] != 0.0  # the bridge's token is down: the swarm drives it
+    n.alive("bridge", "gcs", True)
+    n.receive("params", params(1), 0.0)
+    n.receive("odom", odom(1), 0.0)
+    n.receive("state", state(1, 1), 0.0)
+    held = n.receive("state", state(4, 1), 0.0)
+    (cmd,) = commands(held)
+    assert (cmd["linear"], cmd["angular"]) == (0.0, 0.0) and cmd["share"] > 0.0  # its share is the behavior's
+    assert Log("robot 0: override hold, from session abc123 (bridge/gcs)") in held
