@@ -68,7 +68,7 @@ class RobotAgent:
         keys, session, box = self.p.keys, self.p.session, self.p.mailbox
         for e in effects:
             if isinstance(e, Put):
-                self.p.out.put(keys.robot(e.robot, e.topic), e.payload)
+                self.p.out.put(keys.of(e.topic, e.robot), e.payload)
             elif isinstance(e, Follow):
                 self.subs[e.robot] = box.subscribe(session, keys.robot(e.robot, "state"), "state")
             elif isinstance(e, Unfollow):

@@ -22,7 +22,7 @@ import numpy as np
 import zenoh
 
 from swarm.errors import SwarmError
-from swarm.graphs import MIN_TEAM
+from swarm.nodes.team import Liveliness, natural
 from swarm.wire import Context, RejectCounter, Rejected, decode
 
 if TYPE_CHECKING:
@@ -106,6 +106,11 @@ class Keys:
 
     def robot(self, robot: int | str, topic: str) -> str:
         return f"{self.namespace}/robot/{robot}/{topic}"
+
+    def of(self, topic: str, robot: int | None) -> str:
+        """The key a node's :class:`~swarm.nodes.effects.Put` names: robot ``robot``'s ``topic``, or with ``robot``
+        None the swarm's own ``topic`` key (``env``, ``behavior``, ``params``, ``status``, ``stop``)."""
+        return self.robot(robot, topic) if robot is not None else getattr(self, topic)
 
     def all_robots(self, topic: str) -> str:
         return self.robot("*", topic)
@@ -297,11 +302,10 @@ class Presence:
     """Who holds a liveliness token in a swarm now, and who lost theirs: a liveliness subscriber's view.
 
     A token drops within milliseconds when its process dies, and after the lease
-    when it hangs or its link is cut (see ``ZenohOptions.lease``).
-
-    It also keeps the *team* a run that carries on without lost robots works with:
-    the robots enlisted at the start, less those whose tokens dropped, plus those
-    that came back and have answered (sent a command) since.
+    when it hangs or its link is cut (see ``ZenohOptions.lease``). What follows from
+    the tokens — whom a run waits for, the team of a degrading run — is the pure
+    :class:`swarm.nodes.team.Liveliness` it feeds; this class only adds the
+    subscription, a lock (zenoh calls back on its own threads) and the list of losses.
     """
 
     def __init__(
@@ -314,11 +318,10 @@ class Presence:
     ):
         self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
         self._lock = threading.Lock()
-        self.alive: dict[tuple[str, str], bool] = {}
+        self.view = Liveliness()
         self.lost: list[dict] = []
         self._keep = keep
         self._on_change = on_change  # told of every token that appears or drops, outside our lock
-        self._answering: set[int] = set()
         patterns = [f"{self._prefix}{role}/*" for role in roles] or [f"{self._prefix}**"]  # just these roles, or all
         self._subs = [session.liveliness().declare_subscriber(p, self._on_sample, history=True) for p in patterns]
 
@@ -326,9 +329,7 @@ class Presence:
         role, _, ident = str(sample.key_expr)[len(self._prefix) :].partition("/")
         up = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            self.alive[(role, ident)] = up
-            if not up and role == "agent" and ident.isdigit():
-                self._answering.discard(int(ident))
+            self.view.alive(role, ident, up)
             if not up:
                 self.lost.append({"role": role, "id": ident, "at": time.time()})
                 del self.lost[: -self._keep]
@@ -338,39 +339,28 @@ class Presence:
     def ids(self, role: str) -> list[str]:
         """The ids of ``role`` whose tokens are up, in natural order."""
         with self._lock:
-            return sorted((i for (r, i), up in self.alive.items() if r == role and up), key=_natural)
+            return self.view.ids(role)
 
     def up(self, role: str, ident: str) -> bool:
         """Whether ``role``/``ident`` holds its token now (one dictionary read: cheap enough for every message)."""
-        return self.alive.get((role, ident), False)
+        return self.view.up(role, ident)
 
     def missing(self, robots: int, peer: str, degrade: bool = False) -> list[str]:
-        """Whom a run waits for: its robots ``0..robots-1`` and the process ``peer`` (``world`` or
-        ``coordinator``) whose tokens are down, as the status names them (``robot 3``, ``the world``).
-
-        A run that carries on without lost robots (``degrade``) waits for them only when fewer than
-        :data:`swarm.graphs.MIN_TEAM` are left."""
-        gone = [f"robot {i}" for i in range(robots) if not self.up("agent", str(i))]
-        if degrade and robots - len(gone) >= MIN_TEAM:
-            gone = []
-        return gone if self.up(peer, "0") else [*gone, f"the {peer}"]
+        """Whom a run waits for (:meth:`swarm.nodes.team.Liveliness.missing`)."""
+        with self._lock:
+            return self.view.missing(robots, peer, degrade)
 
     def enlist(self, robots: int) -> None:
-        """The run starts with robots ``0..robots-1`` in its team."""
         with self._lock:
-            self._answering = set(range(robots))
+            self.view.enlist(robots)
 
     def answered(self, robot: int) -> None:
-        """Robot ``robot`` sent a command: it is in the team again, if its token is up."""
-        if robot not in self._answering:  # the common case, without the lock
-            with self._lock:
-                if self.alive.get(("agent", str(robot)), False):
-                    self._answering.add(robot)
+        with self._lock:
+            self.view.answered(robot)
 
     def team(self) -> np.ndarray:
-        """The robots of the team now (ascending): enlisted or answered since their token came back, token up."""
         with self._lock:
-            return np.array(sorted(i for i in self._answering if self.alive.get(("agent", str(i)), False)), dtype=int)
+            return self.view.team()
 
     def losses(self) -> list[dict]:
         with self._lock:
@@ -402,12 +392,8 @@ def wait_alive(
         if not missing:
             return
         if time.monotonic() > deadline or (stop is not None and stop()):
-            raise SwarmError(f"no {role} {', '.join(sorted(missing, key=_natural))} appeared within {timeout:g} s")
+            raise SwarmError(f"no {role} {', '.join(sorted(missing, key=natural))} appeared within {timeout:g} s")
         time.sleep(0.05)
-
-
-def _natural(text: str) -> tuple:
-    return (0, int(text)) if text.isdigit() else (1, text)
 
 
 def query_one(

@@ -7,10 +7,11 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Put:
-    """Put ``payload`` on robot ``robot``'s ``topic`` key (``robot/<robot>/<topic>``)."""
+    """Put ``payload`` on robot ``robot``'s ``topic`` key (``robot/<robot>/<topic>``), or with ``robot`` None on the
+    swarm's own ``topic`` key (``env``, ``behavior``, ``params``, ``status``)."""
 
     topic: str
-    robot: int
+    robot: int | None
     payload: bytes
 
 

@@ -43,6 +43,7 @@ from swarm.behaviors import TeamGraph
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model, neighbours, robot_control, robot_speeds
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
+from swarm.nodes.team import Liveliness
 from swarm.robot import from_poses
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
@@ -97,7 +98,7 @@ class RobotNode:
         self.last_cmd: bytes | None = None
         self.asked_at = 0.0
         self.asked_behavior_at = -float("inf")
-        self.up: dict[tuple[str, str], bool] = {}  # liveliness: (role, id) -> token up
+        self.tokens = Liveliness()  # the world's, the coordinator's, the bridges' (and degrading, the robots')
         self.override: dict | None = None  # the operator's latest, from a bridge
         self.override_source: str | None = None  # the session it said it came from
         self.obeying: tuple[str, str | None] | None = None  # the override obeyed now (logged when it changes)
@@ -111,7 +112,7 @@ class RobotNode:
 
     def alive(self, role: str, ident: str, up: bool) -> None:
         """A liveliness token appeared (``up``) or dropped."""
-        self.up[(role, ident)] = up
+        self.tokens.alive(role, ident, up)
 
     def receive(self, kind: str, msg: dict, at: float, source: str | None = None) -> list[Effect]:
         """A checked message of ``kind`` that arrived at ``at`` (s); what to do about it, and the command if the
@@ -225,11 +226,11 @@ class RobotNode:
 
     def _lost(self, j: int) -> bool:
         """Degraded run: whether neighbour ``j`` has lost its token (the tick does not wait for it)."""
-        return self.spec.degrade and not self.up.get(("agent", str(j)), False)
+        return self.spec.degrade and not self.tokens.up("agent", str(j))
 
     def commanding(self) -> bool:
         """Whether the world and the coordinator are up (see the module docstring)."""
-        return self.up.get(("world", "0"), False) and self.up.get(("coordinator", "0"), False)
+        return self.tokens.up("world", "0") and self.tokens.up("coordinator", "0")
 
     def compute(self, now: float, out: list[Effect]) -> None:
         """This tick's command and energy share, from the robot's own odometry and its neighbours' states."""
@@ -275,7 +276,7 @@ class RobotNode:
         """The operator's override in force, if any (:func:`swarm.mavlink.in_force`); each change is logged, with
         the session the override came from."""
         override = self.override
-        obeyed = override if in_force(override, self.up.get(("bridge", OVERRIDING_BRIDGE), False)) else None
+        obeyed = override if in_force(override, self.tokens.up("bridge", OVERRIDING_BRIDGE)) else None
         said = None if obeyed is None else (describe(obeyed), self.override_source)
         if said != self.obeying:
             self.obeying = said
