@@ -6,15 +6,18 @@ line and exits with code 2, and no file is written.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import shutil
 import sys
 import tempfile
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 from rich.console import Console
@@ -212,7 +215,6 @@ def evaluate_command(
 
 # --- the emulator's processes ------------------------------------------------------
 
-ModeOpt = typer.Option("peer", "--mode", help="zenoh mode: peer, client or router")
 ConnectOpt = typer.Option(
     [], "--connect", "-e", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)"
 )
@@ -244,35 +246,62 @@ def _zenoh(
     return options
 
 
+ZENOH_OPTIONS = ("mode", "connect", "listen", "scouting", "zenoh_config", "namespace", "lease")
+
+
+def zenoh_options(mode: str = "peer", mode_help: str = "zenoh mode: peer, client or router") -> Callable:
+    """Give a command the Zenoh option set (``--mode --connect --listen --[no-]multicast-scouting --zenoh-config
+    --namespace --lease``, after zenoh-python's examples), declared here once; the command takes them checked, as
+    its parameter ``zenoh`` (a :class:`swarm.net.session.ZenohOptions`)."""
+    declared = [
+        ("mode", str, typer.Option(mode, "--mode", help=mode_help)),
+        ("connect", list[str], ConnectOpt),
+        ("listen", list[str], ListenOpt),
+        ("scouting", bool, ScoutOpt),
+        ("zenoh_config", Optional[Path], ZenohConfigOpt),
+        ("namespace", str, NamespaceOpt),
+        ("lease", float, LeaseOpt),
+    ]
+    added = [
+        inspect.Parameter(n, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=d, annotation=t) for n, t, d in declared
+    ]
+
+    def decorate(command: Callable) -> Callable:
+        own = inspect.signature(command, eval_str=True)
+
+        @functools.wraps(command)
+        def with_zenoh(**kwargs):
+            zenoh = _zenoh(*(kwargs.pop(name) for name in ZENOH_OPTIONS))
+            return command(**kwargs, zenoh=zenoh)
+
+        # typer reads the signature: the command's own options, then the Zenoh ones
+        signature = own.replace(parameters=[p for p in own.parameters.values() if p.name != "zenoh"] + added)
+        with_zenoh.__signature__ = signature  # type: ignore[attr-defined]
+        with_zenoh.__annotations__ = {p.name: p.annotation for p in signature.parameters.values()}
+        return with_zenoh
+
+    return decorate
+
+
 @app.command("world")
+@zenoh_options()
 def world_command(
-    mode: str = ModeOpt,
-    connect: list[str] = ConnectOpt,
-    listen: list[str] = ListenOpt,
-    scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt,
-    namespace: str = NamespaceOpt,
     wait: float = WaitOpt,
-    lease: float = LeaseOpt,
+    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """The world process: integrates the robots' commands, moves the target or box, senses."""
     from swarm.launcher.mains import serve_world
 
-    serve_world(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait)
+    serve_world(zenoh, wait)
 
 
 @app.command("agent")
+@zenoh_options()
 def agent_command(
     robot: Optional[int] = typer.Option(None, "--id", help="the robot this process is"),
     ids: Optional[str] = typer.Option(None, "--ids", help="several robots in one process: 0-9 or 1,4,6-8"),
-    mode: str = ModeOpt,
-    connect: list[str] = ConnectOpt,
-    listen: list[str] = ListenOpt,
-    scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt,
-    namespace: str = NamespaceOpt,
     wait: float = WaitOpt,
-    lease: float = LeaseOpt,
+    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """A robot process: its neighbours' states in, its wheel command out."""
     from swarm.launcher.mains import parse_ids, serve_agents
@@ -282,7 +311,7 @@ def agent_command(
     if robot is not None:
         _check_count(robot, "--id", 0)
     serve_agents(
-        _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease),
+        zenoh,
         [robot] if robot is not None else parse_ids(str(ids)),  # one of the two is given (checked above)
         wait,
     )
@@ -306,6 +335,7 @@ def _check_mavlink_url(url: str, option: str) -> None:
 
 
 @bridge_app.command("gcs")
+@zenoh_options()
 def bridge_gcs_command(
     mavlink: str = typer.Option(
         "udpout:127.0.0.1:14550", "--mavlink", help="where ground stations listen (pymavlink endpoint)"
@@ -321,14 +351,8 @@ def bridge_gcs_command(
         help="MAVLink 2 signing: a file with the passphrase (as MAVProxy's 'signing setup' takes it) or 64 hex "
         "digits; unsigned commands are then refused",
     ),
-    mode: str = ModeOpt,
-    connect: list[str] = ConnectOpt,
-    listen: list[str] = ListenOpt,
-    scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt,
-    namespace: str = NamespaceOpt,
     wait: float = WaitOpt,
-    lease: float = LeaseOpt,
+    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """Every robot of a running swarm as its own MAVLink vehicle for ground stations; their commands as overrides."""
     from swarm.mavlink import Origin
@@ -343,7 +367,7 @@ def bridge_gcs_command(
     from swarm.launcher.mains import serve_gcs_bridge
 
     serve_gcs_bridge(
-        _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease),
+        zenoh,
         wait,
         mavlink,
         sysid_base,
@@ -354,6 +378,7 @@ def bridge_gcs_command(
 
 
 @bridge_app.command("vehicles")
+@zenoh_options()
 def bridge_vehicles_command(
     vehicle: list[str] = typer.Option(
         ...,
@@ -362,14 +387,8 @@ def bridge_vehicles_command(
     ),
     autopilot: str = typer.Option("ardupilot", "--autopilot", help="ardupilot (Rover, GUIDED) or px4 (OFFBOARD)"),
     signing: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file, as for bridge gcs"),
-    mode: str = ModeOpt,
-    connect: list[str] = ConnectOpt,
-    listen: list[str] = ListenOpt,
-    scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt,
-    namespace: str = NamespaceOpt,
     wait: float = WaitOpt,
-    lease: float = LeaseOpt,
+    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """Real vehicles in place of robots: their positions are the robots', the robots' commands their setpoints."""
     from swarm.bridge.vehicles import AUTOPILOTS
@@ -388,9 +407,7 @@ def bridge_vehicles_command(
     key = _signing_key(signing) if signing is not None else None
     from swarm.launcher.mains import serve_vehicle_bridge
 
-    serve_vehicle_bridge(
-        _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, endpoints, autopilot, key
-    )
+    serve_vehicle_bridge(zenoh, wait, endpoints, autopilot, key)
 
 
 def _signing_key(path: Path) -> bytes:
@@ -430,6 +447,7 @@ DegradeOpt = typer.Option(
 
 
 @app.command("coordinator")
+@zenoh_options()
 def coordinator_command(
     mission: Optional[str] = typer.Option(None, "--mission", "-m", help="convoy or box (default: the policy file's)"),
     policy: Optional[Path] = typer.Option(None, "--policy", help="policy file to run (or to start learning from)"),
@@ -448,13 +466,7 @@ def coordinator_command(
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     robots: Optional[int] = RobotsOpt,
     config_file: Optional[Path] = ConfigOpt,
-    mode: str = ModeOpt,
-    connect: list[str] = ConnectOpt,
-    listen: list[str] = ListenOpt,
-    scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt,
-    namespace: str = NamespaceOpt,
-    lease: float = LeaseOpt,
+    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
     summary: Optional[Path] = typer.Option(
         None,
         "--summary",
@@ -464,7 +476,6 @@ def coordinator_command(
     """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
     from swarm.launcher.mains import serve_coordinator
 
-    options = _zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease)
     if summary is not None:
         _check_output(summary, "--summary")
     spec, run_policy, learning = _coordinator_setup(
@@ -482,7 +493,7 @@ def coordinator_command(
         (drop, delay, jitter),
         degrade,
     )
-    serve_coordinator(options, spec, run_policy, learning, summary)
+    serve_coordinator(zenoh, spec, run_policy, learning, summary)
 
 
 def _coordinator_setup(
@@ -776,14 +787,9 @@ def up_command(
 
 
 @app.command("status")
+@zenoh_options("client", "zenoh mode: client (default here), peer or router")
 def status_command(
-    mode: str = typer.Option("client", "--mode", help="zenoh mode: client (default here), peer or router"),
-    connect: list[str] = ConnectOpt,
-    listen: list[str] = ListenOpt,
-    scouting: bool = ScoutOpt,
-    zenoh_config: Optional[Path] = ZenohConfigOpt,
-    namespace: str = NamespaceOpt,
-    lease: float = LeaseOpt,
+    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
     wait: float = typer.Option(10.0, "--wait", help="seconds to wait for the swarm to answer"),
     once: bool = typer.Option(False, "--once", help="print the swarm as it is now and exit"),
     json_out: bool = typer.Option(False, "--json", help="with --once: one JSON object"),
@@ -791,9 +797,9 @@ def status_command(
     """Attach the live view to a running swarm, from any machine that can reach it."""
     from swarm.launcher.status import attach
 
-    if not connect and not scouting:
+    if not zenoh.connect and not zenoh.multicast_scouting:
         raise SwarmError("give --connect ENDPOINT (the swarm's router, e.g. tcp/10.0.0.2:7447) or --multicast-scouting")
-    attach(_zenoh(mode, connect, listen, scouting, zenoh_config, namespace, lease), wait, once, json_out)
+    attach(zenoh, wait, once, json_out)
 
 
 def _say(message: str) -> None:
