@@ -25,13 +25,7 @@ from swarm.config import Table
 from swarm.errors import SwarmError
 from swarm.robot import Arena, centroid
 
-BEHAVIORS = (
-    "static_formation",
-    "formation_with_leader",
-    "cyclic_pursuit",
-    "leader_follower",
-    "triangulation_coverage",
-)
+BEHAVIORS = ("static_formation", "formation_with_leader", "cyclic_pursuit", "leader_follower", "triangulation_coverage")
 
 TWO_PI = 2.0 * np.pi
 

@@ -366,15 +366,7 @@ def bridge_gcs_command(
     key = _signing_key(signing) if signing is not None else None
     from swarm.launcher.mains import serve_gcs_bridge
 
-    serve_gcs_bridge(
-        zenoh,
-        wait,
-        mavlink,
-        sysid_base,
-        where,
-        rate,
-        key,
-    )
+    serve_gcs_bridge(zenoh, wait, mavlink, sysid_base, where, rate, key)
 
 
 @bridge_app.command("vehicles")

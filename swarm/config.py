@@ -90,10 +90,7 @@ RANGES: dict[str, tuple[float, float]] = {
 }
 
 # String constants and the values they may take.
-CHOICES: dict[str, tuple[str, ...]] = {
-    "library.parameter_sets": ("fitted", "paper"),
-    "mission.kind": MISSIONS,
-}
+CHOICES: dict[str, tuple[str, ...]] = {"library.parameter_sets": ("fitted", "paper"), "mission.kind": MISSIONS}
 
 
 def _read_toml(text: str, where: str) -> Table:

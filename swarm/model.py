@@ -196,13 +196,7 @@ def robot_command(
 
 
 def robot_control(
-    library: Library,
-    i: int,
-    x_team: np.ndarray,
-    graph: TeamGraph,
-    cyclic: bool,
-    theta: float,
-    phi: complex,
+    library: Library, i: int, x_team: np.ndarray, graph: TeamGraph, cyclic: bool, theta: float, phi: complex
 ) -> tuple[complex, float]:
     """Robot ``i``'s command and energy share from what it knows: itself and its neighbours.
 

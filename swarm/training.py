@@ -33,11 +33,7 @@ def train(
     learner = Learner(model.library, model.mission, spec, learner_generator(seed))
     epsilons, alphas = schedules(spec, episodes)
     jobs = [
-        Job(
-            episode_seed(seed, TRAIN_STREAM, k),
-            _scheduled(learner, float(epsilons[k]), float(alphas[k])),
-            k,
-        )
+        Job(episode_seed(seed, TRAIN_STREAM, k), _scheduled(learner, float(epsilons[k]), float(alphas[k])), k)
         for k in range(episodes)
     ]
     callback = None if on_episode is None else (lambda result: on_episode(result, float(epsilons[result.index])))

@@ -23,6 +23,11 @@ from swarm.training import train
 SWARM = [sys.executable, "-P", "-m", "swarm"]
 
 
+def swarm_up(*args: str) -> list[str]:
+    """The command line of ``swarm up ARGS`` (the installed package)."""
+    return [*SWARM, "up", *args]
+
+
 def make_model(mission: str = "convoy", robots: int | None = None, **overrides: float) -> Model:
     """A model of ``mission``; ``overrides`` as ``section__key=value``."""
     table = config.load(mission, robots=robots)

@@ -17,7 +17,16 @@ import numpy as np
 import pytest
 import zenoh
 
-from conftest import SWARM, Children, assert_the_engines_episode, engine_episode, last_json, leftovers, namespace
+from conftest import (
+    SWARM,
+    Children,
+    assert_the_engines_episode,
+    engine_episode,
+    last_json,
+    leftovers,
+    namespace,
+    swarm_up,
+)
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
@@ -155,9 +164,7 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         proc = children.start(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -175,7 +182,7 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
                 "--json",
                 "--record",
                 str(record),
-            ]
+            )
         )
         time.sleep(1.0)  # the router is up within this; the swarm is still starting
         options = ZenohOptions("client", (endpoint,))
@@ -218,9 +225,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         proc = children.start(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -239,7 +244,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
                 "2-4",
                 "--record",
                 str(record),
-            ]
+            )
         )
         time.sleep(1.0)
         agents = children.start(
@@ -299,9 +304,7 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
     endpoint = f"tcp/127.0.0.1:{port}"
     with Children() as children:
         proc = children.start(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -314,7 +317,7 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
                 "4",
                 "--listen",
                 endpoint,
-            ]
+            )
         )
         status = subprocess.run(
             [*SWARM, "status", "--connect", endpoint, "--namespace", ns, "--once", "--json", "--wait", "60"],

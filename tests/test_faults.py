@@ -19,7 +19,7 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from conftest import SWARM, Children, SwarmWatch, assert_the_engines_episode, last_json, leftovers, namespace
+from conftest import SWARM, Children, SwarmWatch, assert_the_engines_episode, last_json, leftovers, namespace, swarm_up
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
@@ -52,9 +52,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = children.start(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -72,7 +70,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
                 "--record",
                 str(record),
                 "--json",
-            ]
+            )
         )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
@@ -98,9 +96,7 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
     keys = Keys(ns)
     with Children() as children:
         up = children.start(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -110,7 +106,7 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
                 "--listen",
                 endpoint,
                 "--json",
-            ]
+            )
         )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
@@ -289,9 +285,7 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
 
     ns, record = namespace(), tmp_path / "ticks.jsonl"
     done = subprocess.run(
-        [
-            *SWARM,
-            "up",
+        swarm_up(
             "--namespace",
             ns,
             "--mission",
@@ -311,7 +305,7 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
             "--record",
             str(record),
             "--json",
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=180,

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
+from conftest import Children, assert_the_engines_episode, last_json, leftovers, namespace, swarm_up
 from swarm import policy_file, wire
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
@@ -185,9 +185,7 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
     payloads = fuzz(keys, np.random.default_rng(2026))
     with Children() as children:
         proc = children.start(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -205,7 +203,7 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
                 "--json",
                 "--record",
                 str(record),
-            ]
+            )
         )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:

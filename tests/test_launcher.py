@@ -14,7 +14,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from conftest import SWARM, Children, SwarmWatch, engine_episode, last_json, leftovers, namespace
+from conftest import SWARM, Children, SwarmWatch, engine_episode, last_json, leftovers, namespace, swarm_up
 from swarm import policy_file, wire
 from swarm.launcher.up import any_port, reachable, sweep_logs
 from swarm.net.session import Keys, Outbox, ZenohOptions
@@ -138,9 +138,7 @@ def test_a_killed_launcher_takes_its_swarm_and_its_learners_lock_with_it(tmp_pat
     env = {**os.environ, "TMPDIR": str(temp)}
     with Children() as children:
         up = subprocess.Popen(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -153,7 +151,7 @@ def test_a_killed_launcher_takes_its_swarm_and_its_learners_lock_with_it(tmp_pat
                 "--clock",
                 "lockstep",
                 "--json",
-            ],
+            ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             stdin=subprocess.DEVNULL,
@@ -167,18 +165,9 @@ def test_a_killed_launcher_takes_its_swarm_and_its_learners_lock_with_it(tmp_pat
             time.sleep(0.2)
         assert checkpoint.exists() and lock.read_text().strip() == str(procs[1].pid)  # the coordinator holds it
         second = subprocess.run(
-            [
-                *SWARM,
-                "up",
-                "--namespace",
-                namespace(),
-                "--mission",
-                "box",
-                "--learn",
-                "--resume",
-                "--checkpoint",
-                str(checkpoint),
-            ],
+            swarm_up(
+                "--namespace", namespace(), "--mission", "box", "--learn", "--resume", "--checkpoint", str(checkpoint)
+            ),
             capture_output=True,
             text=True,
             timeout=60,
@@ -236,19 +225,9 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
     env = {**os.environ, "TMPDIR": str(temp)}
     with Children() as children:
         up = subprocess.Popen(
-            [
-                *SWARM,
-                "up",
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "0",
-                "--json",
-            ],
+            swarm_up(
+                "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "0", "--json"
+            ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             stdin=subprocess.DEVNULL,
@@ -267,9 +246,7 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
     assert line.startswith("swarm: error: world exited with code -9") and line.endswith(f"(logs kept in {logs})")
     assert (logs / "world.log").exists() and (logs / "coordinator.log").exists()
     done = subprocess.run(
-        [
-            *SWARM,
-            "up",
+        swarm_up(
             "--namespace",
             namespace(),
             "--mission",
@@ -281,7 +258,7 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
             "--clock",
             "lockstep",
             "--json",
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=120,

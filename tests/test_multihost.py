@@ -18,7 +18,7 @@ import uuid
 
 import pytest
 
-from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers
+from conftest import Children, assert_the_engines_episode, last_json, leftovers, swarm_up
 from swarm.net.session import free_tcp_port
 
 
@@ -67,9 +67,7 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = children.start(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -89,7 +87,7 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
                 "--record",
                 str(record),
                 "--json",
-            ]
+            )
         )
         time.sleep(1.0)
         before = _received_bytes(netns, device)

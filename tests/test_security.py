@@ -24,7 +24,7 @@ import msgpack
 import pytest
 import zenoh
 
-from conftest import SWARM, Children, assert_the_engines_episode, last_json, leftovers, namespace
+from conftest import Children, assert_the_engines_episode, last_json, leftovers, namespace, swarm_up
 from swarm import wire
 from swarm.errors import SwarmError
 from swarm.net.session import Keys, Outbox, ZenohOptions, free_tcp_port
@@ -100,9 +100,7 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = subprocess.Popen(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -124,7 +122,7 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
                 "--record",
                 str(record),
                 "--json",
-            ],
+            ),
             cwd=certificates,  # the installed swarm, from the examples' directory
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -183,9 +181,7 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
     conf = configs(certificates, scheme, ns)
     with Children() as children:
         up = subprocess.Popen(
-            [
-                *SWARM,
-                "up",
+            swarm_up(
                 "--namespace",
                 ns,
                 "--mission",
@@ -201,7 +197,7 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
                 "--member-config",
                 str(conf / "member.json5"),
                 "--json",
-            ],
+            ),
             cwd=certificates,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

@@ -378,12 +378,7 @@ def alive_ids(session: zenoh.Session, keys: Keys, role: str, timeout: float = 1.
 
 
 def wait_alive(
-    session: zenoh.Session,
-    keys: Keys,
-    role: str,
-    ids: set[str],
-    timeout: float,
-    stop: Callable[[], bool] | None = None,
+    session: zenoh.Session, keys: Keys, role: str, ids: set[str], timeout: float, stop: Callable[[], bool] | None = None
 ) -> None:
     """Wait until every id of ``role`` holds its token; raise :class:`SwarmError` naming who is missing."""
     deadline = time.monotonic() + timeout

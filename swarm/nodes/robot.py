@@ -287,14 +287,7 @@ class RobotNode:
     def _command(self, k: int, epoch: int, v: float, omega: float, share: float, out: list[Effect]) -> None:
         """Tick ``k``'s command (kept, to send again if the world asks)."""
         self.last_cmd = wire.encode(
-            "cmd",
-            tick=k,
-            epoch=epoch,
-            robot=self.i,
-            linear=v,
-            angular=omega,
-            share=share,
-            rejected=self.rejected.total,
+            "cmd", tick=k, epoch=epoch, robot=self.i, linear=v, angular=omega, share=share, rejected=self.rejected.total
         )
         out.append(Put("cmd", self.i, self.last_cmd))
         self.done_tick = k
