@@ -1,7 +1,10 @@
-"""The ``swarm`` command: train and evaluate in the batched engine.
+"""The ``swarm`` command: train and evaluate in the batched engine, run the emulator's processes, start a whole
+swarm (``up``), watch one (``status``), bridge it to MAVLink.
 
 Bad input never shows a traceback: it prints ``swarm: error: <what>`` on one
-line and exits with code 2, and no file is written.
+line and exits with code 2, and no file is written. A run that ends before doing
+what it was asked (``up``: a process failed, a stop from elsewhere) exits with
+code 1, also with one line.
 """
 
 from __future__ import annotations
