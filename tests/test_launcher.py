@@ -257,6 +257,8 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
             "1",
             "--clock",
             "lockstep",
+            "--seed",
+            "7",  # an episode that reaches the goal early: the test is about the folder, not the run
             "--json",
         ),
         capture_output=True,
