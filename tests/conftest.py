@@ -28,6 +28,25 @@ def swarm_up(*args: str) -> list[str]:
     return [*SWARM, "up", *args]
 
 
+def lockstep_box(ns: str, policy: Path, seed: int, *args: str) -> list[str]:
+    """The command line of one lockstep box episode of ``seed`` with ``policy``, in namespace ``ns``, and ``args``."""
+    return swarm_up(
+        "--namespace",
+        ns,
+        "--mission",
+        "box",
+        "--policy",
+        str(policy),
+        "--episodes",
+        "1",
+        "--clock",
+        "lockstep",
+        "--seed",
+        str(seed),
+        *args,
+    )
+
+
 def make_model(mission: str = "convoy", robots: int | None = None, **overrides: float) -> Model:
     """A model of ``mission``; ``overrides`` as ``section__key=value``."""
     table = config.load(mission, robots=robots)

@@ -24,6 +24,7 @@ from conftest import (
     engine_episode,
     last_json,
     leftovers,
+    lockstep_box,
     namespace,
     swarm_up,
 )
@@ -164,25 +165,7 @@ def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(po
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         proc = children.start(
-            swarm_up(
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "1",
-                "--clock",
-                "lockstep",
-                "--seed",
-                "7",
-                "--listen",
-                endpoint,
-                "--json",
-                "--record",
-                str(record),
-            )
+            lockstep_box(ns, policies["box"], 7, "--listen", endpoint, "--json", "--record", str(record))
         )
         time.sleep(1.0)  # the router is up within this; the swarm is still starting
         options = ZenohOptions("client", (endpoint,))
@@ -225,25 +208,8 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         proc = children.start(
-            swarm_up(
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "1",
-                "--clock",
-                "lockstep",
-                "--seed",
-                "7",
-                "--listen",
-                endpoint,
-                "--remote-agents",
-                "2-4",
-                "--record",
-                str(record),
+            lockstep_box(
+                ns, policies["box"], 7, "--listen", endpoint, "--remote-agents", "2-4", "--record", str(record)
             )
         )
         time.sleep(1.0)

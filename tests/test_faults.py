@@ -19,7 +19,17 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from conftest import SWARM, Children, SwarmWatch, assert_the_engines_episode, last_json, leftovers, namespace, swarm_up
+from conftest import (
+    SWARM,
+    Children,
+    SwarmWatch,
+    assert_the_engines_episode,
+    last_json,
+    leftovers,
+    lockstep_box,
+    namespace,
+    swarm_up,
+)
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
@@ -52,25 +62,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = children.start(
-            swarm_up(
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "1",
-                "--clock",
-                "lockstep",
-                "--seed",
-                "7",
-                "--listen",
-                endpoint,
-                "--record",
-                str(record),
-                "--json",
-            )
+            lockstep_box(ns, policies["box"], 7, "--listen", endpoint, "--record", str(record), "--json")
         )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:

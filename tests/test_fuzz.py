@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from conftest import Children, assert_the_engines_episode, last_json, leftovers, namespace, swarm_up
+from conftest import Children, assert_the_engines_episode, last_json, leftovers, lockstep_box, namespace
 from swarm import policy_file, wire
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
@@ -184,27 +184,7 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
     record = tmp_path / "ticks.jsonl"
     payloads = fuzz(keys, np.random.default_rng(2026))
     with Children() as children:
-        proc = children.start(
-            swarm_up(
-                "--namespace",
-                ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(cyclic_only),
-                "--episodes",
-                "1",
-                "--clock",
-                "lockstep",
-                "--seed",
-                "7",
-                "--listen",
-                endpoint,
-                "--json",
-                "--record",
-                str(record),
-            )
-        )
+        proc = children.start(lockstep_box(ns, cyclic_only, 7, "--listen", endpoint, "--json", "--record", str(record)))
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             ticks: list[int] = []

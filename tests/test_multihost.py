@@ -18,7 +18,7 @@ import uuid
 
 import pytest
 
-from conftest import Children, assert_the_engines_episode, last_json, leftovers, swarm_up
+from conftest import Children, assert_the_engines_episode, last_json, leftovers, lockstep_box
 from swarm.net.session import free_tcp_port
 
 
@@ -67,19 +67,10 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = children.start(
-            swarm_up(
-                "--namespace",
+            lockstep_box(
                 ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "1",
-                "--clock",
-                "lockstep",
-                "--seed",
-                "7",
+                policies["box"],
+                7,
                 "--listen",
                 f"tcp/0.0.0.0:{port}",
                 "--remote-agents",

@@ -24,7 +24,7 @@ import msgpack
 import pytest
 import zenoh
 
-from conftest import Children, assert_the_engines_episode, last_json, leftovers, namespace, swarm_up
+from conftest import Children, assert_the_engines_episode, last_json, leftovers, lockstep_box, namespace, swarm_up
 from swarm import wire
 from swarm.errors import SwarmError
 from swarm.net.session import Keys, Outbox, ZenohOptions, free_tcp_port
@@ -100,19 +100,10 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = subprocess.Popen(
-            swarm_up(
-                "--namespace",
+            lockstep_box(
                 ns,
-                "--mission",
-                "box",
-                "--policy",
-                str(policies["box"]),
-                "--episodes",
-                "1",
-                "--clock",
-                "lockstep",
-                "--seed",
-                "7",
+                policies["box"],
+                7,
                 "--listen",
                 endpoint,
                 "--zenoh-config",
