@@ -5,23 +5,26 @@ robots' laws and the world's, and the coordinator process runs the same class on
 what it receives. Per team it holds the running behavior, its
 parameters and graph, the interval being accumulated, and the episode's policy.
 
-A tick, in order: :meth:`Coordinator.due` tells from the energy which intervals
-end; :meth:`Coordinator.close` ends one (the policy learns from it) and
-:meth:`Coordinator.decide` starts the next — its graph, state ``s`` and
-parameters come from this tick's positions, and it takes effect at the next tick;
-:meth:`Coordinator.accrue` adds the tick's reward and :meth:`Coordinator.tune`
-moves the parameters of the teams that tune.
+A tick, in order, is two calls, the same in the engine and the coordinator node:
+:meth:`Coordinator.switch` — :meth:`Coordinator.due` tells from the energy which
+intervals end, :meth:`Coordinator.close` ends each (the policy learns from it) and,
+unless its episode ended, :meth:`Coordinator.decide` starts the next (its graph,
+state ``s`` and parameters come from this tick's positions; it takes effect at the
+next tick); then :meth:`Coordinator.reward_and_tune` — :meth:`Coordinator.accrue`
+adds the tick's reward × dt and :meth:`Coordinator.tune` moves the parameters of
+the teams that tune. Between the two the caller finishes the episodes that ended.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from swarm.behaviors import Library, TeamGraph, embed, start_graph, team_library
 from swarm.learning import tuning_step
-from swarm.missions import Env
+from swarm.missions import Env, env_row
 from swarm.model import Model, TeamGraphs
 from swarm.policies import EpisodePolicy
 
@@ -125,6 +128,45 @@ class Coordinator:
         policy = self.policies[b]
         assert policy is not None, "close before begin"
         policy.interval_ended(s, m, reward, s_next, reason == ENDED, float(self.theta[b]), complex(self.phi[b]))
+
+    def switch(
+        self,
+        energy: np.ndarray,
+        step: np.ndarray,
+        ended: np.ndarray,
+        x: np.ndarray,
+        env: Env,
+        live: np.ndarray,
+        finish: Callable[[int], None],
+    ) -> np.ndarray:
+        """The tick's first half: close the intervals that end now (of the ``live`` teams), in team order, and
+        decide the next behavior of each whose episode goes on, or ``finish(b)`` the episode of team ``b`` that
+        ``ended`` (before the next team's interval closes: teams may learn into one table). Returns the teams whose
+        interval ended."""
+        due, converged = self.due(energy, step, ended)
+        due &= live
+        if due.any():
+            s_now = self.model.mission.observe(self.team(x), env)
+            for b in np.flatnonzero(due).tolist():
+                reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
+                self.close(b, int(step[b]), int(s_now[b]), reason)
+                if ended[b]:
+                    finish(b)
+                else:
+                    self.decide(b, int(s_now[b]), x[b], env_row(env, b), int(step[b]))
+        return due
+
+    def reward_and_tune(self, x: np.ndarray, env: Env, live: np.ndarray | None = None) -> None:
+        """The tick's second half: the reward × dt of the state ``x`` into the intervals and returns, then a tuning
+        step — for the ``live`` teams (None: all)."""
+        model = self.model
+        r = model.mission.reward(self.team(x), env) * model.dt
+        if live is None:
+            self.accrue(r)
+            self.tune(x, env, self.tuning)
+        else:
+            self.accrue(np.where(live, r, 0.0))
+            self.tune(x, env, live & self.tuning)
 
     def accrue(self, reward: np.ndarray) -> None:
         """Add a tick's reward × dt (0 for teams not running) to the intervals and returns."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -124,37 +125,26 @@ class Engine:
             intervals=self.coordinator.intervals[b],
         )
 
-    def _events(
+    def _next_episode(
         self,
-        due: np.ndarray,
-        s_now: np.ndarray,
-        ended: np.ndarray,
+        b: int,
         reached: np.ndarray,
-        converged: np.ndarray,
         queue: Iterator[Job],
         results: list[EpisodeResult],
         on_result: Callable[[EpisodeResult], None] | None,
-    ) -> np.ndarray:
-        """Close the due intervals, finish or continue their episodes; return the slots that began a new one."""
-        begun = []
-        coordinator, world = self.coordinator, self.world
-        for b in np.flatnonzero(due).tolist():
-            reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
-            coordinator.close(b, int(world.step[b]), int(s_now[b]), reason)
-            if not ended[b]:
-                coordinator.decide(b, int(s_now[b]), world.points(b), world.env_row(b), int(world.step[b]))
-                continue
-            result = self._finish(b, reached[b])
-            results.append(result)
-            if on_result is not None:
-                on_result(result)
-            job = next(queue, None)
-            if job is None:
-                self.active[b] = False
-            else:
-                self._begin(b, job)
-                begun.append(b)
-        return np.array(begun, dtype=int)
+        begun: list[int],
+    ) -> None:
+        """Finish slot ``b``'s episode, and begin the next job in it (noted in ``begun``) if there is one."""
+        result = self._finish(b, reached[b])
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+        job = next(queue, None)
+        if job is None:
+            self.active[b] = False
+        else:
+            self._begin(b, job)
+            begun.append(b)
 
     # --- the batched step -----------------------------------------------------
 
@@ -170,7 +160,7 @@ class Engine:
         """Run every job; results come back in the order the episodes finished."""
         model, mission = self.model, self.model.mission
         coordinator, world = self.coordinator, self.world
-        dt, ahead = model.dt, model.robot.projection_distance
+        ahead = model.robot.projection_distance
         off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)
         no_goal = np.zeros(self.batch, dtype=bool)
         queue = iter(jobs)
@@ -196,25 +186,24 @@ class Engine:
                 ended |= reached
             else:
                 reached = no_goal
-            due, converged = coordinator.due(energy, world.step, ended)
-            due &= self.active
-            if due.any():
-                s_now = mission.observe(x, world.env)
-                begun = self._events(due, s_now, ended, reached, converged, queue, results, on_result)
+            begun: list[int] = []
+            finish = partial(
+                self._next_episode, reached=reached, queue=queue, results=results, on_result=on_result, begun=begun
+            )
+            if coordinator.switch(energy, world.step, ended, x, world.env, self.active, finish).any():
                 if not self.active.any():
                     break
                 # A switch decided from this tick's energies takes effect at the next tick, as it
                 # does between processes (a robot sends its command and its energy share together);
                 # only teams that began a new episode need commands for their new state now.
-                if begun.size:
-                    head[begun] = heading(world.psi[begun])
-                    x[begun] = control_points(world.centre[begun], head[begun], ahead)
-                    u[begun], _, x_diff[begun], x_dist2[begun] = self._control(x[begun], begun)
+                if begun:
+                    rows = np.array(begun)
+                    head[rows] = heading(world.psi[rows])
+                    x[rows] = control_points(world.centre[rows], head[rows], ahead)
+                    u[rows], _, x_diff[rows], x_dist2[rows] = self._control(x[rows], rows)
             live = self.active
             everyone = bool(live.all())  # the common case: no masking needed
-            r = mission.reward(x, world.env) * dt
-            coordinator.accrue(r if everyone else np.where(live, r, 0.0))
-            coordinator.tune(x, world.env, coordinator.tuning if everyone else live & coordinator.tuning)
+            coordinator.reward_and_tune(x, world.env, None if everyone else live)
             # The robots again: what each does within its safety and wheel limits.
             c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
             closest = closest2(c_dist2, off_diagonal)

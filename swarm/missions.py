@@ -21,6 +21,11 @@ from swarm.robot import Arena, RobotSpec, centroid, clip_box, xy_view
 Env = dict[str, np.ndarray]
 
 
+def env_row(env: Env, b: int) -> Env:
+    """Team ``b``'s environment, as a batch of one (views)."""
+    return {key: value[b : b + 1] for key, value in env.items()}
+
+
 @dataclass(frozen=True)
 class TuningTarget:
     """What the tuning cost ``C_t`` asks of a behavior's equilibrium, per episode.

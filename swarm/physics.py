@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from swarm.barrier import min_separation
-from swarm.missions import Env, sample_team
+from swarm.missions import Env, env_row, sample_team
 from swarm.model import Model
 from swarm.robot import control_points, heading, to_xy, unicycle_step
 
@@ -47,7 +47,7 @@ class World:
 
     def env_row(self, b: int) -> Env:
         """Team ``b``'s environment, as a batch of one (views)."""
-        return {key: value[b : b + 1] for key, value in self.env.items()}
+        return env_row(self.env, b)
 
     def points(self, b: int) -> np.ndarray:
         """Team ``b``'s control points ``(N,)``."""

@@ -45,4 +45,11 @@ class Log:
     line: str
 
 
-Effect = Put | Follow | Unfollow | Ask | Log
+@dataclass(frozen=True)
+class Save:
+    """A learning run finished its ``episodes``-th episode: checkpoint the learner."""
+
+    episodes: int
+
+
+Effect = Put | Follow | Unfollow | Ask | Log | Save

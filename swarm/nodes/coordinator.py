@@ -1,0 +1,441 @@
+"""The coordinator as a pure state machine: energy sums, switching, Q-learning and tuning, for one swarm run.
+
+A :class:`swarm.coordination.Coordinator` (a batch of one team). For each tick it
+takes the world's environment message (every pose, the target or box, whether the
+episode ended) and, after the first tick of a behavior, every robot's energy
+share; it sums the shares, decides whether the behavior's interval ends, and puts
+the parameters for the next tick — and the next behavior, with its graph, at a
+switch. In lockstep a tick waits for every share of its epoch; in real time the
+latest share of each robot at the running epoch stands (an unheard one: not
+converged). A lockstep tick whose shares are overdue puts the behavior and the
+parameters again (they are idempotent). It puts a status for the live view a few
+times a second.
+
+A run that degrades (``--degrade``) carries on without a lost robot: at the next
+tick the running behavior's graph is built again for the robots left (a new
+epoch; the interval, its parameters and the learning go on), the energy is theirs
+alone, and so are the state, reward and tuning. A robot that comes back joins
+again, the same way, once it has sent a command.
+
+No Zenoh, no clock, no thread: the shell (``swarm.coordinator``) feeds
+:meth:`CoordinatorNode.receive`, :meth:`CoordinatorNode.alive` and
+:meth:`CoordinatorNode.tend`, carries out what they return, and answers queries
+with :attr:`CoordinatorNode.run_payload` and :attr:`CoordinatorNode.behavior_payload`.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import wire
+from swarm.coordination import Coordinator
+from swarm.graphs import MIN_TEAM
+from swarm.learning import schedules
+from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
+from swarm.model import Model
+from swarm.nodes.effects import Effect, Put, Save
+from swarm.nodes.team import Liveliness
+from swarm.policies import EpisodePolicy, Learner, Policy
+from swarm.robot import from_poses
+from swarm.run import RunSpec
+from swarm.wire import RejectCounter
+
+KEEP_EPISODES = 200  # finished episodes the status carries (the live view's returns plot; the outcome has all)
+KEEP_SWITCHES = 20  # switches the status carries (the live view's log)
+KEEP_LOSSES = 50  # lost liveliness tokens the status carries
+EPOCH_MEMORY = 64  # ticks whose epoch is remembered (a robot's share is checked against its tick's epoch)
+
+
+@dataclass
+class EpisodeSummary:
+    """One finished episode as the coordinator saw it."""
+
+    episode: int
+    ret: float
+    steps: int
+    reached: bool
+    collisions: int
+    min_separation: float
+    switches: int
+    paused: float = 0.0  # s the world held the episode, waiting for a robot or the coordinator
+    degraded: float = 0.0  # s the episode ran without some of its robots (--degrade)
+
+    def as_dict(self, dt: float) -> dict:
+        return {
+            "episode": self.episode,
+            "return": self.ret,
+            "steps": self.steps,
+            "reached": self.reached,
+            "time_to_goal": self.steps * dt if self.reached else None,
+            "collisions": self.collisions,
+            "min_separation": self.min_separation,
+            "switches": self.switches,
+            "paused": self.paused,
+            "degraded": self.degraded,
+        }
+
+
+@dataclass
+class Learning:
+    """``--learn``: Algorithm 1 online, with the engine's schedules over the run's episodes. ``checkpoint`` (the
+    shell's) writes the learner after each episode, when the node says :class:`~swarm.nodes.effects.Save`."""
+
+    learner: Learner
+    episodes: int
+    checkpoint: Callable[[Learner, int], None]
+    epsilons: np.ndarray = field(init=False)
+    alphas: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.epsilons, self.alphas = schedules(self.learner.spec, self.episodes)
+
+    def episode(self, e: int) -> EpisodePolicy:
+        k = min(e, self.episodes - 1)
+        return self.learner.episode_with(float(self.epsilons[k]), float(self.alphas[k]))
+
+
+class CoordinatorNode:
+    """The coordinator of one swarm run (see the module docstring). ``rejected`` counts what it drops."""
+
+    def __init__(self, spec: RunSpec, policy: Policy | None, learning: Learning | None, rejected: RejectCounter):
+        if (policy is None) == (learning is None):
+            raise ValueError("give a policy to run or a learner, not both")
+        self.spec, self.policy, self.learning, self.rejected = spec, policy, learning, rejected
+        self.model: Model = spec.model()
+        n = self.model.n
+        self.c = Coordinator(self.model, 1)
+        self.emulator = self.model.table["emulator"]
+        self.realtime = spec.clock == "realtime"
+        self.status_period = 1.0 / self.emulator["status_rate"]
+        self.epoch = -1
+        self.behavior_payload = b""  # the running behavior's message, to send again as it was
+        self.run_payload = spec.encode()  # the run's description, answered to whoever asks
+        self.epoch_at: dict[int, int] = {}  # tick -> epoch of the behavior the robots run at it
+        self.envs: dict[int, dict] = {}
+        self.shares: dict[int, np.ndarray] = {}
+        self.heard: dict[int, np.ndarray] = {}
+        self.latest_share = np.full(n, np.nan)  # real time: each robot's latest share at the current epoch
+        self.robot_rejects = np.zeros(n, dtype=int)
+        self.world_rejects = 0
+        self.tick = 0  # the next tick to process
+        self.energy = float("nan")
+        self.finished: list[EpisodeSummary] = []
+        self.switches: deque[dict] = deque(maxlen=KEEP_SWITCHES)
+        self.episode = -1
+        self.done = False
+        self.started = False
+        self.waiting_since = 0.0
+        self.status_at = 0.0  # when the next status is due
+        self.degraded_steps = 0  # of this episode
+        self.tokens = Liveliness()
+        self.lost: deque[dict] = deque(maxlen=KEEP_LOSSES)
+        self.overrides: dict[int, tuple[dict, str | None]] = {}  # robot -> its latest override and whose session
+
+    # --- what comes in -----------------------------------------------------------------
+
+    def alive(self, role: str, ident: str, up: bool, at: float = 0.0) -> None:
+        """A liveliness token appeared (``up``) or dropped (at wall-clock time ``at``, for the status)."""
+        self.tokens.alive(role, ident, up)
+        if not up:
+            self.lost.append({"role": role, "id": ident, "at": at})
+
+    def start(self, now: float) -> list[Effect]:
+        """The run begins (every robot and the world are up)."""
+        self.tokens.enlist(self.model.n)
+        self.started, self.waiting_since, self.status_at = True, now, now
+        out: list[Effect] = []
+        self._advance(now, out)
+        return out
+
+    def receive(self, kind: str, msg: dict, at: float, source: str | None = None) -> list[Effect]:
+        """A checked message: the world's environment, a robot's command (its share), an override."""
+        out: list[Effect] = []
+        self._take(kind, msg, source)
+        if self.started:
+            self._advance(at, out)
+        return out
+
+    def wake_at(self) -> float | None:
+        """When :meth:`tend` has something to do next: the next status (and, lockstep, a resend)."""
+        if not self.started or self.done:
+            return None
+        return self.status_at
+
+    def tend(self, now: float) -> list[Effect]:
+        """What the time alone decides: going on without a lost robot's share (degrading), putting the behavior
+        and parameters of a stuck lockstep tick again, and the status."""
+        out: list[Effect] = []
+        if not self.started or self.done:
+            return out
+        if self.spec.degrade:
+            self._advance(now, out)  # a robot lost while its tick's share was awaited: go on without it
+        if self._stuck(now - self.waiting_since):
+            self.waiting_since = now
+            out.append(Put("behavior", None, self.behavior_payload))  # the very same bytes
+            self._publish_params(self.tick, out)  # a robot may have missed them
+        if now >= self.status_at:
+            self.status_at = now + self.status_period
+            out.append(Put("status", None, self.status()))
+        return out
+
+    def _take(self, kind: str, msg: dict, source: str | None) -> None:
+        if kind == "override":
+            self.overrides[msg["robot"]] = (msg, source)
+            return
+        if kind == "env":
+            if msg["tick"] >= self.tick:
+                self.envs[msg["tick"]] = msg
+            self.world_rejects = msg["rejected"]
+            return
+        i, k = msg["robot"], msg["tick"]
+        self.robot_rejects[i] = msg["rejected"]
+        if self.spec.degrade:
+            self.tokens.answered(i)
+        expected = self.epoch_at.get(k, self.epoch)
+        if msg["epoch"] != expected:
+            if self.realtime and msg["epoch"] < expected:
+                return  # real time: a robot still on the previous behavior; late, not bad
+            # Lockstep, or a behavior not yet decided: no robot computing honestly sends that.
+            self.rejected.add("stale epoch" if msg["epoch"] < expected else "wrong epoch")
+            return
+        if self.realtime:
+            if msg["epoch"] == self.epoch:
+                self.latest_share[i] = msg["share"]
+            return
+        if k < self.tick:
+            return  # a tick already decided (an episode's first tick needs no shares)
+        shares = self.shares.setdefault(k, np.zeros(self.model.n))
+        heard = self.heard.setdefault(k, np.zeros(self.model.n, dtype=bool))
+        shares[i], heard[i] = msg["share"], True
+
+    # --- a tick ------------------------------------------------------------------------
+
+    def _stuck(self, waited: float) -> bool:
+        """Lockstep: this tick's commands are overdue (a robot may have missed the behavior or parameters)."""
+        overdue = waited > self.emulator["resend_after"]
+        return not self.realtime and self.epoch >= 0 and self.tick in self.envs and overdue
+
+    def _publish_behavior(self, tick: int, out: list[Effect]) -> None:
+        c, lib = self.c, self.model.library
+        m, g = int(c.behavior[0]), c.graph
+        phi = complex(c.phi[0])
+        self.behavior_payload = wire.encode(
+            "behavior",
+            tick=tick,
+            epoch=self.epoch,
+            behavior=lib.names[m],
+            theta=float(c.theta[0]),
+            phi=[phi.real, phi.imag],
+            cyclic=bool(g.cyclic[0]),
+            adjacency=g.adjacency[0].tolist(),
+            lengths2=g.lengths2[0].tolist(),
+            leader_gain=g.leader_gain[0].tolist(),
+            prev=g.prev[0].tolist(),
+            next=g.nxt[0].tolist(),
+            members=self.members().tolist(),
+        )
+        out.append(Put("behavior", None, self.behavior_payload))
+        self.switches.append(
+            {
+                "tick": tick,
+                "episode": self.episode,
+                "behavior": lib.names[m],
+                "theta": float(c.theta[0]),
+                "state": int(c.state[0]),
+            }
+        )
+
+    def _publish_params(self, tick: int, out: list[Effect]) -> None:
+        c = self.c
+        phi = complex(c.phi[0])
+        self.epoch_at[tick] = self.epoch
+        self.epoch_at.pop(tick - EPOCH_MEMORY, None)
+        params = wire.encode("params", tick=tick, epoch=self.epoch, theta=float(c.theta[0]), phi=[phi.real, phi.imag])
+        out.append(Put("params", None, params))
+
+    def members(self) -> np.ndarray:
+        """The robots the running behavior's graph spans (ascending)."""
+        return np.arange(self.model.n) if self.c.members is None else self.c.members
+
+    def _regroup(self) -> bool:
+        """Degraded run: whether the team changed since the graphs were built (and if so, take it)."""
+        team = self.tokens.team()
+        if team.size < MIN_TEAM or np.array_equal(team, self.members()):
+            return False
+        self.c.carry_on(team)
+        return True
+
+    def _new_behavior(self, tick: int, out: list[Effect]) -> None:
+        self.epoch += 1
+        self.latest_share[:] = np.nan
+        self._publish_behavior(tick, out)
+
+    def _begin(self, env_msg: dict, x: np.ndarray, env: dict) -> None:
+        self.episode = env_msg["episode"]
+        _, policy_rng = self.spec.generators(self.episode)
+        if self.learning is not None:
+            policy = self.learning.episode(self.episode)
+        else:
+            assert self.policy is not None  # one of the two (checked when built)
+            policy = self.policy.episode(policy_rng)
+        self.degraded_steps = 0
+        self.c.begin(0, policy, policy_rng, x[0], env)
+
+    def _finish(self, env_msg: dict, out: list[Effect]) -> None:
+        c = self.c
+        self.finished.append(
+            EpisodeSummary(
+                env_msg["episode"],
+                float(c.ret[0]),
+                env_msg["step"],
+                env_msg["reached"],
+                env_msg["collisions"],
+                env_msg["min_separation"],
+                len(c.intervals[0]),
+                env_msg["paused"],
+                self.degraded_steps * self.model.dt,
+            )
+        )
+        done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
+        if self.learning is not None:
+            out.append(Save(done))
+        if self.spec.episodes and done >= self.spec.episodes:
+            self.done = True
+
+    def step(self, env_msg: dict, shares: np.ndarray | None, out: list[Effect]) -> None:
+        """Tick ``env_msg['tick']``: the coordinator's part of the engine's tick (:meth:`Coordinator.switch`, then
+        :meth:`Coordinator.reward_and_tune`), and what the robots must hear of it."""
+        c, model, mission = self.c, self.model, self.model.mission
+        k, step = env_msg["tick"], env_msg["step"]
+        _, _, x = from_poses([env_msg["poses"]], model.robot.projection_distance)
+        env = mission.observed_env(complex(*env_msg["point"]))
+        ended = env_msg["ended"]
+        regrouped = self.spec.degrade and not ended and self._regroup()
+        if step == 0:
+            self._begin(env_msg, x, env)
+        # The first tick of a behavior has no shares yet: its energy is not below any threshold.
+        energy = np.add.reduce(shares[None], axis=-1) if shares is not None else np.full(1, np.inf)
+        if shares is not None:
+            self.energy = float(energy[0])
+        due = c.switch(energy, np.array([step]), np.array([ended]), x, env, np.ones(1, dtype=bool), lambda b: None)
+        if ended:
+            self._finish(env_msg, out)
+            return
+        if step == 0 or due[0]:  # the episode's first behavior takes effect now, a switch at the next tick
+            self._new_behavior(k if step == 0 else k + 1, out)
+        elif regrouped:  # the same behavior, its graph for the robots left (or back)
+            c.regraph(0, x[0])
+            self._new_behavior(k + 1, out)
+        if step == 0:
+            self._publish_params(k, out)
+        if c.members is not None:
+            self.degraded_steps += 1
+        c.reward_and_tune(x, env)
+        self._publish_params(k + 1, out)
+
+    def _ready(self) -> tuple[dict, np.ndarray | None] | None:
+        env_msg = self.envs.get(self.tick)
+        if env_msg is None:
+            return None
+        if env_msg["step"] == 0 or env_msg["ended"]:
+            return env_msg, None
+        if self.realtime:
+            shares = np.where(np.isnan(self.latest_share), np.inf, self.latest_share)  # unheard: not converged
+            return env_msg, self._of_members(shares)
+        heard = self.heard.get(self.tick)
+        if heard is None or not heard[self._awaited()].all():
+            return None
+        return env_msg, self._of_members(self.shares[self.tick])
+
+    def _awaited(self) -> np.ndarray | slice:
+        """Whose shares a lockstep tick waits for: every robot's, or in a degraded run the members' still in the
+        team."""
+        if not self.spec.degrade:
+            return slice(None)
+        return np.intersect1d(self.members(), self.tokens.team())
+
+    def _of_members(self, shares: np.ndarray) -> np.ndarray:
+        """The shares that make the energy: the members' (the others stand by, or are gone)."""
+        if self.c.members is None:
+            return shares
+        kept = np.zeros_like(shares)
+        kept[self.c.members] = shares[self.c.members]
+        return kept
+
+    def _advance(self, now: float, out: list[Effect]) -> None:
+        """Every tick whose inputs are all in, in order."""
+        while not self.done and (ready := self._ready()) is not None:
+            self.step(*ready, out)
+            self.envs.pop(self.tick, None)
+            self.shares.pop(self.tick, None)
+            self.heard.pop(self.tick, None)
+            self.tick += 1
+            self.waiting_since = now
+
+    # --- status and the run ------------------------------------------------------------
+
+    def rejected_counts(self) -> dict:
+        """The payloads dropped so far: the coordinator's own (by reason), the world's and the robots'."""
+        own = dict(self.rejected.counts)
+        coordinator, world, robots = sum(own.values()), self.world_rejects, int(self.robot_rejects.sum())
+        return {
+            "coordinator": coordinator,
+            "world": world,
+            "robots": robots,
+            "reasons": own,
+            "total": coordinator + world + robots,
+        }
+
+    def overridden(self) -> list[dict]:
+        """The robots an operator has taken from the swarm now, by the rule the robots obey, and by whom."""
+        bridge_up = self.tokens.up("bridge", OVERRIDING_BRIDGE)
+        return [
+            {"robot": i, "override": describe(msg), "session": source, "bridge": f"bridge/{OVERRIDING_BRIDGE}"}
+            for i, (msg, source) in sorted(self.overrides.items())
+            if in_force(msg, bridge_up)
+        ]
+
+    def outcome(self, stopped_by: dict | None) -> dict:
+        """The run as it ended: every finished episode, whether its episodes are all done, the stop that ended it
+        otherwise (its reason and the session it came from), and the payloads dropped."""
+        return {
+            "episodes": [e.as_dict(self.model.dt) for e in self.finished],
+            "done": self.done,
+            "stopped_by": stopped_by,
+            "rejected": self.rejected_counts(),
+        }
+
+    def status(self) -> bytes:
+        c, lib = self.c, self.model.library
+        phi = complex(c.phi[0])
+        q = self.learning.learner.q if self.learning else getattr(self.policy, "q", None)
+        shares = self.latest_share if self.realtime else self.shares.get(self.tick - 1, np.zeros(self.model.n))
+        return wire.encode(
+            "status",
+            tick=self.tick,
+            episode=max(self.episode, 0),
+            behavior=lib.names[int(c.behavior[0])],
+            epoch=max(self.epoch, 0),
+            theta=float(c.theta[0]),
+            phi=[phi.real, phi.imag],
+            energy=self.energy if np.isfinite(self.energy) else 0.0,
+            threshold=float(c.threshold[0]),
+            shares=np.nan_to_num(shares, nan=0.0, posinf=0.0).tolist(),
+            q=[] if q is None else np.asarray(q).tolist(),
+            episodes=[e.as_dict(self.model.dt) for e in self.finished[-KEEP_EPISODES:]],
+            switches=list(self.switches),
+            rejected=self.rejected_counts(),
+            done=self.done,
+            alive={
+                "world": self.tokens.up("world", "0"),
+                "robots": [int(i) for i in self.tokens.ids("agent") if i.isdigit()],
+            },
+            lost=list(self.lost),
+            waiting=self.tokens.missing(self.model.n, "world", self.spec.degrade),
+            team=self.members().tolist(),
+            overrides=self.overridden(),
+        )
