@@ -521,8 +521,8 @@ def _coordinator_setup(
 
 
 def _run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
-    from swarm.nodes.coordinator import Learning
     from swarm.engine import EVAL_STREAM, TRAIN_STREAM, learner_generator
+    from swarm.nodes.coordinator import Learning
     from swarm.policies import Learner
     from swarm.run import RunSpec
 
@@ -572,8 +572,8 @@ def _resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, se
     generators come from the run's seed and the episode's index, so the resumed run goes
     on exactly as the interrupted one would have.
     """
-    from swarm.nodes.coordinator import Learning
     from swarm.engine import TRAIN_STREAM
+    from swarm.nodes.coordinator import Learning
     from swarm.policies import Learner
     from swarm.run import RunSpec
 

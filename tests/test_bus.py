@@ -1,0 +1,217 @@
+"""The whole protocol on the in-memory bus (issue 12): every node of a swarm in one process, on a virtual clock.
+
+The world, the coordinator and the robots are the nodes the processes run; the bus
+carries their messages through the wire's encoding, so what holds here holds
+between the processes up to Zenoh itself (which the process tests prove).
+"""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+
+from swarm import policy_file, wire
+from swarm.engine import EVAL_STREAM, TRAIN_STREAM, Engine, Job, episode_seed
+from swarm.nodes.bus import Bus
+from swarm.nodes.coordinator import Learning
+from swarm.policies import Learner
+from swarm.run import RunSpec
+
+
+def engine_run(policy, model, seed: int, episodes: int = 1) -> tuple[list[np.ndarray], list[float]]:
+    engine = Engine(model, batch=1, record_poses=True)
+    jobs = [Job(episode_seed(seed, EVAL_STREAM, e), policy.episode, e) for e in range(episodes)]
+    results = engine.run(jobs)
+    return [np.array(engine.poses[e]) for e in range(episodes)], [r.ret for r in results]
+
+
+def bus_run(policy, model, seed: int, episodes: int = 1, clock: str = "lockstep", **kw) -> tuple[Bus, list[dict]]:
+    ticks: list[dict] = []
+    spec = RunSpec(model.table, seed, EVAL_STREAM, episodes, clock, **kw)
+    bus = Bus(spec, policy, on_env=ticks.append)
+    bus.run(until=600.0)
+    return bus, ticks
+
+
+def poses_of(ticks: list[dict], episode: int) -> np.ndarray:
+    return np.array([t["poses"] for t in ticks if t["episode"] == episode])
+
+
+def run_until(bus: Bus, done, until: float = 600.0) -> None:
+    """Step ``bus`` (started) until ``done()``; fail past ``until`` s of virtual time."""
+    while not done():
+        assert bus.now <= until, "the run never got there"
+        bus.step()
+
+
+def start(bus: Bus) -> None:
+    bus._carry("coordinator", bus.coordinator.start(bus.now))
+    bus._carry("world", bus.world.start(bus.now))
+
+
+@pytest.fixture(scope="module")
+def box_policy(policies):
+    return policy_file.load(policies["box"])
+
+
+@pytest.fixture(scope="module")
+def convoy_policy(policies):
+    """The convoy's policy switches behavior often (every 30 ticks or so, in seed 7's episode)."""
+    return policy_file.load(policies["convoy"])
+
+
+@pytest.mark.parametrize("mission", ["box", "convoy"])
+def test_a_lockstep_episode_is_the_engines_bit_for_bit(mission, policies):
+    loaded, model = policy_file.load(policies[mission])
+    bus, ticks = bus_run(loaded.policy, model, seed=7, episodes=2)
+    expected, returns = engine_run(loaded.policy, model, seed=7, episodes=2)
+    for e in range(2):
+        assert np.array_equal(poses_of(ticks, e), expected[e])  # not close: equal
+    assert [e.ret for e in bus.coordinator.finished] == returns
+    assert all(node.rejected.total == 0 for node in (bus.world, bus.coordinator, *bus.robots))
+
+
+def test_learning_online_is_the_engines_algorithm_1_bit_for_bit(box):
+    """`--learn` in lockstep: the coordinator's Q-table and parameter store after two episodes are the
+    engine's (one actor), and it checkpoints after each episode."""
+    from swarm.engine import learner_generator
+    from swarm.training import train
+
+    saved: list[int] = []
+    learner = Learner(box.library, box.mission, box.learning, learner_generator(5))
+    learning = Learning(learner, 2, lambda _, done: saved.append(done))
+    bus = Bus(RunSpec(box.table, 5, TRAIN_STREAM, 2, "lockstep"), learning=learning)
+    bus.run(until=600.0)
+    expected, results = train(box, episodes=2, seed=5, actors=1)
+    assert [e.ret for e in bus.coordinator.finished] == [r.ret for r in results]
+    assert np.array_equal(learner.q, expected.q)
+    assert np.array_equal(learner.store.theta, expected.store.theta)
+    assert np.array_equal(learner.store.phi, expected.store.phi)
+    assert saved == [1, 2]
+
+
+def test_a_real_time_episode_on_an_idle_bus_is_never_late(box_policy):
+    loaded, model = box_policy
+    bus, ticks = bus_run(loaded.policy, model, seed=7, clock="realtime")
+    assert ticks[-1]["ended"] and ticks[-1]["late"] == 0
+    assert [t["step"] for t in ticks] == list(range(len(ticks)))
+    assert bus.now == pytest.approx(len(ticks) * model.dt, rel=0.01)  # one period a tick, on the virtual clock
+
+
+def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_engines(box_policy):
+    loaded, model = box_policy
+    ticks: list[dict] = []
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append)
+    start(bus)
+    run_until(bus, lambda: bus.world.tick >= 50)
+    nan_cmd = msgpack.packb({"v": 1, "k": "cmd", "tick": 50, "epoch": 0, "robot": 1, "linear": float("nan")})
+    bus.inject("cmd", 1, nan_cmd)
+    bus.inject("odom", 0, b"\xc1 not msgpack")
+    bus.inject("params", None, msgpack.packb({"v": 1, "k": "params", "tick": "soon", "epoch": 0}))
+    bus.inject("cmd", 2, wire.encode("cmd", tick=50, epoch=0, robot=3, linear=0.0, angular=0.0, share=0.0, rejected=0))
+    run_until(bus, lambda: bus.coordinator.done)
+    expected, returns = engine_run(loaded.policy, model, seed=7)
+    assert np.array_equal(poses_of(ticks, 0), expected[0])
+    assert bus.world.rejected.total == 2 and bus.coordinator.rejected.total == 2  # the two commands each
+    assert bus.robots[0].rejected.total == 2  # the malformed odometry, the bad parameters
+    assert all(bus.robots[i].rejected.total == 1 for i in (1, 2, 3, 4))  # the bad parameters
+
+
+@pytest.mark.parametrize(
+    "kind, tick, sender",
+    [("odom", 10, None), ("params", 20, None), ("state", 30, None), ("behavior", 85, None), ("cmd", 40, 2)],
+)
+def test_a_lost_message_is_sent_again_and_the_lockstep_episode_is_still_the_engines(kind, tick, sender, convoy_policy):
+    """Lockstep resends, whichever message is lost: the world puts a silent robot's odometry again, the
+    coordinator a stuck tick's behavior and parameters, a robot asks a silent neighbour for its state, and one
+    asked again for its command sends it again. Tick 85 is the first switch's."""
+    loaded, model = convoy_policy
+    ticks: list[dict] = []
+
+    def lose(d) -> bool:  # the first message of ``kind`` of ``tick`` on its way to (or, a command, from) robot 2
+        if d.kind != kind or isinstance(d.msg, str) or d.msg["tick"] != tick or (sender and d.robot != sender):
+            return False
+        return not bus.lost and (d.to == "2" or kind == "cmd")
+
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append, lose=lose)
+    bus.run(until=600.0)
+    assert len(bus.lost) == 1 and bus.lost[0].kind == kind
+    expected, returns = engine_run(loaded.policy, model, seed=7)
+    assert np.array_equal(poses_of(ticks, 0), expected[0])
+    assert [e.ret for e in bus.coordinator.finished] == returns
+
+
+def test_a_robot_restarted_mid_behavior_asks_for_it_and_the_lockstep_episode_is_the_engines(convoy_policy):
+    """Robot 2 dies at tick 200, in the middle of a behavior (the world pauses the tick, without timing out, for
+    30 s of virtual time) and starts again knowing nothing: it asks for the running behavior, and the episode goes
+    on as if nothing happened."""
+    loaded, model = convoy_policy
+    ticks: list[dict] = []
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append)
+    start(bus)
+    run_until(bus, lambda: bus.world.tick >= 200)
+    bus.lose(2)
+    paused_at, tick = bus.now, bus.world.tick
+    run_until(bus, lambda: bus.now >= paused_at + 30.0)
+    assert bus.world.tick == tick and bus.world.missing() == ["robot 2"]
+    assert bus.status is not None and bus.status["waiting"] == ["robot 2"]
+    bus.restore(2)
+    run_until(bus, lambda: bus.coordinator.done)
+    expected, returns = engine_run(loaded.policy, model, seed=7)
+    assert np.array_equal(poses_of(ticks, 0), expected[0])
+    assert [e.ret for e in bus.coordinator.finished] == returns
+    assert bus.coordinator.finished[0].paused >= 29.0
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_degraded_a_lost_robot_is_left_out_and_taken_back_once_it_commands(clock, box_policy):
+    """`--degrade`: robot 3 lost at tick 100. Within a tick the coordinator rebuilds the running behavior's graph
+    for robots 0, 1, 2, 4 (a new epoch), the world goes on and holds robot 3 where it stands. Robot 3 restarted
+    at tick 200 stands by until it commands, then it is in the team again: a graph over all five."""
+    loaded, model = box_policy
+    ticks: list[dict] = []
+    spec = RunSpec(model.table, 7, EVAL_STREAM, 1, clock, degrade=True)
+    bus = Bus(spec, loaded.policy, on_env=ticks.append)
+    start(bus)
+    run_until(bus, lambda: bus.world.tick >= 100)
+    bus.lose(3)
+    epoch = bus.coordinator.epoch
+    run_until(bus, lambda: bus.world.tick >= 103)
+    assert bus.coordinator.members().tolist() == [0, 1, 2, 4] and bus.coordinator.epoch > epoch
+    held = ticks[-1]["poses"][3]
+    run_until(bus, lambda: bus.world.tick >= 200)
+    assert ticks[-1]["poses"][3] == held  # held where it stood
+    assert bus.world.tick >= 200  # no pause
+    bus.restore(3)
+    run_until(bus, lambda: bus.coordinator.members().tolist() == [0, 1, 2, 3, 4] or bus.coordinator.done)
+    assert bus.coordinator.members().tolist() == [0, 1, 2, 3, 4], "robot 3 was never taken back"
+    back_at = bus.world.tick
+    run_until(bus, lambda: bus.coordinator.done)
+    assert ticks[-1]["poses"][3] != held and bus.world.tick > back_at
+    episode = bus.coordinator.finished[0]
+    assert episode.degraded == pytest.approx((back_at - 101) * model.dt, abs=3 * model.dt)
+    assert episode.paused == 0.0
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_share_under_another_epoch_is_refused_and_counted_but_a_late_one_is_not_in_real_time(clock, convoy_policy):
+    """A command of a behavior not yet decided is refused ("wrong epoch") in both clocks; one of an earlier
+    behavior is refused in lockstep ("stale epoch": no robot computing honestly sends it) and only ignored in
+    real time (a robot still on the previous behavior is late, not bad)."""
+    loaded, model = convoy_policy
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, clock), loaded.policy)
+    start(bus)
+    run_until(bus, lambda: bus.coordinator.epoch >= 1 and bus.world.tick > 5)
+    c, k = bus.coordinator, bus.world.tick
+
+    def share(epoch: int) -> None:
+        cmd = wire.encode("cmd", tick=k, epoch=epoch, robot=1, linear=0.0, angular=0.0, share=0.0, rejected=0)
+        c.receive("cmd", wire.decode("cmd", cmd, bus.context), bus.now)
+
+    share(c.epoch + 5)
+    share(c.epoch - 1)
+    expected = {"wrong epoch": 1, "stale epoch": 1} if clock == "lockstep" else {"wrong epoch": 1}
+    assert dict(c.rejected.counts) == expected
+    run_until(bus, lambda: c.done)
+    assert c.rejected_counts()["total"] == sum(expected.values())
