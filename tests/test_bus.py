@@ -215,3 +215,22 @@ def test_a_share_under_another_epoch_is_refused_and_counted_but_a_late_one_is_no
     assert dict(c.rejected.counts) == expected
     run_until(bus, lambda: c.done)
     assert c.rejected_counts()["total"] == sum(expected.values())
+
+
+def test_in_real_time_a_lost_robot_holds_the_tick_until_it_is_back(box_policy):
+    """Real time, no --degrade: robot 2 lost at tick 100; the world publishes no tick while it is gone (every robot
+    stopped), the status names it, and once it is back the episode goes on to its end, marked paused."""
+    loaded, model = box_policy
+    ticks: list[dict] = []
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "realtime"), loaded.policy, on_env=ticks.append)
+    start(bus)
+    run_until(bus, lambda: bus.world.tick >= 100)
+    bus.lose(2)
+    lost_at, published = bus.now, len(ticks)
+    run_until(bus, lambda: bus.now >= lost_at + 5.0)
+    assert len(ticks) <= published + 1  # at most the tick already under way
+    assert bus.status is not None and bus.status["waiting"] == ["robot 2"]
+    bus.restore(2)
+    run_until(bus, lambda: bus.coordinator.done)
+    assert ticks[-1]["ended"] and [t["step"] for t in ticks] == list(range(len(ticks)))
+    assert 4.9 <= bus.coordinator.finished[0].paused <= 5.2

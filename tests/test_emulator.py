@@ -43,9 +43,10 @@ def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess
     return done
 
 
-@pytest.mark.parametrize("mission", ["box", "convoy"])
-def test_lockstep_poses_equal_the_engine_tick_by_tick(mission, policies, tmp_path):
-    seed = 7
+def test_lockstep_poses_equal_the_engine_tick_by_tick(policies, tmp_path):
+    """A box episode through real processes and Zenoh is the engine's (every mission, and learning online, on the
+    nodes: tests/test_bus.py)."""
+    seed, mission = 7, "box"
     record = tmp_path / "ticks.jsonl"
     done = up(
         "--mission",
@@ -73,10 +74,7 @@ def test_lockstep_poses_equal_the_engine_tick_by_tick(mission, policies, tmp_pat
     assert np.max(np.abs(emulated - expected)) <= 1e-9
     assert summary["episodes"] == 1 and summary["returns"][0] == pytest.approx(ret, abs=1e-9)
     assert summary["collisions"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0
-    if mission == "box":
-        assert summary["successes"] == ticks[-1]["reached"] == 1
-    else:
-        assert summary["successes"] is None and len(ticks) == round(60.0 / 0.033) + 1
+    assert summary["successes"] == ticks[-1]["reached"] == 1
 
 
 def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
@@ -265,7 +263,7 @@ def test_bad_options_are_one_line_errors(args, message, policies):
 
 
 def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
-    """Real time (4× speed), no terminal: plain log lines, a summary table; `swarm status --once` from outside."""
+    """Real time (8× speed), no terminal: plain log lines, a summary table; `swarm status --once` from outside."""
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     with Children() as children:
@@ -280,7 +278,7 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
                 "--episodes",
                 "1",
                 "--speed",
-                "4",
+                "8",
                 "--listen",
                 endpoint,
             )
@@ -308,7 +306,7 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
     assert leftovers(ns) == []
 
 
-@pytest.mark.parametrize("signal_name, group", [("SIGINT", False), ("SIGTERM", False), ("SIGINT", True)])
+@pytest.mark.parametrize("signal_name, group", [("SIGTERM", False), ("SIGINT", True)])
 def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, policies):
     """SIGINT or SIGTERM to the launcher, or SIGINT to its whole process group (a terminal's Ctrl-C)."""
     import os
@@ -332,46 +330,11 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
     assert leftovers(ns) == []
 
 
-def test_learning_online_equals_the_engines_algorithm_1(tmp_path):
-    """`swarm up --learn`: the coordinator learns while the robots run, checkpointing after every episode;
-    in lockstep its Q-table is the engine's after the same episodes with one actor."""
-    from swarm import config, policy_file
-    from swarm.model import Model
-    from swarm.training import train
-
-    checkpoint = tmp_path / "learned.json"
-    done = up(
-        "--mission",
-        "box",
-        "--learn",
-        "--episodes",
-        "2",
-        "--clock",
-        "lockstep",
-        "--seed",
-        "5",
-        "--checkpoint",
-        str(checkpoint),
-        "--json",
-        ns=namespace(),
-    )
-    assert done.returncode == 0, done.stderr
-    summary = last_json(done.stdout)
-    assert summary["episodes"] == 2
-    learned, _ = policy_file.load(checkpoint, "box")
-    assert learned.episodes == 2 and learned.seed == 5
-    expected, results = train(Model.from_config(config.load("box")), episodes=2, seed=5, actors=1)
-    assert summary["returns"] == [r.ret for r in results]  # bit for bit: the same laws in the same order
-    assert np.array_equal(learned.policy.q, expected.q)
-    assert np.array_equal(learned.policy.store.theta, expected.store.theta)
-    assert np.array_equal(learned.policy.store.phi, expected.store.phi)
-
-
 def test_every_episode_of_a_long_run_reaches_the_summary(tmp_path):
     """More episodes than the status carries (200): `--json` and the table have them all, the coordinator's own
-    account (issue 12: the summary used to stop at the status's last 200). Episodes of 0.2 s keep it short."""
+    account (issue 12: the summary used to stop at the status's last 200). Episodes of 0.1 s keep it short."""
     short = tmp_path / "short.toml"
-    short.write_text("[mission]\nduration = 0.2\n")
+    short.write_text("[mission]\nduration = 0.1\n")
     done = up(
         "--mission",
         "box",

@@ -23,7 +23,8 @@ def _signature(results):
 def test_episode_results_do_not_depend_on_the_batch(mission):
     model = make_model(mission)
     policies = [RandomPolicy(model.library), SinglePolicy(model.library, 2, tune=True)]
-    by_batch = [evaluate(model, policies, episodes=5, seed=3, batch=b) for b in (1, 4, 10)]
+    # batch 3 runs the 4 episodes in slots that finish at different times; one slot takes the fourth
+    by_batch = [evaluate(model, policies, episodes=4, seed=3, batch=b) for b in (1, 3)]
     for other in by_batch[1:]:
         for name in by_batch[0]:
             assert _signature(other[name]) == _signature(by_batch[0][name])

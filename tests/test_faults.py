@@ -135,7 +135,8 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
 
 def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_progress(tmp_path):
     """`swarm up --learn`, its coordinator killed with SIGKILL in episode 1 of 3; `--resume` runs episodes 1 and 2,
-    and the learned Q-table is the engine's after 3 uninterrupted episodes (one actor)."""
+    and the learned Q-table is the engine's after 3 uninterrupted episodes (one actor). Episodes of 8 s (243
+    ticks, not the box's 120 s) keep it short."""
     import numpy as np
 
     from swarm import config, policy_file
@@ -144,10 +145,26 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
 
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    checkpoint = tmp_path / "learned.json"
+    checkpoint, short = tmp_path / "learned.json", tmp_path / "short.toml"
+    short.write_text("[mission]\nduration = 8.0\n")
     run = ["--namespace", ns, "--mission", "box", "--clock", "lockstep", "--checkpoint", str(checkpoint), "--json"]
     with Children() as children:
-        up = children.start([*SWARM, "up", *run, "--learn", "--episodes", "3", "--seed", "5", "--listen", endpoint])
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                *run,
+                "--learn",
+                "--episodes",
+                "3",
+                "--seed",
+                "5",
+                "--listen",
+                endpoint,
+                "--config",
+                str(short),
+            ]
+        )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             mid = threading.Event()
@@ -176,7 +193,7 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
     assert resumed.returncode == 0, resumed.stderr
     summary = last_json(resumed.stdout)
     learned, _ = policy_file.load(checkpoint, "box")
-    expected, results = train(Model.from_config(config.load("box")), episodes=3, seed=5, actors=1)
+    expected, results = train(Model.from_config(config.load("box", short)), episodes=3, seed=5, actors=1)
     assert summary["episodes"] == 2 and learned.episodes == 3
     assert summary["returns"] == [r.ret for r in results[1:]]
     assert np.array_equal(learned.policy.q, expected.q)
@@ -206,12 +223,12 @@ def test_resuming_from_a_corrupt_checkpoint_is_a_one_line_error_and_the_file_is_
     assert checkpoint.read_text() == bad
 
 
-@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
-def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_path):
+def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
     """Robot 3 killed and started again by hand 4 s later (no launcher to restart it): the world holds the
-    episode meanwhile — in lockstep past a 2 s lockstep timeout, in real time with no tick published — the
-    status says whom it waits for, the episode ends and is marked paused (and in lockstep it reaches the goal
-    and is still the engine's, tick for tick)."""
+    lockstep episode meanwhile, past a 2 s lockstep timeout; the status says whom it waits for, the episode ends,
+    marked paused, reaches the goal and is still the engine's, tick for tick. (The same in real time, and the
+    protocol in both clocks, on the nodes: tests/test_bus.py.)"""
+    clock = "lockstep"
     from swarm import policy_file
 
     loaded, model = policy_file.load(policies["box"])
@@ -262,11 +279,10 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(clock, policies, tmp_p
     assert [p.returncode for p in procs] == [0, 0, 0, 0, 0, -9, 0, 0]
     episode = watch.status["episodes"][0]
     assert 3.5 <= episode["paused"] <= 10.0, episode
-    if clock == "lockstep":  # the engine's episode, which reaches the goal (in real time the trajectory, and with
-        assert episode["reached"], episode  # this briefly trained policy the outcome, varies from run to run)
-        record = tmp_path / "ticks.jsonl"
-        record.write_text("".join(json.dumps(m) + "\n" for _, m in watch.envs))
-        assert_the_engines_episode(record, policy, 7)
+    assert episode["reached"], episode
+    record = tmp_path / "ticks.jsonl"
+    record.write_text("".join(json.dumps(m) + "\n" for _, m in watch.envs))
+    assert_the_engines_episode(record, policy, 7)
     assert leftovers(ns) == []
 
 
@@ -313,12 +329,13 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
     assert leftovers(ns) == []
 
 
-@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
-def test_with_degrade_a_lost_robot_is_left_out_and_the_rest_carry_on(clock, policies, tmp_path):
-    """`--degrade`: robot 3 killed at tick 100 (no launcher to restart it). The run does not pause: within a
-    tick of the loss the coordinator rebuilds the running behavior's graph for robots 0, 1, 2 and 4 (a new epoch,
-    robot 3 without an edge), the world goes on ticking and holds robot 3 where it stands. Started again by hand,
-    robot 3 stands by until it is taken back in; the episode ends unpaused, marked as run partly degraded."""
+def test_with_degrade_a_lost_robot_is_left_out_and_the_rest_carry_on(policies, tmp_path):
+    """`--degrade`, real time: robot 3 killed at tick 100 (no launcher to restart it). The run does not pause:
+    within a tick of the loss the coordinator rebuilds the running behavior's graph for robots 0, 1, 2 and 4 (a new
+    epoch, robot 3 without an edge), the world goes on ticking and holds robot 3 where it stands. Started again by
+    hand, robot 3 is taken back in; the episode ends unpaused, marked as run partly degraded. (Both clocks, and
+    the take-back tick by tick, on the nodes: tests/test_bus.py.)"""
+    clock = "realtime"
     ns, port = namespace(), free_tcp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
     common = ["--mode", "peer", "--connect", endpoint, "--namespace", ns]
@@ -361,8 +378,7 @@ def test_with_degrade_a_lost_robot_is_left_out_and_the_rest_carry_on(clock, poli
             held = [m["poses"][3] for _, m in watch.envs if m["tick"] > tick_then]
             assert held and all(p == held[0] for p in held), "robot 3 moved while it was out"
             procs.append(children.start([*SWARM, "agent", "--ids", "3", *common]))
-            if not watch.envs[-1][1]["ended"]:
-                watch.wait_for_status(lambda s: s["team"] == [0, 1, 2, 3, 4] or s["done"], 30)
+            watch.wait_for_status(lambda s: s["team"] == [0, 1, 2, 3, 4], 30)  # taken back
             watch.wait_for_status(lambda s: s["done"], 120)
             for proc in procs:
                 proc.communicate(timeout=30)

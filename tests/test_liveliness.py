@@ -184,3 +184,39 @@ def test_a_degraded_run_keeps_its_team_from_the_tokens_and_waits_only_below_two_
         assert presence.missing(3, "world", degrade=True) == ["robot 0", "robot 2", "the world"]
         for token in tokens.values():
             token.undeclare()
+
+
+def test_the_world_leaves_as_soon_as_the_coordinator_is_gone_after_its_episodes():
+    """A world whose episodes are done stays only until the coordinator says stop or is gone: here the test is
+    the coordinator (and holds the robots' tokens), its one real-time episode lasts 0.1 s, and once its token
+    drops the world exits at once (issue 12: it waited the whole 20 s lockstep timeout)."""
+    from swarm import config
+    from swarm.run import RunSpec
+
+    table = config.merge(config.load("box"), {"mission": {"duration": 0.1}}, "test")
+    spec = RunSpec(table, episodes=1, clock="realtime")
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
+    ended = threading.Event()
+    with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
+        run = router.declare_queryable(keys.run, lambda q: q.reply(keys.run, spec.encode()))
+        tokens = [router.liveliness().declare_token(keys.alive("agent", i)) for i in range(5)]
+        coordinator = router.liveliness().declare_token(keys.alive("coordinator", 0))
+        sub = router.declare_subscriber(
+            keys.env, lambda s: msgpack.unpackb(s.payload.to_bytes())["ended"] and ended.set()
+        )
+        world = children.start([*SWARM, "world", "--mode", "peer", "--connect", endpoint, "--namespace", ns])
+        assert ended.wait(60), "the world's episode never ended"
+        time.sleep(0.5)
+        assert world.poll() is None, "the world left while the coordinator was still there"
+        gone = time.monotonic()
+        coordinator.undeclare()
+        world.communicate(timeout=30)
+        left_after = time.monotonic() - gone
+        sub.undeclare()
+        run.undeclare()
+        for token in tokens:
+            token.undeclare()
+    assert world.returncode == 0
+    assert left_after < 3.0, f"the world stayed {left_after:.1f} s after the coordinator was gone"
+    assert leftovers(ns) == []

@@ -71,4 +71,8 @@ class WorldProcess:
                     self._put(node.tend(time.monotonic()))
         if self.failure is not None:
             raise self.failure
-        p.stop.wait(node.emulator["lockstep_timeout"])  # stay until the coordinator says stop
+        # The episodes are done: stay (the coordinator may still want the last tick) until it says stop, or is
+        # gone, or the lockstep timeout says it never will.
+        deadline = time.monotonic() + node.emulator["lockstep_timeout"]
+        while node.tokens.up("coordinator", "0") and time.monotonic() < deadline and not p.stop.wait(LOCKSTEP_TEND):
+            pass
