@@ -31,6 +31,12 @@ from swarm.policies import EpisodePolicy
 CONVERGED, DWELL, ENDED = "converged", "dwell", "ended"
 
 
+def network_energy(shares: np.ndarray) -> np.ndarray:
+    """The network's energy ``(...,)``: the sum of the robots' shares ``(..., N)`` (summed in index order, the same
+    in the engine and the coordinator node)."""
+    return np.add.reduce(shares, axis=-1)
+
+
 @dataclass(frozen=True)
 class Interval:
     """One behavior's run: ``[start, end)`` in steps, why it ended, its state and reward."""

@@ -18,7 +18,7 @@ from functools import partial
 import numpy as np
 
 from swarm.barrier import closest2, relative
-from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator, Interval
+from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator, Interval, network_energy
 from swarm.model import Model, robot_command, team_control
 from swarm.physics import World
 from swarm.policies import EpisodePolicy
@@ -178,7 +178,7 @@ class Engine:
         while True:
             # The robots' part: commands and energy shares from the behavior each team runs.
             u, share, x_diff, x_dist2 = self._control(x)
-            energy = np.add.reduce(share, axis=-1)
+            energy = network_energy(share)
             # The coordinator's part: which intervals end, what runs next, reward and tuning.
             ended = world.step >= mission.steps
             if mission.has_goal:

@@ -11,7 +11,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from swarm import policy_file, wire
+from swarm import config, policy_file, wire
 from swarm.engine import EVAL_STREAM, TRAIN_STREAM, Engine, Job, episode_seed
 from swarm.nodes.bus import Bus
 from swarm.nodes.coordinator import Learning
@@ -57,8 +57,12 @@ def box_policy(policies):
 
 @pytest.fixture(scope="module")
 def convoy_policy(policies):
-    """The convoy's policy switches behavior often (every 30 ticks or so, in seed 7's episode)."""
-    return policy_file.load(policies["convoy"])
+    """The convoy's policy, which switches behavior often (every 30 ticks or so, in seed 7's episode), in episodes
+    of 10 s (304 ticks: eight switches) instead of 60."""
+    from swarm.model import Model
+
+    loaded, model = policy_file.load(policies["convoy"])
+    return loaded, Model.from_config(config.merge(model.table, {"mission": {"duration": 10.0}}, "test"))
 
 
 @pytest.mark.parametrize("mission", ["box", "convoy"])

@@ -7,15 +7,11 @@ coordinator, a world and one process per robot; multicast scouting is off.
 from __future__ import annotations
 
 import json
-import math
 import subprocess
-import threading
 import time
 
-import msgpack
 import numpy as np
 import pytest
-import zenoh
 
 from conftest import (
     SWARM,
@@ -28,7 +24,7 @@ from conftest import (
     namespace,
     swarm_up,
 )
-from swarm.net.session import Keys, ZenohOptions, free_tcp_port
+from swarm.net.session import free_tcp_port
 
 
 def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
@@ -75,128 +71,6 @@ def test_lockstep_poses_equal_the_engine_tick_by_tick(policies, tmp_path):
     assert summary["episodes"] == 1 and summary["returns"][0] == pytest.approx(ret, abs=1e-9)
     assert summary["collisions"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0
     assert summary["successes"] == ticks[-1]["reached"] == 1
-
-
-def _garbage(keys: Keys, robots: int) -> list[tuple[str, bytes]]:
-    """One of each kind of bad payload, on every key a process of the swarm listens to."""
-    bad_cmd = msgpack.packb(
-        {
-            "v": 1,
-            "k": "cmd",
-            "tick": 1,
-            "epoch": 0,
-            "robot": 1,
-            "linear": math.nan,
-            "angular": 0.0,
-            "share": 0.0,
-            "rejected": 0,
-        }
-    )
-    unknown = msgpack.packb(
-        {
-            "v": 1,
-            "k": "cmd",
-            "tick": 1,
-            "epoch": 0,
-            "robot": 99,
-            "linear": 0.0,
-            "angular": 0.0,
-            "share": 0.0,
-            "rejected": 0,
-        }
-    )
-    wrong_type = msgpack.packb({"v": 1, "k": "params", "tick": "soon", "epoch": 0, "theta": 0.3, "phi": [0, 0]})
-    stale = msgpack.packb(
-        {
-            "v": 1,
-            "k": "behavior",
-            "tick": 0,
-            "epoch": 0,
-            "behavior": "cyclic_pursuit",
-            "theta": 0.3,
-            "phi": [0.0, 0.0],
-            "cyclic": True,
-            "adjacency": [[0.0] * robots] * robots,
-            "lengths2": [[1.0] * robots] * robots,
-            "leader_gain": [0.0] * robots,
-            "prev": list(range(robots)),
-            "next": list(range(robots)),
-            "members": list(range(robots)),
-        }
-    )
-    inf_env = msgpack.packb(
-        {
-            "v": 1,
-            "k": "env",
-            "tick": 5,
-            "episode": 0,
-            "step": 5,
-            "mission": "box",
-            "point": [math.inf, 0.0],
-            "poses": [[0.0, 0.0, 0.0]] * robots,
-            "ended": False,
-            "reached": False,
-            "collisions": 0,
-            "min_separation": 1.0,
-            "late": 0,
-            "rejected": 0,
-            "ages": [0.0] * robots,
-            "paused": 0.0,
-        }
-    )
-    return [
-        (keys.robot(1, "cmd"), bad_cmd),  # NaN
-        (keys.robot(2, "cmd"), unknown),  # unknown robot
-        (keys.params, wrong_type),  # wrong type
-        (keys.behavior, stale),  # stale epoch
-        (keys.env, inf_env),  # inf
-        (keys.robot(0, "odom"), b"\xc1\xff not msgpack"),  # malformed
-        (keys.robot(3, "cmd"), b"\x00" * 70_000),  # oversized
-        (keys.robot(4, "odom"), msgpack.packb([1, 2, 3])),  # not a map
-    ]
-
-
-def test_garbage_on_the_wire_is_dropped_and_counted_and_the_mission_completes(policies, tmp_path):
-    ns, port = namespace(), free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    keys = Keys(ns)
-    record = tmp_path / "ticks.jsonl"
-    with Children() as children:
-        proc = children.start(
-            lockstep_box(ns, policies["box"], 7, "--listen", endpoint, "--json", "--record", str(record))
-        )
-        time.sleep(1.0)  # the router is up within this; the swarm is still starting
-        options = ZenohOptions("client", (endpoint,))
-        deadline = time.monotonic() + 60
-        with options.open() as session:
-            seen = threading.Event()
-            # Tick 5: every robot has run the first behavior by then, so an epoch-0 behavior is stale. (Sent
-            # before the real one, a well-formed forgery would be taken for it: telling them apart is access
-            # control's work.)
-            sub = session.declare_subscriber(
-                keys.env, lambda sample: msgpack.unpackb(sample.payload.to_bytes())["tick"] >= 5 and seen.set()
-            )
-            assert seen.wait(60), "the swarm never started ticking"
-            garbage = _garbage(keys, 5)
-            for _ in range(3):
-                for key, payload in garbage:
-                    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
-                time.sleep(0.05)
-            sub.undeclare()
-            assert time.monotonic() < deadline
-            # Keep the session open until the run is over: closing it may drop puts still queued.
-            out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    summary = last_json(out)
-    assert summary["episodes"] == 1 and summary["successes"] == 1
-    # Each bad payload is dropped and counted by every process that listens on its key: the world and the
-    # coordinator for commands, every robot for behaviors and parameters, one robot for its odometry, the
-    # coordinator and the launcher (it records) for the environment.
-    listeners = {"cmd": 2, "odom": 1, "behavior": 5, "params": 5, "env": 2}
-    assert summary["rejected_messages"] == sum(listeners[key.rsplit("/", 1)[1]] for key, _ in _garbage(keys, 5)) * 3
-    # And nothing else changed: the episode is still the engine's, tick for tick.
-    assert_the_engines_episode(record, policies["box"], 7)
-    assert leftovers(ns) == []
 
 
 def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm import wire
-from swarm.coordination import Coordinator
+from swarm.coordination import Coordinator, network_energy
 from swarm.graphs import MIN_TEAM
 from swarm.learning import schedules
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
@@ -318,7 +318,7 @@ class CoordinatorNode:
         if step == 0:
             self._begin(env_msg, x, env)
         # The first tick of a behavior has no shares yet: its energy is not below any threshold.
-        energy = np.add.reduce(shares[None], axis=-1) if shares is not None else np.full(1, np.inf)
+        energy = network_energy(shares[None]) if shares is not None else np.full(1, np.inf)
         if shares is not None:
             self.energy = float(energy[0])
         due = c.switch(energy, np.array([step]), np.array([ended]), x, env, np.ones(1, dtype=bool), lambda b: None)
