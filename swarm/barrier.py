@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.config import Table
+from swarm.config import Table, section_spec
 from swarm.robot import Arena, xy_view
 
 
@@ -48,9 +48,7 @@ class BarrierSpec:
 
     @classmethod
     def from_config(cls, table: Table) -> BarrierSpec:
-        raw = dict(table["barrier"])
-        passes = int(raw.pop("steering_passes"))
-        return cls(steering_passes=passes, **{k: float(v) for k, v in raw.items()})
+        return section_spec(cls, table, "barrier")
 
 
 def relative(x_self: np.ndarray, x_team: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,94 +3,87 @@
 A configuration is the robot file, the behavior library file and one mission
 file merged into a single table of sections. A user's ``--config FILE`` may
 override any constant of it; each override must name a known section and key,
-keep the default's type and fall in the constant's range (:data:`RANGES`).
+keep the default's type and fall in the constant's range. Each constant's range (or
+choices) and the reason for its default are on its own line of the shipped file,
+beside the default (:func:`schema`): the schema lives once.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
+from dataclasses import dataclass, fields
+from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, get_type_hints
 
 from swarm.errors import SwarmError
 
 MISSIONS = ("convoy", "box")
 
 Table = dict[str, dict[str, Any]]
+S = TypeVar("S")
 
-# Allowed range of every numeric constant, inclusive: (section.key) -> (low, high).
-RANGES: dict[str, tuple[float, float]] = {
-    "robot.diameter": (0.01, 1.0),
-    "robot.wheel_radius": (0.001, 0.5),
-    "robot.axle_length": (0.01, 1.0),
-    "robot.max_linear_speed": (0.01, 5.0),
-    "robot.max_wheel_speed": (0.1, 1000.0),
-    "robot.projection_distance": (0.001, 0.5),
-    "robot.time_step": (0.001, 1.0),
-    "arena.x_min": (-100.0, 0.0),
-    "arena.x_max": (0.0, 100.0),
-    "arena.y_min": (-100.0, 0.0),
-    "arena.y_max": (0.0, 100.0),
-    "arena.start_margin": (0.0, 1.0),
-    "barrier.safety_distance": (0.0, 2.0),
-    "barrier.gain": (0.0, 1000.0),
-    "barrier.wall_gain": (0.0, 1000.0),
-    "barrier.sensing_range": (0.0, 100.0),
-    "barrier.start_separation": (0.0, 2.0),
-    "barrier.steering_passes": (0, 10),
-    "barrier.right_hand": (0.0, 10.0),
-    "library.leader": (0, 1000),
-    "library.leader_gain": (0.0, 100.0),
-    "library.phi_margin": (0.0, 10.0),
-    "library.theta_min": (0.001, 10.0),
-    "library.theta_max": (0.001, 10.0),
-    "library.circumradius_max": (0.01, 10.0),
-    "cyclic_pursuit.radial_gain": (0.0, 100.0),
-    "cyclic_pursuit.angular_gain": (0.0, 100.0),
-    "cyclic_pursuit.rotation": (-2.0, 2.0),
-    "switching.energy_threshold": (1e-12, 100.0),
-    "switching.dwell_limit": (0.001, 1e6),
-    "switching.min_dwell": (0.0, 1e6),
-    "mission.robots": (2, 1000),
-    "mission.duration": (0.1, 1e6),
-    "mission.standoff": (0.01, 10.0),
-    "mission.target_speed": (0.0, 10.0),
-    "mission.target_noise": (0.0, 10.0),
-    "mission.wall_clearance": (0.0, 10.0),
-    "mission.state_bins": (0.0, 100.0),
-    "mission.contact_distance": (0.0, 10.0),
-    "mission.goal": (-100.0, 100.0),
-    "mission.goal_tolerance": (0.001, 10.0),
-    "mission.kappa": (0.0, 1000.0),
-    "mission.near_goal": (0.0, 100.0),
-    "mission.box_start_min_distance": (0.0, 100.0),
-    "learning.episodes": (1, 10_000_000),
-    "learning.actors": (1, 100_000),
-    "learning.alpha": (0.0, 1.0),
-    "learning.alpha_end": (0.0, 1.0),
-    "learning.gamma": (0.0, 1.0),
-    "learning.epsilon_start": (0.0, 1.0),
-    "learning.epsilon_end": (0.0, 1.0),
-    "learning.q_init_low": (-1e9, 1e9),
-    "learning.q_init_high": (-1e9, 1e9),
-    "tuning.rate": (0.0, 1000.0),
-    "tuning.centroid_weight": (0.0, 1000.0),
-    "tuning.spread_weight": (0.0, 1000.0),
-    "tuning.theta_weight": (0.0, 1000.0),
-    "emulator.lockstep_timeout": (0.1, 3600.0),
-    "emulator.startup_timeout": (0.1, 3600.0),
-    "emulator.command_timeout": (0.01, 60.0),
-    "emulator.state_max_age": (0.01, 60.0),
-    "emulator.status_rate": (0.1, 100.0),
-    "emulator.late_tolerance": (0.0, 10.0),
-    "emulator.resend_after": (0.01, 60.0),
-}
+# A constant's line in a shipped file: `key = default  # [low, high] reason`, `# {a|b} reason` or `# <names> reason`.
+_LINE = re.compile(
+    r"^(?P<key>\w+)\s*=.*?#\s*"
+    r"(?:\[(?P<low>[^,\]]+),\s*(?P<high>[^\]]+)\]|\{(?P<choices>[^}]+)\}|<names>)"
+    r"\s*(?P<why>.*)$"
+)
 
-# String constants and the values they may take.
-CHOICES: dict[str, tuple[str, ...]] = {"library.parameter_sets": ("fitted", "paper"), "mission.kind": MISSIONS}
+
+@dataclass(frozen=True)
+class Constant:
+    """What a constant may be: its range (inclusive) or its choices, and why it has its default. Its type is its
+    default's (a float default takes any number, an int one only whole numbers)."""
+
+    low: float = -math.inf
+    high: float = math.inf
+    choices: tuple[str, ...] = ()
+    reason: str = ""
+    names: bool = False  # a list of names, checked where they are used (the library's behaviors)
+
+
+def _files(mission: str) -> tuple[str, ...]:
+    """The shipped files of a mission's configuration, merged in this order."""
+    return ("robot.toml", "library.toml", f"missions/{mission}.toml")
+
+
+@cache
+def schema(mission: str) -> dict[str, Constant]:
+    """Every constant's :class:`Constant` in ``mission``'s configuration, by ``section.key``, read from its shipped
+    files: the schema lives once, on each constant's own line, beside its default."""
+    found: dict[str, Constant] = {}
+    for name in _files(mission):
+        section = ""
+        for n, line in enumerate((resources.files("swarm") / "data" / name).read_text("utf-8").splitlines(), 1):
+            if line.startswith("["):
+                section = line.strip("[] ")
+                continue
+            if not line.strip() or line.lstrip().startswith("#"):
+                continue
+            m = _LINE.match(line)
+            if m is None:
+                raise SwarmError(f"{name}:{n}: a constant without its range, choices or <names>: {line.strip()}")
+            if m["choices"]:
+                constant = Constant(choices=tuple(m["choices"].split("|")), reason=m["why"])
+            elif m["low"] is not None:
+                constant = Constant(float(m["low"]), float(m["high"]), reason=m["why"])
+            else:
+                constant = Constant(names=True, reason=m["why"])
+            found[f"{section}.{m['key']}"] = constant
+    return found
+
+
+def section_spec(cls: type[S], table: Table, section: str) -> S:
+    """The frozen dataclass ``cls`` of ``[section]``: each field the constant of its name, as the field's type
+    (``int`` or ``float``; the ranges were checked when the table was)."""
+    hints = get_type_hints(cls)
+    values = table[section]
+    return cls(**{f.name: hints[f.name](values[f.name]) for f in fields(cls)})  # type: ignore[call-arg, arg-type]
 
 
 def _read_toml(text: str, where: str) -> Table:
@@ -109,7 +102,7 @@ def defaults(mission: str) -> Table:
     if mission not in MISSIONS:
         raise SwarmError(f"unknown mission '{mission}' (choose from: {', '.join(MISSIONS)})")
     table: Table = {}
-    for name in ("robot.toml", "library.toml", f"missions/{mission}.toml"):
+    for name in _files(mission):
         for section, values in _shipped(name).items():
             table.setdefault(section, {}).update(values)
     return table
@@ -125,15 +118,16 @@ def _same_type(default: Any, value: Any) -> bool:
     return isinstance(value, type(default))
 
 
-def _check_value(path: str, value: Any) -> None:
-    if path in CHOICES:
-        if value not in CHOICES[path]:
-            raise SwarmError(f"config {path} = {value!r}: must be one of {', '.join(CHOICES[path])}")
+def _check_value(mission: str, path: str, value: Any) -> None:
+    constant = schema(mission)[path]
+    if constant.choices:
+        if value not in constant.choices:
+            raise SwarmError(f"config {path} = {value!r}: must be one of {', '.join(constant.choices)}")
         return
     items = value if isinstance(value, list) else [value]
-    if path == "library.behaviors":
+    if constant.names:
         return  # names are checked against the library when it is built
-    low, high = RANGES[path]
+    low, high = constant.low, constant.high
     for item in items:
         if isinstance(item, bool) or not isinstance(item, (int, float)):
             raise SwarmError(f"config {path}: {item!r} is not a number")
@@ -164,9 +158,12 @@ def merge(base: Table, override: Table, where: str) -> Table:
 
 def validate(table: Table) -> Table:
     """Check every constant's range and the relations between constants."""
+    mission = table["mission"]["kind"]
+    if mission not in MISSIONS:
+        raise SwarmError(f"config mission.kind = {mission!r}: must be one of {', '.join(MISSIONS)}")
     for section, values in table.items():
         for key, value in values.items():
-            _check_value(f"{section}.{key}", value)
+            _check_value(mission, f"{section}.{key}", value)
     arena, robot, lib = table["arena"], table["robot"], table["library"]
     if not (arena["x_min"] < arena["x_max"] and arena["y_min"] < arena["y_max"]):
         raise SwarmError("config arena: x_min < x_max and y_min < y_max are required")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.behaviors import Library, equilibrium_centroid
-from swarm.config import Table
+from swarm.config import Table, section_spec
 from swarm.missions import TuningTarget
 from swarm.robot import clip_box
 
@@ -35,15 +35,7 @@ class LearningSpec:
 
     @classmethod
     def from_config(cls, table: Table) -> LearningSpec:
-        raw = table["learning"]
-        return cls(
-            episodes=int(raw["episodes"]),
-            actors=int(raw["actors"]),
-            **{
-                k: float(raw[k])
-                for k in ("alpha", "alpha_end", "gamma", "epsilon_start", "epsilon_end", "q_init_low", "q_init_high")
-            },
-        )
+        return section_spec(cls, table, "learning")
 
 
 def exploration_rate(episode: int | np.ndarray, episodes: int, start: float, end: float) -> np.ndarray:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.config import Table
+from swarm.config import Table, section_spec
 from swarm.errors import SwarmError
 
 
@@ -36,7 +36,7 @@ class RobotSpec:
 
     @classmethod
     def from_config(cls, table: Table) -> RobotSpec:
-        return cls(**{k: float(v) for k, v in table["robot"].items()})
+        return section_spec(cls, table, "robot")
 
     @property
     def rim_speed(self) -> float:
@@ -60,7 +60,7 @@ class Arena:
 
     @classmethod
     def from_config(cls, table: Table) -> Arena:
-        return cls(**{k: float(v) for k, v in table["arena"].items()})
+        return section_spec(cls, table, "arena")
 
     def shrunk(self, margin: float, what: str = "") -> tuple[complex, complex]:
         """Lower-left and upper-right corners of the arena shrunk by ``margin`` on every side.

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import tomllib
 from importlib import resources
 
 import pytest
@@ -30,16 +29,29 @@ def _reason_above(text: str, line: str) -> bool:
     return i > 0 and lines[i - 1].startswith("#")
 
 
-@pytest.mark.parametrize("name", SHIPPED)
-def test_every_numeric_constant_has_a_range(name):
-    table = tomllib.loads((resources.files("swarm") / "data" / name).read_text("utf-8"))
-    for section, values in table.items():
-        for key, value in values.items():
-            path = f"{section}.{key}"
-            if isinstance(value, str) or path == "library.behaviors":
-                assert path in config.CHOICES or path == "library.behaviors", path
-            else:
-                assert path in config.RANGES, path
+@pytest.mark.parametrize("mission", config.MISSIONS)
+def test_the_schema_is_every_shipped_constant_with_its_range_and_reason(mission):
+    """Each constant of a mission's configuration has, on its own line, its range (numbers), choices (text) or
+    <names>, and the reason for its default: the schema (config.schema) is read from there, and only from there."""
+    schema, table = config.schema(mission), config.defaults(mission)
+    paths = {f"{section}.{key}" for section, values in table.items() for key in values}
+    assert paths == set(schema)
+    for path, constant in schema.items():
+        value = table[path.split(".")[0]][path.split(".")[1]]
+        assert len(constant.reason) > 5, path
+        if isinstance(value, str):
+            assert value in constant.choices, path
+        elif not constant.names:
+            items = value if isinstance(value, list) else [value]
+            assert all(constant.low <= v <= constant.high for v in items), path  # the default is in its range
+
+
+def test_a_range_read_from_its_line_is_enforced(tmp_path):
+    low, high = config.schema("box")["barrier.gain"].low, config.schema("box")["barrier.gain"].high
+    override = tmp_path / "c.toml"
+    override.write_text(f"[barrier]\ngain = {high * 2}\n")
+    with pytest.raises(SwarmError, match=rf"config barrier.gain = {high * 2!r}: out of range \[{low:g}, {high:g}\]"):
+        config.load("box", override)
 
 
 def test_override_changes_the_model(tmp_path):
