@@ -1,0 +1,224 @@
+"""What the commands share: their common options, the checks every command makes before any work, training
+with a progress bar, and the Zenoh option set (declared once: :func:`zenoh_options`)."""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import tempfile
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from swarm import config, policy_file
+from swarm.errors import SwarmError
+from swarm.model import Model
+from swarm.policy_file import PolicyFile
+from swarm.training import train as train_policy
+
+err = Console(stderr=True)
+
+
+MissionOpt = typer.Option(..., "--mission", "-m", help="convoy or box")
+
+
+RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")
+
+
+SeedOpt = typer.Option(0, "--seed", help="training seed")
+
+
+TrainEpisodesOpt = typer.Option(None, "--train-episodes", help="episodes when training first")
+
+
+ConfigOpt = typer.Option(
+    None, "--config", help="TOML file overriding any constant of the mission, robot or library files"
+)
+
+
+def model_of(mission: str, config_file: Path | None, robots: int | None) -> Model:
+    return Model.from_config(config.load(mission, config_file, robots))
+
+
+def policy_or_model(
+    mission: str | None, policy: Path | None, config_file: Path | None, robots: int | None
+) -> tuple[PolicyFile | None, Model]:
+    """The policy file and its model, or (without ``--policy``) the model of the mission's configuration."""
+    if policy is None:
+        if mission is None:
+            raise SwarmError("give --mission (or --policy)")
+        return None, model_of(mission, config_file, robots)
+    if config_file is not None or robots is not None:
+        raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
+    return policy_file.load(policy, mission)
+
+
+MAX_COUNT = 2**63 - 1  # counts and seeds travel as 64-bit integers (msgpack, JSON readers, numpy)
+
+
+def check_count(value: int, name: str, least: int) -> None:
+    if value < least:
+        raise SwarmError(f"{name} must be at least {least}, got {value}")
+    if value > MAX_COUNT:
+        raise SwarmError(f"{name} must be at most {MAX_COUNT} (a 64-bit integer), got {value}")
+
+
+def check_run(episodes: int, least: int, seed: int, train_episodes: int | None) -> None:
+    """The counts every command that runs episodes takes."""
+    check_count(episodes, "--episodes", least)
+    check_count(seed, "--seed", 0)
+    if train_episodes is not None:
+        check_count(train_episodes, "--train-episodes", 1)
+
+
+def check_output(path: Path, what: str) -> None:
+    """Fail before any work when ``path`` cannot be written."""
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise SwarmError(f"{what} {path} is a directory")
+    if parent.exists() and not parent.is_dir():
+        raise SwarmError(f"{what} {path}: {parent} is not a directory")
+    if not parent.exists():
+        raise SwarmError(f"{what} {path}: directory {parent} does not exist")
+    if parent.is_dir():
+        try:  # find out now, not after minutes of training
+            tempfile.TemporaryFile(dir=parent).close()
+        except OSError as exc:
+            raise SwarmError(f"{what} {path}: cannot write in {parent} ({exc.strerror})") from None
+
+
+def train_with_progress(model: Model, episodes: int, seed: int, quiet: bool) -> PolicyFile:
+    """Train with a progress bar on stderr (episodes/s, mean return of the last 50, ε)."""
+    recent: deque[float] = deque(maxlen=50)
+    columns = (
+        TextColumn("[bold]training {task.fields[mission]}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]:>6.1f} ep/s  mean return {task.fields[ret]:>8.2f}  ε {task.fields[eps]:.3f}"),
+        TimeElapsedColumn(),
+    )
+    start = time.perf_counter()
+    with Progress(*columns, console=err, disable=quiet, transient=False) as progress:
+        task = progress.add_task("train", total=episodes, mission=model.mission.name, rate=0.0, ret=0.0, eps=1.0)
+
+        def tick(result, epsilon: float) -> None:
+            recent.append(result.ret)
+            rate = progress.tasks[0].completed / max(time.perf_counter() - start, 1e-9)
+            progress.update(task, advance=1, rate=rate, ret=sum(recent) / len(recent), eps=epsilon)
+
+        policy, _ = train_policy(model, episodes=episodes, seed=seed, on_episode=tick)
+    if not quiet:
+        err.print(f"trained {episodes} episodes in {time.perf_counter() - start:.1f} s")
+    return PolicyFile(model.mission.name, model.table, policy, seed, episodes)
+
+
+def train_first(model: Model, episodes: int | None, quiet: bool, why: str) -> PolicyFile:
+    """Train before running, saying so (unless quiet)."""
+    if not quiet:
+        err.print(why)
+    return train_with_progress(model, model.learning.episodes if episodes is None else episodes, 0, quiet=quiet)
+
+
+ConnectOpt = typer.Option(
+    [], "--connect", "-e", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)"
+)
+
+
+ListenOpt = typer.Option([], "--listen", "-l", help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+
+
+ScoutOpt = typer.Option(
+    False, "--multicast-scouting/--no-multicast-scouting", help="find peers by multicast (off: explicit endpoints)"
+)
+
+
+ZenohConfigOpt = typer.Option(None, "--zenoh-config", help="zenoh JSON5 config file (TLS, access control, ...)")
+
+
+NamespaceOpt = typer.Option(
+    "swarm", "--namespace", help="key prefix of this swarm; swarms in different namespaces never meet"
+)
+
+
+LeaseOpt = typer.Option(2.0, "--lease", help="seconds of silence before a peer counts as gone (zenoh's link lease)")
+
+
+WaitOpt = typer.Option(60.0, "--wait", help="seconds to wait for the coordinator to answer")
+
+
+def checked_zenoh(
+    mode: str,
+    connect: list[str],
+    listen: list[str],
+    scouting: bool,
+    zenoh_config: Path | None,
+    namespace: str,
+    lease: float | None = None,
+):
+    from swarm.net.session import ZenohOptions
+
+    options = ZenohOptions(mode, tuple(connect), tuple(listen), scouting, zenoh_config, namespace, lease)
+    options.config()  # a bad mode, namespace or config file is a one-line error now, not in a child
+    return options
+
+
+ZENOH_OPTIONS = ("mode", "connect", "listen", "scouting", "zenoh_config", "namespace", "lease")
+
+
+def zenoh_options(mode: str = "peer", mode_help: str = "zenoh mode: peer, client or router") -> Callable:
+    """Give a command the Zenoh option set (``--mode --connect --listen --[no-]multicast-scouting --zenoh-config
+    --namespace --lease``, after zenoh-python's examples), declared here once; the command takes them checked, as
+    its parameter ``zenoh`` (a :class:`swarm.net.session.ZenohOptions`)."""
+    declared = [
+        ("mode", str, typer.Option(mode, "--mode", help=mode_help)),
+        ("connect", list[str], ConnectOpt),
+        ("listen", list[str], ListenOpt),
+        ("scouting", bool, ScoutOpt),
+        ("zenoh_config", Optional[Path], ZenohConfigOpt),
+        ("namespace", str, NamespaceOpt),
+        ("lease", float, LeaseOpt),
+    ]
+    added = [
+        inspect.Parameter(n, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=d, annotation=t) for n, t, d in declared
+    ]
+
+    def decorate(command: Callable) -> Callable:
+        own = inspect.signature(command, eval_str=True)
+
+        @functools.wraps(command)
+        def with_zenoh(**kwargs):
+            zenoh = checked_zenoh(*(kwargs.pop(name) for name in ZENOH_OPTIONS))
+            return command(**kwargs, zenoh=zenoh)
+
+        # typer reads the signature: the command's own options, then the Zenoh ones
+        signature = own.replace(parameters=[p for p in own.parameters.values() if p.name != "zenoh"] + added)
+        with_zenoh.__signature__ = signature  # type: ignore[attr-defined]
+        with_zenoh.__annotations__ = {p.name: p.annotation for p in signature.parameters.values()}
+        return with_zenoh
+
+    return decorate
+
+
+ResumeOpt = typer.Option(False, "--resume", help="with --learn: go on from --checkpoint, at the episode after its last")
+
+
+DropOpt = typer.Option(0.0, "--drop", help="real time: probability each message to or from a robot is lost")
+
+
+DelayOpt = typer.Option(0.0, "--delay", help="real time: ms each message to or from a robot takes")
+
+
+JitterOpt = typer.Option(0.0, "--jitter", help="real time: ms of uniform jitter on --delay")
+
+
+DegradeOpt = typer.Option(
+    False,
+    "--degrade",
+    help="a lost robot: carry on with the others, the graphs rebuilt for them (default: pause until it is back)",
+)

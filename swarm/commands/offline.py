@@ -1,0 +1,111 @@
+"""The batched engine's commands: ``swarm train`` and ``swarm eval``."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from swarm import policy_file
+from swarm.commands.common import (
+    ConfigOpt,
+    MissionOpt,
+    RobotsOpt,
+    SeedOpt,
+    TrainEpisodesOpt,
+    check_count,
+    check_output,
+    check_run,
+    err,
+    model_of,
+    policy_or_model,
+    train_first,
+    train_with_progress,
+)
+from swarm.errors import SwarmError
+from swarm.evaluation import evaluate, plot, policies_to_compare, report
+
+
+def train(
+    mission: str = MissionOpt,
+    robots: int | None = RobotsOpt,
+    episodes: int | None = typer.Option(
+        None, "--episodes", help="training episodes (default: the mission file's, 1000)"
+    ),
+    seed: int = SeedOpt,
+    out: Path | None = typer.Option(None, "--out", help="policy file to write (default: <mission>.policy.json)"),
+    config_file: Path | None = ConfigOpt,
+) -> None:
+    """Learn a policy in the batched engine (Algorithm 1) and write it atomically."""
+    check_count(seed, "--seed", 0)
+    model = model_of(mission, config_file, robots)
+    episodes = model.learning.episodes if episodes is None else episodes
+    check_count(episodes, "--episodes", 1)
+    out = Path(f"{mission}.policy.json") if out is None else out
+    check_output(out, "--out")
+    trained = train_with_progress(model, episodes, seed, quiet=False)
+    try:
+        policy_file.save(out, trained, model)
+    except OSError as exc:
+        raise SwarmError(f"cannot write policy file {out}: {exc.strerror}") from None
+    err.print(f"policy written to {out}")
+
+
+def _table(rep: dict) -> Table:
+    table = Table(title=f"{rep['mission']}: {rep['episodes']} evaluation episodes on unseen seeds")
+    table.add_column("policy", no_wrap=True)
+    for column in ("mean J", "std J", "success", "to goal (s)", "collisions"):
+        table.add_column(column, justify="right")
+    for name, row in rep["policies"].items():
+        success = "—" if row["success_rate"] is None else f"{100 * row['success_rate']:.0f} %"
+        ttg = "—" if row["mean_time_to_goal"] is None else f"{row['mean_time_to_goal']:.1f}"
+        style = "bold" if name == "trained" else None
+        table.add_row(
+            name,
+            f"{row['mean_return']:.2f}",
+            f"{row['std_return']:.2f}",
+            success,
+            ttg,
+            str(row["collisions"]),
+            style=style,
+        )
+    return table
+
+
+def evaluate_command(
+    mission: str = MissionOpt,
+    policy: Path | None = typer.Option(None, "--policy", help="policy file (default: train one first)"),
+    episodes: int = typer.Option(50, "--episodes", help="evaluation episodes per policy"),
+    seed: int = typer.Option(0, "--seed", help="evaluation seed (its episodes are never used in training)"),
+    plot_path: Path | None = typer.Option(None, "--plot", help="plot to write (default: <mission>-eval.png)"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object instead of the table"),
+    robots: int | None = RobotsOpt,
+    config_file: Path | None = ConfigOpt,
+    train_episodes: int | None = TrainEpisodesOpt,
+) -> None:
+    """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5)."""
+    check_run(episodes, 1, seed, train_episodes)
+    plot_path = Path(f"{mission}-eval.png") if plot_path is None else plot_path
+    check_output(plot_path, "--plot")
+    trained, model = policy_or_model(mission, policy, config_file, robots)
+    if trained is None:
+        trained = train_first(model, train_episodes, json_out, "no --policy given: training one first")
+    start = time.perf_counter()
+    rep = report(model, evaluate(model, policies_to_compare(model, trained.policy), episodes, seed))
+    try:
+        plot(rep, plot_path)
+    except OSError as exc:
+        raise SwarmError(f"cannot write plot {plot_path}: {exc.strerror}") from None
+    if json_out:
+        sys.stdout.write(json.dumps(rep) + "\n")
+        return
+    out = Console(width=None if sys.stdout.isatty() else 120)  # a pipe or a file gets the whole table
+    out.print(_table(rep))
+    if rep["rho"] is not None:
+        out.print(f"normalised score ρ = (J_trained − J_random) / (J_adhoc − J_random) = [bold]{rep['rho']:.3f}[/bold]")
+    out.print(f"evaluated in {time.perf_counter() - start:.1f} s; plot written to {plot_path}")

@@ -1,0 +1,142 @@
+"""The run a coordinator serves, and its policy or learner: checked once, from the command line of ``swarm
+coordinator`` or ``swarm up``, before any session or process."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from swarm import policy_file
+from swarm.commands.common import check_count, check_output, policy_or_model
+from swarm.errors import SwarmError
+from swarm.model import Model
+from swarm.policy_file import PolicyFile
+
+
+@dataclass(frozen=True)
+class Checkpointer:
+    """Writes a learner's policy to ``path`` after each episode (the run's seed and schedule with it)."""
+
+    path: Path
+    model: Model
+    seed: int
+    schedule: int
+
+    def __call__(self, learner, episodes: int) -> None:
+        policy = PolicyFile(
+            self.model.mission.name, self.model.table, learner.trained(), self.seed, episodes, self.schedule
+        )
+        policy_file.save(self.path, policy, self.model)
+
+
+def coordinator_setup(
+    mission,
+    policy,
+    learn,
+    checkpoint,
+    resume,
+    episodes,
+    clock,
+    speed,
+    seed,
+    robots,
+    config_file,
+    links=(0.0, 0.0, 0.0),
+    degrade=False,
+):
+    """The run, and the policy or learner, a coordinator starts with (all checks before any session).
+
+    ``links``: ``--drop`` (probability), ``--delay`` and ``--jitter`` (ms) of the robots' links; ``degrade``:
+    ``--degrade``.
+    """
+    from dataclasses import replace
+
+    spec, policy, learning = run_setup(
+        mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file
+    )
+    drop, delay, jitter = links
+    return replace(spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3, degrade=degrade), policy, learning
+
+
+def run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
+    from swarm.engine import EVAL_STREAM, TRAIN_STREAM, learner_generator
+    from swarm.nodes.coordinator import Learning
+    from swarm.policies import Learner
+    from swarm.run import RunSpec
+
+    check_count(episodes or 0, "--episodes", 0)
+    check_count(seed or 0, "--seed", 0)
+    if resume:
+        return resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file)
+    episodes, seed = episodes or 0, seed or 0
+    if policy is None and not learn:
+        raise SwarmError("give --policy FILE to run, or --learn to learn online")
+    if policy is None and mission is None:
+        raise SwarmError("--learn without --policy needs --mission")
+    loaded, model = policy_or_model(mission, policy, config_file, robots)
+    spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, clock, speed)
+    if not learn:
+        return spec, loaded.policy, None
+    path = checkpoint_path(checkpoint, model.mission.name)
+    check_output(path, "--checkpoint")
+    if path.exists() and (policy is None or path.resolve() != Path(policy).resolve()):
+        # Learning from scratch over an earlier run's checkpoint would lose it.
+        raise SwarmError(
+            f"--checkpoint {path} exists: pass it as --policy to go on learning from it, "
+            "--resume to continue its run, or choose another --checkpoint"
+        )
+
+    learner = Learner(model.library, model.mission, model.learning, learner_generator(seed))
+    if loaded is not None:  # continue from what the file learned
+        restore(learner, loaded)
+    schedule = episodes or model.learning.episodes
+    return spec, None, Learning(learner, schedule, Checkpointer(path, model, seed, schedule))
+
+
+def checkpoint_path(checkpoint: Path | None, mission: str) -> Path:
+    return Path(f"{mission}.learned.json") if checkpoint is None else checkpoint
+
+
+def restore(learner, loaded: PolicyFile) -> None:
+    """A learner's state (its Q-table and parameter store) as a policy file holds it."""
+    learner.q[:] = loaded.policy.q
+    learner.store.theta[:], learner.store.phi[:] = loaded.policy.store.theta, loaded.policy.store.phi
+
+
+def resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file):
+    """``--learn --resume``: the checkpoint's run, from the episode after the last one it holds.
+
+    The learner's whole state is the Q-table and the parameter store, and each episode's
+    generators come from the run's seed and the episode's index, so the resumed run goes
+    on exactly as the interrupted one would have.
+    """
+    from swarm.engine import TRAIN_STREAM
+    from swarm.nodes.coordinator import Learning
+    from swarm.policies import Learner
+    from swarm.run import RunSpec
+
+    if not learn:
+        raise SwarmError("--resume continues a --learn run: give --learn too")
+    if policy is not None or robots is not None or config_file is not None:
+        raise SwarmError("--resume takes the policy, robots and configuration from --checkpoint; do not give them")
+    if checkpoint is None and mission is None:
+        raise SwarmError("--resume needs --checkpoint FILE (or --mission, for <mission>.learned.json)")
+    path = checkpoint_path(checkpoint, mission)
+    if not path.exists():
+        raise SwarmError(f"--resume: no checkpoint at {path}")
+    try:
+        loaded, model = policy_file.load(path, mission)
+    except SwarmError as exc:
+        raise SwarmError(f"cannot resume: {exc} (the file is left as it is)") from None
+    if seed is not None and seed != loaded.seed:
+        raise SwarmError(f"--resume: {path} is a run of seed {loaded.seed}, not --seed {seed}")
+    if episodes is not None and episodes != loaded.schedule:
+        raise SwarmError(f"--resume: {path} is a run of {loaded.schedule} episodes, not --episodes {episodes}")
+    if loaded.episodes >= loaded.schedule:
+        raise SwarmError(f"--resume: {path} already holds all {loaded.schedule} episodes of its run")
+    import numpy as np
+
+    spec = RunSpec(model.table, loaded.seed, TRAIN_STREAM, loaded.schedule, clock, speed, first=loaded.episodes)
+    learner = Learner(model.library, model.mission, model.learning, np.random.default_rng(0))  # state restored next
+    restore(learner, loaded)
+    return spec, None, Learning(learner, loaded.schedule, Checkpointer(path, model, loaded.seed, loaded.schedule))

@@ -1,0 +1,209 @@
+"""``swarm up``: a whole swarm — router, coordinator, world, a process per robot — with a live view."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import typer
+
+from swarm import policy_file
+from swarm.commands.common import (
+    ConfigOpt,
+    DegradeOpt,
+    DelayOpt,
+    DropOpt,
+    JitterOpt,
+    LeaseOpt,
+    MissionOpt,
+    NamespaceOpt,
+    ResumeOpt,
+    RobotsOpt,
+    TrainEpisodesOpt,
+    check_count,
+    check_output,
+    check_run,
+    checked_zenoh,
+    policy_or_model,
+    train_first,
+)
+from swarm.commands.plan import checkpoint_path, coordinator_setup
+from swarm.errors import RunFailed, SwarmError
+
+
+def up_command(
+    mission: str = MissionOpt,
+    robots: int | None = RobotsOpt,
+    policy: Path | None = typer.Option(
+        None, "--policy", help="policy file to run (default: train one first, in the engine)"
+    ),
+    episodes: int | None = typer.Option(
+        None, "--episodes", help="episodes to run, then stop (default 0: until Ctrl-C)"
+    ),
+    clock: str = typer.Option("realtime", "--clock", help="realtime (the 0.033 s step, scaled by --speed) or lockstep"),
+    speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
+    learn: bool = typer.Option(
+        False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"
+    ),
+    checkpoint: Path | None = typer.Option(
+        None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"
+    ),
+    resume: bool = ResumeOpt,
+    drop: float = DropOpt,
+    delay: float = DelayOpt,
+    jitter: float = JitterOpt,
+    degrade: bool = DegradeOpt,
+    seed: int | None = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
+    json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
+    listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
+    remote_agents: str | None = typer.Option(
+        None, "--remote-agents", help="robots started elsewhere (swarm agent --id I --connect ...): 3,4"
+    ),
+    per_process: int = typer.Option(
+        1, "--robots-per-process", help="robots hosted by each agent process (each still its own participant)"
+    ),
+    record: Path | None = typer.Option(
+        None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"
+    ),
+    namespace: str = NamespaceOpt,
+    zenoh_config: Path | None = typer.Option(
+        None,
+        "--zenoh-config",
+        help="zenoh config file of the router (and of the other processes, without --member-config)",
+    ),
+    member_config: Path | None = typer.Option(
+        None,
+        "--member-config",
+        help="zenoh config file of the swarm's processes (credentials); they then connect as clients, through the "
+        "router's access control",
+    ),
+    lease: float = LeaseOpt,
+    config_file: Path | None = ConfigOpt,
+    train_episodes: int | None = TrainEpisodesOpt,
+) -> None:
+    """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
+    from swarm.launcher.mains import parse_ids
+    from swarm.launcher.up import UpPlan, keep_logs, make_logs, open_router, run_swarm
+    from swarm.launcher.view import Reporter
+    from swarm.run import check_clock, check_links
+
+    # Every option is checked here, before any training, router or process.
+    check_run(episodes or 0, 0, seed or 0, train_episodes)
+    check_count(per_process, "--robots-per-process", 1)
+    check_clock(clock, speed)
+    check_links(drop, delay / 1e3, jitter / 1e3, clock)
+    if record is not None:
+        check_output(record, "--record")
+    checked_zenoh("router", [], listen, False, zenoh_config, namespace, lease)
+    if member_config is not None:
+        checked_zenoh("client", [], [], False, member_config, namespace, lease)
+    remote = set(parse_ids(remote_agents)) if remote_agents else set()
+    coordinator_args = [
+        "--clock",
+        clock,
+        "--speed",
+        str(speed),
+        "--drop",
+        str(drop),
+        "--delay",
+        str(delay),
+        "--jitter",
+        str(jitter),
+        *(["--degrade"] if degrade else []),
+    ]
+    links = (drop, delay, jitter)
+    loaded = None
+    if resume:  # the checkpoint holds the run: its configuration, seed and episodes
+        spec, _, _ = coordinator_setup(
+            mission, policy, learn, checkpoint, True, episodes, clock, speed, seed, robots, config_file, links
+        )
+        model, asked = spec.model(), spec.episodes
+        coordinator_args += [
+            "--mission",
+            mission,
+            "--learn",
+            "--resume",
+            "--checkpoint",
+            str(checkpoint_path(checkpoint, mission)),
+        ]
+    else:
+        episodes, seed, asked = episodes or 0, seed or 0, episodes or 0
+        coordinator_args += ["--episodes", str(episodes), "--seed", str(seed)]
+        loaded, model = policy_or_model(mission, policy, config_file, robots)
+        if policy is not None or learn:  # everything the coordinator will check (a policy trained first: below)
+            coordinator_setup(
+                mission,
+                policy,
+                learn,
+                checkpoint,
+                False,
+                episodes,
+                clock,
+                speed,
+                seed,
+                None if policy else robots,
+                None if policy else config_file,
+                links,
+            )
+        if learn:
+            coordinator_args += ["--learn", "--checkpoint", str(checkpoint_path(checkpoint, mission))]
+    if any(i >= model.n for i in remote):
+        raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
+    if remote and not listen:
+        raise SwarmError("--remote-agents needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447) for them to reach")
+    if learn:
+        with policy_file.learner_lock(checkpoint_path(checkpoint, mission)):
+            pass  # no other learner writes it now (the coordinator holds it for the run)
+    router, endpoints = open_router(listen, zenoh_config, namespace, lease)  # a bad or taken endpoint fails here
+    with router:
+        trained = None
+        if not resume and loaded is None and not learn:
+            trained = train_first(
+                model, train_episodes, json_out, "no --policy given: training one first, in the engine"
+            )
+        workdir = make_logs()
+        if trained is not None:
+            policy = workdir / "policy.json"
+            policy_file.save(policy, trained, model)
+        if not resume:
+            if policy is not None:
+                coordinator_args += ["--policy", str(policy)]
+            else:
+                coordinator_args += ["--mission", mission]
+                if robots is not None:
+                    coordinator_args += ["--robots", str(robots)]
+                if config_file is not None:
+                    coordinator_args += ["--config", str(config_file)]
+        reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
+        plan = UpPlan(
+            model.n,
+            coordinator_args,
+            endpoints,
+            namespace,
+            remote,
+            zenoh_config,
+            record,
+            workdir,
+            per_process,
+            watch_env=reporter.live is not None,
+            lease=lease,
+            member_config=member_config,
+            episodes=asked,
+        )
+        if remote:
+            where = endpoints[0].replace("0.0.0.0", "<this host>")
+            reporter.say(
+                f"waiting for robot(s) {sorted(remote)}: start each with "
+                f"swarm agent --id I --connect {where} --namespace {namespace}"
+            )
+        outcome = run_swarm(plan, router, reporter.tick)
+        reporter.close()
+    reporter.summary(outcome)
+    if json_out:
+        sys.stdout.write(json.dumps(reporter.summary_json(outcome)) + "\n")
+    if outcome.failed:
+        keep_logs(workdir, outcome.failed)
+        raise RunFailed(f"{outcome.failed} (logs kept in {workdir})")
+    shutil.rmtree(workdir, ignore_errors=True)
