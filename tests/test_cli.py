@@ -216,3 +216,23 @@ def test_mismatched_policy_files(trained, tmp_path):
     )
     truncated = trained.read_text()[: len(trained.read_text()) // 2]
     assert "corrupt" in _bad(tmp_path, "eval", "--mission", "convoy", "--policy", "p.json", files={"p.json": truncated})
+
+
+def test_a_coordinator_plan_round_trips_and_a_bad_one_is_a_one_line_error(trained, tmp_path):
+    """`swarm up` checks the run once and hands it to its coordinator as a plan file (`--run`): the plan read
+    back is the one written; a plan with other run options, or a broken plan file, is refused before any
+    session, naming the problem."""
+    from swarm.commands.plan import CoordinatorPlan, coordinator_setup
+
+    plan = coordinator_setup(None, trained, False, None, False, 3, "lockstep", 1.0, 4, None, None, (0.0, 0.0, 0.0))
+    plan.write(tmp_path / "run.json")
+    back = CoordinatorPlan.read(tmp_path / "run.json")
+    assert back.spec == plan.spec and back.policy == trained.resolve() and back.checkpoint is None
+    policy, learning = back.start()
+    assert learning is None and policy is not None
+    done = swarm("coordinator", "--run", "run.json", "--episodes", "2", cwd=tmp_path)
+    assert done.returncode == 2 and "--run holds the whole run" in done.stderr
+    (tmp_path / "bad.json").write_text('{"run": "zz", "policy": null}')
+    done = swarm("coordinator", "--run", "bad.json", cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr.startswith("swarm: error: --run bad.json: not a run plan")
+    assert len(done.stderr.strip().splitlines()) == 1

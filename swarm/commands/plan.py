@@ -3,14 +3,23 @@ coordinator`` or ``swarm up``, before any session or process."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from swarm import policy_file
 from swarm.commands.common import check_count, check_output, policy_or_model
 from swarm.errors import SwarmError
 from swarm.model import Model
 from swarm.policy_file import PolicyFile
+from swarm.run import RunSpec
+
+if TYPE_CHECKING:
+    from swarm.nodes.coordinator import Learning
+    from swarm.policies import Policy
 
 
 @dataclass(frozen=True)
@@ -29,6 +38,73 @@ class Checkpointer:
         policy_file.save(self.path, policy, self.model)
 
 
+@dataclass(frozen=True)
+class CoordinatorPlan:
+    """What a coordinator serves, checked: the run, and where its policy (``policy``) or learner (``checkpoint``,
+    which it writes after each episode; ``resume``: and reads first) comes from. ``swarm up`` checks it once and
+    hands it to its coordinator as a file (``swarm coordinator --run FILE``): the options are not rebuilt."""
+
+    spec: RunSpec
+    policy: Path | None = None  # the policy file to run, or to start learning from
+    checkpoint: Path | None = None  # --learn: where the learner checkpoints
+    resume: bool = False  # --learn --resume: the learner is the checkpoint's, from its next episode
+
+    def start(self) -> tuple[Policy | None, Learning | None]:
+        """The policy to run, or the learner (with its schedule and checkpoints)."""
+        from swarm.engine import learner_generator
+        from swarm.nodes.coordinator import Learning
+        from swarm.policies import Learner
+
+        model = self.spec.model()
+        if self.checkpoint is None:
+            assert self.policy is not None, "a plan runs a policy or learns"
+            return policy_file.load(self.policy)[0].policy, None
+        if self.resume:
+            loaded, _ = policy_file.load(self.checkpoint)
+            learner = Learner(model.library, model.mission, model.learning, np.random.default_rng(0))  # restored next
+            restore(learner, loaded)
+            return None, Learning(
+                learner, loaded.schedule, Checkpointer(self.checkpoint, model, loaded.seed, loaded.schedule)
+            )
+        learner = Learner(model.library, model.mission, model.learning, learner_generator(self.spec.seed))
+        if self.policy is not None:  # continue from what the file learned
+            restore(learner, policy_file.load(self.policy)[0])
+        schedule = self.spec.episodes or model.learning.episodes
+        return None, Learning(learner, schedule, Checkpointer(self.checkpoint, model, self.spec.seed, schedule))
+
+    def write(self, path: Path) -> None:
+        """The plan as a file for ``swarm coordinator --run``."""
+        policy_file.write_atomic(
+            path,
+            json.dumps(
+                {
+                    "run": self.spec.encode().hex(),
+                    "policy": None if self.policy is None else str(self.policy.resolve()),
+                    "checkpoint": None if self.checkpoint is None else str(self.checkpoint.resolve()),
+                    "resume": self.resume,
+                }
+            )
+            + "\n",
+        )
+
+    @classmethod
+    def read(cls, path: Path) -> CoordinatorPlan:
+        """The plan in a file :meth:`write` wrote; raises :class:`SwarmError` naming what is wrong."""
+        try:
+            raw = json.loads(path.read_text())
+            spec = RunSpec.decode(bytes.fromhex(raw["run"]))
+            policy, checkpoint, resume = raw["policy"], raw["checkpoint"], raw["resume"]
+        except OSError as exc:
+            raise SwarmError(f"--run {path}: {exc.strerror}") from None
+        except (ValueError, KeyError, TypeError) as exc:
+            raise SwarmError(f"--run {path}: not a run plan ({exc})") from None
+        if (policy is None and checkpoint is None) or not isinstance(resume, bool):
+            raise SwarmError(f"--run {path}: names neither a policy nor a checkpoint")
+        return cls(
+            spec, None if policy is None else Path(policy), None if checkpoint is None else Path(checkpoint), resume
+        )
+
+
 def coordinator_setup(
     mission,
     policy,
@@ -43,26 +119,22 @@ def coordinator_setup(
     config_file,
     links=(0.0, 0.0, 0.0),
     degrade=False,
-):
-    """The run, and the policy or learner, a coordinator starts with (all checks before any session).
+) -> CoordinatorPlan:
+    """The plan a coordinator starts with, from its command line (all checks before any session).
 
     ``links``: ``--drop`` (probability), ``--delay`` and ``--jitter`` (ms) of the robots' links; ``degrade``:
     ``--degrade``.
     """
     from dataclasses import replace
 
-    spec, policy, learning = run_setup(
-        mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file
-    )
+    plan = run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file)
     drop, delay, jitter = links
-    return replace(spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3, degrade=degrade), policy, learning
+    spec = replace(plan.spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3, degrade=degrade)
+    return replace(plan, spec=spec)
 
 
 def run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
-    from swarm.engine import EVAL_STREAM, TRAIN_STREAM, learner_generator
-    from swarm.nodes.coordinator import Learning
-    from swarm.policies import Learner
-    from swarm.run import RunSpec
+    from swarm.engine import EVAL_STREAM, TRAIN_STREAM
 
     check_count(episodes or 0, "--episodes", 0)
     check_count(seed or 0, "--seed", 0)
@@ -76,7 +148,7 @@ def run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed
     loaded, model = policy_or_model(mission, policy, config_file, robots)
     spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, clock, speed)
     if not learn:
-        return spec, loaded.policy, None
+        return CoordinatorPlan(spec, Path(policy))
     path = checkpoint_path(checkpoint, model.mission.name)
     check_output(path, "--checkpoint")
     if path.exists() and (policy is None or path.resolve() != Path(policy).resolve()):
@@ -85,12 +157,7 @@ def run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed
             f"--checkpoint {path} exists: pass it as --policy to go on learning from it, "
             "--resume to continue its run, or choose another --checkpoint"
         )
-
-    learner = Learner(model.library, model.mission, model.learning, learner_generator(seed))
-    if loaded is not None:  # continue from what the file learned
-        restore(learner, loaded)
-    schedule = episodes or model.learning.episodes
-    return spec, None, Learning(learner, schedule, Checkpointer(path, model, seed, schedule))
+    return CoordinatorPlan(spec, None if policy is None else Path(policy), path)
 
 
 def checkpoint_path(checkpoint: Path | None, mission: str) -> Path:
@@ -111,9 +178,6 @@ def resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, see
     on exactly as the interrupted one would have.
     """
     from swarm.engine import TRAIN_STREAM
-    from swarm.nodes.coordinator import Learning
-    from swarm.policies import Learner
-    from swarm.run import RunSpec
 
     if not learn:
         raise SwarmError("--resume continues a --learn run: give --learn too")
@@ -134,9 +198,5 @@ def resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, see
         raise SwarmError(f"--resume: {path} is a run of {loaded.schedule} episodes, not --episodes {episodes}")
     if loaded.episodes >= loaded.schedule:
         raise SwarmError(f"--resume: {path} already holds all {loaded.schedule} episodes of its run")
-    import numpy as np
-
     spec = RunSpec(model.table, loaded.seed, TRAIN_STREAM, loaded.schedule, clock, speed, first=loaded.episodes)
-    learner = Learner(model.library, model.mission, model.learning, np.random.default_rng(0))  # state restored next
-    restore(learner, loaded)
-    return spec, None, Learning(learner, loaded.schedule, Checkpointer(path, model, loaded.seed, loaded.schedule))
+    return CoordinatorPlan(spec, checkpoint=path, resume=True)

@@ -21,7 +21,7 @@ from swarm.commands.common import (
     check_output,
     zenoh_options,
 )
-from swarm.commands.plan import coordinator_setup
+from swarm.commands.plan import CoordinatorPlan, coordinator_setup
 from swarm.errors import SwarmError
 
 
@@ -177,13 +177,24 @@ def coordinator_command(
         "--summary",
         help="write the run's outcome here as JSON when the coordinator leaves (how swarm up learns it)",
     ),
+    run: Path | None = typer.Option(
+        None, "--run", help="the run as swarm up checked it (a plan file), instead of the options above"
+    ),
 ) -> None:
     """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
     from swarm.launcher.mains import serve_coordinator
 
     if summary is not None:
         check_output(summary, "--summary")
-    spec, run_policy, learning = coordinator_setup(
+    if run is not None:
+        given = [mission, policy, checkpoint, episodes, seed, robots, config_file]
+        flags = [learn, resume, degrade, drop, delay, jitter, clock != "realtime", speed != 1.0]
+        if any(v is not None for v in given) or any(flags):
+            raise SwarmError("--run holds the whole run: give no other run option with it")
+        plan = CoordinatorPlan.read(run)
+        serve_coordinator(zenoh, plan.spec, *plan.start(), summary)
+        return
+    plan = coordinator_setup(
         mission,
         policy,
         learn,
@@ -198,7 +209,7 @@ def coordinator_command(
         (drop, delay, jitter),
         degrade,
     )
-    serve_coordinator(zenoh, spec, run_policy, learning, summary)
+    serve_coordinator(zenoh, plan.spec, *plan.start(), summary)
 
 
 @zenoh_options("client", "zenoh mode: client (default here), peer or router")

@@ -100,55 +100,29 @@ def up_command(
     if member_config is not None:
         checked_zenoh("client", [], [], False, member_config, namespace, lease)
     remote = set(parse_ids(remote_agents)) if remote_agents else set()
-    coordinator_args = [
-        "--clock",
-        clock,
-        "--speed",
-        str(speed),
-        "--drop",
-        str(drop),
-        "--delay",
-        str(delay),
-        "--jitter",
-        str(jitter),
-        *(["--degrade"] if degrade else []),
-    ]
     links = (drop, delay, jitter)
-    loaded = None
-    if resume:  # the checkpoint holds the run: its configuration, seed and episodes
-        spec, _, _ = coordinator_setup(
-            mission, policy, learn, checkpoint, True, episodes, clock, speed, seed, robots, config_file, links
-        )
-        model, asked = spec.model(), spec.episodes
-        coordinator_args += [
-            "--mission",
-            mission,
-            "--learn",
-            "--resume",
-            "--checkpoint",
-            str(checkpoint_path(checkpoint, mission)),
-        ]
+    # What the coordinator will serve, checked once, here; without a policy, once one is trained (below).
+    train_one = not resume and policy is None and not learn
+    if train_one:
+        _, model = policy_or_model(mission, None, config_file, robots)
+        asked = episodes or 0
     else:
-        episodes, seed, asked = episodes or 0, seed or 0, episodes or 0
-        coordinator_args += ["--episodes", str(episodes), "--seed", str(seed)]
-        loaded, model = policy_or_model(mission, policy, config_file, robots)
-        if policy is not None or learn:  # everything the coordinator will check (a policy trained first: below)
-            coordinator_setup(
-                mission,
-                policy,
-                learn,
-                checkpoint,
-                False,
-                episodes,
-                clock,
-                speed,
-                seed,
-                None if policy else robots,
-                None if policy else config_file,
-                links,
-            )
-        if learn:
-            coordinator_args += ["--learn", "--checkpoint", str(checkpoint_path(checkpoint, mission))]
+        run = coordinator_setup(
+            mission,
+            policy,
+            learn,
+            checkpoint,
+            resume,
+            episodes,
+            clock,
+            speed,
+            seed,
+            robots,
+            config_file,
+            links,
+            degrade,
+        )
+        model, asked = run.spec.model(), run.spec.episodes
     if any(i >= model.n for i in remote):
         raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
     if remote and not listen:
@@ -158,28 +132,32 @@ def up_command(
             pass  # no other learner writes it now (the coordinator holds it for the run)
     router, endpoints = open_router(listen, zenoh_config, namespace, lease)  # a bad or taken endpoint fails here
     with router:
-        trained = None
-        if not resume and loaded is None and not learn:
+        workdir = make_logs()
+        if train_one:
             trained = train_first(
                 model, train_episodes, json_out, "no --policy given: training one first, in the engine"
             )
-        workdir = make_logs()
-        if trained is not None:
-            policy = workdir / "policy.json"
-            policy_file.save(policy, trained, model)
-        if not resume:
-            if policy is not None:
-                coordinator_args += ["--policy", str(policy)]
-            else:
-                coordinator_args += ["--mission", mission]
-                if robots is not None:
-                    coordinator_args += ["--robots", str(robots)]
-                if config_file is not None:
-                    coordinator_args += ["--config", str(config_file)]
+            policy_file.save(workdir / "policy.json", trained, model)
+            run = coordinator_setup(
+                mission,
+                workdir / "policy.json",
+                False,
+                None,
+                False,
+                episodes,
+                clock,
+                speed,
+                seed,
+                None,
+                None,
+                links,
+                degrade,
+            )
+        run.write(workdir / "run.json")  # handed to the coordinator as it is: no options rebuilt
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
         plan = UpPlan(
             model.n,
-            coordinator_args,
+            workdir / "run.json",
             endpoints,
             namespace,
             remote,

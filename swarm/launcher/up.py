@@ -70,10 +70,11 @@ class Child:
 
 @dataclass
 class UpPlan:
-    """What to start: the run (as coordinator options), where the router listens, which robots are remote."""
+    """What to start: the run (the coordinator's checked plan, a file), where the router listens, which robots are
+    remote."""
 
     robots: int
-    coordinator_args: list[str]
+    run: Path  # the coordinator's plan (swarm.commands.plan.CoordinatorPlan.write)
     listen: list[str]  # the router's endpoints (see open_router)
     namespace: str
     remote: set[int] = field(default_factory=set)
@@ -206,7 +207,7 @@ def run_swarm(plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], No
     children = [
         Child(
             "coordinator",
-            _child_argv("coordinator", *plan.coordinator_args, "--summary", str(summary), *common),
+            _child_argv("coordinator", "--run", str(plan.run), "--summary", str(summary), *common),
             logs / "coordinator.log",
         ),
         Child("world", _child_argv("world", *common), logs / "world.log"),
