@@ -2,7 +2,8 @@
 
 For each behavior and four θ spanning Θ, 40 random starts; φ is drawn where the
 behavior's equilibrium fits inside the arena. The measured rates are printed and
-recorded in docs/benchmarks.md; SPEC's target is 95 % for every θ.
+recorded in docs/benchmarks.md, and the test holds them to those figures; SPEC's target is 95 % for every θ,
+which three behaviors miss somewhere (docs/benchmarks.md says why).
 """
 
 from __future__ import annotations
@@ -16,6 +17,15 @@ from swarm.engine import CONVERGED, Engine, Job, episode_seed
 from swarm.policies import Decision, EpisodePolicy
 
 SEEDS = 40
+# The rates docs/benchmarks.md records (and docs/model.md cites: static formations 100 % at every θ), per θ across
+# Θ. The runs are deterministic: a rate below its figure is a change in the laws, not noise.
+DOCUMENTED = {
+    "static_formation": (1.0, 1.0, 1.0, 1.0),
+    "formation_with_leader": (0.45, 1.0, 1.0, 0.40),
+    "cyclic_pursuit": (1.0, 1.0, 1.0, 1.0),
+    "leader_follower": (0.725, 0.825, 0.725, 0.775),
+    "triangulation_coverage": (0.65, 1.0, 1.0, 1.0),
+}
 
 
 class Hold(EpisodePolicy):
@@ -58,5 +68,4 @@ def test_behavior_converges_from_random_starts_in_most_seeds(name):
     model = make_model("convoy", mission__duration=31.0)
     rates = convergence_rates(model, model.library.index(name))
     print(f"{name}: converged in " + ", ".join(f"{100 * r:.0f} %" for r in rates) + " of seeds for θ across Θ")
-    assert np.mean(rates) >= 2 / 3, rates  # most seeds, over Θ
-    assert min(rates) >= 1 / 3, rates  # and no θ where it mostly fails
+    assert all(r >= d for r, d in zip(rates, DOCUMENTED[name])), (rates, DOCUMENTED[name])
