@@ -192,3 +192,8 @@ def clip_speed(velocity: complex, limit: float) -> tuple[complex, bool]:
     if speed <= limit:
         return velocity, False
     return velocity * (limit / speed), True
+
+
+def refusal(msg) -> str:
+    """The counted reason of a BAD_DATA message: unsigned (or badly signed), or not MAVLink at all."""
+    return "unsigned" if "signature" in str(getattr(msg, "reason", "")) else "not mavlink"

@@ -45,9 +45,9 @@ def test_same_seed_same_run_and_other_seed_other_run():
 
 def test_training_is_deterministic_for_a_seed_and_actor_count():
     model = make_model("box")
-    first, _ = train(model, episodes=30, seed=9, actors=10)
-    again, _ = train(model, episodes=30, seed=9, actors=10)
-    other, _ = train(model, episodes=30, seed=10, actors=10)
+    first, _ = train(model, episodes=20, seed=9, actors=10)  # two rounds of ten actors into one table
+    again, _ = train(model, episodes=20, seed=9, actors=10)
+    other, _ = train(model, episodes=20, seed=10, actors=10)
     assert np.array_equal(first.q, again.q) and np.array_equal(first.store.phi, again.store.phi)
     assert not np.array_equal(first.q, other.q)
 

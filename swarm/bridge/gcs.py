@@ -1,78 +1,38 @@
-"""``swarm bridge gcs``: every emulated robot appears to ground stations as a MAVLink vehicle of its own.
+"""``swarm bridge gcs``: :class:`swarm.nodes.gcs.GroundStationNode` on a MAVLink link and Zenoh.
 
-Robot ``i`` is system ``sysid_base + i`` (component 1) with its own encoder, so
-its packet sequence is its own. While its process holds its liveliness token it
-sends HEARTBEAT once a second (an ArduPilot Rover) and LOCAL_POSITION_NED,
-ATTITUDE, GLOBAL_POSITION_INT and SYS_STATUS at the default rate (or at the rate a
-ground station set with SET_MESSAGE_INTERVAL), from the world's environment
-messages. It answers AUTOPILOT_VERSION (a uid of its own), message-interval and
-message requests, and empty parameter and mission lists.
-
-Ground-station commands become the operator's override on the robot's
-``override`` key: arm and disarm, mode (AUTO gives the robot back to the swarm,
-HOLD stops it, GUIDED lets velocity setpoints drive it, back to HOLD after 3 s
-without one). Anything it cannot take — bytes that are not MAVLink, a target that
-is none of its robots, setpoints that are not finite or not velocities — is
-ignored and counted; setpoints faster than a robot can go are clipped and counted.
-The counts are on the bridge's status key.
-
-With a signing key every message it sends is signed (MAVLink 2 signing) and every
-message it takes must be signed with that key, but HEARTBEAT and RADIO_STATUS:
-an unsigned command is refused and counted (``unsigned``).
+The node decides everything (see its module): every emulated robot a MAVLink
+vehicle of its own, ground-station commands as the robot's override. This shell
+opens the link (signed with a key: every message it sends is signed, and every
+message it takes must be, but HEARTBEAT and RADIO_STATUS), gives robot ``i`` its
+own encoder (system ``sysid_base + i``, its own sequence), feeds the node the
+parsed messages, the world's environment, the robots' liveliness and the time,
+sends and puts what it returns, and puts the bridge's status.
 """
 
 from __future__ import annotations
 
-import hashlib
-import math
 import threading
 import time
-from collections import Counter
 
-import numpy as np
 from pymavlink import mavutil
 
-from swarm import wire
-from swarm.bridge.link import open_link, receiving, refusal
-from swarm.mavlink import (
-    ROVER_MODE_NAMES,
-    ROVER_MODES,
-    Operator,
-    Origin,
-    clip_speed,
-    global_position,
-    local_ned,
-    setpoint_velocity,
-    velocity_ned,
-)
+from swarm.bridge.link import open_link, receiving
+from swarm.mavlink import Origin
 from swarm.net.process import Participant
 from swarm.net.session import Presence, Received
+from swarm.nodes.effects import Effect, Put, Send
+from swarm.nodes.gcs import GroundStationNode
 from swarm.run import RunSpec
 
+__all__ = ["GroundStationBridge"]
+
 mav = mavutil.mavlink
-TELEMETRY = (
-    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    mav.MAVLINK_MSG_ID_ATTITUDE,
-    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    mav.MAVLINK_MSG_ID_SYS_STATUS,
-)
-HEARTBEAT_PERIOD = 1.0  # s
-OVERRIDE_REFRESH = 0.5  # s: overrides are put again this often (a robot that joins late hears them)
 STATUS_PERIOD = 0.5  # s
 LOOP_PERIOD = 0.01  # s: the send loop's step
-BODY_FRAMES = {mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED, mav.MAV_FRAME_BODY_FRD}
-LOCAL_FRAMES = {mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED}
-# SET_POSITION_TARGET_LOCAL_NED type mask: bits 3–5 ignore vx, vy, vz.
-IGNORE_VELOCITY = 0b111000
-
-
-def robot_uid(namespace: str, robot: int) -> int:
-    """AUTOPILOT_VERSION's 64-bit uid of a robot: its own, stable for a namespace."""
-    return int.from_bytes(hashlib.sha256(f"{namespace}/{robot}".encode()).digest()[:8], "little") >> 1
 
 
 class GroundStationBridge:
-    """The ground-station side of one swarm (see the module docstring)."""
+    """The ground-station side of one swarm, on ``url``."""
 
     def __init__(
         self,
@@ -84,264 +44,36 @@ class GroundStationBridge:
         rate: float,
         signing_key: bytes | None = None,
     ):
-        self.p, self.spec, self.origin = participant, spec, origin
-        self.model = spec.model()
-        n = self.model.n
-        self.n, self.base = n, sysid_base
+        self.p = participant
+        self.node = GroundStationNode(spec, participant.keys.namespace, sysid_base, origin, rate, time.monotonic())
         self.conn = open_link(url, sysid_base, 1, signing_key)
-        self.encoders = [mav.MAVLink(self.conn, srcSystem=sysid_base + i, srcComponent=1) for i in range(n)]
+        self.encoders = [mav.MAVLink(self.conn, srcSystem=sysid_base + i, srcComponent=1) for i in range(self.node.n)]
         for enc in self.encoders:
             enc.signing = self.conn.mav.signing  # one key, one timestamp: every robot signs (or none does)
-        self.operators = [Operator() for _ in range(n)]
-        self.published: list[tuple | None] = [None] * n
-        self.published_at = np.full(n, -math.inf)
-        self.default_interval = 1.0 / rate
-        self.intervals = [{m: self.default_interval for m in TELEMETRY} for _ in range(n)]
-        self.due = [{m: 0.0 for m in (*TELEMETRY, mav.MAVLINK_MSG_ID_HEARTBEAT)} for _ in range(n)]
-        self.poses: np.ndarray | None = None
-        self.velocity = (np.zeros(n), np.zeros(n))
-        self.env_tick = -1
-        self.counts: Counter = Counter()
-        self.lock = threading.Lock()  # the encoders, the operators, the poses
-        self.started = time.monotonic()
-        self.presence = Presence(participant.session, participant.keys, roles=("agent",))
+        self.lock = threading.Lock()  # the node and the encoders
+        self.presence = Presence(participant.session, participant.keys, roles=("agent",), on_change=self._on_alive)
         participant.mailbox.serve(self._on_env)
         participant.mailbox.subscribe(participant.session, participant.keys.env, "env")
         participant.announce()
 
-    # --- the swarm's side ------------------------------------------------------------
+    def _on_alive(self, role: str, ident: str, up: bool) -> None:
+        with self.lock:
+            self.node.alive(role, ident, up)
 
     def _on_env(self, got: Received) -> None:
-        poses, tick = np.array(got.msg["poses"]), got.msg["tick"]
         with self.lock:
-            if self.poses is not None and tick > self.env_tick and got.msg["step"] > 0:
-                self.velocity = velocity_ned(self.poses, poses, (tick - self.env_tick) * self.model.dt)
-            elif got.msg["step"] == 0:
-                self.velocity = (np.zeros(self.n), np.zeros(self.n))
-            if tick > self.env_tick:
-                self.poses, self.env_tick = poses, tick
-
-    def _publish_override(self, i: int, now: float) -> None:
-        op = self.operators[i]
-        mode, velocity = op.command()
-        said = (op.armed, op.mode, mode, velocity)
-        if said == self.published[i] and now - self.published_at[i] < OVERRIDE_REFRESH:
-            return
-        self.published[i], self.published_at[i] = said, now
-        self.p.out.put(
-            self.p.keys.robot(i, "override"),
-            wire.encode(
-                "override",
-                tick=max(self.env_tick, 0),
-                robot=i,
-                mode=mode if op.armed else "hold",
-                armed=op.armed,
-                velocity=[velocity.real, velocity.imag],
-            ),
-            sourced=True,
-        )  # robots log who overrode them
-
-    # --- the ground station's side ---------------------------------------------------
-
-    def _robot(self, msg, changes: bool) -> int | None:
-        """The robot a message is for, or None (counted when it is none of ours)."""
-        target = getattr(msg, "target_system", None)
-        if target == 0 and not changes:
-            return -1  # a request to every system
-        i = (target or 0) - self.base
-        if not 0 <= i < self.n:
-            self.counts["wrong target" if target else "no target"] += 1
-            return None
-        return i
+            self.node.env(got.msg)
 
     def handle(self, msg, now: float) -> None:
-        """One message from a ground station."""
-        kind = msg.get_type()
-        if kind == "BAD_DATA":
-            self.counts[refusal(msg)] += 1
-            return
-        if kind == "HEARTBEAT":
-            return
-        if kind == "COMMAND_LONG" or kind == "COMMAND_INT":
-            self._command(msg, now)
-        elif kind == "SET_MODE":
-            i = self._robot(msg, True)
-            if i is not None:
-                self._set_mode(i, msg.custom_mode, now)
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            i = self._robot(msg, True)
-            if i is not None:
-                self._setpoint(i, msg, now)
-        elif kind == "MISSION_REQUEST_LIST":
-            for i in self._robots_of(msg):
-                self.encoders[i].mission_count_send(
-                    msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
-                )
-        elif kind == "PARAM_REQUEST_LIST":
-            for i in self._robots_of(msg):  # no parameters: a count of 0 (index 65535: no parameter in it)
-                self.encoders[i].param_value_send(b"", 0.0, mav.MAV_PARAM_TYPE_REAL32, 0, 65535)
-        else:
-            self.counts["ignored"] += 1
+        """One message from a ground station (under the lock)."""
+        self._do(self.node.handle(msg, now))
 
-    def _robots_of(self, msg) -> list[int]:
-        i = self._robot(msg, False)
-        return [] if i is None else (list(range(self.n)) if i < 0 else [i])
-
-    def _set_mode(self, i: int, custom_mode: float, now: float) -> bool:
-        name = ROVER_MODE_NAMES.get(int(custom_mode)) if math.isfinite(custom_mode) else None
-        if name not in ("auto", "hold", "guided"):
-            self.counts["unsupported mode"] += 1
-            return False
-        self.operators[i].set_mode(name, now)
-        self._publish_override(i, now)
-        return True
-
-    def _command(self, msg, now: float) -> None:
-        c = msg.command
-        changes = c in (mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_SET_MODE)
-        robot = self._robot(msg, changes)
-        if robot is None:
-            return
-        robots = list(range(self.n)) if robot == -1 else [robot]
-        for i in robots:
-            result = self._run_command(i, msg, now)
-            self.encoders[i].command_ack_send(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
-
-    def _run_command(self, i: int, msg, now: float) -> int:
-        c = msg.command
-        if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            if msg.param1 not in (0.0, 1.0):
-                self.counts["bad parameter"] += 1
-                return mav.MAV_RESULT_DENIED
-            self.operators[i].armed = msg.param1 == 1.0
-            self._publish_override(i, now)
-            return mav.MAV_RESULT_ACCEPTED
-        if c == mav.MAV_CMD_DO_SET_MODE:
-            return mav.MAV_RESULT_ACCEPTED if self._set_mode(i, msg.param2, now) else mav.MAV_RESULT_DENIED
-        if c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            wanted, interval = int(msg.param1), msg.param2
-            if wanted not in TELEMETRY or not math.isfinite(interval):
-                return mav.MAV_RESULT_UNSUPPORTED
-            self.intervals[i][wanted] = (
-                math.inf if interval < 0 else (self.default_interval if interval == 0 else interval * 1e-6)
-            )
-            self.due[i][wanted] = now
-            return mav.MAV_RESULT_ACCEPTED
-        if c in (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            wanted = mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION if c != mav.MAV_CMD_REQUEST_MESSAGE else int(msg.param1)
-            if wanted == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                self._autopilot_version(i)
-            elif wanted in TELEMETRY:
-                self.due[i][wanted] = now
-            else:
-                return mav.MAV_RESULT_UNSUPPORTED
-            return mav.MAV_RESULT_ACCEPTED
-        self.counts["unsupported command"] += 1
-        return mav.MAV_RESULT_UNSUPPORTED
-
-    def _setpoint(self, i: int, msg, now: float) -> None:
-        op = self.operators[i]
-        if msg.type_mask & IGNORE_VELOCITY == IGNORE_VELOCITY or msg.coordinate_frame not in BODY_FRAMES | LOCAL_FRAMES:
-            self.counts["not a velocity setpoint"] += 1
-            return
-        if not (math.isfinite(msg.vx) and math.isfinite(msg.vy)):
-            self.counts["not finite"] += 1
-            return
-        if op.mode != "guided":
-            self.counts["setpoint outside guided"] += 1
-            return
-        psi = float(self.poses[i, 2]) if self.poses is not None else 0.0
-        velocity = setpoint_velocity(msg.vx, msg.vy, msg.coordinate_frame in BODY_FRAMES, psi)
-        velocity, clipped = clip_speed(velocity, self.model.robot.max_linear_speed)
-        if clipped:
-            self.counts["clipped"] += 1
-        op.drive(velocity, now)
-        self._publish_override(i, now)
-
-    # --- what each robot sends -------------------------------------------------------
-
-    def _autopilot_version(self, i: int) -> None:
-        caps = (
-            mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-        )
-        uid = robot_uid(self.p.keys.namespace, i)
-        self.encoders[i].autopilot_version_send(
-            caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, list(uid.to_bytes(8, "little")) + [0] * 10
-        )
-
-    def _heartbeat(self, i: int) -> None:
-        op = self.operators[i]
-        custom = ROVER_MODES[op.mode]
-        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if op.armed:
-            base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
-        if op.mode == "guided":
-            base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
-        elif op.mode == "auto":
-            base |= mav.MAV_MODE_FLAG_AUTO_ENABLED
-        state = mav.MAV_STATE_ACTIVE if op.armed else mav.MAV_STATE_STANDBY
-        self.encoders[i].heartbeat_send(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom, state)
-
-    def _telemetry(self, i: int, which: int, now: float) -> None:
-        enc, boot_ms = self.encoders[i], int((now - self.started) * 1e3) & 0xFFFFFFFF
-        if which == mav.MAVLINK_MSG_ID_SYS_STATUS:
-            enc.sys_status_send(0, 0, 0, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
-            return
-        if self.poses is None:
-            return
-        north, east, yaw = (float(a) for a in local_ned(self.poses[i]))
-        v_north, v_east = float(self.velocity[0][i]), float(self.velocity[1][i])
-        if which == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            enc.local_position_ned_send(boot_ms, north, east, 0.0, v_north, v_east, 0.0)
-        elif which == mav.MAVLINK_MSG_ID_ATTITUDE:
-            enc.attitude_send(boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
-        else:
-            lat, lon = global_position(self.origin, north, east)
-            heading = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
-            enc.global_position_int_send(
-                boot_ms,
-                int(round(float(lat) * 1e7)),
-                int(round(float(lon) * 1e7)),
-                int(round(self.origin.alt * 1e3)),
-                0,
-                int(round(v_north * 100)),
-                int(round(v_east * 100)),
-                0,
-                heading,
-            )
-
-    def send_due(self, now: float) -> None:
-        """Every message whose time has come, of every robot whose process is up."""
-        for i in range(self.n):
-            if not self.presence.up("agent", str(i)):
-                continue  # a robot that is gone sends nothing: ground stations see it disconnect
-            due = self.due[i]
-            if now >= due[mav.MAVLINK_MSG_ID_HEARTBEAT]:
-                due[mav.MAVLINK_MSG_ID_HEARTBEAT] = now + HEARTBEAT_PERIOD
-                self._heartbeat(i)
-            for which in TELEMETRY:
-                if now >= due[which]:
-                    due[which] = now + self.intervals[i][which]
-                    self._telemetry(i, which, now)
-            if self.operators[i].expire(now):
-                self.counts["setpoint timeout"] += 1
-            self._publish_override(i, now)
-
-    def status(self) -> bytes:
-        return wire.encode(
-            "bridge",
-            tick=max(self.env_tick, 0),
-            rejected=dict(self.counts),
-            vehicles=[
-                {"robot": i, "system": self.base + i, "armed": op.armed, "mode": op.mode}
-                for i, op in enumerate(self.operators)
-            ],
-        )
-
-    # --- the loops -------------------------------------------------------------------
+    def _do(self, effects: list[Effect]) -> None:
+        for e in effects:
+            if isinstance(e, Send):
+                self.encoders[e.robot].send(e.message)
+            elif isinstance(e, Put):  # overrides, put with this session named: robots log who overrode them
+                self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload, sourced=True)
 
     def run(self) -> None:
         receiver = receiving(self.conn, self.p.stop, self.lock, self.handle, "mavlink-receive")
@@ -350,10 +82,10 @@ class GroundStationBridge:
             while not self.p.stop.wait(LOOP_PERIOD):
                 now = time.monotonic()
                 with self.lock:
-                    self.send_due(now)
+                    self._do(self.node.tend(now))
                     if now >= next_status:
                         next_status = now + STATUS_PERIOD
-                        self.p.out.put(self.p.keys.bridge_status("gcs"), self.status())
+                        self.p.out.put(self.p.keys.bridge_status("gcs"), self.node.status())
         finally:
             receiver.join(timeout=1.0)
             self.conn.close()

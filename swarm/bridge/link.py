@@ -66,11 +66,6 @@ def signing_key(text: str) -> bytes:
     return hashlib.sha256(line.encode()).digest()
 
 
-def refusal(msg) -> str:
-    """The counted reason of a BAD_DATA message: unsigned (or badly signed), or not MAVLink at all."""
-    return "unsigned" if "signature" in str(getattr(msg, "reason", "")) else "not mavlink"
-
-
 def receiving(
     conn, stop: threading.Event, lock: threading.Lock, handle: Callable[[object, float], None], name: str
 ) -> threading.Thread:

@@ -31,13 +31,14 @@ from typing import Any
 from pymavlink import mavutil
 
 from swarm import wire
-from swarm.bridge.link import open_link, receiving, refusal
+from swarm.bridge.link import open_link, receiving
 from swarm.mavlink import (
     OFFBOARD_LEAD,
     VEHICLE_TIMEOUT,
     body_setpoint,
     drive_and_hold,
     pose_of,
+    refusal,
     set_mode_parameters,
     yaw_of,
 )

@@ -52,4 +52,12 @@ class Save:
     episodes: int
 
 
-Effect = Put | Follow | Unfollow | Ask | Log | Save
+@dataclass(frozen=True)
+class Send:
+    """A MAVLink message (a pymavlink message object) to send as robot ``robot``'s system."""
+
+    robot: int
+    message: object
+
+
+Effect = Put | Follow | Unfollow | Ask | Log | Save | Send
