@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from swarm import wire
 from swarm.nodes.coordinator import CoordinatorNode, Learning
@@ -33,17 +33,17 @@ TEND = 0.05  # s of virtual time between two looks of the nodes without timers (
 ROBOT_TOPICS = {"odom", "state", "cmd", "override", "vehicle"}  # keys robot/<i>/<topic>; the rest are the swarm's
 
 
-@dataclass(order=True)
+@dataclass
 class Delivery:
     """A payload on its way: when it arrives, and in what order among those that arrive together."""
 
     at: float
     seq: int
-    to: str = field(compare=False)  # "world", "coordinator" or the robot's id
-    kind: str = field(compare=False)
-    robot: int | None = field(compare=False)  # the robot of the key it was put on
-    msg: dict | str = field(compare=False)  # the checked message, or why it was rejected
-    source: str | None = field(compare=False, default=None)
+    to: str  # "world", "coordinator" or the robot's id
+    kind: str
+    robot: int | None  # the robot of the key it was put on
+    msg: dict | str  # the checked message, or why it was rejected
+    source: str | None = None
 
 
 class Bus:
@@ -70,7 +70,7 @@ class Bus:
         self.up = set(range(n))  # the robots whose tokens are up
         self.logs: list[str] = []
         self.status: dict | None = None  # the coordinator's latest
-        self._queue: list[Delivery] = []
+        self._queue: list[tuple[float, int, Delivery]] = []  # (at, seq, delivery): compared as tuples, in C
         self._seq = 0
         self._tend_at = TEND
         for role, ident in [("world", "0"), ("coordinator", "0"), *(("agent", str(i)) for i in range(n))]:
@@ -128,7 +128,7 @@ class Bus:
             if self.lose_if is not None and self.lose_if(d):
                 self.lost.append(d)
             else:
-                heapq.heappush(self._queue, d)
+                heapq.heappush(self._queue, (d.at, d.seq, d))
 
     def _put(self, put: Put, source: str | None = None) -> None:
         topic, robot, payload = put.topic, put.robot, put.payload
@@ -222,12 +222,12 @@ class Bus:
 
     def step(self) -> None:
         """The next event: every delivery due first, else the next timer."""
-        if self._queue and self._queue[0].at <= self.now:  # no timer can be due before now: it would have run
-            self._deliver(heapq.heappop(self._queue))
+        if self._queue and self._queue[0][0] <= self.now:  # no timer can be due before now: it would have run
+            self._deliver(heapq.heappop(self._queue)[2])
             return
         timer = self._next_timer()
-        if self._queue and self._queue[0].at <= timer:
-            d = heapq.heappop(self._queue)
+        if self._queue and self._queue[0][0] <= timer:
+            d = heapq.heappop(self._queue)[2]
             self.now = max(self.now, d.at)
             self._deliver(d)
             return
