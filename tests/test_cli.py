@@ -222,9 +222,9 @@ def test_a_coordinator_plan_round_trips_and_a_bad_one_is_a_one_line_error(traine
     """`swarm up` checks the run once and hands it to its coordinator as a plan file (`--run`): the plan read
     back is the one written; a plan with other run options, or a broken plan file, is refused before any
     session, naming the problem."""
-    from swarm.commands.plan import CoordinatorPlan, coordinator_setup
+    from swarm.commands.plan import CoordinatorPlan, RunOptions, coordinator_setup
 
-    plan = coordinator_setup(None, trained, False, None, False, 3, "lockstep", 1.0, 4, None, None, (0.0, 0.0, 0.0))
+    plan = coordinator_setup(RunOptions(policy=trained, episodes=3, clock="lockstep", seed=4))
     plan.write(tmp_path / "run.json")
     back = CoordinatorPlan.read(tmp_path / "run.json")
     assert back.spec == plan.spec and back.policy == trained.resolve() and back.checkpoint is None

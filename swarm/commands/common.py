@@ -10,7 +10,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 from rich.console import Console
@@ -168,7 +168,29 @@ def checked_zenoh(
     return options
 
 
-ZENOH_OPTIONS = ("mode", "connect", "listen", "scouting", "zenoh_config", "namespace", "lease")
+def option_set(declared: list[tuple[str, Any, Any]], build: Callable[..., Any], param: str) -> Callable:
+    """Give a command the options ``declared`` (name, annotation, ``typer.Option``), declared here once for every
+    command that takes them; the command takes ``build(*values)`` as its parameter ``param``."""
+    names = [name for name, _, _ in declared]
+    added = [
+        inspect.Parameter(n, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=d, annotation=t) for n, t, d in declared
+    ]
+
+    def decorate(command: Callable) -> Callable:
+        own = inspect.signature(command, eval_str=True)
+
+        @functools.wraps(command)
+        def with_options(**kwargs):
+            built = build(*(kwargs.pop(name) for name in names))
+            return command(**kwargs, **{param: built})
+
+        # typer reads the signature: the command's own options, then the set's
+        signature = own.replace(parameters=[p for p in own.parameters.values() if p.name != param] + added)
+        with_options.__signature__ = signature  # type: ignore[attr-defined]
+        with_options.__annotations__ = {p.name: p.annotation for p in signature.parameters.values()}
+        return with_options
+
+    return decorate
 
 
 def zenoh_options(mode: str = "peer", mode_help: str = "zenoh mode: peer, client or router") -> Callable:
@@ -184,25 +206,7 @@ def zenoh_options(mode: str = "peer", mode_help: str = "zenoh mode: peer, client
         ("namespace", str, NamespaceOpt),
         ("lease", float, LeaseOpt),
     ]
-    added = [
-        inspect.Parameter(n, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=d, annotation=t) for n, t, d in declared
-    ]
-
-    def decorate(command: Callable) -> Callable:
-        own = inspect.signature(command, eval_str=True)
-
-        @functools.wraps(command)
-        def with_zenoh(**kwargs):
-            zenoh = checked_zenoh(*(kwargs.pop(name) for name in ZENOH_OPTIONS))
-            return command(**kwargs, zenoh=zenoh)
-
-        # typer reads the signature: the command's own options, then the Zenoh ones
-        signature = own.replace(parameters=[p for p in own.parameters.values() if p.name != "zenoh"] + added)
-        with_zenoh.__signature__ = signature  # type: ignore[attr-defined]
-        with_zenoh.__annotations__ = {p.name: p.annotation for p in signature.parameters.values()}
-        return with_zenoh
-
-    return decorate
+    return option_set(declared, checked_zenoh, "zenoh")
 
 
 ResumeOpt = typer.Option(False, "--resume", help="with --learn: go on from --checkpoint, at the episode after its last")

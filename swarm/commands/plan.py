@@ -4,14 +4,28 @@ coordinator`` or ``swarm up``, before any session or process."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
+import typer
 
 from swarm import policy_file
-from swarm.commands.common import check_count, check_output, policy_or_model
+from swarm.commands.common import (
+    ConfigOpt,
+    DegradeOpt,
+    DelayOpt,
+    DropOpt,
+    JitterOpt,
+    ResumeOpt,
+    RobotsOpt,
+    check_count,
+    check_output,
+    option_set,
+    policy_or_model,
+)
 from swarm.errors import SwarmError
 from swarm.model import Model
 from swarm.policy_file import PolicyFile
@@ -105,31 +119,79 @@ class CoordinatorPlan:
         )
 
 
-def coordinator_setup(
-    mission,
-    policy,
-    learn,
-    checkpoint,
-    resume,
-    episodes,
-    clock,
-    speed,
-    seed,
-    robots,
-    config_file,
-    links=(0.0, 0.0, 0.0),
-    degrade=False,
-) -> CoordinatorPlan:
-    """The plan a coordinator starts with, from its command line (all checks before any session).
+@dataclass(frozen=True)
+class RunOptions:
+    """The run as a command line gives it (``swarm coordinator`` and ``swarm up`` take the same set, declared once:
+    :func:`run_options`); :func:`coordinator_setup` checks it into a :class:`CoordinatorPlan`."""
 
-    ``links``: ``--drop`` (probability), ``--delay`` and ``--jitter`` (ms) of the robots' links; ``degrade``:
-    ``--degrade``.
-    """
+    mission: str | None = None
+    policy: Path | None = None
+    episodes: int | None = None
+    clock: str = "realtime"
+    speed: float = 1.0
+    learn: bool = False
+    checkpoint: Path | None = None
+    resume: bool = False
+    drop: float = 0.0  # probability
+    delay: float = 0.0  # ms
+    jitter: float = 0.0  # ms
+    degrade: bool = False
+    seed: int | None = None
+    robots: int | None = None
+    config_file: Path | None = None
+
+
+def run_options(policy_help: str) -> Callable:
+    """Give a command the run's options (``--mission --policy --episodes --clock --speed --learn --checkpoint
+    --resume --drop --delay --jitter --degrade --seed --robots --config``); it takes them as its parameter ``run``
+    (a :class:`RunOptions`). ``policy_help``: what ``--policy`` does for this command."""
+    declared = [
+        ("mission", Optional[str], typer.Option(None, "--mission", "-m", help="convoy or box (default: the policy's)")),
+        ("policy", Optional[Path], typer.Option(None, "--policy", help=policy_help)),
+        ("episodes", Optional[int], EpisodesOpt),
+        ("clock", str, ClockOpt),
+        ("speed", float, SpeedOpt),
+        ("learn", bool, LearnOpt),
+        ("checkpoint", Optional[Path], CheckpointOpt),
+        ("resume", bool, ResumeOpt),
+        ("drop", float, DropOpt),
+        ("delay", float, DelayOpt),
+        ("jitter", float, JitterOpt),
+        ("degrade", bool, DegradeOpt),
+        ("seed", Optional[int], typer.Option(None, "--seed", help="seed of the episodes (default 0)")),
+        ("robots", Optional[int], RobotsOpt),
+        ("config_file", Optional[Path], ConfigOpt),
+    ]
+    return option_set(declared, RunOptions, "run")
+
+
+EpisodesOpt = typer.Option(None, "--episodes", help="episodes to run, then stop (default 0: until stopped)")
+ClockOpt = typer.Option("realtime", "--clock", help="realtime (the 0.033 s step, scaled by --speed) or lockstep")
+SpeedOpt = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)")
+LearnOpt = typer.Option(False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode")
+CheckpointOpt = typer.Option(
+    None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"
+)
+
+
+def coordinator_setup(run: RunOptions) -> CoordinatorPlan:
+    """The plan a coordinator starts with, from the command line's run (all checks before any session)."""
     from dataclasses import replace
 
-    plan = run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file)
-    drop, delay, jitter = links
-    spec = replace(plan.spec, drop=drop, delay=delay / 1e3, jitter=jitter / 1e3, degrade=degrade)
+    plan = run_setup(
+        run.mission,
+        run.policy,
+        run.learn,
+        run.checkpoint,
+        run.resume,
+        run.episodes,
+        run.clock,
+        run.speed,
+        run.seed,
+        run.robots,
+        run.config_file,
+    )
+    spec = replace(plan.spec, drop=run.drop, delay=run.delay / 1e3, jitter=run.jitter / 1e3, degrade=run.degrade)
     return replace(plan, spec=spec)
 
 

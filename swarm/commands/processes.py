@@ -8,20 +8,8 @@ from typing import Any
 
 import typer
 
-from swarm.commands.common import (
-    ConfigOpt,
-    DegradeOpt,
-    DelayOpt,
-    DropOpt,
-    JitterOpt,
-    ResumeOpt,
-    RobotsOpt,
-    WaitOpt,
-    check_count,
-    check_output,
-    zenoh_options,
-)
-from swarm.commands.plan import CoordinatorPlan, coordinator_setup
+from swarm.commands.common import WaitOpt, check_count, check_output, zenoh_options
+from swarm.commands.plan import CoordinatorPlan, RunOptions, coordinator_setup, run_options
 from swarm.errors import SwarmError
 
 
@@ -153,62 +141,30 @@ def _signing_key(path: Path) -> bytes:
 
 
 @zenoh_options()
+@run_options("policy file to run (or to start learning from)")
 def coordinator_command(
-    mission: str | None = typer.Option(None, "--mission", "-m", help="convoy or box (default: the policy file's)"),
-    policy: Path | None = typer.Option(None, "--policy", help="policy file to run (or to start learning from)"),
-    learn: bool = typer.Option(False, "--learn", help="run Algorithm 1 online, checkpointing after each episode"),
-    checkpoint: Path | None = typer.Option(
-        None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"
-    ),
-    resume: bool = ResumeOpt,
-    drop: float = DropOpt,
-    delay: float = DelayOpt,
-    jitter: float = JitterOpt,
-    degrade: bool = DegradeOpt,
-    episodes: int | None = typer.Option(None, "--episodes", help="episodes to run (default 0: until stopped)"),
-    clock: str = typer.Option("realtime", "--clock", help="lockstep or realtime"),
-    speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
-    seed: int | None = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
-    robots: int | None = RobotsOpt,
-    config_file: Path | None = ConfigOpt,
-    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
     summary: Path | None = typer.Option(
         None,
         "--summary",
         help="write the run's outcome here as JSON when the coordinator leaves (how swarm up learns it)",
     ),
-    run: Path | None = typer.Option(
-        None, "--run", help="the run as swarm up checked it (a plan file), instead of the options above"
+    plan_file: Path | None = typer.Option(
+        None, "--run", help="the run as swarm up checked it (a plan file), instead of the run's options"
     ),
+    run: Any = None,  # the run's options (see run_options)
+    zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """The coordinator process: sums the energy, switches behaviors, learns; serves the run's description."""
     from swarm.launcher.mains import serve_coordinator
 
     if summary is not None:
         check_output(summary, "--summary")
-    if run is not None:
-        given = [mission, policy, checkpoint, episodes, seed, robots, config_file]
-        flags = [learn, resume, degrade, drop, delay, jitter, clock != "realtime", speed != 1.0]
-        if any(v is not None for v in given) or any(flags):
+    if plan_file is not None:
+        if run != RunOptions():
             raise SwarmError("--run holds the whole run: give no other run option with it")
-        plan = CoordinatorPlan.read(run)
-        serve_coordinator(zenoh, plan.spec, *plan.start(), summary)
-        return
-    plan = coordinator_setup(
-        mission,
-        policy,
-        learn,
-        checkpoint,
-        resume,
-        episodes,
-        clock,
-        speed,
-        seed,
-        robots,
-        config_file,
-        (drop, delay, jitter),
-        degrade,
-    )
+        plan = CoordinatorPlan.read(plan_file)
+    else:
+        plan = coordinator_setup(run)
     serve_coordinator(zenoh, plan.spec, *plan.start(), summary)
 
 

@@ -5,22 +5,16 @@ from __future__ import annotations
 import json
 import shutil
 import sys
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from swarm import policy_file
 from swarm.commands.common import (
-    ConfigOpt,
-    DegradeOpt,
-    DelayOpt,
-    DropOpt,
-    JitterOpt,
     LeaseOpt,
-    MissionOpt,
     NamespaceOpt,
-    ResumeOpt,
-    RobotsOpt,
     TrainEpisodesOpt,
     check_count,
     check_output,
@@ -29,33 +23,12 @@ from swarm.commands.common import (
     policy_or_model,
     train_first,
 )
-from swarm.commands.plan import checkpoint_path, coordinator_setup
+from swarm.commands.plan import coordinator_setup, run_options
 from swarm.errors import RunFailed, SwarmError
 
 
+@run_options("policy file to run (default: train one first, in the engine)")
 def up_command(
-    mission: str = MissionOpt,
-    robots: int | None = RobotsOpt,
-    policy: Path | None = typer.Option(
-        None, "--policy", help="policy file to run (default: train one first, in the engine)"
-    ),
-    episodes: int | None = typer.Option(
-        None, "--episodes", help="episodes to run, then stop (default 0: until Ctrl-C)"
-    ),
-    clock: str = typer.Option("realtime", "--clock", help="realtime (the 0.033 s step, scaled by --speed) or lockstep"),
-    speed: float = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)"),
-    learn: bool = typer.Option(
-        False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode"
-    ),
-    checkpoint: Path | None = typer.Option(
-        None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"
-    ),
-    resume: bool = ResumeOpt,
-    drop: float = DropOpt,
-    delay: float = DelayOpt,
-    jitter: float = JitterOpt,
-    degrade: bool = DegradeOpt,
-    seed: int | None = typer.Option(None, "--seed", help="seed of the episodes (default 0)"),
     json_out: bool = typer.Option(False, "--json", help="end with one JSON line summarising the run"),
     listen: list[str] = typer.Option([], "--listen", "-l", help="router endpoint (default: a free port on loopback)"),
     remote_agents: str | None = typer.Option(
@@ -80,8 +53,8 @@ def up_command(
         "router's access control",
     ),
     lease: float = LeaseOpt,
-    config_file: Path | None = ConfigOpt,
     train_episodes: int | None = TrainEpisodesOpt,
+    run: Any = None,  # the run's options (see run_options)
 ) -> None:
     """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
     from swarm.launcher.mains import parse_ids
@@ -90,45 +63,30 @@ def up_command(
     from swarm.run import check_clock, check_links
 
     # Every option is checked here, before any training, router or process.
-    check_run(episodes or 0, 0, seed or 0, train_episodes)
+    check_run(run.episodes or 0, 0, run.seed or 0, train_episodes)
     check_count(per_process, "--robots-per-process", 1)
-    check_clock(clock, speed)
-    check_links(drop, delay / 1e3, jitter / 1e3, clock)
+    check_clock(run.clock, run.speed)
+    check_links(run.drop, run.delay / 1e3, run.jitter / 1e3, run.clock)
     if record is not None:
         check_output(record, "--record")
     checked_zenoh("router", [], listen, False, zenoh_config, namespace, lease)
     if member_config is not None:
         checked_zenoh("client", [], [], False, member_config, namespace, lease)
     remote = set(parse_ids(remote_agents)) if remote_agents else set()
-    links = (drop, delay, jitter)
     # What the coordinator will serve, checked once, here; without a policy, once one is trained (below).
-    train_one = not resume and policy is None and not learn
+    train_one = not run.resume and run.policy is None and not run.learn
     if train_one:
-        _, model = policy_or_model(mission, None, config_file, robots)
-        asked = episodes or 0
+        _, model = policy_or_model(run.mission, None, run.config_file, run.robots)
+        asked = run.episodes or 0
     else:
-        run = coordinator_setup(
-            mission,
-            policy,
-            learn,
-            checkpoint,
-            resume,
-            episodes,
-            clock,
-            speed,
-            seed,
-            robots,
-            config_file,
-            links,
-            degrade,
-        )
-        model, asked = run.spec.model(), run.spec.episodes
+        served = coordinator_setup(run)
+        model, asked = served.spec.model(), served.spec.episodes
     if any(i >= model.n for i in remote):
         raise SwarmError(f"--remote-agents {remote_agents}: this swarm has robots 0..{model.n - 1}")
     if remote and not listen:
         raise SwarmError("--remote-agents needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447) for them to reach")
-    if learn:
-        with policy_file.learner_lock(checkpoint_path(checkpoint, mission)):
+    if not train_one and served.checkpoint is not None:
+        with policy_file.learner_lock(served.checkpoint):
             pass  # no other learner writes it now (the coordinator holds it for the run)
     router, endpoints = open_router(listen, zenoh_config, namespace, lease)  # a bad or taken endpoint fails here
     with router:
@@ -138,22 +96,9 @@ def up_command(
                 model, train_episodes, json_out, "no --policy given: training one first, in the engine"
             )
             policy_file.save(workdir / "policy.json", trained, model)
-            run = coordinator_setup(
-                mission,
-                workdir / "policy.json",
-                False,
-                None,
-                False,
-                episodes,
-                clock,
-                speed,
-                seed,
-                None,
-                None,
-                links,
-                degrade,
-            )
-        run.write(workdir / "run.json")  # handed to the coordinator as it is: no options rebuilt
+            trained_run = replace(run, policy=workdir / "policy.json", robots=None, config_file=None)
+            served = coordinator_setup(trained_run)
+        served.write(workdir / "run.json")  # handed to the coordinator as it is: no options rebuilt
         reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
         plan = UpPlan(
             model.n,
