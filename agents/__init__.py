@@ -9,7 +9,6 @@ queries, log lines. It answers queries for the robot's latest state.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 from functools import partial
@@ -96,27 +95,3 @@ class RobotAgent:
                 self._guarded(lambda: self.node.tend(time.monotonic()))
         if self.failure is not None:
             raise self.failure
-
-
-def run_agents(participants: list[Participant], spec: RunSpec, ids: list[int]) -> None:
-    """Robots ``ids`` in one process, each its own participant, each served by its own thread."""
-    agents = [RobotAgent(p, spec, i) for p, i in zip(participants, ids)]
-    if len(agents) == 1:
-        agents[0].run()
-        return
-    errors: list[BaseException] = []
-
-    def serve(agent: RobotAgent) -> None:
-        try:
-            agent.run()
-        except BaseException as exc:  # a robot's failure ends the process, as it would alone
-            errors.append(exc)
-            agent.p.stop.set()
-
-    threads = [threading.Thread(target=serve, args=(a,), name=f"robot-{a.i}", daemon=True) for a in agents]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]

@@ -178,39 +178,28 @@ def coordinator_setup(run: RunOptions) -> CoordinatorPlan:
     """The plan a coordinator starts with, from the command line's run (all checks before any session)."""
     from dataclasses import replace
 
-    plan = run_setup(
-        run.mission,
-        run.policy,
-        run.learn,
-        run.checkpoint,
-        run.resume,
-        run.episodes,
-        run.clock,
-        run.speed,
-        run.seed,
-        run.robots,
-        run.config_file,
-    )
+    plan = resume_setup(run) if run.resume else run_setup(run)
     spec = replace(plan.spec, drop=run.drop, delay=run.delay / 1e3, jitter=run.jitter / 1e3, degrade=run.degrade)
     return replace(plan, spec=spec)
 
 
-def run_setup(mission, policy, learn, checkpoint, resume, episodes, clock, speed, seed, robots, config_file):
+def run_setup(run: RunOptions) -> CoordinatorPlan:
+    """A run that starts from its first episode: a policy to run, or a learner (new, or from ``--policy``)."""
     from swarm.engine import EVAL_STREAM, TRAIN_STREAM
 
-    check_count(episodes or 0, "--episodes", 0)
-    check_count(seed or 0, "--seed", 0)
-    if resume:
-        return resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file)
-    episodes, seed = episodes or 0, seed or 0
+    mission, policy, learn, checkpoint = run.mission, run.policy, run.learn, run.checkpoint
+    check_count(run.episodes or 0, "--episodes", 0)
+    check_count(run.seed or 0, "--seed", 0)
+    episodes, seed = run.episodes or 0, run.seed or 0
     if policy is None and not learn:
         raise SwarmError("give --policy FILE to run, or --learn to learn online")
     if policy is None and mission is None:
         raise SwarmError("--learn without --policy needs --mission")
-    loaded, model = policy_or_model(mission, policy, config_file, robots)
-    spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, clock, speed)
+    loaded, model = policy_or_model(mission, policy, run.config_file, run.robots)
+    spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, run.clock, run.speed)
     if not learn:
-        return CoordinatorPlan(spec, Path(policy))
+        assert policy is not None  # a run that does not learn has a policy (checked above)
+        return CoordinatorPlan(spec, policy)
     path = checkpoint_path(checkpoint, model.mission.name)
     check_output(path, "--checkpoint")
     if path.exists() and (policy is None or path.resolve() != Path(policy).resolve()):
@@ -232,7 +221,7 @@ def restore(learner, loaded: PolicyFile) -> None:
     learner.store.theta[:], learner.store.phi[:] = loaded.policy.store.theta, loaded.policy.store.phi
 
 
-def resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, seed, robots, config_file):
+def resume_setup(run: RunOptions) -> CoordinatorPlan:
     """``--learn --resume``: the checkpoint's run, from the episode after the last one it holds.
 
     The learner's whole state is the Q-table and the parameter store, and each episode's
@@ -241,13 +230,16 @@ def resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, see
     """
     from swarm.engine import TRAIN_STREAM
 
-    if not learn:
+    mission, checkpoint, episodes, seed = run.mission, run.checkpoint, run.episodes, run.seed
+    check_count(episodes or 0, "--episodes", 0)
+    check_count(seed or 0, "--seed", 0)
+    if not run.learn:
         raise SwarmError("--resume continues a --learn run: give --learn too")
-    if policy is not None or robots is not None or config_file is not None:
+    if run.policy is not None or run.robots is not None or run.config_file is not None:
         raise SwarmError("--resume takes the policy, robots and configuration from --checkpoint; do not give them")
     if checkpoint is None and mission is None:
         raise SwarmError("--resume needs --checkpoint FILE (or --mission, for <mission>.learned.json)")
-    path = checkpoint_path(checkpoint, mission)
+    path = checkpoint_path(checkpoint, str(mission))  # one of the two is given (checked above)
     if not path.exists():
         raise SwarmError(f"--resume: no checkpoint at {path}")
     try:
@@ -260,5 +252,5 @@ def resume_setup(mission, policy, learn, checkpoint, episodes, clock, speed, see
         raise SwarmError(f"--resume: {path} is a run of {loaded.schedule} episodes, not --episodes {episodes}")
     if loaded.episodes >= loaded.schedule:
         raise SwarmError(f"--resume: {path} already holds all {loaded.schedule} episodes of its run")
-    spec = RunSpec(model.table, loaded.seed, TRAIN_STREAM, loaded.schedule, clock, speed, first=loaded.episodes)
+    spec = RunSpec(model.table, loaded.seed, TRAIN_STREAM, loaded.schedule, run.clock, run.speed, first=loaded.episodes)
     return CoordinatorPlan(spec, checkpoint=path, resume=True)

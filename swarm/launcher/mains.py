@@ -13,7 +13,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from swarm import policy_file
-from swarm.agents import run_agents
+from swarm.agents import RobotAgent
 from swarm.coordinator import CoordinatorProcess, EpisodeSummary, Learning
 from swarm.net.process import Participant, supervise
 from swarm.net.session import Keys, ZenohOptions, query_one
@@ -136,3 +136,27 @@ def parse_ids(text: str) -> list[int]:
             raise SwarmError(f"robot ids '{text}': range {part} runs backwards")
         ids.update(range(a, b + 1))
     return sorted(ids)
+
+
+def run_agents(participants: list[Participant], spec: RunSpec, ids: list[int]) -> None:
+    """Robots ``ids`` in one process, each its own participant, each served by its own thread."""
+    agents = [RobotAgent(p, spec, i) for p, i in zip(participants, ids)]
+    if len(agents) == 1:
+        agents[0].run()
+        return
+    errors: list[BaseException] = []
+
+    def serve(agent: RobotAgent) -> None:
+        try:
+            agent.run()
+        except BaseException as exc:  # a robot's failure ends the process, as it would alone
+            errors.append(exc)
+            agent.p.stop.set()
+
+    threads = [threading.Thread(target=serve, args=(a,), name=f"robot-{a.i}", daemon=True) for a in agents]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
