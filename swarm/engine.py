@@ -74,6 +74,7 @@ class EpisodeResult:
     collisions: int
     min_separation: float
     wheel_breaches: int
+    contacts: int = 0  # steps robots were stopped at a body or a wall (the world's physics)
     intervals: list[Interval] = field(default_factory=list)
 
 
@@ -122,6 +123,7 @@ class Engine:
             collisions=collisions,
             min_separation=closest,
             wheel_breaches=int(self.world.breaches[b]),
+            contacts=self.world.contacts(b),
             intervals=self.coordinator.intervals[b],
         )
 

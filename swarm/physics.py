@@ -2,16 +2,26 @@
 
 Pure state and laws, no transport: robot centres and headings, the mission's
 environment (target or box), the tick counter, and the safety record — closest
-approach, collisions, wheel-limit breaches. The batched engine composes it with
-the robots' laws and the coordinator's; the world process runs the same class on
-the commands it receives.
+approach, safety-distance breaches (``collisions``, per team; ``pair_breaches``,
+per robot pair), contacts, wheel-limit breaches. The batched engine composes it
+with the robots' laws and the coordinator's; the world process runs the same
+class on the commands it receives.
+
+The world is physics, not only an integrator: bodies do not pass through each
+other or through the walls, whatever the robots command. A step that would take a
+centre out of the arena (less the robot's radius) stops that motion at the wall;
+a step that would bring two bodies into contact (centres closer than the robot's
+diameter, and closing) does not move those two robots (they may still turn).
+Each is counted: ``wall_contacts`` per team, ``pair_contacts`` per robot pair.
+Collision avoidance keeps robots far from both, so with it on (and every command
+fresh) none of this ever acts and the trajectories are the laws' own.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from swarm.barrier import min_separation
+from swarm.barrier import min_separation, relative
 from swarm.missions import Env, env_row, sample_team
 from swarm.model import Model
 from swarm.robot import control_points, heading, to_xy, unicycle_step
@@ -33,6 +43,14 @@ class World:
         self._safety2 = model.barrier.safety_distance**2 * (1.0 - 1e-12)  # rounding is not a collision
         self._rim_limit = robot.rim_speed * (1.0 + 1e-9)
         self._half_axle = 0.5 * robot.axle_length
+        self.pair_breaches = np.zeros((batch, n, n), dtype=int)  # steps each pair spent inside the safety distance
+        self.pair_contacts = np.zeros((batch, n, n), dtype=int)  # steps each pair was stopped at contact
+        self.wall_contacts = np.zeros(batch, dtype=int)  # robot-steps stopped at a wall
+        self._contact2 = robot.diameter**2  # centres closer than this: the bodies touch
+        # Two centres close by at most twice the rim speed times a step: pairs farther than this cannot touch.
+        self._near2 = (robot.diameter + 2.0 * robot.rim_speed * model.dt * (1.0 + 1e-9)) ** 2
+        self._lo, self._hi = model.arena.shrunk(robot.radius)  # where a centre can be
+        self._eye = np.eye(n, dtype=bool)
 
     def reset(self, b: int, rng: np.random.Generator) -> None:
         """A new episode for team ``b``: random start poses and environment, a clean record."""
@@ -44,6 +62,9 @@ class World:
         self.collisions[b] = 0
         self.min_sep2[b] = np.inf
         self.breaches[b] = 0
+        self.pair_breaches[b] = 0
+        self.pair_contacts[b] = 0
+        self.wall_contacts[b] = 0
 
     def env_row(self, b: int) -> Env:
         """Team ``b``'s environment, as a batch of one (views)."""
@@ -77,6 +98,7 @@ class World:
         # The faster wheel turns at (|v| + |ω|·L/2)/R.
         over = np.maximum.reduce(np.abs(v) + self._half_axle * np.abs(omega), axis=-1) > self._rim_limit
         centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, self.model.dt)
+        centre = self._stop_at_contacts(self.centre, self._stop_at_walls(centre), closest2)
         head_next = heading(psi)
         x_next = control_points(centre, head_next, ahead)
         self.model.mission.step_env(self.env, x, x_next, self.step)
@@ -91,10 +113,54 @@ class World:
             head_next = np.where(keep, head_next, head)
             x_next = np.where(keep, x_next, x)
         self.min_sep2 = np.minimum(self.min_sep2, closest2)
-        self.collisions += closest2 < self._safety2
+        breached = closest2 < self._safety2
+        if breached.any():  # rare: which pairs
+            rows = np.flatnonzero(breached)
+            _, dist2 = relative(self.centre[rows], self.centre[rows][:, :, None])
+            self.pair_breaches[rows] += (dist2 < self._safety2) & ~self._eye
+        self.collisions += breached
         self.breaches += over
         self.step += live
         return head_next, x_next
+
+    def _stop_at_walls(self, centre: np.ndarray) -> np.ndarray:
+        """``centre`` with every centre outside the arena (less the radius) stopped at the wall it crossed."""
+        lo, hi = self._lo, self._hi
+        out = (centre.real < lo.real) | (centre.real > hi.real) | (centre.imag < lo.imag) | (centre.imag > hi.imag)
+        if not out.any():
+            return centre
+        self.wall_contacts += out.sum(axis=-1)
+        inside = np.clip(centre.real, lo.real, hi.real) + 1j * np.clip(centre.imag, lo.imag, hi.imag)
+        return np.where(out, inside, centre)
+
+    def _stop_at_contacts(self, before: np.ndarray, after: np.ndarray, closest2: np.ndarray) -> np.ndarray:
+        """``after`` with the robots whose step brings their body into contact with another's kept where they were
+        ``before`` (again, until no step does: one stopped robot may stop the next)."""
+        near = closest2 < self._near2
+        if not near.any():
+            return after
+        rows = np.flatnonzero(near)
+        was, now = before[rows], after[rows].copy()
+        _, dist2_was = relative(was, was[:, :, None])
+        stopped = np.zeros(now.shape, dtype=bool)
+        for _ in range(now.shape[-1]):
+            _, dist2 = relative(now, now[:, :, None])
+            closing = (dist2 < self._contact2) & (dist2 < dist2_was) & ~self._eye
+            touching = closing & ~(stopped[:, :, None] & stopped[:, None, :])  # a pair both stopped cannot close
+            if not touching.any():
+                break
+            self.pair_contacts[rows] += touching
+            stop = touching.any(axis=-2) & ~stopped
+            stopped |= stop
+            now = np.where(stop, was, now)
+        out = after.copy()
+        out[rows] = now
+        return out
+
+    def contacts(self, b: int) -> int:
+        """Team ``b``'s contacts so far: steps a pair of robots was stopped at contact, and robot-steps stopped at a
+        wall."""
+        return int(self.pair_contacts[b].sum()) // 2 + int(self.wall_contacts[b])
 
     def safety_record(self, b: int, closest2_now: float | None = None) -> tuple[float, int]:
         """Team ``b``'s closest approach and collision count, its final state included.

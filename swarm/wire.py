@@ -217,7 +217,8 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "poses": sequence("poses", floats("poses", 3), "robots"),
         "ended": flag("ended"),
         "reached": flag("reached"),
-        "collisions": count("collisions"),
+        "collisions": count("collisions"),  # steps inside the safety distance
+        "contacts": count("contacts"),  # steps a robot was stopped at another's body or at a wall
         "min_separation": real("min_separation"),
         "late": count("late"),
         "rejected": count("rejected"),

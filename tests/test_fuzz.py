@@ -60,6 +60,7 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
             ended=False,
             reached=False,
             collisions=0,
+            contacts=0,
             min_separation=1.0,
             late=0,
             rejected=0,

@@ -41,6 +41,7 @@ GOOD = {
         ended=False,
         reached=False,
         collisions=0,
+        contacts=0,
         min_separation=0.3,
         late=0,
         rejected=0,

@@ -233,7 +233,7 @@ class Reporter:
         if self.quiet:
             return
         table = Table(title=f"{self.model.mission.name}: {len(outcome.episodes)} episodes over Zenoh")
-        for column in ("episode", "return", "goal (s)", "behaviors", "collisions", "closest (m)"):
+        for column in ("episode", "return", "goal (s)", "behaviors", "collisions", "contacts", "closest (m)"):
             table.add_column(column, justify="right")
         for e in outcome.episodes:
             goal = "—" if not self.model.mission.has_goal else (f"{e['time_to_goal']:.1f}" if e["reached"] else "no")
@@ -243,6 +243,7 @@ class Reporter:
                 goal,
                 str(e["switches"]),
                 str(e["collisions"]),
+                str(e.get("contacts", 0)),
                 f"{e['min_separation']:.3f}",
             )
         self.out.print(table)
@@ -258,6 +259,8 @@ class Reporter:
             "returns": [e["return"] for e in outcome.episodes],
             "successes": sum(bool(e["reached"]) for e in outcome.episodes) if has_goal else None,
             "collisions": sum(e["collisions"] for e in outcome.episodes),
+            "contacts": sum(e.get("contacts", 0) for e in outcome.episodes),
+            "min_separation": min((e["min_separation"] for e in outcome.episodes), default=None),
             "rejected_messages": outcome.rejected,
             "restarts": outcome.restarts,
             "paused": [e.get("paused", 0.0) for e in outcome.episodes],

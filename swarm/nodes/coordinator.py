@@ -63,6 +63,7 @@ class EpisodeSummary:
     switches: int
     paused: float = 0.0  # s the world held the episode, waiting for a robot or the coordinator
     degraded: float = 0.0  # s the episode ran without some of its robots (--degrade)
+    contacts: int = 0  # steps robots were stopped at a body or a wall (the world's physics)
 
     def as_dict(self, dt: float) -> dict:
         return {
@@ -76,6 +77,7 @@ class EpisodeSummary:
             "switches": self.switches,
             "paused": self.paused,
             "degraded": self.degraded,
+            "contacts": self.contacts,
         }
 
 
@@ -298,6 +300,7 @@ class CoordinatorNode:
                 len(c.intervals[0]),
                 env_msg["paused"],
                 self.degraded_steps * self.model.dt,
+                env_msg["contacts"],
             )
         )
         done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it

@@ -155,6 +155,7 @@ class WorldNode:
             ended=ended,
             reached=reached,
             collisions=collisions,
+            contacts=w.contacts(0),
             min_separation=closest,
             late=self.late,
             rejected=self.rejected.total,

@@ -1,0 +1,55 @@
+"""The world as physics (issue 13): bodies never pass through each other or through the walls, whatever the robots
+command; every contact is counted. With collision avoidance on nothing of it acts (the engine's trajectories are
+the laws' own: the bit-for-bit tests)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conftest import make_model
+from swarm.physics import World
+from swarm.robot import control_points, heading
+
+
+def head_on(model, gap: float) -> World:
+    """Two robots of a team of two facing each other ``gap`` m apart (centre to centre) in the arena's middle."""
+    world = World(model, 1)
+    world.centre[0] = np.array([-gap / 2, gap / 2], dtype=complex)
+    world.psi[0] = np.array([0.0, np.pi])
+    return world
+
+
+def drive(world: World, v: np.ndarray, steps: int) -> list[np.ndarray]:
+    """``steps`` steps at speeds ``v`` (no turning); the centres after each."""
+    model, seen = world.model, []
+    live = np.ones(1, dtype=bool)
+    for _ in range(steps):
+        head = heading(world.psi)
+        x = control_points(world.centre, head, model.robot.projection_distance)
+        d = world.centre[0, 0] - world.centre[0, 1]
+        closest2 = np.array([(d * d.conjugate()).real]) if model.n == 2 else np.array([0.0])
+        world.advance(v, np.zeros_like(v), head, x, closest2, live, True)
+        seen.append(world.centre[0].copy())
+    return seen
+
+
+def test_two_robots_driven_into_each_other_stop_at_contact_and_it_is_counted():
+    model = make_model("box", robots=2)
+    world = head_on(model, 0.5)
+    seen = drive(world, np.full((1, 2), model.robot.max_linear_speed), 200)  # they would meet after ~30 steps
+    gaps = [abs(c[0] - c[1]) for c in seen]
+    assert min(gaps) >= model.robot.diameter * (1 - 1e-9)  # never through each other
+    assert world.pair_contacts[0, 0, 1] > 100 and world.pair_contacts[0, 0, 1] == world.pair_contacts[0, 1, 0]
+    assert world.contacts(0) == world.pair_contacts[0, 0, 1]
+    assert world.pair_breaches[0, 0, 1] > 100  # inside the safety distance, every step it is
+
+
+def test_a_robot_driven_at_a_wall_stops_at_it_and_never_leaves_the_arena():
+    model = make_model("box", robots=2)
+    world = head_on(model, 1.0)
+    world.psi[0] = np.array([np.pi, 0.0])  # back to back: each drives at its wall
+    seen = drive(world, np.full((1, 2), model.robot.max_linear_speed), 400)  # 2.6 m each: past the walls
+    arena, r = model.arena, model.robot.radius
+    xs = np.array([[c.real for c in s] for s in seen])
+    assert xs.min() >= arena.x_min + r - 1e-12 and xs.max() <= arena.x_max - r + 1e-12
+    assert world.wall_contacts[0] > 0 and np.isclose(xs[-1], [arena.x_min + r, arena.x_max - r]).all()
