@@ -9,7 +9,7 @@ engine and a single robot's process call the very same code.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -193,6 +193,22 @@ def robot_command(
         lo, hi = safe_speed_interval(c, h, d, d2, inv_dist, model.arena, robot.radius, barrier)
         v[rows] = filter_speed(v_rows, lo, hi)
     return limit_wheels(v, omega, robot)
+
+
+def aged(model: Model, lag: int) -> Model:
+    """The model a robot's safety laws use when what it knows is ``lag`` steps old (real time, late messages).
+
+    In ``lag`` steps every other robot may have come up to ``δ = v_max·dt·lag`` nearer, and the robot itself may
+    be ``δ`` from where its odometry put it: the safety distance between centres grows by ``2δ``, and the robot's
+    radius (what keeps it off the walls) by ``δ``. A barrier that holds for the inflated figures on the old picture
+    holds for the true ones on the new. ``lag`` 0 is ``model`` itself: lockstep is the engine's, bit for bit.
+    """
+    if lag == 0:
+        return model
+    delta = model.robot.max_linear_speed * model.dt * lag
+    barrier = replace(model.barrier, safety_distance=model.barrier.safety_distance + 2.0 * delta)
+    robot = replace(model.robot, diameter=model.robot.diameter + 2.0 * delta)
+    return replace(model, barrier=barrier, robot=robot)
 
 
 def robot_control(

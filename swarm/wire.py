@@ -171,6 +171,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "pose": floats("pose", 3),
         "ids": robot_ids("ids"),
         "centres": points("centres"),
+        "lag": count("lag"),  # steps: how stale this robot's commands have lately been when the world applied them
     },
     # robot i -> its neighbours: its control point and pose at a tick.
     "state": {
@@ -189,6 +190,7 @@ SCHEMAS: dict[str, dict[str, Check]] = {
         "angular": real("angular"),  # v (m/s), ω (rad/s); "v" is the schema version
         "share": real("share"),
         "rejected": count("rejected"),  # how many payloads this robot has dropped so far
+        "horizon": count("horizon"),  # steps after its tick the command is safe for (real time); then: stop
     },
     # coordinator -> all robots, at a switch: the behavior to run from ``tick`` on, and its graph.
     "behavior": {

@@ -113,7 +113,11 @@ def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_
     bus.inject("cmd", 1, nan_cmd)
     bus.inject("odom", 0, b"\xc1 not msgpack")
     bus.inject("params", None, msgpack.packb({"v": 1, "k": "params", "tick": "soon", "epoch": 0}))
-    bus.inject("cmd", 2, wire.encode("cmd", tick=50, epoch=0, robot=3, linear=0.0, angular=0.0, share=0.0, rejected=0))
+    bus.inject(
+        "cmd",
+        2,
+        wire.encode("cmd", tick=50, epoch=0, robot=3, linear=0.0, angular=0.0, share=0.0, rejected=0, horizon=0),
+    )
     run_until(bus, lambda: bus.coordinator.done)
     expected, returns = engine_run(loaded.policy, model, seed=7)
     assert np.array_equal(poses_of(ticks, 0), expected[0])
@@ -210,7 +214,9 @@ def test_a_share_under_another_epoch_is_refused_and_counted_but_a_late_one_is_no
     c, k = bus.coordinator, bus.world.tick
 
     def share(epoch: int) -> None:
-        cmd = wire.encode("cmd", tick=k, epoch=epoch, robot=1, linear=0.0, angular=0.0, share=0.0, rejected=0)
+        cmd = wire.encode(
+            "cmd", tick=k, epoch=epoch, robot=1, linear=0.0, angular=0.0, share=0.0, rejected=0, horizon=0
+        )
         c.receive("cmd", wire.decode("cmd", cmd, bus.context), bus.now)
 
     share(c.epoch + 5)
@@ -238,3 +244,25 @@ def test_in_real_time_a_lost_robot_holds_the_tick_until_it_is_back(box_policy):
     run_until(bus, lambda: bus.coordinator.done)
     assert ticks[-1]["ended"] and [t["step"] for t in ticks] == list(range(len(ticks)))
     assert 4.9 <= bus.coordinator.finished[0].paused <= 5.2
+
+
+@pytest.mark.parametrize("latency, jitter", [(0.1, 0.05), (0.3, 0.1)])
+def test_late_messages_never_bring_robots_inside_the_safety_distance(latency, jitter, box_policy):
+    """Real time, every message late by ``latency`` ± ``jitter`` s (the bus's clock, no machine in the way): the
+    robots allow for how stale what they know is (their safety distance grows with it, and the world stops a
+    command older than its robot allowed for), so no pair ever comes inside the safety distance, no body touches
+    another or a wall, and every pose stays in the arena. At 0.1 s the goal is still reached."""
+    loaded, model = box_policy
+    ticks: list[dict] = []
+    spec = RunSpec(model.table, 7, EVAL_STREAM, 1, "realtime")
+    bus = Bus(spec, loaded.policy, latency=latency, jitter=jitter, on_env=ticks.append)
+    bus.run(until=600.0)
+    last, arena = ticks[-1], model.arena
+    poses = np.array([t["poses"] for t in ticks])
+    assert last["ended"] and last["late"] > 0.9 * len(ticks)  # every tick late: the links are slow
+    assert last["collisions"] == 0 and last["contacts"] == 0, (last["collisions"], last["min_separation"])
+    assert last["min_separation"] >= model.barrier.safety_distance
+    assert (poses[..., 0] >= arena.x_min).all() and (poses[..., 0] <= arena.x_max).all()
+    assert (poses[..., 1] >= arena.y_min).all() and (poses[..., 1] <= arena.y_max).all()
+    if latency <= 0.1:
+        assert last["reached"]

@@ -14,6 +14,7 @@ import signal
 import subprocess
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import msgpack
@@ -30,6 +31,8 @@ from conftest import (
     namespace,
     swarm_up,
 )
+from swarm import config, policy_file
+from swarm.model import Model
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
@@ -292,14 +295,17 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
     import numpy as np
 
     ns, record = namespace(), tmp_path / "ticks.jsonl"
+    # Episodes of 20 s (606 ticks; 10 s at twice real time) are enough to measure.
+    policy = tmp_path / "box.json"  # the fixture's policy, for the shorter episodes
+    loaded, model = policy_file.load(policies["box"])
+    short_model = Model.from_config(config.merge(model.table, {"mission": {"duration": 20.0}}, "test"))
+    policy_file.save(policy, replace(loaded, table=short_model.table), short_model)
     done = subprocess.run(
         swarm_up(
             "--namespace",
             ns,
-            "--mission",
-            "box",
             "--policy",
-            str(policies["box"]),
+            str(policy),
             "--episodes",
             "1",
             "--speed",

@@ -32,7 +32,7 @@ def _wait_for(inbox: Mailbox, count: int, timeout: float = 5.0) -> list[tuple[st
 
 
 def _cmd(robot: int, tick: int) -> bytes:
-    return encode("cmd", tick=tick, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.0, rejected=0)
+    return encode("cmd", tick=tick, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.0, rejected=0, horizon=0)
 
 
 def test_payloads_cross_and_garbage_is_counted(endpoint):
@@ -56,6 +56,7 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
                     "angular": 0.0,
                     "share": 0.0,
                     "rejected": 0,
+                    "horizon": 0,
                 }
             ),
             _cmd(0, 1)[:-3],
@@ -70,6 +71,7 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
                     "angular": 0.0,
                     "share": 0.0,
                     "rejected": 0,
+                    "horizon": 0,
                 }
             ),
             b"\x00" * 70_000,

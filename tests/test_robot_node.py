@@ -39,7 +39,7 @@ def ring(epoch: int = 0, members: list[int] | None = None, behavior: str = "cycl
 
 
 def odom(tick: int, robot: int = 0) -> dict:
-    return dict(tick=tick, robot=robot, pose=[0.5 * np.cos(robot), 0.5 * np.sin(robot), 0.0], ids=[], centres=[])
+    return dict(tick=tick, robot=robot, pose=[0.5 * np.cos(robot), 0.5 * np.sin(robot), 0.0], ids=[], centres=[], lag=0)
 
 
 def params(tick: int, epoch: int = 0) -> dict:

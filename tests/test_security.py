@@ -136,7 +136,15 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
             token = bridge.liveliness().declare_token(keys.alive("bridge", "gcs"))  # an operator's bridge is up
             assert heard.wait(60), "the viewer heard nothing: it should be let in to listen"
             forged = wire.encode(
-                "cmd", tick=ticks[-1] + 1000, epoch=0, robot=1, linear=0.2, angular=1.0, share=0.0, rejected=0
+                "cmd",
+                tick=ticks[-1] + 1000,
+                epoch=0,
+                robot=1,
+                linear=0.2,
+                angular=1.0,
+                share=0.0,
+                rejected=0,
+                horizon=0,
             )  # had it reached the world: a "future tick", counted
             block = zenoh.CongestionControl.BLOCK
             for _ in range(3):

@@ -13,9 +13,9 @@ from swarm.wire import Context, RejectCounter, Rejected, decode, encode
 CTX = Context(robots=3)
 
 GOOD = {
-    "odom": dict(tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]]),
+    "odom": dict(tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]], lag=1),
     "state": dict(tick=4, epoch=1, robot=1, point=[0.2, 0.3], pose=[0.15, 0.3, 0.0]),
-    "cmd": dict(tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0, share=0.002, rejected=0),
+    "cmd": dict(tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0, share=0.002, rejected=0, horizon=2),
     "behavior": dict(
         tick=4,
         epoch=2,

@@ -27,7 +27,9 @@ def node(clock: str = "lockstep", degrade: bool = False, episodes: int = 0) -> W
 def cmd(robot: int, tick: int, linear: float = 0.1, angular: float = 0.0) -> dict:
     return decode(
         "cmd",
-        encode("cmd", tick=tick, epoch=0, robot=robot, linear=linear, angular=angular, share=0.0, rejected=0),
+        encode(
+            "cmd", tick=tick, epoch=0, robot=robot, linear=linear, angular=angular, share=0.0, rejected=0, horizon=0
+        ),
         CTX,
     )
 

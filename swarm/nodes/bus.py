@@ -6,7 +6,8 @@ over Zenoh — encoded, then decoded and checked as a mailbox does (a bad payloa
 dropped and counted by its receiver) — and answers each
 :class:`~swarm.nodes.effects.Ask` as the queryables do. Time is virtual: every
 message takes ``latency`` seconds, and the clock jumps to the next delivery or
-timer. A lockstep episode here is the engine's episode bit for bit; a real-time one
+timer (``jitter`` spreads each delay, drawn from the run's seed). A lockstep
+episode here is the engine's episode bit for bit; a real-time one
 is the emulator's real-time protocol with no scheduler in the way.
 
 Faults are a call away: ``lose`` loses the deliveries it picks, :meth:`Bus.lose` drops a robot's liveliness token (its
@@ -19,6 +20,8 @@ from __future__ import annotations
 import heapq
 from collections.abc import Callable
 from dataclasses import dataclass
+
+import numpy as np
 
 from swarm import wire
 from swarm.nodes.coordinator import CoordinatorNode, Learning
@@ -57,8 +60,11 @@ class Bus:
         latency: float = 0.0,
         on_env: Callable[[dict], None] | None = None,
         lose: Callable[[Delivery], bool] | None = None,
+        jitter: float = 0.0,
     ):
         self.spec, self.latency, self.on_env, self.lose_if = spec, latency, on_env, lose
+        self.jitter = jitter  # s: each delivery takes latency ± up to this, uniformly (drawn from the run's seed)
+        self._jitter_rng = np.random.Generator(np.random.PCG64([spec.seed, 8]))
         self.lost: list[Delivery] = []  # what ``lose`` took
         self.coordinator = CoordinatorNode(spec, policy, learning, RejectCounter())
         self.world = WorldNode(spec, RejectCounter())
@@ -124,7 +130,8 @@ class Bus:
         msg = self._check(kind, robot, payload)
         for who in to:
             self._seq += 1
-            d = Delivery(self.now + self.latency, self._seq, who, kind, robot, msg, source)
+            delay = self.latency + (self._jitter_rng.uniform(-self.jitter, self.jitter) if self.jitter else 0.0)
+            d = Delivery(self.now + max(delay, 0.0), self._seq, who, kind, robot, msg, source)
             if self.lose_if is not None and self.lose_if(d):
                 self.lost.append(d)
             else:

@@ -41,7 +41,7 @@ import numpy as np
 from swarm import wire
 from swarm.behaviors import TeamGraph
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
-from swarm.model import Model, neighbours, robot_control, robot_speeds
+from swarm.model import Model, aged, neighbours, robot_control, robot_speeds
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.team import Liveliness
 from swarm.robot import from_poses
@@ -85,9 +85,12 @@ class RobotNode:
         self.patience = 0.5 * self.model.dt / spec.speed  # real time: how long to wait for neighbours' states
         self.max_age = self.model.table["emulator"]["state_max_age"] / spec.speed
         self.resend_after = self.model.table["emulator"]["resend_after"]
+        self.max_lag = int(self.model.table["emulator"]["max_lag"])
+        self._aged_models: dict[int, Model] = {}
         self.odom: dict | None = None
         self.odom_at = 0.0
         self.done_tick = -1
+        self.waited_tick = -1  # the latest tick whose patience ran out before it could be computed
         self.running: Running | None = None
         self.running_msg: dict | None = None  # the behavior message of the running behavior
         self.pending: dict[int, dict] = {}  # behaviors by epoch, before their tick comes
@@ -128,7 +131,9 @@ class RobotNode:
         out: list[Effect] = []
         if self.ready(now, out):
             self.compute(now, out)
-        elif self._stuck(now) and self.running is not None and self.odom is not None:
+        elif self.odom is not None and now >= self.odom_at + self.patience:
+            self.waited_tick = self.odom["tick"]  # its patience is spent: only a message can make it ready now
+        if self._stuck(now) and self.running is not None and self.odom is not None:
             self.asked_at = now
             for j in self.running.needs.tolist():
                 if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
@@ -137,9 +142,10 @@ class RobotNode:
 
     def wake_at(self) -> float | None:
         """When :meth:`tend` has something to decide (real time: the patience for this tick runs out)."""
-        if self.realtime and self.odom is not None and self.odom["tick"] > self.done_tick:
+        odom = self.odom
+        if self.realtime and odom is not None and odom["tick"] > max(self.done_tick, self.waited_tick):
             return self.odom_at + self.patience
-        return None
+        return None  # (a tick past its patience, still not computable, waits for a message: no busy wait)
 
     def _take(self, kind: str, msg: dict, at: float, source: str | None, out: list[Effect]) -> None:
         """Keep what a message says: odometry (answered with a state), a neighbour's state, parameters, a behavior
@@ -269,8 +275,20 @@ class RobotNode:
             seen[ids] = centres[:, 0] + 1j * centres[:, 1]
             sensed[ids] = True
         seen[i] = self.centre
-        v, omega = robot_speeds(model, u, self.centre, complex(self.head[0]), seen, sensed)
-        self._command(k, run.epoch, v, omega, share, out)
+        # As stale as its commands have lately been when the world applied them; one staler is stopped by the world.
+        lag = odom["lag"] if self.realtime else 0
+        if lag > self.max_lag:  # what it knows is too old to keep anyone safe with: stale is safe, stop
+            self._command(k, run.epoch, 0.0, 0.0, share, out, horizon=self.max_lag)
+            return
+        v, omega = robot_speeds(self._aged(lag), u, self.centre, complex(self.head[0]), seen, sensed)
+        self._command(k, run.epoch, v, omega, share, out, horizon=lag)
+
+    def _aged(self, lag: int) -> Model:
+        """The model for safety with knowledge ``lag`` steps old (:func:`swarm.model.aged`), built once per lag."""
+        model = self._aged_models.get(lag)
+        if model is None:
+            model = self._aged_models[lag] = aged(self.model, lag)
+        return model
 
     def _operator(self, out: list[Effect]) -> dict | None:
         """The operator's override in force, if any (:func:`swarm.mavlink.in_force`); each change is logged, with
@@ -284,10 +302,20 @@ class RobotNode:
             out.append(Log(f"robot {self.i}: {what}" + ("" if said is None else f" (bridge/{OVERRIDING_BRIDGE})")))
         return obeyed
 
-    def _command(self, k: int, epoch: int, v: float, omega: float, share: float, out: list[Effect]) -> None:
-        """Tick ``k``'s command (kept, to send again if the world asks)."""
+    def _command(
+        self, k: int, epoch: int, v: float, omega: float, share: float, out: list[Effect], horizon: int = 0
+    ) -> None:
+        """Tick ``k``'s command, safe for ``horizon`` steps after it (kept, to send again if the world asks)."""
         self.last_cmd = wire.encode(
-            "cmd", tick=k, epoch=epoch, robot=self.i, linear=v, angular=omega, share=share, rejected=self.rejected.total
+            "cmd",
+            tick=k,
+            epoch=epoch,
+            robot=self.i,
+            linear=v,
+            angular=omega,
+            share=share,
+            rejected=self.rejected.total,
+            horizon=horizon,
         )
         out.append(Put("cmd", self.i, self.last_cmd))
         self.done_tick = k

@@ -41,6 +41,8 @@ from swarm.robot import control_points, heading
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
 
+LAG_WINDOW = 32  # ticks over which the world remembers how stale each robot's applied commands were
+
 
 class WorldNode:
     """The world of one swarm run (see the module docstring). ``rejected`` counts what it drops."""
@@ -57,6 +59,9 @@ class WorldNode:
         self.v, self.omega = np.zeros((1, n)), np.zeros((1, n))
         self.cmd_tick = np.full(n, -1)  # the tick of each robot's latest command
         self.cmd_at = np.full(n, -np.inf)  # when it arrived (s)
+        self.cmd_horizon = np.zeros(n, dtype=int)  # steps after its tick that command is safe for (real time)
+        self.lags = np.zeros((n, LAG_WINDOW), dtype=int)  # how stale each robot's applied commands were, lately
+        self.stale = 0  # robot-ticks stopped because their command outlived its horizon
         self.ages = np.zeros(n)  # latest odometry -> command latency of each robot, s
         self.late = 0
         self.episode = spec.first
@@ -134,12 +139,19 @@ class WorldNode:
         poses = w.pose(0).tolist()
         xy = np.column_stack((w.centre[0].real, w.centre[0].imag))
         near = within_range(c_dist2[0], model.barrier)
+        lags = self.lags.max(axis=1)
         self.sent_at[self.tick] = now
         self.sent_at.pop(self.tick - 64, None)  # ages are measured over the last few ticks only
         for i in range(model.n):
             ids = np.flatnonzero(near[:, i])
             self.odom[i] = wire.encode(
-                "odom", tick=self.tick, robot=i, pose=poses[i], ids=ids.tolist(), centres=xy[ids].tolist()
+                "odom",
+                tick=self.tick,
+                robot=i,
+                pose=poses[i],
+                ids=ids.tolist(),
+                centres=xy[ids].tolist(),
+                lag=int(lags[i]),
             )
             out.append(Put("odom", i, self.odom[i]))
         closest, collisions = w.safety_record(0, float(closest2_now[0]))  # the N × N distances, computed once
@@ -174,7 +186,7 @@ class WorldNode:
             self.tokens.answered(i)
         if tick <= self.cmd_tick[i]:
             return  # an older or repeated command: a leftover of a tick already integrated
-        self.cmd_tick[i], self.cmd_at[i] = tick, at
+        self.cmd_tick[i], self.cmd_at[i], self.cmd_horizon[i] = tick, at, msg["horizon"]
         self.v[0, i], self.omega[0, i] = msg["linear"], msg["angular"]
         sent = self.sent_at.get(tick)
         if sent is not None:
@@ -185,7 +197,12 @@ class WorldNode:
         team = self.team()
         if not self.ended and np.any(self.cmd_tick[team] < self.tick):
             self.late += 1
-        silent = now - self.cmd_at > self.emulator["command_timeout"]
+        lag = np.where(self.cmd_tick >= 0, self.tick - self.cmd_tick, 0)
+        self.lags[:, self.tick % LAG_WINDOW] = lag
+        # A command used past its horizon would act on positions older than its robot allowed for: stop instead.
+        expired = lag > self.cmd_horizon
+        self.stale += int(np.count_nonzero(expired & team))
+        silent = (now - self.cmd_at > self.emulator["command_timeout"]) | expired
         self.v[0, silent] = 0.0
         self.omega[0, silent] = 0.0
 
