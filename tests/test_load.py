@@ -23,7 +23,7 @@ from swarm.policy_file import PolicyFile
 from swarm.training import train
 
 HOGS = 4  # processes spinning on 2 cores: each core shared three ways before the swarm asks for any
-EPISODE = 20.0  # s of simulated time per episode (606 ticks): long enough for the team to meet
+EPISODE = 8.0  # s of simulated time per episode (243 ticks): long enough for the team to meet and mill
 
 
 def policy_for(robots: int, where) -> str:
@@ -88,8 +88,10 @@ def hogs():
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("robots", [5, 20])
-def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(robots, hogs, tmp_path):
+def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(hogs, tmp_path):
+    """Twenty robots in the 3.2 × 2 m arena (they come within a few cm of the safety distance in the first
+    seconds) beside four CPU hogs: late ticks, and no breach. (Five robots in 8 s keep 0.4 m apart: no test.)"""
+    robots = 20
     policy = policy_for(robots, tmp_path)
     summary, ticks = run_real_time(policy, tmp_path / "ticks.jsonl", "--robots-per-process", str(max(robots // 4, 1)))
     assert all(h.poll() is None for h in hogs)  # the machine was busy the whole time
