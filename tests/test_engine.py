@@ -31,7 +31,7 @@ def test_episode_results_do_not_depend_on_the_batch(mission):
 
 
 def test_same_seed_same_run_and_other_seed_other_run():
-    model = make_model("box")
+    model = make_model("box", mission__duration=20.0)  # 20 s episodes: long enough for seeds to part
     policy = RandomPolicy(model.library)
 
     def run(seed):
@@ -44,7 +44,7 @@ def test_same_seed_same_run_and_other_seed_other_run():
 
 
 def test_training_is_deterministic_for_a_seed_and_actor_count():
-    model = make_model("box")
+    model = make_model("box", mission__duration=20.0)
     first, _ = train(model, episodes=20, seed=9, actors=10)  # two rounds of ten actors into one table
     again, _ = train(model, episodes=20, seed=9, actors=10)
     other, _ = train(model, episodes=20, seed=10, actors=10)

@@ -39,6 +39,56 @@ def sparkline(values: list[float], width: int = 40) -> str:
     return "".join(SPARK[min(int((v - lo) / span * (len(SPARK) - 1) + 0.5), len(SPARK) - 1)] for v in values)
 
 
+HEALTH_WINDOW = 1.0  # s of wall time the health line's late share is measured over
+UNHEALTHY_LATE = 0.5  # share of late ticks from which the machine is not holding real time
+WARN_EVERY = 10.0  # s between two log lines saying real time is not held
+
+
+class Health:
+    """How healthy a run is, from the world's environment messages as they are seen: late ticks lately (share,
+    over the last :data:`HEALTH_WINDOW` s), command ages (p50, p99 over the robots), the closest approach, the
+    safety breaches and the contacts so far."""
+
+    def __init__(self) -> None:
+        self.seen: deque[tuple[float, int, int]] = deque()  # (when, tick, late so far)
+        self.env: dict | None = None
+
+    def update(self, env: dict, now: float) -> None:
+        if self.env is not None and env["tick"] < self.env["tick"]:
+            self.seen.clear()  # another run
+        self.env = env
+        self.seen.append((now, env["tick"], env["late"]))
+        while len(self.seen) > 2 and now - self.seen[1][0] >= HEALTH_WINDOW:
+            self.seen.popleft()
+
+    def late_share(self) -> float:
+        """The share of the ticks of about the last second that were late."""
+        if len(self.seen) < 2:
+            return 0.0
+        (_, tick0, late0), (_, tick1, late1) = self.seen[0], self.seen[-1]
+        return (late1 - late0) / (tick1 - tick0) if tick1 > tick0 else 0.0
+
+    def unsafe(self) -> bool:
+        return self.env is not None and (self.env["collisions"] > 0 or self.env["contacts"] > 0)
+
+    def line(self) -> Text:
+        """One line, red when robots have been unsafe or real time is not held, with the figures."""
+        env = self.env
+        if env is None:
+            return Text("")
+        ages = np.array(env["ages"]) * 1e3
+        late = self.late_share()
+        holding = late < UNHEALTHY_LATE
+        text = (
+            f"health: late {100 * late:.0f} % of the last second  command age p50 {np.median(ages):.0f} ms "
+            f"p99 {np.percentile(ages, 99):.0f} ms  closest {env['min_separation']:.3f} m  "
+            f"breaches {env['collisions']}  contacts {env['contacts']}"
+        )
+        if not holding:
+            text += "  — this machine is not holding real time at this --speed"
+        return Text(text, style="bold red" if self.unsafe() or not holding else "green")
+
+
 class Reporter:
     """Live view or log lines while the swarm runs; the summary after."""
 
@@ -55,6 +105,8 @@ class Reporter:
         self.last_status_tick = -1
         self.last_draw = 0.0
         self.prev_env: dict | None = None
+        self.health = Health()
+        self.warned_at = -math.inf
 
     def say(self, message: str) -> None:
         if not self.quiet:
@@ -65,6 +117,13 @@ class Reporter:
     def tick(self, watch) -> None:
         """Take what the watch has seen; redraw the live view at most five times a second."""
         status, env = watch.status, watch.env
+        now = time.monotonic()
+        if env is not None and (self.health.env is None or env["tick"] != self.health.env["tick"]):
+            self.health.update(env, now)
+            late = self.health.late_share()
+            if self.live is None and not self.quiet and late >= UNHEALTHY_LATE and now - self.warned_at > WARN_EVERY:
+                self.warned_at = now
+                self.err.print(f"not holding real time: {self.health.line().plain[8:]}", markup=False, highlight=False)
         if status is not None and status["tick"] != self.last_status_tick:
             self.last_status_tick = status["tick"]
             self.energy.append(status["energy"])
@@ -99,6 +158,7 @@ class Reporter:
         left: list[RenderableType] = []
         right: list[RenderableType] = []
         if env is not None:
+            left.append(self.health.line())
             left.append(
                 Panel(
                     self._arena(env),
