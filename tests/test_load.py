@@ -80,6 +80,12 @@ def assert_safe(model_robots: int, summary: dict, ticks: list[dict]) -> None:
 
 
 @pytest.fixture
+def crowded(tmp_path):
+    """A policy for twenty robots, trained before any hog spins."""
+    return policy_for(20, tmp_path)
+
+
+@pytest.fixture
 def hogs():
     """:data:`HOGS` processes spinning for the test's whole duration."""
     with Children() as children:
@@ -88,12 +94,11 @@ def hogs():
 
 
 @pytest.mark.timeout(300)
-def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(hogs, tmp_path):
+def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(crowded, hogs, tmp_path):
     """Twenty robots in the 3.2 × 2 m arena (they come within a few cm of the safety distance in the first
     seconds) beside four CPU hogs: late ticks, and no breach. (Five robots in 8 s keep 0.4 m apart: no test.)"""
     robots = 20
-    policy = policy_for(robots, tmp_path)
-    summary, ticks = run_real_time(policy, tmp_path / "ticks.jsonl", "--robots-per-process", str(max(robots // 4, 1)))
+    summary, ticks = run_real_time(crowded, tmp_path / "ticks.jsonl", "--robots-per-process", str(max(robots // 4, 1)))
     assert all(h.poll() is None for h in hogs)  # the machine was busy the whole time
     assert_safe(robots, summary, ticks)
 
