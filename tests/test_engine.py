@@ -21,7 +21,7 @@ def _signature(results):
 
 @pytest.mark.parametrize("mission", ["convoy", "box"])
 def test_episode_results_do_not_depend_on_the_batch(mission):
-    model = make_model(mission)
+    model = make_model(mission, mission__duration=30.0)  # 30 s episodes: the slots' bookkeeping, not the mission
     policies = [RandomPolicy(model.library), SinglePolicy(model.library, 2, tune=True)]
     # batch 3 runs the 4 episodes in slots that finish at different times; one slot takes the fourth
     by_batch = [evaluate(model, policies, episodes=4, seed=3, batch=b) for b in (1, 3)]
