@@ -45,9 +45,12 @@ def run_until(bus: Bus, done, until: float = 600.0) -> None:
         bus.step()
 
 
-def start(bus: Bus) -> None:
-    bus._carry("coordinator", bus.coordinator.start(bus.now))
-    bus._carry("world", bus.world.start(bus.now))
+def started(policy, model, clock: str, **run) -> tuple[Bus, list[dict]]:
+    """A bus of one episode of seed 7 under ``policy``, begun; and the environment messages it will record."""
+    ticks: list[dict] = []
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, clock, **run), policy, on_env=ticks.append)
+    bus.start()
+    return bus, ticks
 
 
 @pytest.fixture(scope="module")
@@ -105,9 +108,7 @@ def test_a_real_time_episode_on_an_idle_bus_is_never_late(box_policy):
 
 def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_engines(box_policy):
     loaded, model = box_policy
-    ticks: list[dict] = []
-    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append)
-    start(bus)
+    bus, ticks = started(loaded.policy, model, "lockstep")
     run_until(bus, lambda: bus.world.tick >= 50)
     nan_cmd = msgpack.packb({"v": 1, "k": "cmd", "tick": 50, "epoch": 0, "robot": 1, "linear": float("nan")})
     bus.inject("cmd", 1, nan_cmd)
@@ -155,9 +156,7 @@ def test_a_robot_restarted_mid_behavior_asks_for_it_and_the_lockstep_episode_is_
     30 s of virtual time) and starts again knowing nothing: it asks for the running behavior, and the episode goes
     on as if nothing happened."""
     loaded, model = convoy_policy
-    ticks: list[dict] = []
-    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append)
-    start(bus)
+    bus, ticks = started(loaded.policy, model, "lockstep")
     run_until(bus, lambda: bus.world.tick >= 200)
     bus.lose(2)
     paused_at, tick = bus.now, bus.world.tick
@@ -178,10 +177,7 @@ def test_degraded_a_lost_robot_is_left_out_and_taken_back_once_it_commands(clock
     for robots 0, 1, 2, 4 (a new epoch), the world goes on and holds robot 3 where it stands. Robot 3 restarted
     at tick 200 stands by until it commands, then it is in the team again: a graph over all five."""
     loaded, model = box_policy
-    ticks: list[dict] = []
-    spec = RunSpec(model.table, 7, EVAL_STREAM, 1, clock, degrade=True)
-    bus = Bus(spec, loaded.policy, on_env=ticks.append)
-    start(bus)
+    bus, ticks = started(loaded.policy, model, clock, degrade=True)
     run_until(bus, lambda: bus.world.tick >= 100)
     bus.lose(3)
     epoch = bus.coordinator.epoch
@@ -208,8 +204,7 @@ def test_a_share_under_another_epoch_is_refused_and_counted_but_a_late_one_is_no
     behavior is refused in lockstep ("stale epoch": no robot computing honestly sends it) and only ignored in
     real time (a robot still on the previous behavior is late, not bad)."""
     loaded, model = convoy_policy
-    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, clock), loaded.policy)
-    start(bus)
+    bus, _ = started(loaded.policy, model, clock)
     run_until(bus, lambda: bus.coordinator.epoch >= 1 and bus.world.tick > 5)
     c, k = bus.coordinator, bus.world.tick
 
@@ -231,9 +226,7 @@ def test_in_real_time_a_lost_robot_holds_the_tick_until_it_is_back(box_policy):
     """Real time, no --degrade: robot 2 lost at tick 100; the world publishes no tick while it is gone (every robot
     stopped), the status names it, and once it is back the episode goes on to its end, marked paused."""
     loaded, model = box_policy
-    ticks: list[dict] = []
-    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "realtime"), loaded.policy, on_env=ticks.append)
-    start(bus)
+    bus, ticks = started(loaded.policy, model, "realtime")
     run_until(bus, lambda: bus.world.tick >= 100)
     bus.lose(2)
     lost_at, published = bus.now, len(ticks)

@@ -219,10 +219,14 @@ class Bus:
         wakes += [w for w in (self.world.wake_at(), self.coordinator.wake_at()) if w is not None]
         return min([self._tend_at, *wakes])
 
-    def run(self, until: float = 3600.0) -> list[dict]:
-        """Run until the run's episodes are done (or ``until`` s of virtual time); the coordinator's episodes."""
+    def start(self) -> None:
+        """The run begins, as the shells begin it once everyone is up: the coordinator, then the world."""
         self._carry("coordinator", self.coordinator.start(self.now))
         self._carry("world", self.world.start(self.now))
+
+    def run(self, until: float = 3600.0) -> list[dict]:
+        """Run until the run's episodes are done (or ``until`` s of virtual time); the coordinator's episodes."""
+        self.start()
         while not self.coordinator.done and self.now <= until:
             self.step()
         return [e.as_dict(self.world.model.dt) for e in self.coordinator.finished]
