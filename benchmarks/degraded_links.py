@@ -5,8 +5,9 @@ For each team size, number of CPU hogs (processes spinning for the cell's whole
 run), delay and drop rate, runs the box mission's episodes over Zenoh with a
 briefly trained policy and prints the ticks inside the safety distance
 (breaches), the contacts, the closest approach, the success rate, the mean
-return, the median odometry → command latency at the world and the share of late
-ticks; writes a plot (success and return against drop rate, a line per delay).
+return, the odometry → command latency at the world (the episodes' medians,
+averaged, and the worst episode's 99th percentile) and the share of late ticks;
+writes a plot (success and return against drop rate, a line per delay).
 
     python benchmarks/degraded_links.py [--robots 5,10,20] [--hogs 0,2,4] [--delays 0,30,100,300]
         [--drops 0,0.2,0.5] [--episodes 2] [--speed 2] [--plot docs/degraded-links.png]
@@ -27,11 +28,10 @@ import numpy as np
 SWARM = [sys.executable, "-P", "-m", "swarm"]
 
 
-def run(policy: Path, drop: float, delay: float, episodes: int, speed: float, work: Path, hogs: int) -> dict:
-    record = work / f"ticks-{uuid.uuid4().hex[:6]}.jsonl"
+def run(policy: Path, drop: float, delay: float, episodes: int, speed: float, hogs: int) -> dict:
     spinning = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
     try:
-        done = _up(policy, drop, delay, episodes, speed, record)
+        done = _up(policy, drop, delay, episodes, speed)
     finally:
         for hog in spinning:
             hog.kill()
@@ -39,9 +39,6 @@ def run(policy: Path, drop: float, delay: float, episodes: int, speed: float, wo
     if done.returncode != 0:
         raise SystemExit(f"swarm up failed: {done.stderr.strip().splitlines()[-1]}")
     summary = json.loads(done.stdout.strip().splitlines()[-1])
-    ticks = [json.loads(line) for line in record.read_text().splitlines()]
-    ages = np.array([t["ages"] for t in ticks if t["step"] > 30])
-    late = max(t["late"] for t in ticks)
     return {
         "drop": drop,
         "delay": delay,
@@ -51,12 +48,13 @@ def run(policy: Path, drop: float, delay: float, episodes: int, speed: float, wo
         "closest": summary["min_separation"],
         "success": summary["successes"] / summary["episodes"],
         "return": float(np.mean(summary["returns"])),
-        "age_ms": float(np.median(ages) * 1e3),
-        "late": late / len(ticks),
+        "age_ms": float(np.mean(summary["command_age_p50"]) * 1e3),  # the episodes' medians, averaged
+        "age_p99_ms": float(np.max(summary["command_age_p99"]) * 1e3),  # the worst episode's
+        "late": float(np.mean(summary["late"])),
     }
 
 
-def _up(policy: Path, drop: float, delay: float, episodes: int, speed: float, record: Path):
+def _up(policy: Path, drop: float, delay: float, episodes: int, speed: float):
     return subprocess.run(
         [
             *SWARM,
@@ -77,8 +75,6 @@ def _up(policy: Path, drop: float, delay: float, episodes: int, speed: float, re
             str(delay / 4),
             "--seed",
             "11",
-            "--record",
-            str(record),
             "--robots-per-process",
             "5",
             "--json",
@@ -89,6 +85,34 @@ def _up(policy: Path, drop: float, delay: float, episodes: int, speed: float, re
         text=True,
         timeout=600,
         stdin=subprocess.DEVNULL,
+    )
+
+
+TRAIN_EPISODES = 300  # a brief policy per team size: its safety is measured, its quality only reported
+HEADER = (
+    f"{'N':>3} {'hogs':>4} {'drop':>5} {'delay ms':>8} {'breaches':>8} {'contacts':>8} {'closest':>7} "
+    f"{'success':>8} {'return':>8} {'age p50/p99 ms':>14} {'late':>6}"
+)
+
+
+def train_policy(robots: int, work: Path) -> Path:
+    """A box policy for ``robots`` robots, trained :data:`TRAIN_EPISODES` episodes in the engine."""
+    policy = work / f"box{robots}.json"
+    subprocess.run(
+        [*SWARM, "train", "--mission", "box", "--robots", str(robots), "--episodes", str(TRAIN_EPISODES)]
+        + ["--out", str(policy)],
+        check=True,
+        capture_output=True,
+    )
+    return policy
+
+
+def row(robots: int, r: dict) -> str:
+    """One cell's line under :data:`HEADER`."""
+    return (
+        f"{robots:3d} {r['hogs']:4d} {r['drop']:5.2f} {r['delay']:8.0f} {r['breaches']:8d} {r['contacts']:8d} "
+        f"{r['closest']:7.3f} {r['success']:8.0%} {r['return']:8.2f} {r['age_ms']:7.0f}/{r['age_p99_ms']:<6.0f} "
+        f"{r['late']:6.1%}"
     )
 
 
@@ -108,39 +132,15 @@ def main() -> None:
         work = Path(tmp)
         rows = []
         print(f"box, {args.episodes} episodes a cell, real time × {args.speed:g}, jitter = delay / 4")
-        print(
-            f"{'N':>3} {'hogs':>4} {'drop':>5} {'delay ms':>8} {'breaches':>8} {'contacts':>8} {'closest':>7} "
-            f"{'success':>8} {'return':>8} {'latency ms':>10} {'late':>6}"
-        )
+        print(HEADER)
         for robots in [int(n) for n in args.robots.split(",")]:
-            policy = work / f"box{robots}.json"
-            subprocess.run(
-                [
-                    *SWARM,
-                    "train",
-                    "--mission",
-                    "box",
-                    "--robots",
-                    str(robots),
-                    "--episodes",
-                    "300",
-                    "--out",
-                    str(policy),
-                ],
-                check=True,
-                capture_output=True,
-            )
+            policy = train_policy(robots, work)
             for hogs in [int(h) for h in args.hogs.split(",")]:
                 for delay in delays:
                     for drop in drops:
-                        r = run(policy, drop, delay, args.episodes, args.speed, work, hogs)
+                        r = run(policy, drop, delay, args.episodes, args.speed, hogs)
                         rows.append(r)
-                        print(
-                            f"{robots:3d} {hogs:4d} {drop:5.2f} {delay:8.0f} {r['breaches']:8d} {r['contacts']:8d} "
-                            f"{r['closest']:7.3f} {r['success']:8.0%} {r['return']:8.2f} {r['age_ms']:10.1f} "
-                            f"{r['late']:6.1%}",
-                            flush=True,
-                        )
+                        print(row(robots, r), flush=True)
     if args.plot is not None:
         import matplotlib
 

@@ -259,3 +259,8 @@ def test_late_messages_never_bring_robots_inside_the_safety_distance(latency, ji
     assert (poses[..., 1] >= arena.y_min).all() and (poses[..., 1] <= arena.y_max).all()
     if latency <= 0.1:
         assert last["reached"]
+    # The episode's summary says how unhealthy it was: its late share, and command ages of two legs' latency.
+    (episode,) = bus.coordinator.finished
+    assert episode.late == pytest.approx(last["late"] / last["step"]) and episode.late > 0.9
+    assert 2 * (latency - jitter) <= episode.command_age_p50 <= 2 * (latency + jitter)
+    assert episode.command_age_p50 <= episode.command_age_p99 <= 2 * (latency + jitter) + model.dt

@@ -174,9 +174,13 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
         "leader_follower",
         "triangulation_coverage",
     )
+    health = seen["health"]  # issue 13: how healthy the run is, from outside
+    assert set(health) == {"late", "command_age_p50", "command_age_p99", "closest", "breaches", "contacts"}
+    assert 0 <= health["late"] <= 1 and 0 < health["command_age_p50"] <= health["command_age_p99"] < 5
+    assert health["breaches"] == 0 and health["contacts"] == 0 and health["closest"] > 0
     assert proc.returncode == 0, err
-    assert "episode 0: return" in err and "goal" in err
-    assert "box: 1 episodes over Zenoh" in out and "rejected messages: 0" in out
+    assert "episode 0: return" in err and "goal" in err and "% late, command age p50" in err
+    assert "box: 1 episodes over Zenoh" in out and "rejected messages: 0" in out and "age p50/p99" in out
     assert leftovers(ns) == []
 
 

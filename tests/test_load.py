@@ -1,17 +1,22 @@
 """Safe when late (issue 13): real-time swarms on a machine made busy on purpose, and over slow, lossy links.
 
 Each test runs whole real-time episodes through real processes — `swarm up`, its
-router, coordinator, world and robots — beside four CPU hogs of its own on this
-2-core machine, or with delayed, jittered and dropped messages, and asserts what
-the issue asks: no pair of robots ever inside the safety distance, no contact, and
-no pose outside the arena, while the run says how late it was.
+router, coordinator, world and robots — for teams of 5 and 10 at once (two
+swarms side by side, each making the other's machine busier), then 20, beside four CPU
+hogs of the test's own on this 2-core machine, or with delayed and jittered
+messages. The teams are *driven at each other*: their policy runs the static
+formation at θ = 0.05 m, a third of the safety distance, so only collision
+avoidance keeps robots apart (in lockstep it holds them at the safety distance
+exactly). The tests assert what the issue asks: no pair of robots ever inside the
+safety distance, no contact, no pose outside the arena, while the run says how
+late it was.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,70 +24,99 @@ import pytest
 from conftest import Children, last_json, leftovers, namespace, swarm_up
 from swarm import config, policy_file
 from swarm.model import Model
+from swarm.policies import ParameterStore, TrainedPolicy
 from swarm.policy_file import PolicyFile
-from swarm.training import train
 
 HOGS = 4  # processes spinning on 2 cores: each core shared three ways before the swarm asks for any
-EPISODE = 8.0  # s of simulated time per episode (243 ticks): long enough for the team to meet and mill
+EPISODE = 8.0  # s of simulated time per episode (243 ticks): long enough for the formation to press together
+GROUPS = ((5, 10), (20,))  # teams run at once, then the next group (35 robots beside the hogs starve every one)
+SQUEEZE = {"mission": {"duration": EPISODE}, "library": {"parameter_sets": "paper"}}  # Θ = [0.05, 1.1] m
 
 
-def policy_for(robots: int, where) -> str:
-    """A briefly trained box policy for ``robots`` robots, with episodes of :data:`EPISODE` s (its quality is not
-    what is tested: its safety is)."""
-    table = config.merge(config.load("box", robots=robots), {"mission": {"duration": EPISODE}}, "test")
-    model = Model.from_config(table)
-    policy, _ = train(model, episodes=20, seed=3)
-    path = where / f"box{robots}.json"
-    policy_file.save(path, PolicyFile("box", model.table, policy, 3, 20), model)
-    return str(path)
+def squeeze_policy(robots: int, where: Path) -> Path:
+    """A box policy that runs the static formation at Θ's low end (0.05 m, inside the 0.17 m safety distance) in
+    every state: the robots press together until avoidance holds them apart."""
+    model = Model.from_config(config.merge(config.load("box", robots=robots), SQUEEZE, "test"))
+    lib = model.library
+    q = np.zeros((model.mission.n_states, len(lib.behaviors)))
+    q[:, lib.names.index("static_formation")] = 1.0
+    store = ParameterStore(np.full(len(lib.behaviors), lib.theta_lo), np.zeros(len(lib.behaviors), dtype=complex))
+    path = where / f"squeeze{robots}.json"
+    policy_file.save(path, PolicyFile("box", model.table, TrainedPolicy(q, store), 0, 0), model)
+    return path
 
 
-def run_real_time(policy: str, record, *args: str) -> tuple[dict, list[dict]]:
-    ns = namespace()
-    done = subprocess.run(
-        swarm_up(
-            "--namespace",
-            ns,
-            "--policy",
-            policy,
-            "--episodes",
-            "1",
-            "--seed",
-            "7",
-            "--json",
-            "--record",
-            str(record),
-            *args,
-        ),
-        capture_output=True,
-        text=True,
-        timeout=240,
-        stdin=subprocess.DEVNULL,
-    )
-    assert done.returncode == 0, done.stderr
-    assert leftovers(ns) == []
-    return last_json(done.stdout), [json.loads(line) for line in record.read_text().splitlines()]
+def run_teams(where: Path, *args: str) -> dict[int, tuple[dict, list[dict]]]:
+    """One real-time episode (seed 7) of every team of :data:`GROUPS`, each group's teams at once; each one's
+    summary and ticks."""
+    out = {}
+    for group in GROUPS:
+        out.update(_run_at_once(group, where, *args))
+    return out
 
 
-def assert_safe(model_robots: int, summary: dict, ticks: list[dict]) -> None:
-    arena = Model.from_config(config.load("box", robots=model_robots)).arena
+def _run_at_once(teams: tuple[int, ...], where: Path, *args: str) -> dict[int, tuple[dict, list[dict]]]:
+    runs = {}
+    with Children() as children:
+        for robots in teams:
+            ns, record = namespace(), where / f"ticks{robots}.jsonl"
+            argv = swarm_up(
+                "--namespace",
+                ns,
+                "--policy",
+                str(squeeze_policy(robots, where)),
+                "--episodes",
+                "1",
+                "--seed",
+                "7",
+                "--json",
+                "--record",
+                str(record),
+                "--robots-per-process",
+                str(max(robots // 4, 1)),
+                *args,
+            )
+            runs[robots] = (ns, record, children.start(argv))
+        done = {robots: proc.communicate(timeout=240) for robots, (_, _, proc) in runs.items()}
+    out = {}
+    for robots, (ns, record, proc) in runs.items():
+        stdout, stderr = done[robots]
+        assert proc.returncode == 0, stderr
+        assert leftovers(ns) == []
+        out[robots] = last_json(stdout), [json.loads(line) for line in record.read_text().splitlines()]
+    return out
+
+
+def assert_safe(robots: int, summary: dict, ticks: list[dict]) -> None:
+    model = Model.from_config(config.merge(config.load("box", robots=robots), SQUEEZE, "test"))
+    arena, safety = model.arena, model.barrier.safety_distance
     poses = np.array([t["poses"] for t in ticks])
     last = ticks[-1]
     print(
-        f"\n{model_robots} robots: {len(ticks)} ticks, {100 * last['late'] / len(ticks):.0f} % late, "
+        f"\n{robots} robots: {len(ticks)} ticks, {100 * last['late'] / len(ticks):.0f} % late, "
         f"closest {last['min_separation']:.3f} m, breaches {last['collisions']}, contacts {last['contacts']}, "
-        f"command age p50 {np.median([t['ages'] for t in ticks]) * 1e3:.0f} ms"
+        f"command age p50 {1e3 * summary['command_age_p50'][0]:.0f} ms p99 {1e3 * summary['command_age_p99'][0]:.0f} ms"
     )
     assert last["ended"] and [t["step"] for t in ticks] == list(range(len(ticks)))  # a whole episode
     assert summary["collisions"] == 0 and last["collisions"] == 0, last["min_separation"]
-    assert summary["contacts"] == 0
+    assert summary["contacts"] == 0 and last["min_separation"] >= safety
     assert (np.abs(poses[..., 0]) <= arena.x_max).all() and (np.abs(poses[..., 1]) <= arena.y_max).all()
+    assert summary["late"] == [pytest.approx(last["late"] / last["step"])]  # the episode's row says how late
 
 
-@pytest.fixture
-def crowded(tmp_path):
-    """A policy for twenty robots, trained before any hog spins."""
-    return policy_for(20, tmp_path)
+def pressed(ticks: list[dict], robots: int) -> float:
+    """How much closer than at the start the nearest pair came (m): the team was driven together."""
+    first = np.array(ticks[0]["poses"])[:, :2]
+    gaps = np.linalg.norm(first[:, None] - first[None], axis=-1) + np.eye(robots) * 1e9
+    return float(gaps.min() - ticks[-1]["min_separation"])
+
+
+def assert_driven_together(runs: dict[int, tuple[dict, list[dict]]]) -> None:
+    """The small teams came closer than they started: avoidance, not standing still, kept them apart. (A team
+    whose news is always too old stands still, which is safe too: 20 robots on a machine busy with a test suite
+    beside the hogs or the delay sometimes do, for the whole episode.)"""
+    for robots in (5, 10):
+        assert pressed(runs[robots][1], robots) > 0.0, robots
 
 
 @pytest.fixture
@@ -94,30 +128,21 @@ def hogs():
 
 
 @pytest.mark.timeout(300)
-def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(crowded, hogs, tmp_path):
-    """Twenty robots in the 3.2 × 2 m arena (they come within a few cm of the safety distance in the first
-    seconds) beside four CPU hogs: late ticks, and no breach. (Five robots in 8 s keep 0.4 m apart: no test.)"""
-    robots = 20
-    summary, ticks = run_real_time(crowded, tmp_path / "ticks.jsonl", "--robots-per-process", str(max(robots // 4, 1)))
+def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(hogs, tmp_path):
+    """Teams of 5, 10 and 20 pressed together, all at once beside four CPU hogs: late ticks, and no breach."""
+    runs = run_teams(tmp_path)
     assert all(h.poll() is None for h in hogs)  # the machine was busy the whole time
-    assert_safe(robots, summary, ticks)
+    for robots, (summary, ticks) in runs.items():
+        assert_safe(robots, summary, ticks)
+    assert_driven_together(runs)
 
 
 @pytest.mark.timeout(300)
-def test_slow_lossy_links_make_robots_careful_not_unsafe(tmp_path):
-    """`--delay 100 --jitter 50 --drop 0.2`, ten robots: every tick late, nobody inside the safety distance."""
-    policy = policy_for(10, tmp_path)
-    summary, ticks = run_real_time(
-        policy,
-        tmp_path / "ticks.jsonl",
-        "--delay",
-        "100",
-        "--jitter",
-        "50",
-        "--drop",
-        "0.2",
-        "--robots-per-process",
-        "5",
-    )
-    assert ticks[-1]["late"] > 0.5 * len(ticks)
-    assert_safe(10, summary, ticks)
+def test_slow_jittery_links_make_robots_careful_not_unsafe(tmp_path):
+    """`--delay 100 --jitter 50`, teams of 5, 10 and 20 pressed together: every tick late, nobody inside the
+    safety distance."""
+    runs = run_teams(tmp_path, "--delay", "100", "--jitter", "50")
+    for robots, (summary, ticks) in runs.items():
+        assert ticks[-1]["late"] > 0.5 * len(ticks)
+        assert_safe(robots, summary, ticks)
+    assert_driven_together(runs)

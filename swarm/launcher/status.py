@@ -14,6 +14,7 @@ import time
 import uuid
 
 from swarm.errors import SwarmError
+from swarm.health import HEALTH_WINDOW
 from swarm.launcher.mains import fetch_run
 from swarm.launcher.up import Watch
 from swarm.launcher.view import Reporter
@@ -37,7 +38,11 @@ def attach(options: ZenohOptions, wait: float, once: bool, json_out: bool) -> No
             while not stop.is_set():
                 watch.pump(0.1)
                 if once:
-                    if watch.status is not None and watch.env is not None:
+                    now = time.monotonic()
+                    if watch.env is not None:
+                        reporter.health.update(watch.env, now)
+                    # the late share is measured over a window of ticks, as the live view's (a paused world: none)
+                    if watch.status is not None and reporter.health.watched(now) >= HEALTH_WINDOW:
                         break
                     if time.monotonic() > deadline:
                         raise SwarmError(f"no status from the swarm '{options.namespace}' within {wait:g} s")
@@ -48,15 +53,15 @@ def attach(options: ZenohOptions, wait: float, once: bool, json_out: bool) -> No
         finally:
             reporter.close()
         if once:
-            snapshot = snapshot_of(watch, model)
+            snapshot = snapshot_of(watch, model, reporter.health.figures())
             if json_out:
                 sys.stdout.write(json.dumps(snapshot) + "\n")
             else:
                 reporter.out.print(reporter.render(watch.status, watch.env, watch.alive()))
 
 
-def snapshot_of(watch: Watch, model) -> dict:
-    """The swarm now, as one JSON object."""
+def snapshot_of(watch: Watch, model, health: dict) -> dict:
+    """The swarm now, as one JSON object; ``health``: the run's health figures (:mod:`swarm.health`)."""
     status, env = watch.status, watch.env
     assert status is not None and env is not None, "a snapshot needs the status and an environment"
     return {
@@ -73,4 +78,5 @@ def snapshot_of(watch: Watch, model) -> dict:
         "alive": sorted(i for i, up in watch.alive().items() if up),
         "rejected": status["rejected"],
         "poses": env["poses"],
+        "health": health,
     }

@@ -21,6 +21,8 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
+from swarm import health
+from swarm.health import HEALTH_WINDOW
 from swarm.model import Model
 
 ARENA_COLUMNS, ARENA_ROWS = 48, 15
@@ -39,8 +41,6 @@ def sparkline(values: list[float], width: int = 40) -> str:
     return "".join(SPARK[min(int((v - lo) / span * (len(SPARK) - 1) + 0.5), len(SPARK) - 1)] for v in values)
 
 
-HEALTH_WINDOW = 1.0  # s of wall time the health line's late share is measured over
-UNHEALTHY_LATE = 0.5  # share of late ticks from which the machine is not holding real time
 WARN_EVERY = 10.0  # s between two log lines saying real time is not held
 
 
@@ -53,40 +53,53 @@ class Health:
         self.seen: deque[tuple[float, int, int]] = deque()  # (when, tick, late so far)
         self.env: dict | None = None
 
-    def update(self, env: dict, now: float) -> None:
+    def update(self, env: dict, now: float) -> bool:
+        """Take an environment message seen at ``now``; whether it was a new tick."""
+        if self.env is not None and env["tick"] == self.env["tick"]:
+            return False
         if self.env is not None and env["tick"] < self.env["tick"]:
             self.seen.clear()  # another run
         self.env = env
         self.seen.append((now, env["tick"], env["late"]))
         while len(self.seen) > 2 and now - self.seen[1][0] >= HEALTH_WINDOW:
             self.seen.popleft()
+        return True
+
+    def watched(self, now: float) -> float:
+        """For how long (s) the ticks in the window have been watched."""
+        return now - self.seen[0][0] if self.seen else 0.0
 
     def late_share(self) -> float:
         """The share of the ticks of about the last second that were late."""
         if len(self.seen) < 2:
             return 0.0
         (_, tick0, late0), (_, tick1, late1) = self.seen[0], self.seen[-1]
-        return (late1 - late0) / (tick1 - tick0) if tick1 > tick0 else 0.0
+        return health.late_share(late1 - late0, tick1 - tick0)
 
     def unsafe(self) -> bool:
         return self.env is not None and (self.env["collisions"] > 0 or self.env["contacts"] > 0)
 
+    def figures(self) -> dict[str, float | int]:
+        """The health figures now (see :mod:`swarm.health`); a world must have been seen."""
+        assert self.env is not None, "health needs an environment message"
+        return health.figures(self.late_share(), self.env["ages"], self.env)
+
+    def holding(self) -> bool:
+        return health.holding(self.late_share())
+
     def line(self) -> Text:
         """One line, red when robots have been unsafe or real time is not held, with the figures."""
-        env = self.env
-        if env is None:
+        if self.env is None:
             return Text("")
-        ages = np.array(env["ages"]) * 1e3
-        late = self.late_share()
-        holding = late < UNHEALTHY_LATE
+        f = self.figures()
         text = (
-            f"health: late {100 * late:.0f} % of the last second  command age p50 {np.median(ages):.0f} ms "
-            f"p99 {np.percentile(ages, 99):.0f} ms  closest {env['min_separation']:.3f} m  "
-            f"breaches {env['collisions']}  contacts {env['contacts']}"
+            f"health: late {100 * f['late']:.0f} % of the last second  command age p50 "
+            f"{1e3 * f['command_age_p50']:.0f} ms p99 {1e3 * f['command_age_p99']:.0f} ms  closest "
+            f"{f['closest']:.3f} m  breaches {f['breaches']}  contacts {f['contacts']}"
         )
-        if not holding:
+        if not self.holding():
             text += "  — this machine is not holding real time at this --speed"
-        return Text(text, style="bold red" if self.unsafe() or not holding else "green")
+        return Text(text, style="bold red" if self.unsafe() or not self.holding() else "green")
 
 
 class Reporter:
@@ -118,10 +131,8 @@ class Reporter:
         """Take what the watch has seen; redraw the live view at most five times a second."""
         status, env = watch.status, watch.env
         now = time.monotonic()
-        if env is not None and (self.health.env is None or env["tick"] != self.health.env["tick"]):
-            self.health.update(env, now)
-            late = self.health.late_share()
-            if self.live is None and not self.quiet and late >= UNHEALTHY_LATE and now - self.warned_at > WARN_EVERY:
+        if env is not None and self.health.update(env, now):
+            if self.live is None and not self.quiet and not self.health.holding() and now - self.warned_at > WARN_EVERY:
                 self.warned_at = now
                 self.err.print(f"not holding real time: {self.health.line().plain[8:]}", markup=False, highlight=False)
         if status is not None and status["tick"] != self.last_status_tick:
@@ -148,7 +159,9 @@ class Reporter:
         paused += f", {e['degraded']:.1f} s without some robots" if e.get("degraded") else ""
         return (
             f"episode {e['episode']}: return {e['return']:.2f}{goal}, {e['switches']} behaviors, "
-            f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m{paused}"
+            f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m, {100 * e.get('late', 0.0):.0f} % "
+            f"late, command age p50 {1e3 * e.get('command_age_p50', 0.0):.0f} ms "
+            f"p99 {1e3 * e.get('command_age_p99', 0.0):.0f} ms{paused}"
         )
 
     # --- the live view ----------------------------------------------------------------
@@ -293,7 +306,8 @@ class Reporter:
         if self.quiet:
             return
         table = Table(title=f"{self.model.mission.name}: {len(outcome.episodes)} episodes over Zenoh")
-        for column in ("episode", "return", "goal (s)", "behaviors", "collisions", "contacts", "closest (m)"):
+        columns = ("episode", "return", "goal (s)", "behaviors", "collisions", "contacts", "closest (m)", "late")
+        for column in (*columns, "age p50/p99 (ms)"):
             table.add_column(column, justify="right")
         for e in outcome.episodes:
             goal = "—" if not self.model.mission.has_goal else (f"{e['time_to_goal']:.1f}" if e["reached"] else "no")
@@ -305,6 +319,8 @@ class Reporter:
                 str(e["collisions"]),
                 str(e.get("contacts", 0)),
                 f"{e['min_separation']:.3f}",
+                f"{100 * e.get('late', 0.0):.0f} %",
+                f"{1e3 * e.get('command_age_p50', 0.0):.0f}/{1e3 * e.get('command_age_p99', 0.0):.0f}",
             )
         self.out.print(table)
         self.out.print(
@@ -325,4 +341,5 @@ class Reporter:
             "restarts": outcome.restarts,
             "paused": [e.get("paused", 0.0) for e in outcome.episodes],
             "degraded": [e.get("degraded", 0.0) for e in outcome.episodes],
+            **{k: [e.get(k, 0.0) for e in outcome.episodes] for k in ("late", "command_age_p50", "command_age_p99")},
         }

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm import wire
+from swarm import health, wire
 from swarm.coordination import Coordinator, network_energy
 from swarm.graphs import MIN_TEAM
 from swarm.learning import schedules
@@ -64,6 +64,9 @@ class EpisodeSummary:
     paused: float = 0.0  # s the world held the episode, waiting for a robot or the coordinator
     degraded: float = 0.0  # s the episode ran without some of its robots (--degrade)
     contacts: int = 0  # steps robots were stopped at a body or a wall (the world's physics)
+    late: float = 0.0  # share of the episode's ticks that were late (real time)
+    command_age_p50: float = 0.0  # s, over the episode's ticks and robots
+    command_age_p99: float = 0.0
 
     def as_dict(self, dt: float) -> dict:
         return {
@@ -78,6 +81,9 @@ class EpisodeSummary:
             "paused": self.paused,
             "degraded": self.degraded,
             "contacts": self.contacts,
+            "late": self.late,
+            "command_age_p50": self.command_age_p50,
+            "command_age_p99": self.command_age_p99,
         }
 
 
@@ -133,6 +139,8 @@ class CoordinatorNode:
         self.waiting_since = 0.0
         self.status_at = 0.0  # when the next status is due
         self.degraded_steps = 0  # of this episode
+        self.late_before = 0  # late ticks of the run before this episode
+        self.episode_ages: list[list[float]] = []  # the command ages of each of this episode's ticks
         self.tokens = Liveliness()
         self.lost: deque[dict] = deque(maxlen=KEEP_LOSSES)
         self.overrides: dict[int, tuple[dict, str | None]] = {}  # robot -> its latest override and whose session
@@ -285,10 +293,12 @@ class CoordinatorNode:
             assert self.policy is not None  # one of the two (checked when built)
             policy = self.policy.episode(policy_rng)
         self.degraded_steps = 0
+        self.late_before, self.episode_ages = env_msg["late"], []
         self.c.begin(0, policy, policy_rng, x[0], env)
 
     def _finish(self, env_msg: dict, out: list[Effect]) -> None:
         c = self.c
+        ages = health.command_ages(self.episode_ages)
         self.finished.append(
             EpisodeSummary(
                 env_msg["episode"],
@@ -301,6 +311,9 @@ class CoordinatorNode:
                 env_msg["paused"],
                 self.degraded_steps * self.model.dt,
                 env_msg["contacts"],
+                health.late_share(env_msg["late"] - self.late_before, env_msg["step"]),
+                ages["command_age_p50"],
+                ages["command_age_p99"],
             )
         )
         done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
@@ -320,6 +333,7 @@ class CoordinatorNode:
         regrouped = self.spec.degrade and not ended and self._regroup()
         if step == 0:
             self._begin(env_msg, x, env)
+        self.episode_ages.append(env_msg["ages"])
         # The first tick of a behavior has no shares yet: its energy is not below any threshold.
         energy = network_energy(shares[None]) if shares is not None else np.full(1, np.inf)
         if shares is not None:
