@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from functools import partial
 
 import zenoh
 
@@ -73,14 +72,9 @@ class RobotAgent:
             elif isinstance(e, Unfollow):
                 self.subs.pop(e.robot).undeclare()
             elif isinstance(e, Ask):
-                key = keys.behavior if e.robot is None else keys.robot(e.robot, e.what)
-                session.get(key, partial(self._reply, kind=e.what), timeout=5.0)
+                self.p.ask(keys.behavior if e.robot is None else keys.robot(e.robot, e.what), e.what)
             elif isinstance(e, Log):
                 log(e.line)
-
-    def _reply(self, reply: zenoh.Reply, kind: str) -> None:
-        if reply.ok is not None:  # the answer arrives like a published message
-            self.p.mailbox.post(kind, str(reply.ok.key_expr), reply.ok.payload.to_bytes())
 
     def run(self) -> None:
         """Serve ticks until stopped: messages are handled as they arrive; this loop keeps the time."""

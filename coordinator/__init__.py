@@ -16,7 +16,7 @@ import zenoh
 from swarm.net.process import Participant
 from swarm.net.session import Presence, Received, wait_alive
 from swarm.nodes.coordinator import CoordinatorNode, EpisodeSummary, Learning
-from swarm.nodes.effects import Effect, Put, Save
+from swarm.nodes.effects import Ask, Effect, Put, Save
 from swarm.policies import Policy
 from swarm.run import RunSpec
 
@@ -70,6 +70,8 @@ class CoordinatorProcess:
         for e in effects:
             if isinstance(e, Put):
                 self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload)
+            elif isinstance(e, Ask) and e.robot is not None:  # a command the world had and this node missed
+                self.p.ask(self.p.keys.robot(e.robot, e.what), e.what)
             elif isinstance(e, Save) and self.learning is not None:
                 self.learning.checkpoint(self.learning.learner, e.episodes)
 

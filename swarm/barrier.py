@@ -144,8 +144,11 @@ def wall_speed_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bounds on the forward speed from the walls: the wall ahead caps v, the one behind bounds it below."""
     c, h = xy_view(centre), xy_view(head)  # float views (..., N, 2): both axes in one go
-    ahead = np.array([arena.x_max - radius, arena.y_max - radius]) - c
-    behind = c - np.array([arena.x_min + radius, arena.y_min + radius])
+    # A centre at or past its margin (a real-time robot's radius is inflated by how far it may have moved) counts
+    # as clearance 0⁺, as a pair inside the safety distance does: v may not close it, and is never pushed. With
+    # a negative clearance a heading square to the wall (rate ~∞) would demand full speed along it.
+    ahead = np.maximum(np.array([arena.x_max - radius, arena.y_max - radius]) - c, 0.0)
+    behind = np.maximum(c - np.array([arena.x_min + radius, arena.y_min + radius]), 0.0)
     forward = h > 0.0
     # A heading square to an axis meets neither of its walls: dividing by ~0 gives ~∞.
     rate = barrier.wall_gain / np.maximum(np.abs(h), 1e-300)

@@ -96,3 +96,30 @@ def test_random_episodes_have_no_collision_and_no_wheel_breach(mission, robots):
     assert sum(r.collisions for r in results) == 0
     assert sum(r.wheel_breaches for r in results) == 0
     assert min(r.min_separation for r in results) >= model.barrier.safety_distance * (1 - 1e-9)
+
+
+def test_a_robot_inside_its_inflated_wall_margin_is_never_driven_toward_anyone():
+    """Real time inflates a robot's radius by what it may have moved since its odometry (`swarm.model.aged`), so
+    a robot resting against a wall can find itself *inside* its wall margin. The speed interval must still
+    contain 0 and never push it: before the fix, a heading parallel to that wall gave the bound ``rate ×
+    clearance`` with ``rate ≈ ∞`` and a negative clearance, i.e. full speed backwards (found as a real-time
+    breach: a robot at the bottom wall reversed into its neighbour)."""
+    from swarm.model import aged
+
+    model = make_model("box", robots=2)
+    late = aged(model, 3)
+    arena, r = model.arena, model.robot.radius
+    # Robot 0 resting on the bottom wall (its true margin), heading along it; robot 1 just behind it, at the
+    # safety distance.
+    for psi0 in (0.0, 1e-9, -1e-9, np.pi, 0.3, -0.3):
+        centre = np.array(
+            [[0.0 + 1j * (arena.y_min + r), -model.barrier.safety_distance - 1e-3 + 1j * (arena.y_min + r)]]
+        )
+        psi = np.array([[psi0, 0.0]])
+        head = heading(psi)
+        diff, dist2 = relative(centre, centre[:, :, None])
+        for u in (0j, -0.3 + 0j, 0.3 + 0j, 0.3j, -0.3j):
+            v, _ = robot_command(late, np.array([[u, 0j]]), centre, head, diff, dist2, True)
+            moved = v[0, 0] * head[0, 0]
+            assert moved.imag >= -1e-12, (psi0, u, v)  # not into the wall
+            assert moved.real * (centre[0, 1] - centre[0, 0]).real <= 1e-12, (psi0, u, v)  # not toward robot 1

@@ -128,20 +128,30 @@ def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_
 
 
 @pytest.mark.parametrize(
-    "kind, tick, sender",
-    [("odom", 10, None), ("params", 20, None), ("state", 30, None), ("behavior", 85, None), ("cmd", 40, 2)],
+    "kind, tick, sender, to",
+    [
+        ("odom", 10, None, "2"),
+        ("params", 20, None, "2"),
+        ("state", 30, None, "2"),
+        ("behavior", 85, None, "2"),
+        ("cmd", 40, 2, "world"),
+        ("cmd", 40, 2, "coordinator"),
+    ],
 )
-def test_a_lost_message_is_sent_again_and_the_lockstep_episode_is_still_the_engines(kind, tick, sender, convoy_policy):
+def test_a_lost_message_is_sent_again_and_the_lockstep_episode_is_still_the_engines(
+    kind, tick, sender, to, convoy_policy
+):
     """Lockstep resends, whichever message is lost: the world puts a silent robot's odometry again, the
     coordinator a stuck tick's behavior and parameters, a robot asks a silent neighbour for its state, and one
-    asked again for its command sends it again. Tick 85 is the first switch's."""
+    asked again for its command sends it again. A command the world had but the coordinator lost (the world went
+    on, the robot with it) the coordinator asks the world for. Tick 85 is the first switch's."""
     loaded, model = convoy_policy
     ticks: list[dict] = []
 
-    def lose(d) -> bool:  # the first message of ``kind`` of ``tick`` on its way to (or, a command, from) robot 2
+    def lose(d) -> bool:  # the first message of ``kind`` of ``tick`` on its way to ``to`` (a command: from robot 2)
         if d.kind != kind or isinstance(d.msg, str) or d.msg["tick"] != tick or (sender and d.robot != sender):
             return False
-        return not bus.lost and (d.to == "2" or kind == "cmd")
+        return not bus.lost and d.to == to
 
     bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append, lose=lose)
     bus.run(until=600.0)

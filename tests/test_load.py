@@ -3,8 +3,8 @@
 Each test runs whole real-time episodes through real processes — `swarm up`, its
 router, coordinator, world and robots — for teams of 5 and 10 at once (two
 swarms side by side, each making the other's machine busier), then 20, beside four CPU
-hogs of the test's own on this 2-core machine, or with delayed and jittered
-messages. The teams are *driven at each other*: their policy runs the static
+hogs of the test's own on this 2-core machine, or with delayed, jittered and
+lost messages. The teams are *driven at each other*: their policy runs the static
 formation at θ = 0.05 m, a third of the safety distance, so only collision
 avoidance keeps robots apart (in lockstep it holds them at the safety distance
 exactly). The tests assert what the issue asks: no pair of robots ever inside the
@@ -138,10 +138,10 @@ def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(hogs, tmp_path)
 
 
 @pytest.mark.timeout(300)
-def test_slow_jittery_links_make_robots_careful_not_unsafe(tmp_path):
-    """`--delay 100 --jitter 50`, teams of 5, 10 and 20 pressed together: every tick late, nobody inside the
-    safety distance."""
-    runs = run_teams(tmp_path, "--delay", "100", "--jitter", "50")
+def test_slow_lossy_links_make_robots_careful_not_unsafe(tmp_path):
+    """`--delay 100 --jitter 50 --drop 0.2`, teams of 5, 10 and 20 pressed together: every tick late, nobody
+    inside the safety distance."""
+    runs = run_teams(tmp_path, "--delay", "100", "--jitter", "50", "--drop", "0.2")
     for robots, (summary, ticks) in runs.items():
         assert ticks[-1]["late"] > 0.5 * len(ticks)
         assert_safe(robots, summary, ticks)

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import time
 
+import zenoh
+
 from swarm.net.process import Participant
-from swarm.net.session import Presence, Received, wait_alive
+from swarm.net.session import Presence, Received, key_robot, wait_alive
 from swarm.nodes.effects import Effect, Put
 from swarm.nodes.world import WorldNode
 from swarm.run import RunSpec
@@ -32,7 +34,18 @@ class WorldProcess:
         box.impair(spec, n, {"cmd"})  # the robots' commands come over their links
         box.subscribe(session, keys.all_robots("cmd"), "cmd")
         box.subscribe(session, keys.all_robots("vehicle"), "vehicle")
+        # A coordinator that missed a command of a tick the world went past asks for it here.
+        self._queryable = session.declare_queryable(keys.all_robots("cmd"), self._answer_command)
         participant.announce()
+
+    def _answer_command(self, query: zenoh.Query) -> None:
+        robot = key_robot(str(query.key_expr))
+        if robot is None or not 0 <= robot < self.node.model.n:
+            return
+        with self.p.mailbox.lock:
+            payload = self.node.command_payload(robot)
+        if payload is not None:
+            query.reply(self.p.keys.robot(robot, "cmd"), payload)
 
     def _on_alive(self, role: str, ident: str, up: bool) -> None:
         with self.p.mailbox.lock:

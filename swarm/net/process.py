@@ -54,6 +54,15 @@ class Participant:
         """Tell every process of the swarm to stop, naming this session as the one that asked."""
         self.out.put(self.keys.stop, wire.encode("stop", tick=tick, reason=reason), sourced=True)
 
+    def ask(self, key: str, kind: str) -> None:
+        """Query ``key``; its answers arrive in the mailbox like published messages of ``kind`` (checked the same)."""
+
+        def reply(answer: zenoh.Reply) -> None:
+            if answer.ok is not None:
+                self.mailbox.post(kind, str(answer.ok.key_expr), answer.ok.payload.to_bytes())
+
+        self.session.get(key, reply, timeout=5.0)
+
     def announce(self) -> None:
         """Hold this participant's liveliness token: it is up and subscribed."""
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.ident))

@@ -167,7 +167,7 @@ class Bus:
             elif isinstance(e, Unfollow):
                 self.following[int(who)].discard(e.robot)
             elif isinstance(e, Ask):
-                answer = self.coordinator.behavior_payload if e.robot is None else self._state_of(e.robot)
+                answer = self._answer(e)
                 if answer:
                     self._send([who], e.what, e.robot, answer)
             elif isinstance(e, Log):
@@ -175,8 +175,13 @@ class Bus:
             elif isinstance(e, Save) and self.coordinator.learning is not None:
                 self.coordinator.learning.checkpoint(self.coordinator.learning.learner, e.episodes)
 
-    def _state_of(self, robot: int) -> bytes | None:
-        return self.robots[robot].latest_state if robot in self.up else None
+    def _answer(self, ask: Ask) -> bytes | None:
+        """What the queryable of the asked would answer (a dead robot answers nothing)."""
+        if ask.robot is None:
+            return self.coordinator.behavior_payload
+        if ask.what == "cmd":
+            return self.world.command_payload(ask.robot)
+        return self.robots[ask.robot].latest_state if ask.robot in self.up else None
 
     def _deliver(self, d: Delivery) -> None:
         if d.to == "world":

@@ -37,7 +37,7 @@ from swarm.graphs import MIN_TEAM
 from swarm.learning import schedules
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model
-from swarm.nodes.effects import Effect, Put, Save
+from swarm.nodes.effects import Ask, Effect, Put, Save
 from swarm.nodes.team import Liveliness
 from swarm.policies import EpisodePolicy, Learner, Policy
 from swarm.robot import from_poses
@@ -187,6 +187,7 @@ class CoordinatorNode:
             self.waiting_since = now
             out.append(Put("behavior", None, self.behavior_payload))  # the very same bytes
             self._publish_params(self.tick, out)  # a robot may have missed them
+            out.extend(Ask("cmd", int(i)) for i in self._unheard_past())
         if now >= self.status_at:
             self.status_at = now + self.status_period
             out.append(Put("status", None, self.status()))
@@ -228,6 +229,17 @@ class CoordinatorNode:
         """Lockstep: this tick's commands are overdue (a robot may have missed the behavior or parameters)."""
         overdue = waited > self.emulator["resend_after"]
         return not self.realtime and self.epoch >= 0 and self.tick in self.envs and overdue
+
+    def _unheard_past(self) -> np.ndarray:
+        """Lockstep: the robots whose share of the awaited tick never came although the world went on past it
+        (so it had their commands — the robot may have died between its two sends, or the share was lost): the
+        world is asked for those commands, the robots cannot answer a tick they have left."""
+        if self.tick + 1 not in self.envs:
+            return np.zeros(0, dtype=int)  # the world waits too: it asks the silent robots again itself
+        heard = self.heard.get(self.tick, np.zeros(self.model.n, dtype=bool))
+        awaited = np.zeros(self.model.n, dtype=bool)
+        awaited[self._awaited()] = True
+        return np.flatnonzero(awaited & ~heard)
 
     def _publish_behavior(self, tick: int, out: list[Effect]) -> None:
         c, lib = self.c, self.model.library

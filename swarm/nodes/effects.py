@@ -31,8 +31,8 @@ class Unfollow:
 
 @dataclass(frozen=True)
 class Ask:
-    """Query for ``what`` (``state`` of robot ``robot``, or the running ``behavior``); the answer comes back as a
-    message of that kind."""
+    """Query for ``what`` (``state`` or ``cmd`` of robot ``robot``, or the running ``behavior``); the answer comes
+    back as a message of that kind. A robot's state is answered by the robot, its command by the world."""
 
     what: str
     robot: int | None

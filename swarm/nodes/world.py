@@ -60,6 +60,7 @@ class WorldNode:
         self.cmd_tick = np.full(n, -1)  # the tick of each robot's latest command
         self.cmd_at = np.full(n, -np.inf)  # when it arrived (s)
         self.cmd_horizon = np.zeros(n, dtype=int)  # steps after its tick that command is safe for (real time)
+        self.commands: dict[int, dict] = {}  # robot -> its newest command as it came (the coordinator may ask)
         self.lags = np.zeros((n, LAG_WINDOW), dtype=int)  # how stale each robot's applied commands were, lately
         self.stale = 0  # robot-ticks stopped because their command outlived its horizon
         self.ages = np.zeros(n)  # latest odometry -> command latency of each robot, s
@@ -104,6 +105,12 @@ class WorldNode:
         if not self.realtime:
             self._lockstep_step(at, out)
         return out
+
+    def command_payload(self, robot: int) -> bytes | None:
+        """Robot ``robot``'s newest command, encoded again, for a coordinator that missed it (lockstep: the world
+        went on to the next tick, so it had every command of the tick the coordinator waits on)."""
+        msg = self.commands.get(robot)
+        return None if msg is None else wire.encode("cmd", **msg)
 
     def wake_at(self) -> float | None:
         """When :meth:`tend` must run next: the end of the real-time tick (lockstep: whenever, a few times a
@@ -187,6 +194,7 @@ class WorldNode:
         if tick <= self.cmd_tick[i]:
             return  # an older or repeated command: a leftover of a tick already integrated
         self.cmd_tick[i], self.cmd_at[i], self.cmd_horizon[i] = tick, at, msg["horizon"]
+        self.commands[i] = msg
         self.v[0, i], self.omega[0, i] = msg["linear"], msg["angular"]
         sent = self.sent_at.get(tick)
         if sent is not None:
