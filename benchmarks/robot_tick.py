@@ -175,7 +175,7 @@ def measure(robots: int, per_process: int, seconds: float, clock: str, flame: Pa
                     for fmt, out in (("raw", work / f"{kind}.txt"), ("flamegraph", flame / f"flame-{kind}.svg")):
                         spies.append(
                             subprocess.Popen(
-                                ["py-spy", "record", "--pid", str(pid), "--duration", str(int(seconds))]
+                                ["py-spy", "record", "--pid", str(pid), "--duration", str(int(seconds)), "--gil"]
                                 + ["--rate", str(RATE), "--nonblocking", "--format", fmt, "--output", str(out)],
                                 stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL,
@@ -249,6 +249,8 @@ def main() -> None:
     if args.flame is not None:
         args.flame.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
+        if args.flame is not None:
+            tmp = str(args.flame)  # the raw stacks stay beside the flame graphs
         for n in args.robots:
             for row in measure(n, args.per_process, args.seconds, args.clock, args.flame, Path(tmp)):
                 print(json.dumps(row), flush=True)
