@@ -13,7 +13,8 @@ put, the node's other logic, the delivery of a message to the node (zenoh's
 callback into Python, the mailbox), and the rest. The CPU no sample of Python
 accounts for is zenoh's Rust runtime (its network threads, and the GIL's
 hand-offs). It prints one JSON line per N and kind, and with ``--flame DIR``
-writes one flame graph per kind (``DIR/flame-<kind>.svg``).
+writes one flame graph per kind (``DIR/flame-<kind>.svg``) and its collapsed
+stacks (``DIR/stacks-<kind>.txt``), of the last N measured.
 
 Also the memory of each robot process: RSS, USS (its own pages) and what its RSS
 is made of (shared libraries by name, the heap and anonymous memory).
@@ -172,7 +173,8 @@ def measure(robots: int, per_process: int, seconds: float, clock: str, flame: Pa
             if flame is not None:
                 for kind in ("robot", "world", "coordinator"):
                     pid = min(p for p, k in kinds.items() if k == kind)
-                    for fmt, out in (("raw", work / f"{kind}.txt"), ("flamegraph", flame / f"flame-{kind}.svg")):
+                    outputs = (("raw", flame / f"stacks-{kind}.txt"), ("flamegraph", flame / f"flame-{kind}.svg"))
+                    for fmt, out in outputs:
                         spies.append(
                             subprocess.Popen(
                                 ["py-spy", "record", "--pid", str(pid), "--duration", str(int(seconds)), "--gil"]
@@ -218,8 +220,8 @@ def measure(robots: int, per_process: int, seconds: float, clock: str, flame: Pa
             "cpu_ms_per_robot_tick": 1e3 * cpu / robot_ticks,
             "threads_ms_per_robot_tick": {k: round(1e3 * v / robot_ticks, 4) for k, v in threads.most_common()},
         }
-        raw = work / f"{kind}.txt"
-        if flame is not None and raw.exists():
+        raw = flame / f"stacks-{kind}.txt" if flame is not None else None
+        if raw is not None and raw.exists():
             counts, total = categorise(raw)
             one = [p for p in pids if p == min(pids)][0]
             one_cpu = sum(after[one].values()) - sum(before[one].values())
@@ -249,8 +251,6 @@ def main() -> None:
     if args.flame is not None:
         args.flame.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        if args.flame is not None:
-            tmp = str(args.flame)  # the raw stacks stay beside the flame graphs
         for n in args.robots:
             for row in measure(n, args.per_process, args.seconds, args.clock, args.flame, Path(tmp)):
                 print(json.dumps(row), flush=True)
