@@ -223,7 +223,7 @@ def measure(robots: int, per_process: int, seconds: float, clock: str, flame: Pa
         raw = flame / f"stacks-{kind}.txt" if flame is not None else None
         if raw is not None and raw.exists():
             counts, total = categorise(raw)
-            one = [p for p in pids if p == min(pids)][0]
+            one = min(pids)  # the process py-spy sampled
             one_cpu = sum(after[one].values()) - sum(before[one].values())
             ticks_of_one = robot_ticks / len(pids)  # the robot-ticks one process of the kind stands for
             python_s = total / RATE

@@ -40,10 +40,10 @@ class WorldProcess:
 
     def _answer_command(self, query: zenoh.Query) -> None:
         robot = key_robot(str(query.key_expr))
-        if robot is None or not 0 <= robot < self.node.model.n:
+        if robot is None:
             return
         with self.p.mailbox.lock:
-            payload = self.node.command_payload(robot)
+            payload = self.node.command_payload(robot)  # None for a robot it has no command of (or no such robot)
         if payload is not None:
             query.reply(self.p.keys.robot(robot, "cmd"), payload)
 
