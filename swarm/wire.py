@@ -18,9 +18,10 @@ import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any, Literal, TypedDict
 
 import msgpack
+import msgspec
 
 from swarm.mavlink import OPERATOR_MODES
 
@@ -36,9 +37,14 @@ class Rejected(ValueError):
         self.reason = reason
 
 
-# --- field checks -----------------------------------------------------------------
+# --- fields ------------------------------------------------------------------------
+#
+# Each field is a wire type, checked in C as the payload is decoded (msgspec: msgpack into a typed dict, so
+# a wrong type, a missing field, a fixed length or a negative count is found without a Python call per
+# value), and what no type can say, checked after in Python: finite numbers, robot ids inside the team, and
+# lengths of the team's size.
 
-Check = Callable[[Any, "Context"], Any]
+Count = Annotated[int, msgspec.Meta(ge=0)]
 
 
 @dataclass(frozen=True)
@@ -48,122 +54,103 @@ class Context:
     robots: int
 
 
-def _number(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise Rejected("wrong type", name)
+@dataclass(frozen=True)
+class Field:
+    """One field of a message: its wire type, and ``after(value, ctx)``, what its type cannot check (or None)."""
+
+    name: str
+    type: Any
+    after: Callable[[Any, Context], None] | None = None
+    finite: bool = False  # a real number: ``after`` only checks that it is finite
+
+
+def _finite(value: float, name: str) -> None:
     if not math.isfinite(value):
         raise Rejected("not finite", name)
-    return float(value)
 
 
-def _integer(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise Rejected("wrong type", name)
-    return value
+def _all_finite(values: list[float], name: str) -> None:
+    for value in values:
+        if not math.isfinite(value):
+            raise Rejected("not finite", name)
 
 
-def real(name: str) -> Check:
-    return lambda value, ctx: _number(value, name)
+def real(name: str) -> Field:
+    return Field(name, float, lambda value, ctx: _finite(value, name), finite=True)
 
 
-def count(name: str) -> Check:
+def count(name: str) -> Field:
     """A non-negative integer (ticks, epochs)."""
-
-    def check(value: Any, ctx: Context) -> int:
-        if _integer(value, name) < 0:
-            raise Rejected("out of range", name)
-        return value
-
-    return check
+    return Field(name, Count)
 
 
-def robot_id(name: str) -> Check:
-    def check(value: Any, ctx: Context) -> int:
-        if not 0 <= _integer(value, name) < ctx.robots:
+def robot_id(name: str) -> Field:
+    def after(value: int, ctx: Context) -> None:
+        if not 0 <= value < ctx.robots:
             raise Rejected("unknown robot", f"{name} = {value}")
-        return value
 
-    return check
-
-
-def sequence(name: str, item: Check, length: int | str | None = None) -> Check:
-    """A list whose entries pass ``item``; ``length`` a number, ``"robots"`` (the team size) or any."""
-
-    def check(value: Any, ctx: Context) -> list:
-        if not isinstance(value, (list, tuple)):
-            raise Rejected("wrong type", name)
-        want = ctx.robots if length == "robots" else length
-        if want is not None and len(value) != want:
-            raise Rejected("wrong shape", f"{name} has {len(value)} entries, not {want}")
-        return [item(entry, ctx) for entry in value]
-
-    return check
+    return Field(name, int, after)
 
 
-def floats(name: str, length: int | str) -> Check:
+def sequence(name: str, item: Field, length: int | str | None = None) -> Field:
+    """A list whose entries are ``item``; ``length`` a number, ``"robots"`` (the team size) or any."""
+    kind: Any = list[item.type]  # type: ignore[name-defined]
+    if isinstance(length, int):
+        kind = Annotated[kind, msgspec.Meta(min_length=length, max_length=length)]
+    each = item.after
+
+    def after(value: list, ctx: Context) -> None:
+        if length == "robots" and len(value) != ctx.robots:
+            raise Rejected("wrong shape", f"{name} has {len(value)} entries, not {ctx.robots}")
+        if item.finite:
+            _all_finite(value, name)
+        elif each is not None:
+            for entry in value:
+                each(entry, ctx)
+
+    return Field(name, kind, after if each is not None or length == "robots" else None)
+
+
+def floats(name: str, length: int | str) -> Field:
     """A list of finite numbers."""
     return sequence(name, real(name), length)
 
 
-def robot_ids(name: str, length: str | None = None) -> Check:
+def robot_ids(name: str, length: str | None = None) -> Field:
     return sequence(name, robot_id(name), length)
 
 
-def points(name: str, length: str | None = None) -> Check:
+def points(name: str, length: str | None = None) -> Field:
     """A list of ``[x, y]`` points (one per robot when ``length == "robots"``)."""
     return sequence(name, floats(name, 2), length)
 
 
-def matrix(name: str) -> Check:
+def matrix(name: str) -> Field:
     """A robots × robots table of finite numbers."""
     return sequence(name, floats(name, "robots"), "robots")
 
 
-def typed(name: str, kind: type) -> Check:
-    """A value of exactly this type (a string, a bool)."""
-
-    def check(value: Any, ctx: Context) -> Any:
-        if type(value) is not kind:
-            raise Rejected("wrong type", name)
-        return value
-
-    return check
+def text(name: str) -> Field:
+    return Field(name, str)
 
 
-def text(name: str) -> Check:
-    return typed(name, str)
+def flag(name: str) -> Field:
+    return Field(name, bool)
 
 
-def flag(name: str) -> Check:
-    return typed(name, bool)
+def episode_list(name: str) -> Field:
+    """The coordinator's finished episodes: maps of a few numbers (checked loosely: only shown)."""
+    return Field(name, list[dict[Any, Any]])
+
+
+def table(name: str) -> Field:
+    """A map of lists of numbers or a list of maps (status tables, shown only)."""
+    return Field(name, dict[Any, Any] | list[Any])
 
 
 # --- the messages -------------------------------------------------------------------
 
-
-def episode_list(name: str) -> Check:
-    """The coordinator's finished episodes: maps of a few numbers (checked loosely: only shown)."""
-
-    def check(value: Any, ctx: Context) -> list:
-        if not isinstance(value, list) or not all(isinstance(e, dict) for e in value):
-            raise Rejected("wrong type", name)
-        return value
-
-    return check
-
-
-def table(name: str) -> Check:
-    """A map of lists of numbers or a list of maps (status tables, shown only)."""
-
-    def check(value: Any, ctx: Context) -> Any:
-        if not isinstance(value, (dict, list)):
-            raise Rejected("wrong type", name)
-        return value
-
-    return check
-
-
-SCHEMAS: dict[str, dict[str, Check]] = {
+SCHEMAS: dict[str, dict[str, Field]] = {
     # world -> robot i, every tick: its own pose and the centres of the robots it senses.
     "odom": {
         "tick": count("tick"),
@@ -282,15 +269,47 @@ SCHEMAS: dict[str, dict[str, Check]] = {
 }
 
 
+_NAMES = {kind: frozenset(fields) for kind, fields in SCHEMAS.items()}
+
+
 def encode(kind: str, **fields: Any) -> bytes:
     """A payload of ``kind`` (checked against its schema before it leaves)."""
-    if kind not in SCHEMAS:
+    names = _NAMES.get(kind)
+    if names is None:
         raise KeyError(f"unknown message kind {kind!r}")
-    missing = set(SCHEMAS[kind]) - set(fields)
-    extra = set(fields) - set(SCHEMAS[kind])
-    if missing or extra:
+    if fields.keys() != names:
+        missing, extra = names - set(fields), set(fields) - names
         raise ValueError(f"{kind}: missing {sorted(missing)}, unexpected {sorted(extra)}")
     return msgpack.packb({"v": SCHEMA_VERSION, "k": kind, **fields}, use_bin_type=True)
+
+
+def _decoder(kind: str) -> msgspec.msgpack.Decoder:
+    """The compiled decoder of ``kind``: a typed dict of the version, the kind and the schema's fields."""
+    types = {"v": Literal[SCHEMA_VERSION], "k": Literal[kind]} | {n: f.type for n, f in SCHEMAS[kind].items()}
+    return msgspec.msgpack.Decoder(TypedDict(f"{kind}_payload", types))  # type: ignore[operator]
+
+
+_DECODERS = {kind: _decoder(kind) for kind in SCHEMAS}
+_AFTER = {kind: [(n, f.after) for n, f in fields.items() if f.after is not None] for kind, fields in SCHEMAS.items()}
+
+
+def _rejected(error: msgspec.ValidationError) -> Rejected:
+    """The reason label of what msgspec found wrong (its message names the check and where)."""
+    message = str(error)
+    if message.startswith("Object missing required field"):
+        name = message.split("`")[1]
+        return Rejected({"v": "wrong version", "k": "wrong kind"}.get(name, "missing field"), name)
+    path = message.rpartition(" - at `")[2].rstrip("`") if " - at `" in message else "$"
+    name = path[2:].partition("[")[0].partition(".")[0]
+    if name in ("v", "k"):
+        return Rejected("wrong version" if name == "v" else "wrong kind", message)
+    if path == "$" and message.startswith("Expected `object`"):
+        return Rejected("not a map")
+    if "of length" in message:
+        return Rejected("wrong shape", message)
+    if ">=" in message:
+        return Rejected("out of range", name)
+    return Rejected("wrong type", name or message)
 
 
 def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
@@ -298,20 +317,14 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
     if len(payload) > MAX_PAYLOAD:
         raise Rejected("oversized", f"{len(payload)} bytes")
     try:
-        data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except Exception:  # msgpack raises several types for garbage; all mean the same here
+        checked = _DECODERS[kind].decode(payload)
+    except msgspec.ValidationError as exc:
+        raise _rejected(exc) from None
+    except msgspec.DecodeError:  # garbage, truncated, trailing bytes: all mean the same here
         raise Rejected("not msgpack") from None
-    if not isinstance(data, dict):
-        raise Rejected("not a map")
-    if data.get("v") != SCHEMA_VERSION:
-        raise Rejected("wrong version", repr(data.get("v")))
-    if data.get("k") != kind:
-        raise Rejected("wrong kind", repr(data.get("k")))
-    checked: dict[str, Any] = {}
-    for name, check in SCHEMAS[kind].items():
-        if name not in data:
-            raise Rejected("missing field", name)
-        checked[name] = check(data[name], ctx)
+    del checked["v"], checked["k"]
+    for name, after in _AFTER[kind]:
+        after(checked[name], ctx)
     if kind == "odom" and len(checked["ids"]) != len(checked["centres"]):
         raise Rejected("wrong shape", "ids and centres differ in length")
     if kind == "override" and checked["mode"] not in OPERATOR_MODES:

@@ -14,7 +14,8 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -103,9 +104,13 @@ class Keys:
     """Key expressions of one swarm, all under its namespace (see docs/protocol.md)."""
 
     namespace: str
+    _made: dict = field(default_factory=dict, compare=False, repr=False)  # robot keys built so far: one per put
 
     def robot(self, robot: int | str, topic: str) -> str:
-        return f"{self.namespace}/robot/{robot}/{topic}"
+        key = self._made.get((robot, topic))
+        if key is None:
+            key = self._made[(robot, topic)] = f"{self.namespace}/robot/{robot}/{topic}"
+        return key
 
     def of(self, topic: str, robot: int | None) -> str:
         """The key a node's :class:`~swarm.nodes.effects.Put` names: robot ``robot``'s ``topic``, or with ``robot``
@@ -158,7 +163,7 @@ def source_of(sample: zenoh.Sample) -> str:
     return "unknown" if info is None else str(info.source_id.zid)
 
 
-@dataclass
+@dataclass(slots=True)
 class Received:
     """One good message: its kind, key, checked fields, when it arrived (monotonic s), and, for the
     :data:`SOURCED` kinds, the session it says it came from."""
@@ -264,6 +269,7 @@ class Mailbox:
                 return got
 
 
+@lru_cache(maxsize=4096)  # a process hears a few keys per robot, over and over
 def key_robot(key: str) -> int | None:
     """The robot a ``…/robot/<i>/…`` key names, or None."""
     parts = key.split("/")
