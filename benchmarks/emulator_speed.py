@@ -17,7 +17,11 @@ launching process, every other process a peer that met the others there):
   late ticks (a robot's command for the tick not in when the world integrated it)
   and the command latency (odometry out → command in, at the world) p50/p99.
 
-Robots are packed ``--per-process`` to a process (default: 1 up to 20 robots, 10 above).
+Robots are packed ``--per-process`` to a process (default: ``swarm up``'s own rule, one each up to 20
+robots, then shared by 20 processes), and the bare barrier packs them the same way. The swarm runs the
+convoy policy trained briefly for N (the behaviors it picks at N ≥ 20 are mostly formations, whose
+complete graphs make every robot hear every other: N² states a tick), or with ``--behavior NAME`` that
+behavior alone in every state (``cyclic_pursuit``: two neighbours a robot, however large the team).
 """
 
 from __future__ import annotations
@@ -41,9 +45,13 @@ from swarm.net.session import ZenohOptions, free_tcp_port
 BLOCK = zenoh.CongestionControl.BLOCK
 
 
-def _client(endpoint: str, mode: str = "peer") -> zenoh.Session:
-    """A session like the emulator's children: a peer that met the others at the router."""
-    return ZenohOptions(mode, (endpoint,)).open()
+MODE = "SWARM_BENCH_MODE"  # how the barrier's processes join: as swarm up's children would, for this N
+
+
+def _client(endpoint: str) -> zenoh.Session:
+    """A session like the emulator's children: a peer that met the others at the router (or, past
+    ``emulator.mesh_robots``, a client of the router)."""
+    return ZenohOptions(os.environ.get(MODE, "peer"), (endpoint,)).open()
 
 
 # --- the bare barrier ---------------------------------------------------------------------
@@ -136,12 +144,13 @@ def _groups(n: int, per: int) -> list[list[int]]:
     return [list(range(a, min(a + per, n))) for a in range(0, n, per)]
 
 
-def bare_barrier(n: int, per: int, seconds: float, exchange: bool = False) -> float:
+def bare_barrier(n: int, per: int, seconds: float, mode: str, exchange: bool = False) -> float:
     endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench{os.getpid()}"
     me = [sys.executable, __file__]
+    env = {**os.environ, MODE: mode}
     with ZenohOptions("router", (), (endpoint,)).open():
         echoes = [
-            subprocess.Popen([*me, "echo", endpoint, ns, ",".join(map(str, g)), str(n), str(int(exchange))])
+            subprocess.Popen([*me, "echo", endpoint, ns, ",".join(map(str, g)), str(n), str(int(exchange))], env=env)
             for g in _groups(n, per)
         ]
         try:
@@ -150,6 +159,7 @@ def bare_barrier(n: int, per: int, seconds: float, exchange: bool = False) -> fl
                 capture_output=True,
                 text=True,
                 timeout=seconds + 120,
+                env=env,
             )
         finally:
             for p in echoes:
@@ -230,14 +240,28 @@ def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict
     return result
 
 
+def one_behavior(model, name: str):
+    """A policy that runs behavior ``name`` in every state, at Θ's low end and Φ's centre, without tuning."""
+    from swarm.policies import ParameterStore, TrainedPolicy
+
+    lib = model.library
+    q = np.zeros((model.mission.n_states, len(lib.behaviors)))
+    q[:, lib.names.index(name)] = 1.0
+    return TrainedPolicy(
+        q, ParameterStore(np.full(len(lib.behaviors), lib.theta_lo), np.zeros(len(lib.behaviors), dtype=complex))
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--robots", type=int, nargs="+", default=[5, 20, 50])
+    parser.add_argument("--robots", type=int, nargs="+", default=[5, 20, 50, 100])
     parser.add_argument("--seconds", type=float, default=15.0)
     parser.add_argument("--per-process", type=int, default=None)
     parser.add_argument("--clocks", nargs="+", default=["lockstep", "realtime"])
+    parser.add_argument("--behavior", default=None, help="run this behavior alone in every state")
     args = parser.parse_args()
     from swarm import config, policy_file
+    from swarm.launcher.up import robots_per_process
     from swarm.model import Model
     from swarm.policy_file import PolicyFile
     from swarm.training import train
@@ -249,13 +273,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as work:
         for n in args.robots:
             model = Model.from_config(config.load("convoy", robots=n))
-            policy, _ = train(model, episodes=50, seed=0)
+            policy = one_behavior(model, args.behavior) if args.behavior else train(model, episodes=50, seed=0)[0]
             path = Path(work) / f"convoy{n}.json"
             policy_file.save(path, PolicyFile("convoy", model.table, policy, 0, 50), model)
-            per = args.per_process or (1 if n <= 20 else 10)
-            bare = bare_barrier(n, per, args.seconds)
-            exchange = bare_barrier(n, per, args.seconds, exchange=True)
-            row = {"robots": n, "per_process": per, "bare": bare, "bare_exchange": exchange}
+            per = args.per_process or robots_per_process(n, int(model.table["emulator"]["robot_processes"]))
+            mode = "client" if n > model.table["emulator"]["mesh_robots"] else "peer"
+            bare = bare_barrier(n, per, args.seconds, mode)
+            exchange = bare_barrier(n, per, args.seconds, mode, exchange=True)
+            row = {"robots": n, "per_process": per, "mode": mode, "behavior": args.behavior}
+            row |= {"bare": bare, "bare_exchange": exchange}
             if "lockstep" in args.clocks:
                 row["lockstep"] = emulator(n, per, "lockstep", args.seconds, path)
             if "realtime" in args.clocks:

@@ -194,4 +194,31 @@ def load(mission: str, config_file: Path | None = None, robots: int | None = Non
         table["mission"]["robots"] = robots
     if table["mission"]["robots"] < 2:
         raise SwarmError(f"--robots must be at least 2, got {table['mission']['robots']}")
+    hold_team(table)
     return validate(table)
+
+
+def arena_scale(table: Table) -> float:
+    """How much the arena must grow to hold the team (1: not at all); see :func:`hold_team`."""
+    lib, n = table["library"], table["mission"]["robots"]
+    smallest = lib["theta_min"] / (2.0 * math.sin(math.pi / n))  # circumradius of the polygon of side θ_min
+    return max(1.0, smallest / lib["circumradius_max"])
+
+
+def hold_team(table: Table) -> None:
+    """The arena holds the team: the one rule by which it grows with N (docs/model.md).
+
+    The library's formations are polygons of side θ ≥ θ_min, and ``library.circumradius_max``
+    is the room the arena gives one. Up to the team whose smallest polygon fits that room
+    (21 robots in the Robotarium's 3.2 m × 2 m) nothing changes; past it the arena and the
+    room grow by the same factor about the arena's centre, its aspect kept: the smallest
+    formation of the team fits as it does at 21, and random starts keep their spacing.
+    """
+    scale = arena_scale(table)
+    if scale <= 1.0 + 1e-9:  # a table already grown (the run's, read back by another process) stays as it is
+        return
+    arena, lib = table["arena"], table["library"]
+    for lo, hi in (("x_min", "x_max"), ("y_min", "y_max")):
+        middle = 0.5 * (arena[lo] + arena[hi])
+        arena[lo], arena[hi] = middle + scale * (arena[lo] - middle), middle + scale * (arena[hi] - middle)
+    lib["circumradius_max"] *= scale

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from importlib import resources
 
+import numpy as np
 import pytest
 
 from swarm import config
@@ -99,3 +100,28 @@ def test_relations_between_constants_are_checked(tmp_path):
     bad.write_text('[mission]\nkind = "box"\n')
     with pytest.raises(SwarmError, match="mission is 'convoy'"):
         config.load("convoy", bad)
+
+
+@pytest.mark.parametrize("mission", ["convoy", "box"])
+def test_the_arena_holds_the_team(mission):
+    """Up to 21 robots the Robotarium's 3.2 m × 2 m, bit for bit; past it the arena grows about its centre, aspect
+    kept, just enough for the team's smallest polygon (side θ_min) to fit the room a formation is given."""
+    shipped = config.defaults(mission)["arena"]
+    for n in (2, 5, 21):
+        assert config.load(mission, robots=n)["arena"] == shipped
+    previous = 3.2
+    for n in (22, 50, 100):
+        table = config.load(mission, robots=n)
+        arena, lib = table["arena"], table["library"]
+        width, height = arena["x_max"] - arena["x_min"], arena["y_max"] - arena["y_min"]
+        assert width > previous and width / height == pytest.approx(1.6)
+        assert arena["x_min"] + arena["x_max"] == pytest.approx(0.0) and arena["y_min"] + arena["y_max"] == 0.0
+        smallest = lib["theta_min"] / (2 * np.sin(np.pi / n))
+        assert smallest == pytest.approx(lib["circumradius_max"])  # just fits, as at 21 it nearly does
+        assert lib["circumradius_max"] / height == pytest.approx(0.7 / 2.0)  # the room grew with the arena
+        previous = width
+        Model.from_config(table)  # random starts fit: no "do not fit" refusal
+        # Read back by another process (the run's table), it stays as it is: the rule applies once.
+        again = config.validate(config.merge(config.defaults(mission), table, "the run"))
+        config.hold_team(again)
+        assert again["arena"] == arena

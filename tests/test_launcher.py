@@ -14,10 +14,23 @@ from pathlib import Path
 import psutil
 import pytest
 
-from conftest import SWARM, Children, SwarmWatch, engine_episode, last_json, leftovers, namespace, swarm_up
-from swarm import policy_file, wire
-from swarm.launcher.up import any_port, reachable, sweep_logs
+from conftest import (
+    SWARM,
+    Children,
+    SwarmWatch,
+    assert_the_engines_episode,
+    engine_episode,
+    last_json,
+    leftovers,
+    namespace,
+    swarm_up,
+)
+from swarm import config, policy_file, wire
+from swarm.launcher.up import any_port, reachable, robots_per_process, sweep_logs
+from swarm.model import Model
 from swarm.net.session import Keys, Outbox, ZenohOptions
+from swarm.policy_file import PolicyFile
+from swarm.training import train
 
 LOOPBACK = (ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1"))
 
@@ -353,4 +366,35 @@ def test_memory_stays_bounded_under_a_flood(policies):
         up.communicate(timeout=60)
     assert up.returncode == 0
     assert after <= 1.2 * before, (before / 1e6, after / 1e6)
+    assert leftovers(ns) == []
+
+
+def test_robots_share_processes_past_robot_processes():
+    """One process a robot up to emulator.robot_processes robots; past it ceil(N / that) robots to a process."""
+    assert [robots_per_process(n, 20) for n in (2, 5, 20, 21, 40, 41, 50, 100)] == [1, 1, 1, 2, 2, 3, 3, 5]
+
+
+def test_a_large_team_packs_its_robots_and_joins_as_clients(tmp_path):
+    """The layout of a big team, at five robots by its two constants (3 robots to a mesh, 2 robot processes): the
+    robots share two processes (3 + 2), every child is a client of the router (no mesh), none listens, and the
+    lockstep episode is still the engine's, tick for tick."""
+    table = config.merge(
+        config.load("box"), {"emulator": {"mesh_robots": 3, "robot_processes": 2}, "mission": {"duration": 3.0}}, "test"
+    )
+    model = Model.from_config(table)
+    policy, _ = train(model, episodes=10, seed=3)
+    path = tmp_path / "big.json"
+    policy_file.save(path, PolicyFile("box", model.table, policy, 3, 10), model)
+    ns, record = namespace(), tmp_path / "run.jsonl"
+    argv = up_box(ns, path, "--clock", "lockstep", "--episodes", "1", "--seed", "7", "--record", str(record))
+    with Children() as children:
+        up = children.start([*argv, "--json"])
+        procs = swarm_processes(up.pid, 4, timeout=60)[1:]  # coordinator, world, two robot processes
+        lines = [" ".join(p.cmdline()) for p in procs]
+        agents = sorted(line.partition("--ids ")[2].split()[0] for line in lines if " agent " in line)
+        assert agents == ["0,1,2", "3,4"], lines
+        assert all("--mode client" in line and "--listen" not in line for line in lines), lines
+        out, err = up.communicate(timeout=120)
+    assert up.returncode == 0, err
+    assert_the_engines_episode(record, path, 7)
     assert leftovers(ns) == []

@@ -7,7 +7,7 @@ import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import typer
 
@@ -34,8 +34,11 @@ def up_command(
     remote_agents: str | None = typer.Option(
         None, "--remote-agents", help="robots started elsewhere (swarm agent --id I --connect ...): 3,4"
     ),
-    per_process: int = typer.Option(
-        1, "--robots-per-process", help="robots hosted by each agent process (each still its own participant)"
+    per_process: Optional[int] = typer.Option(
+        None,
+        "--robots-per-process",
+        help="robots hosted by each agent process, each still its own participant (default: one each up to "
+        "emulator.robot_processes robots, then shared evenly)",
     ),
     record: Path | None = typer.Option(
         None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"
@@ -58,13 +61,14 @@ def up_command(
 ) -> None:
     """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
     from swarm.launcher.mains import parse_ids
-    from swarm.launcher.up import UpPlan, keep_logs, make_logs, open_router, run_swarm
+    from swarm.launcher.up import UpPlan, keep_logs, make_logs, open_router, robots_per_process, run_swarm
     from swarm.launcher.view import Reporter
     from swarm.run import check_clock, check_links
 
     # Every option is checked here, before any training, router or process.
     check_run(run.episodes or 0, 0, run.seed or 0, train_episodes)
-    check_count(per_process, "--robots-per-process", 1)
+    if per_process is not None:
+        check_count(per_process, "--robots-per-process", 1)
     check_clock(run.clock, run.speed)
     check_links(run.drop, run.delay / 1e3, run.jitter / 1e3, run.clock)
     if record is not None:
@@ -109,7 +113,8 @@ def up_command(
             zenoh_config,
             record,
             workdir,
-            per_process,
+            per_process or robots_per_process(model.n, int(model.table["emulator"]["robot_processes"])),
+            mesh=int(model.table["emulator"]["mesh_robots"]),
             watch_env=reporter.live is not None,
             lease=lease,
             member_config=member_config,

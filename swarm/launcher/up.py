@@ -81,11 +81,18 @@ class UpPlan:
     zenoh_config: Path | None = None
     record: Path | None = None
     workdir: Path = Path(".")
-    per_process: int = 1
+    per_process: int = 1  # robots to an agent process (robots_per_process)
+    mesh: int = 1000  # up to this many robots the processes are peers, past it clients (emulator.mesh_robots)
     watch_env: bool = True
     lease: float | None = None
     member_config: Path | None = None  # the children's zenoh config; they are then clients of the router
     episodes: int = 0  # the episodes asked for (0: until stopped)
+
+
+def robots_per_process(robots: int, processes: int) -> int:
+    """How many robots share an agent process by default: one each while the team has at most ``processes``
+    (``emulator.robot_processes``), past it ``ceil(robots / processes)``."""
+    return max(1, -(-robots // processes))
 
 
 @dataclass
@@ -190,14 +197,16 @@ def run_swarm(plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], No
     # Peers: after meeting at the router they talk directly, a transit less per message than as clients.
     # They listen only on the router's interfaces (zenoh's own default is every interface).
     # With a member config (credentials, access control) they are clients: every message passes the router,
-    # where access control is enforced, and no participant listens for links of its own.
+    # where access control is enforced, and no participant listens for links of its own. So they are too in a
+    # team past plan.mesh robots: a mesh of N sessions is N²/2 links.
     member = plan.member_config or plan.zenoh_config
-    common = ["--mode", "client" if plan.member_config else "peer", "--namespace", plan.namespace]
+    clients = plan.member_config is not None or plan.robots > plan.mesh
+    common = ["--mode", "client" if clients else "peer", "--namespace", plan.namespace]
     if plan.lease is not None:
         common += ["--lease", str(plan.lease)]
     for endpoint in connect:
         common += ["--connect", endpoint]
-    if not plan.member_config:
+    if not clients:
         for endpoint in dict.fromkeys(any_port(e) for e in plan.listen):
             common += ["--listen", endpoint]
     if member is not None:
