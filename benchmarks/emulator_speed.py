@@ -229,12 +229,16 @@ def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict
         got = list(arrivals)
     skip = len(got) // 10  # the first ticks include the processes warming up
     window = got[skip:]
+    if len(window) < 2 or window[-1][0] <= window[0][0]:  # it did not tick (or once) in the window
+        return {"ticks_per_s": 0.0, "ticks": len(window), "late_fraction": float("nan")}
     (t0, m0), (t1, m1) = window[0], window[-1]
     result = {"ticks_per_s": (m1["tick"] - m0["tick"]) / (t1 - t0), "ticks": m1["tick"] - m0["tick"]}
     if clock == "realtime":
         result["late_fraction"] = (m1["late"] - m0["late"]) / max(m1["tick"] - m0["tick"], 1)
         ages = np.concatenate([np.asarray(m["ages"]) for _, m in window if "ages" in m])
         ages = ages[ages > 0]
+        if not ages.size:
+            return result
         result["age_p50_ms"] = float(np.percentile(ages, 50) * 1e3)
         result["age_p99_ms"] = float(np.percentile(ages, 99) * 1e3)
     return result
@@ -267,7 +271,7 @@ def main() -> None:
     from swarm.training import train
 
     print(
-        f"{'N':>3} {'per':>3} {'bare ticks/s':>12} {'bare+exchange':>13} {'lockstep':>9} {'ratio':>6} "
+        f"{'N':>3} {'per':>3} {'bare ticks/s':>12} {'bare+exchange':>13} {'lockstep':>9} {'÷ exch':>6} "
         f"{'late %':>7} {'p50 ms':>7} {'p99 ms':>7}"
     )
     with tempfile.TemporaryDirectory() as work:
@@ -289,7 +293,7 @@ def main() -> None:
             lock = row.get("lockstep", {}).get("ticks_per_s", float("nan"))
             rt = row.get("realtime", {})
             print(
-                f"{n:>3} {per:>3} {bare:>12.0f} {exchange:>13.0f} {lock:>9.0f} {lock / bare:>6.2f} "
+                f"{n:>3} {per:>3} {bare:>12.0f} {exchange:>13.0f} {lock:>9.0f} {lock / exchange:>6.2f} "
                 f"{100 * rt.get('late_fraction', float('nan')):>7.2f} {rt.get('age_p50_ms', float('nan')):>7.2f} "
                 f"{rt.get('age_p99_ms', float('nan')):>7.2f}",
                 flush=True,
