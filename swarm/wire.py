@@ -56,12 +56,11 @@ class Context:
 
 @dataclass(frozen=True)
 class Field:
-    """One field of a message: its wire type, and ``after(value, ctx)``, what its type cannot check (or None)."""
+    """One field of a message: its wire type, and ``after(value, ctx)``, what its type cannot check (or None).
+    (Its name is its key in :data:`SCHEMAS`; the checks that report it hold it themselves.)"""
 
-    name: str
     type: Any
     after: Callable[[Any, Context], None] | None = None
-    finite: bool = False  # a real number: ``after`` only checks that it is finite
 
 
 def _finite(value: float, name: str) -> None:
@@ -76,12 +75,12 @@ def _all_finite(values: list[float], name: str) -> None:
 
 
 def real(name: str) -> Field:
-    return Field(name, float, lambda value, ctx: _finite(value, name), finite=True)
+    return Field(float, lambda value, ctx: _finite(value, name))
 
 
 def count(name: str) -> Field:
     """A non-negative integer (ticks, epochs)."""
-    return Field(name, Count)
+    return Field(Count)
 
 
 def robot_id(name: str) -> Field:
@@ -89,7 +88,7 @@ def robot_id(name: str) -> Field:
         if not 0 <= value < ctx.robots:
             raise Rejected("unknown robot", f"{name} = {value}")
 
-    return Field(name, int, after)
+    return Field(int, after)
 
 
 def sequence(name: str, item: Field, length: int | str | None = None) -> Field:
@@ -102,13 +101,13 @@ def sequence(name: str, item: Field, length: int | str | None = None) -> Field:
     def after(value: list, ctx: Context) -> None:
         if length == "robots" and len(value) != ctx.robots:
             raise Rejected("wrong shape", f"{name} has {len(value)} entries, not {ctx.robots}")
-        if item.finite:
+        if item.type is float:  # a list of reals: one loop, not a call per entry
             _all_finite(value, name)
         elif each is not None:
             for entry in value:
                 each(entry, ctx)
 
-    return Field(name, kind, after if each is not None or length == "robots" else None)
+    return Field(kind, after if each is not None or length == "robots" else None)
 
 
 def floats(name: str, length: int | str) -> Field:
@@ -131,21 +130,21 @@ def matrix(name: str) -> Field:
 
 
 def text(name: str) -> Field:
-    return Field(name, str)
+    return Field(str)
 
 
 def flag(name: str) -> Field:
-    return Field(name, bool)
+    return Field(bool)
 
 
 def episode_list(name: str) -> Field:
     """The coordinator's finished episodes: maps of a few numbers (checked loosely: only shown)."""
-    return Field(name, list[dict[Any, Any]])
+    return Field(list[dict[Any, Any]])
 
 
 def table(name: str) -> Field:
     """A map of lists of numbers or a list of maps (status tables, shown only)."""
-    return Field(name, dict[Any, Any] | list[Any])
+    return Field(dict[Any, Any] | list[Any])
 
 
 # --- the messages -------------------------------------------------------------------

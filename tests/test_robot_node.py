@@ -195,3 +195,14 @@ def test_an_operators_hold_stops_it_while_the_bridge_is_up_and_is_logged_with_it
     (cmd,) = commands(held)
     assert (cmd["linear"], cmd["angular"]) == (0.0, 0.0) and cmd["share"] > 0.0  # its share is the behavior's
     assert Log("robot 0: override hold, from session abc123 (bridge/gcs)") in held
+
+
+def test_news_older_than_max_lag_still_drives_the_robot_for_max_lag_steps():
+    """Real time: with odometry saying its commands were applied 15 steps late, the robot still moves, safe for
+    max_lag steps (the world stops a command applied later than that): not standing still for good."""
+    n = node("realtime")
+    n.receive("behavior", ring(), 10.0)
+    n.receive("params", params(0), 10.0)
+    (cmd,) = commands(n.receive("odom", dict(odom(0), lag=15), 10.0) + n.tend(10.0 + n.model.dt))
+    assert cmd["horizon"] == n.max_lag == 10
+    assert abs(cmd["linear"]) + abs(cmd["angular"]) > 0.0

@@ -1,4 +1,4 @@
-"""``swarm up``: a whole swarm — router, coordinator, world, a process per robot — with a live view."""
+"""``swarm up``: a whole swarm — router, coordinator, world, the robots' processes — with a live view."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def up_command(
     train_episodes: int | None = TrainEpisodesOpt,
     run: Any = None,  # the run's options (see run_options)
 ) -> None:
-    """Start a whole swarm: coordinator, world and a process per robot over Zenoh, with a live view."""
+    """Start a whole swarm: coordinator, world and the robots' processes over Zenoh, with a live view."""
     from swarm.launcher.mains import parse_ids
     from swarm.launcher.up import UpPlan, keep_logs, make_logs, open_router, robots_per_process, run_swarm
     from swarm.launcher.view import Reporter

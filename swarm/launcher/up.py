@@ -1,9 +1,10 @@
 """``swarm up``: a whole swarm on this machine (and robots on others), watched, then stopped cleanly.
 
 The launcher holds the swarm's Zenoh router (a session in router mode on a free
-loopback port, or on ``--listen``), starts the coordinator, the world and one
-process per robot as children connected to it (as peers; as clients with a
-``--member-config``), shows what the
+loopback port, or on ``--listen``), starts the coordinator, the world and the
+robots' processes (one each up to ``emulator.robot_processes`` robots, then shared:
+:func:`robots_per_process`) as children connected to it (as peers; as clients with a
+``--member-config`` or past ``emulator.mesh_robots`` robots), shows what the
 coordinator and world publish, and stops everything when the run's episodes are
 done or on Ctrl-C / SIGTERM: a stop message first, then SIGTERM, then SIGKILL,
 each after a bounded wait, and every child reaped.

@@ -275,11 +275,11 @@ class RobotNode:
             seen[ids] = centres[:, 0] + 1j * centres[:, 1]
             sensed[ids] = True
         seen[i] = self.centre
-        # As stale as its commands have lately been when the world applied them; one staler is stopped by the world.
-        lag = odom["lag"] if self.realtime else 0
-        if lag > self.max_lag:  # what it knows is too old to keep anyone safe with: stale is safe, stop
-            self._command(k, run.epoch, 0.0, 0.0, share, out, horizon=self.max_lag)
-            return
+        # Safe for as many steps as its commands have lately been stale when the world applied them, but for no
+        # more than max_lag (past it the inflated safety distance would bind beyond the sensing range): a command
+        # the world would apply later than its horizon, it stops instead. So a robot whose news is sometimes too
+        # old stops on those ticks only, not for all the ticks its stalest command is remembered.
+        lag = min(odom["lag"], self.max_lag) if self.realtime else 0
         v, omega = robot_speeds(self._aged(lag), u, self.centre, complex(self.head[0]), seen, sensed)
         self._command(k, run.epoch, v, omega, share, out, horizon=lag)
 
