@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
 from rich.console import Console
 
 from conftest import make_model
@@ -80,3 +82,37 @@ def test_the_health_line_turns_red_within_a_second_of_real_time_not_held():
     assert "p50 20 ms" in line.plain and "p99 196 ms" in line.plain
     health.update(_env(41, 31, contacts=1), 2.0)
     assert health.unsafe()
+
+
+def _team_env(n: int, tick: int, spread: float) -> dict:
+    angles = 2 * np.pi * np.arange(n) / n
+    poses = [[spread * np.cos(a), spread * np.sin(a), float(a)] for a in angles]
+    return dict(
+        tick=tick, episode=0, step=tick, mission="box", point=[0.5, 0.5], poses=poses, ages=[0.01] * n,
+        late=0, min_separation=0.3, collisions=0, contacts=0,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("robots,rows", [(5, 5), (20, 20), (50, 10), (100, 10)])
+def test_the_robots_table_stays_readable_for_large_teams(robots, rows):
+    """A row per robot up to 20; past it ten rows, one per group, covering every robot once; the arena still
+    drawn; nothing wider than the terminal."""
+    reporter = Reporter(make_model("box", robots=robots), live=False, quiet=True)
+    team = list(range(robots))
+    status = _status(shares=[1e-3] * robots, alive={"world": True, "robots": team}, team=team)
+    console = Console(width=160, record=True)
+    reporter.render(status, _team_env(robots, 10, 1.0), {i: True for i in range(robots)})
+    console.print(reporter.render(status, _team_env(robots, 12, 1.01), {i: i != 3 for i in range(robots)}))
+    shown = console.export_text()
+    assert all(len(line) <= 160 for line in shown.splitlines())
+    assert "box  episode 0" in shown  # the arena's panel
+    table = reporter._robots(_team_env(robots, 14, 1.02), status, {i: i != 3 for i in range(robots)})
+    assert table.row_count == rows
+    first = table.columns[0]._cells
+    if robots <= 20:
+        assert first == [str(i) for i in range(robots)]
+    else:
+        size = robots // rows
+        assert first == [f"{a}–{a + size - 1}" for a in range(0, robots, size)]
+        assert table.columns[-1]._cells[0] == f"[red]{size - 1}/{size}[/red]"  # robot 3 is down
+        assert table.columns[6]._cells[0] == f"{size * 1e-3:.2e}"  # the group's summed share

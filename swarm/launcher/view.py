@@ -1,7 +1,8 @@
 """What ``swarm up`` and ``swarm status`` show: a live view on a terminal, plain log lines elsewhere.
 
 The live view (rich) draws the arena with the robots and the target or box and
-goal, a row per robot (pose, v, ω, energy share, message age, alive), the
+goal, a row per robot (pose, v, ω, energy share, message age, alive; past 20
+robots a row per group of them), the
 running behavior with θ, φ and its energy against ε over time, the Q-table as a
 heat map, the episodes' returns, and the switch log. Everything comes from the
 coordinator's status and the world's environment messages.
@@ -26,6 +27,8 @@ from swarm.health import HEALTH_WINDOW
 from swarm.model import Model
 
 ARENA_COLUMNS, ARENA_ROWS = 48, 15
+ROBOT_ROWS = 20  # robots listed a row each up to this many; past it, in groups
+GROUP_ROWS = 10  # the groups a larger team is shown in (100 robots: 10 to a row)
 SIDE_BY_SIDE = 150  # terminal columns from which the two halves of the view sit side by side
 SPARK = "▁▂▃▄▅▆▇█"
 HEAT = ["grey23", "blue", "cyan", "green", "yellow", "red"]
@@ -219,31 +222,45 @@ class Reporter:
         return Text("\n".join("".join(row) for row in grid))
 
     def _robots(self, env: dict, status: dict | None, alive: dict[int, bool]) -> Table:
-        table = Table(title="robots", expand=False)
-        for column in ("id", "x", "y", "ψ", "v", "ω", "share", "age ms", "alive"):
+        """A row per robot; past :data:`ROBOT_ROWS` robots a row per group of them (:data:`GROUP_ROWS` groups):
+        the group's mean pose and speeds, its summed energy share, its oldest message and how many are alive."""
+        n = self.model.n
+        size = 1 if n <= ROBOT_ROWS else -(-n // GROUP_ROWS)
+        table = Table(title="robots" if size == 1 else f"robots, {size} to a row", expand=False)
+        for column in ("id" if size == 1 else "ids", "x", "y", "ψ", "v", "ω", "share", "age ms", "alive"):
             table.add_column(column, justify="right")
-        shares = status["shares"] if status is not None else [0.0] * self.model.n
+        poses = np.asarray(env["poses"], dtype=float)
+        shares = np.asarray(status["shares"] if status is not None else [0.0] * n, dtype=float)
+        ages = np.asarray(env["ages"], dtype=float)
         before = self.prev_env
-        prev = dict(enumerate(before["poses"])) if before else {}
-        dt = self.model.dt
         gap = env["tick"] - before["tick"] if before else 0
-        same = before is not None and before["episode"] == env["episode"] and gap > 0
-        for i, pose in enumerate(env["poses"]):
-            v = w = float("nan")
-            if same:  # speeds from the poses drawn last time (the view samples ticks, it does not see each)
-                old = prev[i]
-                v = math.hypot(pose[0] - old[0], pose[1] - old[1]) / (gap * dt)
-                w = math.remainder(pose[2] - old[2], 2 * math.pi) / (gap * dt)
+        v = w = np.full(n, np.nan)
+        if before is not None and before["episode"] == env["episode"] and gap > 0:
+            # Speeds from the poses drawn last time (the view samples ticks, it does not see each).
+            old = np.asarray(before["poses"], dtype=float)
+            v = np.hypot(*(poses[:, :2] - old[:, :2]).T) / (gap * self.model.dt)
+            w = np.remainder(poses[:, 2] - old[:, 2] + np.pi, 2 * np.pi) - np.pi
+            w = w / (gap * self.model.dt)
+        for a in range(0, n, size):
+            rows = slice(a, min(a + size, n))
+            ids = range(a, rows.stop)
+            up = [alive.get(i) for i in ids]
+            if size == 1:
+                shown = {True: "yes", False: "[red]no[/red]", None: "?"}[up[0]]
+            else:
+                count = sum(u is True for u in up)
+                shown = f"{count}/{len(up)}" if count == len(up) else f"[red]{count}/{len(up)}[/red]"
+            speed, turn = float(np.mean(v[rows])), float(np.mean(w[rows]))
             table.add_row(
-                str(i),
-                f"{pose[0]:+.2f}",
-                f"{pose[1]:+.2f}",
-                f"{pose[2]:+.2f}",
-                "—" if math.isnan(v) else f"{v:.3f}",
-                "—" if math.isnan(w) else f"{w:+.2f}",
-                f"{shares[i]:.2e}",
-                f"{1e3 * env['ages'][i]:.1f}",
-                {True: "yes", False: "[red]no[/red]", None: "?"}[alive.get(i)],
+                str(a) if size == 1 else f"{a}–{rows.stop - 1}",
+                f"{np.mean(poses[rows, 0]):+.2f}",
+                f"{np.mean(poses[rows, 1]):+.2f}",
+                f"{poses[a, 2]:+.2f}" if size == 1 else "·",
+                "—" if math.isnan(speed) else f"{speed:.3f}",
+                "—" if math.isnan(turn) else f"{turn:+.2f}",
+                f"{np.sum(shares[rows]):.2e}",
+                f"{1e3 * np.max(ages[rows]):.1f}",
+                shown,
             )
         self.prev_env = env
         return table
