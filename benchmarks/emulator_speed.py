@@ -199,6 +199,7 @@ def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict
         str(per),
         "--json",
     ]
+    launched = time.monotonic()
     up = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     arrivals: list[tuple[float, dict]] = []
     lock = threading.Lock()
@@ -227,12 +228,15 @@ def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict
             up.communicate()
     with lock:
         got = list(arrivals)
+    if not got:
+        return {"ticks_per_s": 0.0, "ticks": 0, "start_s": float("nan")}
+    start = got[0][0] - launched  # swarm up started → the world's first tick (the policy is given: no training)
     skip = len(got) // 10  # the first ticks include the processes warming up
     window = got[skip:]
     if len(window) < 2 or window[-1][0] <= window[0][0]:  # it did not tick (or once) in the window
-        return {"ticks_per_s": 0.0, "ticks": len(window), "late_fraction": float("nan")}
+        return {"ticks_per_s": 0.0, "ticks": len(window), "start_s": start, "late_fraction": float("nan")}
     (t0, m0), (t1, m1) = window[0], window[-1]
-    result = {"ticks_per_s": (m1["tick"] - m0["tick"]) / (t1 - t0), "ticks": m1["tick"] - m0["tick"]}
+    result = {"ticks_per_s": (m1["tick"] - m0["tick"]) / (t1 - t0), "ticks": m1["tick"] - m0["tick"], "start_s": start}
     if clock == "realtime":
         result["late_fraction"] = (m1["late"] - m0["late"]) / max(m1["tick"] - m0["tick"], 1)
         ages = np.concatenate([np.asarray(m["ages"]) for _, m in window if "ages" in m])

@@ -26,7 +26,8 @@ import msgspec
 from swarm.mavlink import OPERATOR_MODES
 
 SCHEMA_VERSION = 1
-MAX_PAYLOAD = 64 * 1024  # bytes: a behavior message for 50 robots is ~25 kB
+MAX_PAYLOAD = 64 * 1024  # bytes: any message but a behavior (an env message for 1000 robots is ~40 kB)
+TABLE_ENTRY = 10  # bytes a behavior's two robots × robots tables may take per entry (a msgpack float is 9)
 
 
 class Rejected(ValueError):
@@ -311,9 +312,15 @@ def _rejected(error: msgspec.ValidationError) -> Rejected:
     return Rejected("wrong type", name or message)
 
 
+def max_payload(kind: str, ctx: Context) -> int:
+    """The most bytes a payload of ``kind`` may have: :data:`MAX_PAYLOAD`, and for a behavior room for its two
+    robots × robots tables on top (100 robots: ~200 kB), which grow with the team's square."""
+    return MAX_PAYLOAD + (2 * TABLE_ENTRY * ctx.robots**2 if kind == "behavior" else 0)
+
+
 def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
     """The checked fields of a payload expected to be of ``kind``; raises :class:`Rejected`."""
-    if len(payload) > MAX_PAYLOAD:
+    if len(payload) > max_payload(kind, ctx):
         raise Rejected("oversized", f"{len(payload)} bytes")
     try:
         checked = _DECODERS[kind].decode(payload)

@@ -158,3 +158,22 @@ def test_the_reject_counter():
     assert counter.add("not msgpack") is False
     counter.add("unknown robot")
     assert counter.total == 3 and counter.counts["not msgpack"] == 2
+
+
+def test_a_behavior_for_a_large_team_fits_and_one_past_its_size_does_not():
+    """A behavior's tables grow with the team's square: 100 robots' (~180 kB) pass; past the room for them, and any
+    other kind past 64 kB, is oversized."""
+    n = 100
+    ctx = Context(n)
+    table = [[1.0] * n for _ in range(n)]
+    big = dict(
+        GOOD["behavior"], adjacency=table, lengths2=table, leader_gain=[0.0] * n, prev=list(range(n)),
+        next=list(range(n)), members=list(range(n)),
+    )  # fmt: skip
+    payload = encode("behavior", **big)
+    assert len(payload) > wire.MAX_PAYLOAD
+    assert decode("behavior", payload, ctx)["adjacency"] == table
+    with pytest.raises(Rejected, match="oversized"):
+        decode("behavior", payload + b"\x00" * wire.max_payload("behavior", ctx), ctx)
+    with pytest.raises(Rejected, match="oversized"):
+        decode("state", b"\x00" * (wire.MAX_PAYLOAD + 1), ctx)
