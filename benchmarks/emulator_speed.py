@@ -42,7 +42,7 @@ import zenoh
 
 from swarm.net.session import ZenohOptions, free_tcp_port
 
-BLOCK = zenoh.CongestionControl.BLOCK
+BLOCK = zenoh.CongestionControl.BLOCK  # and not express: as the emulator's publishers (swarm.net.session.Outbox)
 
 
 MODE = "SWARM_BENCH_MODE"  # how the barrier's processes join: as swarm up's children would, for this N
@@ -67,8 +67,8 @@ def echo(endpoint: str, ids: list[int], ns: str, n: int, exchange: bool) -> None
     inbox: queue.SimpleQueue[tuple[str, int, bytes]] = queue.SimpleQueue()
     pubs, states, subs = {}, {}, []
     for s, i in zip(sessions, ids):
-        pubs[i] = s.declare_publisher(f"{ns}/robot/{i}/cmd", congestion_control=BLOCK, express=True)
-        states[i] = s.declare_publisher(f"{ns}/robot/{i}/state", congestion_control=BLOCK, express=True)
+        pubs[i] = s.declare_publisher(f"{ns}/robot/{i}/cmd", congestion_control=BLOCK)
+        states[i] = s.declare_publisher(f"{ns}/robot/{i}/state", congestion_control=BLOCK)
         subs.append(
             s.declare_subscriber(
                 f"{ns}/robot/{i}/odom", lambda sample, i=i: inbox.put(("odom", i, sample.payload.to_bytes()))
@@ -107,7 +107,7 @@ def echo(endpoint: str, ids: list[int], ns: str, n: int, exchange: bool) -> None
 def barrier_world(endpoint: str, n: int, ns: str, seconds: float) -> None:
     """The world of the barrier: prints ticks/s over ``seconds``."""
     with _client(endpoint) as s:
-        pubs = [s.declare_publisher(f"{ns}/robot/{i}/odom", congestion_control=BLOCK, express=True) for i in range(n)]
+        pubs = [s.declare_publisher(f"{ns}/robot/{i}/odom", congestion_control=BLOCK) for i in range(n)]
         inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         sub = s.declare_subscriber(
             f"{ns}/robot/*/cmd", lambda sample: inbox.put((str(sample.key_expr), sample.payload.to_bytes()))

@@ -292,10 +292,10 @@ class Outbox:
         so that whoever obeys them can say who asked)."""
         publisher = self._publishers.get(key)
         if publisher is None:
-            # BLOCK: lockstep must not lose a sample; express: send at once, do not wait to batch.
-            publisher = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
-            )
+            # BLOCK: lockstep must not lose a sample. Not express: zenoh sends at once on an idle link and batches
+            # only what queues behind a busy one (50 robots: lockstep 17 → 21 ticks/s, real-time command age
+            # p50 444 → 87 ms; 5 and 20 robots alike within the noise; docs/benchmarks.md).
+            publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
             self._publishers[key] = publisher
         if sourced:
             self._sent += 1
