@@ -35,7 +35,9 @@ def hostile(rng: np.random.Generator, keys: Keys, count: int) -> list[tuple[str,
     """``count`` payloads no process may accept, on the keys the swarm listens to."""
     targets = [keys.robot(i, part) for i in range(N) for part in ("odom", "state", "cmd", "override")]
     targets += [keys.behavior, keys.params, keys.env, keys.status]
-    good = wire.encode("cmd", tick=3, epoch=0, robot=0, linear=0.1, angular=0.0, share=0.5, rejected=0)
+    good = wire.encode(
+        "cmd", tick=3, epoch=0, robot=0, linear=0.1, angular=0.0, share=0.5, rejected=0, horizon=0, sights=[]
+    )
     out = []
     for _ in range(count):
         how = rng.random()

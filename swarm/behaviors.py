@@ -26,6 +26,8 @@ from swarm.errors import SwarmError
 from swarm.robot import Arena, centroid
 
 BEHAVIORS = ("static_formation", "formation_with_leader", "cyclic_pursuit", "leader_follower", "triangulation_coverage")
+# Behaviors past the paper's five, which a mission may add to its library.
+EXTRA_BEHAVIORS = ("sweep",)
 
 TWO_PI = 2.0 * np.pi
 
@@ -40,7 +42,9 @@ class Behavior:
     ``follows_phi`` says the equilibrium centroid moves with φ, ``led`` that it sits
     at φ plus the team's current offset from its leader (φ is the leader's goal).
     ``ordering`` names how robots take slots when the behavior starts (see
-    :func:`start_graph`).
+    :func:`start_graph`). ``sweeps`` marks a behavior whose φ is not tuned but runs
+    along the library's sweep lanes over Φ (:meth:`Library.sweep_point`), every robot
+    pulling the team's centroid to it (:func:`centroid_terms`).
     """
 
     name: str
@@ -52,6 +56,7 @@ class Behavior:
     follows_phi: bool
     led: bool
     ordering: str
+    sweeps: bool = False
 
     @property
     def spread(self) -> float:
@@ -64,10 +69,16 @@ def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavio
     gain = np.zeros(n)
     gain[leader] = leader_gain
     none = np.zeros(n)
-    if name in ("static_formation", "formation_with_leader"):
+    if name in ("static_formation", "formation_with_leader", "sweep"):
+        # The sweep is the formation with leader whose leader's goal φ runs along the sweep lanes.
         adj, template = graphs.complete(n), graphs.polygon(n)
-        led = name == "formation_with_leader"
+        led = name != "static_formation"
         lengths = graphs.edge_lengths(adj, template)
+        if name == "sweep":
+            # Every robot pulls the team's centroid to φ: a led formation's centroid moves at only k_l/N times
+            # its leader's lag (the consensus terms sum to zero over the team) and sits off the lane by the
+            # leader's offset. The gain is set by the library (``sweep.gain``), zero here.
+            return Behavior(name, adj, lengths, none, template, False, True, False, "around_centroid", True)
         return Behavior(name, adj, lengths, gain if led else none, template, False, led, led, "around_centroid")
     if name == "cyclic_pursuit":
         # No consensus edges: the directed cycle is fixed when the behavior starts.
@@ -81,7 +92,7 @@ def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavio
         adj, template = graphs.triangle_strip(n), graphs.strip(n)
         lengths = graphs.edge_lengths(adj, template)
         return Behavior(name, adj, lengths, none, template, False, False, False, "along_axis")
-    raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(BEHAVIORS)})")
+    raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(BEHAVIORS + EXTRA_BEHAVIORS)})")
 
 
 @dataclass(frozen=True)
@@ -107,6 +118,9 @@ class Library:
     energy_threshold: np.ndarray
     dwell_steps: np.ndarray
     min_dwell_steps: int
+    sweep_lanes: np.ndarray  # the sweep's path over Φ: vertices of its lanes (complex)
+    sweep_speed: float  # m/s along it
+    sweep_gain: float  # 1/s: how hard each robot of a sweep pulls the team's centroid to its waypoint
 
     def __post_init__(self) -> None:
         # Stacked once: the engine gathers rows by behavior id every step.
@@ -115,11 +129,13 @@ class Library:
         object.__setattr__(self, "follows_phi", np.array([x.follows_phi for x in b]))
         object.__setattr__(self, "led", np.array([x.led for x in b]))
         object.__setattr__(self, "spreads", np.array([x.spread for x in b]))
+        object.__setattr__(self, "sweeps", np.array([x.sweeps for x in b]))
 
     cyclic: np.ndarray = field(init=False, repr=False)
     follows_phi: np.ndarray = field(init=False, repr=False)
     led: np.ndarray = field(init=False, repr=False)
     spreads: np.ndarray = field(init=False, repr=False)
+    sweeps: np.ndarray = field(init=False, repr=False)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -136,6 +152,11 @@ class Library:
         (default: the team)."""
         return theta / (2.0 * np.sin(np.pi / (size or self.n)))
 
+    def sweep_point(self, step: np.ndarray, dt: float) -> np.ndarray:
+        """Where a sweeping behavior's φ is at episode step ``step`` ``(B,)``: along the lanes at the sweep's
+        speed from the episode's start, to their end and back."""
+        return along(self.sweep_lanes, self.sweep_speed * dt * np.asarray(step, dtype=float))
+
 
 def team_library(library: Library, members: np.ndarray) -> Library:
     """The library for the robots ``members`` (ascending ids) of a team that carries on without the others.
@@ -149,6 +170,30 @@ def team_library(library: Library, members: np.ndarray) -> Library:
     leader = int(np.searchsorted(members, library.leader)) if library.leader in members else 0
     behaviors = tuple(make_behavior(b.name, members.size, leader, library.leader_gain) for b in library.behaviors)
     return replace(library, behaviors=behaviors, n=int(members.size), leader=leader)
+
+
+def sweep_path(lo: complex, hi: complex, lane: float) -> np.ndarray:
+    """A boustrophedon over the rectangle ``lo``–``hi``: lanes along x at most ``lane`` apart, its vertices."""
+    lanes = max(1, int(np.ceil((hi.imag - lo.imag) / lane - 1e-9)))
+    ys = lo.imag + (np.arange(lanes) + 0.5) * (hi.imag - lo.imag) / lanes
+    points = []
+    for k, y in enumerate(ys):
+        ends = (lo.real, hi.real) if k % 2 == 0 else (hi.real, lo.real)
+        points += [complex(ends[0], y), complex(ends[1], y)]
+    return np.array(points)
+
+
+def along(path: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points at arc length ``s`` ``(B,)`` along ``path``, to its end and back again (ping-pong)."""
+    legs = np.abs(np.diff(path))
+    ends = np.concatenate(([0.0], np.cumsum(legs)))
+    total = ends[-1]
+    if total <= 0.0:
+        return np.full(np.shape(s), path[0])
+    s = np.mod(s, 2.0 * total)
+    s = np.where(s > total, 2.0 * total - s, s)
+    k = np.clip(np.searchsorted(ends, s, side="right") - 1, 0, legs.size - 1)
+    return path[k] + (path[k + 1] - path[k]) * ((s - ends[k]) / np.maximum(legs[k], 1e-12))
 
 
 def parameter_sets(table: Table, n: int, arena: Arena) -> tuple[float, float, complex, complex]:
@@ -177,6 +222,7 @@ def build_library(table: Table) -> Library:
     sw = table["switching"]
     m = len(behaviors)
     cp = table["cyclic_pursuit"]
+    sweep = table["sweep"]
     return Library(
         behaviors=behaviors,
         n=n,
@@ -192,6 +238,9 @@ def build_library(table: Table) -> Library:
         energy_threshold=np.full(m, sw["energy_threshold"]),
         dwell_steps=np.full(m, max(1, int(round(sw["dwell_limit"] / dt)))),
         min_dwell_steps=max(1, int(round(sw["min_dwell"] / dt))),
+        sweep_lanes=sweep_path(phi_lo, phi_hi, sweep["lane"]),
+        sweep_speed=float(sweep["speed"]),
+        sweep_gain=float(sweep["gain"]),
     )
 
 
@@ -204,6 +253,8 @@ class TeamGraph:
     are the cyclic-pursuit cycle (each robot's own index otherwise). ``members``
     are the robots the graph spans: the whole team, or those left when a run
     carries on without some (:func:`embed`); the others have no edges.
+    ``centroid_gain`` is a sweep's pull of the members' centroid to φ, at each
+    member (0 elsewhere, and for every other behavior).
     """
 
     slot: np.ndarray
@@ -213,6 +264,7 @@ class TeamGraph:
     prev: np.ndarray
     nxt: np.ndarray
     members: np.ndarray
+    centroid_gain: np.ndarray
 
 
 def slot_order(behavior: Behavior, x: np.ndarray, phi: complex, leader: int) -> np.ndarray:
@@ -251,6 +303,7 @@ def start_graph(library: Library, m: int, x: np.ndarray, phi: complex) -> TeamGr
         prev=prev,
         nxt=nxt,
         members=np.arange(order.size),
+        centroid_gain=np.full(order.size, library.sweep_gain if behavior.sweeps else 0.0),
     )
 
 
@@ -264,11 +317,11 @@ def embed(graph: TeamGraph, members: np.ndarray, n: int) -> TeamGraph:
     among = np.ix_(members, members)
     adjacency, lengths2 = np.zeros((n, n)), np.ones((n, n))
     adjacency[among], lengths2[among] = graph.adjacency, graph.lengths2
-    leader_gain, slot = np.zeros(n), np.full(n, -1)
-    leader_gain[members], slot[members] = graph.leader_gain, graph.slot
+    leader_gain, centroid_gain, slot = np.zeros(n), np.zeros(n), np.full(n, -1)
+    leader_gain[members], centroid_gain[members], slot[members] = graph.leader_gain, graph.centroid_gain, graph.slot
     prev, nxt = np.arange(n), np.arange(n)
     prev[members], nxt[members] = members[graph.prev], members[graph.nxt]
-    return TeamGraph(slot, adjacency, lengths2, leader_gain, prev, nxt, members.copy())
+    return TeamGraph(slot, adjacency, lengths2, leader_gain, prev, nxt, members.copy(), centroid_gain)
 
 
 # --- the laws, for rows of robots -------------------------------------------------
@@ -295,6 +348,16 @@ def leader_terms(x_self: np.ndarray, phi: np.ndarray, gain: np.ndarray) -> tuple
     ``gain`` is ``k_l`` for the leader's row and 0 for the others.
     """
     to_goal = phi - x_self
+    return gain * to_goal, 0.5 * gain * (to_goal.real**2 + to_goal.imag**2)
+
+
+def centroid_terms(mean: np.ndarray, phi: np.ndarray, gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A sweep's pull ``k (φ - x̄)`` of its team's centroid ``mean`` to φ, at every robot, and each robot's share
+    ``½ k ‖x̄ - φ‖²`` of its energy ``½ k N ‖x̄ - φ‖²`` (whose negative gradient in ``x_i`` is the pull).
+
+    ``gain`` is ``k`` for the rows of the team's members and 0 for the others.
+    """
+    to_goal = phi - mean
     return gain * to_goal, 0.5 * gain * (to_goal.real**2 + to_goal.imag**2)
 
 

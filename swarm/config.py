@@ -22,7 +22,7 @@ from typing import Any, TypeVar, get_type_hints
 
 from swarm.errors import SwarmError
 
-MISSIONS = ("convoy", "box")
+MISSIONS = ("convoy", "box", "search")
 
 Table = dict[str, dict[str, Any]]
 S = TypeVar("S")

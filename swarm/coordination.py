@@ -112,14 +112,15 @@ class Coordinator:
         decision = policy.decide(s, env, rng)
         m = decision.behavior
         self.behavior[b] = m
-        self.theta[b], self.phi[b] = decision.theta, decision.phi
+        phi = complex(lib.sweep_point(np.array([step]), self.model.dt)[0]) if lib.sweeps[m] else decision.phi
+        self.theta[b], self.phi[b] = decision.theta, phi
         self.tuning[b] = decision.tune
         self.threshold[b] = lib.energy_threshold[m]
         self.dwell_limit[b] = lib.dwell_steps[m]
         self.start[b] = step
         self.interval_reward[b] = 0.0
         self.state[b] = s
-        self.graph.set(b, self._graph(m, x, decision.phi), bool(lib.cyclic[m]))
+        self.graph.set(b, self._graph(m, x, phi), bool(lib.cyclic[m]))
 
     def due(self, energy: np.ndarray, step: np.ndarray, ended: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which teams' intervals end at this tick, and which of those converged."""
@@ -162,9 +163,10 @@ class Coordinator:
                     self.decide(b, int(s_now[b]), x[b], env_row(env, b), int(step[b]))
         return due
 
-    def reward_and_tune(self, x: np.ndarray, env: Env, live: np.ndarray | None = None) -> None:
-        """The tick's second half: the reward × dt of the state ``x`` into the intervals and returns, then a tuning
-        step — for the ``live`` teams (None: all)."""
+    def reward_and_tune(self, x: np.ndarray, env: Env, step: np.ndarray, live: np.ndarray | None = None) -> None:
+        """The tick's second half at episode step ``step`` ``(B,)``: the reward × dt of the state ``x`` into the
+        intervals and returns, then a tuning step and the sweeps' next waypoint — for the ``live`` teams (None:
+        all)."""
         model = self.model
         r = model.mission.reward(self.team(x), env) * model.dt
         if live is None:
@@ -173,11 +175,18 @@ class Coordinator:
         else:
             self.accrue(np.where(live, r, 0.0))
             self.tune(x, env, live & self.tuning)
+        self.sweep(step + 1)
 
     def accrue(self, reward: np.ndarray) -> None:
         """Add a tick's reward × dt (0 for teams not running) to the intervals and returns."""
         self.interval_reward += reward
         self.ret += reward
+
+    def sweep(self, step: np.ndarray) -> None:
+        """The φ of teams running a sweep, for episode step ``step``: its point on the lanes (not tuned)."""
+        sweeping = self.library.sweeps[self.behavior]
+        if sweeping.any():
+            self.phi = np.where(sweeping, self.library.sweep_point(step, self.model.dt), self.phi)
 
     def tune(self, x: np.ndarray, env: Env, tuned: np.ndarray) -> None:
         """One projected gradient step on the parameters of the ``tuned`` teams."""

@@ -205,7 +205,7 @@ class Engine:
                     u[rows], _, x_diff[rows], x_dist2[rows] = self._control(x[rows], rows)
             live = self.active
             everyone = bool(live.all())  # the common case: no masking needed
-            coordinator.reward_and_tune(x, world.env, None if everyone else live)
+            coordinator.reward_and_tune(x, world.env, world.step, None if everyone else live)
             # The robots again: what each does within its safety and wheel limits.
             c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
             closest = closest2(c_dist2, off_diagonal)

@@ -98,6 +98,18 @@ def normalised_score(summaries: dict[str, PolicySummary]) -> float | None:
     return (trained - random) / (adhoc - random)
 
 
+def margin(summaries: dict[str, PolicySummary]) -> dict | None:
+    """What the learned sequence adds over the best behavior alone (by mean return, tuned or not): the mean of
+    the episode-by-episode differences of return (every policy meets the same episodes) and its standard error."""
+    singles = [name for name in summaries if name.startswith("single:")]
+    if "trained" not in summaries or not singles:
+        return None
+    best = max(singles, key=lambda name: summaries[name].mean_return)
+    difference = np.array(summaries["trained"].returns) - np.array(summaries[best].returns)
+    se = float(difference.std(ddof=1) / np.sqrt(difference.size)) if difference.size > 1 else float("nan")
+    return {"over": best, "difference": float(difference.mean()), "se": se}
+
+
 def report(model: Model, by_policy: dict[str, list[EpisodeResult]]) -> dict:
     """The evaluation as one JSON-ready object (the shape ``swarm eval --json`` prints)."""
     summaries = {name: summarise(model, results) for name, results in by_policy.items()}
@@ -106,6 +118,7 @@ def report(model: Model, by_policy: dict[str, list[EpisodeResult]]) -> dict:
         "mission": model.mission.name,
         "episodes": episodes,
         "rho": normalised_score(summaries),
+        "margin": margin(summaries),
         "policies": {name: s.as_dict() for name, s in summaries.items()},
     }
 

@@ -37,9 +37,9 @@ class TuningTarget:
     centroid: np.ndarray
     offset: np.ndarray
     spread: np.ndarray
-    centroid_weight: float
-    spread_weight: float
-    theta_weight: float
+    centroid_weight: float | np.ndarray
+    spread_weight: float | np.ndarray
+    theta_weight: float | np.ndarray
 
 
 def uniform_point(rng: np.random.Generator, lo: complex, hi: complex, size: int | None = None) -> np.ndarray:
@@ -93,10 +93,20 @@ class Mission:
     has_adhoc = False  # whether the mission has an ad-hoc ideal solution (:meth:`adhoc`) to compare with
     marker = "●"  # how the live view draws the observed point
     observed = ""  # the environment entry the coordinator sees (the target or the box); the rest is the world's
+    senses = False  # whether the robots must sense it instead (the coordinator knows only what they report)
+    sensing_radius = 0.0  # m: how near a robot must come to sense it, when it must
 
-    def observed_env(self, point: complex) -> Env:
-        """The environment as the coordinator knows it, a batch of one, from the observed point."""
+    def observed_env(self, point: complex, sighting: complex | None, before: Env | None) -> Env:
+        """The environment as the coordinator knows it at a tick, a batch of one: from the world's observed
+        ``point`` here; a mission the robots must sense instead (:meth:`sightings`) builds it from ``sighting``
+        (where a robot sensed the box at this tick, if one did) and ``before`` (what it knew at the last tick;
+        None at an episode's start)."""
         return {self.observed: np.array([point], dtype=complex)}
+
+    def sightings(self, x: np.ndarray, env: Env) -> np.ndarray | None:
+        """Which robots at control points ``x`` ``(B, N)`` sense the mission's object, ``(B, N)`` — or None: the
+        robots sense nothing of the environment (the coordinator is told it by the world)."""
+        return None
 
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
         self.table = table
@@ -114,8 +124,9 @@ class Mission:
         """Environment arrays for ``batch`` episodes (filled by :meth:`sample_env`)."""
         raise NotImplementedError
 
-    def sample_env(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """A new episode's environment (one row of :meth:`empty_env`)."""
+    def sample_env(self, rng: np.random.Generator, team: np.ndarray) -> dict[str, np.ndarray]:
+        """A new episode's environment (one row of :meth:`empty_env`), for a team starting at control points
+        ``team`` ``(N,)``."""
         raise NotImplementedError
 
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
@@ -172,7 +183,7 @@ class Convoy(Mission):
             "noise": np.zeros((batch, self.steps + 1), dtype=complex),
         }
 
-    def sample_env(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample_env(self, rng: np.random.Generator, team: np.ndarray) -> dict[str, np.ndarray]:
         heading = rng.uniform(-np.pi, np.pi)
         noise = rng.standard_normal((self.steps + 1, 2))
         return {
@@ -231,7 +242,7 @@ class Box(Mission):
     name = "box"
     observed = "box"
     marker = "■"
-    state_names = ("no contact", "contact, far", "contact, near")
+    state_names: tuple[str, ...] = ("no contact", "contact, far", "contact, near")
     has_goal = True
 
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
@@ -247,7 +258,7 @@ class Box(Mission):
     def empty_env(self, batch: int) -> Env:
         return {"box": np.zeros(batch, dtype=complex)}
 
-    def sample_env(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample_env(self, rng: np.random.Generator, team: np.ndarray) -> dict[str, np.ndarray]:
         while True:  # rejection: the box starts far enough from the goal
             box = uniform_point(rng, self.box_lo, self.box_hi)
             if abs(box - self.goal) >= self.mission["box_start_min_distance"]:
@@ -291,7 +302,95 @@ class Box(Mission):
         )
 
 
-MISSION_CLASSES: dict[str, type[Mission]] = {"convoy": Convoy, "box": Box}
+class Search(Box):
+    """Find a box nobody knows the place of, then bring it to the goal as in :class:`Box`.
+
+    The team knows the box only where a robot last sensed it (within the sensing radius):
+    ``known``, with ``found`` once it has been. Until then the state says "not found", the
+    tuning cost asks only for a wide spread (look wide: there is nowhere to aim) and the
+    reward prices the box's distance at the farthest it could be; from then on the state,
+    reward and tuning are ``box``'s on the known box (the box moves only when touched, and
+    contact is within sensing, so the known box is where the box is). The world keeps the
+    true box: the episode ends when it is at the goal. Exploring is the job of a behavior
+    that moves on its own (the library's ``sweep``); carrying the box, one that holds it.
+    """
+
+    name = "search"
+    state_names = ("not found", *Box.state_names)
+    observed = "box"  # the world shows its watchers the true box; the coordinator knows only what robots sensed
+    senses = True
+
+    def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
+        super().__init__(table, robot, arena)
+        m = self.mission
+        self.sensing_radius = float(m["sensing_radius"])
+        if self.sensing_radius < m["contact_distance"]:
+            raise SwarmError("mission.sensing_radius must be at least mission.contact_distance")
+        self.search_spread = float(m["search_spread"])
+        lo, hi = self.box_lo, self.box_hi
+        # Where the box could be farthest from the goal: what its distance is priced at until it is found.
+        self.unknown_distance = max(
+            abs(complex(a, b) - self.goal) for a in (lo.real, hi.real) for b in (lo.imag, hi.imag)
+        )
+
+    def empty_env(self, batch: int) -> Env:
+        return {
+            **super().empty_env(batch),
+            "found": np.zeros(batch, dtype=bool),
+            "known": np.zeros(batch, dtype=complex),
+        }
+
+    def sample_env(self, rng: np.random.Generator, team: np.ndarray) -> dict[str, np.ndarray]:
+        while True:  # rejection: a box in sight from the start is no search
+            env = super().sample_env(rng, team)
+            if np.min(np.abs(team - env["box"])) > self.sensing_radius:
+                return {**env, "found": np.asarray(False), "known": np.asarray(0j)}
+
+    def sightings(self, x: np.ndarray, env: Env) -> np.ndarray:
+        gap = x - env["box"][:, None]
+        return gap.real**2 + gap.imag**2 <= self.sensing_radius**2
+
+    def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
+        super().step_env(env, x, x_next, step)
+        sensed = np.logical_or.reduce(self.sightings(x_next, env), axis=-1)
+        env["found"] = env["found"] | sensed
+        env["known"] = np.where(sensed, env["box"], env["known"])
+
+    def observed_env(self, point: complex, sighting: complex | None, before: Env | None) -> Env:
+        found = sighting is not None or (before is not None and bool(before["found"][0]))
+        if sighting is not None:
+            known = complex(sighting)
+        else:
+            known = complex(before["known"][0]) if before is not None else 0j
+        return {"found": np.array([found]), "known": np.array([known]), "box": np.array([known])}
+
+    def belief(self, env: Env) -> Env:
+        """The environment as the team knows it: the box where it was last sensed."""
+        return {"box": env["known"]}
+
+    def observe(self, x: np.ndarray, env: Env) -> np.ndarray:
+        return np.where(env["found"], 1 + super().observe(x, self.belief(env)), 0)
+
+    def reward(self, x: np.ndarray, env: Env) -> np.ndarray:
+        distance = np.where(env["found"], self.goal_distance(self.belief(env)), self.unknown_distance)
+        return -(self.mission["kappa"] + distance)
+
+    def reached(self, x: np.ndarray, env: Env) -> np.ndarray:
+        return env["found"] & super().reached(x, env)
+
+    def tuning_target(self, x: np.ndarray, env: Env) -> TuningTarget:
+        known, found = super().tuning_target(x, self.belief(env)), env["found"]
+        return TuningTarget(
+            centroid=np.where(found, known.centroid, centroid(x)),  # before it is found, nothing to aim at
+            offset=np.where(found, known.offset, 0.0),
+            spread=np.where(found, 0.0, self.search_spread),
+            centroid_weight=np.where(found, self.tuning["centroid_weight"], 0.0),
+            spread_weight=np.where(found, 0.0, self.tuning["spread_weight"]),
+            theta_weight=np.where(found, self.tuning["theta_weight"], 0.0),
+        )
+
+
+MISSION_CLASSES: dict[str, type[Mission]] = {"convoy": Convoy, "box": Box, "search": Search}
 
 
 def build_mission(table: Table, robot: RobotSpec, arena: Arena) -> Mission:

@@ -23,11 +23,20 @@ from swarm.barrier import (
     safe_speed_interval,
     steer,
 )
-from swarm.behaviors import Library, TeamGraph, build_library, consensus_terms, cycle_gap, cyclic_terms, leader_terms
+from swarm.behaviors import (
+    Library,
+    TeamGraph,
+    build_library,
+    centroid_terms,
+    consensus_terms,
+    cycle_gap,
+    cyclic_terms,
+    leader_terms,
+)
 from swarm.config import Table
 from swarm.learning import LearningSpec
 from swarm.missions import Mission, build_mission, start_separation
-from swarm.robot import Arena, RobotSpec, limit_wheels, near_identity, saturate
+from swarm.robot import Arena, RobotSpec, centroid, limit_wheels, near_identity, saturate
 
 
 @dataclass(frozen=True)
@@ -94,6 +103,9 @@ def team_control(
         if graph.led.any():
             u_lead, share_lead = leader_terms(x, phi[:, None], graph.leader_gain)
             u, share = u + u_lead, share + share_lead
+        if graph.tracks.any():
+            u_mean, share_mean = centroid_terms(centroid(x)[:, None], phi[:, None], graph.centroid_gain)
+            u, share = u + u_mean, share + share_mean
     if some_cyclic:
         rel = x - phi[:, None]
         gap_next = cycle_gap(rel, rel.ravel()[graph.next_flat()])
@@ -116,6 +128,8 @@ class TeamGraphs:
     prev: np.ndarray
     nxt: np.ndarray
     led: np.ndarray
+    centroid_gain: np.ndarray
+    tracks: np.ndarray  # whether each team's behavior pulls its centroid (a sweep)
 
     @classmethod
     def empty(cls, batch: int, n: int) -> TeamGraphs:
@@ -128,6 +142,8 @@ class TeamGraphs:
             prev=index,
             nxt=index.copy(),
             led=np.zeros(batch, dtype=bool),
+            centroid_gain=np.zeros((batch, n)),
+            tracks=np.zeros(batch, dtype=bool),
         )
 
     def set(self, b: int, graph: TeamGraph, cyclic: bool) -> None:
@@ -135,6 +151,8 @@ class TeamGraphs:
         self.adjacency[b], self.lengths2[b], self.leader_gain[b] = graph.adjacency, graph.lengths2, graph.leader_gain
         self.prev[b], self.nxt[b], self.cyclic[b] = graph.prev, graph.nxt, cyclic
         self.led[b] = bool(np.any(graph.leader_gain))
+        self.centroid_gain[b] = graph.centroid_gain
+        self.tracks[b] = bool(np.any(graph.centroid_gain))
 
     def prev_flat(self) -> np.ndarray:
         """``prev`` as indices into the flattened ``(B·N,)`` team array."""
@@ -145,7 +163,7 @@ class TeamGraphs:
         return self.nxt + self.nxt.shape[1] * np.arange(self.nxt.shape[0])[:, None]
 
     def rows(self, rows: np.ndarray) -> TeamGraphs:
-        fields = ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt", "led")
+        fields = ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt", "led", "centroid_gain", "tracks")
         return TeamGraphs(*(getattr(self, f)[rows] for f in fields))
 
 
@@ -240,6 +258,12 @@ def robot_control(
     if np.any(graph.leader_gain):
         u_lead, share_lead = leader_terms(x_self, np.array([phi, phi]), graph.leader_gain[pair])
         u, share = u + u_lead, share + share_lead
+    if np.any(graph.centroid_gain):
+        # A sweep's graph is complete: robot i has heard every member, and sums them as the engine does.
+        members = x_team[graph.members]
+        mean = centroid(members[None])
+        u_mean, share_mean = centroid_terms(mean, np.array([phi]), graph.centroid_gain[[i]])
+        u, share = u + u_mean, share + share_mean
     return complex(u[0]), float(share[0])
 
 

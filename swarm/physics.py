@@ -56,7 +56,8 @@ class World:
         """A new episode for team ``b``: random start poses and environment, a clean record."""
         model = self.model
         self.centre[b], self.psi[b] = sample_team(rng, model.n, model.arena, model.barrier)
-        for key, value in model.mission.sample_env(rng).items():
+        team = control_points(self.centre[b], heading(self.psi[b]), model.robot.projection_distance)
+        for key, value in model.mission.sample_env(rng, team).items():
             self.env[key][b] = value
         self.step[b] = 0
         self.collisions[b] = 0

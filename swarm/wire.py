@@ -25,7 +25,7 @@ import msgspec
 
 from swarm.mavlink import OPERATOR_MODES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: odometry and commands carry what a robot senses of the environment ("sights")
 MAX_PAYLOAD = 64 * 1024  # bytes: any message but a behavior (an env message for 1000 robots is ~40 kB)
 TABLE_ENTRY = 10  # bytes a behavior's two robots × robots tables may take per entry (a msgpack float is 9)
 
@@ -159,6 +159,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "ids": robot_ids("ids"),
         "centres": points("centres"),
         "lag": count("lag"),  # steps: how stale this robot's commands have lately been when the world applied them
+        "sights": points("sights"),  # what of the environment the robot senses (search: the box, within range)
     },
     # robot i -> its neighbours: its control point and pose at a tick.
     "state": {
@@ -178,6 +179,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "share": real("share"),
         "rejected": count("rejected"),  # how many payloads this robot has dropped so far
         "horizon": count("horizon"),  # steps after its tick the command is safe for (real time); then: stop
+        "sights": points("sights"),  # what the robot sensed at this tick's odometry, for the coordinator
     },
     # coordinator -> all robots, at a switch: the behavior to run from ``tick`` on, and its graph.
     "behavior": {
@@ -190,6 +192,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "adjacency": matrix("adjacency"),
         "lengths2": matrix("lengths2"),
         "leader_gain": floats("leader_gain", "robots"),
+        "centroid_gain": floats("centroid_gain", "robots"),  # a sweep's pull of the team's centroid, at each member
         "prev": robot_ids("prev", "robots"),
         "next": robot_ids("next", "robots"),
         "members": robot_ids("members"),  # the robots the graph spans (ascending): all, or those left (--degrade)
@@ -236,6 +239,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "team": robot_ids("team"),  # the robots the running behavior's graph spans (all of them unless degraded)
         "overrides": table("overrides"),  # robots an operator holds or guides: [{"robot", "override", "session",
         # "bridge"}]
+        "known": table("known"),  # what the team knows of what it must sense (search: {"found", "box"}); {} if none
     },
     # bridge -> robot i, at each change and twice a second: what a ground station's operator asks of it.
     "override": {

@@ -7,10 +7,15 @@ import pytest
 
 from conftest import make_model
 from swarm.barrier import relative
-from swarm.behaviors import BEHAVIORS, start_graph
+from swarm.behaviors import BEHAVIORS, EXTRA_BEHAVIORS, start_graph
 from swarm.model import TeamGraphs, team_control
 
-GRADIENT_BEHAVIORS = ("static_formation", "formation_with_leader", "leader_follower", "triangulation_coverage")
+GRADIENT_BEHAVIORS = ("static_formation", "formation_with_leader", "leader_follower", "triangulation_coverage", "sweep")
+
+
+def mission_of(name: str) -> str:
+    """A mission whose library has behavior ``name`` (the sweep is search's)."""
+    return "search" if name in EXTRA_BEHAVIORS else "convoy"
 
 
 def _team(model, m: int, x: np.ndarray, theta: float, phi: complex):
@@ -36,13 +41,14 @@ def _edge_energy(model, m: int, x: np.ndarray, theta: float, phi: complex) -> fl
                 d2 = theta**2 * graph.lengths2[i, j]
                 energy += (abs(x[i] - x[j]) ** 2 - d2) ** 2 / (4 * d2)
     energy += 0.5 * float(np.sum(graph.leader_gain * np.abs(x - phi) ** 2))
+    energy += 0.5 * float(np.sum(graph.centroid_gain)) * abs(x.mean() - phi) ** 2  # the sweep's: ½ k N ‖x̄ - φ‖²
     return energy
 
 
 @pytest.mark.parametrize("name", GRADIENT_BEHAVIORS)
 @pytest.mark.parametrize("robots", [3, 5, 8])
 def test_controller_is_negative_energy_gradient(name, robots, rng):
-    model = make_model("convoy", robots=robots)
+    model = make_model(mission_of(name), robots=robots)
     m = model.library.index(name)
     for _ in range(5):
         x = rng.uniform(-1, 1, robots) + 1j * rng.uniform(-1, 1, robots)
@@ -62,9 +68,9 @@ def test_controller_is_negative_energy_gradient(name, robots, rng):
                 assert component == pytest.approx(-slope, rel=1e-5, abs=1e-7)
 
 
-@pytest.mark.parametrize("name", BEHAVIORS)
+@pytest.mark.parametrize("name", BEHAVIORS + EXTRA_BEHAVIORS)
 def test_energy_shares_sum_to_the_energy(name, rng):
-    model = make_model("convoy")
+    model = make_model(mission_of(name))
     m = model.library.index(name)
     n = model.n
     for _ in range(10):

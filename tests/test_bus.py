@@ -110,14 +110,18 @@ def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_
     loaded, model = box_policy
     bus, ticks = started(loaded.policy, model, "lockstep")
     run_until(bus, lambda: bus.world.tick >= 50)
-    nan_cmd = msgpack.packb({"v": 1, "k": "cmd", "tick": 50, "epoch": 0, "robot": 1, "linear": float("nan")})
+    nan_cmd = msgpack.packb(
+        {"v": wire.SCHEMA_VERSION, "k": "cmd", "tick": 50, "epoch": 0, "robot": 1, "linear": float("nan")}
+    )
     bus.inject("cmd", 1, nan_cmd)
     bus.inject("odom", 0, b"\xc1 not msgpack")
-    bus.inject("params", None, msgpack.packb({"v": 1, "k": "params", "tick": "soon", "epoch": 0}))
+    bus.inject("params", None, msgpack.packb({"v": wire.SCHEMA_VERSION, "k": "params", "tick": "soon", "epoch": 0}))
     bus.inject(
         "cmd",
         2,
-        wire.encode("cmd", tick=50, epoch=0, robot=3, linear=0.0, angular=0.0, share=0.0, rejected=0, horizon=0),
+        wire.encode(
+            "cmd", tick=50, epoch=0, robot=3, linear=0.0, angular=0.0, share=0.0, rejected=0, horizon=0, sights=[]
+        ),
     )
     run_until(bus, lambda: bus.coordinator.done)
     expected, returns = engine_run(loaded.policy, model, seed=7)
@@ -220,7 +224,7 @@ def test_a_share_under_another_epoch_is_refused_and_counted_but_a_late_one_is_no
 
     def share(epoch: int) -> None:
         cmd = wire.encode(
-            "cmd", tick=k, epoch=epoch, robot=1, linear=0.0, angular=0.0, share=0.0, rejected=0, horizon=0
+            "cmd", tick=k, epoch=epoch, robot=1, linear=0.0, angular=0.0, share=0.0, rejected=0, horizon=0, sights=[]
         )
         c.receive("cmd", wire.decode("cmd", cmd, bus.context), bus.now)
 

@@ -53,9 +53,12 @@ def test_eval_json_has_the_documented_shape(trained, tmp_path):
     )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
-    assert set(report) == {"mission", "episodes", "rho", "policies"}
+    assert set(report) == {"mission", "episodes", "rho", "margin", "policies"}
     assert report["mission"] == "convoy" and report["episodes"] == 3 and isinstance(report["rho"], float)
     policies = report["policies"]
+    best = max((name for name in policies if name.startswith("single:")), key=lambda n: policies[n]["mean_return"])
+    paired = [a - b for a, b in zip(policies["trained"]["returns"], policies[best]["returns"])]
+    assert report["margin"]["over"] == best and report["margin"]["difference"] == pytest.approx(sum(paired) / 3)
     assert {"trained", "random", "adhoc", "single:cyclic_pursuit", "single:cyclic_pursuit:tuned"} <= set(policies)
     for row in policies.values():
         assert {"mean_return", "std_return", "success_rate", "mean_time_to_goal", "returns"} <= set(row)

@@ -32,9 +32,9 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
     """A message of ``kind`` that would pass the checks (the fuzz starts from it and breaks it)."""
     pose = [float(v) for v in rng.normal(size=3)]
     fields = {
-        "odom": dict(tick=3, robot=robot, pose=pose, ids=[1], centres=[[0.1, 0.2]], lag=0),
+        "odom": dict(tick=3, robot=robot, pose=pose, ids=[1], centres=[[0.1, 0.2]], lag=0, sights=[]),
         "state": dict(tick=3, epoch=0, robot=robot, point=[0.1, 0.2], pose=pose),
-        "cmd": dict(tick=3, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.5, rejected=0, horizon=0),
+        "cmd": dict(tick=3, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.5, rejected=0, horizon=0, sights=[]),
         "behavior": dict(
             tick=3,
             epoch=0,
@@ -45,6 +45,7 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
             adjacency=[[0.0] * N] * N,
             lengths2=[[1.0] * N] * N,
             leader_gain=[0.0] * N,
+            centroid_gain=[0.0] * N,
             prev=list(range(N)),
             next=list(range(N)),
             members=list(range(N)),

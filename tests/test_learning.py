@@ -61,7 +61,7 @@ def test_tuning_lowers_the_cost_and_stays_inside_the_parameter_sets(mission, nam
     x = control_points(centre, heading(np.array([t[1] for t in teams])), model.robot.projection_distance)
     env = model.mission.empty_env(batch)
     for b in range(batch):
-        for key, value in model.mission.sample_env(rng).items():
+        for key, value in model.mission.sample_env(rng, x[b]).items():
             env[key][b] = value
     behavior = np.full(batch, m)
     theta = rng.uniform(lib.theta_lo, lib.theta_hi, batch)

@@ -10,6 +10,7 @@ import msgpack
 import pytest
 import zenoh
 
+from swarm import wire
 from swarm.errors import SwarmError
 from swarm.net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
 from swarm.wire import Context, encode
@@ -32,7 +33,9 @@ def _wait_for(inbox: Mailbox, count: int, timeout: float = 5.0) -> list[tuple[st
 
 
 def _cmd(robot: int, tick: int) -> bytes:
-    return encode("cmd", tick=tick, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.0, rejected=0, horizon=0)
+    return encode(
+        "cmd", tick=tick, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.0, rejected=0, horizon=0, sights=[]
+    )
 
 
 def test_payloads_cross_and_garbage_is_counted(endpoint):
@@ -47,7 +50,7 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
             b"\xc1not msgpack",
             msgpack.packb(
                 {
-                    "v": 1,
+                    "v": wire.SCHEMA_VERSION,
                     "k": "cmd",
                     "tick": 1,
                     "epoch": 0,
@@ -57,12 +60,13 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
                     "share": 0.0,
                     "rejected": 0,
                     "horizon": 0,
+                    "sights": [],
                 }
             ),
             _cmd(0, 1)[:-3],
             msgpack.packb(
                 {
-                    "v": 1,
+                    "v": wire.SCHEMA_VERSION,
                     "k": "cmd",
                     "tick": 1,
                     "epoch": 0,
@@ -72,6 +76,7 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
                     "share": 0.0,
                     "rejected": 0,
                     "horizon": 0,
+                    "sights": [],
                 }
             ),
             b"\x00" * 70_000,

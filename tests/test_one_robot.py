@@ -11,7 +11,7 @@ import pytest
 
 from conftest import make_model
 from swarm.barrier import relative
-from swarm.behaviors import BEHAVIORS, start_graph
+from swarm.behaviors import BEHAVIORS, EXTRA_BEHAVIORS, start_graph
 from swarm.model import TeamGraphs, robot_command, robot_control, robot_speeds, team_control
 from swarm.robot import control_points, heading
 
@@ -24,10 +24,10 @@ def _teams(model, batch, rng, spread):
     return centre, psi
 
 
-@pytest.mark.parametrize("name", BEHAVIORS)
+@pytest.mark.parametrize("name", BEHAVIORS + EXTRA_BEHAVIORS)
 @pytest.mark.parametrize("robots", [3, 5, 8, 20])
 def test_robot_control_from_neighbours_equals_the_engine(name, robots):
-    model = make_model("convoy", robots=robots)
+    model = make_model("search" if name in EXTRA_BEHAVIORS else "convoy", robots=robots)
     lib, m = model.library, model.library.index(name)
     rng = np.random.default_rng(robots)
     batch = 12

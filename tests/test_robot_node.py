@@ -32,6 +32,7 @@ def ring(epoch: int = 0, members: list[int] | None = None, behavior: str = "cycl
         adjacency=zeros,
         lengths2=zeros,
         leader_gain=[0.0] * N,
+        centroid_gain=[0.0] * N,
         prev=[(i - 1) % N for i in range(N)],
         next=[(i + 1) % N for i in range(N)],
         members=list(range(N)) if members is None else members,
@@ -39,7 +40,15 @@ def ring(epoch: int = 0, members: list[int] | None = None, behavior: str = "cycl
 
 
 def odom(tick: int, robot: int = 0) -> dict:
-    return dict(tick=tick, robot=robot, pose=[0.5 * np.cos(robot), 0.5 * np.sin(robot), 0.0], ids=[], centres=[], lag=0)
+    return dict(
+        tick=tick,
+        robot=robot,
+        pose=[0.5 * np.cos(robot), 0.5 * np.sin(robot), 0.0],
+        ids=[],
+        centres=[],
+        lag=0,
+        sights=[],
+    )
 
 
 def params(tick: int, epoch: int = 0) -> dict:

@@ -62,7 +62,7 @@ def test_a_bad_run_description_is_a_one_line_error(change, message):
         speed=1.0,
     )
     fields.update(change)
-    payload = wire.msgpack.packb({"v": 1, "k": "run", **fields})
+    payload = wire.msgpack.packb({"v": wire.SCHEMA_VERSION, "k": "run", **fields})
     with pytest.raises(SwarmError, match=message):
         RunSpec.decode(payload)
 

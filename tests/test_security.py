@@ -145,6 +145,7 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
                 share=0.0,
                 rejected=0,
                 horizon=0,
+                sights=[],
             )  # had it reached the world: a "future tick", counted
             block = zenoh.CongestionControl.BLOCK
             for _ in range(3):

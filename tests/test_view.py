@@ -31,6 +31,7 @@ def _status(**changes) -> dict:
         waiting=[],
         team=[0, 1, 2, 3, 4],
         overrides=[],
+        known={},
     )
     status.update(changes)
     return status
@@ -116,3 +117,21 @@ def test_the_robots_table_stays_readable_for_large_teams(robots, rows):
         assert first == [f"{a}–{a + size - 1}" for a in range(0, robots, size)]
         assert table.columns[-1]._cells[0] == f"[red]{size - 1}/{size}[/red]"  # robot 3 is down
         assert table.columns[6]._cells[0] == f"{size * 1e-3:.2e}"  # the group's summed share
+
+
+def test_the_search_view_says_whether_the_box_is_found_and_shows_the_sensing_radius():
+    """Until a robot has sensed it the box is drawn as "?" (the world's, which the team does not know) and the
+    behavior panel says it is searched for; once found, where."""
+    reporter = Reporter(make_model("search"), live=False, quiet=True)
+    env = dict(_team_env(5, 10, 1.0), mission="search", point=[1.0, 0.5])
+
+    def shown(status: dict) -> str:
+        console = Console(width=160, record=True)
+        console.print(reporter.render(status, env, {i: True for i in range(5)}))
+        return console.export_text()
+
+    searching = shown(_status(known={"found": False, "box": [0.0, 0.0]}))
+    assert "box not found: searching" in searching and "sensing 0.30 m" in searching
+    assert "?" in searching and "■" not in searching
+    found = shown(_status(known={"found": True, "box": [1.0, 0.5]}))
+    assert "box found at (+1.00, +0.50)" in found and "■" in found and "?" not in found

@@ -13,9 +13,13 @@ from swarm.wire import Context, RejectCounter, Rejected, decode, encode
 CTX = Context(robots=3)
 
 GOOD = {
-    "odom": dict(tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]], lag=1),
+    "odom": dict(
+        tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]], lag=1, sights=[]
+    ),
     "state": dict(tick=4, epoch=1, robot=1, point=[0.2, 0.3], pose=[0.15, 0.3, 0.0]),
-    "cmd": dict(tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0, share=0.002, rejected=0, horizon=2),
+    "cmd": dict(
+        tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0, share=0.002, rejected=0, horizon=2, sights=[[0.4, 0.5]]
+    ),
     "behavior": dict(
         tick=4,
         epoch=2,
@@ -26,6 +30,7 @@ GOOD = {
         adjacency=[[0.0] * 3] * 3,
         lengths2=[[1.0] * 3] * 3,
         leader_gain=[0.0, 0.0, 0.0],
+        centroid_gain=[0.0, 0.0, 0.0],
         prev=[2, 0, 1],
         next=[1, 2, 0],
         members=[0, 1, 2],
@@ -68,6 +73,7 @@ GOOD = {
         waiting=["robot 2"],
         team=[0, 1, 2],
         overrides=[{"robot": 1, "override": "hold", "session": "unknown", "bridge": "bridge/gcs"}],
+        known={"found": True, "box": [0.4, -0.2]},
     ),
     "stop": dict(tick=9, reason="done"),
     "run": dict(
@@ -101,7 +107,7 @@ def _raw(**fields) -> bytes:
 
 
 def _odom(**changes) -> bytes:
-    fields = {"v": 1, "k": "odom", **GOOD["odom"], **changes}
+    fields = {"v": wire.SCHEMA_VERSION, "k": "odom", **GOOD["odom"], **changes}
     return _raw(**{k: v for k, v in fields.items() if v is not ...})
 
 
@@ -111,7 +117,8 @@ def _odom(**changes) -> bytes:
         (b"\xc1\xc1\xc1", "not msgpack"),
         (b"", "not msgpack"),
         (msgpack.packb([1, 2, 3]), "not a map"),
-        (_odom(v=2), "wrong version"),
+        (_odom(v=wire.SCHEMA_VERSION - 1), "wrong version"),
+        (_odom(sights=[[0.1]]), "wrong shape"),
         (_odom(k="cmd"), "wrong kind"),
         (_odom(pose=...), "missing field"),
         (_odom(tick="4"), "wrong type"),
@@ -167,8 +174,8 @@ def test_a_behavior_for_a_large_team_fits_and_one_past_its_size_does_not():
     ctx = Context(n)
     table = [[1.0] * n for _ in range(n)]
     big = dict(
-        GOOD["behavior"], adjacency=table, lengths2=table, leader_gain=[0.0] * n, prev=list(range(n)),
-        next=list(range(n)), members=list(range(n)),
+        GOOD["behavior"], adjacency=table, lengths2=table, leader_gain=[0.0] * n, centroid_gain=[0.0] * n,
+        prev=list(range(n)), next=list(range(n)), members=list(range(n)),
     )  # fmt: skip
     payload = encode("behavior", **big)
     assert len(payload) > wire.MAX_PAYLOAD

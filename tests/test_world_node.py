@@ -28,7 +28,16 @@ def cmd(robot: int, tick: int, linear: float = 0.1, angular: float = 0.0) -> dic
     return decode(
         "cmd",
         encode(
-            "cmd", tick=tick, epoch=0, robot=robot, linear=linear, angular=angular, share=0.0, rejected=0, horizon=0
+            "cmd",
+            tick=tick,
+            epoch=0,
+            robot=robot,
+            linear=linear,
+            angular=angular,
+            share=0.0,
+            rejected=0,
+            horizon=0,
+            sights=[],
         ),
         CTX,
     )

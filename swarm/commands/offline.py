@@ -108,4 +108,10 @@ def evaluate_command(
     out.print(_table(rep))
     if rep["rho"] is not None:
         out.print(f"normalised score ρ = (J_trained − J_random) / (J_adhoc − J_random) = [bold]{rep['rho']:.3f}[/bold]")
+    if rep["margin"] is not None:
+        gain = rep["margin"]
+        out.print(
+            f"trained − best alone ({gain['over']}): [bold]{gain['difference']:+.2f}[/bold] ± {gain['se']:.2f} "
+            "(standard error of the episode-by-episode difference)"
+        )
     out.print(f"evaluated in {time.perf_counter() - start:.1f} s; plot written to {plot_path}")

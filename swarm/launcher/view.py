@@ -175,10 +175,13 @@ class Reporter:
         right: list[RenderableType] = []
         if env is not None:
             left.append(self.health.line())
+            mission = self.model.mission
+            sensing = f"  sensing {mission.sensing_radius:.2f} m" if mission.senses else ""
             left.append(
                 Panel(
-                    self._arena(env),
-                    title=f"{env['mission']}  episode {env['episode']}  t = {env['step'] * self.model.dt:5.1f} s",
+                    self._arena(env, self._found(status)),
+                    title=f"{env['mission']}  episode {env['episode']}  t = {env['step'] * self.model.dt:5.1f} s"
+                    + sensing,
                     expand=False,
                 )
             )
@@ -200,7 +203,11 @@ class Reporter:
         grid.add_row(Group(*left), Group(*right))
         return grid
 
-    def _arena(self, env: dict) -> Text:
+    def _found(self, status: dict | None) -> bool:
+        """Whether the team knows where the mission's object is (always, unless its robots must sense it)."""
+        return not self.model.mission.senses or bool(status and status["known"].get("found"))
+
+    def _arena(self, env: dict, found: bool = True) -> Text:
         arena = self.model.arena
         grid = [[" "] * ARENA_COLUMNS for _ in range(ARENA_ROWS)]
 
@@ -214,7 +221,7 @@ class Reporter:
             r, c = cell(mission.goal.real, mission.goal.imag)
             grid[r][c] = "G"
         r, c = cell(*env["point"])
-        grid[r][c] = mission.marker
+        grid[r][c] = mission.marker if found else "?"  # the world's box, which the team has not found yet
         arrows = "→↗↑↖←↙↓↘"
         for pose in env["poses"]:
             r, c = cell(pose[0], pose[1])
@@ -271,6 +278,13 @@ class Reporter:
         text.append(f"{status['behavior']}", style="bold")
         text.append(f"  epoch {status['epoch']}  θ = {status['theta']:.3f}  φ = ({phi[0]:+.2f}, {phi[1]:+.2f})\n")
         text.append(f"energy {status['energy']:.2e}  ε = {status['threshold']:.1e}  {sparkline(list(self.energy))}\n")
+        known = status["known"]
+        if known:
+            box = known["box"]
+            text.append(
+                f"box found at ({box[0]:+.2f}, {box[1]:+.2f})\n" if known["found"] else "box not found: searching\n",
+                style="bold green" if known["found"] else "bold yellow",
+            )
         rejected = status["rejected"]
         text.append(f"rejected messages: {rejected.get('total', 0)}  {rejected.get('reasons', {})}\n")
         if status.get("waiting"):

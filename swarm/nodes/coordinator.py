@@ -127,6 +127,8 @@ class CoordinatorNode:
         self.shares: dict[int, np.ndarray] = {}
         self.heard: dict[int, np.ndarray] = {}
         self.latest_share = np.full(n, np.nan)  # real time: each robot's latest share at the current epoch
+        self.sightings: dict[int, complex] = {}  # tick -> where a robot sensed the mission's object at it (search)
+        self.known: dict | None = None  # the environment as the coordinator knew it at the last tick
         self.robot_rejects = np.zeros(n, dtype=int)
         self.world_rejects = 0
         self.tick = 0  # the next tick to process
@@ -207,6 +209,8 @@ class CoordinatorNode:
         if self.spec.degrade:
             self.tokens.answered(i)
         expected = self.epoch_at.get(k, self.epoch)
+        if msg["sights"] and (msg["epoch"] == expected or (self.realtime and msg["epoch"] < expected)):
+            self.sightings[k] = complex(*msg["sights"][0])  # a fact whatever the behavior (late, in real time)
         if msg["epoch"] != expected:
             if self.realtime and msg["epoch"] < expected:
                 return  # real time: a robot still on the previous behavior; late, not bad
@@ -256,6 +260,7 @@ class CoordinatorNode:
             adjacency=g.adjacency[0].tolist(),
             lengths2=g.lengths2[0].tolist(),
             leader_gain=g.leader_gain[0].tolist(),
+            centroid_gain=g.centroid_gain[0].tolist(),
             prev=g.prev[0].tolist(),
             next=g.nxt[0].tolist(),
             members=self.members().tolist(),
@@ -340,7 +345,10 @@ class CoordinatorNode:
         c, model, mission = self.c, self.model, self.model.mission
         k, step = env_msg["tick"], env_msg["step"]
         _, _, x = from_poses([env_msg["poses"]], model.robot.projection_distance)
-        env = mission.observed_env(complex(*env_msg["point"]))
+        env = mission.observed_env(
+            complex(*env_msg["point"]), self._sighting(k, k - step), None if step == 0 else self.known
+        )
+        self.known = env
         ended = env_msg["ended"]
         regrouped = self.spec.degrade and not ended and self._regroup()
         if step == 0:
@@ -363,8 +371,18 @@ class CoordinatorNode:
             self._publish_params(k, out)
         if c.members is not None:
             self.degraded_steps += 1
-        c.reward_and_tune(x, env)
+        c.reward_and_tune(x, env, np.array([step]))
         self._publish_params(k + 1, out)
+
+    def _sighting(self, k: int, first: int) -> complex | None:
+        """The newest sighting robots reported for a tick of this episode (from its ``first`` tick) up to ``k``,
+        if any; those are used up, and older ones dropped (lockstep: only tick ``k``'s can be there)."""
+        ticks = [t for t in self.sightings if t <= k]
+        newest = max((t for t in ticks if t >= first), default=None)
+        point = None if newest is None else self.sightings[newest]
+        for t in ticks:
+            del self.sightings[t]
+        return point
 
     def _ready(self) -> tuple[dict, np.ndarray | None] | None:
         env_msg = self.envs.get(self.tick)
@@ -428,6 +446,15 @@ class CoordinatorNode:
             if in_force(msg, bridge_up)
         ]
 
+    def _known(self) -> dict:
+        """What the team knows of the object its robots must sense (search: whether the box is found, where), for
+        the status; ``{}`` for a mission the world tells the coordinator of."""
+        env = self.known
+        if env is None or not self.model.mission.senses:
+            return {}
+        box = complex(env["known"][0])
+        return {"found": bool(env["found"][0]), "box": [box.real, box.imag]}
+
     def outcome(self, stopped_by: dict | None) -> dict:
         """The run as it ended: every finished episode, whether its episodes are all done, the stop that ended it
         otherwise (its reason and the session it came from), and the payloads dropped."""
@@ -455,6 +482,7 @@ class CoordinatorNode:
             threshold=float(c.threshold[0]),
             shares=np.nan_to_num(shares, nan=0.0, posinf=0.0).tolist(),
             q=[] if q is None else np.asarray(q).tolist(),
+            known=self._known(),
             episodes=[e.as_dict(self.model.dt) for e in self.finished[-KEEP_EPISODES:]],
             switches=list(self.switches),
             rejected=self.rejected_counts(),

@@ -71,6 +71,7 @@ def graph_of(msg: dict) -> TeamGraph:
         prev=np.array(msg["prev"]),
         nxt=np.array(msg["next"]),
         members=np.array(msg["members"]),
+        centroid_gain=np.array(msg["centroid_gain"]),
     )
 
 
@@ -316,6 +317,7 @@ class RobotNode:
             share=share,
             rejected=self.rejected.total,
             horizon=horizon,
+            sights=self.odom["sights"] if self.odom is not None and self.odom["tick"] == k else [],
         )
         out.append(Put("cmd", self.i, self.last_cmd))
         self.done_tick = k

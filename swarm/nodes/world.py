@@ -147,6 +147,10 @@ class WorldNode:
         xy = np.column_stack((w.centre[0].real, w.centre[0].imag))
         near = within_range(c_dist2[0], model.barrier)
         lags = self.lags.max(axis=1)
+        sighted = model.mission.sightings(self.x, w.env)  # search: who senses the box (it learns where it is)
+        point = complex(w.env[model.mission.observed][0])
+        nothing: list[list[float]] = []
+        seen = [[point.real, point.imag]]
         self.sent_at[self.tick] = now
         self.sent_at.pop(self.tick - 64, None)  # ages are measured over the last few ticks only
         for i in range(model.n):
@@ -159,10 +163,10 @@ class WorldNode:
                 ids=ids.tolist(),
                 centres=xy[ids].tolist(),
                 lag=int(lags[i]),
+                sights=seen if sighted is not None and sighted[0, i] else nothing,
             )
             out.append(Put("odom", i, self.odom[i]))
         closest, collisions = w.safety_record(0, float(closest2_now[0]))  # the N × N distances, computed once
-        point = complex(w.env[model.mission.observed][0])
         env = wire.encode(
             "env",
             tick=self.tick,
