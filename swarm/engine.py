@@ -89,6 +89,7 @@ class Engine:
         self.avoid_collisions = avoid_collisions
         self.record_poses = record_poses
         self.poses: dict[int, list[np.ndarray]] = {}  # job index -> (N, 3) pose per step, when recording
+        self.points: dict[int, list[complex]] = {}  # job index -> the target or box per step, when recording
         self.world = World(model, batch)
         self.coordinator = Coordinator(model, batch)
         self.active = np.zeros(batch, dtype=bool)
@@ -104,7 +105,12 @@ class Engine:
         self.active[b] = True
         if self.record_poses:
             self.poses[job.index] = [world.pose(b)]
+            self.points[job.index] = [self._point(b)]
         self.coordinator.begin(b, job.policy(policy_rng), policy_rng, world.points(b), world.env_row(b))
+
+    def _point(self, b: int) -> complex:
+        """Team ``b``'s target or box now (what the live view draws)."""
+        return complex(self.world.env[self.model.mission.observed][b])
 
     def _job(self, b: int) -> Job:
         job = self._jobs[b]
@@ -217,4 +223,5 @@ class Engine:
             if self.record_poses:
                 for b in np.flatnonzero(live).tolist():
                     self.poses[self._job(b).index].append(world.pose(b))
+                    self.points[self._job(b).index].append(self._point(b))
         return results

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -152,9 +153,137 @@ def plot(report_: dict, path: Path, main: tuple[str, ...] = ("trained", "adhoc",
     means = [policies[n]["mean_return"] for n in names]
     stds = [policies[n]["std_return"] for n in names]
     right.barh(range(len(names)), means, xerr=stds, color=[colors.get(n, "tab:gray") for n in names])
-    right.set_yticks(range(len(names)), names, fontsize=7)
+    right.set_yticks(range(len(names)), [label(n) for n in names], fontsize=8)
     right.invert_yaxis()
     right.set_xlabel("mean return ± std")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+SHOWN_EPISODES = 3  # evaluation episodes whose sequence of behaviors the plots show
+
+
+@dataclass(frozen=True)
+class ShownEpisode:
+    """One evaluation episode as the sequence plots draw it: its result, every robot's pose and the target or
+    box at every step."""
+
+    result: EpisodeResult
+    poses: np.ndarray  # (steps + 1, N, 3)
+    points: np.ndarray  # (steps + 1,) complex
+
+
+def sequence_plot_paths(plot_path: Path) -> tuple[Path, Path]:
+    """Where ``swarm eval --plot FILE`` writes its timeline and trajectory figures: beside FILE, named after it."""
+    return (
+        plot_path.with_name(f"{plot_path.stem}-timeline{plot_path.suffix or '.png'}"),
+        plot_path.with_name(f"{plot_path.stem}-trajectory{plot_path.suffix or '.png'}"),
+    )
+
+
+def shown_episodes(model: Model, policy: Policy, episodes: int = SHOWN_EPISODES, seed: int = 0) -> list[ShownEpisode]:
+    """The first ``episodes`` evaluation episodes of ``policy`` (the same the evaluation ran), recorded."""
+    engine = Engine(model, batch=max(1, episodes), record_poses=True)
+    jobs = [Job(episode_seed(seed, EVAL_STREAM, i), policy.episode, i) for i in range(episodes)]
+    results = sorted(engine.run(jobs), key=lambda r: r.index)
+    return [ShownEpisode(r, np.array(engine.poses[r.index]), np.array(engine.points[r.index])) for r in results]
+
+
+def label(name: str) -> str:
+    """A behavior's or policy's name as a figure prints it: ``cyclic pursuit``, ``cyclic pursuit (tuned)``."""
+    name = name.removeprefix("single:")
+    tuned = name.endswith(":tuned")
+    return name.removesuffix(":tuned").replace("_", " ") + (" (tuned)" if tuned else "")
+
+
+def _colors(model: Model) -> dict[int, Any]:
+    import matplotlib
+
+    palette = matplotlib.colormaps["tab10"]
+    return {m: palette(m % 10) for m in range(len(model.library.behaviors))}
+
+
+def plot_timeline(model: Model, shown: list[ShownEpisode], path: Path) -> None:
+    """The behavior that ran over time, a strip per episode coloured by behavior (the goal marked where reached)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    dt, names, colors = model.dt, model.library.names, _colors(model)
+    fig, ax = plt.subplots(figsize=(10, 0.7 * len(shown) + 1.6))
+    used: set[int] = set()
+    for row, episode in enumerate(shown):
+        for interval in episode.result.intervals:
+            used.add(interval.behavior)
+            span = (interval.start * dt, (interval.end - interval.start) * dt)
+            ax.broken_barh([span], (row - 0.35, 0.7), color=colors[interval.behavior], edgecolor="white", lw=0.5)
+        if episode.result.reached:
+            ax.plot(episode.result.steps * dt, row, marker="*", ms=12, color="black")
+    ax.set_yticks(range(len(shown)), [f"episode {e.result.index}" for e in shown])
+    ax.invert_yaxis()
+    ax.set_xlabel("time (s)")
+    ax.set_title(f"{model.mission.name}: the behaviors the trained policy ran (★: at the goal)")
+    handles = [Patch(color=colors[m], label=label(names[m])) for m in sorted(used)]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.35), ncol=min(len(handles), 5), fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def moments(result: EpisodeResult) -> list[int]:
+    """Three steps worth drawing: the start, the first switch to another behavior (else the middle), the end."""
+    changes = [b.start for a, b in zip(result.intervals, result.intervals[1:]) if b.behavior != a.behavior]
+    middle = changes[0] if changes else result.steps // 2
+    return [0, middle, result.steps]
+
+
+def plot_trajectory(model: Model, episode: ShownEpisode, path: Path) -> None:
+    """The arena at three moments of an episode, like the paper's Fig. 3: robots and their tracks since the last
+    moment, the target or box (and its track), the goal, and the behavior running named."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Rectangle
+
+    arena, mission, dt, names = model.arena, model.mission, model.dt, model.library.names
+    colors = _colors(model)
+    steps = moments(episode.result)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    for k, (ax, step) in enumerate(zip(axes, steps)):
+        since = steps[k - 1] if k else 0
+        running = next((i for i in episode.result.intervals if i.start <= step < i.end), episode.result.intervals[-1])
+        ax.add_patch(Rectangle((arena.x_min, arena.y_min), arena.x_max - arena.x_min, arena.y_max - arena.y_min,
+                               fill=False, lw=1.5, color="black"))  # fmt: skip
+        for interval in episode.result.intervals:  # the tracks since the last moment, coloured by who drove them
+            a, b = max(interval.start, since), min(interval.end, step)
+            if a < b:
+                track = episode.poses[a : b + 1]
+                for i in range(model.n):
+                    ax.plot(track[:, i, 0], track[:, i, 1], lw=0.8, color=colors[interval.behavior], alpha=0.6)
+        here = episode.poses[step]
+        for x, y, psi in here:
+            ax.add_patch(Circle((x, y), model.robot.radius, color="tab:blue", zorder=3))
+            ax.arrow(x, y, 0.12 * np.cos(psi), 0.12 * np.sin(psi), width=0.008, color="black", zorder=4)
+            if mission.senses:
+                ax.add_patch(Circle((x, y), mission.sensing_radius, fill=False, ls=":", lw=0.6, color="gray"))
+        points = episode.points[since : step + 1]
+        ax.plot(points.real, points.imag, lw=1.0, color="tab:red", alpha=0.7)
+        ax.plot(points[-1].real, points[-1].imag, marker="s" if mission.observed == "box" else "D", ms=9,
+                color="tab:red", zorder=5)  # fmt: skip
+        if mission.has_goal:
+            ax.plot(mission.goal.real, mission.goal.imag, marker="*", ms=14, color="gold", mec="black", zorder=5)
+        ax.set_xlim(arena.x_min - 0.05, arena.x_max + 0.05)
+        ax.set_ylim(arena.y_min - 0.05, arena.y_max + 0.05)
+        ax.set_aspect("equal")
+        ax.axis("off")
+        ax.set_title(f"t = {step * dt:.1f} s: {label(names[running.behavior])}", color=colors[running.behavior])
+    fig.suptitle(f"{mission.name}, evaluation episode {episode.result.index}: the arena at three moments")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import copy
 from dataclasses import replace
+from pathlib import Path
 
 from conftest import make_model
-from swarm.engine import EpisodeResult
-from swarm.evaluation import policies_to_compare, summarise
+from swarm.engine import EpisodeResult, Interval
+from swarm.evaluation import label, moments, policies_to_compare, sequence_plot_paths, summarise
 from swarm.training import train
 
 
@@ -31,3 +32,11 @@ def test_a_mission_with_an_ad_hoc_solution_is_compared_with_it_whatever_its_name
     names = [p.name for p in policies_to_compare(model, trained)]
     assert "adhoc" in names and "random" in names
     assert "adhoc" not in [p.name for p in policies_to_compare(make_model("box"), trained)]
+
+
+def test_the_sequence_plots_name_behaviors_in_words_and_draw_the_first_change_of_behavior():
+    assert label("single:cyclic_pursuit:tuned") == "cyclic pursuit (tuned)" and label("sweep") == "sweep"
+    intervals = [Interval(4, 0, 300, "dwell", 0, -9.0), Interval(4, 300, 410, "dwell", 0, -3.0),
+                 Interval(2, 410, 900, "ended", 1, -5.0)]  # fmt: skip
+    assert moments(EpisodeResult(0, -17.0, 900, True, 29.7, 0, 0.3, 0, intervals=intervals)) == [0, 410, 900]
+    assert sequence_plot_paths(Path("out/box.png")) == (Path("out/box-timeline.png"), Path("out/box-trajectory.png"))

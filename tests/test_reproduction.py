@@ -35,6 +35,8 @@ def run_eval(mission: str, tmp_path) -> dict:
         timeout=280,
     )
     assert done.returncode == 0, done.stderr
+    for figure in ("", "-timeline", "-trajectory"):  # the returns, the sequence over time, the arena at 3 moments
+        assert (tmp_path / f"{mission}{figure}.png").stat().st_size > 10_000
     return json.loads(done.stdout)
 
 

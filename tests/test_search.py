@@ -142,6 +142,8 @@ def test_a_learned_sequence_finds_and_carries_the_box_where_no_single_behavior_d
         capture_output=True, text=True, timeout=280,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
+    for figure in ("", "-timeline", "-trajectory"):
+        assert (tmp_path / f"search{figure}.png").stat().st_size > 10_000
     report = json.loads(done.stdout)
     policies = report["policies"]
     print("search", {k: (round(v["mean_return"], 1), v["success_rate"]) for k, v in policies.items()})

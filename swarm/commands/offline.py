@@ -28,7 +28,16 @@ from swarm.commands.common import (
     train_with_progress,
 )
 from swarm.errors import SwarmError
-from swarm.evaluation import evaluate, plot, policies_to_compare, report
+from swarm.evaluation import (
+    evaluate,
+    plot,
+    plot_timeline,
+    plot_trajectory,
+    policies_to_compare,
+    report,
+    sequence_plot_paths,
+    shown_episodes,
+)
 
 
 def train(
@@ -91,7 +100,9 @@ def evaluate_command(
     """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5)."""
     check_run(episodes, 1, seed, train_episodes)
     plot_path = Path(f"{mission}-eval.png") if plot_path is None else plot_path
-    check_output(plot_path, "--plot")
+    timeline_path, trajectory_path = sequence_plot_paths(plot_path)
+    for path in (plot_path, timeline_path, trajectory_path):
+        check_output(path, "--plot")
     trained, model = policy_or_model(mission, policy, config_file, robots)
     if trained is None:
         trained = train_first(model, train_episodes, json_out, "no --policy given: training one first")
@@ -99,6 +110,9 @@ def evaluate_command(
     rep = report(model, evaluate(model, policies_to_compare(model, trained.policy), episodes, seed))
     try:
         plot(rep, plot_path)
+        shown = shown_episodes(model, trained.policy, seed=seed)
+        plot_timeline(model, shown, timeline_path)
+        plot_trajectory(model, shown[0], trajectory_path)
     except OSError as exc:
         raise SwarmError(f"cannot write plot {plot_path}: {exc.strerror}") from None
     if json_out:
@@ -114,4 +128,7 @@ def evaluate_command(
             f"trained − best alone ({gain['over']}): [bold]{gain['difference']:+.2f}[/bold] ± {gain['se']:.2f} "
             "(standard error of the episode-by-episode difference)"
         )
-    out.print(f"evaluated in {time.perf_counter() - start:.1f} s; plot written to {plot_path}")
+    out.print(
+        f"evaluated in {time.perf_counter() - start:.1f} s; plots written to {plot_path} (returns), "
+        f"{timeline_path} (the trained policy's behaviors over time) and {trajectory_path} (the arena at three moments)"
+    )
