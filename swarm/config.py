@@ -195,14 +195,38 @@ def load(mission: str, config_file: Path | None = None, robots: int | None = Non
     if table["mission"]["robots"] < 2:
         raise SwarmError(f"--robots must be at least 2, got {table['mission']['robots']}")
     hold_team(table)
+    hold_box(table)
     return validate(table)
+
+
+def smallest_circumradius(table: Table) -> float:
+    """The circumradius of the team's smallest polygon, of side θ_min: its smallest formation, and the radius of
+    its smallest cyclic-pursuit ring."""
+    return table["library"]["theta_min"] / (2.0 * math.sin(math.pi / table["mission"]["robots"]))
 
 
 def arena_scale(table: Table) -> float:
     """How much the arena must grow to hold the team (1: not at all); see :func:`hold_team`."""
-    lib, n = table["library"], table["mission"]["robots"]
-    smallest = lib["theta_min"] / (2.0 * math.sin(math.pi / n))  # circumradius of the polygon of side θ_min
-    return max(1.0, smallest / lib["circumradius_max"])
+    return max(1.0, smallest_circumradius(table) / table["library"]["circumradius_max"])
+
+
+def hold_box(table: Table) -> None:
+    """A ring of the team's smallest side holds the box (box, search): the one rule by which the contact distance
+    grows with N (docs/model.md).
+
+    A box is carried while the nearest robot is within the contact distance, and a small ring carries it by
+    enclosing it; but ``N`` robots at least θ_min apart make a ring of radius θ_min / (2 sin(π/N)) at the least —
+    0.17 m at 5 robots, 0.26 m at 8, past the 0.2 m contact distance from 7 on, where no ring can hold the box.
+    So the contact distance is at least ``mission.contact_margin`` times that radius, and a search's sensing
+    radius at least the contact distance. Idempotent, like :func:`hold_team`."""
+    mission = table["mission"]
+    if "contact_margin" not in mission:
+        return
+    mission["contact_distance"] = max(
+        mission["contact_distance"], mission["contact_margin"] * smallest_circumradius(table)
+    )
+    if "sensing_radius" in mission:
+        mission["sensing_radius"] = max(mission["sensing_radius"], mission["contact_distance"])
 
 
 def hold_team(table: Table) -> None:

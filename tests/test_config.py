@@ -125,3 +125,22 @@ def test_the_arena_holds_the_team(mission):
         again = config.validate(config.merge(config.defaults(mission), table, "the run"))
         config.hold_team(again)
         assert again["arena"] == arena
+
+
+@pytest.mark.parametrize("mission", ["box", "search"])
+def test_a_ring_of_the_smallest_side_holds_the_box_at_every_team_size(mission):
+    """Up to 5 robots the contact distance is the configured 0.2 m; past it at least 1.1 × the radius of the
+    team's smallest ring (θ_min its side), so a ring can still enclose the box; a search senses at least that far.
+    The rule applies once: the run's table read back stays as it is."""
+    for n in (3, 5):
+        assert config.load(mission, robots=n)["mission"]["contact_distance"] == 0.2
+    for n in (6, 7, 8, 10):
+        table = config.load(mission, robots=n)
+        ring = table["library"]["theta_min"] / (2 * np.sin(np.pi / n))
+        assert table["mission"]["contact_distance"] == pytest.approx(1.1 * ring) and 1.1 * ring > 0.2
+        if mission == "search":
+            assert table["mission"]["sensing_radius"] >= table["mission"]["contact_distance"]
+        again = config.validate(config.merge(config.defaults(mission), table, "the run"))
+        config.hold_box(again)
+        assert again["mission"] == table["mission"]
+    assert "contact_distance" not in config.load("convoy", robots=8)["mission"]
