@@ -124,12 +124,19 @@ def report(model: Model, by_policy: dict[str, list[EpisodeResult]]) -> dict:
     }
 
 
-def plot(report_: dict, path: Path, main: tuple[str, ...] = ("trained", "adhoc", "random")) -> None:
-    """Return per evaluation episode, one line per policy, like the paper's Fig. 2 / Fig. 4."""
+def _pyplot() -> Any:
+    """matplotlib's pyplot, drawing to files (no display needed); imported only when a plot is asked for."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot(report_: dict, path: Path, main: tuple[str, ...] = ("trained", "adhoc", "random")) -> None:
+    """Return per evaluation episode, one line per policy, like the paper's Fig. 2 / Fig. 4."""
+    plt = _pyplot()
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 2]})
     colors = {"trained": "tab:blue", "adhoc": "tab:red", "random": "tab:green"}
@@ -207,10 +214,7 @@ def _colors(model: Model) -> dict[int, Any]:
 
 def plot_timeline(model: Model, shown: list[ShownEpisode], path: Path) -> None:
     """The behavior that ran over time, a strip per episode coloured by behavior (the goal marked where reached)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from matplotlib.patches import Patch
 
     dt, names, colors = model.dt, model.library.names, _colors(model)
@@ -245,10 +249,7 @@ def moments(result: EpisodeResult) -> list[int]:
 def plot_trajectory(model: Model, episode: ShownEpisode, path: Path) -> None:
     """The arena at three moments of an episode, like the paper's Fig. 3: robots and their tracks since the last
     moment, the target or box (and its track), the goal, and the behavior running named."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from matplotlib.patches import Circle, Rectangle
 
     arena, mission, dt, names = model.arena, model.mission, model.dt, model.library.names

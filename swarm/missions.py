@@ -252,7 +252,8 @@ class Box(Mission):
         corners = [
             complex(x, y) for x in (self.box_lo.real, self.box_hi.real) for y in (self.box_lo.imag, self.box_hi.imag)
         ]
-        if max(abs(c - self.goal) for c in corners) <= self.mission["box_start_min_distance"]:
+        self.farthest = max(abs(c - self.goal) for c in corners)  # the farthest the box can be from the goal
+        if self.farthest <= self.mission["box_start_min_distance"]:
             raise SwarmError("mission.box_start_min_distance: no start in the arena is that far from the goal")
 
     def empty_env(self, batch: int) -> Env:
@@ -327,11 +328,7 @@ class Search(Box):
         if self.sensing_radius < m["contact_distance"]:
             raise SwarmError("mission.sensing_radius must be at least mission.contact_distance")
         self.search_spread = float(m["search_spread"])
-        lo, hi = self.box_lo, self.box_hi
-        # Where the box could be farthest from the goal: what its distance is priced at until it is found.
-        self.unknown_distance = max(
-            abs(complex(a, b) - self.goal) for a in (lo.real, hi.real) for b in (lo.imag, hi.imag)
-        )
+        self.unknown_distance = self.farthest  # what the box's distance is priced at until it is found
 
     def empty_env(self, batch: int) -> Env:
         return {
@@ -353,16 +350,19 @@ class Search(Box):
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
         super().step_env(env, x, x_next, step)
         sensed = np.logical_or.reduce(self.sightings(x_next, env), axis=-1)
-        env["found"] = env["found"] | sensed
-        env["known"] = np.where(sensed, env["box"], env["known"])
+        env["found"], env["known"] = self.remembered(env, sensed, env["box"])
+
+    def remembered(self, before: Env, sensed: np.ndarray, where: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the team knows after teams ``sensed`` ``(B,)`` the box at ``where``: found once sensed, known
+        where last sensed (the one rule, for the world's episodes and the coordinator's picture alike)."""
+        return before["found"] | sensed, np.where(sensed, where, before["known"])
 
     def observed_env(self, point: complex, sighting: complex | None, before: Env | None) -> Env:
-        found = sighting is not None or (before is not None and bool(before["found"][0]))
-        if sighting is not None:
-            known = complex(sighting)
-        else:
-            known = complex(before["known"][0]) if before is not None else 0j
-        return {"found": np.array([found]), "known": np.array([known]), "box": np.array([known])}
+        seen = sighting is not None
+        found, known = self.remembered(
+            self.empty_env(1) if before is None else before, np.array([seen]), np.array([sighting if seen else 0j])
+        )
+        return {"found": found, "known": known, "box": known}
 
     def belief(self, env: Env) -> Env:
         """The environment as the team knows it: the box where it was last sensed."""
