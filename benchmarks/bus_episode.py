@@ -1,7 +1,7 @@
 """How long one lockstep episode takes on the in-memory bus, beside the engine's batch of one, and whether the
 two are equal bit for bit.
 
-Trains a policy briefly (60 episodes, seed 3, as the tests do), then runs episode 0
+Trains a policy briefly (seed 3; 300 episodes for the box, 60 for the convoy, as the tests do), then runs episode 0
 of seed 7 on the bus (every node of the swarm, its messages encoded and checked)
 and in the engine, ``--repeat`` times each, alternating; prints the best and median
 wall time of each, per tick and per robot-tick, and the equality.
@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     model = Model.from_config(config.load(args.mission))
-    policy, _ = train(model, episodes=60, seed=3)
+    policy, _ = train(model, episodes=300 if args.mission == "box" else 60, seed=3)
     spec = RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep")
     bus_times, engine_times, equal = [], [], True
     for _ in range(args.repeat):

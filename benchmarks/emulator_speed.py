@@ -255,9 +255,7 @@ def one_behavior(model, name: str):
     lib = model.library
     q = np.zeros((model.mission.n_states, len(lib.behaviors)))
     q[:, lib.names.index(name)] = 1.0
-    return TrainedPolicy(
-        q, ParameterStore(np.full(len(lib.behaviors), lib.theta_lo), np.zeros(len(lib.behaviors), dtype=complex))
-    )
+    return TrainedPolicy(q, ParameterStore(lib.theta_lo.copy(), np.zeros(len(lib.behaviors), dtype=complex)))
 
 
 def main() -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from swarm import graphs
 from swarm.config import Table
@@ -37,14 +38,16 @@ class Behavior:
     """One behavior of the library, for a team of ``N`` robots.
 
     ``adjacency`` and ``lengths`` (δ_ij, per unit θ) define the consensus graph
-    over template *slots*; ``leader_gain`` is ``k_l`` at the leader and 0 elsewhere;
+    over template *slots*; ``leader_gain`` is ``k_l`` at the leader's slot (slot 0) and 0 elsewhere;
     ``template`` is the equilibrium shape at θ = 1; ``cyclic`` marks cyclic pursuit;
     ``follows_phi`` says the equilibrium centroid moves with φ, ``led`` that it sits
     at φ plus the team's current offset from its leader (φ is the leader's goal).
     ``ordering`` names how robots take slots when the behavior starts (see
-    :func:`start_graph`). ``sweeps`` marks a behavior whose φ is not tuned but runs
+    :func:`slot_order`). ``sweeps`` marks a behavior whose φ is not tuned but runs
     along the library's sweep lanes over Φ (:meth:`Library.sweep_point`), every robot
-    pulling the team's centroid to it (:func:`centroid_terms`).
+    pulling the team's centroid to it (:func:`centroid_terms`). ``hangs`` marks a
+    formation that hangs from its leader at φ (the leader at one vertex), whose far
+    side lies a diameter from the goal: its Θ is fitted to that (:func:`parameter_sets`).
     """
 
     name: str
@@ -57,6 +60,7 @@ class Behavior:
     led: bool
     ordering: str
     sweeps: bool = False
+    hangs: bool = False
 
     @property
     def spread(self) -> float:
@@ -64,10 +68,10 @@ class Behavior:
         return float(np.mean(np.abs(self.template - self.template.mean())))
 
 
-def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavior:
+def make_behavior(name: str, n: int, leader_gain: float) -> Behavior:
     """The behavior called ``name`` for a team of ``n`` robots."""
     gain = np.zeros(n)
-    gain[leader] = leader_gain
+    gain[0] = leader_gain  # at slot 0: the robot that takes it when the behavior starts leads
     none = np.zeros(n)
     if name in ("static_formation", "formation_with_leader", "sweep"):
         # The sweep is the formation with leader whose leader's goal φ runs along the sweep lanes.
@@ -79,7 +83,9 @@ def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavio
             # its leader's lag (the consensus terms sum to zero over the team) and sits off the lane by the
             # leader's offset. The gain is set by the library (``sweep.gain``), zero here.
             return Behavior(name, adj, lengths, none, template, False, True, False, "around_centroid", True)
-        return Behavior(name, adj, lengths, gain if led else none, template, False, led, led, "around_centroid")
+        if led:
+            return Behavior(name, adj, lengths, gain, template, False, True, True, "led", hangs=True)
+        return Behavior(name, adj, lengths, none, template, False, False, False, "around_centroid")
     if name == "cyclic_pursuit":
         # No consensus edges: the directed cycle is fixed when the behavior starts.
         return Behavior(
@@ -87,7 +93,7 @@ def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavio
         )
     if name == "leader_follower":
         adj, template = graphs.chain(n), graphs.line(n)
-        return Behavior(name, adj, graphs.edge_lengths(adj, template), gain, template, False, True, True, "from_leader")
+        return Behavior(name, adj, graphs.edge_lengths(adj, template), gain, template, False, True, True, "led")
     if name == "triangulation_coverage":
         adj, template = graphs.triangle_strip(n), graphs.strip(n)
         lengths = graphs.edge_lengths(adj, template)
@@ -99,17 +105,17 @@ def make_behavior(name: str, n: int, leader: int, leader_gain: float) -> Behavio
 class Library:
     """The behaviors a team can run, stacked into arrays indexed by behavior id.
 
-    Also holds the parameter sets Θ (``theta_lo``, ``theta_hi``) and Φ (``phi_lo``,
-    ``phi_hi``, corners of a rectangle), the cyclic-pursuit gains and the
-    switching rule of each behavior (threshold ε, dwell limit, in steps).
+    Also holds each behavior's parameter set Θ (``theta_lo``, ``theta_hi``, one per
+    behavior: the paper's Definition 1 gives each its own) and the common Φ
+    (``phi_lo``, ``phi_hi``, corners of a rectangle), the cyclic-pursuit gains and
+    the switching rule of each behavior (threshold ε, dwell limit, in steps).
     """
 
     behaviors: tuple[Behavior, ...]
     n: int
-    leader: int
     leader_gain: float
-    theta_lo: float
-    theta_hi: float
+    theta_lo: np.ndarray
+    theta_hi: np.ndarray
     phi_lo: complex
     phi_hi: complex
     radial_gain: float
@@ -163,13 +169,12 @@ def team_library(library: Library, members: np.ndarray) -> Library:
 
     Its behaviors are made for that many robots (templates, graphs, the cycle's
     spacing) with Θ, Φ and the switching rule unchanged; robot ``k`` of it is robot
-    ``members[k]`` of the team. The leader is the team's if it is among them, else
-    the first of them.
+    ``members[k]`` of the team. A led behavior's leader is chosen among them when it
+    starts, as in a whole team (:func:`slot_order`).
     """
-    graphs.check_team(members.size, 0)
-    leader = int(np.searchsorted(members, library.leader)) if library.leader in members else 0
-    behaviors = tuple(make_behavior(b.name, members.size, leader, library.leader_gain) for b in library.behaviors)
-    return replace(library, behaviors=behaviors, n=int(members.size), leader=leader)
+    graphs.check_team(members.size)
+    behaviors = tuple(make_behavior(b.name, members.size, library.leader_gain) for b in library.behaviors)
+    return replace(library, behaviors=behaviors, n=int(members.size))
 
 
 def sweep_path(lo: complex, hi: complex, lane: float) -> np.ndarray:
@@ -196,28 +201,38 @@ def along(path: np.ndarray, s: np.ndarray) -> np.ndarray:
     return path[k] + (path[k + 1] - path[k]) * ((s - ends[k]) / np.maximum(legs[k], 1e-12))
 
 
-def parameter_sets(table: Table, n: int, arena: Arena) -> tuple[float, float, complex, complex]:
-    """Θ and Φ (as corners of a rectangle) for a team of ``n``: SPEC §1's fitted sets, or the paper's."""
-    lib = table["library"]
+def parameter_sets(
+    table: Table, behaviors: tuple[Behavior, ...], arena: Arena
+) -> tuple[np.ndarray, np.ndarray, complex, complex]:
+    """Each behavior's Θ (lower and upper ends) and the common Φ (as corners of a rectangle) for a team of ``n``:
+    SPEC §1's fitted sets, or the paper's.
+
+    Fitted, Θ's upper end keeps a polygon of side θ within ``library.circumradius_max`` of its centre — for a
+    formation that hangs from its leader at φ (:attr:`Behavior.hangs`), within ``library.led_circumradius_max``:
+    its far side is a diameter from the goal, and must fit between a goal at the arena's centre and a wall.
+    """
+    lib, m = table["library"], len(behaviors)
     if lib["parameter_sets"] == "paper":
-        return 0.05, 1.1, complex(-1.0, -1.0), complex(1.0, 1.0)
-    upper = min(lib["theta_max"], 2.0 * lib["circumradius_max"] * np.sin(np.pi / n))
-    # Past ~21 robots no formation of side θ_min fits the arena: Θ collapses to θ_min.
+        return np.full(m, 0.05), np.full(m, 1.1), complex(-1.0, -1.0), complex(1.0, 1.0)
+    n = int(table["mission"]["robots"])
+    room = np.array([lib["led_circumradius_max" if b.hangs else "circumradius_max"] for b in behaviors])
+    upper = np.minimum(lib["theta_max"], 2.0 * room * np.sin(np.pi / n))
+    # Past ~16 robots no formation of side θ_min fits the arena (it grows, hold_team): Θ collapses to θ_min.
     lo, hi = arena.shrunk(lib["phi_margin"], "library.phi_margin")
-    return lib["theta_min"], max(lib["theta_min"], upper), lo, hi
+    return np.full(m, lib["theta_min"]), np.maximum(lib["theta_min"], upper), lo, hi
 
 
 def build_library(table: Table) -> Library:
     """The library named by a configuration, for its team size."""
     n = int(table["mission"]["robots"])
     lib = table["library"]
-    graphs.check_team(n, int(lib["leader"]))
+    graphs.check_team(n)
     if not lib["behaviors"]:
         raise SwarmError("config library.behaviors is empty")
-    behaviors = tuple(make_behavior(str(name), n, int(lib["leader"]), lib["leader_gain"]) for name in lib["behaviors"])
+    behaviors = tuple(make_behavior(str(name), n, lib["leader_gain"]) for name in lib["behaviors"])
     if len(set(lib["behaviors"])) != len(behaviors):
         raise SwarmError("config library.behaviors names a behavior twice")
-    theta_lo, theta_hi, phi_lo, phi_hi = parameter_sets(table, n, Arena.from_config(table))
+    theta_lo, theta_hi, phi_lo, phi_hi = parameter_sets(table, behaviors, Arena.from_config(table))
     dt = table["robot"]["time_step"]
     sw = table["switching"]
     m = len(behaviors)
@@ -226,7 +241,6 @@ def build_library(table: Table) -> Library:
     return Library(
         behaviors=behaviors,
         n=n,
-        leader=int(lib["leader"]),
         leader_gain=float(lib["leader_gain"]),
         theta_lo=theta_lo,
         theta_hi=theta_hi,
@@ -267,28 +281,63 @@ class TeamGraph:
     centroid_gain: np.ndarray
 
 
-def slot_order(behavior: Behavior, x: np.ndarray, phi: complex, leader: int) -> np.ndarray:
-    """Robot indices in the order they take the template's slots, from their positions now.
+def slot_order(behavior: Behavior, x: np.ndarray, theta: float, phi: complex) -> np.ndarray:
+    """Robot indices in the order they take the template's slots, from their positions ``x`` now.
 
-    Taking slots in the order the robots already stand in — counter-clockwise about
-    the centroid for polygons, by distance from the leader for the chain, along the
-    team's principal axis for the strip — spares them from having to pass through
-    each other, which collision avoidance forbids and which jams tight formations.
+    The polygons take them in the order the robots already stand, counter-clockwise
+    about the centroid (about φ for the ring). The strip and the led behaviors take
+    them by the least total squared travel to where the behavior will settle
+    (:func:`placements`): slot by slot the nearest robots, so that few paths cross —
+    collision avoidance forbids robots to pass through each other, which jams a
+    tight formation (a strip taken in order along its axis folded in 40 % of starts at
+    8 robots) — and for a led behavior the robot that takes slot 0, at φ, leads: no
+    robot of its own team stands between it and its goal (a fixed leader's own chain
+    blocked it in a quarter of starts).
     """
-    centroid = x.mean()
     if behavior.ordering in ("around_centroid", "around_phi"):
-        return graphs.ccw_order(x, centroid if behavior.ordering == "around_centroid" else phi)
-    if behavior.ordering == "from_leader":
-        return np.argsort(np.abs(x - x[leader]), kind="stable")
+        return graphs.ccw_order(x, x.mean() if behavior.ordering == "around_centroid" else phi)
+    travels = [least_travel(x, goals) for goals in placements(behavior, x, theta, phi)]
+    return min(travels, key=lambda travel: travel[0])[1]
+
+
+def placements(behavior: Behavior, x: np.ndarray, theta: float, phi: complex) -> list[np.ndarray]:
+    """The template's slots at side ``theta`` where the behavior will settle from ``x``, in each mirror image.
+
+    A led behavior's: its leader's slot on φ and the rest trailing toward the team's
+    centroid. The strip's: about the team's centroid along its principal axis.
+    """
+    t = behavior.template
+    if behavior.led:
+        shape = (t - t[0]) / unit(t.mean() - t[0])  # slot 0 at the origin, the rest along +x
+        toward = unit(x.mean() - phi)
+        return [phi + theta * shape * toward, phi + theta * np.conj(shape) * toward]
+    centroid = x.mean()
     rel = x - centroid
     axis = np.exp(0.5j * np.angle(np.sum(rel * rel)))  # principal direction: half the angle of Σ(x - x̄)²
-    return np.argsort((rel * np.conj(axis)).real, kind="stable")
+    return [centroid + theta * mirrored * axis for mirrored in (t, -t, np.conj(t), -np.conj(t))]
 
 
-def start_graph(library: Library, m: int, x: np.ndarray, phi: complex) -> TeamGraph:
-    """The graph of behavior ``m`` for a team at control points ``x`` ``(N,)``, as it starts."""
+def least_travel(x: np.ndarray, goals: np.ndarray) -> tuple[float, np.ndarray]:
+    """The robots at ``x`` given to the slots at ``goals`` with the least total squared distance (the Hungarian
+    method): that total, and the robot of each slot."""
+    cost = np.abs(x[:, None] - goals[None, :]) ** 2
+    robots, slots = linear_sum_assignment(cost)
+    order = np.empty(x.size, dtype=int)
+    order[slots] = robots
+    return float(cost[robots, slots].sum()), order
+
+
+def unit(z: complex) -> complex:
+    """``z`` scaled to length 1 (1 for ``z`` = 0)."""
+    size = abs(z)
+    return z / size if size > 1e-12 else 1.0 + 0.0j
+
+
+def start_graph(library: Library, m: int, x: np.ndarray, theta: float, phi: complex) -> TeamGraph:
+    """The graph of behavior ``m`` with parameters ``(theta, phi)`` for a team at control points ``x`` ``(N,)``,
+    as it starts."""
     behavior = library.behaviors[m]
-    order = slot_order(behavior, x, phi, library.leader)
+    order = slot_order(behavior, x, theta, phi)
     slot = np.empty_like(order)
     slot[order] = np.arange(order.size)
     if behavior.cyclic:
@@ -299,7 +348,7 @@ def start_graph(library: Library, m: int, x: np.ndarray, phi: complex) -> TeamGr
         slot=slot,
         adjacency=behavior.adjacency[np.ix_(slot, slot)],
         lengths2=behavior.lengths[np.ix_(slot, slot)] ** 2,
-        leader_gain=behavior.leader_gain,
+        leader_gain=behavior.leader_gain[slot],
         prev=prev,
         nxt=nxt,
         members=np.arange(order.size),
@@ -399,15 +448,16 @@ def cyclic_terms(
 
 
 def equilibrium_centroid(
-    library: Library, behavior: np.ndarray, x: np.ndarray, phi: np.ndarray
+    library: Library, behavior: np.ndarray, x: np.ndarray, phi: np.ndarray, leader: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each team's centroid settles under its behavior, and whether φ moves it.
 
     Unled formations keep their centroid; cyclic pursuit centres on φ; led ones
     bring the leader to φ with the team at its current offset from the leader.
-    ``behavior`` ``(B,)``, ``x`` ``(B, N)``, ``phi`` ``(B,)``.
+    ``behavior`` ``(B,)``, ``x`` ``(B, N)``, ``phi`` ``(B,)``, ``leader`` ``(B,)``: the column of
+    ``x`` that leads (any, for a team whose behavior is not led).
     """
     mean = centroid(x)
-    offset = np.where(library.led[behavior], mean - x[:, library.leader], 0.0)
+    offset = np.where(library.led[behavior], mean - np.take_along_axis(x, leader[:, None], axis=1)[:, 0], 0.0)
     follows = library.follows_phi[behavior]
     return np.where(follows, phi + offset, mean), follows

@@ -246,3 +246,4 @@ def hold_team(table: Table) -> None:
         middle = 0.5 * (arena[lo] + arena[hi])
         arena[lo], arena[hi] = middle + scale * (arena[lo] - middle), middle + scale * (arena[hi] - middle)
     lib["circumradius_max"] *= scale
+    lib["led_circumradius_max"] *= scale

@@ -28,6 +28,7 @@ from swarm.missions import Env, env_row
 from swarm.model import Model, TeamGraphs
 from swarm.policies import EpisodePolicy
 
+# Why an interval ended: its energy fell below ε, the dwell limit passed, the episode ended.
 CONVERGED, DWELL, ENDED = "converged", "dwell", "ended"
 
 
@@ -56,13 +57,14 @@ class Coordinator:
         n, lib = model.n, model.library
         self.model = model
         self.behavior = np.zeros(batch, dtype=int)
-        self.theta = np.full(batch, lib.theta_lo)
+        self.theta = np.full(batch, lib.theta_lo[0])
         self.phi = np.zeros(batch, dtype=complex)
         self.tuning = np.zeros(batch, dtype=bool)  # whether each team tunes its parameters online
         self.threshold = np.zeros(batch)  # ε of each team's behavior
         self.dwell_limit = np.zeros(batch, dtype=int)  # T_max of each team's behavior, in steps
         self.graph = TeamGraphs.empty(batch, n)
         self.start = np.zeros(batch, dtype=int)
+        self.risen = np.zeros(batch, dtype=bool)  # whether each team's energy has been above ε in this interval
         self.interval_reward = np.zeros(batch)
         self.ret = np.zeros(batch)
         self.state = np.zeros(batch, dtype=int)
@@ -86,16 +88,16 @@ class Coordinator:
         """The members' columns of control points ``x`` ``(..., N)`` (``x`` itself for the whole team)."""
         return x if self.members is None else x[..., self.members]
 
-    def _graph(self, m: int, x: np.ndarray, phi: complex) -> TeamGraph:
+    def _graph(self, m: int, x: np.ndarray, theta: float, phi: complex) -> TeamGraph:
         if self.members is None:
-            return start_graph(self.library, m, x, phi)
-        return embed(start_graph(self.library, m, x[self.members], phi), self.members, self.model.n)
+            return start_graph(self.library, m, x, theta, phi)
+        return embed(start_graph(self.library, m, x[self.members], theta, phi), self.members, self.model.n)
 
     def regraph(self, b: int, x: np.ndarray) -> None:
         """Team ``b``'s running behavior's graph built again, for the members, at control points ``x`` ``(N,)``;
         its interval, parameters and policy go on as they were."""
         m = int(self.behavior[b])
-        self.graph.set(b, self._graph(m, x, complex(self.phi[b])), bool(self.library.cyclic[m]))
+        self.graph.set(b, self._graph(m, x, float(self.theta[b]), complex(self.phi[b])), bool(self.library.cyclic[m]))
 
     def begin(self, b: int, policy: EpisodePolicy, rng: np.random.Generator, x: np.ndarray, env: Env) -> None:
         """A new episode for team ``b`` at control points ``x`` ``(N,)``: its first decision."""
@@ -118,14 +120,23 @@ class Coordinator:
         self.threshold[b] = lib.energy_threshold[m]
         self.dwell_limit[b] = lib.dwell_steps[m]
         self.start[b] = step
+        self.risen[b] = False
         self.interval_reward[b] = 0.0
         self.state[b] = s
-        self.graph.set(b, self._graph(m, x, phi), bool(lib.cyclic[m]))
+        self.graph.set(b, self._graph(m, x, decision.theta, phi), bool(lib.cyclic[m]))
 
     def due(self, energy: np.ndarray, step: np.ndarray, ended: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Which teams' intervals end at this tick, and which of those converged."""
+        """Which teams' intervals end at this tick, and which of those converged.
+
+        A behavior converges when its energy *falls* below ε: one chosen while its energy is already below (the
+        behavior that just converged, chosen again) runs on until its energy has risen above ε and fallen back,
+        or to the dwell limit. Counted from the level instead, such a choice ended a
+        second later (the least dwell) with the state unchanged and cost almost nothing, so a briefly trained
+        policy could loop on it for a whole episode: a box policy trained 60 episodes chose the static formation
+        in "no contact" 100 times in a row."""
         dwell = step - self.start
-        converged = (energy <= self.threshold) & (dwell >= self.library.min_dwell_steps)
+        self.risen |= energy > self.threshold
+        converged = (energy <= self.threshold) & self.risen & (dwell >= self.library.min_dwell_steps)
         return converged | ended | (dwell >= self.dwell_limit), converged
 
     def close(self, b: int, step: int, s_next: int, reason: str) -> None:
@@ -188,6 +199,11 @@ class Coordinator:
         if sweeping.any():
             self.phi = np.where(sweeping, self.library.sweep_point(step, self.model.dt), self.phi)
 
+    def leader(self) -> np.ndarray:
+        """The member (a column of :meth:`team`) that leads each team's behavior; 0 for a team not led."""
+        leader = np.argmax(self.graph.leader_gain, axis=1)
+        return leader if self.members is None else np.searchsorted(self.members, leader)
+
     def tune(self, x: np.ndarray, env: Env, tuned: np.ndarray) -> None:
         """One projected gradient step on the parameters of the ``tuned`` teams."""
         if not tuned.any():
@@ -195,7 +211,7 @@ class Coordinator:
         model, x = self.model, self.team(x)
         target = model.mission.tuning_target(x, env)
         theta, phi = tuning_step(
-            self.library, self.behavior, self.theta, self.phi, x, target, model.tuning_rate * model.dt
+            self.library, self.behavior, self.theta, self.phi, x, self.leader(), target, model.tuning_rate * model.dt
         )
         if tuned.all():
             self.theta, self.phi = theta, phi

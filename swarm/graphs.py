@@ -83,9 +83,7 @@ def cycle_neighbours(order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return prv, nxt
 
 
-def check_team(n: int, leader: int) -> None:
+def check_team(n: int) -> None:
     """Raise a one-line error when a team of ``n`` cannot carry the library's graphs."""
     if n < MIN_TEAM:
         raise SwarmError(f"a team needs at least {MIN_TEAM} robots, got {n}")
-    if not 0 <= leader < n:
-        raise SwarmError(f"leader {leader} does not fit a team of {n} robots (0..{n - 1})")

@@ -85,38 +85,52 @@ def q_update(
 
 
 def tuning_cost(
-    library: Library, behavior: np.ndarray, theta: np.ndarray, phi: np.ndarray, x: np.ndarray, target: TuningTarget
+    library: Library,
+    behavior: np.ndarray,
+    theta: np.ndarray,
+    phi: np.ndarray,
+    x: np.ndarray,
+    leader: np.ndarray,
+    target: TuningTarget,
 ) -> np.ndarray:
-    """The mission's tuning cost ``C_t`` at ``(θ, φ)`` for each episode (see :class:`TuningTarget`)."""
-    centroid, _ = equilibrium_centroid(library, behavior, x, phi)
+    """The mission's tuning cost ``C_t`` at ``(θ, φ)`` for each episode (see :class:`TuningTarget`); ``leader``
+    ``(B,)`` is the column of ``x`` that leads a led behavior."""
+    centroid, _ = equilibrium_centroid(library, behavior, x, phi, leader)
     miss = centroid + target.offset - target.centroid
     spread = library.spreads[behavior] * theta - target.spread
     return 0.5 * (
         target.centroid_weight * (miss.real**2 + miss.imag**2)
         + target.spread_weight * spread**2
-        + target.theta_weight * (theta - library.theta_lo) ** 2
+        + target.theta_weight * (theta - library.theta_lo[behavior]) ** 2
     )
 
 
 def tuning_gradient(
-    library: Library, behavior: np.ndarray, theta: np.ndarray, phi: np.ndarray, x: np.ndarray, target: TuningTarget
+    library: Library,
+    behavior: np.ndarray,
+    theta: np.ndarray,
+    phi: np.ndarray,
+    x: np.ndarray,
+    leader: np.ndarray,
+    target: TuningTarget,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Analytic ``(∂C/∂θ, ∂C/∂φ)`` of :func:`tuning_cost`."""
-    centroid, follows = equilibrium_centroid(library, behavior, x, phi)
+    centroid, follows = equilibrium_centroid(library, behavior, x, phi, leader)
     miss = centroid + target.offset - target.centroid
     spread_rate = library.spreads[behavior]
     d_theta = target.spread_weight * spread_rate * (spread_rate * theta - target.spread) + target.theta_weight * (
-        theta - library.theta_lo
+        theta - library.theta_lo[behavior]
     )
     d_phi = np.where(follows, target.centroid_weight * miss, 0.0)
     return d_theta, d_phi
 
 
-def project(library: Library, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Projection onto Θ × Φ (a box, so a clip)."""
-    return np.minimum(np.maximum(theta, library.theta_lo), library.theta_hi), clip_box(
-        phi, library.phi_lo, library.phi_hi
-    )
+def project(
+    library: Library, behavior: np.ndarray, theta: np.ndarray, phi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Projection onto each behavior's Θ × Φ (a box, so a clip)."""
+    lo, hi = library.theta_lo[behavior], library.theta_hi[behavior]
+    return np.minimum(np.maximum(theta, lo), hi), clip_box(phi, library.phi_lo, library.phi_hi)
 
 
 def tuning_step(
@@ -125,9 +139,10 @@ def tuning_step(
     theta: np.ndarray,
     phi: np.ndarray,
     x: np.ndarray,
+    leader: np.ndarray,
     target: TuningTarget,
     step: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One projected gradient step of length ``step`` (= rate × dt) on ``C_t``."""
-    d_theta, d_phi = tuning_gradient(library, behavior, theta, phi, x, target)
-    return project(library, theta - step * d_theta, phi - step * d_phi)
+    d_theta, d_phi = tuning_gradient(library, behavior, theta, phi, x, leader, target)
+    return project(library, behavior, theta - step * d_theta, phi - step * d_phi)

@@ -37,7 +37,7 @@ class ParameterStore:
 
     @classmethod
     def uniform(cls, library: Library, rng: np.random.Generator) -> ParameterStore:
-        """``θ_m ~ U(Θ)``, ``φ_m ~ U(Φ)`` for every behavior (Algorithm 1)."""
+        """``θ_m ~ U(Θ_m)``, ``φ_m ~ U(Φ)`` for every behavior (Algorithm 1)."""
         m = len(library.behaviors)
         return cls(
             theta=rng.uniform(library.theta_lo, library.theta_hi, size=m),
@@ -133,7 +133,7 @@ class _RandomEpisode(EpisodePolicy):
     def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
         lib = self.library
         m = int(rng.integers(len(lib.behaviors)))
-        theta = float(rng.uniform(lib.theta_lo, lib.theta_hi))
+        theta = float(rng.uniform(lib.theta_lo[m], lib.theta_hi[m]))
         return Decision(m, theta, complex(uniform_point(rng, lib.phi_lo, lib.phi_hi)), tune=False)
 
 

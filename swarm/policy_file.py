@@ -188,8 +188,13 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     theta = _matrix([_field(data, "theta", list, where)], 1, m, "theta", where)[0]
     phi_xy = _matrix(_field(data, "phi", list, where), m, 2, "phi", where)
     lib = model.library
-    if np.any(theta < lib.theta_lo - 1e-9) or np.any(theta > lib.theta_hi + 1e-9):
-        raise SwarmError(f"policy file {where}: 'theta' lies outside Θ = [{lib.theta_lo:g}, {lib.theta_hi:g}]")
+    outside = (theta < lib.theta_lo - 1e-9) | (theta > lib.theta_hi + 1e-9)
+    if outside.any():
+        k = int(np.argmax(outside))
+        raise SwarmError(
+            f"policy file {where}: 'theta' of {lib.names[k]} ({theta[k]:g}) lies outside its Θ = "
+            f"[{lib.theta_lo[k]:g}, {lib.theta_hi[k]:g}]"
+        )
     store = ParameterStore(theta=theta, phi=phi_xy[:, 0] + 1j * phi_xy[:, 1])
     seed = _field(data, "seed", int, where)
     episodes = _field(data, "episodes", int, where)

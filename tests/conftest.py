@@ -109,14 +109,15 @@ def leftovers(ns: str) -> list[int]:
 
 @pytest.fixture(scope="session")
 def policies(tmp_path_factory) -> dict[str, Path]:
-    """A briefly trained policy per mission (any policy will do: the engine runs the same one)."""
+    """A briefly trained policy per mission (any policy will do: the engine runs the same one). The box's is trained
+    long enough to bring the box home (evaluation seed 7 and others), which ends its episodes early."""
     where = tmp_path_factory.mktemp("policies")
     paths = {}
-    for mission in ("box", "convoy"):
+    for mission, episodes in (("box", 300), ("convoy", 60)):
         model = Model.from_config(config.load(mission))
-        policy, _ = train(model, episodes=60, seed=3)
+        policy, _ = train(model, episodes=episodes, seed=3)
         paths[mission] = where / f"{mission}.json"
-        policy_file.save(paths[mission], PolicyFile(mission, model.table, policy, 3, 60), model)
+        policy_file.save(paths[mission], PolicyFile(mission, model.table, policy, 3, episodes), model)
     return paths
 
 

@@ -21,7 +21,7 @@ def mission_of(name: str) -> str:
 def _team(model, m: int, x: np.ndarray, theta: float, phi: complex):
     """Commands and shares of one team (batch of 1) under behavior m, graph fixed at x."""
     graphs = TeamGraphs.empty(1, model.n)
-    graphs.set(0, start_graph(model.library, m, x, phi), bool(model.library.cyclic[m]))
+    graphs.set(0, start_graph(model.library, m, x, theta, phi), bool(model.library.cyclic[m]))
 
     def evaluate(points: np.ndarray):
         diff, dist2 = relative(points[None], points[None, :, None])
@@ -32,7 +32,7 @@ def _team(model, m: int, x: np.ndarray, theta: float, phi: complex):
 
 def _edge_energy(model, m: int, x: np.ndarray, theta: float, phi: complex) -> float:
     """The behavior's energy written edge by edge, as in SPEC §1 (test-side reference)."""
-    graph = start_graph(model.library, m, x, phi)
+    graph = start_graph(model.library, m, x, theta, phi)
     energy = 0.0
     n = model.n
     for i in range(n):
@@ -52,7 +52,7 @@ def test_controller_is_negative_energy_gradient(name, robots, rng):
     m = model.library.index(name)
     for _ in range(5):
         x = rng.uniform(-1, 1, robots) + 1j * rng.uniform(-1, 1, robots)
-        theta = rng.uniform(model.library.theta_lo, model.library.theta_hi)
+        theta = rng.uniform(model.library.theta_lo[m], model.library.theta_hi[m])
         phi = complex(rng.uniform(-1, 1), rng.uniform(-1, 1))
         u, _ = _team(model, m, x, theta, phi)(x)
         step = 1e-6
@@ -75,11 +75,11 @@ def test_energy_shares_sum_to_the_energy(name, rng):
     n = model.n
     for _ in range(10):
         x = rng.uniform(-1, 1, n) + 1j * rng.uniform(-1, 1, n)
-        theta = rng.uniform(model.library.theta_lo, model.library.theta_hi)
+        theta = rng.uniform(model.library.theta_lo[m], model.library.theta_hi[m])
         phi = complex(rng.uniform(-1, 1), rng.uniform(-1, 1))
         _, share = _team(model, m, x, theta, phi)(x)
         if name == "cyclic_pursuit":
-            graph = start_graph(model.library, m, x, phi)
+            graph = start_graph(model.library, m, x, theta, phi)
             r = model.library.cycle_radius(theta)
             rho = np.abs(x - phi)
             gap = np.mod(np.angle(x[graph.nxt] - phi) - np.angle(x - phi), 2 * np.pi)

@@ -60,12 +60,13 @@ def box_policy(policies):
 
 @pytest.fixture(scope="module")
 def convoy_policy(policies):
-    """The convoy's policy, which switches behavior often (every 30 ticks or so, in seed 7's episode), in episodes
-    of 10 s (304 ticks: eight switches) instead of 60."""
+    """The convoy's policy in episodes of 10 s (304 ticks) instead of 60, switching behavior at least every 2.5 s
+    (the dwell limit; 30 s in the shipped configuration): a few switches an episode."""
     from swarm.model import Model
 
     loaded, model = policy_file.load(policies["convoy"])
-    return loaded, Model.from_config(config.merge(model.table, {"mission": {"duration": 10.0}}, "test"))
+    short = {"mission": {"duration": 10.0}, "switching": {"dwell_limit": 2.5}}
+    return loaded, Model.from_config(config.merge(model.table, short, "test"))
 
 
 @pytest.mark.parametrize("mission", ["box", "convoy"])
@@ -137,7 +138,7 @@ def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_
         ("odom", 10, None, "2"),
         ("params", 20, None, "2"),
         ("state", 30, None, "2"),
-        ("behavior", 85, None, "2"),
+        ("behavior", "the first switch", None, "2"),
         ("cmd", 40, 2, "world"),
         ("cmd", 40, 2, "coordinator"),
     ],
@@ -148,9 +149,12 @@ def test_a_lost_message_is_sent_again_and_the_lockstep_episode_is_still_the_engi
     """Lockstep resends, whichever message is lost: the world puts a silent robot's odometry again, the
     coordinator a stuck tick's behavior and parameters, a robot asks a silent neighbour for its state, and one
     asked again for its command sends it again. A command the world had but the coordinator lost (the world went
-    on, the robot with it) the coordinator asks the world for. Tick 85 is the first switch's."""
+    on, the robot with it) the coordinator asks the world for. A behavior is lost at the episode's first switch."""
     loaded, model = convoy_policy
     ticks: list[dict] = []
+    if tick == "the first switch":
+        first = Engine(model, 1).run([Job(episode_seed(7, EVAL_STREAM, 0), loaded.policy.episode, 0)])[0].intervals[0]
+        tick = first.end + 1  # the behavior message names the tick the new behavior first runs
 
     def lose(d) -> bool:  # the first message of ``kind`` of ``tick`` on its way to ``to`` (a command: from robot 2)
         if d.kind != kind or isinstance(d.msg, str) or d.msg["tick"] != tick or (sender and d.robot != sender):

@@ -161,19 +161,17 @@ def test_too_few_robots(tmp_path):
     assert "--robots must be at least 2" in _bad(tmp_path, "train", "--mission", "box", "--robots", "1")
 
 
-def test_graph_that_does_not_fit_the_team(tmp_path):
+def test_a_library_that_names_a_behavior_twice(tmp_path):
     line = _bad(
         tmp_path,
         "train",
         "--mission",
         "box",
-        "--robots",
-        "3",
         "--config",
         "c.toml",
-        files={"c.toml": "[library]\nleader = 4\n"},
+        files={"c.toml": '[library]\nbehaviors = ["cyclic_pursuit", "cyclic_pursuit"]\n'},
     )
-    assert "leader 4 does not fit a team of 3 robots" in line
+    assert "config library.behaviors names a behavior twice" in line
 
 
 def test_usage_errors_are_one_line_too(tmp_path):

@@ -60,17 +60,21 @@ def test_override_changes_the_model(tmp_path):
     override.write_text('[mission]\nstandoff = 0.3\n[library]\nparameter_sets = "paper"\n')
     model = Model.from_config(config.load("convoy", override))
     assert model.mission.standoff == 0.3
-    assert (model.library.theta_lo, model.library.theta_hi) == (0.05, 1.1)
+    assert np.all(model.library.theta_lo == 0.05) and np.all(model.library.theta_hi == 1.1)
     assert model.library.phi_lo == -1 - 1j and model.library.phi_hi == 1 + 1j
 
 
 def test_fitted_parameter_sets_follow_the_team_size():
     five = Model.from_config(config.load("box"))
-    assert five.library.theta_lo == 0.2
-    assert five.library.theta_hi == pytest.approx(1.4 * 0.5877852522924731)  # 0.82 for N = 5
-    assert five.library.phi_lo == -1.5 - 0.9j and five.library.phi_hi == 1.5 + 0.9j
+    lib = five.library
+    assert np.all(lib.theta_lo == 0.27)
+    led = lib.index("formation_with_leader")  # hangs from its leader: a diameter of room, not a radius
+    assert lib.theta_hi[led] == pytest.approx(0.9 * 0.5877852522924731)  # 0.53 for N = 5
+    others = np.arange(len(lib.behaviors)) != led
+    assert lib.theta_hi[others] == pytest.approx(1.4 * 0.5877852522924731)  # 0.82 for N = 5
+    assert lib.phi_lo == -1.5 - 0.9j and lib.phi_hi == 1.5 + 0.9j
     three = Model.from_config(config.load("box", robots=3))
-    assert three.library.theta_hi == pytest.approx(1.1)
+    assert three.library.theta_hi[others] == pytest.approx(1.1)
 
 
 @pytest.mark.parametrize(
@@ -104,20 +108,20 @@ def test_relations_between_constants_are_checked(tmp_path):
 
 @pytest.mark.parametrize("mission", ["convoy", "box"])
 def test_the_arena_holds_the_team(mission):
-    """Up to 21 robots the Robotarium's 3.2 m × 2 m, bit for bit; past it the arena grows about its centre, aspect
+    """Up to 16 robots the Robotarium's 3.2 m × 2 m, bit for bit; past it the arena grows about its centre, aspect
     kept, just enough for the team's smallest polygon (side θ_min) to fit the room a formation is given."""
     shipped = config.defaults(mission)["arena"]
-    for n in (2, 5, 21):
+    for n in (2, 5, 16):
         assert config.load(mission, robots=n)["arena"] == shipped
     previous = 3.2
-    for n in (22, 50, 100):
+    for n in (17, 50, 100):
         table = config.load(mission, robots=n)
         arena, lib = table["arena"], table["library"]
         width, height = arena["x_max"] - arena["x_min"], arena["y_max"] - arena["y_min"]
         assert width > previous and width / height == pytest.approx(1.6)
         assert arena["x_min"] + arena["x_max"] == pytest.approx(0.0) and arena["y_min"] + arena["y_max"] == 0.0
         smallest = lib["theta_min"] / (2 * np.sin(np.pi / n))
-        assert smallest == pytest.approx(lib["circumradius_max"])  # just fits, as at 21 it nearly does
+        assert smallest == pytest.approx(lib["circumradius_max"])  # just fits, as at 16 it nearly does
         assert lib["circumradius_max"] / height == pytest.approx(0.7 / 2.0)  # the room grew with the arena
         previous = width
         Model.from_config(table)  # random starts fit: no "do not fit" refusal
@@ -129,12 +133,12 @@ def test_the_arena_holds_the_team(mission):
 
 @pytest.mark.parametrize("mission", ["box", "search"])
 def test_a_ring_of_the_smallest_side_holds_the_box_at_every_team_size(mission):
-    """Up to 5 robots the contact distance is the configured 0.2 m; past it at least 1.1 × the radius of the
+    """Up to 3 robots the contact distance is the configured 0.2 m; past it at least 1.1 × the radius of the
     team's smallest ring (θ_min its side), so a ring can still enclose the box; a search senses at least that far.
     The rule applies once: the run's table read back stays as it is."""
-    for n in (3, 5):
+    for n in (2, 3):
         assert config.load(mission, robots=n)["mission"]["contact_distance"] == 0.2
-    for n in (6, 7, 8, 10):
+    for n in (4, 5, 7, 8, 10):
         table = config.load(mission, robots=n)
         ring = table["library"]["theta_min"] / (2 * np.sin(np.pi / n))
         assert table["mission"]["contact_distance"] == pytest.approx(1.1 * ring) and 1.1 * ring > 0.2

@@ -1,9 +1,11 @@
 """Every behavior converges (its energy falls below ε) from random starts, with collision avoidance on.
 
-For each behavior and four θ spanning Θ, 40 random starts; φ is drawn where the
-behavior's equilibrium fits inside the arena. The measured rates are printed and
-recorded in docs/benchmarks.md, and the test holds them to those figures; SPEC's target is 95 % for every θ,
-which three behaviors miss somewhere (docs/benchmarks.md says why).
+For each behavior, team size and four θ spanning the behavior's Θ, 40 random
+starts; φ is drawn where the behavior's equilibrium fits inside the arena. The
+measured rates are printed and recorded in docs/benchmarks.md. SPEC's target is
+95 % at every θ; the test holds every behavior to it, except where
+docs/benchmarks.md shows the target missed, which it holds to the figures measured
+there.
 """
 
 from __future__ import annotations
@@ -17,14 +19,13 @@ from swarm.engine import CONVERGED, Engine, Job, episode_seed
 from swarm.policies import Decision, EpisodePolicy
 
 SEEDS = 40
-# The rates docs/benchmarks.md records (and docs/model.md cites: static formations 100 % at every θ), per θ across
-# Θ. The runs are deterministic: a rate below its figure is a change in the laws, not noise.
-DOCUMENTED = {
-    "static_formation": (1.0, 1.0, 1.0, 1.0),
-    "formation_with_leader": (0.45, 1.0, 1.0, 0.40),
-    "cyclic_pursuit": (1.0, 1.0, 1.0, 1.0),
-    "leader_follower": (0.725, 0.825, 0.725, 0.775),
-    "triangulation_coverage": (0.65, 1.0, 1.0, 1.0),
+TARGET = 0.95
+# Where the target is missed (docs/benchmarks.md says why), the rates measured, per θ across Θ. The runs are
+# deterministic: a rate below its figure is a change in the laws, not noise.
+SHORT_OF_TARGET = {
+    ("cyclic_pursuit", 8): (0.925, 1.0, 1.0, 1.0),
+    ("leader_follower", 5): (0.975, 0.975, 0.95, 0.925),
+    ("leader_follower", 8): (0.575, 0.75, 0.725, 0.80),
 }
 
 
@@ -52,7 +53,7 @@ def reachable_goal(model, m: int, theta: float, rng: np.random.Generator) -> com
 def convergence_rates(model, m: int) -> list[float]:
     lib = model.library
     rates = []
-    for theta in np.linspace(lib.theta_lo, lib.theta_hi, 4):
+    for theta in np.linspace(lib.theta_lo[m], lib.theta_hi[m], 4):
         jobs = []
         for i in range(SEEDS):
             phi = reachable_goal(model, m, theta, np.random.default_rng(1000 + i))
@@ -62,10 +63,12 @@ def convergence_rates(model, m: int) -> list[float]:
     return rates
 
 
+@pytest.mark.parametrize("robots", [5, 8])
 @pytest.mark.parametrize("name", BEHAVIORS)
-def test_behavior_converges_from_random_starts_in_most_seeds(name):
+def test_behavior_converges_from_random_starts(name, robots):
     # One dwell limit (30 s) of simulated time is all the first interval needs.
-    model = make_model("convoy", mission__duration=31.0)
+    model = make_model("convoy", robots=robots, mission__duration=31.0)
     rates = convergence_rates(model, model.library.index(name))
-    print(f"{name}: converged in " + ", ".join(f"{100 * r:.0f} %" for r in rates) + " of seeds for θ across Θ")
-    assert all(r >= d for r, d in zip(rates, DOCUMENTED[name])), (rates, DOCUMENTED[name])
+    print(f"{name}, {robots} robots: converged in " + ", ".join(f"{100 * r:.1f} %" for r in rates) + " of starts")
+    floor = SHORT_OF_TARGET.get((name, robots), (TARGET,) * len(rates))
+    assert all(r >= f for r, f in zip(rates, floor)), (rates, floor)

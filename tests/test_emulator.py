@@ -122,7 +122,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
             "takes the policy, robots and configuration from --checkpoint",
         ),
         (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--seed", "9"], "not --seed 9"),
-        (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}"], "already holds all 60 episodes"),
+        (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}"], "already holds all 300 episodes"),
         (
             ["coordinator", "--mission", "convoy", "--learn", "--resume", "--checkpoint", "{box}"],
             "trained for mission 'box'",

@@ -168,6 +168,11 @@ LISTENERS = {
 }
 
 
+# An episode the cyclic pursuit runs as one interval (582 ticks): its ring, and so who listens to whose state,
+# is built once.
+SEED = 9
+
+
 @pytest.fixture
 def cyclic_only(policies, tmp_path):
     """The box policy, told to choose cyclic pursuit in every state."""
@@ -186,7 +191,9 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
     record = tmp_path / "ticks.jsonl"
     payloads = fuzz(keys, np.random.default_rng(2026))
     with Children() as children:
-        proc = children.start(lockstep_box(ns, cyclic_only, 7, "--listen", endpoint, "--json", "--record", str(record)))
+        proc = children.start(
+            lockstep_box(ns, cyclic_only, SEED, "--listen", endpoint, "--json", "--record", str(record))
+        )
         time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             ticks: list[int] = []
@@ -232,5 +239,5 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1
     assert summary["rejected_messages"] == sum(LISTENERS[kind] for _, kind, _ in payloads)
-    assert_the_engines_episode(record, cyclic_only, 7)
+    assert_the_engines_episode(record, cyclic_only, SEED)
     assert leftovers(ns) == []

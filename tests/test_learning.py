@@ -64,19 +64,20 @@ def test_tuning_lowers_the_cost_and_stays_inside_the_parameter_sets(mission, nam
         for key, value in model.mission.sample_env(rng, x[b]).items():
             env[key][b] = value
     behavior = np.full(batch, m)
-    theta = rng.uniform(lib.theta_lo, lib.theta_hi, batch)
+    theta = rng.uniform(lib.theta_lo[m], lib.theta_hi[m], batch)
+    leader = rng.integers(model.n, size=batch)  # any robot may lead a led behavior: the one that took slot 0
     phi = rng.uniform(lib.phi_lo.real, lib.phi_hi.real, batch) + 1j * rng.uniform(
         lib.phi_lo.imag, lib.phi_hi.imag, batch
     )
     target = model.mission.tuning_target(x, env)
-    cost = tuning_cost(lib, behavior, theta, phi, x, target)
+    cost = tuning_cost(lib, behavior, theta, phi, x, leader, target)
     start = cost.copy()
     for _ in range(300):
-        theta, phi = tuning_step(lib, behavior, theta, phi, x, target, model.tuning_rate * model.dt)
-        new = tuning_cost(lib, behavior, theta, phi, x, target)
+        theta, phi = tuning_step(lib, behavior, theta, phi, x, leader, target, model.tuning_rate * model.dt)
+        new = tuning_cost(lib, behavior, theta, phi, x, leader, target)
         assert np.all(new <= cost + 1e-12)
         cost = new
-        assert np.all((theta >= lib.theta_lo) & (theta <= lib.theta_hi))
+        assert np.all((theta >= lib.theta_lo[m]) & (theta <= lib.theta_hi[m]))
         assert np.all((phi.real >= lib.phi_lo.real) & (phi.real <= lib.phi_hi.real))
         assert np.all((phi.imag >= lib.phi_lo.imag) & (phi.imag <= lib.phi_hi.imag))
     # Something must be learnable for each behavior: θ always, φ where it moves the equilibrium.

@@ -40,7 +40,7 @@ def squeeze_policy(robots: int, where: Path) -> Path:
     lib = model.library
     q = np.zeros((model.mission.n_states, len(lib.behaviors)))
     q[:, lib.names.index("static_formation")] = 1.0
-    store = ParameterStore(np.full(len(lib.behaviors), lib.theta_lo), np.zeros(len(lib.behaviors), dtype=complex))
+    store = ParameterStore(lib.theta_lo.copy(), np.zeros(len(lib.behaviors), dtype=complex))
     path = where / f"squeeze{robots}.json"
     policy_file.save(path, PolicyFile("box", model.table, TrainedPolicy(q, store), 0, 0), model)
     return path

@@ -33,11 +33,11 @@ def test_robot_control_from_neighbours_equals_the_engine(name, robots):
     batch = 12
     centre, psi = _teams(model, batch, rng, 1.2)
     x = control_points(centre, heading(psi), model.robot.projection_distance)
-    theta = rng.uniform(lib.theta_lo, lib.theta_hi, batch)
+    theta = rng.uniform(lib.theta_lo[m], lib.theta_hi[m], batch)
     phi = rng.uniform(-1, 1, batch) + 1j * rng.uniform(-0.8, 0.8, batch)
     graphs, per_team = TeamGraphs.empty(batch, robots), []
     for b in range(batch):
-        graph = start_graph(lib, m, x[b], phi[b])
+        graph = start_graph(lib, m, x[b], theta[b], phi[b])
         graphs.set(b, graph, bool(lib.cyclic[m]))
         per_team.append(graph)
     diff, dist2 = relative(x, x[:, :, None])
@@ -82,23 +82,22 @@ def test_robot_command_from_what_it_senses_equals_the_engine():
 def test_the_robots_left_run_the_smaller_teams_laws(name, lost):
     """A team of 5 carrying on without ``lost`` (``--degrade``): each robot left, from its neighbours on the
     rebuilt graph, computes what the engine computes for a team of that many robots standing where they stand
-    (templates, graph, leader, the cycle's spacing all made for the smaller team); the lost ones have no edges."""
+    (templates, graph, the cycle's spacing all made for the smaller team, a led behavior's leader chosen among
+    them); the lost ones have no edges."""
     from swarm.behaviors import embed, team_library
 
     full = make_model("convoy", robots=5)
     members = np.setdiff1d(np.arange(5), lost)
-    leader = full.library.leader
-    expected_leader = int(np.searchsorted(members, leader)) if leader in members else 0  # else the first left
-    small = make_model("convoy", robots=members.size, library__leader=expected_leader)
+    small = make_model("convoy", robots=members.size)
     lib, m = team_library(full.library, members), full.library.index(name)
-    assert lib.leader == expected_leader and lib.n == members.size
+    assert lib.n == members.size
     rng = np.random.default_rng(len(lost))
     for _ in range(6):
         centre, psi = _teams(full, 1, rng, 1.2)
         x = control_points(centre, heading(psi), full.robot.projection_distance)[0]
-        theta = float(rng.uniform(lib.theta_lo, lib.theta_hi))
+        theta = float(rng.uniform(lib.theta_lo[m], lib.theta_hi[m]))
         phi = complex(rng.uniform(-1, 1), rng.uniform(-0.8, 0.8))
-        sub = start_graph(lib, m, x[members], phi)
+        sub = start_graph(lib, m, x[members], theta, phi)
         graph = embed(sub, members, 5)
         graphs = TeamGraphs.empty(1, members.size)
         graphs.set(0, sub, bool(lib.cyclic[m]))

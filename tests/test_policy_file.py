@@ -46,7 +46,7 @@ def test_theta_outside_its_set_is_refused(tmp_path):
     data = json.loads(path.read_text())
     data["theta"][0] = 5.0
     path.write_text(json.dumps(data))
-    with pytest.raises(SwarmError, match="outside Θ"):
+    with pytest.raises(SwarmError, match=r"'theta' of static_formation \(5\) lies outside its Θ = \[0.27, "):
         policy_file.load(path)
 
 

@@ -1,9 +1,8 @@
 """Every team size (issue 15): the shipped configuration for N robots, trained as `swarm eval` trains, judged on
 unseen seeds — convoy ρ ≥ 0.9, box success ≥ 95 %, no collision.
 
-The convoy is trained briefly (300 episodes); the box with the default schedule (1000): a short one can leave
-the box policy for 3 robots looping on a formation that never reaches the box (docs/benchmarks.md, every team
-size).
+The convoy is trained briefly (300 episodes); the box with the default schedule (1000): 300 episodes bring the
+box home in 88 % of episodes at 7 robots (docs/benchmarks.md, every team size).
 """
 
 from __future__ import annotations
