@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from swarm import graphs
 from swarm.config import Table
@@ -320,6 +319,10 @@ def placements(behavior: Behavior, x: np.ndarray, theta: float, phi: complex) ->
 def least_travel(x: np.ndarray, goals: np.ndarray) -> tuple[float, np.ndarray]:
     """The robots at ``x`` given to the slots at ``goals`` with the least total squared distance (the Hungarian
     method): that total, and the robot of each slot."""
+    # Imported here, not with the module: scipy.optimize costs 0.6 s and megabytes to import, and only the
+    # process that starts behaviors (the coordinator, the engine) ever needs it — never a robot's.
+    from scipy.optimize import linear_sum_assignment
+
     cost = np.abs(x[:, None] - goals[None, :]) ** 2
     robots, slots = linear_sum_assignment(cost)
     order = np.empty(x.size, dtype=int)

@@ -20,8 +20,10 @@ def world_command(
 ) -> None:
     """The world process: integrates the robots' commands, moves the target or box, senses."""
     from swarm.launcher.mains import serve_world
+    from swarm.net.process import leave
 
     serve_world(zenoh, wait)
+    leave()
 
 
 @zenoh_options()
@@ -33,6 +35,7 @@ def agent_command(
 ) -> None:
     """A robot process: its neighbours' states in, its wheel command out."""
     from swarm.launcher.mains import parse_ids, serve_agents
+    from swarm.net.process import leave
 
     if (robot is None) == (ids is None):
         raise SwarmError("give --id I or --ids RANGE")
@@ -43,6 +46,7 @@ def agent_command(
         [robot] if robot is not None else parse_ids(str(ids)),  # one of the two is given (checked above)
         wait,
     )
+    leave()
 
 
 bridge_app = typer.Typer(

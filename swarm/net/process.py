@@ -11,6 +11,7 @@ import os
 import signal
 import sys
 import threading
+from typing import NoReturn
 
 import zenoh
 
@@ -71,6 +72,15 @@ class Participant:
 def log(line: str) -> None:
     """One line on the process's standard error (its log file, under ``swarm up``)."""
     print(line, file=sys.stderr, flush=True)
+
+
+def leave() -> NoReturn:
+    """End the process at once, its sessions closed and its output flushed: without the interpreter's teardown
+    (numpy's, zenoh's and the rest's modules finalised, about 0.2 s of CPU), which a swarm's processes would all
+    pay at the same moment when it stops — on a busy machine, seconds."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def supervise(stop: threading.Event) -> None:
