@@ -26,7 +26,7 @@ from swarm.behaviors import Library, TeamGraph, embed, start_graph, team_library
 from swarm.learning import tuning_step
 from swarm.missions import Env, env_row
 from swarm.model import Model, TeamGraphs
-from swarm.policies import EpisodePolicy
+from swarm.policies import Decision, EpisodePolicy
 
 # Why an interval ended: its energy fell below ε, the dwell limit passed, the episode ended.
 CONVERGED, DWELL, ENDED = "converged", "dwell", "ended"
@@ -72,6 +72,7 @@ class Coordinator:
         self.rngs: list[np.random.Generator | None] = [None] * batch
         self.intervals: list[list[Interval]] = [[] for _ in range(batch)]
         self.members: np.ndarray | None = None  # the robots the graphs span; None: the whole team (see carry_on)
+        self.pending: dict[int, tuple[int, np.ndarray, int]] = {}  # team -> (state, control points, step) asked at
         self.library: Library = lib  # the library for them
 
     def carry_on(self, members: np.ndarray | None) -> None:
@@ -107,11 +108,25 @@ class Coordinator:
         self.decide(b, int(self.model.mission.observe(self.team(x[None]), env)[0]), x, env, step=0)
 
     def decide(self, b: int, s: int, x: np.ndarray, env: Env, step: int) -> None:
-        """Team ``b``'s next behavior, chosen by its policy in state ``s`` at control points ``x``."""
-        lib = self.library
+        """Team ``b``'s next behavior, chosen by its policy in state ``s`` at control points ``x`` — or, if the
+        policy leaves it for later (an agent outside, :mod:`swarm.envs`), the team waits in :attr:`pending` until
+        :meth:`resolve`."""
         policy, rng = self.policies[b], self.rngs[b]
         assert policy is not None and rng is not None, "decide before begin"
         decision = policy.decide(s, env, rng)
+        if decision is None:
+            self.pending[b] = (s, x.copy(), step)
+            return
+        self._start(b, s, x, decision, step)
+
+    def resolve(self, b: int, decision: Decision) -> None:
+        """The decision team ``b`` waits for (see :meth:`decide`): its behavior starts where the team stood when
+        it was asked."""
+        s, x, step = self.pending.pop(b)
+        self._start(b, s, x, decision, step)
+
+    def _start(self, b: int, s: int, x: np.ndarray, decision: Decision, step: int) -> None:
+        lib = self.library
         m = decision.behavior
         self.behavior[b] = m
         phi = complex(lib.sweep_point(np.array([step]), self.model.dt)[0]) if lib.sweeps[m] else decision.phi

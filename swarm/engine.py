@@ -11,7 +11,7 @@ its policy learns into a table that other slots share (training's parallel actor
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -94,6 +94,7 @@ class Engine:
         self.coordinator = Coordinator(model, batch)
         self.active = np.zeros(batch, dtype=bool)
         self._jobs: list[Job | None] = [None] * batch
+        self._off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)  # a robot is not its own neighbour
 
     # --- slot bookkeeping (events only) ---------------------------------------
 
@@ -166,26 +167,59 @@ class Engine:
 
     def run(self, jobs: Sequence[Job], on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
         """Run every job; results come back in the order the episodes finished."""
+        results: list[EpisodeResult] = []
+        for waiting in self.steps(jobs, results, on_result):
+            raise RuntimeError(f"teams {waiting} wait for a decision: a policy that decides later needs Engine.steps")
+        return results
+
+    def steps(
+        self,
+        jobs: Iterable[Job],
+        results: list[EpisodeResult],
+        on_result: Callable[[EpisodeResult], None] | None = None,
+    ) -> Iterator[list[int]]:
+        """Run the jobs as :meth:`run` does, into ``results``; whenever every team still running waits for a
+        decision its policy left for later, yield those teams. The caller gives each its decision
+        (``coordinator.resolve``) and resumes: the teams then finish the tick they were asked at, as if the
+        decision had come at once, so an episode is the same whether its policy decides at once or later.
+
+        A waiting team stands still while the others go on: teams share no state but a learning table.
+        """
         model, mission = self.model, self.model.mission
         coordinator, world = self.coordinator, self.world
         ahead = model.robot.projection_distance
-        off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)
         no_goal = np.zeros(self.batch, dtype=bool)
         queue = iter(jobs)
-        results: list[EpisodeResult] = []
         self.active[:] = False
         for b in range(self.batch):
             job = next(queue, None)
             if job is None:
                 break
             self._begin(b, job)
-        if not self.active.any():
-            return results  # no job at all
         head = heading(world.psi)
         x = control_points(world.centre, head, ahead)
+        u = np.zeros_like(x)
+        # The teams asked mid-tick, and what they still owe of that tick once decided: their command then
+        # (None: a team that began an episode at that tick, whose command is computed once it has a behavior).
+        owed: dict[int, np.ndarray | None] = {}
         while True:
+            running = self.active
+            if coordinator.pending:  # the rare case: only an environment's agent leaves decisions for later
+                running = self.active.copy()
+                running[list(coordinator.pending)] = False
+            if not running.any():
+                if not coordinator.pending:
+                    break
+                yield sorted(coordinator.pending)
+                if coordinator.pending:
+                    raise RuntimeError(f"teams {sorted(coordinator.pending)} were not given their decisions")
+                if owed:
+                    head, x, u = self._settle(owed, head, x, u)
+                    owed.clear()
+                continue
             # The robots' part: commands and energy shares from the behavior each team runs.
-            u, share, x_diff, x_dist2 = self._control(x)
+            u_now, share, x_diff, x_dist2 = self._control(x)
+            u = u_now if running.all() else np.where(running[:, None], u_now, u)
             energy = network_energy(share)
             # The coordinator's part: which intervals end, what runs next, reward and tuning.
             ended = world.step >= mission.steps
@@ -198,9 +232,12 @@ class Engine:
             finish = partial(
                 self._next_episode, reached=reached, queue=queue, results=results, on_result=on_result, begun=begun
             )
-            if coordinator.switch(energy, world.step, ended, x, world.env, self.active, finish).any():
-                if not self.active.any():
-                    break
+            asked = set(coordinator.pending)
+            if coordinator.switch(energy, world.step, ended, x, world.env, running, finish).any():
+                if coordinator.pending:
+                    for b in set(coordinator.pending) - asked:
+                        owed[b] = None if b in begun else u[b].copy()
+                    begun = [b for b in begun if b not in coordinator.pending]
                 # A switch decided from this tick's energies takes effect at the next tick, as it
                 # does between processes (a robot sends its command and its energy share together);
                 # only teams that began a new episode need commands for their new state now.
@@ -209,19 +246,50 @@ class Engine:
                     head[rows] = heading(world.psi[rows])
                     x[rows] = control_points(world.centre[rows], head[rows], ahead)
                     u[rows], _, x_diff[rows], x_dist2[rows] = self._control(x[rows], rows)
-            live = self.active
-            everyone = bool(live.all())  # the common case: no masking needed
-            coordinator.reward_and_tune(x, world.env, world.step, None if everyone else live)
-            # The robots again: what each does within its safety and wheel limits.
-            c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
-            closest = closest2(c_dist2, off_diagonal)
-            v, omega = robot_command(
-                model, u, world.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest
-            )
-            # The world's part: move, and keep the safety record.
-            head, x = world.advance(v, omega, head, x, closest, live, everyone)
-            if self.record_poses:
-                for b in np.flatnonzero(live).tolist():
-                    self.poses[self._job(b).index].append(world.pose(b))
-                    self.points[self._job(b).index].append(self._point(b))
-        return results
+            live = running & self.active
+            if coordinator.pending:
+                live[list(coordinator.pending)] = False
+            if live.any():
+                head, x = self._second_half(live, head, x, u)
+        return
+
+    def _second_half(
+        self, live: np.ndarray, head: np.ndarray, x: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The rest of a tick for the ``live`` teams, once their commands ``u`` are known: reward and tuning, the
+        robots' safe speeds, the world's step (and the record)."""
+        model, coordinator, world = self.model, self.coordinator, self.world
+        everyone = bool(live.all())  # the common case: no masking needed
+        coordinator.reward_and_tune(x, world.env, world.step, None if everyone else live)
+        # The robots again: what each does within its safety and wheel limits.
+        c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
+        closest = closest2(c_dist2, self._off_diagonal)
+        v, omega = robot_command(model, u, world.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest)
+        # The world's part: move, and keep the safety record.
+        head, x = world.advance(v, omega, head, x, closest, live, everyone)
+        if self.record_poses:
+            for b in np.flatnonzero(live).tolist():
+                self.poses[self._job(b).index].append(world.pose(b))
+                self.points[self._job(b).index].append(self._point(b))
+        return head, x
+
+    def _settle(
+        self, owed: dict[int, np.ndarray | None], head: np.ndarray, x: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The teams that were asked mid-tick, now decided, finish that tick (see :meth:`steps`)."""
+        world, ahead = self.world, self.model.robot.projection_distance
+        rows = np.array(sorted(owed))
+        fresh = np.array([b for b in rows.tolist() if owed[b] is None], dtype=int)
+        for b in rows.tolist():
+            saved = owed[b]
+            if saved is not None:
+                u[b] = saved
+        if fresh.size:
+            head[fresh] = heading(world.psi[fresh])
+            x[fresh] = control_points(world.centre[fresh], head[fresh], ahead)
+            u[fresh] = self._control(x[fresh], fresh)[0]
+        live = np.zeros(self.batch, dtype=bool)
+        live[rows] = True
+        live &= self.active
+        head, x = self._second_half(live, head, x, u)
+        return head, x, u

@@ -246,43 +246,60 @@ def moments(result: EpisodeResult) -> list[int]:
     return [0, middle, result.steps]
 
 
+def draw_arena(ax: Any, model: Model, poses: np.ndarray, point: complex) -> None:
+    """The arena on ``ax`` at one moment: its walls, the robots at ``poses`` ``(N, 3)`` with their headings (and
+    sensing radius), the target or box at ``point``, the goal."""
+    from matplotlib.patches import Circle, Rectangle
+
+    arena, mission = model.arena, model.mission
+    ax.add_patch(Rectangle((arena.x_min, arena.y_min), arena.x_max - arena.x_min, arena.y_max - arena.y_min,
+                           fill=False, lw=1.5, color="black"))  # fmt: skip
+    for x, y, psi in poses:
+        ax.add_patch(Circle((x, y), model.robot.radius, color="tab:blue", zorder=3))
+        ax.arrow(x, y, 0.12 * np.cos(psi), 0.12 * np.sin(psi), width=0.008, color="black", zorder=4)
+        if mission.senses:
+            ax.add_patch(Circle((x, y), mission.sensing_radius, fill=False, ls=":", lw=0.6, color="gray"))
+    ax.plot(point.real, point.imag, marker="s" if mission.observed == "box" else "D", ms=9, color="tab:red", zorder=5)
+    if mission.has_goal:
+        ax.plot(mission.goal.real, mission.goal.imag, marker="*", ms=14, color="gold", mec="black", zorder=5)
+    ax.set_xlim(arena.x_min - 0.05, arena.x_max + 0.05)
+    ax.set_ylim(arena.y_min - 0.05, arena.y_max + 0.05)
+    ax.set_aspect("equal")
+    ax.axis("off")
+
+
+def arena_image(model: Model, poses: np.ndarray, point: complex) -> np.ndarray:
+    """The arena at one moment (:func:`draw_arena`) as an RGB image ``(height, width, 3)`` of ``uint8``."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=100)
+    draw_arena(ax, model, poses, point)
+    fig.tight_layout()
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return image
+
+
 def plot_trajectory(model: Model, episode: ShownEpisode, path: Path) -> None:
     """The arena at three moments of an episode, like the paper's Fig. 3: robots and their tracks since the last
     moment, the target or box (and its track), the goal, and the behavior running named."""
     plt = _pyplot()
-    from matplotlib.patches import Circle, Rectangle
-
-    arena, mission, dt, names = model.arena, model.mission, model.dt, model.library.names
+    mission, dt, names = model.mission, model.dt, model.library.names
     colors = _colors(model)
     steps = moments(episode.result)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for k, (ax, step) in enumerate(zip(axes, steps)):
         since = steps[k - 1] if k else 0
         running = next((i for i in episode.result.intervals if i.start <= step < i.end), episode.result.intervals[-1])
-        ax.add_patch(Rectangle((arena.x_min, arena.y_min), arena.x_max - arena.x_min, arena.y_max - arena.y_min,
-                               fill=False, lw=1.5, color="black"))  # fmt: skip
         for interval in episode.result.intervals:  # the tracks since the last moment, coloured by who drove them
             a, b = max(interval.start, since), min(interval.end, step)
             if a < b:
                 track = episode.poses[a : b + 1]
                 for i in range(model.n):
                     ax.plot(track[:, i, 0], track[:, i, 1], lw=0.8, color=colors[interval.behavior], alpha=0.6)
-        here = episode.poses[step]
-        for x, y, psi in here:
-            ax.add_patch(Circle((x, y), model.robot.radius, color="tab:blue", zorder=3))
-            ax.arrow(x, y, 0.12 * np.cos(psi), 0.12 * np.sin(psi), width=0.008, color="black", zorder=4)
-            if mission.senses:
-                ax.add_patch(Circle((x, y), mission.sensing_radius, fill=False, ls=":", lw=0.6, color="gray"))
         points = episode.points[since : step + 1]
         ax.plot(points.real, points.imag, lw=1.0, color="tab:red", alpha=0.7)
-        ax.plot(points[-1].real, points[-1].imag, marker="s" if mission.observed == "box" else "D", ms=9,
-                color="tab:red", zorder=5)  # fmt: skip
-        if mission.has_goal:
-            ax.plot(mission.goal.real, mission.goal.imag, marker="*", ms=14, color="gold", mec="black", zorder=5)
-        ax.set_xlim(arena.x_min - 0.05, arena.x_max + 0.05)
-        ax.set_ylim(arena.y_min - 0.05, arena.y_max + 0.05)
-        ax.set_aspect("equal")
-        ax.axis("off")
+        draw_arena(ax, model, episode.poses[step], complex(points[-1]))
         ax.set_title(f"t = {step * dt:.1f} s: {label(names[running.behavior])}", color=colors[running.behavior])
     fig.suptitle(f"{mission.name}, evaluation episode {episode.result.index}: the arena at three moments")
     fig.tight_layout()

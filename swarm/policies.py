@@ -55,7 +55,9 @@ class ParameterStore:
 class EpisodePolicy:
     """One episode's decision maker (see module docstring)."""
 
-    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision | None:
+        """The behavior to run from state ``s``; ``None`` leaves it to an agent outside the engine, which gives it
+        later (:meth:`swarm.coordination.Coordinator.resolve`)."""
         raise NotImplementedError
 
     def interval_ended(

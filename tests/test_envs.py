@@ -1,0 +1,126 @@
+"""The Gymnasium environments (swarm.envs): Gymnasium's own checks, and an episode equal to the engine's — so to
+`swarm eval`'s — for the same seed and actions."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import swarm.envs
+from swarm import policy_file
+from swarm.engine import EVAL_STREAM, Engine, Job, episode_seed
+from swarm.evaluation import evaluate
+
+
+@pytest.mark.parametrize("env_id", sorted(swarm.envs.IDS.values()))
+def test_every_mission_passes_gymnasiums_checks(env_id):
+    env = gym.make(env_id)
+    check_env(env.unwrapped)
+    assert env.action_space == gym.spaces.Discrete(len(env.unwrapped.model.library.behaviors))
+    assert env.observation_space == gym.spaces.Discrete(env.unwrapped.model.mission.n_states)
+
+
+def test_without_tuning_the_action_gives_the_parameters_and_the_arena_is_drawn():
+    env = gym.make("swarm/Search-v0", tuning=False, robots=4, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=True)
+    env.reset(seed=2)
+    lib = env.unwrapped.model.library
+    m = lib.index("sweep")
+    _, _, _, _, info = env.step({"behavior": m, "theta": np.array([0.5]), "phi": np.array([0.2, -0.3])})
+    assert info["behavior"] == "sweep" and info["theta"] == pytest.approx(0.5 * (lib.theta_lo[m] + lib.theta_hi[m]))
+    m = lib.index("static_formation")  # not tuned: its φ stays where the action put it
+    _, _, _, _, info = env.step({"behavior": m, "theta": np.array([0.0]), "phi": np.array([1.0, -1.0])})
+    assert info["theta"] == lib.theta_lo[m] and info["phi"] == (lib.phi_hi.real, lib.phi_lo.imag)
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3 and image.std() > 0
+
+
+def _episode(env, seed: int, act) -> list[tuple]:
+    state, _ = env.reset(seed=seed)
+    steps = []
+    while True:
+        action = act(state)
+        state, reward, terminated, truncated, info = env.step(action)
+        steps.append((action, reward, state, terminated, truncated, info["duration"]))
+        if terminated or truncated:
+            return steps
+
+
+def test_a_seed_gives_the_same_episode_for_the_same_actions():
+    env = gym.make("swarm/Convoy-v0")
+    first = _episode(env, 5, lambda s: s % 3)
+    second = _episode(env, 5, lambda s: s % 3)
+    assert first == second and len(first) > 2
+    assert first[-1][4]  # the convoy has no goal: its episode ends at the time limit
+
+
+def test_the_episode_is_swarm_evals_for_the_same_seed_and_actions(policies):
+    """A trained policy's greedy choices, played on swarm/Box-v0 from reset(seed=7) with its parameters, give the
+    episode `swarm eval --seed 7` runs first: interval by interval the same rewards, the same length."""
+    loaded, model = policy_file.load(policies["box"])
+    q = loaded.policy.q
+    assert all(np.sum(row == row.max()) == 1 for row in q)  # greedy without ties: no draw to reproduce
+    expected = evaluate(model, [loaded.policy], episodes=1, seed=7)["trained"][0]
+    env = gym.make("swarm/Box-v0")
+    env.reset(seed=7)
+    env.unwrapped.store = loaded.policy.store.copy()
+    played = []
+    state = env.unwrapped._state()
+    while True:
+        state, reward, terminated, truncated, info = env.step(int(np.argmax(q[state])))
+        played.append(reward)
+        if terminated or truncated:
+            break
+    assert played == [interval.reward for interval in expected.intervals]
+    assert terminated == expected.reached and env.unwrapped._results[0].steps == expected.steps
+    assert env.unwrapped._results[0].ret == expected.ret
+
+
+def test_bad_actions_and_steps_out_of_turn_are_refused():
+    env = gym.make("swarm/Box-v0").unwrapped
+    with pytest.raises(RuntimeError, match="step before reset"):
+        env.step(0)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be a behavior 0..4"):
+        env.step(7)
+    with pytest.raises(ValueError, match="render_mode must be one of"):
+        swarm.envs.SwarmEnv("box", render_mode="human")
+
+
+def test_the_engine_waits_for_a_decision_left_for_later_and_the_episode_is_unchanged(policies):
+    """Engine.steps: a policy that leaves every decision for later (here answered with the trained policy's own),
+    in a batch of three, gives the episodes Engine.run gives with the policy deciding at once."""
+    loaded, model = policy_file.load(policies["box"])
+    jobs = [Job(episode_seed(7, EVAL_STREAM, i), loaded.policy.episode, i) for i in range(3)]
+    at_once = {r.index: r for r in Engine(model, 3).run(jobs)}
+
+    class Later:
+        def __init__(self, inner):
+            self.inner, self.asked = inner, None
+
+        def decide(self, s, env, rng):
+            self.asked = (s, env, rng)
+            return None
+
+        def interval_ended(self, *args):
+            self.inner.interval_ended(*args)
+
+    later: dict[int, Later] = {}
+
+    def make(i):
+        def policy(rng):
+            later[i] = Later(loaded.policy.episode(rng))
+            return later[i]
+
+        return policy
+
+    engine, results = Engine(model, 3), []
+    for waiting in engine.steps([Job(j.seed, make(j.index), j.index) for j in jobs], results):
+        for b in waiting:
+            index = engine._job(b).index
+            engine.coordinator.resolve(b, later[index].inner.decide(*later[index].asked))
+    assert {r.index: (r.ret, r.steps, r.intervals) for r in results} == {
+        i: (r.ret, r.steps, r.intervals) for i, r in at_once.items()
+    }
