@@ -138,7 +138,7 @@ class Engine:
         self,
         b: int,
         reached: np.ndarray,
-        queue: Iterator[Job],
+        take: Callable[[int], Job | None],
         results: list[EpisodeResult],
         on_result: Callable[[EpisodeResult], None] | None,
         begun: list[int],
@@ -148,7 +148,7 @@ class Engine:
         results.append(result)
         if on_result is not None:
             on_result(result)
-        job = next(queue, None)
+        job = take(b)
         if job is None:
             self.active[b] = False
         else:
@@ -174,7 +174,7 @@ class Engine:
 
     def steps(
         self,
-        jobs: Iterable[Job],
+        jobs: Iterable[Job] | Callable[[int], Job | None],
         results: list[EpisodeResult],
         on_result: Callable[[EpisodeResult], None] | None = None,
     ) -> Iterator[list[int]]:
@@ -184,15 +184,24 @@ class Engine:
         decision had come at once, so an episode is the same whether its policy decides at once or later.
 
         A waiting team stands still while the others go on: teams share no state but a learning table.
+        ``jobs`` may also be a function of the slot that asks for the next one (None: no more in that slot), so
+        that each slot runs its own sequence (a vector environment's sub-environments).
         """
         model, mission = self.model, self.model.mission
         coordinator, world = self.coordinator, self.world
         ahead = model.robot.projection_distance
         no_goal = np.zeros(self.batch, dtype=bool)
-        queue = iter(jobs)
+        if callable(jobs):
+            take = jobs
+        else:
+            queue = iter(jobs)
+
+            def take(b: int) -> Job | None:
+                return next(queue, None)
+
         self.active[:] = False
         for b in range(self.batch):
-            job = next(queue, None)
+            job = take(b)
             if job is None:
                 break
             self._begin(b, job)
@@ -230,7 +239,7 @@ class Engine:
                 reached = no_goal
             begun: list[int] = []
             finish = partial(
-                self._next_episode, reached=reached, queue=queue, results=results, on_result=on_result, begun=begun
+                self._next_episode, reached=reached, take=take, results=results, on_result=on_result, begun=begun
             )
             asked = set(coordinator.pending)
             if coordinator.switch(energy, world.step, ended, x, world.env, running, finish).any():

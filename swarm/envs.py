@@ -9,16 +9,22 @@
     state, info = env.reset(seed=0)
     state, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
+    envs = gym.make_vec("swarm/Box-v0", num_envs=256, vectorization_mode="vector_entry_point")
+
 An action picks the behavior to run next. With ``tuning=True`` (the paper's) its
 parameters are the behavior's own, kept from its last run and tuned online while
 it runs; with ``tuning=False`` the action also gives them: θ as a fraction of the
-behavior's Θ, φ from -1 to 1 across Φ. The step runs the batched engine until the next switch (the
-energy falls below ε, or the dwell limit) and returns the interval's reward (the
-per-step reward × dt, summed), the next discrete state, ``terminated`` at the goal
-and ``truncated`` at the episode's time limit. ``reset(seed=s)`` starts episode 0
-of evaluation seed ``s`` — the very episode ``swarm eval --seed s`` runs first — and
-each ``reset()`` without a seed the next one; the same actions give the same
-episode, step for step.
+behavior's Θ, φ from -1 to 1 across Φ. The step runs the batched engine until the
+next switch (the energy falls below ε, or the dwell limit) and returns the
+interval's reward (the per-step reward × dt, summed), the next discrete state,
+``terminated`` at the goal and ``truncated`` at the episode's time limit.
+``reset(seed=s)`` starts episode 0 of evaluation seed ``s`` — the very episode
+``swarm eval --seed s`` runs first — and each ``reset()`` without a seed the next
+one; the same actions give the same episode, step for step. The vector
+environment runs its sub-environments as the slots of one batched engine, sub-environment
+``i`` exactly as the single environment seeded ``s + i``, reset within the step
+its episode ends (Gymnasium's same-step autoreset: ``final_obs`` and
+``final_info`` in ``info``).
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from swarm import config
 from swarm.engine import EVAL_STREAM, Engine, EpisodeResult, Job, episode_seed, learner_generator
@@ -39,40 +47,17 @@ from swarm.policies import Decision, EpisodePolicy, ParameterStore
 IDS = {mission: f"swarm/{mission.capitalize()}-v0" for mission in config.MISSIONS}
 
 
-class _AgentEpisode(EpisodePolicy):
-    """The engine's side of the agent: every decision left for later (the environment's step gives it); each
-    interval's outcome noted for the step's return, the behavior's tuned parameters kept."""
-
-    def __init__(self, env: SwarmEnv):
-        self.env = env
-
-    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision | None:
-        return None
-
-    def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
-        self.env._ended(m, reward, s_next, theta, phi)
-
-
-class SwarmEnv(gymnasium.Env):
-    """One team of ``robots`` on ``mission`` (a shipped mission's name), configured by ``config`` (a TOML file
-    over the mission's defaults, as ``--config``); see the module docstring."""
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+class Teams:
+    """The engine's side of one or many environments: a batch of teams, each its own sequence of episodes (seed,
+    episode index, the behaviors' parameters), each leaving every decision to the caller."""
 
     def __init__(
-        self,
-        mission: str = "box",
-        robots: int | None = None,
-        config_file: str | Path | None = None,
-        tuning: bool = True,
-        render_mode: str | None = None,
+        self, mission: str, robots: int | None, config_file: str | Path | None, tuning: bool, n: int, autoreset: bool
     ):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.model = Model.from_config(
             config.load(mission, Path(config_file) if config_file is not None else None, robots)
         )
-        self.mission_name, self.tuning, self.render_mode = mission, tuning, render_mode
+        self.tuning, self.n, self.autoreset = tuning, n, autoreset
         lib = self.model.library
         m = len(lib.behaviors)
         self.observation_space = spaces.Discrete(self.model.mission.n_states)
@@ -87,111 +72,233 @@ class SwarmEnv(gymnasium.Env):
                     "phi": spaces.Box(-1.0, 1.0, (2,), dtype=np.float64),
                 }
             )
-        self._seed = 0
-        self._index = -1
-        self.store = ParameterStore.uniform(lib, learner_generator(0))
-        self._engine: Engine | None = None
+        self.seeds = np.arange(n)
+        self.index = np.full(n, -1)
+        self.stores = [ParameterStore.uniform(lib, learner_generator(int(s))) for s in self.seeds]
+        self.engine: Engine | None = None
+        self.results: list[EpisodeResult] = []
+        self.outcomes: list[dict | None] = [None] * n
+        self.finished: list[EpisodeResult | None] = [None] * n
         self._steps: Any = None
-        self._results: list[EpisodeResult] = []
-        self._outcome: tuple[int, float, int, float, complex] | None = None
+        self._jobs = 0
+        self._due: set[int] = set()  # the teams whose next episode a reset has asked for
 
-    # --- Gymnasium's interface --------------------------------------------------
+    def reset(self, seeds: list[int] | None, record: bool = False) -> None:
+        """Every team to its next episode; ``seeds`` (one per team) start each's sequence again."""
+        if seeds is not None:
+            if min(seeds) < 0:
+                raise ValueError(f"seeds must be at least 0, got {seeds}")
+            self.seeds, self.index = np.array(seeds), np.full(self.n, -1)
+            self.stores = [ParameterStore.uniform(self.model.library, learner_generator(int(s))) for s in seeds]
+        self.engine = Engine(self.model, self.n, record_poses=record)
+        self.results = []
+        self.outcomes, self.finished = [None] * self.n, [None] * self.n
+        self._due = set(range(self.n))
+        self._steps = self.engine.steps(self._next_job, self.results, self._finished)
+        next(self._steps)  # to every team's first decision
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[int, dict]:
-        super().reset(seed=seed)
-        if seed is not None:
-            if seed < 0:
-                raise ValueError(f"seed must be at least 0, got {seed}")
-            # A seed starts the sequence again: its first episode, and the behaviors' parameters drawn afresh.
-            self._seed, self._index = seed, -1
-            self.store = ParameterStore.uniform(self.model.library, learner_generator(seed))
-        self._index += 1
-        self._engine = Engine(self.model, 1, record_poses=self.render_mode is not None)
-        self._results = []
-        job = Job(episode_seed(self._seed, EVAL_STREAM, self._index), lambda rng: _AgentEpisode(self), self._index)
-        self._steps = self._engine.steps([job], self._results)
-        next(self._steps)  # to the first decision
-        return self._state(), {"episode": self._index, "seed": self._seed}
+    def _next_job(self, b: int) -> Job | None:
+        if not self.autoreset and b not in self._due:
+            return None  # the episode ended; the next waits for reset()
+        self._due.discard(b)
+        self.index[b] += 1
+        self._jobs += 1
+        seed = episode_seed(int(self.seeds[b]), EVAL_STREAM, int(self.index[b]))
+        return Job(seed, lambda rng: _AgentEpisode(self, b), self._jobs)
 
-    def step(self, action: Any) -> tuple[int, float, bool, bool, dict]:
-        if self._engine is None:
+    def _finished(self, result: EpisodeResult) -> None:
+        assert self.engine is not None
+        slot = next(
+            b for b in range(self.n) if self.engine._jobs[b] is not None and self.engine._job(b).index == result.index
+        )
+        self.finished[slot] = result
+
+    def state(self, b: int) -> int:
+        """The state team ``b`` waits to decide in."""
+        assert self.engine is not None
+        return int(self.engine.coordinator.pending[b][0])
+
+    def step(self, actions: list[Any]) -> None:
+        """Each team's decision from its action; the engine runs until every team waits again."""
+        engine = self.engine
+        if engine is None:
             raise RuntimeError("step before reset")
-        if self._results:
-            raise RuntimeError("the episode has ended: reset first")
-        decision = self._decision(action)
-        engine = self._engine
-        engine.coordinator.resolve(0, decision)
-        start = engine.world.step[0]
-        self._outcome = None
-        try:
-            next(self._steps)
-            done = False
-        except StopIteration:
-            done = True
-        outcome = self._outcome
-        assert outcome is not None, "the step ended no interval"
-        m, reward, state, theta, phi = outcome
-        if done:
-            result = self._results[0]
-            terminated = bool(result.reached)
-            truncated = not terminated
-            steps, collisions = result.steps, result.collisions
-        else:
-            terminated = truncated = False
-            steps, collisions = int(engine.world.step[0]), engine.world.safety_record(0)[1]
-        interval = engine.coordinator.intervals[0][-1]
-        info = {
-            "behavior": self.model.library.names[m],
-            "theta": theta,
-            "phi": (phi.real, phi.imag),
-            "duration": float((steps - start) * self.model.dt),
-            "ended_by": interval.reason,
-            "collisions": collisions,
-        }
-        return state, float(reward), terminated, truncated, info
+        decisions = [self.decision(b, a) for b, a in enumerate(actions)]  # all checked before any is given
+        self.outcomes, self.finished = [None] * self.n, [None] * self.n
+        for b, decision in enumerate(decisions):
+            engine.coordinator.resolve(b, decision)
+        next(self._steps, None)  # to every team's next decision; None: without autoreset, every episode ended
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array" or self._engine is None:
-            return None
-        from swarm.evaluation import arena_image
-
-        engine = self._engine
-        poses = engine.poses[self._index][-1]
-        point = engine.points[self._index][-1]
-        return arena_image(self.model, poses, point)
-
-    # --- the engine's side ------------------------------------------------------
-
-    def _state(self) -> int:
-        pending = self._engine.coordinator.pending if self._engine is not None else {}
-        return int(pending[0][0]) if 0 in pending else 0
-
-    def _decision(self, action: Any) -> Decision:
+    def decision(self, b: int, action: Any) -> Decision:
         lib = self.model.library
         if self.tuning:
             if not self.action_space.contains(action):
                 raise ValueError(f"action must be a behavior 0..{len(lib.behaviors) - 1}, got {action!r}")
             m = int(action)
-            return Decision(m, float(self.store.theta[m]), complex(self.store.phi[m]), tune=True)
-        if not isinstance(action, dict) or not self.action_space.contains(
-            {k: np.asarray(v, dtype=np.float64) if k != "behavior" else v for k, v in action.items()}
-        ):
+            store = self.stores[b]
+            return Decision(m, float(store.theta[m]), complex(store.phi[m]), tune=True)
+        checked = {k: (v if k == "behavior" else np.asarray(v, dtype=np.float64)) for k, v in dict(action).items()}
+        if not self.action_space.contains(checked):
             raise ValueError(f"action must be {self.action_space}, got {action!r}")
-        m = int(action["behavior"])
-        fraction = float(np.asarray(action["theta"]).reshape(-1)[0])
-        theta = float(lib.theta_lo[m] + fraction * (lib.theta_hi[m] - lib.theta_lo[m]))
-        x, y = np.asarray(action["phi"], dtype=float).reshape(2)
+        m = int(checked["behavior"])
+        theta = float(lib.theta_lo[m] + float(checked["theta"].reshape(-1)[0]) * (lib.theta_hi[m] - lib.theta_lo[m]))
+        x, y = checked["phi"].reshape(2)
         middle, half = 0.5 * (lib.phi_lo + lib.phi_hi), 0.5 * (lib.phi_hi - lib.phi_lo)
         return Decision(m, theta, middle + complex(half.real * x, half.imag * y), tune=False)
 
-    def _ended(self, m: int, reward: float, s_next: int, theta: float, phi: complex) -> None:
-        """An interval of behavior ``m`` ended with ``reward`` in state ``s_next``, its parameters last at
-        ``(theta, phi)``."""
+    def ended(self, b: int, m: int, reward: float, s_next: int, theta: float, phi: complex) -> None:
+        """Team ``b``'s interval of behavior ``m`` ended with ``reward`` in state ``s_next``, its parameters last
+        at ``(theta, phi)``."""
+        assert self.engine is not None
         if self.tuning:
-            self.store.keep(m, theta, phi)
-        self._outcome = (m, reward, s_next, theta, phi)
+            self.stores[b].keep(m, theta, phi)
+        interval = self.engine.coordinator.intervals[b][-1]
+        self.outcomes[b] = {
+            "reward": reward,
+            "state": s_next,
+            "behavior": self.model.library.names[m],
+            "theta": theta,
+            "phi": (phi.real, phi.imag),
+            "duration": float((interval.end - interval.start) * self.model.dt),
+            "ended_by": interval.reason,
+        }
+
+    def outcome(self, b: int) -> tuple[int, float, bool, bool, dict]:
+        """What team ``b``'s step did: the Gymnasium step's five values (the state after the interval)."""
+        outcome = self.outcomes[b]
+        assert outcome is not None and self.engine is not None, "the step ended no interval"
+        result = self.finished[b]
+        info = {k: v for k, v in outcome.items() if k not in ("reward", "state")}
+        if result is None:
+            info["collisions"] = self.engine.world.safety_record(b)[1]
+            return outcome["state"], float(outcome["reward"]), False, False, info
+        info["collisions"] = result.collisions
+        return outcome["state"], float(outcome["reward"]), bool(result.reached), not result.reached, info
+
+
+class _AgentEpisode(EpisodePolicy):
+    """Team ``b``'s policy in the engine: every decision left for later, every interval's end noted."""
+
+    def __init__(self, teams: Teams, b: int):
+        self.teams, self.b = teams, b
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision | None:
+        return None
+
+    def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
+        self.teams.ended(self.b, m, reward, s_next, theta, phi)
+
+
+class SwarmEnv(gymnasium.Env):
+    """One team of ``robots`` on ``mission`` (a shipped mission's name), configured by ``config_file`` (a TOML
+    file over the mission's defaults, as ``--config``); see the module docstring."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        mission: str = "box",
+        robots: int | None = None,
+        config_file: str | Path | None = None,
+        tuning: bool = True,
+        render_mode: str | None = None,
+    ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.teams = Teams(mission, robots, config_file, tuning, 1, autoreset=False)
+        self.model, self.tuning, self.render_mode = self.teams.model, tuning, render_mode
+        self.observation_space, self.action_space = self.teams.observation_space, self.teams.action_space
+
+    @property
+    def store(self) -> ParameterStore:
+        """The behaviors' own parameters (θ, φ), kept and tuned from one run of each to the next."""
+        return self.teams.stores[0]
+
+    @store.setter
+    def store(self, store: ParameterStore) -> None:
+        self.teams.stores[0] = store
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[int, dict]:
+        super().reset(seed=seed)
+        self.teams.reset(None if seed is None else [seed], record=self.render_mode is not None)
+        return self.teams.state(0), {"episode": int(self.teams.index[0]), "seed": int(self.teams.seeds[0])}
+
+    def step(self, action: Any) -> tuple[int, float, bool, bool, dict]:
+        if self.teams.engine is None:
+            raise RuntimeError("step before reset")
+        if self.teams.finished[0] is not None:
+            raise RuntimeError("the episode has ended: reset first")
+        self.teams.step([action])
+        return self.teams.outcome(0)
+
+    @property
+    def result(self) -> EpisodeResult | None:
+        """The episode's result once it has ended (the engine's, as `swarm eval` reports it)."""
+        return self.teams.finished[0]
+
+    def render(self) -> np.ndarray | None:
+        engine = self.teams.engine
+        if self.render_mode != "rgb_array" or engine is None:
+            return None
+        from swarm.evaluation import arena_image
+
+        job = engine._job(0).index
+        return arena_image(self.model, engine.poses[job][-1], engine.points[job][-1])
+
+
+class SwarmVectorEnv(VectorEnv):
+    """``num_envs`` teams on one mission as the slots of one batched engine (see the module docstring)."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        mission: str = "box",
+        robots: int | None = None,
+        config_file: str | Path | None = None,
+        tuning: bool = True,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self.teams = Teams(mission, robots, config_file, tuning, num_envs, autoreset=True)
+        self.num_envs, self.model = num_envs, self.teams.model
+        self.single_observation_space, self.single_action_space = self.teams.observation_space, self.teams.action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed if isinstance(seed, int) else None)
+        seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else seed
+        self.teams.reset(seeds)
+        states = np.array([self.teams.state(b) for b in range(self.num_envs)], dtype=np.int64)
+        return states, {}
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        if self.teams.engine is None:
+            raise RuntimeError("step before reset")
+        per_env = list(gymnasium.vector.utils.iterate(self.action_space, actions))
+        self.teams.step(per_env)
+        states = np.zeros(self.num_envs, dtype=np.int64)
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        infos: dict = {}
+        for b in range(self.num_envs):
+            state, rewards[b], terminated[b], truncated[b], info = self.teams.outcome(b)
+            if terminated[b] or truncated[b]:  # same-step autoreset: its next episode has begun
+                infos = self._add_info(infos, {"final_obs": state, "final_info": info}, b)
+                state = self.teams.state(b)
+            states[b] = state
+            infos = self._add_info(infos, info, b)
+        return states, rewards, terminated, truncated, infos
 
 
 for _mission, _id in IDS.items():
     if _id not in gymnasium.registry:
-        gymnasium.register(id=_id, entry_point="swarm.envs:SwarmEnv", kwargs={"mission": _mission})
+        gymnasium.register(
+            id=_id,
+            entry_point="swarm.envs:SwarmEnv",
+            vector_entry_point="swarm.envs:SwarmVectorEnv",
+            kwargs={"mission": _mission},
+        )

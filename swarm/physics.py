@@ -102,10 +102,16 @@ class World:
         centre = self._stop_at_contacts(self.centre, self._stop_at_walls(centre), closest2)
         head_next = heading(psi)
         x_next = control_points(centre, head_next, ahead)
-        self.model.mission.step_env(self.env, x, x_next, self.step)
         if everyone:
+            self.model.mission.step_env(self.env, x, x_next, self.step)
             self.centre, self.psi = centre, psi
         else:
+            # The teams not running keep their environment as it is (a target does not drift, a box is not pushed,
+            # while a team waits for a decision): a mission's step changes only its per-team entries, shape (B,).
+            before = {key: value.copy() for key, value in self.env.items() if value.ndim == 1}
+            self.model.mission.step_env(self.env, x, x_next, self.step)
+            for key, value in before.items():
+                self.env[key] = np.where(live, self.env[key], value)
             closest2 = np.where(live, closest2, np.inf)
             over &= live
             keep = live[:, None]

@@ -67,15 +67,15 @@ def test_the_episode_is_swarm_evals_for_the_same_seed_and_actions(policies):
     env.reset(seed=7)
     env.unwrapped.store = loaded.policy.store.copy()
     played = []
-    state = env.unwrapped._state()
+    state = env.unwrapped.teams.state(0)
     while True:
         state, reward, terminated, truncated, info = env.step(int(np.argmax(q[state])))
         played.append(reward)
         if terminated or truncated:
             break
     assert played == [interval.reward for interval in expected.intervals]
-    assert terminated == expected.reached and env.unwrapped._results[0].steps == expected.steps
-    assert env.unwrapped._results[0].ret == expected.ret
+    result = env.unwrapped.result
+    assert terminated == expected.reached and result.steps == expected.steps and result.ret == expected.ret
 
 
 def test_bad_actions_and_steps_out_of_turn_are_refused():
@@ -124,3 +124,33 @@ def test_the_engine_waits_for_a_decision_left_for_later_and_the_episode_is_uncha
     assert {r.index: (r.ret, r.steps, r.intervals) for r in results} == {
         i: (r.ret, r.steps, r.intervals) for i, r in at_once.items()
     }
+
+
+def test_the_vector_environment_is_its_sub_environments_run_apart(tmp_path):
+    """swarm's vector environment (one batched engine) against Gymnasium's SyncVectorEnv of single environments,
+    same-step autoreset both: the same states, rewards, ends and final states, step for step, across episode
+    ends (short episodes and dwell limits, so that they come soon)."""
+    n, short = 4, tmp_path / "short.toml"
+    short.write_text("[mission]\nduration = 12.0\n[switching]\ndwell_limit = 3.0\n")
+    ours = gym.make_vec(
+        "swarm/Box-v0", num_envs=n, vectorization_mode="vector_entry_point", robots=3, config_file=short
+    )
+    apart = gym.vector.SyncVectorEnv(
+        [lambda: swarm.envs.SwarmEnv("box", robots=3, config_file=short) for _ in range(n)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    assert ours.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    a, _ = ours.reset(seed=11)
+    b, _ = apart.reset(seed=11)
+    assert np.array_equal(a, b)
+    rng, ends = np.random.default_rng(0), 0
+    for _ in range(30):
+        actions = rng.integers(0, ours.single_action_space.n, n)
+        a, ra, ta, ua, ia = ours.step(actions)
+        b, rb, tb, ub, ib = apart.step(actions)
+        assert np.array_equal(a, b) and np.array_equal(ra, rb) and np.array_equal(ta, tb) and np.array_equal(ua, ub)
+        if "final_obs" in ib:
+            assert np.array_equal(ia["_final_obs"], ib["_final_obs"])
+            assert all(ia["final_obs"][i] == ib["final_obs"][i] for i in np.flatnonzero(ib["_final_obs"]))
+            ends += int(ib["_final_obs"].sum())
+    assert ends >= 2  # the run crossed episode ends
