@@ -82,6 +82,7 @@ class Teams:
         self._steps: Any = None
         self._jobs = 0
         self._due: set[int] = set()  # the teams whose next episode a reset has asked for
+        self._slot: dict[int, int] = {}  # job index -> the team (engine slot) that runs it
 
     def reset(self, seeds: list[int] | None, record: bool = False) -> None:
         """Every team to its next episode; ``seeds`` (one per team) start each's sequence again."""
@@ -93,7 +94,7 @@ class Teams:
         self.engine = Engine(self.model, self.n, record_poses=record)
         self.results = []
         self.outcomes, self.finished = [None] * self.n, [None] * self.n
-        self._due = set(range(self.n))
+        self._due, self._slot = set(range(self.n)), {}
         self._steps = self.engine.steps(self._next_job, self.results, self._finished)
         next(self._steps)  # to every team's first decision
 
@@ -103,15 +104,12 @@ class Teams:
         self._due.discard(b)
         self.index[b] += 1
         self._jobs += 1
+        self._slot[self._jobs] = b
         seed = episode_seed(int(self.seeds[b]), EVAL_STREAM, int(self.index[b]))
         return Job(seed, lambda rng: _AgentEpisode(self, b), self._jobs)
 
     def _finished(self, result: EpisodeResult) -> None:
-        assert self.engine is not None
-        slot = next(
-            b for b in range(self.n) if self.engine._jobs[b] is not None and self.engine._job(b).index == result.index
-        )
-        self.finished[slot] = result
+        self.finished[self._slot.pop(result.index)] = result
 
     def state(self, b: int) -> int:
         """The state team ``b`` waits to decide in."""
