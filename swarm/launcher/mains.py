@@ -1,8 +1,10 @@
 """The main of each process of a swarm: open the session, learn the run, serve, close.
 
 Each takes the Zenoh options of the command line and returns when the run is
-over or the process is told to stop; sessions are always closed (a session left
-open with callback subscribers would hang the interpreter's exit).
+over or the process is told to stop. On the way out the participant's mailbox
+stops taking messages first, then the session closes (:func:`swarm.net.process.joined`):
+a handler still running inside the session would make the close fail, and a
+session left open with callback subscribers hangs the interpreter's exit.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from pathlib import Path
 from swarm import policy_file
 from swarm.agents import RobotAgent
 from swarm.coordinator import CoordinatorProcess, EpisodeSummary, Learning
-from swarm.net.process import Participant, supervise
+from swarm.net.process import Participant, joined, supervise
 from swarm.net.session import Keys, ZenohOptions, query_one
 from swarm.policies import Policy
 from swarm.run import RunSpec
@@ -31,9 +33,10 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
-    with options.open(wait) as session:
+    with joined(options, wait) as session:
         spec = fetch_run(session, keys, wait, stop)
-        WorldProcess(Participant(session, keys, spec.model().n, "world", 0, stop), spec).run()
+        with Participant(session, keys, spec.model().n, "world", 0, stop) as participant:
+            WorldProcess(participant, spec).run()
 
 
 def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
@@ -41,7 +44,7 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
     supervise(stop)
     keys = Keys(options.namespace)
     with ExitStack() as stack:
-        sessions = [stack.enter_context(options.open(wait)) for _ in ids]  # each robot its own participant
+        sessions = [stack.enter_context(joined(options, wait)) for _ in ids]  # each robot its own participant
         spec = fetch_run(sessions[0], keys, wait, stop)
         n = spec.model().n
         bad = [i for i in ids if not 0 <= i < n]
@@ -49,7 +52,7 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
             from swarm.errors import SwarmError
 
             raise SwarmError(f"robot id(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
-        participants = [Participant(s, keys, n, "agent", i, stop) for s, i in zip(sessions, ids)]
+        participants = [stack.enter_context(Participant(s, keys, n, "agent", i, stop)) for s, i in zip(sessions, ids)]
         run_agents(participants, spec, ids)
 
 
@@ -64,8 +67,8 @@ def serve_coordinator(
     with ExitStack() as stack:
         if learning is not None:
             stack.enter_context(policy_file.learner_lock(learning.checkpoint.path))
-        session = stack.enter_context(options.open())
-        participant = Participant(session, keys, spec.model().n, "coordinator", 0, stop)
+        session = stack.enter_context(joined(options))
+        participant = stack.enter_context(Participant(session, keys, spec.model().n, "coordinator", 0, stop))
         process = CoordinatorProcess(participant, spec, policy, learning)
         try:
             return process.run()
@@ -80,10 +83,10 @@ def serve_bridge(options: ZenohOptions, wait: float, name: str, make) -> None:
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
-    with options.open(wait) as session:
+    with joined(options, wait) as session:
         spec = fetch_run(session, keys, wait, stop)
-        participant = Participant(session, keys, spec.model().n, "bridge", name, stop)
-        make(participant, spec).run()
+        with Participant(session, keys, spec.model().n, "bridge", name, stop) as participant:
+            make(participant, spec).run()
 
 
 def serve_gcs_bridge(

@@ -11,12 +11,14 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import NoReturn
 
 import zenoh
 
 from swarm import wire
-from swarm.net.session import Keys, Mailbox, Outbox, source_of
+from swarm.net.session import Keys, Mailbox, Outbox, ZenohOptions, source_of
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with
 LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still there
@@ -36,6 +38,12 @@ class Participant:
         self.zid = str(session.info.zid())
         self._stop_sub = session.declare_subscriber(keys.stop, self._on_stop)
         self._token: zenoh.LivelinessToken | None = None
+
+    def __enter__(self) -> Participant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.mailbox.close()  # before the session closes: no handler may be inside it then
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
         """Only a well-formed stop message stops the process; anything else on the key is dropped and counted.
@@ -69,18 +77,34 @@ class Participant:
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.ident))
 
 
+@contextmanager
+def joined(options: ZenohOptions, wait: float = 0.0) -> Iterator[zenoh.Session]:
+    """A process's session (see :meth:`ZenohOptions.open`), closed on the way out. A close that fails ends the
+    process there and then: a session left open would keep zenoh's threads waiting on the interpreter's teardown,
+    and the process would hang instead of leaving."""
+    session = options.open(wait)
+    try:
+        yield session
+    finally:
+        try:
+            session.close()  # not its __exit__: that refuses while another thread is inside the session
+        except Exception as exc:
+            log(f"closing the zenoh session failed ({exc}): leaving at once")
+            leave(1)
+
+
 def log(line: str) -> None:
     """One line on the process's standard error (its log file, under ``swarm up``)."""
     print(line, file=sys.stderr, flush=True)
 
 
-def leave() -> NoReturn:
+def leave(code: int = 0) -> NoReturn:
     """End the process at once, its sessions closed and its output flushed: without the interpreter's teardown
     (numpy's, zenoh's and the rest's modules finalised, about 0.2 s of CPU), which a swarm's processes would all
     pay at the same moment when it stops — on a busy machine, seconds."""
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(0)
+    os._exit(code)
 
 
 def supervise(stop: threading.Event) -> None:

@@ -196,6 +196,7 @@ class Mailbox:
         self._impairment: Impairment | None = None  # of the kinds in _impaired, if the run impairs links
         self._impaired: frozenset[str] = frozenset()
         self._queue: queue.SimpleQueue[tuple[str, str, bytes, float, str | None]] = queue.SimpleQueue()
+        self._closed = False
 
     def serve(self, handler: Callable[[Received], None]) -> None:
         """Hand every good message to ``handler`` as it arrives (call before subscribing)."""
@@ -231,11 +232,21 @@ class Mailbox:
             return
         self._receive(kind, key, payload, at, source)
 
+    def close(self) -> None:
+        """Take no more messages. Once it returns no handler is running or will run, so the session can close
+        without racing one: a handler that acts (puts, follows, asks) calls into the session on zenoh's thread,
+        and zenoh-python refuses to close a session another thread is inside ("Already borrowed")."""
+        with self.lock:
+            self._closed = True
+
     def _receive(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> None:
         if self._handler is None:
-            self._queue.put((kind, key, payload, at, source))
+            if not self._closed:
+                self._queue.put((kind, key, payload, at, source))
             return
         with self.lock:
+            if self._closed:
+                return
             got = self._check(kind, key, payload, at, source)
             if got is not None:
                 self._handler(got)
