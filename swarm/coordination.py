@@ -40,7 +40,8 @@ def network_energy(shares: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Interval:
-    """One behavior's run: ``[start, end)`` in steps, why it ended, its state and reward."""
+    """One behavior's run: ``[start, end)`` in steps, why it ended, its state and reward, the network energy at
+    its end."""
 
     behavior: int
     start: int
@@ -48,6 +49,7 @@ class Interval:
     reason: str
     state: int
     reward: float
+    energy: float = 0.0
 
 
 class Coordinator:
@@ -154,10 +156,10 @@ class Coordinator:
         converged = (energy <= self.threshold) & self.risen & (dwell >= self.library.min_dwell_steps)
         return converged | ended | (dwell >= self.dwell_limit), converged
 
-    def close(self, b: int, step: int, s_next: int, reason: str) -> None:
-        """End team ``b``'s interval at ``step``; its policy learns from it."""
+    def close(self, b: int, step: int, s_next: int, reason: str, energy: float) -> None:
+        """End team ``b``'s interval at ``step``, its network energy then ``energy``; its policy learns from it."""
         m, s, reward = int(self.behavior[b]), int(self.state[b]), float(self.interval_reward[b])
-        self.intervals[b].append(Interval(m, int(self.start[b]), step, reason, s, reward))
+        self.intervals[b].append(Interval(m, int(self.start[b]), step, reason, s, reward, energy))
         policy = self.policies[b]
         assert policy is not None, "close before begin"
         policy.interval_ended(s, m, reward, s_next, reason == ENDED, float(self.theta[b]), complex(self.phi[b]))
@@ -182,7 +184,7 @@ class Coordinator:
             s_now = self.model.mission.observe(self.team(x), env)
             for b in np.flatnonzero(due).tolist():
                 reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
-                self.close(b, int(step[b]), int(s_now[b]), reason)
+                self.close(b, int(step[b]), int(s_now[b]), reason, float(energy[b]))
                 if ended[b]:
                     finish(b)
                 else:

@@ -36,15 +36,23 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
+from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
+from pettingzoo import ParallelEnv
 
 from swarm import config
-from swarm.engine import EVAL_STREAM, Engine, EpisodeResult, Job, episode_seed, learner_generator
+from swarm.engine import EVAL_STREAM, TRAIN_STREAM, Engine, EpisodeResult, Job, episode_seed, learner_generator
 from swarm.missions import Env
 from swarm.model import Model
 from swarm.policies import Decision, EpisodePolicy, ParameterStore
 
 IDS = {mission: f"swarm/{mission.capitalize()}-v0" for mission in config.MISSIONS}
+STREAMS = {"eval": EVAL_STREAM, "train": TRAIN_STREAM}  # which episodes a seed names: swarm eval's or swarm train's
+OBSERVATIONS = ("state", "features")
+# The continuous observation, at each decision, in metres relative to the team's centroid (the centroid itself in
+# the arena's frame): where the team is and how spread out, where the mission's object (target or box) is known to
+# be (0 where it is not: a box not found yet), where the goal is (0 for a mission without one), and the network
+# energy at which the last interval ended.
+FEATURES = ("centroid_x", "centroid_y", "spread", "object_x", "object_y", "goal_x", "goal_y", "energy")
 
 
 class Teams:
@@ -52,15 +60,32 @@ class Teams:
     episode index, the behaviors' parameters), each leaving every decision to the caller."""
 
     def __init__(
-        self, mission: str, robots: int | None, config_file: str | Path | None, tuning: bool, n: int, autoreset: bool
+        self,
+        mission: str,
+        robots: int | None,
+        config_file: str | Path | None,
+        tuning: bool,
+        n: int,
+        autoreset: bool,
+        episodes: str = "eval",
+        observation: str = "state",
     ):
+        if episodes not in STREAMS:
+            raise ValueError(f"episodes must be one of {sorted(STREAMS)}, got {episodes!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
         self.model = Model.from_config(
             config.load(mission, Path(config_file) if config_file is not None else None, robots)
         )
         self.tuning, self.n, self.autoreset = tuning, n, autoreset
+        self.stream, self.features = STREAMS[episodes], observation == "features"
         lib = self.model.library
         m = len(lib.behaviors)
-        self.observation_space = spaces.Discrete(self.model.mission.n_states)
+        states = spaces.Discrete(self.model.mission.n_states)
+        self.observation_space: spaces.Space = states
+        if self.features:
+            box = spaces.Box(-np.inf, np.inf, (len(FEATURES),), dtype=np.float64)
+            self.observation_space = spaces.Dict({"state": states, "features": box})
         if tuning:
             self.action_space: spaces.Space = spaces.Discrete(m)
         else:
@@ -105,16 +130,35 @@ class Teams:
         self.index[b] += 1
         self._jobs += 1
         self._slot[self._jobs] = b
-        seed = episode_seed(int(self.seeds[b]), EVAL_STREAM, int(self.index[b]))
+        seed = episode_seed(int(self.seeds[b]), self.stream, int(self.index[b]))
         return Job(seed, lambda rng: _AgentEpisode(self, b), self._jobs)
 
     def _finished(self, result: EpisodeResult) -> None:
         self.finished[self._slot.pop(result.index)] = result
 
-    def state(self, b: int) -> int:
-        """The state team ``b`` waits to decide in."""
+    def observe(self, b: int) -> Any:
+        """What team ``b``'s agent observes where it waits to decide: the state, and with
+        ``observation="features"`` the :data:`FEATURES` too."""
         assert self.engine is not None
-        return int(self.engine.coordinator.pending[b][0])
+        s, x, _ = self.engine.coordinator.pending[b]
+        return self._observation(b, int(s), x)
+
+    def _observation(self, b: int, s: int, x: np.ndarray) -> Any:
+        """State ``s`` as team ``b``'s agent observes it, the robots at control points ``x`` ``(N,)``."""
+        if not self.features:
+            return s
+        assert self.engine is not None
+        mission, coordinator = self.model.mission, self.engine.coordinator
+        team = coordinator.team(x)
+        centroid = complex(team.mean())
+        spread = float(np.sqrt(np.mean(np.abs(team - centroid) ** 2)))
+        known = complex(mission.known_object(self.engine.world.env_row(b))[0])
+        seen = known - centroid if np.isfinite(known) else 0j
+        goal = mission.goal - centroid if mission.has_goal else 0j
+        intervals = coordinator.intervals[b]
+        energy = intervals[-1].energy if intervals else 0.0
+        features = [centroid.real, centroid.imag, spread, seen.real, seen.imag, goal.real, goal.imag, energy]
+        return {"state": s, "features": np.array(features)}
 
     def step(self, actions: list[Any]) -> None:
         """Each team's decision from its action; the engine runs until every team waits again."""
@@ -153,7 +197,8 @@ class Teams:
         interval = self.engine.coordinator.intervals[b][-1]
         self.outcomes[b] = {
             "reward": reward,
-            "state": s_next,
+            # Now, while the world still holds where this interval left the team (a next episode may follow).
+            "observation": self._observation(b, s_next, self.engine.world.points(b)),
             "behavior": self.model.library.names[m],
             "theta": theta,
             "phi": (phi.real, phi.imag),
@@ -166,12 +211,12 @@ class Teams:
         outcome = self.outcomes[b]
         assert outcome is not None and self.engine is not None, "the step ended no interval"
         result = self.finished[b]
-        info = {k: v for k, v in outcome.items() if k not in ("reward", "state")}
+        info = {k: v for k, v in outcome.items() if k not in ("reward", "observation")}
         if result is None:
             info["collisions"] = self.engine.world.safety_record(b)[1]
-            return outcome["state"], float(outcome["reward"]), False, False, info
+            return outcome["observation"], float(outcome["reward"]), False, False, info
         info["collisions"] = result.collisions
-        return outcome["state"], float(outcome["reward"]), bool(result.reached), not result.reached, info
+        return outcome["observation"], float(outcome["reward"]), bool(result.reached), not result.reached, info
 
 
 class _AgentEpisode(EpisodePolicy):
@@ -200,10 +245,12 @@ class SwarmEnv(gymnasium.Env):
         config_file: str | Path | None = None,
         tuning: bool = True,
         render_mode: str | None = None,
+        episodes: str = "eval",
+        observation: str = "state",
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.teams = Teams(mission, robots, config_file, tuning, 1, autoreset=False)
+        self.teams = Teams(mission, robots, config_file, tuning, 1, False, episodes, observation)
         self.model, self.tuning, self.render_mode = self.teams.model, tuning, render_mode
         self.observation_space, self.action_space = self.teams.observation_space, self.teams.action_space
 
@@ -216,12 +263,12 @@ class SwarmEnv(gymnasium.Env):
     def store(self, store: ParameterStore) -> None:
         self.teams.stores[0] = store
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[int, dict]:
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
         super().reset(seed=seed)
         self.teams.reset(None if seed is None else [seed], record=self.render_mode is not None)
-        return self.teams.state(0), {"episode": int(self.teams.index[0]), "seed": int(self.teams.seeds[0])}
+        return self.teams.observe(0), {"episode": int(self.teams.index[0]), "seed": int(self.teams.seeds[0])}
 
-    def step(self, action: Any) -> tuple[int, float, bool, bool, dict]:
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         if self.teams.engine is None:
             raise RuntimeError("step before reset")
         if self.teams.finished[0] is not None:
@@ -256,40 +303,150 @@ class SwarmVectorEnv(VectorEnv):
         robots: int | None = None,
         config_file: str | Path | None = None,
         tuning: bool = True,
+        episodes: str = "eval",
+        observation: str = "state",
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-        self.teams = Teams(mission, robots, config_file, tuning, num_envs, autoreset=True)
+        self.teams = Teams(mission, robots, config_file, tuning, num_envs, True, episodes, observation)
         self.num_envs, self.model = num_envs, self.teams.model
         self.single_observation_space, self.single_action_space = self.teams.observation_space, self.teams.action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[Any, dict]:
         super().reset(seed=seed if isinstance(seed, int) else None)
         seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else seed
         self.teams.reset(seeds)
-        states = np.array([self.teams.state(b) for b in range(self.num_envs)], dtype=np.int64)
-        return states, {}
+        return self._batch([self.teams.observe(b) for b in range(self.num_envs)]), {}
 
-    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def _batch(self, observations: list[Any]) -> Any:
+        out: Any = create_empty_array(self.single_observation_space, self.num_envs)
+        return concatenate(self.single_observation_space, observations, out)
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict]:
         if self.teams.engine is None:
             raise RuntimeError("step before reset")
         per_env = list(gymnasium.vector.utils.iterate(self.action_space, actions))
         self.teams.step(per_env)
-        states = np.zeros(self.num_envs, dtype=np.int64)
+        observations: list[Any] = []
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
         infos: dict = {}
         for b in range(self.num_envs):
-            state, rewards[b], terminated[b], truncated[b], info = self.teams.outcome(b)
+            observation, rewards[b], terminated[b], truncated[b], info = self.teams.outcome(b)
             if terminated[b] or truncated[b]:  # same-step autoreset: its next episode has begun
-                infos = self._add_info(infos, {"final_obs": state, "final_info": info}, b)
-                state = self.teams.state(b)
-            states[b] = state
+                infos = self._add_info(infos, {"final_obs": observation, "final_info": info}, b)
+                observation = self.teams.observe(b)
+            observations.append(observation)
             infos = self._add_info(infos, info, b)
-        return states, rewards, terminated, truncated, infos
+        return self._batch(observations), rewards, terminated, truncated, infos
+
+
+class SwarmParallelEnv(ParallelEnv):
+    """One team on ``mission`` with one agent per robot: the decentralized selection the paper leaves open.
+
+    At each switch every robot proposes a behavior (``Discrete(M)``); the team runs the one most proposals name,
+    a tie going to the lowest index (:func:`agreed`), with that behavior's own parameters, tuned online as in the
+    single environment. Each robot observes the team's state ``s``, itself (where it stands, its heading) and
+    only its neighbours in the graph of the behavior that ran last — where each stands relative to it, in the
+    rows of ``neighbours`` that ``mask`` marks (none before the first behavior). Every robot gets the team's
+    reward; all end together, the episode's end. Seeds, episodes and rendering are the single environment's.
+    """
+
+    metadata = {"name": "swarm_parallel_v0", "render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        mission: str = "box",
+        robots: int | None = None,
+        config_file: str | Path | None = None,
+        render_mode: str | None = None,
+        episodes: str = "eval",
+    ):
+        self.env = SwarmEnv(mission, robots, config_file, True, render_mode, episodes)
+        self.model, self.render_mode = self.env.model, render_mode
+        n, m = self.model.n, len(self.model.library.behaviors)
+        self.possible_agents = [f"robot_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._observation_space = spaces.Dict(
+            {
+                "state": spaces.Discrete(self.model.mission.n_states),
+                "self": spaces.Box(-np.inf, np.inf, (3,), dtype=np.float64),  # x, y (m), heading (rad)
+                "neighbours": spaces.Box(-np.inf, np.inf, (n - 1, 2), dtype=np.float64),  # relative x, y (m)
+                "mask": spaces.MultiBinary(n - 1),
+            }
+        )
+        self._action_space = spaces.Discrete(m)
+
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Space:
+        return self._action_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        state, info = self.env.reset(seed=seed, options=options)
+        self.agents = list(self.possible_agents)
+        return self._observations(state), {a: dict(info) for a in self.agents}
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"every agent proposes a behavior: none from {missing}")
+        proposals = [actions[a] for a in self.agents]
+        for a, proposal in zip(self.agents, proposals):
+            if not self._action_space.contains(proposal):
+                raise ValueError(f"{a} must propose a behavior 0..{self._action_space.n - 1}, got {proposal!r}")
+        chosen = agreed(proposals, int(self._action_space.n))
+        state, reward, terminated, truncated, info = self.env.step(chosen)
+        observations = self._observations(state)
+        agents, info = self.agents, {**info, "proposals": [int(p) for p in proposals]}
+        if terminated or truncated:
+            self.agents = []
+        return (
+            observations,
+            {a: reward for a in agents},
+            {a: terminated for a in agents},
+            {a: truncated for a in agents},
+            {a: dict(info) for a in agents},
+        )
+
+    def _observations(self, state: int) -> dict[str, dict]:
+        engine = self.env.teams.engine
+        assert engine is not None
+        centre, psi, graph = engine.world.centre[0], engine.world.psi[0], engine.coordinator.graph
+        n = self.model.n
+        observations = {}
+        for i, agent in enumerate(self.possible_agents):
+            others = np.delete(np.arange(n), i)
+            near = np.isin(others, graph.neighbours(0, i))  # a robot on its own (the graph's start) has none
+            relative = np.where(near, centre[others] - centre[i], 0j)
+            observations[agent] = {
+                "state": state,
+                "self": np.array([centre[i].real, centre[i].imag, psi[i]]),
+                "neighbours": np.column_stack((relative.real, relative.imag)),
+                "mask": near.astype(np.int8),
+            }
+        return observations
+
+    def render(self) -> np.ndarray | None:
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def agreed(proposals: list[Any], behaviors: int) -> int:
+    """The behavior a team runs on its robots' ``proposals``: the one most of them name, a tie to the lowest
+    index."""
+    return int(np.argmax(np.bincount(np.asarray(proposals, dtype=int), minlength=behaviors)))
+
+
+def parallel_env(**kwargs: Any) -> SwarmParallelEnv:
+    """A PettingZoo parallel environment: one agent per robot (see :class:`SwarmParallelEnv`)."""
+    return SwarmParallelEnv(**kwargs)
 
 
 for _mission, _id in IDS.items():

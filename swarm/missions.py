@@ -149,6 +149,11 @@ class Mission:
         """The tuning cost's targets for each episode at this step."""
         raise NotImplementedError
 
+    def known_object(self, env: Env) -> np.ndarray:
+        """Where the team knows the mission's object (the target or the box) to be, ``(B,)``; NaN where it does
+        not know (a box not found yet)."""
+        return env[self.observed]
+
     def adhoc(self, env: Env, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Parameters ``(θ, φ)`` of the mission's ad-hoc cyclic pursuit, if it has one."""
         raise NotImplementedError(f"mission {self.name} has no ad-hoc solution")
@@ -367,6 +372,9 @@ class Search(Box):
     def belief(self, env: Env) -> Env:
         """The environment as the team knows it: the box where it was last sensed."""
         return {"box": env["known"]}
+
+    def known_object(self, env: Env) -> np.ndarray:
+        return np.where(env["found"], env["known"], complex(np.nan, np.nan))
 
     def observe(self, x: np.ndarray, env: Env) -> np.ndarray:
         return np.where(env["found"], 1 + super().observe(x, self.belief(env)), 0)

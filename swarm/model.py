@@ -162,6 +162,10 @@ class TeamGraphs:
         """``nxt`` as indices into the flattened ``(B·N,)`` team array."""
         return self.nxt + self.nxt.shape[1] * np.arange(self.nxt.shape[0])[:, None]
 
+    def neighbours(self, b: int, i: int) -> np.ndarray:
+        """Robot ``i``'s neighbours in team ``b``'s graph (:func:`linked`)."""
+        return linked(self.adjacency[b], self.prev[b], self.nxt[b], i, bool(self.cyclic[b]))
+
     def rows(self, rows: np.ndarray) -> TeamGraphs:
         fields = ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt", "led", "centroid_gain", "tracks")
         return TeamGraphs(*(getattr(self, f)[rows] for f in fields))
@@ -268,14 +272,17 @@ def robot_control(
 
 
 def neighbours(graph: TeamGraph, i: int, cyclic: bool) -> np.ndarray:
-    """The robots whose states robot ``i``'s law reads under ``graph``: whom it must hear from.
+    """The robots whose states robot ``i``'s law reads under ``graph``: whom it must hear from (:func:`linked`)."""
+    return linked(graph.adjacency, graph.prev, graph.nxt, i, cyclic)
 
-    In cyclic pursuit, the robots before and after it on the cycle; otherwise those
-    with a weight in its column of the adjacency.
-    """
+
+def linked(adjacency: np.ndarray, prev: np.ndarray, nxt: np.ndarray, i: int, cyclic: bool) -> np.ndarray:
+    """The robots whose states robot ``i``'s law reads, in a graph of ``adjacency`` ``(N, N)`` and cycle
+    ``prev``/``nxt`` ``(N,)``: in cyclic pursuit, the robots before and after it on the cycle; otherwise those with
+    a weight in its column of the adjacency."""
     if cyclic:
-        return np.unique(np.array([graph.prev[i], graph.nxt[i]]))
-    return np.flatnonzero(graph.adjacency[:, i])
+        return np.unique(np.array([prev[i], nxt[i]]))
+    return np.flatnonzero(adjacency[:, i])
 
 
 def robot_speeds(
