@@ -11,10 +11,6 @@ from __future__ import annotations
 
 import time
 
-# Loaded before the process joins, not where swarm.behaviors first assigns slots: that is inside the first
-# behavior's start, on zenoh's thread, and the import's 0.7 s of CPU (seconds on a busy machine) held every other
-# callback back — a robot killed then was seen gone 0.9-2.8 s late instead of 0.05 s (3 CPU hogs, 2 runs of 4).
-import scipy.optimize  # noqa: F401
 import zenoh
 
 from swarm.net.process import Participant

@@ -321,7 +321,7 @@ def least_travel(x: np.ndarray, goals: np.ndarray) -> tuple[float, np.ndarray]:
     method): that total, and the robot of each slot."""
     # Imported here, not with the module: scipy.optimize costs 0.6 s and megabytes to import, and only the
     # process that starts behaviors (the coordinator, the engine) ever needs it — never a robot's. The coordinator
-    # process loads it before it joins (coordinator/), so that no callback of its waits on the import.
+    # process loads it before it joins (swarm.launcher.mains), so that no callback of its waits on the import.
     from scipy.optimize import linear_sum_assignment
 
     cost = np.abs(x[:, None] - goals[None, :]) ** 2

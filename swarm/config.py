@@ -1,7 +1,8 @@
 """Mission and robot constants: shipped TOML files, merged and validated.
 
-A configuration is the robot file, the behavior library file and one mission
-file merged into a single table of sections. A user's ``--config FILE`` may
+A configuration is the robot file, the behavior library file, the learning file
+and one mission's file merged into a single table of sections (a mission's file
+may override the learning's constants). A user's ``--config FILE`` may
 override any constant of it; each override must name a known section and key,
 keep the default's type and fall in the constant's range. Each constant's range (or
 choices) and the reason for its default are on its own line of the shipped file,
@@ -22,7 +23,8 @@ from typing import Any, TypeVar, get_type_hints
 
 from swarm.errors import SwarmError
 
-MISSIONS = ("convoy", "box", "search")
+MISSIONS = ("convoy", "box", "search")  # the shipped missions: swarm/missions/<name>.py and .toml
+_FROM_FILES: dict[str, Path] = {}  # missions from users' Python files, by name (the file's stem)
 
 Table = dict[str, dict[str, Any]]
 S = TypeVar("S")
@@ -47,19 +49,61 @@ class Constant:
     names: bool = False  # a list of names, checked where they are used (the library's behaviors)
 
 
-def _files(mission: str) -> tuple[str, ...]:
-    """The shipped files of a mission's configuration, merged in this order."""
-    return ("robot.toml", "library.toml", f"missions/{mission}.toml")
+def use_mission(ref: str) -> str:
+    """The name of the mission ``ref`` names: a shipped mission's name, or a Python file that defines one, its
+    constants in the TOML file of the same name beside it (docs/missions.md). A file's mission is known by the
+    file's name from then on, in this process (and in a run's others: :class:`swarm.run.RunSpec` carries it)."""
+    if ref in known_missions():
+        return ref
+    if not ref.endswith(".py"):
+        raise SwarmError(f"unknown mission '{ref}' (choose from: {', '.join(MISSIONS)}, or give a mission's .py file)")
+    path = Path(ref).resolve()
+    name = path.stem
+    if not path.is_file():
+        raise SwarmError(f"mission file {ref}: no such file")
+    if not path.with_suffix(".toml").is_file():
+        raise SwarmError(f"mission file {ref}: its constants belong in {name}.toml beside it, which is missing")
+    if name in MISSIONS or not name.isidentifier():
+        raise SwarmError(f"mission file {ref}: '{name}' cannot name a mission (a shipped one's, or not a Python name)")
+    if _FROM_FILES.setdefault(name, path) != path:
+        raise SwarmError(f"mission file {ref}: another file already defines mission '{name}' ({_FROM_FILES[name]})")
+    return name
+
+
+def known_missions() -> tuple[str, ...]:
+    """The shipped missions and those from files used so far."""
+    return (*MISSIONS, *_FROM_FILES)
+
+
+def mission_file(mission: str) -> Path | None:
+    """The Python file a user's mission is defined in (None for a shipped mission)."""
+    return _FROM_FILES.get(mission)
+
+
+def _files(mission: str) -> list[tuple[str, str]]:
+    """The files of a mission's configuration, in the order they are merged: each one's name and text."""
+    shipped = resources.files("swarm")
+    where = [(name, shipped / "data" / name) for name in ("robot.toml", "library.toml", "learning.toml")]
+    path = mission_file(mission)
+    where.append(
+        (str(path.with_suffix(".toml")), path.with_suffix(".toml"))
+        if path
+        else (f"{mission}.toml", shipped / "missions" / f"{mission}.toml")
+    )
+    try:
+        return [(name, source.read_text("utf-8")) for name, source in where]
+    except OSError as exc:
+        raise SwarmError(f"cannot read the configuration of mission {mission}: {exc}") from None
 
 
 @cache
 def schema(mission: str) -> dict[str, Constant]:
-    """Every constant's :class:`Constant` in ``mission``'s configuration, by ``section.key``, read from its shipped
+    """Every constant's :class:`Constant` in ``mission``'s configuration, by ``section.key``, read from its
     files: the schema lives once, on each constant's own line, beside its default."""
     found: dict[str, Constant] = {}
-    for name in _files(mission):
+    for name, text in _files(mission):
         section = ""
-        for n, line in enumerate((resources.files("swarm") / "data" / name).read_text("utf-8").splitlines(), 1):
+        for n, line in enumerate(text.splitlines(), 1):
             if line.startswith("["):
                 section = line.strip("[] ")
                 continue
@@ -93,17 +137,13 @@ def _read_toml(text: str, where: str) -> Table:
         raise SwarmError(f"{where}: not valid TOML ({exc})") from None
 
 
-def _shipped(name: str) -> Table:
-    return _read_toml((resources.files("swarm") / "data" / name).read_text("utf-8"), name)
-
-
 def defaults(mission: str) -> Table:
-    """The shipped configuration of a mission: robot + library + mission file."""
-    if mission not in MISSIONS:
-        raise SwarmError(f"unknown mission '{mission}' (choose from: {', '.join(MISSIONS)})")
+    """The default configuration of a mission: robot + library + learning + the mission's own file."""
+    if mission not in known_missions():
+        raise SwarmError(f"unknown mission '{mission}' (choose from: {', '.join(known_missions())})")
     table: Table = {}
-    for name in _files(mission):
-        for section, values in _shipped(name).items():
+    for name, text in _files(mission):
+        for section, values in _read_toml(text, name).items():
             table.setdefault(section, {}).update(values)
     return table
 
@@ -159,8 +199,8 @@ def merge(base: Table, override: Table, where: str) -> Table:
 def validate(table: Table) -> Table:
     """Check every constant's range and the relations between constants."""
     mission = table["mission"]["kind"]
-    if mission not in MISSIONS:
-        raise SwarmError(f"config mission.kind = {mission!r}: must be one of {', '.join(MISSIONS)}")
+    if mission not in known_missions():
+        raise SwarmError(f"config mission.kind = {mission!r}: must be one of {', '.join(known_missions())}")
     for section, values in table.items():
         for key, value in values.items():
             _check_value(mission, f"{section}.{key}", value)
@@ -180,7 +220,9 @@ def validate(table: Table) -> Table:
 
 
 def load(mission: str, config_file: Path | None = None, robots: int | None = None) -> Table:
-    """The validated configuration of ``mission``, with a user's file and robot count applied."""
+    """The validated configuration of ``mission`` (a name or a mission's file, :func:`use_mission`), with a user's
+    file and robot count applied."""
+    mission = use_mission(mission)
     table = defaults(mission)
     if config_file is not None:
         try:

@@ -1,6 +1,7 @@
 """Gymnasium environments: the paper's decision problem, one step per switching interval.
 
-``import swarm.envs`` registers ``swarm/Convoy-v0``, ``swarm/Box-v0`` and ``swarm/Search-v0``::
+``import swarm.envs`` registers ``swarm/Convoy-v0``, ``swarm/Box-v0`` and ``swarm/Search-v0``, and
+:func:`register` a mission from a user's file::
 
     import gymnasium as gym
     import swarm.envs  # noqa: F401  (registers the ids)
@@ -154,7 +155,7 @@ class Teams:
         spread = float(np.sqrt(np.mean(np.abs(team - centroid) ** 2)))
         known = complex(mission.known_object(self.engine.world.env_row(b))[0])
         seen = known - centroid if np.isfinite(known) else 0j
-        goal = mission.goal - centroid if mission.has_goal else 0j
+        goal = mission.goal - centroid if mission.goal is not None else 0j
         intervals = coordinator.intervals[b]
         energy = intervals[-1].energy if intervals else 0.0
         features = [centroid.real, centroid.imag, spread, seen.real, seen.imag, goal.real, goal.imag, energy]
@@ -449,11 +450,21 @@ def parallel_env(**kwargs: Any) -> SwarmParallelEnv:
     return SwarmParallelEnv(**kwargs)
 
 
-for _mission, _id in IDS.items():
-    if _id not in gymnasium.registry:
+def register(mission: str) -> str:
+    """The Gymnasium id of ``mission`` — a shipped mission's name, or a mission's Python file (docs/missions.md) —
+    registered if it is not yet: ``swarm/<Name>-v0``."""
+    name = config.use_mission(mission)
+    env_id = f"swarm/{name.capitalize()}-v0"
+    if env_id not in gymnasium.registry:
+        source = config.mission_file(name)
         gymnasium.register(
-            id=_id,
+            id=env_id,
             entry_point="swarm.envs:SwarmEnv",
             vector_entry_point="swarm.envs:SwarmVectorEnv",
-            kwargs={"mission": _mission},
+            kwargs={"mission": name if source is None else str(source)},  # a file: so that other processes find it
         )
+    return env_id
+
+
+for _mission in IDS:
+    register(_mission)

@@ -260,7 +260,7 @@ def draw_arena(ax: Any, model: Model, poses: np.ndarray, point: complex) -> None
         if mission.senses:
             ax.add_patch(Circle((x, y), mission.sensing_radius, fill=False, ls=":", lw=0.6, color="gray"))
     ax.plot(point.real, point.imag, marker="s" if mission.observed == "box" else "D", ms=9, color="tab:red", zorder=5)
-    if mission.has_goal:
+    if mission.goal is not None:
         ax.plot(mission.goal.real, mission.goal.imag, marker="*", ms=14, color="gold", mec="black", zorder=5)
     ax.set_xlim(arena.x_min - 0.05, arena.x_max + 0.05)
     ax.set_ylim(arena.y_min - 0.05, arena.y_max + 0.05)

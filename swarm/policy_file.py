@@ -46,6 +46,7 @@ class PolicyFile:
             "format_version": FORMAT_VERSION,
             "swarm_version": __version__,
             "mission": self.mission,
+            **({"mission_file": str(f)} if (f := config.mission_file(self.mission)) else {}),  # a user's mission
             "robots": model.n,
             "seed": self.seed,
             "episodes": self.episodes,
@@ -173,8 +174,16 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     if _field(data, "format_version", int, where) != FORMAT_VERSION:
         raise SwarmError(f"policy file {where}: format version {data['format_version']} is not {FORMAT_VERSION}")
     name = _field(data, "mission", str, where)
-    if mission is not None and name != mission:
+    if mission is not None and name != config.use_mission(mission):
         raise SwarmError(f"policy file {where} was trained for mission '{name}', not '{mission}'")
+    if name not in config.known_missions():  # a mission from a user's file: the one it was trained with
+        source = data.get("mission_file")
+        if not isinstance(source, str):
+            raise SwarmError(f"policy file {where}: unknown mission '{name}'")
+        try:
+            config.use_mission(source)
+        except SwarmError as exc:
+            raise SwarmError(f"policy file {where} is for mission '{name}' of {source}: {exc}") from None
     stored = _field(data, "config", dict, where)
     table = config.validate(config.merge(config.defaults(name), stored, f"policy file {where}"))
     model = Model.from_config(table)

@@ -95,6 +95,7 @@ class RunSpec:
             "run",
             tick=0,
             config=json.dumps(self.table),
+            mission_file=str(config.mission_file(self.table["mission"]["kind"]) or ""),
             seed=self.seed,
             stream=self.stream,
             episodes=self.episodes,
@@ -118,7 +119,12 @@ class RunSpec:
         if not isinstance(table, dict) or not isinstance(table.get("mission"), dict):
             raise SwarmError("the coordinator's run description has no mission")
         name = table["mission"].get("kind")
-        if name not in config.MISSIONS:
+        if msg["mission_file"]:  # a user's mission: this machine needs its file, where the coordinator has it
+            try:
+                config.use_mission(msg["mission_file"])
+            except SwarmError as exc:
+                raise SwarmError(f"the run's mission is {msg['mission_file']}: {exc}") from None
+        if name not in config.known_missions():
             raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
         table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))
         return cls(

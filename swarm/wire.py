@@ -25,7 +25,7 @@ import msgspec
 
 from swarm.mavlink import OPERATOR_MODES
 
-SCHEMA_VERSION = 2  # 2: odometry and commands carry what a robot senses of the environment ("sights")
+SCHEMA_VERSION = 3  # 2: odometry and commands carry what a robot senses ("sights"); 3: a run names its mission's file
 MAX_PAYLOAD = 64 * 1024  # bytes: any message but a behavior (an env message for 1000 robots is ~40 kB)
 TABLE_ENTRY = 10  # bytes a behavior's two robots × robots tables may take per entry (a msgpack float is 9)
 
@@ -259,6 +259,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
     "run": {
         "tick": count("tick"),
         "config": text("config"),
+        "mission_file": text("mission_file"),  # a mission from a user's file: where it is ("" for a shipped one)
         "seed": count("seed"),
         "stream": count("stream"),
         "episodes": count("episodes"),

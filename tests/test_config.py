@@ -12,12 +12,17 @@ from swarm import config
 from swarm.errors import SwarmError
 from swarm.model import Model
 
-SHIPPED = ["robot.toml", "library.toml", "missions/convoy.toml", "missions/box.toml"]
+SHIPPED = [
+    "data/robot.toml",
+    "data/library.toml",
+    "data/learning.toml",
+    *(f"missions/{mission}.toml" for mission in config.MISSIONS),
+]
 
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_shipped_constant_has_a_one_line_reason(name):
-    text = (resources.files("swarm") / "data" / name).read_text("utf-8")
+    text = (resources.files("swarm") / name).read_text("utf-8")
     constants = [line for line in text.splitlines() if re.match(r"^\w+\s*=", line)]
     assert constants
     for line in constants:

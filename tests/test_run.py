@@ -50,6 +50,7 @@ def test_a_bad_run_description_is_a_one_line_error(change, message):
     fields = dict(
         tick=0,
         config=json.dumps(config.load("box")),
+        mission_file="",
         seed=0,
         stream=1,
         episodes=0,

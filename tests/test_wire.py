@@ -79,6 +79,7 @@ GOOD = {
     "run": dict(
         tick=0,
         config="{}",
+        mission_file="/home/me/missions/rally.py",
         seed=0,
         stream=1,
         episodes=3,

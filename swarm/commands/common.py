@@ -25,7 +25,9 @@ from swarm.training import train as train_policy
 err = Console(stderr=True)
 
 
-MissionOpt = typer.Option(..., "--mission", "-m", help="convoy or box")
+MissionOpt = typer.Option(
+    ..., "--mission", "-m", help="convoy, box, search, or a mission's .py file (docs/missions.md)"
+)
 
 
 RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")

@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from swarm import policy_file
+from swarm import config, policy_file
 from swarm.commands.common import (
     ConfigOpt,
     MissionOpt,
@@ -55,7 +55,7 @@ def train(
     model = model_of(mission, config_file, robots)
     episodes = model.learning.episodes if episodes is None else episodes
     check_count(episodes, "--episodes", 1)
-    out = Path(f"{mission}.policy.json") if out is None else out
+    out = Path(f"{model.mission.name}.policy.json") if out is None else out
     check_output(out, "--out")
     trained = train_with_progress(model, episodes, seed, quiet=False)
     try:
@@ -99,7 +99,7 @@ def evaluate_command(
 ) -> None:
     """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5)."""
     check_run(episodes, 1, seed, train_episodes)
-    plot_path = Path(f"{mission}-eval.png") if plot_path is None else plot_path
+    plot_path = Path(f"{config.use_mission(mission)}-eval.png") if plot_path is None else plot_path
     timeline_path, trajectory_path = sequence_plot_paths(plot_path)
     for path in (plot_path, timeline_path, trajectory_path):
         check_output(path, "--plot")

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Optional
 import numpy as np
 import typer
 
-from swarm import policy_file
+from swarm import config, policy_file
 from swarm.commands.common import (
     ConfigOpt,
     DegradeOpt,
@@ -146,7 +146,13 @@ def run_options(policy_help: str) -> Callable:
     --resume --drop --delay --jitter --degrade --seed --robots --config``); it takes them as its parameter ``run``
     (a :class:`RunOptions`). ``policy_help``: what ``--policy`` does for this command."""
     declared = [
-        ("mission", Optional[str], typer.Option(None, "--mission", "-m", help="convoy or box (default: the policy's)")),
+        (
+            "mission",
+            Optional[str],
+            typer.Option(
+                None, "--mission", "-m", help="convoy, box, search or a mission's .py file (default: the policy's)"
+            ),
+        ),
         ("policy", Optional[Path], typer.Option(None, "--policy", help=policy_help)),
         ("episodes", Optional[int], EpisodesOpt),
         ("clock", str, ClockOpt),
@@ -239,7 +245,7 @@ def resume_setup(run: RunOptions) -> CoordinatorPlan:
         raise SwarmError("--resume takes the policy, robots and configuration from --checkpoint; do not give them")
     if checkpoint is None and mission is None:
         raise SwarmError("--resume needs --checkpoint FILE (or --mission, for <mission>.learned.json)")
-    path = checkpoint_path(checkpoint, str(mission))  # one of the two is given (checked above)
+    path = checkpoint_path(checkpoint, config.use_mission(str(mission)) if checkpoint is None else "")
     if not path.exists():
         raise SwarmError(f"--resume: no checkpoint at {path}")
     try:

@@ -217,7 +217,7 @@ class Reporter:
             return min(max(r, 0), ARENA_ROWS - 1), min(max(c, 0), ARENA_COLUMNS - 1)
 
         mission = self.model.mission
-        if mission.has_goal:
+        if mission.goal is not None:
             r, c = cell(mission.goal.real, mission.goal.imag)
             grid[r][c] = "G"
         r, c = cell(*env["point"])

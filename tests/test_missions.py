@@ -1,0 +1,113 @@
+"""A mission in one Python file, its constants in a TOML file beside it: the shipped ones are written so, and a
+user's (examples/missions/rally.py) runs through `swarm train`, `swarm eval`, `swarm up` and Gymnasium."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from importlib import resources
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import swarm.envs
+from swarm import config
+from swarm.missions import Mission, mission_class
+
+RALLY = Path(__file__).resolve().parent.parent / "examples" / "missions" / "rally.py"
+SWARM = [sys.executable, "-P", "-m", "swarm"]  # the installed package, as a user runs it
+
+
+def run_swarm(*args: str, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*SWARM, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL
+    )
+
+
+@pytest.mark.parametrize("name", config.MISSIONS)
+def test_each_shipped_mission_is_one_file_with_its_constants_beside_it(name):
+    here = resources.files("swarm") / "missions"
+    assert (here / f"{name}.py").is_file() and (here / f"{name}.toml").is_file()
+    cls = mission_class(name)
+    assert issubclass(cls, Mission) and cls.name == name and cls.__module__ == f"swarm.missions.{name}"
+
+
+@pytest.fixture(scope="module")
+def rally(tmp_path_factory) -> Path:
+    """The example mission copied where the tests run (its TOML beside it), and a policy trained through the CLI."""
+    where = tmp_path_factory.mktemp("rally")
+    for suffix in (".py", ".toml"):
+        shutil.copy(RALLY.with_suffix(suffix), where / f"rally{suffix}")
+    done = run_swarm("train", "--mission", "rally.py", "--episodes", "60", "--seed", "2", cwd=where)
+    assert done.returncode == 0, done.stderr
+    assert "policy written to rally.policy.json" in done.stderr
+    return where
+
+
+def test_a_mission_from_a_file_trains_and_evaluates(rally):
+    data = json.loads((rally / "rally.policy.json").read_text())
+    assert data["mission"] == "rally" and data["mission_file"] == str(rally / "rally.py")
+    assert data["states"] == ["far", "near", "gathered"] and data["config"]["mission"]["gather_radius"] == 0.3
+    assert data["config"]["learning"]["episodes"] == 300  # its own TOML overrides the learning file's 1000
+    done = run_swarm(
+        "eval", "--mission", "rally.py", "--policy", "rally.policy.json", "--episodes", "6", "--json", cwd=rally
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["mission"] == "rally" and report["policies"]["trained"]["success_rate"] is not None
+    assert (rally / "rally-eval.png").is_file()  # named after the mission, not the file's path
+
+
+def test_a_mission_from_a_file_runs_in_the_emulator_from_its_policy_alone(rally):
+    """`swarm up --policy` finds the mission's file from the policy, and every process of the swarm loads it."""
+    done = run_swarm(
+        "up", "--policy", "rally.policy.json", "--episodes", "1", "--clock", "lockstep", "--json", cwd=rally
+    )
+    assert done.returncode == 0, done.stderr
+    outcome = json.loads(done.stdout.strip().splitlines()[-1])
+    assert outcome["episodes"] == 1 and outcome["collisions"] == 0 and outcome["successes"] is not None
+
+
+def test_a_mission_from_a_file_is_a_gymnasium_environment(rally):
+    env_id = swarm.envs.register(str(rally / "rally.py"))
+    assert env_id == "swarm/Rally-v0" and swarm.envs.register("rally") == env_id
+    env = gym.make(env_id, robots=4)
+    check_env(env.unwrapped)
+    assert env.observation_space == gym.spaces.Discrete(3)
+
+
+def _mission_file(where: Path, name: str, code: str, toml: str | None) -> Path:
+    path = where / f"{name}.py"
+    path.write_text(code)
+    if toml is not None:
+        path.with_suffix(".toml").write_text(toml)
+    return path
+
+
+def _toml(name: str) -> str:
+    """The example's constants, as mission ``name``'s."""
+    return RALLY.with_suffix(".toml").read_text().replace("rally", name)
+
+
+@pytest.mark.parametrize(
+    "name, code, toml, message",
+    [
+        ("lost", "", None, "its constants belong in lost.toml beside it, which is missing"),
+        ("bare", "x = 1\n", _toml("bare"), "it must set MISSION to its Mission class"),
+        ("broken", "def (:\n", _toml("broken"), "SyntaxError"),
+        ("box", "", _toml("box"), "'box' cannot name a mission"),
+        ("other", RALLY.read_text(), _toml("other"), "its class's name is 'rally'"),
+    ],
+    ids=["no TOML", "no MISSION", "not Python", "a shipped name", "a misnamed class"],
+)
+def test_a_bad_mission_file_is_a_one_line_error_before_any_work(tmp_path, name, code, toml, message):
+    path = _mission_file(tmp_path, name, code, toml)
+    done = run_swarm("train", "--mission", str(path), "--episodes", "1", cwd=tmp_path, timeout=60)
+    assert done.returncode == 2 and message in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    assert not list(tmp_path.glob("*.json"))
+    missing = run_swarm("eval", "--mission", str(tmp_path / "nowhere.py"), cwd=tmp_path, timeout=60)
+    assert missing.returncode == 2 and "no such file" in missing.stderr
