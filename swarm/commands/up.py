@@ -41,7 +41,13 @@ def up_command(
         "emulator.robot_processes robots, then shared evenly)",
     ),
     record: Path | None = typer.Option(
-        None, "--record", help="write every tick's environment message (poses, target or box) as JSON lines"
+        None,
+        "--record",
+        help="record the run: FILE.mcap for Foxglove (docs/foxglove.md), any other name every tick's environment "
+        "message as JSON lines",
+    ),
+    foxglove: str | None = typer.Option(
+        None, "--foxglove", help="serve the running swarm to the Foxglove app on [HOST:]PORT (the app's default: 8765)"
     ),
     namespace: str = NamespaceOpt,
     zenoh_config: Path | None = typer.Option(
@@ -73,6 +79,9 @@ def up_command(
     check_links(run.drop, run.delay / 1e3, run.jitter / 1e3, run.clock)
     if record is not None:
         check_output(record, "--record")
+        if record.suffix == ".mcap" and record.exists():
+            raise SwarmError(f"--record {record} exists: a recording is never written over")
+    address = _foxglove_address(foxglove) if foxglove is not None else None
     checked_zenoh("router", [], listen, False, zenoh_config, namespace, lease)
     if member_config is not None:
         checked_zenoh("client", [], [], False, member_config, namespace, lease)
@@ -111,7 +120,7 @@ def up_command(
             namespace,
             remote,
             zenoh_config,
-            record,
+            record if record is None or record.suffix != ".mcap" else None,  # JSON lines; MCAP: the sink's
             workdir,
             per_process or robots_per_process(model.n, int(model.table["emulator"]["robot_processes"])),
             mesh=int(model.table["emulator"]["mesh_robots"]),
@@ -126,7 +135,14 @@ def up_command(
                 f"waiting for robot(s) {sorted(remote)}: start each with "
                 f"swarm agent --id I --connect {where} --namespace {namespace}"
             )
-        outcome = run_swarm(plan, router, reporter.tick)
+        sink = _foxglove_sink(model, address, record)
+        if sink is not None and sink.port is not None:
+            reporter.say(f"Foxglove: open a connection to ws://{address[0] if address else ''}:{sink.port}")
+        try:
+            outcome = run_swarm(plan, router, reporter.tick, sink)
+        finally:
+            if sink is not None:
+                sink.close()
         reporter.close()
     reporter.summary(outcome)
     if json_out:
@@ -135,3 +151,26 @@ def up_command(
         keep_logs(workdir, outcome.failed)
         raise RunFailed(f"{outcome.failed} (logs kept in {workdir})")
     shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _foxglove_address(text: str) -> tuple[str, int]:
+    from swarm.launcher.foxglove import parse_address
+
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        raise SwarmError(f"--foxglove: {exc}") from None
+
+
+def _foxglove_sink(model: Any, address: tuple[str, int] | None, record: Path | None) -> Any:
+    """The Foxglove sink a run asks for (a live server, an MCAP recording, both), or None."""
+    mcap = record if record is not None and record.suffix == ".mcap" else None
+    if address is None and mcap is None:
+        return None
+    from swarm.launcher.foxglove import FoxgloveSink
+
+    try:
+        return FoxgloveSink(model, address, mcap)
+    except Exception as exc:  # foxglove's own errors: a taken port, an unwritable file
+        where = f"{address[0]}:{address[1]}" if mcap is None and address is not None else str(mcap)
+        raise SwarmError(f"Foxglove on {where}: {str(exc).splitlines()[0]}") from None

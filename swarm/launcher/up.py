@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Protocol, TextIO
 
 import zenoh
 
@@ -107,20 +107,36 @@ class Outcome:
     failed: str | None
 
 
+class Sink(Protocol):
+    """Where the launcher also hands every message it hears, by kind (a Foxglove server or recording:
+    :class:`swarm.launcher.foxglove.FoxgloveSink`)."""
+
+    def env(self, msg: dict) -> None: ...
+
+    def status(self, msg: dict) -> None: ...
+
+    def behavior(self, msg: dict) -> None: ...
+
+    def cmd(self, msg: dict) -> None: ...
+
+
 class Watch:
     """The launcher's view of the swarm: the latest status and environment (and a recording)."""
 
-    def __init__(self, participant: Participant, record: TextIO | None, env: bool):
+    def __init__(self, participant: Participant, record: TextIO | None, env: bool, sink: Sink | None = None):
         self.status: dict | None = None
         self.env: dict | None = None
-        self.record = record
+        self.record, self.sink = record, sink
         self.session, self.keys, self.robots = participant.session, participant.keys, participant.mailbox.context.robots
         self._alive: dict[int, bool] = {}
         self._alive_at = -1.0
         box = participant.mailbox
         box.subscribe(participant.session, participant.keys.status, "status")
-        if env or record is not None:  # every tick's environment: only for a view or a recording
+        if env or record is not None or sink is not None:  # every tick's environment: for a view or a recording
             box.subscribe(participant.session, participant.keys.env, "env")
+        if sink is not None:  # and what Foxglove shows besides: the graph, each robot's command
+            box.subscribe(participant.session, participant.keys.behavior, "behavior")
+            box.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
         self.box = box
 
     def alive(self) -> dict[int, bool]:
@@ -140,10 +156,12 @@ class Watch:
         while got is not None:
             if got.kind == "status":
                 self.status = got.msg
-            else:
+            elif got.kind == "env":
                 self.env = got.msg
                 if self.record is not None:
                     self.record.write(json.dumps(got.msg) + "\n")
+            if self.sink is not None:
+                getattr(self.sink, got.kind)(got.msg)  # env, status, behavior, cmd
             got = self.box.get(0.0)
 
 
@@ -191,7 +209,9 @@ def open_router(listen: list[str], zenoh_config: Path | None, namespace: str, le
     return options.open(), endpoints
 
 
-def run_swarm(plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], None] | None = None) -> Outcome:
+def run_swarm(
+    plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], None] | None = None, sink: Sink | None = None
+) -> Outcome:
     """Start the swarm on ``router`` (from :func:`open_router`, listening on ``plan.listen``), watch it until its run
     is done or it is interrupted, stop it; see the module docstring."""
     connect = [reachable(endpoint) for endpoint in plan.listen]
@@ -247,7 +267,7 @@ def run_swarm(plan: UpPlan, router: zenoh.Session, on_tick: Callable[[Watch], No
     try:
         keys = Keys(plan.namespace)
         participant = Participant(router, keys, plan.robots, "launcher", 0, threading.Event())
-        watch = Watch(participant, record, plan.watch_env)
+        watch = Watch(participant, record, plan.watch_env, sink)
         try:
             for child in children:
                 child.start()

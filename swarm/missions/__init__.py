@@ -161,6 +161,12 @@ class Mission:
         """The tuning cost's targets for each episode at this step."""
         raise NotImplementedError
 
+    @property
+    def object_radius(self) -> float:
+        """m about the mission's object that matters to the team, for viewers to draw: within it robots sense the
+        object, or else touch it (0: no such radius)."""
+        return self.sensing_radius if self.senses else float(self.mission.get("contact_distance", 0.0))
+
     def known_object(self, env: Env) -> np.ndarray:
         """Where the team knows the mission's object (the target or the box) to be, ``(B,)``; NaN where it does
         not know (a box not found yet)."""

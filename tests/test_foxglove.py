@@ -1,0 +1,142 @@
+"""Foxglove, recorded and live: `swarm up --record FILE.mcap` read back with the mcap reader (channels, Foxglove's
+schemas, a message per tick), and `swarm up --foxglove` served to a foxglove.websocket.v1 client of the test's own."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import struct
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import websockets
+from mcap.reader import make_reader
+
+from conftest import SWARM, Children, namespace
+from swarm import policy_file
+from swarm.net.session import free_tcp_port
+
+ROBOTS = 5
+SCHEMAS = {
+    "/arena": "foxglove.SceneUpdate",
+    **{f"/robot/{i}/pose": "foxglove.PoseInFrame" for i in range(ROBOTS)},
+    **{f"/robot/{i}/command": "swarm.Command" for i in range(ROBOTS)},
+    "/swarm/behavior": "swarm.Behavior",
+    "/swarm/switches": "foxglove.Log",
+}
+
+
+@pytest.fixture(scope="module")
+def short_box(policies, tmp_path_factory) -> Path:
+    """The box policy with 6 s episodes: a recording of a few hundred ticks."""
+    loaded, model = policy_file.load(policies["box"])
+    loaded.table["mission"]["duration"] = 6.0
+    path = tmp_path_factory.mktemp("foxglove") / "box.json"
+    policy_file.save(path, loaded, model)
+    return path
+
+
+def test_a_recording_holds_every_tick_on_foxgloves_schemas(short_box, tmp_path):
+    record = tmp_path / "run.mcap"
+    up = [*SWARM, "up", "--policy", str(short_box), "--episodes", "1", "--clock", "lockstep", "--seed", "3"]
+    done = subprocess.run(
+        [*up, "--record", str(record), "--json", "--namespace", namespace()],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=tmp_path,
+        stdin=subprocess.DEVNULL,
+    )
+    assert done.returncode == 0, done.stderr
+    outcome = json.loads(done.stdout.strip().splitlines()[-1])
+    with record.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    channels = {c.topic: c for c in summary.channels.values()}
+    assert {topic: summary.schemas[c.schema_id].name for topic, c in channels.items()} == SCHEMAS
+    assert channels["/arena"].message_encoding == "protobuf" and channels["/swarm/behavior"].message_encoding == "json"
+    counts = {topic: summary.statistics.channel_message_counts.get(c.id, 0) for topic, c in channels.items()}
+    ticks = counts["/arena"]
+    # An episode of 6 s is 182 steps of 0.033 s: the world's environment at each tick of it, each robot's pose with it,
+    # each robot's command for each (lockstep loses none), a switch at least at the start.
+    assert outcome["episodes"] == 1 and ticks >= 182
+    assert all(counts[f"/robot/{i}/pose"] == ticks for i in range(ROBOTS))
+    assert all(counts[f"/robot/{i}/command"] >= ticks - 1 for i in range(ROBOTS))
+    assert counts["/swarm/switches"] >= 1 and counts["/swarm/behavior"] >= 1
+    with record.open("rb") as f:
+        stamps = [message.log_time for _, channel, message in make_reader(f).iter_messages(topics=["/arena"])]
+    dt = policy_file.load(short_box)[1].dt
+    assert stamps == sorted(stamps) and stamps[1] - stamps[0] == round(dt * 1e9)  # the run's time, tick by tick
+    again = subprocess.run([*up, "--record", str(record)], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert again.returncode == 2 and "exists" in again.stderr  # never written over
+
+
+async def _watch(port: int, deadline: float) -> tuple[dict, list[bytes]]:
+    """Connect as the Foxglove app does, wait for the channels, subscribe to the arena and its poses, and return
+    the channels advertised and the first messages received."""
+    while True:
+        try:
+            ws = await websockets.connect(
+                f"ws://127.0.0.1:{port}", subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"], open_timeout=2
+            )
+            break
+        except (OSError, websockets.exceptions.InvalidHandshake):
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.3)
+    async with ws:
+        channels: dict[str, dict] = {}
+        while "/arena" not in channels:
+            message = json.loads(await asyncio.wait_for(ws.recv(), deadline - time.monotonic()))
+            channels.update({c["topic"]: c for c in message.get("channels", [])})
+        subscriptions = [{"id": 1, "channelId": channels["/arena"]["id"]}]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+        got: list[bytes] = []
+        while len(got) < 3:
+            message = await asyncio.wait_for(ws.recv(), deadline - time.monotonic())
+            if isinstance(message, bytes):
+                got.append(message)
+        return channels, got
+
+
+def test_a_foxglove_client_sees_the_channels_and_receives_the_scene(short_box, tmp_path):
+    port = free_tcp_port()
+    with Children() as children:
+        up = children.start(
+            [
+                *SWARM,
+                "up",
+                "--policy",
+                str(short_box),
+                "--clock",
+                "realtime",
+                "--foxglove",
+                f"127.0.0.1:{port}",
+                "--namespace",
+                namespace(),
+                "--json",
+            ]
+        )
+        channels, messages = asyncio.run(_watch(port, time.monotonic() + 60))
+        up.send_signal(signal.SIGINT)
+        _, err = up.communicate(timeout=60)
+    assert set(SCHEMAS) <= set(channels), sorted(channels)
+    assert channels["/arena"]["schemaName"] == "foxglove.SceneUpdate" and channels["/arena"]["encoding"] == "protobuf"
+    for message in messages:
+        op, subscription, ns = struct.unpack_from("<BIQ", message)
+        assert (op, subscription) == (1, 1) and len(message) > 13 + 100  # a scene: five robots and more
+    assert up.returncode in (0, 130), err
+
+
+def test_a_bad_foxglove_address_is_refused_before_any_work(tmp_path):
+    done = subprocess.run(
+        [*SWARM, "up", "--mission", "box", "--foxglove", "localhost:http"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 2 and "--foxglove" in done.stderr and done.stderr.count("\n") == 1, done.stderr
