@@ -32,6 +32,7 @@ app.command("agent")(processes.agent_command)
 app.command("coordinator")(processes.coordinator_command)
 app.command("up")(up.up_command)
 app.command("status")(processes.status_command)
+app.command("replay")(up.replay_command)
 app.add_typer(processes.bridge_app, name="bridge")
 
 

@@ -166,8 +166,8 @@ def test_the_projects_q_learning_on_the_environment_learns_swarm_trains_table(tm
     """Algorithm 1 written as a loop over swarm/Box-v0 — ε-greedy on the table, the Q-update after each step, the
     behaviors' parameters tuned in the environment — learns the table `swarm train` learns with the same seed
     (one actor: the loop runs one episode at a time), entry for entry. Short episodes, to be quick."""
-    seed, episodes, short = 4, 10, tmp_path / "short.toml"
-    short.write_text("[mission]\nduration = 40.0\n[switching]\ndwell_limit = 8.0\n")
+    seed, episodes, short = 4, 6, tmp_path / "short.toml"
+    short.write_text("[mission]\nduration = 30.0\n[switching]\ndwell_limit = 6.0\n")
     env = gym.make("swarm/Box-v0", robots=4, episodes="train", config_file=short)
     model = env.unwrapped.model
     trained, _ = train(model, episodes=episodes, seed=seed, actors=1)

@@ -26,6 +26,8 @@ SCHEMAS = {
     **{f"/robot/{i}/command": "swarm.Command" for i in range(ROBOTS)},
     "/swarm/behavior": "swarm.Behavior",
     "/swarm/switches": "foxglove.Log",
+    "/swarm/env": "swarm.env",
+    "/swarm/status": "swarm.status",
 }
 
 
@@ -39,19 +41,27 @@ def short_box(policies, tmp_path_factory) -> Path:
     return path
 
 
-def test_a_recording_holds_every_tick_on_foxgloves_schemas(short_box, tmp_path):
-    record = tmp_path / "run.mcap"
-    up = [*SWARM, "up", "--policy", str(short_box), "--episodes", "1", "--clock", "lockstep", "--seed", "3"]
+UP = ["up", "--episodes", "1", "--clock", "lockstep", "--seed", "3"]
+
+
+@pytest.fixture(scope="module")
+def recording(short_box, tmp_path_factory) -> tuple[Path, dict]:
+    """A lockstep run of one episode recorded to MCAP, and the run's JSON outcome."""
+    record = tmp_path_factory.mktemp("recording") / "run.mcap"
     done = subprocess.run(
-        [*up, "--record", str(record), "--json", "--namespace", namespace()],
+        [*SWARM, *UP, "--policy", str(short_box), "--record", str(record), "--json", "--namespace", namespace()],
         capture_output=True,
         text=True,
         timeout=180,
-        cwd=tmp_path,
+        cwd=record.parent,
         stdin=subprocess.DEVNULL,
     )
     assert done.returncode == 0, done.stderr
-    outcome = json.loads(done.stdout.strip().splitlines()[-1])
+    return record, json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_a_recording_holds_every_tick_on_foxgloves_schemas(recording, short_box):
+    record, outcome = recording
     with record.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
@@ -62,16 +72,68 @@ def test_a_recording_holds_every_tick_on_foxgloves_schemas(short_box, tmp_path):
     ticks = counts["/arena"]
     # An episode of 6 s is 182 steps of 0.033 s: the world's environment at each tick of it, each robot's pose with it,
     # each robot's command for each (lockstep loses none), a switch at least at the start.
-    assert outcome["episodes"] == 1 and ticks >= 182
+    assert outcome["episodes"] == 1 and ticks >= 182 and counts["/swarm/env"] == ticks
     assert all(counts[f"/robot/{i}/pose"] == ticks for i in range(ROBOTS))
     assert all(counts[f"/robot/{i}/command"] >= ticks - 1 for i in range(ROBOTS))
-    assert counts["/swarm/switches"] >= 1 and counts["/swarm/behavior"] >= 1
-    with record.open("rb") as f:
-        stamps = [message.log_time for _, channel, message in make_reader(f).iter_messages(topics=["/arena"])]
+    assert counts["/swarm/switches"] >= 1 and counts["/swarm/behavior"] >= 1 and counts["/swarm/status"] >= 1
     dt = policy_file.load(short_box)[1].dt
-    assert stamps == sorted(stamps) and stamps[1] - stamps[0] == round(dt * 1e9)  # the run's time, tick by tick
-    again = subprocess.run([*up, "--record", str(record)], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    with record.open("rb") as f:
+        times = {
+            channel.topic: [message.log_time for _, _, message in messages]
+            for channel, messages in _by_channel(make_reader(f).iter_messages())
+        }
+    arena = times["/arena"]
+    assert arena == sorted(arena) and arena[1] - arena[0] == round(dt * 1e9)  # the run's time, tick by tick
+    assert max(max(t) for t in times.values()) < arena[-1] + 1e9  # every message stamped with the run's time
+    again = subprocess.run(
+        [*SWARM, *UP, "--policy", str(short_box), "--record", str(record)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=record.parent,
+    )
     assert again.returncode == 2 and "exists" in again.stderr  # never written over
+
+
+def _by_channel(messages) -> list:
+    grouped: dict = {}
+    for schema, channel, message in messages:
+        grouped.setdefault(channel.id, (channel, []))[1].append((schema, channel, message))
+    return list(grouped.values())
+
+
+def test_a_recording_plays_back_in_the_live_view_at_its_speed(recording):
+    record, outcome = recording
+    started = time.monotonic()
+    done = subprocess.run(
+        [*SWARM, "replay", str(record), "--speed", "12"], capture_output=True, text=True, timeout=60, cwd=record.parent
+    )
+    took = time.monotonic() - started
+    assert done.returncode == 0, done.stderr
+    with record.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    ticks = next(
+        summary.statistics.channel_message_counts[c.id] for c in summary.channels.values() if c.topic == "/arena"
+    )
+    assert f"replayed {ticks} ticks of" in done.stderr
+    assert f"episode 0: return {outcome['returns'][0]:.2f}" in done.stdout + done.stderr  # the live view's own line
+    assert 6.0 / 12 <= took < 30  # 6 s of run time at 12 times its pace, plus a start
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["nowhere.mcap"], "no such file"),
+        (["run.json"], "corrupt"),
+        (["run.mcap", "--speed", "0"], "--speed must be above 0"),
+        (["run.mcap", "--foxglove", "8765:x"], "--foxglove"),
+    ],
+)
+def test_a_bad_replay_is_a_one_line_error(recording, args, message):
+    record, _ = recording
+    (record.parent / "run.json").write_text("{}")
+    done = subprocess.run([*SWARM, "replay", *args], capture_output=True, text=True, timeout=60, cwd=record.parent)
+    assert done.returncode == 2 and message in done.stderr and done.stderr.count("\n") == 1, done.stderr
 
 
 async def _watch(port: int, deadline: float) -> tuple[dict, list[bytes]]:
@@ -140,3 +202,14 @@ def test_a_bad_foxglove_address_is_refused_before_any_work(tmp_path):
         cwd=tmp_path,
     )
     assert done.returncode == 2 and "--foxglove" in done.stderr and done.stderr.count("\n") == 1, done.stderr
+
+
+def test_a_replay_serves_the_recorded_channels_to_foxglove(recording):
+    record, _ = recording
+    port = free_tcp_port()
+    with Children() as children:
+        replay = children.start([*SWARM, "replay", str(record), "--foxglove", f"127.0.0.1:{port}"])
+        channels, messages = asyncio.run(_watch(port, time.monotonic() + 30))
+        replay.communicate(timeout=60)  # 6 s of run time at its own pace
+    assert set(SCHEMAS) <= set(channels) and channels["/arena"]["schemaName"] == "foxglove.SceneUpdate"
+    assert all(struct.unpack_from("<BI", m) == (1, 1) for m in messages) and replay.returncode == 0

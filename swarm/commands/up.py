@@ -174,3 +174,37 @@ def _foxglove_sink(model: Any, address: tuple[str, int] | None, record: Path | N
     except Exception as exc:  # foxglove's own errors: a taken port, an unwritable file
         where = f"{address[0]}:{address[1]}" if mcap is None and address is not None else str(mcap)
         raise SwarmError(f"Foxglove on {where}: {str(exc).splitlines()[0]}") from None
+
+
+def replay_command(
+    recording: Path = typer.Argument(..., help="a recording: swarm up --record FILE.mcap"),
+    speed: float = typer.Option(1.0, "--speed", help="times the run's own pace (2: twice as fast)"),
+    foxglove: str | None = typer.Option(
+        None, "--foxglove", help="serve it to the Foxglove app too, on [HOST:]PORT (the app's default: 8765)"
+    ),
+) -> None:
+    """Play a recording back in the live view (and to Foxglove), at the run's own pace times --speed."""
+    from swarm.launcher.replay import replay
+    from swarm.launcher.view import Reporter
+
+    if not 0.0 < speed <= 1000.0:
+        raise SwarmError(f"--speed must be above 0 and at most 1000, got {speed:g}")
+    if not recording.is_file():
+        raise SwarmError(f"recording {recording}: no such file")
+    address = _foxglove_address(foxglove) if foxglove is not None else None
+    reporters: list[Reporter] = []
+
+    def view(model: Any) -> Any:
+        reporters.append(Reporter(model, live=sys.stdout.isatty()))
+        return reporters[-1].tick
+
+    def served(port: int) -> None:
+        reporters[-1].say(f"Foxglove: open a connection to ws://{address[0] if address else ''}:{port}")
+
+    try:
+        ticks = replay(recording, speed, address, view, served)
+    finally:
+        for reporter in reporters:
+            reporter.close()
+    if reporters:
+        reporters[-1].say(f"replayed {ticks} ticks of {recording}")

@@ -10,7 +10,9 @@ replays at the emulator's pace):
 - ``/robot/<i>/pose`` (``foxglove.PoseInFrame``), ``/robot/<i>/command`` (JSON: ``linear``, ``angular``,
   ``share``): per robot, to plot;
 - ``/swarm/behavior`` (JSON: ``behavior``, ``theta``, ``phi``, ``energy``, ``threshold``, ``episode``,
-  ``state``), at each status; ``/swarm/switches`` (``foxglove.Log``), one line per switch.
+  ``state``), at each status; ``/swarm/switches`` (``foxglove.Log``), one line per switch;
+- ``/swarm/env``, ``/swarm/status`` (JSON): the swarm's own messages as they came (docs/protocol.md), from which
+  ``swarm replay`` draws the live view again; a recording's ``swarm`` metadata holds the run's configuration.
 """
 
 from __future__ import annotations
@@ -43,10 +45,12 @@ from foxglove.messages import (
     Vector3,
 )
 
+from swarm import config
 from swarm.model import Model, linked
 
 FRAME = "arena"  # the arena's frame: x east, y north, metres, as the emulator's
 DEFAULT_PORT = 8765  # the Foxglove app's default for a WebSocket connection
+RAW = ("env", "status")  # the swarm's messages kept as they came, for swarm replay
 
 COMMAND_SCHEMA = {
     "type": "object",
@@ -131,6 +135,12 @@ class FoxgloveSink:
         self.commands = [_json_channel(f"/robot/{i}/command", "swarm.Command", COMMAND_SCHEMA, ctx) for i in range(n)]
         self.behavior_topic = _json_channel("/swarm/behavior", "swarm.Behavior", BEHAVIOR_SCHEMA, ctx)
         self.switches = LogChannel("/swarm/switches", context=ctx)
+        self.raw = {kind: _json_channel(f"/swarm/{kind}", f"swarm.{kind}", {"type": "object"}, ctx) for kind in RAW}
+        if self.writer is not None:  # what swarm replay needs to draw the live view again
+            source = config.mission_file(model.mission.name)
+            self.writer.write_metadata(
+                "swarm", {"config": json.dumps(model.table), "mission_file": "" if source is None else str(source)}
+            )
         self.edges: list[tuple[int, int]] = []
         self._switched = -1  # the last switch logged (its tick)
         self._status_tick = -1
@@ -145,6 +155,7 @@ class FoxgloveSink:
 
     def env(self, msg: dict) -> None:
         ns = stamp(msg["tick"], self.dt)
+        self.raw["env"].log(msg, log_time=ns)
         poses = msg["poses"]
         for i, (x, y, psi) in enumerate(poses):
             pose = Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_heading(psi))
@@ -160,6 +171,7 @@ class FoxgloveSink:
             return
         self._status_tick = msg["tick"]
         ns = stamp(msg["tick"], self.dt)
+        self.raw["status"].log(msg, log_time=ns)
         phi = msg["phi"]
         self.behavior_topic.log(
             {
@@ -179,7 +191,8 @@ class FoxgloveSink:
                 at = stamp(switch["tick"], self.dt)
                 line = f"episode {switch['episode']}: {switch['behavior']} (θ {switch['theta']:.3f} m)"
                 line += f" in state {switch['state']}"
-                self.switches.log(Log(timestamp=_timestamp(at), level=LogLevel.Info, message=line, name="coordinator"))
+                log = Log(timestamp=_timestamp(at), level=LogLevel.Info, message=line, name="coordinator")
+                self.switches.log(log, log_time=at)
 
     def _entities(self, msg: dict, ns: int) -> list[SceneEntity]:
         robot, mission = self.model.robot, self.model.mission
