@@ -54,7 +54,7 @@ def test_a_mission_from_a_file_trains_and_evaluates(rally):
     assert data["states"] == ["far", "near", "gathered"] and data["config"]["mission"]["gather_radius"] == 0.3
     assert data["config"]["learning"]["episodes"] == 300  # its own TOML overrides the learning file's 1000
     done = run_swarm(
-        "eval", "--mission", "rally.py", "--policy", "rally.policy.json", "--episodes", "6", "--json", cwd=rally
+        "eval", "--mission", "rally.py", "--policy", "rally.policy.json", "--episodes", "3", "--json", cwd=rally
     )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)

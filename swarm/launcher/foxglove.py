@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
+import numpy as np
 from foxglove.channels import LogChannel, PoseInFrameChannel, SceneUpdateChannel
 from foxglove.messages import (
     ArrowPrimitive,
@@ -107,8 +108,6 @@ def _heading(psi: float) -> Quaternion:
 def graph_edges(behavior: dict) -> list[tuple[int, int]]:
     """The running behavior's edges, each pair once, from its ``behavior`` message: who reads whom
     (:func:`swarm.model.linked`), as the robots do."""
-    import numpy as np
-
     adjacency, prev, nxt = np.array(behavior["adjacency"]), np.array(behavior["prev"]), np.array(behavior["next"])
     pairs = {
         (min(i, int(j)), max(i, int(j)))
