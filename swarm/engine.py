@@ -28,7 +28,7 @@ from swarm.robot import control_points, heading
 # and training never share a stream, so evaluation always runs on unseen seeds.
 TRAIN_STREAM, EVAL_STREAM, LEARNER_STREAM = 0, 1, 2
 
-__all__ = ["CONVERGED", "DWELL", "ENDED", "Engine", "EpisodeResult", "Interval", "Job", "episode_seed"]
+__all__ = ["CONVERGED", "DWELL", "ENDED", "Engine", "EpisodeResult", "Interval", "Job", "Trace", "episode_seed"]
 
 
 def learner_generator(seed: int) -> np.random.Generator:
@@ -78,18 +78,33 @@ class EpisodeResult:
     intervals: list[Interval] = field(default_factory=list)
 
 
+@dataclass
+class Trace:
+    """One episode step by step (``Engine(record=True)``), what figures, renderings and recordings draw. The
+    commands of step ``t`` were computed at the poses of step ``t`` and moved the robots to those of ``t + 1``."""
+
+    poses: list[np.ndarray]  # (N, 3) at steps 0..steps
+    points: list[complex]  # the target or box at steps 0..steps
+    linear: list[np.ndarray] = field(default_factory=list)  # (N,) v, m/s, at steps 0..steps-1
+    angular: list[np.ndarray] = field(default_factory=list)  # (N,) ω, rad/s
+    shares: list[np.ndarray] = field(default_factory=list)  # (N,) each robot's share of the behavior's energy
+    theta: list[float] = field(default_factory=list)  # the running behavior's θ at each step (tuning moves it)
+    phi: list[complex] = field(default_factory=list)  # and its φ
+    graphs: list[tuple[int, list[tuple[int, int]]]] = field(default_factory=list)  # (step, edges) as each began
+
+
 class Engine:
     """Runs jobs through ``batch`` slots; see the module docstring."""
 
-    def __init__(self, model: Model, batch: int, avoid_collisions: bool = True, record_poses: bool = False):
+    def __init__(self, model: Model, batch: int, avoid_collisions: bool = True, record: bool = False):
         if batch < 1:
             raise ValueError("batch must be at least 1")
         self.model = model
         self.batch = batch
         self.avoid_collisions = avoid_collisions
-        self.record_poses = record_poses
-        self.poses: dict[int, list[np.ndarray]] = {}  # job index -> (N, 3) pose per step, when recording
-        self.points: dict[int, list[complex]] = {}  # job index -> the target or box per step, when recording
+        self.record = record
+        self.traces: dict[int, Trace] = {}  # job index -> its episode step by step, when recording
+        self._shares = np.zeros((batch, model.n))  # the energy shares of the commands being computed, when recording
         self.world = World(model, batch)
         self.coordinator = Coordinator(model, batch)
         self.active = np.zeros(batch, dtype=bool)
@@ -104,9 +119,8 @@ class Engine:
         world.reset(b, world_rng)
         self._jobs[b] = job
         self.active[b] = True
-        if self.record_poses:
-            self.poses[job.index] = [world.pose(b)]
-            self.points[job.index] = [self._point(b)]
+        if self.record:
+            self.traces[job.index] = Trace([world.pose(b)], [self._point(b)])
         self.coordinator.begin(b, job.policy(policy_rng), policy_rng, world.points(b), world.env_row(b))
 
     def _point(self, b: int) -> complex:
@@ -163,6 +177,8 @@ class Engine:
         diff, dist2 = relative(x, x[:, :, None])
         graph = c.graph if isinstance(rows, slice) else c.graph.rows(rows)
         u, share = team_control(self.model.library, x, diff, dist2, graph, c.theta[rows], c.phi[rows])
+        if self.record:
+            self._shares[rows] = share
         return u, share, diff, dist2
 
     def run(self, jobs: Sequence[Job], on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
@@ -274,13 +290,31 @@ class Engine:
         c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
         closest = closest2(c_dist2, self._off_diagonal)
         v, omega = robot_command(model, u, world.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest)
+        if self.record:
+            self._record_commands(live, v, omega)
         # The world's part: move, and keep the safety record.
         head, x = world.advance(v, omega, head, x, closest, live, everyone)
-        if self.record_poses:
+        if self.record:
             for b in np.flatnonzero(live).tolist():
-                self.poses[self._job(b).index].append(world.pose(b))
-                self.points[self._job(b).index].append(self._point(b))
+                trace = self.traces[self._job(b).index]
+                trace.poses.append(world.pose(b))
+                trace.points.append(self._point(b))
         return head, x
+
+    def _record_commands(self, live: np.ndarray, v: np.ndarray, omega: np.ndarray) -> None:
+        """The ``live`` teams' commands of this step, their energy shares and parameters, and the graph of a
+        behavior that began at it."""
+        c = self.coordinator
+        members = range(self.model.n) if c.members is None else c.members.tolist()
+        for b in np.flatnonzero(live).tolist():
+            trace = self.traces[self._job(b).index]
+            if len(trace.graphs) <= len(c.intervals[b]):  # one graph per interval: the running one is new
+                trace.graphs.append((int(c.start[b]), c.graph.edges(b, members)))
+            trace.linear.append(v[b].copy())
+            trace.angular.append(omega[b].copy())
+            trace.shares.append(self._shares[b].copy())
+            trace.theta.append(float(c.theta[b]))
+            trace.phi.append(complex(c.phi[b]))
 
     def _settle(
         self, owed: dict[int, np.ndarray | None], head: np.ndarray, x: np.ndarray, u: np.ndarray

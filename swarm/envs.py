@@ -117,7 +117,7 @@ class Teams:
                 raise ValueError(f"seeds must be at least 0, got {seeds}")
             self.seeds, self.index = np.array(seeds), np.full(self.n, -1)
             self.stores = [ParameterStore.uniform(self.model.library, learner_generator(int(s))) for s in seeds]
-        self.engine = Engine(self.model, self.n, record_poses=record)
+        self.engine = Engine(self.model, self.n, record=record)
         self.results = []
         self.outcomes, self.finished = [None] * self.n, [None] * self.n
         self._due, self._slot = set(range(self.n)), {}
@@ -289,7 +289,7 @@ class SwarmEnv(gymnasium.Env):
         from swarm.evaluation import arena_image
 
         job = engine._job(0).index
-        return arena_image(self.model, engine.poses[job][-1], engine.points[job][-1])
+        return arena_image(self.model, engine.traces[job].poses[-1], engine.traces[job].points[-1])
 
 
 class SwarmVectorEnv(VectorEnv):

@@ -9,13 +9,13 @@ learned, so a result does not depend on which other episodes shared its batch.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swarm.engine import EVAL_STREAM, Engine, EpisodeResult, Job, episode_seed
+from swarm.engine import EVAL_STREAM, Engine, EpisodeResult, Job, Trace, episode_seed
 from swarm.model import Model
 from swarm.policies import AdhocPolicy, Policy, RandomPolicy, SinglePolicy, TrainedPolicy
 
@@ -41,13 +41,25 @@ def evaluate(
     seed: int = 0,
     batch: int = EVAL_BATCH,
     on_episode: Callable[[EpisodeResult], None] | None = None,
+    record: Callable[[EpisodeResult, Trace, str], None] | None = None,
 ) -> dict[str, list[EpisodeResult]]:
-    """Run each policy on episodes ``0..episodes-1`` of the evaluation stream of ``seed``."""
+    """Run each policy on episodes ``0..episodes-1`` of the evaluation stream of ``seed``; ``record``, if given,
+    is handed each episode as it finishes, step by step, with its policy's name (its result's ``index`` is then
+    the episode's: ``0..episodes-1``)."""
     jobs = []
     for p, policy in enumerate(policies):
         for i in range(episodes):
             jobs.append(Job(episode_seed(seed, EVAL_STREAM, i), policy.episode, p * episodes + i))
-    results = Engine(model, batch=min(batch, len(jobs))).run(jobs, on_result=on_episode)
+    engine = Engine(model, batch=min(batch, len(jobs)), record=record is not None)
+
+    def finished(result: EpisodeResult) -> None:
+        if record is not None:  # written as it ends, and forgotten: an evaluation's traces would fill the memory
+            trace = engine.traces.pop(result.index)
+            record(replace(result, index=result.index % episodes), trace, policies[result.index // episodes].name)
+        if on_episode is not None:
+            on_episode(result)
+
+    results = engine.run(jobs, on_result=finished)
     by_policy: dict[str, list[EpisodeResult]] = {policy.name: [] for policy in policies}
     for result in sorted(results, key=lambda r: r.index):
         by_policy[policies[result.index // episodes].name].append(result)
@@ -192,10 +204,13 @@ def sequence_plot_paths(plot_path: Path) -> tuple[Path, Path]:
 
 def shown_episodes(model: Model, policy: Policy, episodes: int = SHOWN_EPISODES, seed: int = 0) -> list[ShownEpisode]:
     """The first ``episodes`` evaluation episodes of ``policy`` (the same the evaluation ran), recorded."""
-    engine = Engine(model, batch=max(1, episodes), record_poses=True)
+    engine = Engine(model, batch=max(1, episodes), record=True)
     jobs = [Job(episode_seed(seed, EVAL_STREAM, i), policy.episode, i) for i in range(episodes)]
     results = sorted(engine.run(jobs), key=lambda r: r.index)
-    return [ShownEpisode(r, np.array(engine.poses[r.index]), np.array(engine.points[r.index])) for r in results]
+    return [
+        ShownEpisode(r, np.array(engine.traces[r.index].poses), np.array(engine.traces[r.index].points))
+        for r in results
+    ]
 
 
 def label(name: str) -> str:
@@ -247,8 +262,9 @@ def moments(result: EpisodeResult) -> list[int]:
 
 
 def draw_arena(ax: Any, model: Model, poses: np.ndarray, point: complex) -> None:
-    """The arena on ``ax`` at one moment: its walls, the robots at ``poses`` ``(N, 3)`` with their headings (and
-    sensing radius), the target or box at ``point``, the goal."""
+    """The arena on ``ax`` at one moment: its walls, the robots at ``poses`` ``(N, 3)`` with their headings, the
+    target or box at ``point`` with the radius within which robots sense or touch it, the goal with its radius
+    (what the mission says a view draws of it)."""
     from matplotlib.patches import Circle, Rectangle
 
     arena, mission = model.arena, model.mission
@@ -257,11 +273,16 @@ def draw_arena(ax: Any, model: Model, poses: np.ndarray, point: complex) -> None
     for x, y, psi in poses:
         ax.add_patch(Circle((x, y), model.robot.radius, color="tab:blue", zorder=3))
         ax.arrow(x, y, 0.12 * np.cos(psi), 0.12 * np.sin(psi), width=0.008, color="black", zorder=4)
-        if mission.senses:
-            ax.add_patch(Circle((x, y), mission.sensing_radius, fill=False, ls=":", lw=0.6, color="gray"))
-    ax.plot(point.real, point.imag, marker="s" if mission.observed == "box" else "D", ms=9, color="tab:red", zorder=5)
+    marker = "s" if mission.shape == "square" else "o"
+    ax.plot(point.real, point.imag, marker=marker, ms=9, color="tab:red", zorder=5)
+    if mission.object_radius > 0:
+        ax.add_patch(Circle((point.real, point.imag), mission.object_radius, fill=False, ls=":", lw=0.8,
+                            color="tab:red"))  # fmt: skip
     if mission.goal is not None:
-        ax.plot(mission.goal.real, mission.goal.imag, marker="*", ms=14, color="gold", mec="black", zorder=5)
+        goal = (mission.goal.real, mission.goal.imag)
+        ax.plot(*goal, marker="*", ms=14, color="gold", mec="black", zorder=5)
+        if mission.goal_radius > 0:
+            ax.add_patch(Circle(goal, mission.goal_radius, fill=False, ls="--", lw=0.8, color="goldenrod"))
     ax.set_xlim(arena.x_min - 0.05, arena.x_max + 0.05)
     ax.set_ylim(arena.y_min - 0.05, arena.y_max + 0.05)
     ax.set_aspect("equal")

@@ -9,6 +9,7 @@ engine and a single robot's process call the very same code.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -166,6 +167,10 @@ class TeamGraphs:
         """Robot ``i``'s neighbours in team ``b``'s graph (:func:`linked`)."""
         return linked(self.adjacency[b], self.prev[b], self.nxt[b], i, bool(self.cyclic[b]))
 
+    def edges(self, b: int, members: Iterable[int]) -> list[tuple[int, int]]:
+        """Team ``b``'s graph's edges among ``members`` (:func:`edges`)."""
+        return edges(self.adjacency[b], self.prev[b], self.nxt[b], members, bool(self.cyclic[b]))
+
     def rows(self, rows: np.ndarray) -> TeamGraphs:
         fields = ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt", "led", "centroid_gain", "tracks")
         return TeamGraphs(*(getattr(self, f)[rows] for f in fields))
@@ -283,6 +288,20 @@ def linked(adjacency: np.ndarray, prev: np.ndarray, nxt: np.ndarray, i: int, cyc
     if cyclic:
         return np.unique(np.array([prev[i], nxt[i]]))
     return np.flatnonzero(adjacency[:, i])
+
+
+def edges(
+    adjacency: np.ndarray, prev: np.ndarray, nxt: np.ndarray, members: Iterable[int], cyclic: bool
+) -> list[tuple[int, int]]:
+    """A graph's edges among ``members``, each pair once and ascending: who reads whom (:func:`linked`), what a
+    view draws of the running behavior."""
+    pairs = {
+        (min(i, int(j)), max(i, int(j)))
+        for i in members
+        for j in linked(adjacency, prev, nxt, int(i), cyclic)
+        if int(j) != i
+    }
+    return sorted(pairs)
 
 
 def robot_speeds(

@@ -130,9 +130,9 @@ def assert_the_engines_episode(record: Path, policy: Path, seed: int) -> None:
 
 def engine_episode(policy: Path, seed: int) -> tuple[np.ndarray, float]:
     loaded, model = policy_file.load(policy)
-    engine = Engine(model, batch=1, record_poses=True)
+    engine = Engine(model, batch=1, record=True)
     result = engine.run([Job(episode_seed(seed, EVAL_STREAM, 0), loaded.policy.episode, 0)])[0]
-    return np.array(engine.poses[0]), result.ret
+    return np.array(engine.traces[0].poses), result.ret
 
 
 class Children:

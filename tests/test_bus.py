@@ -20,10 +20,10 @@ from swarm.run import RunSpec
 
 
 def engine_run(policy, model, seed: int, episodes: int = 1) -> tuple[list[np.ndarray], list[float]]:
-    engine = Engine(model, batch=1, record_poses=True)
+    engine = Engine(model, batch=1, record=True)
     jobs = [Job(episode_seed(seed, EVAL_STREAM, e), policy.episode, e) for e in range(episodes)]
     results = engine.run(jobs)
-    return [np.array(engine.poses[e]) for e in range(episodes)], [r.ret for r in results]
+    return [np.array(engine.traces[e].poses) for e in range(episodes)], [r.ret for r in results]
 
 
 def bus_run(policy, model, seed: int, episodes: int = 1, clock: str = "lockstep", **kw) -> tuple[Bus, list[dict]]:

@@ -95,10 +95,10 @@ def test_recorded_poses_follow_the_episode_tick_by_tick():
     """Recording (for holding the emulator to the engine) yields one pose per tick, start included."""
     model = make_model("box")
     policy = RandomPolicy(model.library)
-    engine = Engine(model, 2, record_poses=True)
+    engine = Engine(model, 2, record=True)
     results = engine.run([Job(episode_seed(3, EVAL_STREAM, i), policy.episode, i) for i in range(3)])
     for r in results:
-        poses = np.array(engine.poses[r.index])
+        poses = np.array(engine.traces[r.index].poses)
         assert poses.shape == (r.steps + 1, model.n, 3)
         centres = poses[:, :, 0] + 1j * poses[:, :, 1]
         gaps = np.abs(centres[:, :, None] - centres[:, None, :]) + np.eye(model.n) * 9.0

@@ -267,6 +267,7 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
         try:
             watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 100, 60)
             procs[2 + 3].send_signal(signal.SIGKILL)
+            killed = time.monotonic()
             watch.wait_for_status(lambda s: s["waiting"] == ["robot 3"], 5)
             seen = time.monotonic()
             time.sleep(4.0)
@@ -274,6 +275,8 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
             assert len(set(held)) <= 1, f"the world went on without robot 3: ticks {held[:10]}"
             assert procs[1].poll() is None, "the world gave up waiting"
             procs.append(children.start([*SWARM, "agent", "--ids", "3", *common]))
+            watch.wait_for_status(lambda s: s["waiting"] == [], 60)
+            back = time.monotonic()  # robot 3 is back (its start takes seconds on a busy machine)
             watch.wait_for_status(lambda s: s["done"], 120)
             for proc in procs:
                 proc.communicate(timeout=30)
@@ -281,7 +284,9 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
             watch.close()
     assert [p.returncode for p in procs] == [0, 0, 0, 0, 0, -9, 0, 0]
     episode = watch.status["episodes"][0]
-    assert 3.5 <= episode["paused"] <= 10.0, episode
+    # Paused for as long as robot 3 was gone: from its kill to its return (seen by the status, at most a status
+    # period late), no longer.
+    assert 3.5 <= episode["paused"] <= back - killed + 0.5, (episode, back - killed)
     assert episode["reached"], episode
     record = tmp_path / "ticks.jsonl"
     record.write_text("".join(json.dumps(m) + "\n" for _, m in watch.envs))

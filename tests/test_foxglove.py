@@ -17,6 +17,9 @@ from mcap.reader import make_reader
 
 from conftest import SWARM, Children, namespace
 from swarm import policy_file
+from swarm.commands.offline import recording_name
+from swarm.evaluation import evaluate, policies_to_compare
+from swarm.launcher.foxglove import stamp
 from swarm.net.session import free_tcp_port
 
 ROBOTS = 5
@@ -213,3 +216,63 @@ def test_a_replay_serves_the_recorded_channels_to_foxglove(recording):
         replay.communicate(timeout=60)  # 6 s of run time at its own pace
     assert set(SCHEMAS) <= set(channels) and channels["/arena"]["schemaName"] == "foxglove.SceneUpdate"
     assert all(struct.unpack_from("<BI", m) == (1, 1) for m in messages) and replay.returncode == 0
+
+
+def test_eval_records_every_episode_of_every_policy_as_the_engine_ran_it(short_box, tmp_path):
+    """`swarm eval --record DIR`: one recording per policy and episode, on the live run's schemas; the trained
+    policy's first episode step for step the engine's (commands, energy, switches), and the evaluation's figures
+    the same as without recording."""
+    out = tmp_path / "episodes"
+    done = subprocess.run(
+        [*SWARM, "eval", "--mission", "box", "--policy", str(short_box), "--episodes", "2", "--record", str(out),
+         "--json", "--plot", str(tmp_path / "eval.png")],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    loaded, model = policy_file.load(short_box)
+    policies = policies_to_compare(model, loaded.policy)
+    assert sorted(p.relative_to(out) for p in out.rglob("*.mcap")) == sorted(
+        recording_name(p.name, e) for p in policies for e in range(2)
+    )
+    traces: dict[int, tuple] = {}
+    unrecorded = evaluate(model, policies, 2, 0)
+    recorded = evaluate(model, policies, 2, 0, record=lambda r, t, name: traces.setdefault(r.index, (r, t, name)))
+    assert [r.ret for rs in recorded.values() for r in rs] == [r.ret for rs in unrecorded.values() for r in rs]
+    assert report["policies"]["trained"]["returns"] == [r.ret for r in unrecorded["trained"]]
+    result, trace, _ = traces[0]  # policy 0 (trained), episode 0
+    with (out / recording_name("trained", 0)).open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        messages: dict[str, list] = {}
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            messages.setdefault(channel.topic, []).append(message)
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert topics == {k: v for k, v in SCHEMAS.items() if k not in ("/swarm/env", "/swarm/status")}
+    assert metadata["episode"]["policy"] == "trained" and float(metadata["episode"]["return"]) == result.ret
+    assert len(messages["/arena"]) == result.steps + 1 == len(messages["/robot/4/pose"])
+    commands = [json.loads(m.data) for m in messages["/robot/2/command"]]
+    assert [c["linear"] for c in commands] == [float(v[2]) for v in trace.linear]
+    assert [c["tick"] for c in commands] == list(range(result.steps))
+    energies = [json.loads(m.data)["energy"] for m in messages["/swarm/behavior"]]
+    assert energies == pytest.approx([float(s.sum()) for s in trace.shares], rel=1e-12)
+    switches = messages["/swarm/switches"]
+    assert len(switches) == len(result.intervals) >= 1
+    assert [m.log_time for m in switches] == [stamp(i.start, model.dt) for i in result.intervals]
+
+
+@pytest.mark.parametrize("made", ["file", "full"])
+def test_eval_refuses_a_record_directory_it_would_write_over_before_any_work(tmp_path, made):
+    target = tmp_path / "episodes"
+    if made == "file":
+        target.write_text("mine")
+    else:
+        target.mkdir()
+        (target / "keep.mcap").write_text("mine")
+    done = subprocess.run(
+        [*SWARM, "eval", "--mission", "box", "--record", str(target)],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 2 and "--record" in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    assert (target if made == "file" else target / "keep.mcap").read_text() == "mine"

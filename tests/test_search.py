@@ -86,7 +86,7 @@ def test_a_lockstep_search_on_the_bus_is_the_engines_bit_for_bit_and_learns_of_t
     """Over the protocol the coordinator knows the box only from the robots' sightings (the world's point is
     ignored), and the episode — sweep, sighting, ring, goal — is the engine's, pose for pose."""
     policy = sweep_then_ring(search)
-    engine = Engine(search, batch=1, record_poses=True)
+    engine = Engine(search, batch=1, record=True)
     [expected] = engine.run([Job(episode_seed(1, EVAL_STREAM, 0), policy.episode, 0)])
     assert expected.reached and {i.state for i in expected.intervals} >= {0, 1}  # searched, found, carried
     ticks: list[dict] = []
@@ -102,7 +102,7 @@ def test_a_lockstep_search_on_the_bus_is_the_engines_bit_for_bit_and_learns_of_t
     bus.coordinator._take = counting
     bus.run(until=600.0)
     poses = np.array([t["poses"] for t in ticks if t["episode"] == 0])
-    assert np.array_equal(poses, np.array(engine.poses[0]))
+    assert np.array_equal(poses, np.array(engine.traces[0].poses))
     assert [e.ret for e in bus.coordinator.finished] == [expected.ret]
     first_found = next(i.start for i in expected.intervals if i.state > 0)
     assert reports and min(reports) <= first_found  # a robot told it, by the tick the engine's state knew
@@ -123,9 +123,9 @@ def test_swarm_up_runs_a_search_over_zenoh_as_the_engine_does(search, tmp_path):
     assert leftovers(ns) == [], "swarm up left processes behind"
     assert done.returncode == 0, done.stderr
     emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])
-    engine = Engine(search, batch=1, record_poses=True)
+    engine = Engine(search, batch=1, record=True)
     [expected] = engine.run([Job(episode_seed(seed, EVAL_STREAM, 0), policy.episode, 0)])
-    assert expected.reached and np.array_equal(emulated, np.array(engine.poses[0]))
+    assert expected.reached and np.array_equal(emulated, np.array(engine.traces[0].poses))
     summary = last_json(done.stdout)
     assert summary["successes"] == 1 and summary["returns"][0] == pytest.approx(expected.ret, abs=1e-9)
     assert summary["rejected_messages"] == 0

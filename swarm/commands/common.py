@@ -95,6 +95,19 @@ def check_output(path: Path, what: str) -> None:
             raise SwarmError(f"{what} {path}: cannot write in {parent} ({exc.strerror})") from None
 
 
+def check_record_dir(path: Path, what: str) -> None:
+    """Fail before any work unless ``path`` is a directory to fill: new (its parent there) or empty, so that no
+    recording is written over."""
+    if path.exists():
+        if not path.is_dir():
+            raise SwarmError(f"{what} {path} is not a directory")
+        if any(path.iterdir()):
+            raise SwarmError(f"{what} {path} is not empty: recordings are never written over")
+        check_output(path / "probe", what)  # writable (the probe is never made)
+    else:
+        check_output(path, what)  # its parent is there and writable
+
+
 def train_with_progress(model: Model, episodes: int, seed: int, quiet: bool) -> PolicyFile:
     """Train with a progress bar on stderr (episodes/s, mean return of the last 50, ε)."""
     recent: deque[float] = deque(maxlen=50)

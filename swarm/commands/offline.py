@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
@@ -20,6 +21,7 @@ from swarm.commands.common import (
     TrainEpisodesOpt,
     check_count,
     check_output,
+    check_record_dir,
     check_run,
     err,
     model_of,
@@ -27,6 +29,7 @@ from swarm.commands.common import (
     train_first,
     train_with_progress,
 )
+from swarm.engine import EpisodeResult, Trace
 from swarm.errors import SwarmError
 from swarm.evaluation import (
     evaluate,
@@ -38,6 +41,7 @@ from swarm.evaluation import (
     sequence_plot_paths,
     shown_episodes,
 )
+from swarm.model import Model
 
 
 def train(
@@ -86,6 +90,28 @@ def _table(rep: dict) -> Table:
     return table
 
 
+def recording_name(policy: str, episode: int) -> Path:
+    """Where ``swarm eval --record DIR`` writes a policy's episode, under DIR."""
+    return Path(policy.replace(":", "-")) / f"episode-{episode:03d}.mcap"
+
+
+def _recorder(model: Model, root: Path) -> Callable[[EpisodeResult, Trace, str], None]:
+    """Each finished episode to its recording under ``root``."""
+    from swarm.launcher.foxglove import record_episode
+
+    root.mkdir(exist_ok=True)
+
+    def write(result: EpisodeResult, trace: Trace, policy: str) -> None:
+        path = root / recording_name(policy, result.index)
+        try:
+            path.parent.mkdir(exist_ok=True)
+            record_episode(model, result, trace, path, policy)
+        except OSError as exc:
+            raise SwarmError(f"cannot write recording {path}: {exc.strerror}") from None
+
+    return write
+
+
 def evaluate_command(
     mission: str = MissionOpt,
     policy: Path | None = typer.Option(None, "--policy", help="policy file (default: train one first)"),
@@ -96,6 +122,12 @@ def evaluate_command(
     robots: int | None = RobotsOpt,
     config_file: Path | None = ConfigOpt,
     train_episodes: int | None = TrainEpisodesOpt,
+    record: Path | None = typer.Option(
+        None,
+        "--record",
+        help="a new or empty directory to write every evaluated episode of every policy to, as Foxglove "
+        "recordings (POLICY/episode-NNN.mcap, docs/foxglove.md); about 1 s and 2.5 MB per 2-minute episode",
+    ),
 ) -> None:
     """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5)."""
     check_run(episodes, 1, seed, train_episodes)
@@ -103,11 +135,14 @@ def evaluate_command(
     timeline_path, trajectory_path = sequence_plot_paths(plot_path)
     for path in (plot_path, timeline_path, trajectory_path):
         check_output(path, "--plot")
+    if record is not None:
+        check_record_dir(record, "--record")
     trained, model = policy_or_model(mission, policy, config_file, robots)
     if trained is None:
         trained = train_first(model, train_episodes, json_out, "no --policy given: training one first")
     start = time.perf_counter()
-    rep = report(model, evaluate(model, policies_to_compare(model, trained.policy), episodes, seed))
+    recorder = None if record is None else _recorder(model, record)
+    rep = report(model, evaluate(model, policies_to_compare(model, trained.policy), episodes, seed, record=recorder))
     try:
         plot(rep, plot_path)
         shown = shown_episodes(model, trained.policy, seed=seed)
@@ -128,6 +163,8 @@ def evaluate_command(
             f"trained − best alone ({gain['over']}): [bold]{gain['difference']:+.2f}[/bold] ± {gain['se']:.2f} "
             "(standard error of the episode-by-episode difference)"
         )
+    if record is not None:
+        out.print(f"every episode recorded to {record}/<policy>/episode-NNN.mcap (open them in Foxglove)")
     out.print(
         f"evaluated in {time.perf_counter() - start:.1f} s; plots written to {plot_path} (returns), "
         f"{timeline_path} (the trained policy's behaviors over time) and {trajectory_path} (the arena at three moments)"

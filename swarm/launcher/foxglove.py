@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
+import msgspec
 import numpy as np
 from foxglove.channels import LogChannel, PoseInFrameChannel, SceneUpdateChannel
 from foxglove.messages import (
@@ -47,11 +48,16 @@ from foxglove.messages import (
 )
 
 from swarm import config
-from swarm.model import Model, linked
+from swarm.coordination import network_energy
+from swarm.engine import EpisodeResult, Trace
+from swarm.model import Model, edges
 
 FRAME = "arena"  # the arena's frame: x east, y north, metres, as the emulator's
 DEFAULT_PORT = 8765  # the Foxglove app's default for a WebSocket connection
 RAW = ("env", "status")  # the swarm's messages kept as they came, for swarm replay
+JSON = msgspec.json.Encoder()  # the JSON topics' encoder (NaN as null, which JSON allows; faster than json's)
+GOAL_MARK = 0.05  # m: the smallest goal drawn (a goal with no radius still shows)
+OBJECT_SIZE = 0.1  # m: the target's sphere, the box's cube
 
 COMMAND_SCHEMA = {
     "type": "object",
@@ -79,7 +85,7 @@ ROBOT = Color(r=0.20, g=0.45, b=0.85, a=1.0)
 EDGE = Color(r=0.55, g=0.55, b=0.55, a=0.9)
 OBJECT = Color(r=0.85, g=0.25, b=0.20, a=1.0)
 GOAL = Color(r=0.95, g=0.80, b=0.10, a=0.8)
-RADIUS = Color(r=0.85, g=0.25, b=0.20, a=0.5)
+RADIUS = Color(r=0.85, g=0.25, b=0.20, a=0.2)
 TEXT = Color(r=1.0, g=1.0, b=1.0, a=1.0)
 UP = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 
@@ -106,16 +112,14 @@ def _heading(psi: float) -> Quaternion:
 
 
 def graph_edges(behavior: dict) -> list[tuple[int, int]]:
-    """The running behavior's edges, each pair once, from its ``behavior`` message: who reads whom
-    (:func:`swarm.model.linked`), as the robots do."""
-    adjacency, prev, nxt = np.array(behavior["adjacency"]), np.array(behavior["prev"]), np.array(behavior["next"])
-    pairs = {
-        (min(i, int(j)), max(i, int(j)))
-        for i in behavior["members"]
-        for j in linked(adjacency, prev, nxt, i, bool(behavior["cyclic"]))
-        if int(j) != i
-    }
-    return sorted(pairs)
+    """The running behavior's edges from its ``behavior`` message (:func:`swarm.model.edges`)."""
+    return edges(
+        np.array(behavior["adjacency"]),
+        np.array(behavior["prev"]),
+        np.array(behavior["next"]),
+        behavior["members"],
+        bool(behavior["cyclic"]),
+    )
 
 
 class FoxgloveSink:
@@ -141,6 +145,8 @@ class FoxgloveSink:
                 "swarm", {"config": json.dumps(model.table), "mission_file": "" if source is None else str(source)}
             )
         self.edges: list[tuple[int, int]] = []
+        goal, radius = model.mission.goal, max(model.mission.goal_radius, GOAL_MARK)
+        self.goal = [] if goal is None else [_disc(goal.real, goal.imag, 0.001, 2 * radius, GOAL)]  # it never moves
         self._switched = -1  # the last switch logged (its tick)
         self._status_tick = -1
 
@@ -149,72 +155,92 @@ class FoxgloveSink:
         """The live server's port (the one asked for, or the one given for port 0)."""
         return None if self.server is None else int(self.server.port)
 
+    # --- the swarm's messages as they come (the live run's Watch) ------------------------
+
     def behavior(self, msg: dict) -> None:
-        self.edges = graph_edges(msg)
+        self.graph(graph_edges(msg))
 
     def env(self, msg: dict) -> None:
-        ns = stamp(msg["tick"], self.dt)
-        self.raw["env"].log(msg, log_time=ns)
-        poses = msg["poses"]
-        for i, (x, y, psi) in enumerate(poses):
-            pose = Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_heading(psi))
-            self.poses[i].log(PoseInFrame(timestamp=_timestamp(ns), frame_id=FRAME, pose=pose), log_time=ns)
-        self.scene.log(SceneUpdate(entities=self._entities(msg, ns)), log_time=ns)
+        self.raw["env"].log(JSON.encode(msg), log_time=stamp(msg["tick"], self.dt))
+        self.arena(msg["tick"], msg["poses"], complex(*msg["point"]))
 
     def cmd(self, msg: dict) -> None:
-        command = {"tick": msg["tick"], "linear": msg["linear"], "angular": msg["angular"], "share": msg["share"]}
-        self.commands[msg["robot"]].log(command, log_time=stamp(msg["tick"], self.dt))
+        self.command(msg["tick"], msg["robot"], msg["linear"], msg["angular"], msg["share"])
 
     def status(self, msg: dict) -> None:
         if msg["tick"] == self._status_tick:
             return
         self._status_tick = msg["tick"]
-        ns = stamp(msg["tick"], self.dt)
-        self.raw["status"].log(msg, log_time=ns)
-        phi = msg["phi"]
-        self.behavior_topic.log(
-            {
-                "tick": msg["tick"],
-                "episode": msg["episode"],
-                "behavior": msg["behavior"],
-                "theta": msg["theta"],
-                "phi": {"x": phi[0], "y": phi[1]},
-                "energy": msg["energy"],
-                "threshold": msg["threshold"],
-            },
-            log_time=ns,
-        )
+        self.raw["status"].log(JSON.encode(msg), log_time=stamp(msg["tick"], self.dt))
+        behavior = (msg["behavior"], msg["theta"], complex(*msg["phi"]), msg["threshold"])
+        self.running(msg["tick"], msg["episode"], *behavior, msg["energy"])
         for switch in msg["switches"]:
-            if switch["tick"] > self._switched:
-                self._switched = switch["tick"]
-                at = stamp(switch["tick"], self.dt)
-                line = f"episode {switch['episode']}: {switch['behavior']} (θ {switch['theta']:.3f} m)"
-                line += f" in state {switch['state']}"
-                log = Log(timestamp=_timestamp(at), level=LogLevel.Info, message=line, name="coordinator")
-                self.switches.log(log, log_time=at)
+            self.switch(switch["tick"], switch["episode"], switch["behavior"], switch["theta"], switch["state"])
 
-    def _entities(self, msg: dict, ns: int) -> list[SceneEntity]:
+    # --- what the topics show, from whatever ran (a live run, an episode of the engine) ---------
+
+    def graph(self, pairs: list[tuple[int, int]]) -> None:
+        """The running behavior's edges, drawn on the arena from now on."""
+        self.edges = pairs
+
+    def arena(self, tick: int, poses: list[list[float]], point: complex) -> None:
+        """Every robot's pose (x, y, ψ) and the target or box at ``tick``: the scene and the poses."""
+        ns = stamp(tick, self.dt)
+        headings = [_heading(psi) for _x, _y, psi in poses]
+        for i, (x, y, _psi) in enumerate(poses):
+            pose = Pose(position=Vector3(x=x, y=y, z=0.0), orientation=headings[i])
+            self.poses[i].log(PoseInFrame(timestamp=_timestamp(ns), frame_id=FRAME, pose=pose), log_time=ns)
+        self.scene.log(SceneUpdate(entities=self._entities(poses, headings, point, ns)), log_time=ns)
+
+    def command(self, tick: int, robot: int, linear: float, angular: float, share: float) -> None:
+        """Robot ``robot``'s command for ``tick`` and its share of the behavior's energy."""
+        command = {"tick": tick, "linear": linear, "angular": angular, "share": share}
+        self.commands[robot].log(JSON.encode(command), log_time=stamp(tick, self.dt))
+
+    def running(
+        self, tick: int, episode: int, behavior: str, theta: float, phi: complex, threshold: float, energy: float
+    ) -> None:
+        """The behavior running at ``tick``, its parameters, the network's energy and its ε."""
+        self.behavior_topic.log(
+            JSON.encode(
+                {
+                    "tick": tick,
+                    "episode": episode,
+                    "behavior": behavior,
+                    "theta": theta,
+                    "phi": {"x": phi.real, "y": phi.imag},
+                    "energy": energy,
+                    "threshold": threshold,
+                }
+            ),
+            log_time=stamp(tick, self.dt),
+        )
+
+    def switch(self, tick: int, episode: int, behavior: str, theta: float, state: int) -> None:
+        """A switch to ``behavior`` at ``tick`` in ``state``, logged once however often it is told."""
+        if tick <= self._switched:
+            return
+        self._switched = tick
+        at = stamp(tick, self.dt)
+        line = f"episode {episode}: {behavior} (θ {theta:.3f} m) in state {state}"
+        log = Log(timestamp=_timestamp(at), level=LogLevel.Info, message=line, name="coordinator")
+        self.switches.log(log, log_time=at)
+
+    def _entities(
+        self, poses: list[list[float]], headings: list[Quaternion], point: complex, ns: int
+    ) -> list[SceneEntity]:
         robot, mission = self.model.robot, self.model.mission
-        when = _timestamp(ns)
-        poses = msg["poses"]
+        when, d = _timestamp(ns), robot.diameter
         discs, arrows, texts = [], [], []
-        for i, (x, y, psi) in enumerate(poses):
-            discs.append(
-                CylinderPrimitive(
-                    pose=Pose(position=Vector3(x=x, y=y, z=0.01), orientation=UP),
-                    size=Vector3(x=robot.diameter, y=robot.diameter, z=0.02),
-                    bottom_scale=1.0,
-                    top_scale=1.0,
-                    color=ROBOT,
-                )
-            )
+        for i, (x, y, _psi) in enumerate(poses):
+            discs.append(_disc(x, y, 0.01, d, ROBOT, height=0.02))
             arrows.append(
                 ArrowPrimitive(
-                    pose=Pose(position=Vector3(x=x, y=y, z=0.03), orientation=_heading(psi)),
-                    shaft_length=0.6 * robot.diameter,
-                    shaft_diameter=0.15 * robot.diameter,
-                    head_length=0.4 * robot.diameter,
-                    head_diameter=0.4 * robot.diameter,
+                    pose=Pose(position=Vector3(x=x, y=y, z=0.03), orientation=headings[i]),
+                    shaft_length=0.6 * d,
+                    shaft_diameter=0.15 * d,
+                    head_length=0.4 * d,
+                    head_diameter=0.4 * d,
                     color=TEXT,
                 )
             )
@@ -230,53 +256,21 @@ class FoxgloveSink:
             )
         team = SceneEntity(timestamp=when, frame_id=FRAME, id="robots", cylinders=discs, arrows=arrows, texts=texts)
         points = [Point3(x=poses[k][0], y=poses[k][1], z=0.02) for pair in self.edges for k in pair]
-        graph = SceneEntity(
-            timestamp=when,
-            frame_id=FRAME,
-            id="graph",
-            lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, thickness=0.01, points=points, color=EDGE)]
-            if points
-            else [],
-        )
-        x, y = msg["point"]
-        where = Pose(position=Vector3(x=x, y=y, z=0.05), orientation=UP)
-        size = Vector3(x=0.1, y=0.1, z=0.1)
+        lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, thickness=0.01, points=points, color=EDGE)]
+        graph = SceneEntity(timestamp=when, frame_id=FRAME, id="graph", lines=lines if points else [])
+        where = Pose(position=Vector3(x=point.real, y=point.imag, z=0.05), orientation=UP)
+        size = Vector3(x=OBJECT_SIZE, y=OBJECT_SIZE, z=OBJECT_SIZE)
         shape: dict[str, Any] = (
             {"cubes": [CubePrimitive(pose=where, size=size, color=OBJECT)]}
-            if mission.observed == "box"
+            if mission.shape == "square"
             else {"spheres": [SpherePrimitive(pose=where, size=size, color=OBJECT)]}
         )
-        radius = mission.object_radius
-        if radius > 0:
-            ring = [
-                Point3(x=x + radius * math.cos(a), y=y + radius * math.sin(a), z=0.005)
-                for a in (2 * math.pi * k / 48 for k in range(48))
-            ]
-            shape["lines"] = [
-                LinePrimitive(type=LinePrimitiveLineType.LineLoop, thickness=0.005, points=ring, color=RADIUS)
-            ]
+        if mission.object_radius > 0:  # a flat translucent disc: one primitive where a ring takes dozens of points
+            shape["cylinders"] = [_disc(point.real, point.imag, 0.004, 2 * mission.object_radius, RADIUS)]
         thing = SceneEntity(timestamp=when, frame_id=FRAME, id=mission.observed or "object", **shape)
         entities = [team, graph, thing]
-        if mission.goal is not None:
-            tolerance = float(mission.mission.get("goal_tolerance", 0.1))
-            entities.append(
-                SceneEntity(
-                    timestamp=when,
-                    frame_id=FRAME,
-                    id="goal",
-                    cylinders=[
-                        CylinderPrimitive(
-                            pose=Pose(
-                                position=Vector3(x=mission.goal.real, y=mission.goal.imag, z=0.001), orientation=UP
-                            ),
-                            size=Vector3(x=2 * tolerance, y=2 * tolerance, z=0.002),
-                            bottom_scale=1.0,
-                            top_scale=1.0,
-                            color=GOAL,
-                        )
-                    ],
-                )
-            )
+        if self.goal:
+            entities.append(SceneEntity(timestamp=when, frame_id=FRAME, id="goal", cylinders=self.goal))
         return entities
 
     def close(self) -> None:
@@ -286,6 +280,17 @@ class FoxgloveSink:
             self.server.stop()
 
 
+def _disc(x: float, y: float, z: float, diameter: float, color: Color, height: float = 0.002) -> CylinderPrimitive:
+    """A flat disc of ``diameter`` centred on (x, y) at height z."""
+    return CylinderPrimitive(
+        pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=UP),
+        size=Vector3(x=diameter, y=diameter, z=height),
+        bottom_scale=1.0,
+        top_scale=1.0,
+        color=color,
+    )
+
+
 def _json_channel(topic: str, name: str, schema: dict, context: foxglove.Context) -> foxglove.Channel:
     return foxglove.Channel(
         topic,
@@ -293,3 +298,43 @@ def _json_channel(topic: str, name: str, schema: dict, context: foxglove.Context
         schema=foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode()),
         context=context,
     )
+
+
+def record_episode(model: Model, result: EpisodeResult, trace: Trace, path: Path, policy: str) -> None:
+    """One episode of the engine (``swarm eval --record``) written to ``path`` as ``swarm up --record`` writes a
+    live run: the same sink and topics, every step's scene, poses, commands and running behavior, a log line per
+    switch (no ``/swarm/env`` or ``/swarm/status``: the engine sends no messages). Its ``episode`` metadata names
+    the policy and the episode."""
+    lib = model.library
+    sink = FoxgloveSink(model, mcap=path)
+    try:
+        assert sink.writer is not None
+        sink.writer.write_metadata(
+            "episode",
+            {
+                "policy": policy,
+                "episode": str(result.index),
+                "return": repr(result.ret),
+                "reached": str(result.reached),
+            },
+        )
+        graphs, intervals = list(trace.graphs), list(result.intervals)
+        for t in range(result.steps + 1):
+            while graphs and graphs[0][0] <= t:
+                sink.graph(graphs.pop(0)[1])
+            while len(intervals) > 1 and intervals[1].start <= t:
+                intervals.pop(0)
+            now = intervals[0]
+            m = now.behavior
+            if now.start == t:
+                sink.switch(t, result.index, lib.names[m], trace.theta[t], now.state)
+            if t < len(trace.linear):  # the last step has no command: the episode ended at it
+                shares = trace.shares[t]
+                for i in range(model.n):
+                    sink.command(t, i, float(trace.linear[t][i]), float(trace.angular[t][i]), float(shares[i]))
+                energy = float(network_energy(shares[None])[0])
+                threshold = float(lib.energy_threshold[m])
+                sink.running(t, result.index, lib.names[m], trace.theta[t], trace.phi[t], threshold, energy)
+            sink.arena(t, trace.poses[t].tolist(), trace.points[t])
+    finally:
+        sink.close()

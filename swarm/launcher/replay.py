@@ -65,6 +65,10 @@ def replay(
         try:
             reader = make_reader(handle)
             metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+            if "episode" in metadata:  # swarm eval's: the engine sent no messages for the live view to draw
+                raise SwarmError(
+                    f"{path} is an episode of swarm eval, with no live view to replay: open it in Foxglove"
+                )
             model = recorded_model(metadata.get("swarm", {}), path)
             summary = reader.get_summary()
             recorded = [] if summary is None else [(summary.schemas[c.schema_id], c) for c in summary.channels.values()]

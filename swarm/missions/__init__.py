@@ -104,6 +104,7 @@ class Mission:
     goal: complex | None = None  # a fixed point the mission ends at (the box's goal), drawn on the arena
     has_adhoc = False  # whether the mission has an ad-hoc ideal solution (:meth:`adhoc`) to compare with
     marker = "●"  # how the live view draws the observed point
+    shape = "disc"  # how the figures and Foxglove draw it: a "disc" (a target) or a "square" (a box)
     observed = ""  # the environment entry the coordinator sees (the target or the box); the rest is the world's
     senses = False  # whether the robots must sense it instead (the coordinator knows only what they report)
     sensing_radius = 0.0  # m: how near a robot must come to sense it, when it must
@@ -161,11 +162,19 @@ class Mission:
         """The tuning cost's targets for each episode at this step."""
         raise NotImplementedError
 
+    # What every view draws of the mission besides its robots (the live view, the figures, Foxglove): the object
+    # (``observed``, as ``marker`` or ``shape``) with its radius, the goal with its radius.
+
     @property
     def object_radius(self) -> float:
         """m about the mission's object that matters to the team, for viewers to draw: within it robots sense the
         object, or else touch it (0: no such radius)."""
         return self.sensing_radius if self.senses else float(self.mission.get("contact_distance", 0.0))
+
+    @property
+    def goal_radius(self) -> float:
+        """m about :attr:`goal` within which the mission counts it reached (0: no fixed goal)."""
+        return 0.0
 
     def known_object(self, env: Env) -> np.ndarray:
         """Where the team knows the mission's object (the target or the box) to be, ``(B,)``; NaN where it does

@@ -16,6 +16,7 @@ class Box(Mission):
     name = "box"
     observed = "box"
     marker = "■"
+    shape = "square"
     state_names: tuple[str, ...] = ("no contact", "contact, far", "contact, near")
     has_goal = True
     goal: complex  # ē, from the mission's constants
@@ -30,6 +31,10 @@ class Box(Mission):
         self.farthest = max(abs(c - self.goal) for c in corners)  # the farthest the box can be from the goal
         if self.farthest <= self.mission["box_start_min_distance"]:
             raise SwarmError("mission.box_start_min_distance: no start in the arena is that far from the goal")
+
+    @property
+    def goal_radius(self) -> float:
+        return float(self.mission["goal_tolerance"])
 
     def empty_env(self, batch: int) -> Env:
         return {"box": np.zeros(batch, dtype=complex)}
