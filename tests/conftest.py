@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import subprocess
@@ -9,6 +11,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -108,17 +111,39 @@ def leftovers(ns: str) -> list[int]:
 
 
 @pytest.fixture(scope="session")
-def policies(tmp_path_factory) -> dict[str, Path]:
+def shared_dir(tmp_path_factory, worker_id: str) -> Path:
+    """A directory every worker of this test run shares (xdist's workers have a base directory each, under one)."""
+    base = tmp_path_factory.getbasetemp()
+    return base if worker_id == "master" else base.parent
+
+
+@contextlib.contextmanager
+def made_once(shared: Path, name: str) -> Iterator[Path | None]:
+    """``shared/name`` for a fixture's product: yields the directory to make it in if no worker has made it yet
+    (the others wait, under a lock, and then get None), and marks it made once the block ends."""
+    where = shared / name
+    with (shared / f"{name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if (where / ".made").exists():
+            yield None
+            return
+        where.mkdir(exist_ok=True)
+        yield where
+        (where / ".made").touch()
+
+
+@pytest.fixture(scope="session")
+def policies(shared_dir) -> dict[str, Path]:
     """A briefly trained policy per mission (any policy will do: the engine runs the same one). The box's is trained
-    long enough to bring the box home (evaluation seed 7 and others), which ends its episodes early."""
-    where = tmp_path_factory.mktemp("policies")
-    paths = {}
-    for mission, episodes in (("box", 300), ("convoy", 60)):
-        model = Model.from_config(config.load(mission))
-        policy, _ = train(model, episodes=episodes, seed=3)
-        paths[mission] = where / f"{mission}.json"
-        policy_file.save(paths[mission], PolicyFile(mission, model.table, policy, 3, episodes), model)
-    return paths
+    long enough to bring the box home (evaluation seed 7 and others), which ends its episodes early. Trained once
+    per test run, whichever worker first asks (30 s of CPU each worker paid)."""
+    missions = (("box", 300), ("convoy", 60))
+    with made_once(shared_dir, "policies") as making:
+        for mission, episodes in missions if making is not None else ():
+            model = Model.from_config(config.load(mission))
+            policy, _ = train(model, episodes=episodes, seed=3)
+            policy_file.save(making / f"{mission}.json", PolicyFile(mission, model.table, policy, 3, episodes), model)
+    return {mission: shared_dir / "policies" / f"{mission}.json" for mission, _ in missions}
 
 
 def assert_the_engines_episode(record: Path, policy: Path, seed: int) -> None:

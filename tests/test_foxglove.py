@@ -15,7 +15,7 @@ import pytest
 import websockets
 from mcap.reader import make_reader
 
-from conftest import SWARM, Children, namespace
+from conftest import SWARM, Children, made_once, namespace
 from swarm import policy_file
 from swarm.commands.offline import recording_name
 from swarm.evaluation import evaluate, policies_to_compare
@@ -34,33 +34,37 @@ SCHEMAS = {
 }
 
 
-@pytest.fixture(scope="module")
-def short_box(policies, tmp_path_factory) -> Path:
+@pytest.fixture(scope="session")
+def short_box(policies, shared_dir) -> Path:
     """The box policy with 6 s episodes: a recording of a few hundred ticks."""
-    loaded, model = policy_file.load(policies["box"])
-    loaded.table["mission"]["duration"] = 6.0
-    path = tmp_path_factory.mktemp("foxglove") / "box.json"
-    policy_file.save(path, loaded, model)
-    return path
+    with made_once(shared_dir, "short-box") as where:
+        if where is not None:
+            loaded, model = policy_file.load(policies["box"])
+            loaded.table["mission"]["duration"] = 6.0
+            policy_file.save(where / "box.json", loaded, model)
+    return shared_dir / "short-box" / "box.json"
 
 
 UP = ["up", "--episodes", "1", "--clock", "lockstep", "--seed", "3"]
 
 
-@pytest.fixture(scope="module")
-def recording(short_box, tmp_path_factory) -> tuple[Path, dict]:
-    """A lockstep run of one episode recorded to MCAP, and the run's JSON outcome."""
-    record = tmp_path_factory.mktemp("recording") / "run.mcap"
-    done = subprocess.run(
-        [*SWARM, *UP, "--policy", str(short_box), "--record", str(record), "--json", "--namespace", namespace()],
-        capture_output=True,
-        text=True,
-        timeout=180,
-        cwd=record.parent,
-        stdin=subprocess.DEVNULL,
-    )
-    assert done.returncode == 0, done.stderr
-    return record, json.loads(done.stdout.strip().splitlines()[-1])
+@pytest.fixture(scope="session")
+def recording(short_box, shared_dir) -> tuple[Path, dict]:
+    """A lockstep run of one episode recorded to MCAP, and the run's JSON outcome (run once per test run)."""
+    with made_once(shared_dir, "recording") as where:
+        if where is not None:
+            done = subprocess.run(
+                [*SWARM, *UP, "--policy", str(short_box), "--record", "run.mcap", "--json", "--namespace", namespace()],
+                capture_output=True,
+                text=True,
+                timeout=180,
+                cwd=where,
+                stdin=subprocess.DEVNULL,
+            )
+            assert done.returncode == 0, done.stderr
+            (where / "outcome.json").write_text(done.stdout.strip().splitlines()[-1])
+    where = shared_dir / "recording"
+    return where / "run.mcap", json.loads((where / "outcome.json").read_text())
 
 
 def test_a_recording_holds_every_tick_on_foxgloves_schemas(recording, short_box):

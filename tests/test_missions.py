@@ -15,6 +15,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import swarm.envs
+from conftest import made_once
 from swarm import config
 from swarm.missions import Mission, mission_class
 
@@ -36,16 +37,18 @@ def test_each_shipped_mission_is_one_file_with_its_constants_beside_it(name):
     assert issubclass(cls, Mission) and cls.name == name and cls.__module__ == f"swarm.missions.{name}"
 
 
-@pytest.fixture(scope="module")
-def rally(tmp_path_factory) -> Path:
-    """The example mission copied where the tests run (its TOML beside it), and a policy trained through the CLI."""
-    where = tmp_path_factory.mktemp("rally")
-    for suffix in (".py", ".toml"):
-        shutil.copy(RALLY.with_suffix(suffix), where / f"rally{suffix}")
-    done = run_swarm("train", "--mission", "rally.py", "--episodes", "60", "--seed", "2", cwd=where)
-    assert done.returncode == 0, done.stderr
-    assert "policy written to rally.policy.json" in done.stderr
-    return where
+@pytest.fixture(scope="session")
+def rally(shared_dir) -> Path:
+    """The example mission copied where the tests run (its TOML beside it), and a policy trained through the CLI
+    (once per test run)."""
+    with made_once(shared_dir, "rally") as where:
+        if where is not None:
+            for suffix in (".py", ".toml"):
+                shutil.copy(RALLY.with_suffix(suffix), where / f"rally{suffix}")
+            done = run_swarm("train", "--mission", "rally.py", "--episodes", "60", "--seed", "2", cwd=where)
+            assert done.returncode == 0, done.stderr
+            assert "policy written to rally.policy.json" in done.stderr
+    return shared_dir / "rally"
 
 
 def test_a_mission_from_a_file_trains_and_evaluates(rally):
