@@ -60,7 +60,9 @@ def main() -> None:
     except Exception as exc:
         if type(exc).__name__ != "ZError":  # zenoh's own errors (a bad endpoint, a refused config) are user errors
             raise
-        _say(f"swarm: error: zenoh: {str(exc).splitlines()[0]}")
+        from swarm.net.session import zenoh_reason
+
+        _say(f"swarm: error: zenoh: {zenoh_reason(exc)}")
         sys.exit(2)
 
 

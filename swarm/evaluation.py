@@ -146,35 +146,108 @@ def _pyplot() -> Any:
     return plt
 
 
+STYLE = {  # the main lines of the evaluation figure: colour and marker, told apart in print
+    "trained": ("tab:blue", "o"),
+    "adhoc": ("tab:red", "s"),
+    "random": ("tab:green", "^"),
+    "best": ("tab:gray", "x"),
+}
+FIGURE_FONT = 10  # pt: tick labels and legends a printed page can read
+
+
 def plot(report_: dict, path: Path, main: tuple[str, ...] = ("trained", "adhoc", "random")) -> None:
-    """Return per evaluation episode, one line per policy, like the paper's Fig. 2 / Fig. 4."""
+    """Return per evaluation episode, one line per policy, like the paper's Fig. 2 / Fig. 4; below, each line's
+    difference to the reference (ad-hoc where the mission has one, else the best behavior alone), where lines a
+    few units apart on the returns' scale would draw as one; on the right, every policy's mean."""
     plt = _pyplot()
 
-    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 2]})
-    colors = {"trained": "tab:blue", "adhoc": "tab:red", "random": "tab:green"}
+    fig = plt.figure(figsize=(13, 6.5))
+    grid = fig.add_gridspec(2, 2, width_ratios=[3, 2], height_ratios=[3, 2])
+    returns, differences, means = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[1, 0]), fig.add_subplot(grid[:, 1])
     policies = report_["policies"]
-    for name in main:
-        if name in policies:
-            left.plot(policies[name]["returns"], marker="o", ms=3, color=colors[name], label=name)
-    best_single = max(
-        (n for n in policies if n.startswith("single:")), key=lambda n: policies[n]["mean_return"], default=None
-    )
-    if best_single:
-        left.plot(policies[best_single]["returns"], ls="--", color="tab:gray", label=f"best alone: {best_single}")
-    left.set_xlabel("evaluation episode")
-    left.set_ylabel("return J")
+    singles = [n for n in policies if n.startswith("single:")]
+    best = max(singles, key=lambda n: policies[n]["mean_return"], default=None)
+    lines = {name: name for name in main if name in policies}
+    if best is not None:
+        lines["best"] = best
+    reference = "adhoc" if "adhoc" in lines else "best"
+    episodes = np.arange(report_["episodes"])
+    for key, name in lines.items():
+        color, marker = STYLE[key]
+        shown = f"best alone: {label(name)}" if key == "best" else label(name)
+        values = np.array(policies[name]["returns"])
+        returns.plot(episodes, values, marker=marker, ms=4, lw=1, color=color, label=shown)
+        if key != reference and reference in lines:
+            gap = values - np.array(policies[lines[reference]]["returns"])
+            differences.plot(episodes, gap, marker=marker, ms=4, lw=1, color=color, label=shown)
+    differences.axhline(0.0, color=STYLE[reference][0], lw=1.5)
+    returns.set_ylabel("return J", fontsize=FIGURE_FONT)
     title = f"{report_['mission']}: {report_['episodes']} unseen episodes"
     if report_["rho"] is not None:
         title += f", ρ = {report_['rho']:.2f}"
-    left.set_title(title)
-    left.legend(fontsize=8)
+    returns.set_title(title, fontsize=FIGURE_FONT + 1)
+    returns.legend(fontsize=FIGURE_FONT - 1)
+    against = "ad-hoc" if reference == "adhoc" else f"best alone ({label(best)})" if best else "—"
+    differences.set_ylabel(f"J − J of {against}", fontsize=FIGURE_FONT - 1)
+    differences.set_xlabel("evaluation episode", fontsize=FIGURE_FONT)
     names = list(policies)
-    means = [policies[n]["mean_return"] for n in names]
-    stds = [policies[n]["std_return"] for n in names]
-    right.barh(range(len(names)), means, xerr=stds, color=[colors.get(n, "tab:gray") for n in names])
-    right.set_yticks(range(len(names)), [label(n) for n in names], fontsize=8)
-    right.invert_yaxis()
-    right.set_xlabel("mean return ± std")
+    colors = {name: STYLE[key][0] for key, name in lines.items()}
+    means.barh(
+        range(len(names)),
+        [policies[n]["mean_return"] for n in names],
+        xerr=[policies[n]["std_return"] for n in names],
+        color=[colors.get(n, "silver") for n in names],
+    )
+    means.set_yticks(range(len(names)), [label(n) for n in names], fontsize=FIGURE_FONT)
+    means.invert_yaxis()
+    means.set_xlabel("mean return ± std", fontsize=FIGURE_FONT)
+    for ax in (returns, differences, means):
+        ax.tick_params(labelsize=FIGURE_FONT - 1)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def learning_curve(results: list[EpisodeResult], actors: int) -> dict[str, np.ndarray]:
+    """Training's returns in rounds of ``actors`` episodes (the episodes that ran side by side): each round's last
+    episode, its mean return, the 10th and 90th percentiles over its actors, and its success rate."""
+    rets = np.array([r.ret for r in sorted(results, key=lambda r: r.index)])
+    reached = np.array([r.reached for r in sorted(results, key=lambda r: r.index)], dtype=float)
+    edges = np.arange(0, rets.size, actors)
+    rounds = [slice(a, min(a + actors, rets.size)) for a in edges]
+    return {
+        "episode": np.array([r.stop for r in rounds]),
+        "mean": np.array([rets[r].mean() for r in rounds]),
+        "low": np.array([np.percentile(rets[r], 10) for r in rounds]),
+        "high": np.array([np.percentile(rets[r], 90) for r in rounds]),
+        "success": np.array([reached[r].mean() for r in rounds]),
+    }
+
+
+def plot_learning(model: Model, results: list[EpisodeResult], path: Path) -> None:
+    """The learning curve of ``swarm train --plot``: mean return per round of actors with a band from the 10th to
+    the 90th percentile over them (and, for a mission with a goal, the share of episodes that reached it)."""
+    plt = _pyplot()
+    actors = min(model.learning.actors, len(results))
+    curve = learning_curve(results, actors)
+    has_goal = model.mission.has_goal
+    fig, axes = plt.subplots(2 if has_goal else 1, 1, figsize=(9, 6 if has_goal else 4), sharex=True, squeeze=False)
+    ax = axes[0, 0]
+    ax.fill_between(curve["episode"], curve["low"], curve["high"], color="tab:blue", alpha=0.25,
+                    label=f"10th–90th percentile over {actors} actors")  # fmt: skip
+    ax.plot(curve["episode"], curve["mean"], color="tab:blue", lw=1.5, label="mean return")
+    ax.set_ylabel("return J", fontsize=FIGURE_FONT)
+    ax.set_title(f"{model.mission.name}: learning curve, {len(results)} episodes in rounds of {actors} actors",
+                 fontsize=FIGURE_FONT + 1)  # fmt: skip
+    ax.legend(fontsize=FIGURE_FONT - 1, loc="lower right")
+    if has_goal:
+        axes[1, 0].plot(curve["episode"], 100 * curve["success"], color="tab:green", marker="o", ms=3)
+        axes[1, 0].set_ylabel("reached the goal (%)", fontsize=FIGURE_FONT)
+        axes[1, 0].set_ylim(-5, 105)
+    axes[-1, 0].set_xlabel("training episode", fontsize=FIGURE_FONT)
+    for a in axes[:, 0]:
+        a.tick_params(labelsize=FIGURE_FONT - 1)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -215,6 +288,8 @@ def shown_episodes(model: Model, policy: Policy, episodes: int = SHOWN_EPISODES,
 
 def label(name: str) -> str:
     """A behavior's or policy's name as a figure prints it: ``cyclic pursuit``, ``cyclic pursuit (tuned)``."""
+    if name == "adhoc":
+        return "ad-hoc"
     name = name.removeprefix("single:")
     tuned = name.endswith(":tuned")
     return name.removesuffix(":tuned").replace("_", " ") + (" (tuned)" if tuned else "")

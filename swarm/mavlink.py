@@ -150,6 +150,13 @@ def in_force(override: dict | None, bridge_up: bool) -> bool:
     return bridge_up
 
 
+def override_mode(override: dict) -> str:
+    """An override in force as the live view's robot mode: ``DISARMED``, ``GUIDED`` or ``HOLD``."""
+    if not override["armed"]:
+        return "DISARMED"
+    return "GUIDED" if override["mode"] == "guided" else "HOLD"
+
+
 def describe(override: dict) -> str:
     """An override in force, in a few words: ``hold``, ``hold (disarmed)``, ``guided at (0.10, 0.00) m/s``."""
     if not override["armed"]:

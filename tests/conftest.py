@@ -146,6 +146,17 @@ def policies(shared_dir) -> dict[str, Path]:
     return {mission: shared_dir / "policies" / f"{mission}.json" for mission, _ in missions}
 
 
+@pytest.fixture(scope="session")
+def short_box(policies, shared_dir) -> Path:
+    """The box policy with 6 s episodes: a run or a recording of a few hundred ticks."""
+    with made_once(shared_dir, "short-box") as where:
+        if where is not None:
+            loaded, model = policy_file.load(policies["box"])
+            loaded.table["mission"]["duration"] = 6.0
+            policy_file.save(where / "box.json", loaded, model)
+    return shared_dir / "short-box" / "box.json"
+
+
 def assert_the_engines_episode(record: Path, policy: Path, seed: int) -> None:
     """The poses a swarm recorded (``swarm up --record``) are the engine's episode 0 of ``seed``, tick for tick."""
     emulated = np.array([json.loads(line)["poses"] for line in record.read_text().splitlines()])

@@ -201,7 +201,12 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
             os.killpg(proc.pid, signals.SIGINT)
         else:
             proc.send_signal(getattr(signals, signal_name))
-        out, err = proc.communicate(timeout=60)
+        try:
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:  # say where it hung (the launcher's own account), not only that it did
+            proc.kill()
+            out, err = proc.communicate()
+            pytest.fail(f"the launcher did not stop within 60 s of {signal_name}; its stderr ends: {err[-3000:]}")
     assert proc.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0

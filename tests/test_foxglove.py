@@ -34,17 +34,6 @@ SCHEMAS = {
 }
 
 
-@pytest.fixture(scope="session")
-def short_box(policies, shared_dir) -> Path:
-    """The box policy with 6 s episodes: a recording of a few hundred ticks."""
-    with made_once(shared_dir, "short-box") as where:
-        if where is not None:
-            loaded, model = policy_file.load(policies["box"])
-            loaded.table["mission"]["duration"] = 6.0
-            policy_file.save(where / "box.json", loaded, model)
-    return shared_dir / "short-box" / "box.json"
-
-
 UP = ["up", "--episodes", "1", "--clock", "lockstep", "--seed", "3"]
 
 

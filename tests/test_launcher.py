@@ -112,7 +112,7 @@ def test_every_process_listens_only_on_loopback_and_a_stop_from_outside_is_a_fai
             )
             status = watch.wait_for_status(lambda s: s["overrides"], 30)
             assert status["overrides"] == [
-                {"robot": 0, "override": "hold", "session": "unknown", "bridge": "bridge/gcs"}
+                {"robot": 0, "override": "hold", "mode": "HOLD", "session": "unknown", "bridge": "bridge/gcs"}
             ]  # a plain put names no session
             token.undeclare()
             watch.close()

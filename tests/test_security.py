@@ -215,7 +215,13 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
             Outbox(bridge).put(keys.robot(2, "override"), hold, sourced=True)
             status = watch.wait_for_status(lambda s: s["overrides"], 30)
             assert status["overrides"] == [
-                {"robot": 2, "override": "hold (disarmed)", "session": str(bridge.info.zid()), "bridge": "bridge/gcs"}
+                {
+                    "robot": 2,
+                    "override": "hold (disarmed)",
+                    "mode": "DISARMED",
+                    "session": str(bridge.info.zid()),
+                    "bridge": "bridge/gcs",
+                }
             ]
             first = watch.envs[-1][1]["poses"][2]
             time.sleep(1.0)

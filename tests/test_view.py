@@ -1,12 +1,17 @@
-"""The live view says when the run is paused or degraded, and whom it misses; and who overrides a robot."""
+"""The live view: laid out for every terminal from 80×24 up, every panel on screen and no line wider than the
+terminal; it says when the run is paused or degraded, whom it misses, who overrides a robot and each robot's
+mode."""
 
 from __future__ import annotations
+
+import io
 
 import numpy as np
 import pytest
 from rich.console import Console
 
 from conftest import make_model
+from swarm.launcher.panels import PANELS, Sizes
 from swarm.launcher.view import Reporter
 
 
@@ -37,10 +42,10 @@ def _status(**changes) -> dict:
     return status
 
 
-def _shown(status: dict) -> str:
-    reporter = Reporter(make_model("box"), live=False, quiet=True)
-    console = Console(width=160, record=True)
-    console.print(reporter.render(status, None))
+def _shown(status: dict, env: dict | None = None, size: tuple[int, int] = (160, 50), mission: str = "box") -> str:
+    reporter = Reporter(make_model(mission), live=False, quiet=True)
+    console = Console(width=size[0], height=size[1], record=True, file=io.StringIO())
+    console.print(reporter.render(status, env, {i: True for i in range(5)}, size))
     return console.export_text()
 
 
@@ -94,29 +99,36 @@ def _team_env(n: int, tick: int, spread: float) -> dict:
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("robots,rows", [(5, 5), (20, 20), (50, 10), (100, 10)])
-def test_the_robots_table_stays_readable_for_large_teams(robots, rows):
-    """A row per robot up to 20; past it ten rows, one per group, covering every robot once; the arena still
-    drawn; nothing wider than the terminal."""
-    reporter = Reporter(make_model("box", robots=robots), live=False, quiet=True)
+@pytest.mark.parametrize("robots", [5, 20, 50, 100])
+@pytest.mark.parametrize("size", [(80, 24), (160, 50)])
+def test_the_robots_table_stays_readable_for_large_teams(robots, size):
+    """A row per robot while the terminal has the rows, else a row per group of robots, covering every robot once;
+    the arena still drawn; nothing wider or taller than the terminal."""
+    width, height = size
+    model = make_model("box", robots=robots)
+    reporter = Reporter(model, live=False, quiet=True)
     team = list(range(robots))
     status = _status(shares=[1e-3] * robots, alive={"world": True, "robots": team}, team=team)
-    console = Console(width=160, record=True)
-    reporter.render(status, _team_env(robots, 10, 1.0), {i: True for i in range(robots)})
-    console.print(reporter.render(status, _team_env(robots, 12, 1.01), {i: i != 3 for i in range(robots)}))
-    shown = console.export_text()
-    assert all(len(line) <= 160 for line in shown.splitlines())
-    assert "box  episode 0" in shown  # the arena's panel
-    table = reporter._robots(_team_env(robots, 14, 1.02), status, {i: i != 3 for i in range(robots)})
-    assert table.row_count == rows
+    console = Console(width=width, height=height, record=True, file=io.StringIO())
+    reporter.render(status, _team_env(robots, 10, 1.0), {i: True for i in range(robots)}, size)
+    console.print(reporter.render(status, _team_env(robots, 12, 1.01), {i: i != 3 for i in range(robots)}, size))
+    shown = console.export_text().splitlines()
+    assert len(shown) <= height and all(len(line) <= width for line in shown)
+    assert any("arena" in line for line in shown) and any("robots" in line for line in shown)
+    sizes = Sizes.of(model, width, height)
+    panel = reporter.view._robots(_team_env(robots, 14, 1.02), status, {i: i != 3 for i in range(robots)}, sizes, 200)
+    table = panel.renderable
+    assert sizes.robot_rows == table.row_count <= height and sizes.group * table.row_count >= robots
     first = table.columns[0]._cells
-    if robots <= 20:
+    if sizes.group == 1:
         assert first == [str(i) for i in range(robots)]
     else:
-        size = robots // rows
-        assert first == [f"{a}–{a + size - 1}" for a in range(0, robots, size)]
-        assert table.columns[-1]._cells[0] == f"[red]{size - 1}/{size}[/red]"  # robot 3 is down
-        assert table.columns[6]._cells[0] == f"{size * 1e-3:.2e}"  # the group's summed share
+        size_ = sizes.group
+        assert first == [f"{a}–{min(a + size_, robots) - 1}" for a in range(0, robots, size_)]
+        column = {c.header: c._cells for c in table.columns}
+        assert str(column["mode"][3 // size_]) == f"{size_ - 1}/{size_} AUTO"  # robot 3 is down
+        shares = column["share"]
+        assert shares[0] == f"{size_ * 1e-3:.2e}"  # the group's summed share
 
 
 def test_the_search_view_says_whether_the_box_is_found_and_shows_the_sensing_radius():
@@ -126,8 +138,8 @@ def test_the_search_view_says_whether_the_box_is_found_and_shows_the_sensing_rad
     env = dict(_team_env(5, 10, 1.0), mission="search", point=[1.0, 0.5])
 
     def shown(status: dict) -> str:
-        console = Console(width=160, record=True)
-        console.print(reporter.render(status, env, {i: True for i in range(5)}))
+        console = Console(width=160, height=50, record=True, file=io.StringIO())
+        console.print(reporter.render(status, env, {i: True for i in range(5)}, (160, 50)))
         return console.export_text()
 
     searching = shown(_status(known={"found": False, "box": [0.0, 0.0]}))
@@ -135,3 +147,74 @@ def test_the_search_view_says_whether_the_box_is_found_and_shows_the_sensing_rad
     assert "?" in searching and "■" not in searching
     found = shown(_status(known={"found": True, "box": [1.0, 0.5]}))
     assert "box found at (+1.00, +0.50)" in found and "■" in found and "?" not in found
+
+
+SIZES = [(80, 24), (100, 30), (160, 50), (220, 60)]
+
+
+@pytest.mark.parametrize("mission", ["convoy", "box", "search"])
+@pytest.mark.parametrize("size", SIZES)
+def test_every_panel_is_on_screen_and_no_line_is_wider_than_the_terminal(mission, size):
+    """Issue 17: at 80×24, 100×30, 160×50 and 220×60, with a Q-table, a switch log longer than fits, an override,
+    the run paused: every panel's title on screen, nothing wider or taller than the terminal, the goal and every
+    robot's id drawn."""
+    width, height = size
+    model = make_model(mission)
+    names = model.library.names
+    q = [[-7.3 * (s * len(names) + m) for m in range(len(names))] for s in range(model.mission.n_states)]
+    switches = [dict(tick=30 * k, episode=0, behavior=names[k % len(names)], theta=0.3, state=1) for k in range(20)]
+    held = {"robot": 2, "override": "hold", "mode": "HOLD", "session": "ab", "bridge": "bridge/gcs"}
+    status = _status(
+        q=q, switches=switches, episodes=[{"episode": k, "return": -10.0 - k} for k in range(9)], overrides=[held],
+        waiting=["robot 4"], known={"found": True, "box": [0.5, 0.5]} if mission == "search" else {},
+    )  # fmt: skip
+    env = dict(_team_env(5, 12, 0.7), mission=mission)
+    shown = _shown(status, env, size, mission)
+    lines = shown.splitlines()
+    assert len(lines) <= height and max(len(line) for line in lines) <= width, shown
+    for title in PANELS:
+        assert f"─ {title}" in shown, (title, shown)
+    assert "health" in lines[0] or "late" in lines[0]
+    assert "PAUSED" in shown and "OVERRIDE" in shown and "HOLD" in shown
+    arena = shown[: shown.index("─ robots")]
+    if model.mission.goal is not None:
+        assert "G" in arena.replace("G goal", "")  # the goal drawn, not only named in the legend
+    assert all(str(i) in arena for i in range(5))  # every robot's id beside it
+    assert shown.count("→") >= 1 and "legend" not in shown  # the legend is in words
+
+
+def test_full_behavior_names_where_the_terminal_has_room_initials_where_not():
+    model = make_model("box")
+    names = model.library.names
+    status = _status(q=[[0.0] * len(names) for _ in model.mission.state_names])
+    wide, narrow = _shown(status, None, (220, 60)), _shown(status, None, (80, 24))
+    assert "static formation" in wide and "triangulation" in wide
+    assert " SF " in narrow and " TC" in narrow and "static formation" not in narrow
+
+
+def test_a_robot_s_mode_is_what_holds_it():
+    from swarm.launcher.panels import mode_of
+
+    alive = {0: True, 1: True, 2: False, 3: True}
+    held = {"robot": 1, "override": "guided at (0.10, 0.00) m/s", "mode": "GUIDED", "session": "s", "bridge": "b"}
+    status = _status(overrides=[held], team=[0, 1, 2])
+    assert [mode_of(i, status, alive) for i in range(4)] == ["AUTO", "GUIDED", "LOST", "STANDBY"]
+    assert mode_of(0, _status(waiting=["robot 2"]), alive) == "STANDBY"  # a paused run: nobody drives
+    assert mode_of(0, None, alive) == "STANDBY"
+
+
+def test_the_view_does_not_move_as_figures_come_and_go():
+    """Stable widths: the panels keep their places whether the speeds are known ("—") or not."""
+    reporter = Reporter(make_model("box"), live=False, quiet=True)
+    status = _status()
+    alive = {i: True for i in range(5)}
+
+    def corners(text: str) -> list[int]:
+        return [[i for i, ch in enumerate(line) if ch in "╭╮"] for line in text.splitlines()]
+
+    frames = []
+    for tick in (10, 12):  # the first frame has no speeds yet, the second has
+        console = Console(width=100, height=30, record=True, file=io.StringIO())
+        console.print(reporter.render(status, _team_env(5, tick, 1.0 + 0.01 * tick), alive, (100, 30)))
+        frames.append(console.export_text())
+    assert "—" in frames[0] and corners(frames[0]) == corners(frames[1])

@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from swarm import config, policy_file
+from swarm.engine import EpisodeResult
 from swarm.errors import SwarmError
 from swarm.model import Model
 from swarm.policy_file import PolicyFile
@@ -56,9 +57,12 @@ def policy_or_model(
         if mission is None:
             raise SwarmError("give --mission (or --policy)")
         return None, model_of(mission, config_file, robots)
-    if config_file is not None or robots is not None:
-        raise SwarmError("--config and --robots come from the policy file; leave them out with --policy")
-    return policy_file.load(policy, mission)
+    if config_file is not None:
+        raise SwarmError("--config comes from the policy file; leave it out with --policy")
+    loaded, model = policy_file.load(policy, mission)
+    if robots is not None and robots != model.n:
+        raise SwarmError(f"--robots {robots}: policy file {policy} is for {model.n} robots (leave --robots out)")
+    return loaded, model
 
 
 MAX_COUNT = 2**63 - 1  # counts and seeds travel as 64-bit integers (msgpack, JSON readers, numpy)
@@ -108,26 +112,62 @@ def check_record_dir(path: Path, what: str) -> None:
         check_output(path, what)  # its parent is there and writable
 
 
-def train_with_progress(model: Model, episodes: int, seed: int, quiet: bool) -> PolicyFile:
-    """Train with a progress bar on stderr (episodes/s, mean return of the last 50, ε)."""
+class Meter:
+    """Progress on stderr over ``total`` steps: a bar on a terminal; anywhere else (a pipe, a file, CI's log) a
+    line at each stage instead, where a bar would be cut to the width rich guesses."""
+
+    def __init__(self, title: str, total: int, quiet: bool):
+        self.title, self.total, self.quiet, self.done = title, total, quiet, 0
+        self.bar: Progress | None = None
+        if not quiet and err.is_terminal:
+            columns = (
+                TextColumn(f"[bold]{title}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[note]}"),
+                TimeElapsedColumn(),
+            )
+            self.bar = Progress(*columns, console=err, transient=False)
+            self.task = self.bar.add_task(title, total=total, note="")
+
+    def __enter__(self) -> Meter:
+        if self.bar is not None:
+            self.bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+    def step(self, note: str, stage: bool) -> None:
+        """One step done; ``note`` says how it goes; ``stage``: a step worth a line where there is no bar (the last
+        always is)."""
+        self.done += 1
+        if self.bar is not None:
+            self.bar.update(self.task, advance=1, note=note)
+        elif not self.quiet and (stage or self.done == self.total):
+            err.print(f"{self.title}: {self.done}/{self.total}  {note}", markup=False, highlight=False, soft_wrap=True)
+
+
+def train_with_progress(
+    model: Model, episodes: int, seed: int, quiet: bool, results: list[EpisodeResult] | None = None
+) -> PolicyFile:
+    """Train with a progress meter on stderr (episodes/s, mean return of the last 50, ε; piped: a line per tenth);
+    ``results``, if given, receives every training episode's result in episode order."""
     recent: deque[float] = deque(maxlen=50)
-    columns = (
-        TextColumn("[bold]training {task.fields[mission]}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]:>6.1f} ep/s  mean return {task.fields[ret]:>8.2f}  ε {task.fields[eps]:.3f}"),
-        TimeElapsedColumn(),
-    )
     start = time.perf_counter()
-    with Progress(*columns, console=err, disable=quiet, transient=False) as progress:
-        task = progress.add_task("train", total=episodes, mission=model.mission.name, rate=0.0, ret=0.0, eps=1.0)
+    tenth = max(1, episodes // 10)
+    with Meter(f"training {model.mission.name}", episodes, quiet) as meter:
 
         def tick(result, epsilon: float) -> None:
             recent.append(result.ret)
-            rate = progress.tasks[0].completed / max(time.perf_counter() - start, 1e-9)
-            progress.update(task, advance=1, rate=rate, ret=sum(recent) / len(recent), eps=epsilon)
+            rate = (meter.done + 1) / max(time.perf_counter() - start, 1e-9)
+            note = f"{rate:6.1f} ep/s  mean return {sum(recent) / len(recent):8.2f}  ε {epsilon:.3f}"
+            meter.step(note, (meter.done + 1) % tenth == 0)
 
-        policy, _ = train_policy(model, episodes=episodes, seed=seed, on_episode=tick)
+        policy, done = train_policy(model, episodes=episodes, seed=seed, on_episode=tick)
+    if results is not None:
+        results.extend(done)
     if not quiet:
         err.print(f"trained {episodes} episodes in {time.perf_counter() - start:.1f} s")
     return PolicyFile(model.mission.name, model.table, policy, seed, episodes)
@@ -138,6 +178,21 @@ def train_first(model: Model, episodes: int | None, quiet: bool, why: str) -> Po
     if not quiet:
         err.print(why)
     return train_with_progress(model, model.learning.episodes if episodes is None else episodes, 0, quiet=quiet)
+
+
+def keep_trained(trained: PolicyFile, model: Model, where: Path = Path(".")) -> Path | None:
+    """Save a policy trained for a run where the user will find it: ``<mission>.policy.json`` in ``where``, or
+    the first of ``<mission>.policy.2.json``, ``.3``, … that is free (never over a file). None: not writable."""
+    name = model.mission.name
+    path = where / f"{name}.policy.json"
+    k = 2
+    while path.exists():
+        path, k = where / f"{name}.policy.{k}.json", k + 1
+    try:
+        policy_file.save(path, trained, model)
+    except OSError:
+        return None
+    return path
 
 
 ConnectOpt = typer.Option(

@@ -15,6 +15,7 @@ from rich.table import Table
 from swarm import config, policy_file
 from swarm.commands.common import (
     ConfigOpt,
+    Meter,
     MissionOpt,
     RobotsOpt,
     SeedOpt,
@@ -34,6 +35,7 @@ from swarm.errors import SwarmError
 from swarm.evaluation import (
     evaluate,
     plot,
+    plot_learning,
     plot_timeline,
     plot_trajectory,
     policies_to_compare,
@@ -52,6 +54,9 @@ def train(
     ),
     seed: int = SeedOpt,
     out: Path | None = typer.Option(None, "--out", help="policy file to write (default: <mission>.policy.json)"),
+    plot_path: Path | None = typer.Option(
+        None, "--plot", help="also draw the learning curve to FILE.png (mean return per round of actors, a band)"
+    ),
     config_file: Path | None = ConfigOpt,
 ) -> None:
     """Learn a policy in the batched engine (Algorithm 1) and write it atomically."""
@@ -61,12 +66,21 @@ def train(
     check_count(episodes, "--episodes", 1)
     out = Path(f"{model.mission.name}.policy.json") if out is None else out
     check_output(out, "--out")
-    trained = train_with_progress(model, episodes, seed, quiet=False)
+    if plot_path is not None:
+        check_output(plot_path, "--plot")
+    results: list[EpisodeResult] = []
+    trained = train_with_progress(model, episodes, seed, quiet=False, results=results)
     try:
         policy_file.save(out, trained, model)
     except OSError as exc:
         raise SwarmError(f"cannot write policy file {out}: {exc.strerror}") from None
     err.print(f"policy written to {out}")
+    if plot_path is not None:
+        try:
+            plot_learning(model, results, plot_path)
+        except OSError as exc:
+            raise SwarmError(f"cannot write plot {plot_path}: {exc.strerror}") from None
+        err.print(f"learning curve drawn to {plot_path}")
 
 
 def _table(rep: dict) -> Table:
@@ -112,6 +126,20 @@ def _recorder(model: Model, root: Path) -> Callable[[EpisodeResult, Trace, str],
     return write
 
 
+def _counter(meter: Meter, policies: list, episodes: int) -> Callable[[EpisodeResult], None]:
+    """Each finished evaluation episode to ``meter``: a stage when it completes its policy's episodes."""
+    left = [episodes] * len(policies)
+
+    def count(result: EpisodeResult) -> None:
+        p = result.index // episodes
+        left[p] -= 1
+        finished = sum(k == 0 for k in left)
+        note = f"{finished} of {len(policies)} policies done"
+        meter.step(f"{policies[p].name} done, {note}" if left[p] == 0 else note, left[p] == 0)
+
+    return count
+
+
 def evaluate_command(
     mission: str = MissionOpt,
     policy: Path | None = typer.Option(None, "--policy", help="policy file (default: train one first)"),
@@ -142,7 +170,12 @@ def evaluate_command(
         trained = train_first(model, train_episodes, json_out, "no --policy given: training one first")
     start = time.perf_counter()
     recorder = None if record is None else _recorder(model, record)
-    rep = report(model, evaluate(model, policies_to_compare(model, trained.policy), episodes, seed, record=recorder))
+    compared = policies_to_compare(model, trained.policy)
+    with Meter(f"evaluating {model.mission.name}", len(compared) * episodes, quiet=json_out) as meter:
+        rep = report(
+            model,
+            evaluate(model, compared, episodes, seed, on_episode=_counter(meter, compared, episodes), record=recorder),
+        )
     try:
         plot(rep, plot_path)
         shown = shown_episodes(model, trained.policy, seed=seed)

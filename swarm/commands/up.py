@@ -20,6 +20,8 @@ from swarm.commands.common import (
     check_output,
     check_run,
     checked_zenoh,
+    err,
+    keep_trained,
     policy_or_model,
     train_first,
 )
@@ -109,6 +111,11 @@ def up_command(
                 model, train_episodes, json_out, "no --policy given: training one first, in the engine"
             )
             policy_file.save(workdir / "policy.json", trained, model)
+            kept = keep_trained(trained, model)
+            if kept is None:
+                err.print("could not save the trained policy here (not writable): it serves this run only")
+            else:
+                err.print(f"trained policy saved to {kept}; next time: swarm up --policy {kept}", soft_wrap=True)
             trained_run = replace(run, policy=workdir / "policy.json", robots=None, config_file=None)
             served = coordinator_setup(trained_run)
         served.write(workdir / "run.json")  # handed to the coordinator as it is: no options rebuilt

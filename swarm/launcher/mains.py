@@ -10,8 +10,10 @@ session left open with callback subscribers hangs the interpreter's exit.
 from __future__ import annotations
 
 import json
+import sys
 import threading
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 from swarm import policy_file
@@ -27,6 +29,22 @@ from swarm.world import WorldProcess
 def fetch_run(session, keys: Keys, wait: float, stop: threading.Event) -> RunSpec:
     """The run's description, from the coordinator."""
     return RunSpec.decode(query_one(session, keys.run, wait, "coordinator", stop.is_set))
+
+
+def say(line: str) -> None:
+    """One line to the operator (stderr: a launcher keeps it in the process's log)."""
+    print(line, file=sys.stderr, flush=True)
+
+
+@contextmanager
+def announced(who: str, options: ZenohOptions, spec: RunSpec, serving: str) -> Iterator[None]:
+    """Say that ``who`` has joined the swarm and what it serves; and, however it ends, that it has left."""
+    model = spec.model()
+    say(f"{who} joined swarm '{options.namespace}' ({model.mission.name}, {model.n} robots, {spec.clock}): {serving}")
+    try:
+        yield
+    finally:
+        say(f"{who} left swarm '{options.namespace}'")
 
 
 def serve_world(options: ZenohOptions, wait: float) -> None:
@@ -53,7 +71,8 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
 
             raise SwarmError(f"robot id(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
         participants = [stack.enter_context(Participant(s, keys, n, "agent", i, stop)) for s, i in zip(sessions, ids)]
-        run_agents(participants, spec, ids)
+        with announced(robot_names(ids), options, spec, "its control law from its neighbours' states"):
+            run_agents(participants, spec, ids)
 
 
 def serve_coordinator(
@@ -83,16 +102,18 @@ def serve_coordinator(
                 policy_file.write_atomic(summary, json.dumps(process.outcome()) + "\n")
 
 
-def serve_bridge(options: ZenohOptions, wait: float, name: str, make) -> None:
+def serve_bridge(options: ZenohOptions, wait: float, name: str, make, serving) -> None:
     """A bridge's main: join the swarm as ``bridge/<name>``, learn the run, and serve ``make(participant, spec)``
-    (which raises :class:`SwarmError` if the run does not suit it)."""
+    (which raises :class:`SwarmError` if the run does not suit it); ``serving(spec)`` says what it serves."""
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
     with joined(options, wait) as session:
         spec = fetch_run(session, keys, wait, stop)
         with Participant(session, keys, spec.model().n, "bridge", name, stop) as participant:
-            make(participant, spec).run()
+            bridge = make(participant, spec)
+            with announced(f"the {name} bridge", options, spec, serving(spec)):
+                bridge.run()
 
 
 def serve_gcs_bridge(
@@ -109,7 +130,11 @@ def serve_gcs_bridge(
             )
         return GroundStationBridge(participant, spec, url, sysid_base, origin, rate, signing_key)
 
-    serve_bridge(options, wait, "gcs", make)
+    def serving(spec: RunSpec) -> str:
+        n = spec.model().n
+        return f"MAVLink on {url}, robots 0..{n - 1} as system ids {sysid_base}..{sysid_base + n - 1}"
+
+    serve_bridge(options, wait, "gcs", make, serving)
 
 
 def serve_vehicle_bridge(
@@ -127,7 +152,20 @@ def serve_vehicle_bridge(
             raise SwarmError(f"--vehicle: robot(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
         return VehicleBridge(participant, spec, endpoints, autopilot, signing_key)
 
-    serve_bridge(options, wait, "vehicles", make)
+    def serving(spec: RunSpec) -> str:
+        vehicles = ", ".join(f"robot {i} = {where}" for i, where in sorted(endpoints.items()))
+        return f"{autopilot} vehicles standing in for {vehicles}"
+
+    serve_bridge(options, wait, "vehicles", make, serving)
+
+
+def robot_names(ids: list[int]) -> str:
+    """Robots ``ids`` (ascending) as a line names them: ``robot 3``, ``robots 0-9``, ``robots 1,4,6``."""
+    if len(ids) == 1:
+        return f"robot {ids[0]}"
+    if ids == list(range(ids[0], ids[-1] + 1)):
+        return f"robots {ids[0]}-{ids[-1]}"
+    return f"robots {','.join(map(str, ids))}"
 
 
 def parse_ids(text: str) -> list[int]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import queue
+import re
 import socket
 import threading
 import time
@@ -55,7 +56,7 @@ class ZenohOptions:
             try:
                 conf = zenoh.Config.from_file(str(self.config_file))
             except Exception as exc:  # zenoh reports bad files with its own exception types
-                raise SwarmError(f"zenoh config {self.config_file}: {str(exc).splitlines()[0]}") from None
+                raise SwarmError(f"zenoh config {self.config_file}: {zenoh_reason(exc, in_file=True)}") from None
         else:
             conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
@@ -63,10 +64,14 @@ class ZenohOptions:
         # No shared memory: the swarm's messages are small, and with it on every process maps the memory pools of
         # whoever sends it large payloads (a flood of them cost each process ~45 MB of RSS, kept for good).
         conf.insert_json5("transport/shared_memory/enabled", "false")
-        if self.connect:
-            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        if self.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        for option, endpoints in (("--connect", self.connect), ("--listen", self.listen)):
+            for endpoint in endpoints:  # one at a time, to name the bad one
+                try:
+                    zenoh.Config().insert_json5(f"{option[2:]}/endpoints", json.dumps([endpoint]))
+                except zenoh.ZError as exc:
+                    raise SwarmError(f"{option} {endpoint}: {zenoh_reason(exc)}") from None
+            if endpoints:
+                conf.insert_json5(f"{option[2:]}/endpoints", json.dumps(list(endpoints)))
         if self.lease is not None:
             if not 0.1 <= self.lease <= 3600:
                 raise SwarmError(f"--lease must be between 0.1 and 3600 s, got {self.lease:g}")
@@ -86,10 +91,29 @@ class ZenohOptions:
             except zenoh.ZError as exc:
                 if time.monotonic() >= deadline:
                     where = ", ".join(self.connect or self.listen) or "the network"
-                    reason = str(exc).split(" at /")[0].rstrip("!. ")  # zenoh appends its source location
-                    raise SwarmError(f"zenoh cannot open a session on {where}: {reason}") from None
+                    raise SwarmError(f"zenoh cannot open a session on {where}: {zenoh_reason(exc)}") from None
             time.sleep(0.2)
             conf = self.config()  # a config is consumed by a failed open
+
+
+def zenoh_reason(exc: BaseException, in_file: bool = False) -> str:
+    """A zenoh error in the user's words, one line: its message without the Rust source locations
+    (`` at /….rs:615``) and wrappers (``Json5Err(Message { msg: "…" })``, ``Single(…)``) it carries, a parse
+    error's place (``in_file``: a config file's) as "line L, column C"."""
+    whole = str(exc) or type(exc).__name__
+    text = whole.splitlines()[0]
+    place = re.search(r"-->\s*(\d+):(\d+)", whole) or re.search(r"line: (\d+), column: (\d+)", whole)
+    expected = re.search(r"^\s*= (.*)$", whole, re.MULTILINE)  # a JSON5 parser's diagnostic, over several lines
+    wrapped = re.search(r'msg: "(.*?)"(?:, location|\s*\})', text)
+    if expected:
+        text = expected.group(1)
+    elif wrapped:
+        text = wrapped.group(1)
+    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
+    text = re.sub(r"\bSingle\((.*?)\)", r"\1", text).strip().rstrip("!. ")
+    if in_file and place and (expected or "location: Some" in whole):
+        text += f" (line {place.group(1)}, column {place.group(2)})"
+    return text
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:

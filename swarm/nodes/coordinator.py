@@ -35,7 +35,7 @@ from swarm import health, wire
 from swarm.coordination import Coordinator, network_energy
 from swarm.graphs import MIN_TEAM
 from swarm.learning import schedules
-from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
+from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force, override_mode
 from swarm.model import Model
 from swarm.nodes.effects import Ask, Effect, Put, Save
 from swarm.nodes.team import Liveliness
@@ -441,7 +441,13 @@ class CoordinatorNode:
         """The robots an operator has taken from the swarm now, by the rule the robots obey, and by whom."""
         bridge_up = self.tokens.up("bridge", OVERRIDING_BRIDGE)
         return [
-            {"robot": i, "override": describe(msg), "session": source, "bridge": f"bridge/{OVERRIDING_BRIDGE}"}
+            {
+                "robot": i,
+                "override": describe(msg),
+                "mode": override_mode(msg),
+                "session": source,
+                "bridge": f"bridge/{OVERRIDING_BRIDGE}",
+            }
             for i, (msg, source) in sorted(self.overrides.items())
             if in_force(msg, bridge_up)
         ]
