@@ -6,9 +6,11 @@ import copy
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from conftest import make_model
 from swarm.engine import EpisodeResult, Interval
-from swarm.evaluation import label, moments, policies_to_compare, sequence_plot_paths, summarise
+from swarm.evaluation import label, learning_curve, moments, policies_to_compare, sequence_plot_paths, summarise
 from swarm.training import train
 
 
@@ -40,3 +42,16 @@ def test_the_sequence_plots_name_behaviors_in_words_and_draw_the_first_change_of
                  Interval(2, 410, 900, "ended", 1, -5.0)]  # fmt: skip
     assert moments(EpisodeResult(0, -17.0, 900, True, 29.7, 0, 0.3, 0, intervals=intervals)) == [0, 410, 900]
     assert sequence_plot_paths(Path("out/box.png")) == (Path("out/box-timeline.png"), Path("out/box-trajectory.png"))
+
+
+def test_the_learning_curve_is_each_round_of_actors_mean_and_spread():
+    """Episodes in rounds of the actors that ran side by side: each round's mean return, its 10th and 90th
+    percentiles and its share at the goal; a last, shorter round counts what it holds."""
+    returns = [-10.0 - k for k in range(10)] + [-1.0 - k for k in range(10)] + [-0.5, -1.5]
+    results = [EpisodeResult(i, r, 10, i % 2 == 0, None, 0, 0.3, 0) for i, r in enumerate(returns)]
+    curve = learning_curve(list(reversed(results)), actors=10)  # in any order: by episode
+    assert curve["episode"].tolist() == [10, 20, 22]
+    assert curve["mean"].tolist() == [-14.5, -5.5, -1.0]
+    assert curve["low"][0] == np.percentile(returns[:10], 10) and curve["high"][1] == np.percentile(returns[10:20], 90)
+    assert curve["success"].tolist() == [0.5, 0.5, 0.5]
+    assert label("adhoc") == "ad-hoc" and label("single:sweep") == "sweep"

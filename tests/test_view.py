@@ -5,13 +5,14 @@ mode."""
 from __future__ import annotations
 
 import io
+import re
 
 import numpy as np
 import pytest
 from rich.console import Console
 
 from conftest import make_model
-from swarm.launcher.panels import PANELS, Sizes
+from swarm.launcher.panels import ARROWS, PANELS, Sizes
 from swarm.launcher.view import Reporter
 
 
@@ -176,11 +177,10 @@ def test_every_panel_is_on_screen_and_no_line_is_wider_than_the_terminal(mission
         assert f"─ {title}" in shown, (title, shown)
     assert "health" in lines[0] or "late" in lines[0]
     assert "PAUSED" in shown and "OVERRIDE" in shown and "HOLD" in shown
-    arena = shown[: shown.index("─ robots")]
+    grid = shown[shown.index("─ arena") : shown.index(" robot 0 ")]  # the arena's cells, above its legend
     if model.mission.goal is not None:
-        assert "G" in arena.replace("G goal", "")  # the goal drawn, not only named in the legend
-    assert all(str(i) in arena for i in range(5))  # every robot's id beside it
-    assert shown.count("→") >= 1 and "legend" not in shown  # the legend is in words
+        assert "G" in grid  # the goal drawn (no robot on it here)
+    assert all(re.search(f"[{ARROWS}]{i}", grid) for i in range(5)), grid  # every robot, its id beside it
 
 
 def test_full_behavior_names_where_the_terminal_has_room_initials_where_not():
@@ -218,3 +218,13 @@ def test_the_view_does_not_move_as_figures_come_and_go():
         console.print(reporter.render(status, _team_env(5, tick, 1.0 + 0.01 * tick), alive, (100, 30)))
         frames.append(console.export_text())
     assert "—" in frames[0] and corners(frames[0]) == corners(frames[1])
+
+
+def test_a_robot_on_the_goal_does_not_hide_it():
+    model = make_model("box")
+    reporter = Reporter(model, live=False, quiet=True)
+    env = _team_env(5, 10, 0.7)
+    env["poses"][0] = [model.mission.goal.real, model.mission.goal.imag, 0.0]
+    grid = reporter.view._arena(env, _status(), Sizes.of(model, 100, 30)).renderable
+    on_goal = [span for span in grid.spans if "on dark_goldenrod" in str(span.style)]
+    assert len(on_goal) == 1 and grid.plain[on_goal[0].start] == "→"  # robot 0, drawn on the goal's colour

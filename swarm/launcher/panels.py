@@ -224,7 +224,7 @@ class View:
     def _legend(self, found: bool) -> Text:
         mission = self.model.mission
         legend = Text(no_wrap=True, overflow="crop")
-        legend.append("→", style="bold cyan").append("3 robot, id  ")
+        legend.append("→", style="bold cyan").append("0", style="cyan").append(" robot 0  ")
         legend.append(mission.marker if found else "?", style="bold red" if found else "bold yellow")
         legend.append(f" {mission.observed or 'object'}" + ("" if found else " not found") + "  ")
         if mission.goal is not None:
