@@ -178,7 +178,7 @@ def test_piped_progress_is_a_line_per_stage_and_train_draws_its_learning_curve(s
     assert "━" not in train.stderr and "…" not in train.stderr
     assert (tmp_path / "curve.png").stat().st_size > 10_000 and "learning curve drawn to curve.png" in train.stderr
     evaluated = subprocess.run(
-        [*SWARM, "eval", "--mission", "box", "--policy", str(short_box), "--episodes", "2", "--plot", "e.png"],
+        [*SWARM, "eval", "--policy", str(short_box), "--episodes", "2", "--plot", "e.png"],  # the mission: the policy's
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )  # fmt: skip
     assert evaluated.returncode == 0, evaluated.stderr

@@ -29,6 +29,9 @@ err = Console(stderr=True)
 MissionOpt = typer.Option(
     ..., "--mission", "-m", help="convoy, box, search, or a mission's .py file (docs/missions.md)"
 )
+PolicyMissionOpt = typer.Option(
+    None, "--mission", "-m", help="convoy, box, search, or a mission's .py file (default: the --policy's)"
+)
 
 
 RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")

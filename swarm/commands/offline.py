@@ -12,11 +12,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from swarm import config, policy_file
+from swarm import policy_file
 from swarm.commands.common import (
     ConfigOpt,
     Meter,
     MissionOpt,
+    PolicyMissionOpt,
     RobotsOpt,
     SeedOpt,
     TrainEpisodesOpt,
@@ -141,7 +142,7 @@ def _counter(meter: Meter, policies: list, episodes: int) -> Callable[[EpisodeRe
 
 
 def evaluate_command(
-    mission: str = MissionOpt,
+    mission: str | None = PolicyMissionOpt,
     policy: Path | None = typer.Option(None, "--policy", help="policy file (default: train one first)"),
     episodes: int = typer.Option(50, "--episodes", help="evaluation episodes per policy"),
     seed: int = typer.Option(0, "--seed", help="evaluation seed (its episodes are never used in training)"),
@@ -159,13 +160,13 @@ def evaluate_command(
 ) -> None:
     """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5)."""
     check_run(episodes, 1, seed, train_episodes)
-    plot_path = Path(f"{config.use_mission(mission)}-eval.png") if plot_path is None else plot_path
+    trained, model = policy_or_model(mission, policy, config_file, robots)  # the files read: no work yet
+    plot_path = Path(f"{model.mission.name}-eval.png") if plot_path is None else plot_path
     timeline_path, trajectory_path = sequence_plot_paths(plot_path)
     for path in (plot_path, timeline_path, trajectory_path):
         check_output(path, "--plot")
     if record is not None:
         check_record_dir(record, "--record")
-    trained, model = policy_or_model(mission, policy, config_file, robots)
     if trained is None:
         trained = train_first(model, train_episodes, json_out, "no --policy given: training one first")
     start = time.perf_counter()
