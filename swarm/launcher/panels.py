@@ -30,6 +30,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
+from swarm.evaluation import label
 from swarm.model import Model
 
 FULL_WIDTH, FULL_HEIGHT = 120, 36  # from these the view has room for every column, full names, a legend
@@ -57,10 +58,6 @@ def initials(name: str) -> str:
     """A behavior's short name in a narrow Q-table: ``static_formation`` → ``SF``, ``sweep`` → ``SW``."""
     words = name.split("_")
     return "".join(w[0] for w in words).upper() if len(words) > 1 else name[:2].upper()
-
-
-def label(name: str) -> str:
-    return name.replace("_", " ")
 
 
 @dataclass(frozen=True)
