@@ -18,6 +18,7 @@ from swarm.net.session import free_tcp_port
 # thread publishes to it as fast as it can; after half a second the process closes and leaves.
 SCRIPT = """
 import sys, threading, time
+import zenoh
 from swarm import wire
 from swarm.net.process import Participant, joined, leave
 from swarm.net.session import Keys, ZenohOptions
@@ -30,7 +31,10 @@ with joined(ZenohOptions("peer", (), (endpoint,))) as session:
 
     def handle(got):
         handled.append(got)
-        session.get(keys.behavior, lambda reply: None)
+        try:
+            session.get(keys.behavior, lambda reply: None)
+        except zenoh.ZError:  # racing: the session may close under a handler left serving (no mailbox closed)
+            pass
 
     participant.mailbox.serve(handle)
     participant.mailbox.subscribe(session, keys.robot(0, "ping"), "stop")
