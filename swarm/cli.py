@@ -40,10 +40,11 @@ def _say(message: str) -> None:
     err.print(message, markup=False, highlight=False, soft_wrap=True)
 
 
-def main() -> None:
-    """Entry point: run the app, turning every user error into one line and exit code 2."""
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the app on ``argv`` (default: the command line's), turning every user error into one line
+    and exit code 2."""
     try:
-        app(standalone_mode=False)
+        app(args=argv, prog_name="swarm", standalone_mode=False)
     except SwarmError as exc:
         _say(f"swarm: error: {exc}")
         sys.exit(exc.exit_code)

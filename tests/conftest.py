@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import os
+import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import uuid
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +93,39 @@ def rng() -> np.random.Generator:
 
 
 # --- for the emulator's tests ----------------------------------------------------------
+
+
+def until(test, timeout: float, what: str):
+    """``test()``'s first true value, asked until it has one; fails the test, saying ``what`` did not happen, after
+    ``timeout`` s (a bound on a hang, generous: the machine may be busy)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = test()
+        if value:
+            return value
+        time.sleep(0.05)  # how often to ask
+    raise AssertionError(f"{what} within {timeout:g} s")
+
+
+def subscribed(session, key: str, timeout: float = 30.0) -> None:
+    """Until ``session`` knows of a subscriber on ``key`` elsewhere (zenoh's matching status of a publisher of
+    ours): a put from it then reaches that subscriber."""
+    matched = threading.Event()
+    publisher = session.declare_publisher(key)
+    listener = publisher.declare_matching_listener(lambda status: status.matching and matched.set())
+    try:
+        if publisher.matching_status.matching:
+            matched.set()
+        assert matched.wait(timeout), f"no subscriber on {key} within {timeout:g} s"
+    finally:
+        listener.undeclare()
+        publisher.undeclare()
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def namespace() -> str:
@@ -169,6 +206,52 @@ def engine_episode(policy: Path, seed: int) -> tuple[np.ndarray, float]:
     engine = Engine(model, batch=1, record=True)
     result = engine.run([Job(episode_seed(seed, EVAL_STREAM, 0), loaded.policy.episode, 0)])[0]
     return np.array(engine.traces[0].poses), result.ret
+
+
+@dataclass
+class Ran:
+    """What a command did: its exit code and what it printed."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def swarm_here(*args: str, cwd: Path | None = None) -> Ran:
+    """``swarm ARGS`` run in the test's own process (``swarm.cli.main``), in ``cwd``: for the command line's
+    refusals, which end before any work, without paying an interpreter's start for each. The temporary folder is
+    ``cwd``'s ``tmp`` if there is one (what a refused run must leave empty)."""
+    from swarm.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here, temp = os.getcwd(), tempfile.tempdir
+    code = 0
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+            if (cwd / "tmp").is_dir():
+                tempfile.tempdir = str(cwd / "tmp")
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main(list(args))
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    finally:
+        os.chdir(here)
+        tempfile.tempdir = temp
+    return Ran(code, out.getvalue(), err.getvalue())
+
+
+def assert_refused(done: Ran, message: str) -> str:
+    """A refusal: exit 2, one line on stderr naming ``message``, no traceback, and no process started."""
+    import psutil
+
+    assert done.returncode == 2, (done.returncode, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("swarm: error: ") and message in lines[0], done.stderr
+    assert "Traceback" not in done.stderr + done.stdout
+    assert psutil.Process().children() == [], "a refused command started a process"
+    return lines[0]
 
 
 class Children:

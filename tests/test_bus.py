@@ -70,8 +70,10 @@ def convoy_policy(policies):
 
 
 @pytest.mark.parametrize("mission", ["box", "convoy"])
-def test_a_lockstep_episode_is_the_engines_bit_for_bit(mission, policies):
-    loaded, model = policy_file.load(policies[mission])
+def test_a_lockstep_episode_is_the_engines_bit_for_bit(mission, box_policy, convoy_policy):
+    """Two episodes (the reset between them too): the box's to the goal, the convoy's short ones with a switch
+    every few seconds."""
+    loaded, model = {"box": box_policy, "convoy": convoy_policy}[mission]
     bus, ticks = bus_run(loaded.policy, model, seed=7, episodes=2)
     expected, returns = engine_run(loaded.policy, model, seed=7, episodes=2)
     for e in range(2):

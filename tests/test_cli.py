@@ -1,16 +1,20 @@
-"""The command line, run as a real process: it trains, evaluates, and refuses bad input in one line."""
+"""The command line: it trains, evaluates, and refuses bad input in one line.
+
+The exit-code contract is held once through the installed command as a real process (the training fixture, a
+refusal); every other case runs ``swarm.cli.main`` in the test's own process, the same code without an
+interpreter's start.
+"""
 
 from __future__ import annotations
 
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-SWARM = [sys.executable, "-m", "swarm.cli"]
+from conftest import SWARM, assert_refused, swarm_here
 
 
 def swarm(*args: str, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -21,7 +25,7 @@ def swarm(*args: str, cwd: Path, timeout: float = 240) -> subprocess.CompletedPr
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
-    """A small convoy policy trained through the command line."""
+    """A small convoy policy trained through the installed command, a real process: exit 0, a line, a file."""
     where = tmp_path_factory.mktemp("trained")
     done = swarm("train", "--mission", "convoy", "--episodes", "40", "--seed", "1", "--out", "convoy.json", cwd=where)
     assert done.returncode == 0, done.stderr
@@ -37,8 +41,14 @@ def test_train_writes_a_policy_file(trained):
     assert not [p for p in trained.parent.iterdir() if p.name.endswith(".tmp")]
 
 
+def test_a_refusal_through_the_installed_command_is_one_line_and_exit_2(tmp_path):
+    done = swarm("train", "--mission", "dance", "--out", "keep.json", cwd=tmp_path, timeout=120)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "unknown mission 'dance'" in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_eval_json_has_the_documented_shape(trained, tmp_path):
-    done = swarm(
+    done = swarm_here(
         "eval",
         "--mission",
         "convoy",
@@ -67,7 +77,7 @@ def test_eval_json_has_the_documented_shape(trained, tmp_path):
 
 
 def test_eval_table_names_every_policy(trained, tmp_path):
-    done = swarm("eval", "--mission", "convoy", "--policy", str(trained), "--episodes", "2", cwd=tmp_path)
+    done = swarm_here("eval", "--mission", "convoy", "--policy", str(trained), "--episodes", "2", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     for name in ("trained", "random", "adhoc", "single:leader_follower:tuned", "ρ ="):
         assert name in done.stdout
@@ -80,15 +90,10 @@ def _bad(tmp_path: Path, *args: str, files: dict[str, str] | None = None) -> str
     sentinel = tmp_path / "keep.json"
     sentinel.write_text("precious")
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
-    done = swarm(*args, cwd=tmp_path, timeout=60)
-    assert done.returncode == 2, (done.returncode, done.stderr)
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1, done.stderr
-    assert lines[0].startswith("swarm: error: ")
-    assert "Traceback" not in done.stderr + done.stdout
+    line = assert_refused(swarm_here(*args, cwd=tmp_path), "")
     after = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
     assert after == before  # nothing written, nothing overwritten
-    return lines[0]
+    return line
 
 
 def test_unknown_mission(tmp_path):
@@ -231,9 +236,9 @@ def test_a_coordinator_plan_round_trips_and_a_bad_one_is_a_one_line_error(traine
     assert back.spec == plan.spec and back.policy == trained.resolve() and back.checkpoint is None
     policy, learning = back.start()
     assert learning is None and policy is not None
-    done = swarm("coordinator", "--run", "run.json", "--episodes", "2", cwd=tmp_path)
-    assert done.returncode == 2 and "--run holds the whole run" in done.stderr
+    assert_refused(
+        swarm_here("coordinator", "--run", "run.json", "--episodes", "2", cwd=tmp_path), "--run holds the whole run"
+    )
     (tmp_path / "bad.json").write_text('{"run": "zz", "policy": null}')
-    done = swarm("coordinator", "--run", "bad.json", cwd=tmp_path)
-    assert done.returncode == 2 and done.stderr.startswith("swarm: error: --run bad.json: not a run plan")
-    assert len(done.stderr.strip().splitlines()) == 1
+    line = assert_refused(swarm_here("coordinator", "--run", "bad.json", cwd=tmp_path), "")
+    assert line.startswith("swarm: error: --run bad.json: not a run plan")

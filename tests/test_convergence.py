@@ -18,6 +18,8 @@ from swarm.behaviors import BEHAVIORS
 from swarm.engine import CONVERGED, Engine, Job, episode_seed
 from swarm.policies import Decision, EpisodePolicy
 
+pytestmark = pytest.mark.claims
+
 SEEDS = 40
 TARGET = 0.95
 # Where the target is missed (docs/benchmarks.md says why), the rates measured, per θ across Θ. The runs are

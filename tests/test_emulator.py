@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -16,15 +15,18 @@ import pytest
 from conftest import (
     SWARM,
     Children,
+    SwarmWatch,
+    assert_refused,
     assert_the_engines_episode,
     engine_episode,
     last_json,
     leftovers,
     lockstep_box,
     namespace,
+    swarm_here,
     swarm_up,
 )
-from swarm.net.session import free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
 def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess:
@@ -73,6 +75,7 @@ def test_lockstep_poses_equal_the_engine_tick_by_tick(policies, tmp_path):
     assert summary["successes"] == ticks[-1]["reached"] == 1
 
 
+@pytest.mark.process
 def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
     """`swarm agent --ids` hosts robots 2-4 in one process beside single ones: the same poses."""
     ns, port = namespace(), free_tcp_port()
@@ -84,8 +87,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
                 ns, policies["box"], 7, "--listen", endpoint, "--remote-agents", "2-4", "--record", str(record)
             )
         )
-        time.sleep(1.0)
-        agents = children.start(
+        agents = children.start(  # it waits for the router to be up (--wait, 60 s)
             [*SWARM, "agent", "--ids", "2-4", "--mode", "client", "--connect", endpoint, "--namespace", ns]
         )
         out, err = proc.communicate(timeout=120)
@@ -130,10 +132,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
     ],
 )
 def test_bad_options_are_one_line_errors(args, message, policies):
-    args = [a.format(box=policies["box"]) for a in args]
-    done = subprocess.run([*SWARM, *args], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
-    assert done.returncode == 2
-    assert done.stderr.strip().count("\n") == 0 and message in done.stderr, done.stderr
+    assert_refused(swarm_here(*[a.format(box=policies["box"]) for a in args]), message)
 
 
 def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
@@ -184,19 +183,22 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
     assert leftovers(ns) == []
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("signal_name, group", [("SIGTERM", False), ("SIGINT", True)])
 def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, policies):
     """SIGINT or SIGTERM to the launcher, or SIGINT to its whole process group (a terminal's Ctrl-C)."""
     import os
     import signal as signals
 
-    ns = namespace()
+    ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
+    argv = [*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy", str(policies["convoy"]), "--json"]
     with Children() as children:
-        proc = children.start(
-            [*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy", str(policies["convoy"]), "--json"],
-            new_session=group,
-        )
-        time.sleep(6.0)  # started, and running in real time
+        proc = children.start([*argv, "--listen", endpoint], new_session=group)
+        # Running in real time: the world's first tick (the launcher's handlers are in place before any child).
+        with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
+            watch = SwarmWatch(session, Keys(ns))
+            watch.wait_for(lambda w: len(w.envs) > 0, 120)
+            watch.close()
         if group:
             os.killpg(proc.pid, signals.SIGINT)
         else:
@@ -213,6 +215,7 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
     assert leftovers(ns) == []
 
 
+@pytest.mark.process
 def test_every_episode_of_a_long_run_reaches_the_summary(tmp_path):
     """More episodes than the status carries (200): `--json` and the table have them all, the coordinator's own
     account (issue 12: the summary used to stop at the status's last 200). Episodes of 0.1 s keep it short."""

@@ -113,20 +113,14 @@ def test_the_engine_waits_for_a_decision_left_for_later_and_the_episode_is_uncha
         def interval_ended(self, *args):
             self.inner.interval_ended(*args)
 
-    later: dict[int, Later] = {}
-
-    def make(i):
-        def policy(rng):
-            later[i] = Later(loaded.policy.episode(rng))
-            return later[i]
-
-        return policy
-
     engine, results = Engine(model, 3), []
-    for waiting in engine.steps([Job(j.seed, make(j.index), j.index) for j in jobs], results):
+    for waiting in engine.steps(
+        [Job(j.seed, lambda rng: Later(loaded.policy.episode(rng)), j.index) for j in jobs], results
+    ):
         for b in waiting:
-            index = engine._job(b).index
-            engine.coordinator.resolve(b, later[index].inner.decide(*later[index].asked))
+            later = engine.coordinator.policies[b]  # the team's own policy, which asked
+            assert isinstance(later, Later)
+            engine.coordinator.resolve(b, later.inner.decide(*later.asked))
     assert {r.index: (r.ret, r.steps, r.intervals) for r in results} == {
         i: (r.ret, r.steps, r.intervals) for i, r in at_once.items()
     }

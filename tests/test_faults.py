@@ -24,12 +24,15 @@ from conftest import (
     SWARM,
     Children,
     SwarmWatch,
+    assert_refused,
     assert_the_engines_episode,
     last_json,
     leftovers,
     lockstep_box,
     namespace,
+    swarm_here,
     swarm_up,
+    until,
 )
 from swarm import config, policy_file
 from swarm.model import Model
@@ -59,6 +62,15 @@ def robot_process(ns: str, robot: int) -> int:
     return process_of(ns, "agent", "--ids", str(robot))
 
 
+def robot_process_or_none(ns: str, robot: int) -> int | None:
+    """:func:`robot_process`, or None while there is none."""
+    try:
+        return robot_process(ns, robot)
+    except AssertionError:
+        return None
+
+
+@pytest.mark.process
 def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(policies, tmp_path):
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -67,7 +79,6 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
         up = children.start(
             lockstep_box(ns, policies["box"], 7, "--listen", endpoint, "--record", str(record), "--json")
         )
-        time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             mid = threading.Event()
             sub = session.declare_subscriber(
@@ -84,6 +95,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     assert leftovers(ns) == []
 
 
+@pytest.mark.process
 def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies):
     """It asks the coordinator for the behavior it missed and commands again under the current epoch."""
     ns, port = namespace(), free_tcp_port()
@@ -103,7 +115,6 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
                 "--json",
             )
         )
-        time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             latest: dict = {}
             commanded = threading.Event()
@@ -120,11 +131,11 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
                 session.declare_subscriber(keys.status, on_status),
                 session.declare_subscriber(keys.robot(1, "cmd"), on_cmd),
             ]
-            deadline = time.monotonic() + 60
-            while latest.get("alive", {}).get("robots") != [0, 1, 2, 3, 4] and time.monotonic() < deadline:
-                time.sleep(0.05)
-            os.kill(robot_process(ns, 1), signal.SIGKILL)
-            time.sleep(0.3)
+            until(lambda: latest.get("alive", {}).get("robots") == [0, 1, 2, 3, 4], 60, "the swarm was never up")
+            killed = robot_process(ns, 1)
+            os.kill(killed, signal.SIGKILL)
+            # From the restarted process on (the launcher starts it again), no command can be the killed one's.
+            until(lambda: robot_process_or_none(ns, 1) not in (None, killed), 60, "robot 1 was never restarted")
             latest["restarted"] = True
             assert commanded.wait(20), "the restarted robot never commanded under the running behavior"
             for sub in subs:
@@ -136,6 +147,7 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
     assert leftovers(ns) == []
 
 
+@pytest.mark.process
 def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_progress(tmp_path):
     """`swarm up --learn`, its coordinator killed with SIGKILL in episode 1 of 3; `--resume` runs episodes 1 and 2,
     and the learned Q-table is the engine's after 3 uninterrupted episodes (one actor). Episodes of 8 s (243
@@ -168,7 +180,6 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
                 str(short),
             ]
         )
-        time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             mid = threading.Event()
             sub = session.declare_subscriber(
@@ -214,18 +225,13 @@ def test_resuming_from_a_corrupt_checkpoint_is_a_one_line_error_and_the_file_is_
         "wrong shape": good.replace('"q": [', '"q": [[1.0], ', 1),
     }[damage]
     checkpoint.write_text(bad)
-    done = subprocess.run(
-        [*SWARM, "up", "--mission", "box", "--learn", "--resume", "--checkpoint", str(checkpoint)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        stdin=subprocess.DEVNULL,
+    line = assert_refused(
+        swarm_here("up", "--mission", "box", "--learn", "--resume", "--checkpoint", str(checkpoint)), "cannot resume"
     )
-    assert done.returncode == 2
-    assert done.stderr.strip().count("\n") == 0 and "cannot resume" in done.stderr and "left as it is" in done.stderr
-    assert checkpoint.read_text() == bad
+    assert "left as it is" in line and checkpoint.read_text() == bad
 
 
+@pytest.mark.process
 def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
     """Robot 3 killed and started again by hand 4 s later (no launcher to restart it): the world holds the
     lockstep episode meanwhile, past a 2 s lockstep timeout; the status says whom it waits for, the episode ends,
@@ -270,7 +276,7 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
             killed = time.monotonic()
             watch.wait_for_status(lambda s: s["waiting"] == ["robot 3"], 5)
             seen = time.monotonic()
-            time.sleep(4.0)
+            time.sleep(4.0)  # a window to see the world hold its tick (an absence is watched for a while)
             held = [m["tick"] for t, m in watch.envs if t > seen + 0.2]
             assert len(set(held)) <= 1, f"the world went on without robot 3: ticks {held[:10]}"
             assert procs[1].poll() is None, "the world gave up waiting"
@@ -294,6 +300,7 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
     assert leftovers(ns) == []
 
 
+@pytest.mark.load
 def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(policies, tmp_path):
     """`--drop 0.1 --delay 20 --jitter 5` in real time: every odometry → command round trip at the world takes
     two impaired hops (≥ 30 ms, against a few ms unimpaired), commands go missing, and the episode still ends."""
@@ -340,6 +347,7 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
     assert leftovers(ns) == []
 
 
+@pytest.mark.process
 def test_with_degrade_a_lost_robot_is_left_out_and_the_rest_carry_on(policies, tmp_path):
     """`--degrade`, real time: robot 3 killed at tick 100 (no launcher to restart it). The run does not pause:
     within a tick of the loss the coordinator rebuilds the running behavior's graph for robots 0, 1, 2 and 4 (a new

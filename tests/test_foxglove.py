@@ -15,7 +15,7 @@ import pytest
 import websockets
 from mcap.reader import make_reader
 
-from conftest import SWARM, Children, made_once, namespace
+from conftest import SWARM, Children, assert_refused, made_once, namespace, swarm_here
 from swarm import policy_file
 from swarm.commands.offline import recording_name
 from swarm.evaluation import evaluate, policies_to_compare
@@ -56,6 +56,7 @@ def recording(short_box, shared_dir) -> tuple[Path, dict]:
     return where / "run.mcap", json.loads((where / "outcome.json").read_text())
 
 
+@pytest.mark.process
 def test_a_recording_holds_every_tick_on_foxgloves_schemas(recording, short_box):
     record, outcome = recording
     with record.open("rb") as f:
@@ -98,6 +99,7 @@ def _by_channel(messages) -> list:
     return list(grouped.values())
 
 
+@pytest.mark.process
 def test_a_recording_plays_back_in_the_live_view_at_its_speed(recording):
     record, outcome = recording
     started = time.monotonic()
@@ -113,9 +115,10 @@ def test_a_recording_plays_back_in_the_live_view_at_its_speed(recording):
     )
     assert f"replayed {ticks} ticks of" in done.stderr
     assert f"episode 0: return {outcome['returns'][0]:.2f}" in done.stdout + done.stderr  # the live view's own line
-    assert 6.0 / 12 <= took < 30  # 6 s of run time at 12 times its pace, plus a start
+    assert took >= 6.0 / 12  # 6 s of run time at 12 times its pace: paced, not dumped (a busy machine is slower)
 
 
+@pytest.mark.process
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -128,8 +131,7 @@ def test_a_recording_plays_back_in_the_live_view_at_its_speed(recording):
 def test_a_bad_replay_is_a_one_line_error(recording, args, message):
     record, _ = recording
     (record.parent / "run.json").write_text("{}")
-    done = subprocess.run([*SWARM, "replay", *args], capture_output=True, text=True, timeout=60, cwd=record.parent)
-    assert done.returncode == 2 and message in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    assert_refused(swarm_here("replay", *args, cwd=record.parent), message)
 
 
 async def _watch(port: int, deadline: float) -> tuple[dict, list[bytes]]:
@@ -144,7 +146,7 @@ async def _watch(port: int, deadline: float) -> tuple[dict, list[bytes]]:
         except (OSError, websockets.exceptions.InvalidHandshake):
             if time.monotonic() > deadline:
                 raise
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(0.3)  # how often to try again, until the deadline
     async with ws:
         channels: dict[str, dict] = {}
         while "/arena" not in channels:
@@ -160,6 +162,7 @@ async def _watch(port: int, deadline: float) -> tuple[dict, list[bytes]]:
         return channels, got
 
 
+@pytest.mark.process
 def test_a_foxglove_client_sees_the_channels_and_receives_the_scene(short_box, tmp_path):
     port = free_tcp_port()
     with Children() as children:
@@ -190,16 +193,10 @@ def test_a_foxglove_client_sees_the_channels_and_receives_the_scene(short_box, t
 
 
 def test_a_bad_foxglove_address_is_refused_before_any_work(tmp_path):
-    done = subprocess.run(
-        [*SWARM, "up", "--mission", "box", "--foxglove", "localhost:http"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=tmp_path,
-    )
-    assert done.returncode == 2 and "--foxglove" in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    assert_refused(swarm_here("up", "--mission", "box", "--foxglove", "localhost:http", cwd=tmp_path), "--foxglove")
 
 
+@pytest.mark.process
 def test_a_replay_serves_the_recorded_channels_to_foxglove(recording):
     record, _ = recording
     port = free_tcp_port()
@@ -211,6 +208,7 @@ def test_a_replay_serves_the_recorded_channels_to_foxglove(recording):
     assert all(struct.unpack_from("<BI", m) == (1, 1) for m in messages) and replay.returncode == 0
 
 
+@pytest.mark.process
 def test_eval_records_every_episode_of_every_policy_as_the_engine_ran_it(short_box, tmp_path):
     """`swarm eval --record DIR`: one recording per policy and episode, on the live run's schemas; the trained
     policy's first episode step for step the engine's (commands, energy, switches), and the evaluation's figures

@@ -22,6 +22,8 @@ from conftest import Children, assert_the_engines_episode, last_json, leftovers,
 from swarm import policy_file, wire
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
+pytestmark = pytest.mark.process
+
 N = 5
 PAYLOADS = 10_000
 QUERIES = 300
@@ -194,7 +196,6 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
         proc = children.start(
             lockstep_box(ns, cyclic_only, SEED, "--listen", endpoint, "--json", "--record", str(record))
         )
-        time.sleep(1.0)
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             ticks: list[int] = []
             rings: set[tuple] = set()
@@ -227,7 +228,7 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
                 for q in range(QUERIES * 500 // PAYLOADS):  # queries with garbage in them, to every queryable
                     key = [keys.run, keys.behavior, keys.robot(q % N, "state")][q % 3]
                     session.get(key, lambda reply: None, payload=payloads[a + q][2], timeout=2.0)
-                time.sleep(0.02)
+                time.sleep(0.02)  # the sender's pace: bursts of 500 over the run's ticks, not a wait
             fuzzed_until = ticks[-1]
             # Keep the session open until the run is over: closing it may drop puts still queued.
             out, err = proc.communicate(timeout=240)

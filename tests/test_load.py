@@ -27,6 +27,8 @@ from swarm.model import Model
 from swarm.policies import ParameterStore, TrainedPolicy
 from swarm.policy_file import PolicyFile
 
+pytestmark = pytest.mark.load
+
 HOGS = 4  # processes spinning on 2 cores: each core shared three ways before the swarm asks for any
 EPISODE = 8.0  # s of simulated time per episode (243 ticks): long enough for the formation to press together
 GROUPS = ((5, 10), (20,))  # teams run at once, then the next group (35 robots beside the hogs starve every one)

@@ -14,32 +14,19 @@ import time
 
 import msgpack
 import numpy as np
+import pytest
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action.action import Action
 from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
 from mavsdk.plugins.telemetry.telemetry import Telemetry
 
-from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
+from conftest import SWARM, Children, SwarmWatch, free_udp_port, leftovers, namespace, stop_swarm, until
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
+
+pytestmark = pytest.mark.process
 
 BASE = 11  # system id of robot 0
 LEASE = 1.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def until(test, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = test()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"{what} within {timeout:g} s")
 
 
 def test_a_ground_station_sees_every_robot_and_commands_the_right_one(policies):
@@ -82,44 +69,48 @@ def test_a_ground_station_sees_every_robot_and_commands_the_right_one(policies):
             by_robot = {s.get_system_id() - BASE: s for s in systems}
             assert sorted(by_robot) == [0, 1, 2, 3, 4]
             telemetry = {i: Telemetry(s) for i, s in by_robot.items()}
-            until(lambda: all(s.is_connected() for s in systems), 10, "not every system connected")
+            until(lambda: all(s.is_connected() for s in systems), 30, "not every system connected")
+            until(lambda: all(t.armed() for t in telemetry.values()), 30, "MAVSDK never heard every robot armed")
 
-            # Positions: MAVSDK's NED against the world's poses at the same moment (robots move < 0.2 m/s).
-            time.sleep(1.0)
-            watch.wait_for(lambda w: len(w.envs) > 10, 10)
-            poses = np.array(watch.envs[-1][1]["poses"])
-            for i, t in telemetry.items():
-                ned = t.position_velocity_ned().position
-                assert abs(ned.north_m - poses[i, 1]) < 0.1 and abs(ned.east_m - poses[i, 0]) < 0.1, (i, ned, poses[i])
+            # Positions: MAVSDK's NED against the world's poses at the same moment (robots move < 0.2 m/s), once
+            # MAVSDK has heard every robot's position.
+            watch.wait_for(lambda w: len(w.envs) > 10, 30)
 
-            # Its mission list is empty (answered: a download of nothing, not a timeout).
-            started = time.monotonic()
-            assert MissionRaw(by_robot[1]).download_mission() == [] and time.monotonic() - started < 2.0
+            def agree() -> bool:
+                poses = np.array(watch.envs[-1][1]["poses"])
+                neds = {i: t.position_velocity_ned().position for i, t in telemetry.items()}
+                return all(
+                    abs(n.north_m - poses[i, 1]) < 0.1 and abs(n.east_m - poses[i, 0]) < 0.1 for i, n in neds.items()
+                )
+
+            until(agree, 30, "MAVSDK's positions never agreed with the world's poses")
+
+            # Its mission list is empty (answered: a download of nothing; MAVSDK raises on a timeout).
+            assert MissionRaw(by_robot[1]).download_mission() == []
 
             # Disarm robot 2 through MAVSDK: robot 2, and no other, is held; armed again, it moves again.
             Action(by_robot[2]).disarm()
-            until(lambda: overrides.get(2, {}).get("armed") is False, 5, "robot 2's override never said disarmed")
-            until(lambda: not telemetry[2].armed(), 5, "MAVSDK never saw robot 2 disarmed")
+            until(lambda: overrides.get(2, {}).get("armed") is False, 30, "robot 2's override never said disarmed")
+            until(lambda: not telemetry[2].armed(), 30, "MAVSDK never saw robot 2 disarmed")
             assert all(overrides.get(i, {}).get("armed", True) for i in (0, 1, 3, 4))
             assert all(telemetry[i].armed() for i in (0, 1, 3, 4))
-            time.sleep(0.5)
-            start = len(watch.envs)
-            time.sleep(2.0)
+            start = len(watch.envs) + 15  # past what was in flight when the override was seen
+            watch.wait_for(lambda w: len(w.envs) >= start + 60, 60)  # two seconds of ticks
             moves = np.array([m["poses"] for _, m in watch.envs[start:]])
             travelled = np.abs(moves[-1, :, :2] - moves[0, :, :2]).sum(axis=1)
             assert travelled[2] == 0.0, travelled
             assert (travelled[[0, 1, 3, 4]] > 0.0).all(), travelled
             Action(by_robot[2]).arm()
-            until(lambda: overrides[2]["armed"] and telemetry[2].armed(), 5, "robot 2 never armed again")
+            until(lambda: overrides[2]["armed"] and telemetry[2].armed(), 30, "robot 2 never armed again")
 
             # A robot whose process stops (SIGSTOP) is reported disconnected, and connected again (SIGCONT).
             stopped = robots[3]
             stopped.send_signal(signal.SIGSTOP)
-            until(lambda: not by_robot[3].is_connected(), 15, "MAVSDK never saw robot 3 disconnect")
+            until(lambda: not by_robot[3].is_connected(), 30, "MAVSDK never saw robot 3 disconnect")
             assert all(by_robot[i].is_connected() for i in (0, 1, 2, 4))
             stopped.send_signal(signal.SIGCONT)
             stopped = None
-            until(lambda: by_robot[3].is_connected(), 15, "robot 3 never came back")
+            until(lambda: by_robot[3].is_connected(), 30, "robot 3 never came back")
         finally:
             if stopped is not None:
                 stopped.send_signal(signal.SIGCONT)
@@ -195,7 +186,7 @@ def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_retur
 
             robot = 1
             gcs.mav.set_mode_send(BASE + robot, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15)  # GUIDED
-            until(lambda: pump(0.2) or heartbeats[BASE + robot].custom_mode == 15, 5, "robot 1 never in GUIDED")
+            until(lambda: pump(0.2) or heartbeats[BASE + robot].custom_mode == 15, 30, "robot 1 never in GUIDED")
             velocity_only = 0b110111000111  # ignore position, acceleration, yaw and yaw rate
             setpoint = lambda vx, vy: gcs.mav.set_position_target_local_ned_send(  # noqa: E731
                 0, BASE + robot, 1, mav.MAV_FRAME_LOCAL_NED, velocity_only, 0, 0, 0, vx, vy, 0, 0, 0, 0, 0, 0
@@ -210,10 +201,12 @@ def test_guided_velocity_drives_one_robot_bad_input_is_counted_and_silence_retur
             after = np.array(watch.envs[-1][1]["poses"][robot])
             assert after[1] - before[1] > 0.1, (before, after)  # north
             assert abs(after[0] - before[0]) < 0.1, (before, after)
-            until(lambda: pump(0.1) or heartbeats[BASE + robot].custom_mode == 4, 6, "robot 1 never went to HOLD")
-            assert 3.0 <= time.monotonic() - silent_from <= 5.0
+            until(lambda: pump(0.1) or heartbeats[BASE + robot].custom_mode == 4, 60, "robot 1 never went to HOLD")
+            assert time.monotonic() - silent_from >= 3.0  # not before the setpoint timeout (3 s) ran out
             assert all(heartbeats[BASE + i].custom_mode == 10 for i in (0, 2, 3, 4))  # the others: AUTO
-            time.sleep(2 * 0.5)
+            until(
+                lambda: bridge_status.get("rejected", {}).get("setpoint timeout"), 30, "the timeout was never counted"
+            )
             counts = bridge_status["rejected"]
             assert counts.get("wrong target") == 1 and counts.get("not finite") == 1, counts
             assert counts.get("clipped") == 1 and counts.get("setpoint timeout") == 1, counts

@@ -17,9 +17,8 @@ import time
 import MAVProxy  # noqa: E402,F401  (installed by the test command: pip install --no-deps MAVProxy)
 import msgpack
 import numpy as np
-from test_mavlink_gcs import free_udp_port, until
 
-from conftest import SWARM, Children, SwarmWatch, leftovers, namespace, stop_swarm
+from conftest import SWARM, Children, SwarmWatch, free_udp_port, leftovers, namespace, stop_swarm, until
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 PASSPHRASE = "swarm-test-passphrase"
@@ -80,25 +79,24 @@ def test_mavproxy_drives_the_robot_it_names_and_its_unsigned_arm_is_refused(poli
             type_(f"signing key {PASSPHRASE}")
             type_("vehicle 3")
             type_("disarm")
-            until(lambda: robot(2).get("armed") is False, 10, "robot 2 never disarmed")
+            until(lambda: robot(2).get("armed") is False, 30, "robot 2 never disarmed")
             assert all(robot(i)["armed"] for i in (0, 1, 3, 4))
 
             type_("signing disable")
             before = counts().get("unsigned", 0)
             type_("arm throttle")
-            until(lambda: counts().get("unsigned", 0) > before, 10, "the unsigned arm was never counted")
-            time.sleep(1.0)
+            until(lambda: counts().get("unsigned", 0) > before, 30, "the unsigned arm was never counted")
             assert robot(2)["armed"] is False  # refused
 
             type_(f"signing key {PASSPHRASE}")
             type_("arm throttle")
-            until(lambda: robot(2).get("armed") is True, 10, "robot 2 never armed again")
+            until(lambda: robot(2).get("armed") is True, 30, "robot 2 never armed again")
             type_("mode GUIDED")
-            until(lambda: robot(2).get("mode") == "guided", 10, "robot 2 never in GUIDED")
+            until(lambda: robot(2).get("mode") == "guided", 30, "robot 2 never in GUIDED")
             start = np.array(watch.envs[-1][1]["poses"][2])
             for _ in range(10):  # 2 s of 0.15 m/s forward, sooner than the 3 s timeout each
                 type_("velocity 0.15 0 0")
-                time.sleep(0.2)
+                time.sleep(0.2)  # the operator's pace: 5 Hz
             end = np.array(watch.envs[-1][1]["poses"][2])
             assert np.hypot(*(end[:2] - start[:2])) > 0.1, (start, end)
             assert robot(2)["mode"] == "guided"

@@ -15,7 +15,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import swarm.envs
-from conftest import made_once
+from conftest import assert_refused, made_once, swarm_here
 from swarm import config
 from swarm.missions import Mission, mission_class
 
@@ -51,6 +51,7 @@ def rally(shared_dir) -> Path:
     return shared_dir / "rally"
 
 
+@pytest.mark.process
 def test_a_mission_from_a_file_trains_and_evaluates(rally):
     data = json.loads((rally / "rally.policy.json").read_text())
     assert data["mission"] == "rally" and data["mission_file"] == str(rally / "rally.py")
@@ -65,6 +66,7 @@ def test_a_mission_from_a_file_trains_and_evaluates(rally):
     assert (rally / "rally-eval.png").is_file()  # named after the mission, not the file's path
 
 
+@pytest.mark.process
 def test_a_mission_from_a_file_runs_in_the_emulator_from_its_policy_alone(rally):
     """`swarm up --policy` finds the mission's file from the policy, and every process of the swarm loads it."""
     done = run_swarm(
@@ -75,6 +77,7 @@ def test_a_mission_from_a_file_runs_in_the_emulator_from_its_policy_alone(rally)
     assert outcome["episodes"] == 1 and outcome["collisions"] == 0 and outcome["successes"] is not None
 
 
+@pytest.mark.process
 def test_a_mission_from_a_file_is_a_gymnasium_environment(rally):
     env_id = swarm.envs.register(str(rally / "rally.py"))
     assert env_id == "swarm/Rally-v0" and swarm.envs.register("rally") == env_id
@@ -109,8 +112,6 @@ def _toml(name: str) -> str:
 )
 def test_a_bad_mission_file_is_a_one_line_error_before_any_work(tmp_path, name, code, toml, message):
     path = _mission_file(tmp_path, name, code, toml)
-    done = run_swarm("train", "--mission", str(path), "--episodes", "1", cwd=tmp_path, timeout=60)
-    assert done.returncode == 2 and message in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    assert_refused(swarm_here("train", "--mission", str(path), "--episodes", "1", cwd=tmp_path), message)
     assert not list(tmp_path.glob("*.json"))
-    missing = run_swarm("eval", "--mission", str(tmp_path / "nowhere.py"), cwd=tmp_path, timeout=60)
-    assert missing.returncode == 2 and "no such file" in missing.stderr
+    assert_refused(swarm_here("eval", "--mission", str(tmp_path / "nowhere.py"), cwd=tmp_path), "no such file")

@@ -13,13 +13,14 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 import uuid
 
 import pytest
 
 from conftest import Children, assert_the_engines_episode, last_json, leftovers, lockstep_box
 from swarm.net.session import free_tcp_port
+
+pytestmark = pytest.mark.process
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
@@ -80,7 +81,6 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
                 "--json",
             )
         )
-        time.sleep(1.0)
         before = _received_bytes(netns, device)
         elsewhere = ["ip", "netns", "exec", netns, sys.executable, "-P", "-m", "swarm"]
         remote = [

@@ -10,6 +10,7 @@ import msgpack
 import pytest
 import zenoh
 
+from conftest import subscribed
 from swarm import wire
 from swarm.errors import SwarmError
 from swarm.net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
@@ -45,7 +46,7 @@ def test_payloads_cross_and_garbage_is_counted(endpoint):
     inbox = Mailbox(CTX)
     with router.open(), peer.open() as sender, peer.open() as receiver:
         sub = inbox.subscribe(receiver, keys.all_robots("cmd"), "cmd")
-        time.sleep(0.5)  # let the subscription reach the sender
+        subscribed(sender, keys.robot(0, "cmd"))
         garbage = [
             b"\xc1not msgpack",
             msgpack.packb(
@@ -103,13 +104,20 @@ def test_two_namespaces_never_see_each_other(endpoint):
     with router.open(), peer.open() as a, peer.open() as b:
         mine.subscribe(a, Keys("red").all_robots("cmd"), "cmd")
         theirs.subscribe(b, Keys("blue").all_robots("cmd"), "cmd")
-        time.sleep(0.5)
+        subscribed(b, Keys("red").robot(1, "cmd"))
+        subscribed(a, Keys("blue").robot(0, "cmd"))
         block = zenoh.CongestionControl.BLOCK
         for tick in range(4):
             a.put(Keys("blue").robot(0, "cmd"), _cmd(0, tick), congestion_control=block)
             b.put(Keys("red").robot(1, "cmd"), _cmd(1, tick), congestion_control=block)
-        assert len(_wait_for(mine, 4)) == 4 and len(_wait_for(theirs, 4)) == 4
-        time.sleep(0.2)
+        # Last, each session speaks on its own swarm's key, after what it sent the other's: a message of the other
+        # swarm's that reached a mailbox would be there before this one, delivered in order.
+        a.put(Keys("red").robot(2, "cmd"), _cmd(2, 99), congestion_control=block)
+        b.put(Keys("blue").robot(2, "cmd"), _cmd(2, 99), congestion_control=block)
+        for box, key, sender in ((mine, Keys("red"), 1), (theirs, Keys("blue"), 0)):
+            got = _wait_for(box, 5)
+            expected = [(key.robot(sender, "cmd"), tick) for tick in range(4)] + [(key.robot(2, "cmd"), 99)]
+            assert sorted((k, msg["tick"]) for k, msg in got) == sorted(expected)
         assert mine.get(0.0) is None and theirs.get(0.0) is None  # nothing of the other swarm's
 
 
@@ -129,7 +137,7 @@ def test_a_served_mailbox_hands_good_messages_over_as_they_arrive(endpoint):
     box.serve(handler)
     with router.open(), peer.open() as sender, peer.open() as receiver:
         sub = box.subscribe(receiver, keys.all_robots("cmd"), "cmd")
-        time.sleep(0.5)
+        subscribed(sender, keys.robot(0, "cmd"))
         block = zenoh.CongestionControl.BLOCK
         sender.put(keys.robot(1, "cmd"), _cmd(2, 0), congestion_control=block)  # robot 2 on robot 1's key
         for tick in range(3):

@@ -18,11 +18,16 @@ def _editable() -> bool:
 
 
 def test_every_subpackage_of_the_tree_is_installed():
-    """Each folder with an ``__init__.py`` under swarm/ (and the mapped shells) imports from the installed swarm."""
+    """Each folder with an ``__init__.py`` under swarm/ (and the mapped shells) is in the installed package, and
+    is what ``swarm.<name>`` imports."""
+    if _editable():
+        pytest.skip("an editable install maps the tree; the check is for a real install (CI's)")
     names = [p.parent.name for p in (REPO / "swarm").glob("*/__init__.py")] + ["agents", "world", "coordinator"]
+    installed = {f.as_posix() for f in importlib.metadata.distribution("swarm").files or []}
     for name in names:
-        module = importlib.import_module(f"swarm.{name}")
-        assert module.__name__ == f"swarm.{name}"
+        assert f"swarm/{name}/__init__.py" in installed, name
+        where = Path(importlib.import_module(f"swarm.{name}").__file__ or "")
+        assert where.parent.parent == Path(importlib.import_module("swarm").__file__ or "").parent, where
 
 
 def test_site_packages_holds_one_package_of_ours():

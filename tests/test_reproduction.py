@@ -12,6 +12,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.claims
+
 
 def run_eval(mission: str, tmp_path) -> dict:
     done = subprocess.run(

@@ -90,16 +90,16 @@ def test_a_lockstep_search_on_the_bus_is_the_engines_bit_for_bit_and_learns_of_t
     [expected] = engine.run([Job(episode_seed(1, EVAL_STREAM, 0), policy.episode, 0)])
     assert expected.reached and {i.state for i in expected.intervals} >= {0, 1}  # searched, found, carried
     ticks: list[dict] = []
-    bus = Bus(RunSpec(search.table, 1, EVAL_STREAM, 1, "lockstep"), policy, on_env=ticks.append)
     reports: list[int] = []
-    take = bus.coordinator._take
 
-    def counting(kind, msg, source):
-        if kind == "cmd" and msg["sights"]:
+    def heard(delivery) -> bool:
+        """Every delivery goes by here (the bus's loss hook, losing none): the sightings the coordinator hears."""
+        msg = delivery.msg
+        if delivery.to == "coordinator" and delivery.kind == "cmd" and isinstance(msg, dict) and msg["sights"]:
             reports.append(msg["tick"])
-        take(kind, msg, source)
+        return False
 
-    bus.coordinator._take = counting
+    bus = Bus(RunSpec(search.table, 1, EVAL_STREAM, 1, "lockstep"), policy, on_env=ticks.append, lose=heard)
     bus.run(until=600.0)
     poses = np.array([t["poses"] for t in ticks if t["episode"] == 0])
     assert np.array_equal(poses, np.array(engine.traces[0].poses))
@@ -108,6 +108,7 @@ def test_a_lockstep_search_on_the_bus_is_the_engines_bit_for_bit_and_learns_of_t
     assert reports and min(reports) <= first_found  # a robot told it, by the tick the engine's state knew
 
 
+@pytest.mark.process
 def test_swarm_up_runs_a_search_over_zenoh_as_the_engine_does(search, tmp_path):
     """Real processes: the robots report the box when they sense it, the coordinator learns of it from them, and
     the lockstep episode is the engine's, pose for pose."""
@@ -131,6 +132,7 @@ def test_swarm_up_runs_a_search_over_zenoh_as_the_engine_does(search, tmp_path):
     assert summary["rejected_messages"] == 0
 
 
+@pytest.mark.claims
 @pytest.mark.timeout(300)
 def test_a_learned_sequence_finds_and_carries_the_box_where_no_single_behavior_does(tmp_path):
     """Issue 15's targets, through `swarm eval` (trained 1000 episodes, seed 0; 50 unseen episodes): trained

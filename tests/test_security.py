@@ -16,7 +16,6 @@ import shutil
 import signal
 import subprocess
 import threading
-import time
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -28,6 +27,8 @@ from conftest import Children, assert_the_engines_episode, last_json, leftovers,
 from swarm import wire
 from swarm.errors import SwarmError
 from swarm.net.session import Keys, Outbox, ZenohOptions, free_tcp_port
+
+pytestmark = pytest.mark.process
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = REPO / "examples" / "secure"
@@ -223,8 +224,8 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
                     "bridge": "bridge/gcs",
                 }
             ]
-            first = watch.envs[-1][1]["poses"][2]
-            time.sleep(1.0)
+            first, tick = watch.envs[-1][1]["poses"][2], len(watch.envs)
+            watch.wait_for(lambda w: len(w.envs) >= tick + 30, 60)  # a second of ticks
             assert watch.envs[-1][1]["poses"][2] == first  # robot 2 stands still
             watch.close()
             token.undeclare()

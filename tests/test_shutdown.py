@@ -11,11 +11,16 @@ from __future__ import annotations
 
 import subprocess
 
+import pytest
+
 from conftest import SWARM
 from swarm.net.session import free_tcp_port
 
+pytestmark = pytest.mark.process
+
 # A participant whose handler asks the session something for each message, as a robot's does, while another
-# thread publishes to it as fast as it can; after half a second the process closes and leaves.
+# thread publishes to it as fast as it can; once the handler has been called a hundred times (within 20 s), the
+# process closes and leaves.
 SCRIPT = """
 import sys, threading, time
 import zenoh
@@ -40,19 +45,27 @@ with joined(ZenohOptions("peer", (), (endpoint,))) as session:
     participant.mailbox.subscribe(session, keys.robot(0, "ping"), "stop")
     publisher = session.declare_publisher(keys.robot(0, "ping"))
 
+    sent = []
+
     def feed():
         while not stop.is_set():
             try:
                 publisher.put(wire.encode("stop", tick=0, reason="ping"))
             except Exception:
                 return
+            sent.append(1)
+
+    def until(test):
+        deadline = time.monotonic() + 20
+        while not test() and time.monotonic() < deadline:
+            time.sleep(0.001)  # how often to ask, until the deadline
 
     threading.Thread(target=feed, daemon=True).start()
-    time.sleep(0.5)
+    until(lambda: len(handled) >= 100)
     if quiesced:
         participant.__exit__(None, None, None)  # what the mains do on the way out: the mailbox takes no more
-        before = len(handled)
-        time.sleep(0.2)  # the feed goes on
+        before, puts = len(handled), len(sent)
+        until(lambda: len(sent) >= puts + 1000)  # the feed goes on: a thousand more messages sent
         print("handled after close:", len(handled) - before, "of", before)
 print("closed", flush=True)
 leave(0)

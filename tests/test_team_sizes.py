@@ -15,6 +15,8 @@ from swarm.evaluation import evaluate, normalised_score, summarise
 from swarm.policies import AdhocPolicy, RandomPolicy
 from swarm.training import train
 
+pytestmark = pytest.mark.claims
+
 BRIEF = 300  # training episodes, for the convoy (its schedule decays over them)
 
 

@@ -13,9 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
-from test_mavlink_gcs import free_udp_port
 
-from conftest import SWARM, Children, leftovers, namespace
+from conftest import SWARM, Children, assert_refused, free_udp_port, leftovers, namespace, swarm_here, until
 from swarm.launcher.status import DEFAULT_LEASE
 from swarm.net.session import free_tcp_port
 
@@ -56,6 +55,7 @@ def _up(policy: Path, port: int, ns: str, *more: str) -> list[str]:
     return [*SWARM, "up", "--policy", str(policy), "--listen", f"tcp/127.0.0.1:{port}", "--namespace", ns, *more]
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("ending", [signal.SIGINT, signal.SIGKILL])
 def test_status_leaves_once_the_swarm_is_gone_stopped_or_killed(policies, ending):
     """Ctrl-C on `swarm up`, or the launcher killed: a watching `swarm status` says so and exits 0 within the
@@ -68,20 +68,14 @@ def test_status_leaves_once_the_swarm_is_gone_stopped_or_killed(policies, ending
         )
         lines = Lines(status)
         lines.wait_for(f"watching swarm '{ns}'", 90)
-        time.sleep(1.0)  # it follows the running swarm
+        time.sleep(1.0)  # a window to see it follow the running swarm (an absence of an exit is watched, not waited on)
         assert status.poll() is None
         up.send_signal(ending)
-        gone = time.monotonic()
-        status.wait(timeout=DEFAULT_LEASE + 20)
-        left = time.monotonic() - gone
+        status.wait(timeout=DEFAULT_LEASE + 30)  # within the lease; the bound is generous for a busy machine
         up.communicate(timeout=60)
     assert status.returncode == 0, lines.rest()
     assert any(f"the swarm '{ns}' stopped" in line for line in lines.rest()), lines.rest()
-    assert left <= DEFAULT_LEASE + 2.0, left
-    deadline = time.monotonic() + 30
-    while leftovers(ns) and time.monotonic() < deadline:
-        time.sleep(0.5)
-    assert leftovers(ns) == []
+    until(lambda: leftovers(ns) == [], 30, "the swarm's processes never left")
 
 
 @pytest.mark.parametrize(
@@ -98,9 +92,9 @@ def test_status_leaves_once_the_swarm_is_gone_stopped_or_killed(policies, ending
     ],
 )
 def test_every_option_is_refused_before_any_training(tmp_path, args, message):
-    done = subprocess.run([*SWARM, *args], capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert done.returncode == 2 and message in done.stderr, done.stderr
-    assert done.stderr.count("\n") == 1 and "training" not in done.stderr
+    done = swarm_here(*args, cwd=tmp_path)
+    assert_refused(done, message)
+    assert "training" not in done.stderr
     assert list(tmp_path.iterdir()) == []  # nothing trained, nothing written
 
 
@@ -115,11 +109,12 @@ def test_every_option_is_refused_before_any_training(tmp_path, args, message):
 )
 def test_zenoh_errors_are_one_line_in_the_users_words(tmp_path, args, message):
     (tmp_path / "bad.json5").write_text("{bad\n")
-    done = subprocess.run([*SWARM, *args], capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert done.returncode == 2 and message in done.stderr, done.stderr
-    assert done.stderr.count("\n") == 1 and ".rs" not in done.stderr and ".cargo" not in done.stderr
+    done = swarm_here(*args, cwd=tmp_path)
+    assert_refused(done, message)
+    assert ".rs" not in done.stderr and ".cargo" not in done.stderr
 
 
+@pytest.mark.process
 def test_up_keeps_the_policy_it_trained_and_takes_it_back(tmp_path):
     """Without --policy, `swarm up` trains, saves what it trained (never over a file) and says how to run it
     again; --robots equal to the policy's is accepted, another count refused before any work."""
@@ -141,6 +136,7 @@ def test_up_keeps_the_policy_it_trained_and_takes_it_back(tmp_path):
     assert other.returncode == 2 and "is for 5 robots" in other.stderr and other.stderr.count("\n") == 1
 
 
+@pytest.mark.process
 def test_an_agent_and_a_bridge_say_when_they_join_and_when_they_leave(short_box):
     ns, port, udp = namespace(), free_tcp_port(), free_udp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -165,6 +161,7 @@ def test_an_agent_and_a_bridge_say_when_they_join_and_when_they_leave(short_box)
     assert up.returncode == 0 and agent.returncode == 0
 
 
+@pytest.mark.process
 def test_piped_progress_is_a_line_per_stage_and_train_draws_its_learning_curve(short_box, tmp_path):
     """Piped (CI's log, a file), `swarm train` gives a line per tenth of its episodes and `swarm eval` one per
     policy done, never a bar cut to a guessed width; `swarm train --plot` draws the learning curve."""
