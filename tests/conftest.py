@@ -63,6 +63,19 @@ def make_model(mission: str = "convoy", robots: int | None = None, **overrides: 
     return Model.from_config(config.validate(table))
 
 
+# The tiers, longest first: xdist's workers take the tests in collection order, so the minutes-long claims and the
+# busy-machine runs start at once instead of last, and the short tests fill in around them.
+TIER_ORDER = ("claims", "load", "process")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    def tier(item: pytest.Item) -> int:
+        marks = {mark.name for mark in item.iter_markers()}
+        return next((k for k, name in enumerate(TIER_ORDER) if name in marks), len(TIER_ORDER))
+
+    items.sort(key=tier)  # stable: within a tier, the files' own order
+
+
 @pytest.fixture(scope="session", autouse=True)
 def temporary_directory(tmp_path_factory):
     """The processes the tests start keep their temporary files (a failed run's logs) under pytest's own

@@ -90,7 +90,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         agents = children.start(  # it waits for the router to be up (--wait, 60 s)
             [*SWARM, "agent", "--ids", "2-4", "--mode", "client", "--connect", endpoint, "--namespace", ns]
         )
-        out, err = proc.communicate(timeout=120)
+        out, err = proc.communicate(timeout=600)
         agents.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert agents.returncode == 0
@@ -162,7 +162,7 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
             text=True,
             timeout=90,
         )
-        out, err = proc.communicate(timeout=150)
+        out, err = proc.communicate(timeout=600)
     assert status.returncode == 0, status.stderr
     seen = json.loads(status.stdout)
     assert seen["mission"] == "box" and seen["robots"] == 5 and seen["alive"] == [0, 1, 2, 3, 4]

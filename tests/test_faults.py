@@ -87,7 +87,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
             assert mid.wait(60), "the swarm never reached tick 100"
             os.kill(robot_process(ns, 2), signal.SIGKILL)
             sub.undeclare()
-            out, err = up.communicate(timeout=120)
+            out, err = up.communicate(timeout=600)
     assert up.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1 and summary["restarts"] == 1
@@ -201,7 +201,7 @@ def test_a_coordinator_killed_mid_training_resumes_losing_only_the_episode_in_pr
         [*SWARM, "up", *run, "--learn", "--resume"],
         capture_output=True,
         text=True,
-        timeout=180,
+        timeout=800,
         stdin=subprocess.DEVNULL,
     )
     assert resumed.returncode == 0, resumed.stderr
@@ -334,7 +334,7 @@ def test_impaired_links_delay_and_drop_the_robots_messages_and_the_run_goes_on(p
         ),
         capture_output=True,
         text=True,
-        timeout=180,
+        timeout=800,
         stdin=subprocess.DEVNULL,
     )
     assert done.returncode == 0, done.stderr

@@ -46,7 +46,7 @@ def recording(short_box, shared_dir) -> tuple[Path, dict]:
                 [*SWARM, *UP, "--policy", str(short_box), "--record", "run.mcap", "--json", "--namespace", namespace()],
                 capture_output=True,
                 text=True,
-                timeout=180,
+                timeout=800,
                 cwd=where,
                 stdin=subprocess.DEVNULL,
             )

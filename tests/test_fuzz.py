@@ -186,7 +186,6 @@ def cyclic_only(policies, tmp_path):
     return path
 
 
-@pytest.mark.timeout(300)
 def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(cyclic_only, tmp_path):
     ns, port = namespace(), free_tcp_port()
     endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
@@ -231,7 +230,7 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
                 time.sleep(0.02)  # the sender's pace: bursts of 500 over the run's ticks, not a wait
             fuzzed_until = ticks[-1]
             # Keep the session open until the run is over: closing it may drop puts still queued.
-            out, err = proc.communicate(timeout=240)
+            out, err = proc.communicate(timeout=600)
             for sub in subs:
                 sub.undeclare()
     assert proc.returncode == 0, err

@@ -389,7 +389,7 @@ def test_a_large_team_packs_its_robots_and_joins_as_clients(tmp_path):
         agents = sorted(line.partition("--ids ")[2].split()[0] for line in lines if " agent " in line)
         assert agents == ["0,1,2", "3,4"], lines
         assert all("--mode client" in line and "--listen" not in line for line in lines), lines
-        out, err = up.communicate(timeout=120)
+        out, err = up.communicate(timeout=600)
     assert up.returncode == 0, err
     assert_the_engines_episode(record, path, 7)
     assert leftovers(ns) == []

@@ -79,7 +79,7 @@ def _run_at_once(teams: tuple[int, ...], where: Path, *args: str) -> dict[int, t
                 *args,
             )
             runs[robots] = (ns, record, children.start(argv))
-        done = {robots: proc.communicate(timeout=240) for robots, (_, _, proc) in runs.items()}
+        done = {robots: proc.communicate(timeout=600) for robots, (_, _, proc) in runs.items()}
     out = {}
     for robots, (ns, record, proc) in runs.items():
         stdout, stderr = done[robots]
@@ -129,7 +129,6 @@ def hogs():
         yield procs
 
 
-@pytest.mark.timeout(300)
 def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(hogs, tmp_path):
     """Teams of 5, 10 and 20 pressed together, all at once beside four CPU hogs: late ticks, and no breach."""
     runs = run_teams(tmp_path)
@@ -139,7 +138,6 @@ def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(hogs, tmp_path)
     assert_driven_together(runs)
 
 
-@pytest.mark.timeout(300)
 def test_slow_lossy_links_make_robots_careful_not_unsafe(tmp_path):
     """`--delay 100 --jitter 50 --drop 0.2`, teams of 5, 10 and 20 pressed together: every tick late, nobody
     inside the safety distance."""

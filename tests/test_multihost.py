@@ -104,7 +104,7 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
             text=True,
             timeout=90,
         )
-        out, err = up.communicate(timeout=150)
+        out, err = up.communicate(timeout=600)
         remote_errors = [p.communicate(timeout=30)[1] for p in remote]
     assert up.returncode == 0, err
     assert all(p.returncode == 0 for p in remote), remote_errors

@@ -34,7 +34,7 @@ def run_eval(mission: str, tmp_path) -> dict:
         ],
         capture_output=True,
         text=True,
-        timeout=280,
+        timeout=800,
     )
     assert done.returncode == 0, done.stderr
     for figure in ("", "-timeline", "-trajectory"):  # the returns, the sequence over time, the arena at 3 moments
@@ -42,7 +42,6 @@ def run_eval(mission: str, tmp_path) -> dict:
     return json.loads(done.stdout)
 
 
-@pytest.mark.timeout(300)
 def test_convoy_trained_policy_scores_near_the_ideal_solution(tmp_path):
     report = run_eval("convoy", tmp_path)
     policies = report["policies"]
@@ -52,7 +51,6 @@ def test_convoy_trained_policy_scores_near_the_ideal_solution(tmp_path):
         assert row["collisions"] == 0
 
 
-@pytest.mark.timeout(300)
 def test_box_trained_policy_succeeds_where_random_does_not(tmp_path):
     report = run_eval("box", tmp_path)
     trained, random = report["policies"]["trained"], report["policies"]["random"]

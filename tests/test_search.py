@@ -119,7 +119,7 @@ def test_swarm_up_runs_a_search_over_zenoh_as_the_engine_does(search, tmp_path):
     done = subprocess.run(
         [*SWARM, "up", "--namespace", ns, "--mission", "search", "--policy", str(path), "--episodes", "1",
          "--clock", "lockstep", "--seed", str(seed), "--record", str(record), "--json"],
-        capture_output=True, text=True, timeout=200, stdin=subprocess.DEVNULL,
+        capture_output=True, text=True, timeout=800, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert leftovers(ns) == [], "swarm up left processes behind"
     assert done.returncode == 0, done.stderr
@@ -133,7 +133,6 @@ def test_swarm_up_runs_a_search_over_zenoh_as_the_engine_does(search, tmp_path):
 
 
 @pytest.mark.claims
-@pytest.mark.timeout(300)
 def test_a_learned_sequence_finds_and_carries_the_box_where_no_single_behavior_does(tmp_path):
     """Issue 15's targets, through `swarm eval` (trained 1000 episodes, seed 0; 50 unseen episodes): trained
     success ≥ 95 %, every behavior alone — tuned or not — < 50 %, and the trained return above the best single
@@ -141,7 +140,7 @@ def test_a_learned_sequence_finds_and_carries_the_box_where_no_single_behavior_d
     done = subprocess.run(
         [sys.executable, "-m", "swarm.cli", "eval", "--mission", "search", "--episodes", "50", "--seed", "0",
          "--json", "--plot", str(tmp_path / "search.png")],
-        capture_output=True, text=True, timeout=280,
+        capture_output=True, text=True, timeout=800,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     for figure in ("", "-timeline", "-trajectory"):

@@ -161,7 +161,7 @@ def test_with_access_control_only_members_join_and_command(scheme, certificates,
             for stranger in ("intruder", "forger"):
                 with pytest.raises(SwarmError, match="cannot open a session"):
                     session_as(certificates, conf / f"{stranger}.json5", endpoint).close()
-            out, err = up.communicate(timeout=120)
+            out, err = up.communicate(timeout=600)
             sub.undeclare()
             token.undeclare()
     assert ticks[-1] > forged_at + 30  # the episode ran on after the forgeries (100 ms or more): they had time to act

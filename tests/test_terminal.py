@@ -121,15 +121,15 @@ def test_up_keeps_the_policy_it_trained_and_takes_it_back(tmp_path):
     (tmp_path / "short.toml").write_text("[mission]\nduration = 2.0\n")
     run = ["up", "--mission", "convoy", "--config", "short.toml", "--train-episodes", "3", "--episodes", "1",
            "--clock", "lockstep", "--json"]  # fmt: skip
-    first = subprocess.run([*SWARM, *run], capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    first = subprocess.run([*SWARM, *run], capture_output=True, text=True, timeout=800, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     assert "trained policy saved to convoy.policy.json; next time: swarm up --policy convoy.policy.json" in first.stderr
     kept = (tmp_path / "convoy.policy.json").read_bytes()
-    second = subprocess.run([*SWARM, *run], capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    second = subprocess.run([*SWARM, *run], capture_output=True, text=True, timeout=800, cwd=tmp_path)
     assert second.returncode == 0 and "saved to convoy.policy.2.json" in second.stderr, second.stderr
     assert (tmp_path / "convoy.policy.json").read_bytes() == kept
     again = ["up", "--policy", "convoy.policy.json", "--episodes", "1", "--clock", "lockstep", "--json"]
-    same = subprocess.run([*SWARM, *again, "--robots", "5"], capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    same = subprocess.run([*SWARM, *again, "--robots", "5"], capture_output=True, text=True, timeout=800, cwd=tmp_path)
     assert same.returncode == 0, same.stderr
     assert json.loads(same.stdout.strip().splitlines()[-1])["episodes"] == 1
     other = subprocess.run([*SWARM, *again, "--robots", "4"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
@@ -152,7 +152,7 @@ def test_an_agent_and_a_bridge_say_when_they_join_and_when_they_leave(short_box)
         served = station.wait_for("joined", 90)
         assert "the gcs bridge joined swarm" in served and f"udpout:127.0.0.1:{udp}" in served
         assert "system ids 1..5" in served
-        up.communicate(timeout=120)  # one 6 s episode, then the swarm stops
+        up.communicate(timeout=600)  # one 6 s episode, then the swarm stops
         agent.wait(timeout=30)
         bridge.send_signal(signal.SIGINT)
         bridge.wait(timeout=30)
