@@ -11,6 +11,7 @@ import os
 import signal
 import sys
 import threading
+import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import NoReturn
@@ -18,7 +19,8 @@ from typing import NoReturn
 import zenoh
 
 from swarm import wire
-from swarm.net.session import Keys, Mailbox, Outbox, ZenohOptions, source_of
+from swarm.errors import SwarmError
+from swarm.net.session import Keys, Mailbox, Outbox, ZenohOptions, source_of, zenoh_reason
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with
 LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still there
@@ -81,16 +83,26 @@ class Participant:
 def joined(options: ZenohOptions, wait: float = 0.0) -> Iterator[zenoh.Session]:
     """A process's session (see :meth:`ZenohOptions.open`), closed on the way out. A close that fails ends the
     process there and then: a session left open would keep zenoh's threads waiting on the interpreter's teardown,
-    and the process would hang instead of leaving."""
+    and the process would hang instead of leaving. It leaves with code 0 if its work was done (a close can time out
+    on a peer that no longer answers — a router stopped with SIGSTOP — after everything was said), else with 1 and
+    the error that ended the work."""
     session = options.open(wait)
+    done = False
     try:
         yield session
+        done = True
     finally:
         try:
             session.close()  # not its __exit__: that refuses while another thread is inside the session
         except Exception as exc:
-            log(f"closing the zenoh session failed ({exc}): leaving at once")
-            leave(1)
+            if not done:  # what ended the work, which leaving at once would otherwise hide
+                error = sys.exc_info()[1]
+                if isinstance(error, SwarmError):
+                    log(f"swarm: error: {error}")
+                else:
+                    traceback.print_exc()
+            log(f"closing the zenoh session failed ({zenoh_reason(exc)}): leaving at once")
+            leave(0 if done else 1)
 
 
 def log(line: str) -> None:
