@@ -23,10 +23,11 @@ from swarm.config import Table
 from swarm.errors import SwarmError
 from swarm.model import Model
 from swarm.policies import ParameterStore, TrainedPolicy
+from swarm.wire import MAX_COUNT
 
 FORMAT = "swarm-policy"
 FORMAT_VERSION = 1
-MAX_SEED = 2**63 - 1  # seeds are 64-bit integers wherever they travel (msgpack, numpy, JSON readers)
+MAX_SEED = MAX_COUNT  # seeds are 64-bit integers wherever they travel (msgpack, numpy, JSON readers)
 
 
 @dataclass

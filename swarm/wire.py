@@ -30,6 +30,12 @@ MAX_PAYLOAD = 64 * 1024  # bytes: any message but a behavior (an env message for
 TABLE_ENTRY = 10  # bytes a behavior's two robots × robots tables may take per entry (a msgpack float is 9)
 
 
+def number(text: str) -> int | None:
+    """The non-negative integer ``text`` spells in ASCII digits, or None: how every id in a key, a token or an
+    option is read (``str.isdigit`` takes ``'²'`` and ``'٣'``, which ``int`` then refuses or reads as 3)."""
+    return int(text) if text.isascii() and text.isdigit() else None
+
+
 class Rejected(ValueError):
     """A payload that fails its check; ``reason`` is a short, stable label for counting."""
 
@@ -45,7 +51,8 @@ class Rejected(ValueError):
 # value), and what no type can say, checked after in Python: finite numbers, robot ids inside the team, and
 # lengths of the team's size.
 
-Count = Annotated[int, msgspec.Meta(ge=0)]
+MAX_COUNT = 2**63 - 1  # counts, ticks, epochs and seeds are 64-bit integers wherever they go (msgpack, numpy, JSON)
+Count = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNT)]
 
 
 @dataclass(frozen=True)
@@ -312,7 +319,7 @@ def _rejected(error: msgspec.ValidationError) -> Rejected:
         return Rejected("not a map")
     if "of length" in message:
         return Rejected("wrong shape", message)
-    if ">=" in message:
+    if ">=" in message or "<=" in message:
         return Rejected("out of range", name)
     return Rejected("wrong type", name or message)
 

@@ -22,6 +22,7 @@ from swarm.errors import SwarmError
 from swarm.model import Model
 from swarm.policy_file import PolicyFile
 from swarm.training import train as train_policy
+from swarm.wire import MAX_COUNT
 
 err = Console(stderr=True)
 
@@ -66,9 +67,6 @@ def policy_or_model(
     if robots is not None and robots != model.n:
         raise SwarmError(f"--robots {robots}: policy file {policy} is for {model.n} robots (leave --robots out)")
     return loaded, model
-
-
-MAX_COUNT = 2**63 - 1  # counts and seeds travel as 64-bit integers (msgpack, JSON readers, numpy)
 
 
 def check_count(value: int, name: str, least: int) -> None:

@@ -11,6 +11,7 @@ import typer
 from swarm.commands.common import WaitOpt, check_count, check_output, zenoh_options
 from swarm.commands.plan import CoordinatorPlan, RunOptions, coordinator_setup, run_options
 from swarm.errors import SwarmError
+from swarm.wire import number
 
 
 @zenoh_options()
@@ -61,7 +62,7 @@ def _check_mavlink_url(url: str, option: str) -> None:
     """A pymavlink endpoint ``scheme:HOST:PORT`` (one-line error otherwise)."""
     scheme, _, rest = url.partition(":")
     host, _, port = rest.rpartition(":")
-    if scheme not in MAVLINK_SCHEMES or not host or not port.isdigit() or not 0 < int(port) < 65536:
+    if scheme not in MAVLINK_SCHEMES or not host or not 0 < (number(port) or 0) < 65536:
         raise SwarmError(
             f"{option} {url!r}: expected {'|'.join(MAVLINK_SCHEMES)}:HOST:PORT, e.g. udpout:127.0.0.1:14550"
         )
@@ -123,7 +124,7 @@ def bridge_vehicles_command(
     endpoints: dict[int, str] = {}
     for entry in vehicle:
         robot, sep, url = entry.partition("=")
-        if not sep or not robot.isdigit():
+        if not sep or number(robot) is None:
             raise SwarmError(f"--vehicle {entry!r}: expected ROBOT=ENDPOINT, e.g. 0=udpin:0.0.0.0:14540")
         _check_mavlink_url(url, "--vehicle")
         if int(robot) in endpoints:

@@ -51,6 +51,7 @@ from swarm import config
 from swarm.coordination import network_energy
 from swarm.engine import EpisodeResult, Trace
 from swarm.model import Model, edges
+from swarm.wire import number
 
 FRAME = "arena"  # the arena's frame: x east, y north, metres, as the emulator's
 DEFAULT_PORT = 8765  # the Foxglove app's default for a WebSocket connection
@@ -93,9 +94,10 @@ UP = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 def parse_address(text: str) -> tuple[str, int]:
     """``[HOST:]PORT`` as (host, port); the host defaults to loopback. Raises ValueError with the reason."""
     host, _, port = text.rpartition(":")
-    if not port.isdigit() or not 0 < int(port) < 65536:
+    value = number(port)
+    if value is None or not 0 < value < 65536:
         raise ValueError(f"expected [HOST:]PORT with PORT 1..65535, got {text!r}")
-    return host or "127.0.0.1", int(port)
+    return host or "127.0.0.1", value
 
 
 def stamp(tick: int, dt: float) -> int:

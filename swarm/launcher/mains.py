@@ -23,6 +23,7 @@ from swarm.net.process import Participant, joined, supervise
 from swarm.net.session import Keys, ZenohOptions, query_one
 from swarm.policies import Policy
 from swarm.run import RunSpec
+from swarm.wire import number
 from swarm.world import WorldProcess
 
 
@@ -176,9 +177,9 @@ def parse_ids(text: str) -> list[int]:
     for part in text.split(","):
         part = part.strip()
         lo, sep, hi = part.partition("-")
-        if not lo.isdigit() or (sep and not hi.isdigit()):
+        a, b = number(lo), number(hi) if sep else number(lo)
+        if a is None or b is None:
             raise SwarmError(f"robot ids '{text}': use numbers and ranges, like 3 or 0-9 or 1,4,6-8")
-        a, b = int(lo), int(hi) if sep else int(lo)
         if b < a:
             raise SwarmError(f"robot ids '{text}': range {part} runs backwards")
         ids.update(range(a, b + 1))

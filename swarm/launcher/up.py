@@ -32,6 +32,7 @@ import zenoh
 from swarm.errors import SwarmError
 from swarm.net.process import LAUNCHER_ENV, Participant
 from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
+from swarm.wire import number
 
 STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTERM
 RESTARTS = 3  # times a robot process is started again after it dies
@@ -399,7 +400,7 @@ def sweep_logs(where: Path) -> list[Path]:
     removed = []
     for folder in where.glob(f"{LOGS_PREFIX}*-*"):
         pid = folder.name[len(LOGS_PREFIX) :].partition("-")[0]
-        if not pid.isdigit() or _running(int(pid)) or not folder.is_dir() or (folder / FAILED_MARK).exists():
+        if number(pid) is None or _running(int(pid)) or not folder.is_dir() or (folder / FAILED_MARK).exists():
             continue
         shutil.rmtree(folder, ignore_errors=True)
         removed.append(folder)

@@ -130,13 +130,14 @@ def supervise(stop: threading.Event) -> None:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, frame: stop.set())
     launcher = os.environ.get(LAUNCHER_ENV)
-    if launcher is None or not launcher.isdigit():
+    pid = None if launcher is None else wire.number(launcher)
+    if pid is None:
         return
 
     def watch() -> None:
         while not stop.wait(LAUNCHER_POLL):
-            if os.getppid() != int(launcher):
-                log(f"the launcher (pid {launcher}) is gone: stopping")
+            if os.getppid() != pid:
+                log(f"the launcher (pid {pid}) is gone: stopping")
                 stop.set()
 
     threading.Thread(target=watch, name="launcher-watch", daemon=True).start()

@@ -25,7 +25,7 @@ import zenoh
 
 from swarm.errors import SwarmError
 from swarm.nodes.team import Liveliness, natural
-from swarm.wire import Context, RejectCounter, Rejected, decode
+from swarm.wire import Context, RejectCounter, Rejected, decode, number
 
 if TYPE_CHECKING:
     from swarm.net.impair import Impairment
@@ -310,7 +310,7 @@ def key_robot(key: str) -> int | None:
     parts = key.split("/")
     for a, b in zip(parts, parts[1:]):
         if a == "robot":
-            return int(b) if b.isdigit() else None
+            return number(b)
     return None
 
 

@@ -495,7 +495,7 @@ class CoordinatorNode:
             done=self.done,
             alive={
                 "world": self.tokens.up("world", "0"),
-                "robots": [int(i) for i in self.tokens.ids("agent") if i.isdigit()],
+                "robots": [r for r in map(wire.number, self.tokens.ids("agent")) if r is not None and r < self.model.n],
             },
             lost=list(self.lost),
             waiting=self.tokens.missing(self.model.n, "world", self.spec.degrade),

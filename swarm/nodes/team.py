@@ -11,11 +11,13 @@ from __future__ import annotations
 import numpy as np
 
 from swarm.graphs import MIN_TEAM
+from swarm.wire import number
 
 
 def natural(text: str) -> tuple:
     """A sort key that puts ``2`` before ``10`` and numbers before names."""
-    return (0, int(text)) if text.isdigit() else (1, text)
+    value = number(text)
+    return (0, value) if value is not None else (1, text)
 
 
 class Liveliness:
@@ -28,8 +30,9 @@ class Liveliness:
     def alive(self, role: str, ident: str, up: bool) -> None:
         """Token ``role``/``ident`` appeared (``up``) or dropped; a robot whose token drops leaves the team."""
         self.tokens[(role, ident)] = up
-        if not up and role == "agent" and ident.isdigit():
-            self._answering.discard(int(ident))
+        robot = number(ident)
+        if not up and role == "agent" and robot is not None:
+            self._answering.discard(robot)
 
     def up(self, role: str, ident: str) -> bool:
         """Whether ``role``/``ident`` holds its token now (one dictionary read: cheap enough for every message)."""
