@@ -12,6 +12,7 @@ beside the default (:func:`schema`): the schema lives once.
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
 import re
 import tomllib
@@ -78,6 +79,18 @@ def known_missions() -> tuple[str, ...]:
 def mission_file(mission: str) -> Path | None:
     """The Python file a user's mission is defined in (None for a shipped mission)."""
     return _FROM_FILES.get(mission)
+
+
+def mission_digest(mission: str) -> str:
+    """The SHA-256 of a user's mission: its Python file's bytes, then its TOML file's. A run names its mission
+    file by this, so that each process runs its own copy, and only one with the same contents."""
+    path = mission_file(mission)
+    if path is None:
+        raise ValueError(f"mission {mission!r} is a shipped one, not a file")
+    digest = hashlib.sha256()
+    for part in (path, path.with_suffix(".toml")):
+        digest.update(part.read_bytes())
+    return digest.hexdigest()
 
 
 def _files(mission: str) -> list[tuple[str, str]]:

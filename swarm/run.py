@@ -44,6 +44,24 @@ def check_links(drop: float, delay: float, jitter: float, clock: str) -> None:
         raise SwarmError("--drop, --delay and --jitter impair real-time links: use --clock realtime")
 
 
+def check_own_copy(name: str, file: str, digest: str) -> None:
+    """A run whose mission comes from a user's file: this process must have been given its own copy (``--mission
+    FILE``), with the same contents. No code is ever loaded because a message named it: a run's description names
+    the file and its hash only to be matched."""
+    here = config.mission_file(name)
+    if here is None:
+        raise SwarmError(
+            f"the run's mission '{name}' comes from {file} (sha256 {digest[:12]}…): give this process its own copy "
+            "with --mission FILE (no file is loaded because the network names it)"
+        )
+    mine = config.mission_digest(name)
+    if mine != digest:
+        raise SwarmError(
+            f"--mission {here} is not the run's {file}: their contents differ (sha256 {mine[:12]}… here, "
+            f"{digest[:12]}… in the run)"
+        )
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """What the processes of one swarm share: the model's configuration and the episodes to run.
@@ -91,11 +109,14 @@ class RunSpec:
         return episode_generators(episode_seed(self.seed, self.stream, episode))
 
     def encode(self) -> bytes:
+        kind = self.table["mission"]["kind"]
+        path = config.mission_file(kind)
         return wire.encode(
             "run",
             tick=0,
             config=json.dumps(self.table),
-            mission_file=str(config.mission_file(self.table["mission"]["kind"]) or ""),
+            mission_file="" if path is None else path.name,
+            mission_hash="" if path is None else config.mission_digest(kind),
             seed=self.seed,
             stream=self.stream,
             episodes=self.episodes,
@@ -119,11 +140,8 @@ class RunSpec:
         if not isinstance(table, dict) or not isinstance(table.get("mission"), dict):
             raise SwarmError("the coordinator's run description has no mission")
         name = table["mission"].get("kind")
-        if msg["mission_file"]:  # a user's mission: this machine needs its file, where the coordinator has it
-            try:
-                config.use_mission(msg["mission_file"])
-            except SwarmError as exc:
-                raise SwarmError(f"the run's mission is {msg['mission_file']}: {exc}") from None
+        if msg["mission_file"]:
+            check_own_copy(str(name), msg["mission_file"], msg["mission_hash"])
         if name not in config.known_missions():
             raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
         table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))

@@ -25,7 +25,9 @@ import msgspec
 
 from swarm.mavlink import OPERATOR_MODES
 
-SCHEMA_VERSION = 3  # 2: odometry and commands carry what a robot senses ("sights"); 3: a run names its mission's file
+# 2: odometry and commands carry what a robot senses ("sights"); 3: a run names its mission's file; 4: by its name
+# and its contents' hash, not a path to load
+SCHEMA_VERSION = 4
 MAX_PAYLOAD = 64 * 1024  # bytes: any message but a behavior (an env message for 1000 robots is ~40 kB)
 TABLE_ENTRY = 10  # bytes a behavior's two robots × robots tables may take per entry (a msgpack float is 9)
 
@@ -266,7 +268,8 @@ SCHEMAS: dict[str, dict[str, Field]] = {
     "run": {
         "tick": count("tick"),
         "config": text("config"),
-        "mission_file": text("mission_file"),  # a mission from a user's file: where it is ("" for a shipped one)
+        "mission_file": text("mission_file"),  # a mission from a user's file: its name ("" for a shipped one)
+        "mission_hash": text("mission_hash"),  # and its SHA-256 (config.mission_digest): each process its own copy
         "seed": count("seed"),
         "stream": count("stream"),
         "episodes": count("episodes"),

@@ -81,3 +81,53 @@ def _learning(model):
 
     learner = Learner(model.library, model.mission, model.learning, learner_generator(0))
     return Learning(learner, 1, lambda *_: None)
+
+
+# --- no code from the network ------------------------------------------------------------------------------------
+
+
+def _forged_run(tmp_path, box) -> tuple[bytes, object]:
+    """A run description naming a mission file ``evil.py`` that writes a mark when imported (its TOML beside it,
+    as a mission's must be), and that mark's path."""
+    import json
+
+    mark = tmp_path / "imported"
+    evil = tmp_path / "evil.py"
+    evil.write_text(f"import pathlib\npathlib.Path({str(mark)!r}).write_text('imported')\n")
+    evil.with_suffix(".toml").write_text("[mission]\nrobots = 5\n")
+    table = json.loads(json.dumps(box.table))
+    table["mission"]["kind"] = "evil"
+    fields = dict(tick=0, config=json.dumps(table), mission_file=str(evil), mission_hash="0" * 64, seed=0, stream=1)
+    fields |= dict(episodes=1, first=0, clock="lockstep", speed=1.0, drop=0.0, delay=0.0, jitter=0.0, degrade=False)
+    return wire.encode("run", **fields), mark
+
+
+def test_a_run_naming_a_mission_file_loads_nothing_that_was_not_given_here(tmp_path, box):
+    from swarm.errors import SwarmError
+
+    payload, mark = _forged_run(tmp_path, box)
+    with pytest.raises(SwarmError, match="give this process its own copy with --mission FILE"):
+        RunSpec.decode(payload)
+    assert not mark.exists()
+
+
+@pytest.mark.process
+def test_a_forged_run_answer_naming_a_mission_file_makes_no_process_import_it(tmp_path, box):
+    """A stranger answers `coord/run` with a run whose mission is `evil.py`: a robot and `swarm status` joining
+    refuse in one line (exit 2) and neither imports it (every process that asked did, 4 imports in 10 tries)."""
+    from conftest import SWARM, Children
+    from swarm.net.session import ZenohOptions, free_tcp_port
+
+    payload, mark = _forged_run(tmp_path, box)
+    endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", "forged"
+    with ZenohOptions("router", (), (endpoint,)).open() as router, Children() as children:
+        answer = router.declare_queryable(Keys(ns).run, lambda query: query.reply(Keys(ns).run, payload))
+        common = ["--connect", endpoint, "--namespace", ns, "--wait", "60"]
+        robot = children.start([*SWARM, "agent", "--id", "0", "--mode", "peer", *common])
+        status = children.start([*SWARM, "status", "--once", "--json", *common])
+        for proc in (robot, status):
+            out, err = proc.communicate(timeout=120)
+            assert proc.returncode == 2 and err.count("\n") == 1, (proc.returncode, err)
+            assert "comes from" in err and "give this process its own copy with --mission FILE" in err, err
+        answer.undeclare()
+    assert not mark.exists(), "a process imported the file a message named"

@@ -51,6 +51,7 @@ def test_a_bad_run_description_is_a_one_line_error(change, message):
         tick=0,
         config=json.dumps(config.load("box")),
         mission_file="",
+        mission_hash="",
         seed=0,
         stream=1,
         episodes=0,

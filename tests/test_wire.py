@@ -79,7 +79,8 @@ GOOD = {
     "run": dict(
         tick=0,
         config="{}",
-        mission_file="/home/me/missions/rally.py",
+        mission_file="rally.py",
+        mission_hash="ab" * 32,
         seed=0,
         stream=1,
         episodes=3,

@@ -35,6 +35,22 @@ PolicyMissionOpt = typer.Option(
 )
 
 
+def _own_mission(value: Optional[Path]) -> Optional[Path]:
+    """``--mission FILE`` of a process that joins a swarm: its own copy of the run's mission file, made known here
+    (loaded when the run names it and the contents match: :func:`swarm.run.check_own_copy`)."""
+    if value is not None:
+        config.use_mission(str(value))
+    return value
+
+
+OwnMissionOpt = typer.Option(
+    None,
+    "--mission",
+    callback=_own_mission,
+    help="a swarm that runs a mission from a file: this machine's copy of that .py file (matched by its hash)",
+)
+
+
 RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")
 
 

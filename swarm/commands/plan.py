@@ -88,11 +88,13 @@ class CoordinatorPlan:
 
     def write(self, path: Path) -> None:
         """The plan as a file for ``swarm coordinator --run``."""
+        mission = config.mission_file(self.spec.table["mission"]["kind"])
         policy_file.write_atomic(
             path,
             json.dumps(
                 {
                     "run": self.spec.encode().hex(),
+                    "mission_file": None if mission is None else str(mission),  # the launcher's own, given it
                     "policy": None if self.policy is None else str(self.policy.resolve()),
                     "checkpoint": None if self.checkpoint is None else str(self.checkpoint.resolve()),
                     "resume": self.resume,
@@ -106,6 +108,8 @@ class CoordinatorPlan:
         """The plan in a file :meth:`write` wrote; raises :class:`SwarmError` naming what is wrong."""
         try:
             raw = json.loads(path.read_text())
+            if raw.get("mission_file"):  # a local file the launcher was given, as if on this command line
+                config.use_mission(raw["mission_file"])
             spec = RunSpec.decode(bytes.fromhex(raw["run"]))
             policy, checkpoint, resume = raw["policy"], raw["checkpoint"], raw["resume"]
         except OSError as exc:

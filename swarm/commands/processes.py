@@ -4,11 +4,11 @@ MAVLink ``bridge``\ s, and ``status`` (the live view from outside)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import typer
 
-from swarm.commands.common import WaitOpt, check_count, check_output, zenoh_options
+from swarm.commands.common import OwnMissionOpt, WaitOpt, check_count, check_output, zenoh_options
 from swarm.commands.plan import CoordinatorPlan, RunOptions, coordinator_setup, run_options
 from swarm.errors import SwarmError
 from swarm.wire import number
@@ -17,6 +17,7 @@ from swarm.wire import number
 @zenoh_options()
 def world_command(
     wait: float = WaitOpt,
+    mission: Optional[Path] = OwnMissionOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """The world process: integrates the robots' commands, moves the target or box, senses."""
@@ -32,6 +33,7 @@ def agent_command(
     robot: int | None = typer.Option(None, "--id", help="the robot this process is"),
     ids: str | None = typer.Option(None, "--ids", help="several robots in one process: 0-9 or 1,4,6-8"),
     wait: float = WaitOpt,
+    mission: Optional[Path] = OwnMissionOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """A robot process: its neighbours' states in, its wheel command out."""
@@ -86,6 +88,7 @@ def bridge_gcs_command(
         "digits; unsigned commands are then refused",
     ),
     wait: float = WaitOpt,
+    mission: Optional[Path] = OwnMissionOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """Every robot of a running swarm as its own MAVLink vehicle for ground stations; their commands as overrides."""
@@ -114,6 +117,7 @@ def bridge_vehicles_command(
     autopilot: str = typer.Option("ardupilot", "--autopilot", help="ardupilot (Rover, GUIDED) or px4 (OFFBOARD)"),
     signing: Path | None = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file, as for bridge gcs"),
     wait: float = WaitOpt,
+    mission: Optional[Path] = OwnMissionOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """Real vehicles in place of robots: their positions are the robots', the robots' commands their setpoints."""
@@ -177,6 +181,7 @@ def coordinator_command(
 def status_command(
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
     wait: float = typer.Option(10.0, "--wait", help="seconds to wait for the swarm to answer"),
+    mission: Optional[Path] = OwnMissionOpt,
     once: bool = typer.Option(False, "--once", help="print the swarm as it is now and exit"),
     json_out: bool = typer.Option(False, "--json", help="with --once: one JSON object"),
 ) -> None:

@@ -11,7 +11,7 @@ from typing import Any, Optional
 
 import typer
 
-from swarm import policy_file
+from swarm import config, policy_file
 from swarm.commands.common import (
     LeaseOpt,
     NamespaceOpt,
@@ -135,12 +135,14 @@ def up_command(
             lease=lease,
             member_config=member_config,
             episodes=asked,
+            mission_file=config.mission_file(model.mission.name),
         )
         if remote:
             where = endpoints[0].replace("0.0.0.0", "<this host>")
+            copy = "" if plan.mission_file is None else f" --mission <its copy of {plan.mission_file.name}>"
             reporter.say(
                 f"waiting for robot(s) {sorted(remote)}: start each with "
-                f"swarm agent --id I --connect {where} --namespace {namespace}"
+                f"swarm agent --id I --connect {where} --namespace {namespace}{copy}"
             )
         sink = _foxglove_sink(model, address, record)
         if sink is not None and sink.port is not None:

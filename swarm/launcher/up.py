@@ -89,6 +89,7 @@ class UpPlan:
     lease: float | None = None
     member_config: Path | None = None  # the children's zenoh config; they are then clients of the router
     episodes: int = 0  # the episodes asked for (0: until stopped)
+    mission_file: Path | None = None  # a mission from a user's file: given to each process to load its own copy
 
 
 def robots_per_process(robots: int, processes: int) -> int:
@@ -233,6 +234,8 @@ def run_swarm(
             common += ["--listen", endpoint]
     if member is not None:
         common += ["--zenoh-config", str(member)]
+    own = plan.mission_file
+    joining = [*common, "--mission", str(own)] if own is not None else common  # each loads its own copy
     logs = plan.workdir
     summary = logs / "summary.json"
     children = [
@@ -241,7 +244,7 @@ def run_swarm(
             _child_argv("coordinator", "--run", str(plan.run), "--summary", str(summary), *common),
             logs / "coordinator.log",
         ),
-        Child("world", _child_argv("world", *common), logs / "world.log"),
+        Child("world", _child_argv("world", *joining), logs / "world.log"),
     ]
     local = [i for i in range(plan.robots) if i not in plan.remote]
     for a in range(0, len(local), plan.per_process):
@@ -250,7 +253,7 @@ def run_swarm(
         children.append(
             Child(
                 f"robot {label}",
-                _child_argv("agent", "--ids", label, *common),
+                _child_argv("agent", "--ids", label, *joining),
                 logs / f"robot-{label}.log",
                 tuple(group),
             )
