@@ -147,9 +147,45 @@ def flag(name: str) -> Field:
     return Field(bool)
 
 
+# A finished episode as the status carries it (swarm.nodes.coordinator.EpisodeSummary.as_dict), and a switch of its
+# log: every field there, typed, so that what the launcher and the views read of a status is always there.
+EpisodeRow = TypedDict(
+    "EpisodeRow",
+    {
+        "episode": Count,
+        "return": float,
+        "steps": Count,
+        "reached": bool,
+        "time_to_goal": float | None,
+        "collisions": Count,
+        "min_separation": float,
+        "switches": Count,
+        "paused": float,
+        "degraded": float,
+        "contacts": Count,
+        "late": float,
+        "command_age_p50": float,
+        "command_age_p99": float,
+    },
+)
+
+
+class SwitchRow(TypedDict):
+    tick: Count
+    episode: Count
+    behavior: str
+    theta: float
+    state: Count
+
+
+class Alive(TypedDict):
+    world: bool
+    robots: list[Count]
+
+
 def episode_list(name: str) -> Field:
-    """The coordinator's finished episodes: maps of a few numbers (checked loosely: only shown)."""
-    return Field(list[dict[Any, Any]])
+    """The coordinator's finished episodes, each with every field of :data:`EpisodeRow`."""
+    return Field(list[EpisodeRow])
 
 
 def table(name: str) -> Field:
@@ -239,10 +275,10 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "shares": floats("shares", "robots"),
         "q": table("q"),
         "episodes": episode_list("episodes"),
-        "switches": table("switches"),
+        "switches": Field(list[SwitchRow]),
         "rejected": table("rejected"),
         "done": flag("done"),
-        "alive": table("alive"),  # {"world": bool, "robots": [ids holding their liveliness tokens]}
+        "alive": Field(Alive),  # {"world": bool, "robots": [ids holding their liveliness tokens]}
         "lost": table("lost"),  # the last tokens dropped: [{"role", "id", "at" (Unix time, s)}]
         "waiting": table("waiting"),  # whom the run waits for (tokens down): ["robot 2", "the world"], [] if no one
         "team": robot_ids("team"),  # the robots the running behavior's graph spans (all of them unless degraded)

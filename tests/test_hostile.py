@@ -131,3 +131,26 @@ def test_a_forged_run_answer_naming_a_mission_file_makes_no_process_import_it(tm
             assert "comes from" in err and "give this process its own copy with --mission FILE" in err, err
         answer.undeclare()
     assert not mark.exists(), "a process imported the file a message named"
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"episodes": [{}]},
+        {"episodes": [{"episode": 0, "return": -3.0}]},
+        {"switches": [{"tick": 3}]},
+        {"alive": {"world": True}},
+        {"alive": {"world": True, "robots": ["٣"]}},
+    ],
+    ids=["an empty episode", "an episode without its record", "a switch without a behavior", "no robots",
+         "a robot in other digits"],
+)  # fmt: skip
+def test_a_status_missing_what_the_views_read_is_dropped(change, box):
+    """A copy of `status` with `episodes=[{}]`: the launcher's view read `e['episode']` and died (KeyError)."""
+    node = CoordinatorNode(RunSpec(box.table, 7, EVAL_STREAM, 1, "lockstep"), None, _learning(box), RejectCounter())
+    good = wire.decode("status", node.status(), Context(box.n))
+    import msgpack
+
+    forged = msgpack.packb({"v": wire.SCHEMA_VERSION, "k": "status", **good, **change})
+    with pytest.raises(Rejected):
+        wire.decode("status", forged, Context(box.n))

@@ -8,6 +8,7 @@ import msgpack
 import pytest
 
 from swarm import wire
+from swarm.nodes.coordinator import EpisodeSummary
 from swarm.wire import Context, RejectCounter, Rejected, decode, encode
 
 CTX = Context(robots=3)
@@ -64,8 +65,8 @@ GOOD = {
         threshold=0.001,
         shares=[0.0, 0.005, 0.005],
         q=[[0.0, 1.0]],
-        episodes=[{"return": -3.0}],
-        switches=[{"tick": 3, "behavior": "cyclic_pursuit"}],
+        episodes=[EpisodeSummary(0, -3.0, 300, True, 0, 0.21, 2).as_dict(0.033)],
+        switches=[{"tick": 3, "episode": 0, "behavior": "cyclic_pursuit", "theta": 0.4, "state": 1}],
         rejected={"not msgpack": 1},
         done=False,
         alive={"world": True, "robots": [0, 1, 2]},
