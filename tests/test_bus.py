@@ -126,10 +126,13 @@ def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_
             "cmd", tick=50, epoch=0, robot=3, linear=0.0, angular=0.0, share=0.0, rejected=0, horizon=0, sights=[]
         ),
     )
+    overflowing = dict(tick=50, epoch=0, robot=1, linear=0.0, angular=0.0, share=0.0, horizon=0, sights=[])
+    bus.inject("cmd", 1, wire.encode("cmd", rejected=2**63, **overflowing))  # it killed the coordinator (issue 28)
     run_until(bus, lambda: bus.coordinator.done)
     expected, returns = engine_run(loaded.policy, model, seed=7)
     assert np.array_equal(poses_of(ticks, 0), expected[0])
-    assert bus.world.rejected.total == 2 and bus.coordinator.rejected.total == 2  # the two commands each
+    assert bus.world.rejected.total == 3 and bus.coordinator.rejected.total == 3  # the three commands each
+    assert bus.coordinator.rejected.counts["out of range"] == 1
     assert bus.robots[0].rejected.total == 2  # the malformed odometry, the bad parameters
     assert all(bus.robots[i].rejected.total == 1 for i in (1, 2, 3, 4))  # the bad parameters
 

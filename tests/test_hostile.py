@@ -7,11 +7,10 @@ processes run) and on the pure parts the shells use.
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from swarm import policy_file, wire
-from swarm.engine import EVAL_STREAM, Engine, Job, episode_seed
+from swarm import config, policy_file, wire
+from swarm.engine import EVAL_STREAM
 from swarm.net.session import Keys, key_robot
 from swarm.nodes.bus import Bus
 from swarm.nodes.coordinator import CoordinatorNode
@@ -31,25 +30,6 @@ def test_a_count_past_a_64_bit_integer_is_out_of_range(field):
         wire.decode("cmd", _cmd(**{field: 2**63}), Context(5))
     assert refused.value.reason == "out of range"
     assert wire.decode("cmd", _cmd(**{field: 2**63 - 1}), Context(5))[field] == 2**63 - 1
-
-
-def test_a_command_counting_past_a_64_bit_integer_is_counted_and_the_episode_is_the_engines(policies):
-    """One `cmd` with `rejected = 2**63` (it killed the coordinator: stored in an int64 array unchecked)."""
-    loaded, model = policy_file.load(policies["box"])
-    ticks: list[dict] = []
-    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append)
-    bus.start()
-    while bus.world.tick < 30:
-        bus.step()
-    bus.inject("cmd", 1, _cmd(tick=30, rejected=2**63))
-    while not bus.coordinator.done:
-        assert bus.now < 600.0, "the run never ended"
-        bus.step()
-    engine = Engine(model, batch=1, record=True)
-    [expected] = engine.run([Job(episode_seed(7, EVAL_STREAM, 0), loaded.policy.episode, 0)])
-    assert np.array_equal(np.array([t["poses"] for t in ticks]), np.array(engine.traces[0].poses))
-    assert [e.ret for e in bus.coordinator.finished] == [expected.ret]
-    assert bus.coordinator.rejected.counts["out of range"] == 1 and bus.world.rejected.counts["out of range"] == 1
 
 
 @pytest.mark.parametrize("digits", ["²", "٣", "３", "-1", "1e3", ""])
@@ -154,3 +134,83 @@ def test_a_status_missing_what_the_views_read_is_dropped(change, box):
     forged = msgpack.packb({"v": wire.SCHEMA_VERSION, "k": "status", **good, **change})
     with pytest.raises(Rejected):
         wire.decode("status", forged, Context(box.n))
+
+
+# --- nothing stalls ------------------------------------------------------------------------------------------------
+
+
+def _realtime_run(policy: str, lose=None) -> Bus:
+    """Two real-time box episodes of 8 s (seed 7) of ``policy`` on the bus, losing what ``lose`` picks."""
+    loaded, model = policy_file.load(policy)
+    table = config.merge(model.table, {"mission": {"duration": 8.0}}, "test")
+    bus = Bus(RunSpec(table, 7, EVAL_STREAM, 2, "realtime"), loaded.policy, lose=lose)
+    bus.start()
+    while not bus.coordinator.done:
+        assert bus.now < 600.0, f"the run stalled at tick {bus.coordinator.tick} (the world at {bus.world.tick})"
+        bus.step()
+    return bus
+
+
+@pytest.fixture(scope="module")
+def clean_realtime_run(policies) -> Bus:
+    return _realtime_run(str(policies["box"]))
+
+
+@pytest.mark.parametrize("lost", ["a tick mid-episode", "an episode's last tick", "an episode's first tick"])
+def test_in_real_time_a_lost_environment_message_is_gone_past_not_waited_for(lost, policies, clean_realtime_run):
+    """The world does not wait in real time, so an `env` the coordinator never gets (its link was down: the world
+    or the coordinator stopped with SIGSTOP past the lease) never comes again; the coordinator waited for it for
+    ever (status frozen, the run ended 'the coordinator left'). Now it goes on from the next one in: the run ends,
+    its episodes all there, and an episode the loss did not touch the one the run has without any loss (to the
+    last bits: in real time what the robots last heard carries over an episode's end; bit for bit is lockstep's)."""
+
+    def pick(d) -> bool:
+        msg = d.msg
+        if d.to != "coordinator" or d.kind != "env" or not isinstance(msg, dict):
+            return False
+        return {
+            "a tick mid-episode": msg["episode"] == 0 and msg["step"] == 100,
+            "an episode's last tick": msg["episode"] == 0 and msg["ended"],
+            "an episode's first tick": msg["episode"] == 1 and msg["step"] == 0,
+        }[lost]
+
+    clean, lossy = clean_realtime_run, _realtime_run(str(policies["box"]), pick)
+    assert len(lossy.lost) == 1 and lossy.coordinator.skipped == 1
+    assert [e.episode for e in lossy.coordinator.finished] == [0, 1]
+    untouched = 1 if lost != "an episode's first tick" else 0
+    assert lossy.coordinator.finished[untouched].ret == pytest.approx(
+        clean.coordinator.finished[untouched].ret, rel=1e-6
+    )
+
+
+@pytest.mark.process
+def test_in_real_time_the_world_stopped_for_five_seconds_and_resumed_finishes_the_run(policies):
+    """SIGSTOP the world for 5 s (past its 2 s lease), then SIGCONT: the run finishes its episodes, rc 0 (it
+    ended rc 1 'the coordinator left, after 0 of 3 episodes': the coordinator waited for a tick lost meanwhile)."""
+    import os
+    import signal
+    import time
+
+    from test_faults import process_of
+
+    from conftest import Children, SwarmWatch, last_json, leftovers, namespace, swarm_up
+    from swarm.net.session import ZenohOptions, free_tcp_port
+
+    ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
+    argv = swarm_up("--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "2")
+    with Children() as children:
+        up = children.start([*argv, "--speed", "4", "--seed", "7", "--json", "--listen", endpoint])
+        with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
+            watch = SwarmWatch(session, Keys(ns))
+            watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 30, 120)
+            watch.close()
+        world = process_of(ns, "world")
+        os.kill(world, signal.SIGSTOP)
+        try:
+            time.sleep(5.0)  # the fault itself: the world stopped for 5 s
+        finally:
+            os.kill(world, signal.SIGCONT)
+        out, err = up.communicate(timeout=600)
+    assert up.returncode == 0, err
+    assert last_json(out)["episodes"] == 2
+    assert leftovers(ns) == []

@@ -124,6 +124,8 @@ class CoordinatorNode:
         self.run_payload = spec.encode()  # the run's description, answered to whoever asks
         self.epoch_at: dict[int, int] = {}  # tick -> epoch of the behavior the robots run at it
         self.envs: dict[int, dict] = {}
+        self.last_env: dict | None = None  # the latest environment message taken (real time: to end an episode by)
+        self.skipped = 0  # real-time ticks whose environment never came (lost while a link was down), gone past
         self.shares: dict[int, np.ndarray] = {}
         self.heard: dict[int, np.ndarray] = {}
         self.latest_share = np.full(n, np.nan)  # real time: each robot's latest share at the current epoch
@@ -351,7 +353,9 @@ class CoordinatorNode:
         self.known = env
         ended = env_msg["ended"]
         regrouped = self.spec.degrade and not ended and self._regroup()
-        if step == 0:
+        first = step == 0 or env_msg["episode"] != self.episode  # (real time: an episode whose first tick was lost)
+        self.last_env = env_msg
+        if first:
             self._begin(env_msg, x, env)
         self.episode_ages.append(env_msg["ages"])
         # The first tick of a behavior has no shares yet: its energy is not below any threshold.
@@ -362,12 +366,12 @@ class CoordinatorNode:
         if ended:
             self._finish(env_msg, out)
             return
-        if step == 0 or due[0]:  # the episode's first behavior takes effect now, a switch at the next tick
-            self._new_behavior(k if step == 0 else k + 1, out)
+        if first or due[0]:  # the episode's first behavior takes effect now, a switch at the next tick
+            self._new_behavior(k if first else k + 1, out)
         elif regrouped:  # the same behavior, its graph for the robots left (or back)
             c.regraph(0, x[0])
             self._new_behavior(k + 1, out)
-        if step == 0:
+        if first:
             self._publish_params(k, out)
         if c.members is not None:
             self.degraded_steps += 1
@@ -383,6 +387,20 @@ class CoordinatorNode:
         for t in ticks:
             del self.sightings[t]
         return point
+
+    def _go_past_lost(self, out: list[Effect]) -> None:
+        """Real time: the world does not wait for the coordinator, so an environment message lost (a link down
+        while a process was stopped or starved) never comes again. Once a later one is in, go on from it: an
+        episode whose last tick was lost ends at the last one taken; one whose first was lost begins at the first
+        that came. (Lockstep: the world waits, and the resends bring every tick.)"""
+        if not self.realtime or self.tick in self.envs or not self.envs:
+            return
+        later = min(self.envs)
+        self.skipped += later - self.tick
+        last = self.last_env
+        if last is not None and not last["ended"] and self.envs[later]["episode"] != last["episode"]:
+            self.step(dict(last, ended=True), None, out)  # its own last tick taken, as its end
+        self.tick = later
 
     def _ready(self) -> tuple[dict, np.ndarray | None] | None:
         env_msg = self.envs.get(self.tick)
@@ -415,7 +433,11 @@ class CoordinatorNode:
 
     def _advance(self, now: float, out: list[Effect]) -> None:
         """Every tick whose inputs are all in, in order."""
-        while not self.done and (ready := self._ready()) is not None:
+        while not self.done:
+            self._go_past_lost(out)
+            ready = None if self.done else self._ready()
+            if ready is None:
+                return
             self.step(*ready, out)
             self.envs.pop(self.tick, None)
             self.shares.pop(self.tick, None)
