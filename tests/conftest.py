@@ -108,16 +108,21 @@ def rng() -> np.random.Generator:
 # --- for the emulator's tests ----------------------------------------------------------
 
 
-def until(test, timeout: float, what: str):
-    """``test()``'s first true value, asked until it has one; fails the test, saying ``what`` did not happen, after
-    ``timeout`` s (a bound on a hang, generous: the machine may be busy)."""
+def polled(test, timeout: float):
+    """``test()``'s first true value, asked until it has one, or its last value once ``timeout`` s have passed."""
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = test()
-        if value:
-            return value
+    while not (value := test()) and time.monotonic() < deadline:
         time.sleep(0.05)  # how often to ask
-    raise AssertionError(f"{what} within {timeout:g} s")
+    return value
+
+
+def until(test, timeout: float, what: str):
+    """``test()``'s first true value (:func:`polled`); fails the test, saying ``what`` did not happen, after
+    ``timeout`` s (a bound on a hang, generous: the machine may be busy)."""
+    value = polled(test, timeout)
+    if not value:
+        raise AssertionError(f"{what} within {timeout:g} s")
+    return value
 
 
 def subscribed(session, key: str, timeout: float = 30.0) -> None:
@@ -143,6 +148,24 @@ def free_udp_port() -> int:
 
 def namespace() -> str:
     return f"t{uuid.uuid4().hex[:10]}"
+
+
+def process_of(ns: str, role: str, *args: str) -> int:
+    """The pid of the ``swarm ROLE`` process of swarm ``ns`` whose command line holds ``args`` in a row."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = [a.decode() for a in (entry / "cmdline").read_bytes().split(b"\0")]
+        except OSError:
+            continue
+        if (
+            ns in argv
+            and argv[3:5] == ["swarm", role]
+            and any(argv[k : k + len(args)] == list(args) for k in range(len(argv)))
+        ):
+            return int(entry.name)
+    raise AssertionError(f"no {role} process {' '.join(args)} in swarm {ns}")
 
 
 def leftovers(ns: str) -> list[int]:

@@ -15,7 +15,6 @@ import subprocess
 import threading
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import msgpack
 import pytest
@@ -30,6 +29,7 @@ from conftest import (
     leftovers,
     lockstep_box,
     namespace,
+    process_of,
     swarm_here,
     swarm_up,
     until,
@@ -37,24 +37,6 @@ from conftest import (
 from swarm import config, policy_file
 from swarm.model import Model
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
-
-
-def process_of(ns: str, role: str, *args: str) -> int:
-    """The pid of the ``swarm ROLE`` process of swarm ``ns`` whose command line holds ``args`` in a row."""
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            argv = [a.decode() for a in (entry / "cmdline").read_bytes().split(b"\0")]
-        except OSError:
-            continue
-        if (
-            ns in argv
-            and argv[3:5] == ["swarm", role]
-            and any(argv[k : k + len(args)] == list(args) for k in range(len(argv)))
-        ):
-            return int(entry.name)
-    raise AssertionError(f"no {role} process {' '.join(args)} in swarm {ns}")
 
 
 def robot_process(ns: str, robot: int) -> int:

@@ -191,9 +191,7 @@ def test_in_real_time_the_world_stopped_for_five_seconds_and_resumed_finishes_th
     import signal
     import time
 
-    from test_faults import process_of
-
-    from conftest import Children, SwarmWatch, last_json, leftovers, namespace, swarm_up
+    from conftest import Children, SwarmWatch, last_json, leftovers, namespace, process_of, swarm_up
     from swarm.net.session import ZenohOptions, free_tcp_port
 
     ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"

@@ -8,7 +8,6 @@ import os
 import shutil
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import psutil
@@ -24,6 +23,7 @@ from conftest import (
     last_json,
     leftovers,
     namespace,
+    polled,
     swarm_here,
     swarm_up,
     until,
@@ -45,13 +45,9 @@ def up_box(ns: str, policy: Path, *args: str) -> list[str]:
 
 def swarm_processes(launcher: int, count: int, timeout: float) -> list[psutil.Process]:
     """The launcher and its ``count`` children, once all of them are there."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        children = psutil.Process(launcher).children()
-        if len(children) >= count:
-            return [psutil.Process(launcher), *children]
-        time.sleep(0.1)  # how often to look, until the deadline
-    raise AssertionError(f"the launcher started {len(psutil.Process(launcher).children())} of {count} children")
+    children = polled(lambda: (lambda c: c if len(c) >= count else [])(psutil.Process(launcher).children()), timeout)
+    assert children, f"the launcher started {len(psutil.Process(launcher).children())} of {count} children"
+    return [psutil.Process(launcher), *children]
 
 
 def listening(proc: psutil.Process) -> list[tuple[str, int]]:
@@ -65,28 +61,33 @@ def listening(proc: psutil.Process) -> list[tuple[str, int]]:
 
 def wait_listening(procs: list[psutil.Process], timeout: float) -> dict[int, list[tuple[str, int]]]:
     """Every process's listening addresses, once each has at least one (a peer listens once its session opens)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        found = {p.pid: listening(p) for p in procs}
-        if all(found.values()) or time.monotonic() > deadline:
-            return found
-        time.sleep(0.2)  # how often to look, until the deadline
+    found: dict[int, list[tuple[str, int]]] = {}
+
+    def look() -> bool:
+        found.update({p.pid: listening(p) for p in procs})
+        return all(found.values())
+
+    polled(look, timeout)
+    return found
 
 
 def exited(procs: list[psutil.Process], timeout: float) -> list[psutil.Process]:
     """Wait until every process has exited (reaped or not); the ones that have not."""
-    deadline = time.monotonic() + timeout
-    while True:
-        running = []
-        for p in procs:
-            try:
-                if p.status() != psutil.STATUS_ZOMBIE:
-                    running.append(p)
-            except psutil.NoSuchProcess:
-                pass
-        if not running or time.monotonic() > deadline:
-            return running
-        time.sleep(0.1)  # how often to look, until the deadline
+    running: list[psutil.Process] = []
+
+    def gone() -> bool:
+        running[:] = [p for p in procs if _running(p)]
+        return not running
+
+    polled(gone, timeout)
+    return running
+
+
+def _running(proc: psutil.Process) -> bool:
+    try:
+        return proc.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
 
 
 @pytest.mark.process
