@@ -104,6 +104,15 @@ class RunSpec:
     def model(self) -> Model:
         return Model.from_config(self.table)
 
+    def window(self, model: Model) -> int:
+        """How many ticks (and epochs) past its own a receiver takes a message about: past it no honest sender can
+        be (lockstep: ``emulator.lockstep_window``; real time: ``emulator.future_window`` seconds of ticks), so a
+        farther one is dropped and counted, and nothing is kept of it (issue 28)."""
+        emulator = model.table["emulator"]
+        if self.clock == "lockstep":
+            return int(emulator["lockstep_window"])
+        return math.ceil(emulator["future_window"] * self.speed / model.dt)
+
     def generators(self, episode: int):
         """Episode ``episode``'s world and policy generators."""
         return episode_generators(episode_seed(self.seed, self.stream, episode))

@@ -184,9 +184,16 @@ def test_in_real_time_a_lost_environment_message_is_gone_past_not_waited_for(los
 
 
 @pytest.mark.process
-def test_in_real_time_the_world_stopped_for_five_seconds_and_resumed_finishes_the_run(policies):
-    """SIGSTOP the world for 5 s (past its 2 s lease), then SIGCONT: the run finishes its episodes, rc 0 (it
-    ended rc 1 'the coordinator left, after 0 of 3 episodes': the coordinator waited for a tick lost meanwhile)."""
+@pytest.mark.parametrize(
+    "role, clock",
+    [("world", "realtime"), ("world", "lockstep"), ("agent", "realtime"), ("agent", "lockstep"),
+     ("coordinator", "realtime"), ("coordinator", "lockstep")],
+)  # fmt: skip
+def test_a_process_stopped_for_five_seconds_and_resumed_lets_the_run_finish(role, clock, policies):
+    """SIGSTOP the world, a robot or the coordinator for 5 s (past the 2 s lease: the others see its token drop),
+    then SIGCONT: the run finishes its episodes, rc 0. (The world stopped in real time ended the run rc 1 'the
+    coordinator left, after 0 of 3 episodes': the coordinator waited for a tick lost meanwhile; in lockstep rc 1
+    'no command for tick 1057 from robots within 20 s'.)"""
     import os
     import signal
     import time
@@ -196,19 +203,82 @@ def test_in_real_time_the_world_stopped_for_five_seconds_and_resumed_finishes_th
 
     ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
     argv = swarm_up("--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "2")
+    speed = ["--speed", "4"] if clock == "realtime" else []
     with Children() as children:
-        up = children.start([*argv, "--speed", "4", "--seed", "7", "--json", "--listen", endpoint])
+        up = children.start([*argv, "--clock", clock, *speed, "--seed", "7", "--json", "--listen", endpoint])
         with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
             watch = SwarmWatch(session, Keys(ns))
             watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 30, 120)
             watch.close()
-        world = process_of(ns, "world")
-        os.kill(world, signal.SIGSTOP)
+        stopped = process_of(ns, role, *(["--ids", "1"] if role == "agent" else []))
+        os.kill(stopped, signal.SIGSTOP)
         try:
-            time.sleep(5.0)  # the fault itself: the world stopped for 5 s
+            time.sleep(5.0)  # the fault itself: the process stopped for 5 s
         finally:
-            os.kill(world, signal.SIGCONT)
+            os.kill(stopped, signal.SIGCONT)
         out, err = up.communicate(timeout=600)
     assert up.returncode == 0, err
     assert last_json(out)["episodes"] == 2
     assert leftovers(ns) == []
+
+
+# --- ticks and epochs from the future ------------------------------------------------------------------------------
+
+
+def _hostile_future(bus: Bus, env: dict) -> dict[str, int]:
+    """Put, at once, a copy of every message a hostile participant sent from the future (issue 28's table): an
+    `env` stream for ticks t+30…t+3000 that ends episodes, robot 1's `state` and robot 0's `odom` for tick +1000,
+    the running behavior under epoch +1000, `params` for tick +1000, and a flood of commands and environments for
+    distinct far-future ticks; how many of each kind went out."""
+    t = env["tick"]
+    for k in range(t + 30, t + 3001):
+        bus.inject("env", None, wire.encode("env", **(env | {"tick": k, "ended": True, "reached": True})))
+    robot0 = bus.robots[0]
+    state = wire.decode("state", robot0.latest_state, Context(bus.n))
+    bus.inject("state", 0, wire.encode("state", **(state | {"tick": t + 1000})))
+    odom = dict(robot0.odom)
+    bus.inject("odom", 0, wire.encode("odom", **(odom | {"tick": t + 1000})))
+    behavior = dict(robot0.running_msg)
+    bus.inject("behavior", None, wire.encode("behavior", **(behavior | {"epoch": behavior["epoch"] + 1000})))
+    bus.inject("params", None, wire.encode("params", tick=t + 1000, epoch=behavior["epoch"], theta=0.9, phi=[0, 0]))
+    flood = 2000
+    for k in range(t + 10_000, t + 10_000 + flood):
+        bus.inject("cmd", 1, _cmd(tick=k, epoch=behavior["epoch"], share=1e9))
+    return {"env": 2971, "flood": flood}
+
+
+@pytest.fixture(scope="module")
+def box_policy_loaded(policies):
+    return policy_file.load(policies["box"])
+
+
+def test_messages_about_far_future_ticks_and_epochs_are_dropped_counted_and_change_nothing(box_policy_loaded):
+    """Each of these decoded and did harm in lockstep: the `env` stream made 39 of 40 episodes not the engine's
+    (rc 0, rejected 0), the state 5 of 40, the odometry and the behavior deadlocked robot 0 (then rc 1), the flood
+    grew the coordinator by 160 MiB. Now each is past its receiver's window: dropped, counted as `future tick` or
+    `future epoch`, nothing kept, and every episode is the engine's, bit for bit."""
+    from test_bus import engine_run
+
+    loaded, model = box_policy_loaded
+    envs: list[dict] = []
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 2, "lockstep"), loaded.policy, on_env=envs.append)
+    bus.start()
+    while not (bus.world.tick >= 50 and bus.robots[0].running_msg is not None):
+        bus.step()
+    followers = {j for j in range(bus.n) if 0 in bus.following[j]}
+    sent = _hostile_future(bus, envs[-1])
+    largest = 0
+    while not bus.coordinator.done:
+        assert bus.now < 600.0, "the run stalled"
+        bus.step()
+        c = bus.coordinator
+        largest = max(largest, len(c.envs), len(c.shares), len(c.sightings), *(len(r.params) for r in bus.robots))
+    _, returns = engine_run(loaded.policy, model, seed=7, episodes=2)
+    assert [e.ret for e in bus.coordinator.finished] == returns  # equal, not close
+    window = bus.coordinator.window
+    assert largest <= window + 2, "something was kept of a message from the future"
+    assert bus.coordinator.rejected.counts["future tick"] == sent["env"] + sent["flood"]
+    assert bus.world.rejected.counts["future tick"] == sent["flood"]
+    # Every robot the parameters, robot 0 its odometry, its followers its state.
+    assert [r.rejected.counts["future tick"] for r in bus.robots] == [1 + (j == 0 or j in followers) for j in range(5)]
+    assert [r.rejected.counts["future epoch"] for r in bus.robots] == [1] * 5

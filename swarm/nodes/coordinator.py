@@ -118,6 +118,7 @@ class CoordinatorNode:
         self.c = Coordinator(self.model, 1)
         self.emulator = self.model.table["emulator"]
         self.realtime = spec.clock == "realtime"
+        self.window = spec.window(self.model)  # ticks past its own it takes a message about (see RunSpec.window)
         self.status_period = 1.0 / self.emulator["status_rate"]
         self.epoch = -1
         self.behavior_payload = b""  # the running behavior's message, to send again as it was
@@ -200,6 +201,9 @@ class CoordinatorNode:
     def _take(self, kind: str, msg: dict, source: str | None) -> None:
         if kind == "override":
             self.overrides[msg["robot"]] = (msg, source)
+            return
+        if msg["tick"] > self.tick + self.window:
+            self.rejected.add("future tick")  # no honest world or robot is that far ahead: keep nothing of it
             return
         if kind == "env":
             if msg["tick"] >= self.tick:

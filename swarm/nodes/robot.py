@@ -83,6 +83,7 @@ class RobotNode:
         self.model: Model = spec.model()
         n = self.model.n
         self.realtime = spec.clock == "realtime"
+        self.window = spec.window(self.model)  # ticks and epochs past its own it takes a message about
         self.patience = 0.5 * self.model.dt / spec.speed  # real time: how long to wait for neighbours' states
         self.max_age = self.model.table["emulator"]["state_max_age"] / spec.speed
         self.resend_after = self.model.table["emulator"]["resend_after"]
@@ -150,7 +151,11 @@ class RobotNode:
 
     def _take(self, kind: str, msg: dict, at: float, source: str | None, out: list[Effect]) -> None:
         """Keep what a message says: odometry (answered with a state), a neighbour's state, parameters, a behavior
-        to come, an override."""
+        to come, an override. Nothing about a tick or an epoch past the window of its own (a robot that knows
+        none yet takes the first it hears)."""
+        if kind in ("odom", "state", "params") and self._ahead(kind, msg["tick"]):
+            self.rejected.add("future tick")
+            return
         if kind == "odom":
             if self.odom is None or msg["tick"] > self.odom["tick"]:
                 self.odom, self.odom_at = msg, at
@@ -167,6 +172,9 @@ class RobotNode:
             self.override, self.override_source = msg, source
         elif kind == "behavior":
             newest = max([self.running.epoch if self.running else -1, *self.pending])
+            if newest >= 0 and msg["epoch"] > newest + self.window:
+                self.rejected.add("future epoch")  # it would stand before every real one (those are older)
+                return
             if msg["epoch"] == newest:
                 if msg != self.pending.get(newest, self.running_msg):
                     self.rejected.add("conflicting behavior")  # another behavior under a known epoch
@@ -175,6 +183,13 @@ class RobotNode:
                 self.rejected.add("stale epoch")  # an older behavior than one already known
                 return
             self.pending[msg["epoch"]] = msg
+
+    def _ahead(self, kind: str, tick: int) -> bool:
+        """Whether ``tick`` is past the window of the robot's latest odometry. Before any, its first odometry may
+        be of any tick (a robot joins a run where it stands), what else is about a tick is taken from tick 0's."""
+        if self.odom is None:
+            return kind != "odom" and tick > self.window
+        return tick > self.odom["tick"] + self.window
 
     def _state(self) -> Put:
         """This tick's state, answering the odometry just taken."""
