@@ -282,3 +282,47 @@ def test_messages_about_far_future_ticks_and_epochs_are_dropped_counted_and_chan
     # Every robot the parameters, robot 0 its odometry, its followers its state.
     assert [r.rejected.counts["future tick"] for r in bus.robots] == [1 + (j == 0 or j in followers) for j in range(5)]
     assert [r.rejected.counts["future epoch"] for r in bus.robots] == [1] * 5
+
+
+# --- stops attributed truthfully ----------------------------------------------------------------------------------
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("reason", ["launcher", "done"])
+def test_a_stranger_s_status_saying_done_ends_nothing_and_its_stop_is_named_whatever_its_reason(reason, policies):
+    """A copy of `status` with `done=True` stopped the run (rc 1, 'the coordinator left': nobody left); a stop with
+    reason 'launcher' was reported as 'the coordinator left' and one with reason 'done' was logged by 0 of 7
+    processes. Now the status changes nothing, and the stop is named by its sender's session in the launcher's
+    error and in the log of every process it stopped."""
+    from pathlib import Path
+
+    from conftest import SWARM, Children, SwarmWatch, last_json, leftovers, namespace
+    from swarm.net.session import Outbox, ZenohOptions, free_tcp_port
+
+    ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
+    argv = [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "0"]
+    with Children() as children:
+        up = children.start([*argv, "--json", "--listen", endpoint])
+        keys = Keys(ns)
+        with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
+            watch = SwarmWatch(session, keys)
+            status = watch.wait_for_status(lambda s: s["tick"] > 10, 120)
+            forged = {name: value for name, value in status.items() if name not in ("v", "k")} | {"done": True}
+            session.put(keys.status, wire.encode("status", **forged))
+            watch.wait_for_status(lambda s: s["tick"] > status["tick"] + 60, 120)  # it goes on
+            assert up.poll() is None
+            watch.close()
+            zid = str(session.info.zid())
+            Outbox(session).put(keys.stop, wire.encode("stop", tick=0, reason=reason), sourced=True)
+            out, err = up.communicate(timeout=120)
+    assert up.returncode == 1, err
+    line = err.strip().splitlines()[-1]
+    assert f"the run was stopped from outside: a stop message ({reason!r}) from session {zid}" in line, line
+    logs = Path(line.rpartition("(logs kept in ")[2].rstrip(")"))
+    for log in ("coordinator.log", "world.log", *(f"robot-{i}.log" for i in range(5))):
+        assert f"stop ({reason!r}) from session {zid}" in (logs / log).read_text(), log
+    import shutil
+
+    shutil.rmtree(logs)
+    assert leftovers(ns) == []
+    assert last_json(out)["restarts"] == 0

@@ -268,6 +268,7 @@ def run_swarm(
         raise SwarmError(f"cannot write --record {plan.record}: {exc.strerror}") from None
     failed = None
     restarted: list[str] = []
+    gone: list[str] = []  # the process (not a robot's) whose leaving ended the watch, if one did
     try:
         keys = Keys(plan.namespace)
         participant = Participant(router, keys, plan.robots, "launcher", 0, threading.Event())
@@ -275,8 +276,9 @@ def run_swarm(
         try:
             for child in children:
                 child.start()
-            failed = _supervise(watch, children, interrupted, on_tick, restarted, participant.stop)
+            failed = _supervise(watch, children, interrupted, on_tick, restarted, participant.stop, gone)
         finally:
+            heard = participant.stopped_by  # a stop from outside, before our own below
             participant.say_stop(0, "launcher")
             _reap(children, lambda: watch.pump(0.05))
             watch.pump(0.2)
@@ -291,7 +293,10 @@ def run_swarm(
         rejected = int(result["rejected"].get("total", 0)) + participant.mailbox.rejected.total
         episodes = result["episodes"]
         if failed is None and not interrupted.is_set() and not result["done"]:
-            failed = _ended_early(result["stopped_by"], len(episodes), plan.episodes)
+            stop = next(
+                (s for s in (heard, result["stopped_by"]) if s is not None and s["session"] != participant.zid), None
+            )
+            failed = _ended_early(stop, gone[0] if gone else None, len(episodes), plan.episodes)
         return Outcome(episodes, rejected, len(restarted), interrupted.is_set(), failed)
     finally:
         if record is not None:
@@ -307,12 +312,14 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
-def _ended_early(stopped_by: dict | None, done: int, asked: int) -> str:
-    """Why a run that nobody interrupted ended before its episodes were done (one line)."""
-    if stopped_by is not None and stopped_by["reason"] != "launcher":
-        why = f"a stop message ({stopped_by['reason']!r}) from session {stopped_by['session']}"
+def _ended_early(stop: dict | None, gone: str | None, done: int, asked: int) -> str:
+    """Why a run that nobody interrupted ended before its episodes were done (one line): a stop message from
+    another session than the launcher's (its reason, whatever it says, and that session), or the process that
+    left."""
+    if stop is not None:
+        why = f"a stop message ({stop['reason']!r}) from session {stop['session']}"
     else:
-        why = "the coordinator left"
+        why = f"the {gone or 'coordinator'} left"
     of = f"{done} of {asked}" if asked else f"{done}"
     return f"the run was stopped from outside: {why}, after {of} episodes"
 
@@ -324,9 +331,11 @@ def _supervise(
     on_tick: Callable[[Watch], None] | None,
     restarts: list[str],
     stopped: threading.Event,
+    gone: list[str],
 ) -> str | None:
-    """Watch until the coordinator says done, a stop message is heard (``stopped``), a child fails for good, or an
-    interrupt; the failure, if any.
+    """Watch until a stop message is heard (``stopped``: the coordinator's when its episodes are done), the
+    coordinator or the world leaves (its name in ``gone``), a child fails for good, or an interrupt; the failure,
+    if any. (A status saying done ends nothing: anyone can put one.)
 
     A robot process that dies on its own (a non-zero exit: a crash, a signal it did not
     handle) is started again, each at most ``RESTARTS`` times, waiting longer each time; it
@@ -338,7 +347,7 @@ def _supervise(
         watch.pump(0.1)
         if on_tick is not None:
             on_tick(watch)
-        if (watch.status is not None and watch.status["done"]) or stopped.is_set():
+        if stopped.is_set():
             return None
         for child in children:
             code = child.poll()
@@ -351,6 +360,7 @@ def _supervise(
                     left.add(child.name)
                     continue
                 watch.pump(0.3)  # the coordinator's or the world's last messages are on the way
+                gone.append(child.name)
                 return None
             if child.robots and child.restarts < RESTARTS:
                 time.sleep(RESTART_BACKOFF * 2**child.restarts)

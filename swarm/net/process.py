@@ -49,7 +49,8 @@ class Participant:
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
         """Only a well-formed stop message stops the process; anything else on the key is dropped and counted.
-        Who sent it is kept, and logged unless it is the run ending as planned."""
+        Who sent it is kept, and logged with its reason unless this session sent it (a reason proves nothing: a
+        stop that says ``done`` is logged too)."""
         try:
             msg = wire.decode("stop", sample.payload.to_bytes(), self.mailbox.context)
         except wire.Rejected as exc:
@@ -57,7 +58,7 @@ class Participant:
             return
         if self.stopped_by is None:
             self.stopped_by = {"reason": msg["reason"], "session": source_of(sample)}
-            if msg["reason"] != "done" and self.stopped_by["session"] != self.zid:
+            if self.stopped_by["session"] != self.zid:
                 log(f"{self.role} {self.ident}: stop ({msg['reason']!r}) from session {self.stopped_by['session']}")
         self.stop.set()
 
