@@ -247,8 +247,12 @@ def load(mission: str, config_file: Path | None = None, robots: int | None = Non
         raise SwarmError(f"config mission.kind is '{table['mission']['kind']}' but the mission is '{mission}'")
     if robots is not None:
         table["mission"]["robots"] = robots
-    if table["mission"]["robots"] < 2:
-        raise SwarmError(f"--robots must be at least 2, got {table['mission']['robots']}")
+    team = schema(mission)["mission.robots"]  # the team sizes the rules that grow with N hold (docs/model.md)
+    if not team.low <= table["mission"]["robots"] <= team.high:
+        raise SwarmError(
+            f"--robots must be between {team.low:g} and {team.high:g} (the arena grows to hold the team up to "
+            f"{team.high:g}), got {table['mission']['robots']}"
+        )
     hold_team(table)
     hold_box(table)
     return validate(table)

@@ -24,7 +24,7 @@ import numpy as np
 
 from swarm.behaviors import Library, TeamGraph, embed, start_graph, team_library
 from swarm.learning import tuning_step
-from swarm.missions import Env, env_row
+from swarm.missions import Env, env_row, reward_of, state_of
 from swarm.model import Model, TeamGraphs
 from swarm.policies import Decision, EpisodePolicy
 
@@ -107,7 +107,7 @@ class Coordinator:
         self.policies[b], self.rngs[b] = policy, rng
         self.intervals[b] = []
         self.ret[b] = 0.0
-        self.decide(b, int(self.model.mission.observe(self.team(x[None]), env)[0]), x, env, step=0)
+        self.decide(b, int(state_of(self.model.mission, self.team(x[None]), env)[0]), x, env, step=0)
 
     def decide(self, b: int, s: int, x: np.ndarray, env: Env, step: int) -> None:
         """Team ``b``'s next behavior, chosen by its policy in state ``s`` at control points ``x`` — or, if the
@@ -181,7 +181,7 @@ class Coordinator:
         due, converged = self.due(energy, step, ended)
         due &= live
         if due.any():
-            s_now = self.model.mission.observe(self.team(x), env)
+            s_now = state_of(self.model.mission, self.team(x), env)
             for b in np.flatnonzero(due).tolist():
                 reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
                 self.close(b, int(step[b]), int(s_now[b]), reason, float(energy[b]))
@@ -196,7 +196,7 @@ class Coordinator:
         intervals and returns, then a tuning step and the sweeps' next waypoint — for the ``live`` teams (None:
         all)."""
         model = self.model
-        r = model.mission.reward(self.team(x), env) * model.dt
+        r = reward_of(model.mission, self.team(x), env) * model.dt
         if live is None:
             self.accrue(r)
             self.tune(x, env, self.tuning)

@@ -162,8 +162,13 @@ def test_bad_counts_and_paths(tmp_path, args, expected):
     assert expected in _bad(tmp_path, *args, files={"empty.key": "\n"})
 
 
-def test_too_few_robots(tmp_path):
-    assert "--robots must be at least 2" in _bad(tmp_path, "train", "--mission", "box", "--robots", "1")
+@pytest.mark.parametrize("robots", ["1", "1001"])
+def test_a_team_size_the_rules_cannot_hold_is_said_in_robots_own_words(tmp_path, robots):
+    """--robots 300 was refused as `config library.circumradius_max = 12.89…: out of range [0.01, 10]` (the
+    arena's rule grew a constant past its own range): the range the schema gives, [2, 1000], is now true for every
+    shipped mission (box and convoy train at 1000; a derived constant's range holds what the rules derive)."""
+    line = _bad(tmp_path, "train", "--mission", "box", "--robots", robots)
+    assert f"--robots must be between 2 and 1000 (the arena grows to hold the team up to 1000), got {robots}" in line
 
 
 def test_a_library_that_names_a_behavior_twice(tmp_path):

@@ -4,6 +4,7 @@ user's (examples/missions/rally.py) runs through `swarm train`, `swarm eval`, `s
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -115,3 +116,40 @@ def test_a_bad_mission_file_is_a_one_line_error_before_any_work(tmp_path, name, 
     assert_refused(swarm_here("train", "--mission", str(path), "--episodes", "1", cwd=tmp_path), message)
     assert not list(tmp_path.glob("*.json"))
     assert_refused(swarm_here("eval", "--mission", str(tmp_path / "nowhere.py"), cwd=tmp_path), "no such file")
+
+
+def _rally_as(name: str, **replaced: str) -> str:
+    """The example mission's code as mission ``name``'s, with the lines ``replaced`` (old: new)."""
+    code = RALLY.read_text().replace("Rally", name.title()).replace('"rally"', f'"{name}"')
+    for old, new in replaced.items():
+        assert old in code
+        code = code.replace(old, new)
+    return code
+
+
+@pytest.mark.parametrize(
+    "name, old, new, message",
+    [
+        ("nanreward", 'return -(self.mission["kappa"] + self.farthest(x, env))', "return np.full(x.shape[0], np.nan)",
+         "mission nanreward: reward() gave nan, not one finite number per episode"),
+        ("wrongstate", "return np.where(self.reached(x, env), 2, np.where(near, 1, 0))", "return near * 7",
+         "mission wrongstate: observe() gave 7, not one state in 0..2 per episode"),
+        ("nanstate", "return np.where(self.reached(x, env), 2, np.where(near, 1, 0))",
+         "return np.full(x.shape[0], np.nan)", "mission nanstate: observe() gave nan, not one state in 0..2"),
+    ],
+    ids=["a NaN reward", "a state out of range", "a NaN state"],
+)  # fmt: skip
+def test_a_mission_that_gives_a_nan_reward_or_a_wrong_state_is_one_line_and_leaves_nothing(
+    tmp_path, name, old, new, message
+):
+    """A mission whose reward was NaN: a traceback (`ValueError: a cannot be empty…`, the greedy choice over a NaN
+    Q-table) and an empty `swarm-up-*` folder. Now one line naming the mission and what it gave, in `train` and in
+    `up` (which trains first), and `up` leaves no folder behind."""
+    import tempfile
+
+    path = _mission_file(tmp_path, name, _rally_as(name, **{old: new}), _toml(name))
+    assert_refused(swarm_here("train", "--mission", str(path), "--episodes", "2", cwd=tmp_path), message)
+    assert not list(tmp_path.glob("*.json"))
+    before = set(Path(tempfile.gettempdir()).glob(f"swarm-up-{os.getpid()}-*"))
+    assert_refused(swarm_here("up", "--mission", str(path), "--train-episodes", "2", "--json", cwd=tmp_path), message)
+    assert set(Path(tempfile.gettempdir()).glob(f"swarm-up-{os.getpid()}-*")) == before

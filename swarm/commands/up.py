@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -69,7 +68,7 @@ def up_command(
 ) -> None:
     """Start a whole swarm: coordinator, world and the robots' processes over Zenoh, with a live view."""
     from swarm.launcher.mains import parse_ids
-    from swarm.launcher.up import UpPlan, keep_logs, make_logs, open_router, robots_per_process, run_swarm
+    from swarm.launcher.up import UpPlan, keep_logs, open_router, robots_per_process, run_logs, run_swarm
     from swarm.launcher.view import Reporter
     from swarm.run import check_clock, check_links
 
@@ -104,62 +103,61 @@ def up_command(
         with policy_file.learner_lock(served.checkpoint):
             pass  # no other learner writes it now (the coordinator holds it for the run)
     router, endpoints = open_router(listen, zenoh_config, namespace, lease)  # a bad or taken endpoint fails here
-    with router:
-        workdir = make_logs()
-        if train_one:
-            trained = train_first(
-                model, train_episodes, json_out, "no --policy given: training one first, in the engine"
+    with run_logs() as workdir:
+        with router:
+            if train_one:
+                trained = train_first(
+                    model, train_episodes, json_out, "no --policy given: training one first, in the engine"
+                )
+                policy_file.save(workdir / "policy.json", trained, model)
+                kept = keep_trained(trained, model)
+                if kept is None:
+                    err.print("could not save the trained policy here (not writable): it serves this run only")
+                else:
+                    err.print(f"trained policy saved to {kept}; next time: swarm up --policy {kept}", soft_wrap=True)
+                trained_run = replace(run, policy=workdir / "policy.json", robots=None, config_file=None)
+                served = coordinator_setup(trained_run)
+            served.write(workdir / "run.json")  # handed to the coordinator as it is: no options rebuilt
+            reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
+            plan = UpPlan(
+                model.n,
+                workdir / "run.json",
+                endpoints,
+                namespace,
+                remote,
+                zenoh_config,
+                record if record is None or record.suffix != ".mcap" else None,  # JSON lines; MCAP: the sink's
+                workdir,
+                per_process or robots_per_process(model.n, int(model.table["emulator"]["robot_processes"])),
+                mesh=int(model.table["emulator"]["mesh_robots"]),
+                watch_env=reporter.live is not None,
+                lease=lease,
+                member_config=member_config,
+                episodes=asked,
+                mission_file=config.mission_file(model.mission.name),
             )
-            policy_file.save(workdir / "policy.json", trained, model)
-            kept = keep_trained(trained, model)
-            if kept is None:
-                err.print("could not save the trained policy here (not writable): it serves this run only")
-            else:
-                err.print(f"trained policy saved to {kept}; next time: swarm up --policy {kept}", soft_wrap=True)
-            trained_run = replace(run, policy=workdir / "policy.json", robots=None, config_file=None)
-            served = coordinator_setup(trained_run)
-        served.write(workdir / "run.json")  # handed to the coordinator as it is: no options rebuilt
-        reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
-        plan = UpPlan(
-            model.n,
-            workdir / "run.json",
-            endpoints,
-            namespace,
-            remote,
-            zenoh_config,
-            record if record is None or record.suffix != ".mcap" else None,  # JSON lines; MCAP: the sink's
-            workdir,
-            per_process or robots_per_process(model.n, int(model.table["emulator"]["robot_processes"])),
-            mesh=int(model.table["emulator"]["mesh_robots"]),
-            watch_env=reporter.live is not None,
-            lease=lease,
-            member_config=member_config,
-            episodes=asked,
-            mission_file=config.mission_file(model.mission.name),
-        )
-        if remote:
-            where = endpoints[0].replace("0.0.0.0", "<this host>")
-            copy = "" if plan.mission_file is None else f" --mission <its copy of {plan.mission_file.name}>"
-            reporter.say(
-                f"waiting for robot(s) {sorted(remote)}: start each with "
-                f"swarm agent --id I --connect {where} --namespace {namespace}{copy}"
-            )
-        sink = _foxglove_sink(model, address, record)
-        if sink is not None and sink.port is not None:
-            reporter.say(f"Foxglove: open a connection to ws://{address[0] if address else ''}:{sink.port}")
-        try:
-            outcome = run_swarm(plan, router, reporter.tick, sink)
-        finally:
-            if sink is not None:
-                sink.close()
-        reporter.close()
-    reporter.summary(outcome)
-    if json_out:
-        sys.stdout.write(json.dumps(reporter.summary_json(outcome)) + "\n")
-    if outcome.failed:
-        keep_logs(workdir, outcome.failed)
-        raise RunFailed(f"{outcome.failed} (logs kept in {workdir})")
-    shutil.rmtree(workdir, ignore_errors=True)
+            if remote:
+                where = endpoints[0].replace("0.0.0.0", "<this host>")
+                copy = "" if plan.mission_file is None else f" --mission <its copy of {plan.mission_file.name}>"
+                reporter.say(
+                    f"waiting for robot(s) {sorted(remote)}: start each with "
+                    f"swarm agent --id I --connect {where} --namespace {namespace}{copy}"
+                )
+            sink = _foxglove_sink(model, address, record)
+            if sink is not None and sink.port is not None:
+                reporter.say(f"Foxglove: open a connection to ws://{address[0] if address else ''}:{sink.port}")
+            try:
+                outcome = run_swarm(plan, router, reporter.tick, sink)
+            finally:
+                if sink is not None:
+                    sink.close()
+            reporter.close()
+        reporter.summary(outcome)
+        if json_out:
+            sys.stdout.write(json.dumps(reporter.summary_json(outcome)) + "\n")
+        if outcome.failed:
+            keep_logs(workdir, outcome.failed)
+            raise RunFailed(f"{outcome.failed} (logs kept in {workdir})")
 
 
 def _foxglove_address(text: str) -> tuple[str, int]:

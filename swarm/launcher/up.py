@@ -22,7 +22,8 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, TextIO
@@ -400,6 +401,23 @@ def make_logs() -> Path:
 
 
 FAILED_MARK = "FAILED"  # in a run's log folder: why it failed; the folder is then kept
+
+
+@contextmanager
+def run_logs() -> Iterator[Path]:
+    """A run's log folder (:func:`make_logs`), gone when the block ends — unless the run failed (:func:`keep_logs`),
+    or an error ended the block once processes had written logs there; an error before (training, a bad option)
+    leaves nothing behind."""
+    folder = make_logs()
+    try:
+        yield folder
+    except BaseException as exc:
+        if any(folder.glob("*.log")) and not (folder / FAILED_MARK).exists():
+            keep_logs(folder, str(exc) or type(exc).__name__)
+        raise
+    finally:
+        if not (folder / FAILED_MARK).exists():
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def keep_logs(folder: Path, why: str) -> None:

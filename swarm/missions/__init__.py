@@ -186,6 +186,32 @@ class Mission:
         raise NotImplementedError(f"mission {self.name} has no ad-hoc solution")
 
 
+def state_of(mission: Mission, x: np.ndarray, env: Env) -> np.ndarray:
+    """The mission's state ``s`` of each episode (:meth:`Mission.observe`), checked: integers of ``S`` only. A
+    mission is a user's code: what it returns wrong is said in one line, naming the mission, not met later as a
+    traceback deep in the learner."""
+    s = np.asarray(mission.observe(x, env))
+    states = f"one state in 0..{mission.n_states - 1} per episode"
+    if s.shape != x.shape[:1]:
+        raise SwarmError(f"mission {mission.name}: observe() gave an array of shape {s.shape}, not {states}")
+    wrong = s[(s < 0) | (s >= mission.n_states)] if s.dtype.kind in "iub" else s
+    if wrong.size:
+        raise SwarmError(f"mission {mission.name}: observe() gave {wrong.flat[0]}, not {states}")
+    return s
+
+
+def reward_of(mission: Mission, x: np.ndarray, env: Env) -> np.ndarray:
+    """The mission's reward ``r_t`` of each episode (:meth:`Mission.reward`), checked: finite numbers only (one
+    NaN and the Q-table is NaN, and no greedy action is left)."""
+    r = np.asarray(mission.reward(x, env), dtype=float)
+    numbers = "one finite number per episode"
+    if r.shape != x.shape[:1]:
+        raise SwarmError(f"mission {mission.name}: reward() gave an array of shape {r.shape}, not {numbers}")
+    if not np.all(np.isfinite(r)):
+        raise SwarmError(f"mission {mission.name}: reward() gave {r[~np.isfinite(r)][0]}, not {numbers}")
+    return r
+
+
 def mission_class(name: str) -> type[Mission]:
     """The class of the mission ``name`` (see :func:`swarm.config.use_mission`): the ``MISSION`` of its module — a
     shipped one's, ``swarm/missions/<name>.py``, or the file a user gave."""
