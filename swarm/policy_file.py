@@ -66,7 +66,10 @@ def write_atomic(path: Path, text: str) -> None:
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise SwarmError(f"cannot write {path}: {exc.strerror}") from None
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a policy file is an ordinary file
@@ -76,8 +79,10 @@ def write_atomic(path: Path, text: str) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):  # a full disk, a file too large: the old file is still there, whole
+            raise SwarmError(f"cannot write {path}: {exc.strerror} (what was there is kept)") from None
         raise
     dir_fd = os.open(directory, os.O_RDONLY)
     try:
@@ -124,8 +129,11 @@ def learner_lock(path: Path) -> Iterator[None]:
             break
         os.close(fd)  # its last holder removed it between our open and our lock: lock the one there now
     try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        except OSError as exc:  # a full disk: the lock holds without its holder's pid, said in one line
+            raise SwarmError(f"--checkpoint {path}: cannot lock it ({exc.strerror})") from None
         yield
     finally:
         lock.unlink(missing_ok=True)

@@ -74,3 +74,34 @@ def test_a_checkpoint_has_one_learner_at_a_time(tmp_path):
     assert not policy_file.lock_path(path).exists()
     with policy_file.learner_lock(path):  # free again
         pass
+
+
+@pytest.mark.parametrize("command", ["train", "checkpoint"])
+def test_a_full_disk_is_one_line_and_the_file_there_is_kept(tmp_path, command):
+    """A checkpoint's filesystem full: a traceback (`OSError: [Errno 28]`, policy_file.py). The disk here is
+    made full for the command alone by the kernel's file-size limit (RLIMIT_FSIZE: every write past 1 kB fails,
+    EFBIG, as a full disk fails them with ENOSPC; no root, no mount): one line, exit 2, the old file whole."""
+    import subprocess
+    import sys
+
+    old = tmp_path / "p.json"
+    old.write_text("the previous checkpoint\n")
+    run = {
+        "train": "main(['train', '--mission', 'box', '--episodes', '1', '--out', 'p.json'])",
+        "checkpoint": "from swarm import policy_file\nwith policy_file.learner_lock(Path('p.json')):\n"
+        "    policy_file.write_atomic(Path('p.json'), 'x' * 5000)",
+    }[command]
+    code = (
+        "import resource, signal, sys\nfrom pathlib import Path\nfrom swarm.cli import main\n"
+        "from swarm.errors import SwarmError\n"
+        "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\nresource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000))\n"
+        "try:\n" + "".join(f"    {line}\n" for line in run.splitlines()) + "except SwarmError as exc:\n"
+        "    print(f'swarm: error: {exc}', file=sys.stderr)\n    sys.exit(2)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert last == "swarm: error: cannot write p.json: File too large (what was there is kept)", done.stderr
+    assert "Traceback" not in done.stderr
+    assert old.read_text() == "the previous checkpoint\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.json"]  # no temporary file, no lock left
