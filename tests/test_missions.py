@@ -153,3 +153,18 @@ def test_a_mission_that_gives_a_nan_reward_or_a_wrong_state_is_one_line_and_leav
     before = set(Path(tempfile.gettempdir()).glob(f"swarm-up-{os.getpid()}-*"))
     assert_refused(swarm_here("up", "--mission", str(path), "--train-episodes", "2", "--json", cwd=tmp_path), message)
     assert set(Path(tempfile.gettempdir()).glob(f"swarm-up-{os.getpid()}-*")) == before
+
+
+@pytest.mark.parametrize(
+    "name, code", [("busy", "while True:\n    pass\n"), ("asleep", "import time\ntime.sleep(3600)\n")]
+)
+def test_a_mission_file_that_never_finishes_importing_is_one_line_within_the_bound(tmp_path, monkeypatch, name, code):
+    """Its module's top level is a user's code: one that never returns hung the command for ever. (The bound is
+    10 s; 1 s here.)"""
+    from swarm.commands import common
+
+    monkeypatch.setattr(common, "IMPORT_TIMEOUT", 1.0)
+    path = _mission_file(tmp_path, name, code, _toml(name))
+    for command in (["train", "--episodes", "1"], ["up", "--json"]):
+        line = assert_refused(swarm_here(*command, "--mission", str(path), cwd=tmp_path), f"{name}.py")
+        assert line.endswith("importing it did not finish within 1 s"), line

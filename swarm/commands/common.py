@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import signal
 import tempfile
 import time
 from collections import deque
@@ -27,19 +28,48 @@ from swarm.wire import MAX_COUNT
 err = Console(stderr=True)
 
 
+IMPORT_TIMEOUT = 10.0  # s a mission's file may take to import: a file that never finishes is one line, not a hang
+
+
+def _imported(ref: str | None) -> str | None:
+    """``--mission``: a mission's file is made known and imported here, once, within :data:`IMPORT_TIMEOUT` (its
+    module's top level is a user's code; the rest of the process finds it loaded)."""
+    if ref is None or not str(ref).endswith(".py"):
+        return ref
+    from swarm.missions import mission_class
+
+    name = config.use_mission(str(ref))
+
+    def too_long(signum: int, frame: Any) -> None:
+        raise SwarmError(f"mission file {ref}: importing it did not finish within {IMPORT_TIMEOUT:g} s")
+
+    previous = signal.signal(signal.SIGALRM, too_long)
+    signal.setitimer(signal.ITIMER_REAL, IMPORT_TIMEOUT)
+    try:
+        mission_class(name)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+    return ref
+
+
 MissionOpt = typer.Option(
-    ..., "--mission", "-m", help="convoy, box, search, or a mission's .py file (docs/missions.md)"
+    ..., "--mission", "-m", callback=_imported, help="convoy, box, search, or a mission's .py file (docs/missions.md)"
 )
 PolicyMissionOpt = typer.Option(
-    None, "--mission", "-m", help="convoy, box, search, or a mission's .py file (default: the --policy's)"
+    None,
+    "--mission",
+    "-m",
+    callback=_imported,
+    help="convoy, box, search, or a mission's .py file (default: the --policy's)",
 )
 
 
 def _own_mission(value: Optional[Path]) -> Optional[Path]:
-    """``--mission FILE`` of a process that joins a swarm: its own copy of the run's mission file, made known here
-    (loaded when the run names it and the contents match: :func:`swarm.run.check_own_copy`)."""
+    """``--mission FILE`` of a process that joins a swarm: its own copy of the run's mission file, made known and
+    imported here (used when the run names it and the contents match: :func:`swarm.run.check_own_copy`)."""
     if value is not None:
-        config.use_mission(str(value))
+        _imported(str(value))
     return value
 
 

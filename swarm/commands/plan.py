@@ -19,6 +19,7 @@ from swarm.commands.common import (
     DelayOpt,
     DropOpt,
     JitterOpt,
+    PolicyMissionOpt,
     ResumeOpt,
     RobotsOpt,
     check_count,
@@ -150,13 +151,7 @@ def run_options(policy_help: str) -> Callable:
     --resume --drop --delay --jitter --degrade --seed --robots --config``); it takes them as its parameter ``run``
     (a :class:`RunOptions`). ``policy_help``: what ``--policy`` does for this command."""
     declared = [
-        (
-            "mission",
-            Optional[str],
-            typer.Option(
-                None, "--mission", "-m", help="convoy, box, search or a mission's .py file (default: the policy's)"
-            ),
-        ),
+        ("mission", Optional[str], PolicyMissionOpt),
         ("policy", Optional[Path], typer.Option(None, "--policy", help=policy_help)),
         ("episodes", Optional[int], EpisodesOpt),
         ("clock", str, ClockOpt),

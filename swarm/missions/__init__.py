@@ -238,6 +238,8 @@ def _from_file(name: str, path: Path) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(module)
+    except SwarmError:  # said already (an import that took too long: the command's bound)
+        raise
     except Exception as exc:  # the user's code: say where, in one line
         frame = traceback.extract_tb(exc.__traceback__)[-1]
         raise SwarmError(f"mission file {path}: {type(exc).__name__}: {exc} (line {frame.lineno})") from None
