@@ -326,3 +326,56 @@ def test_a_stranger_s_status_saying_done_ends_nothing_and_its_stop_is_named_what
     shutil.rmtree(logs)
     assert leftovers(ns) == []
     assert last_json(out)["restarts"] == 0
+
+
+# --- memory stays bounded --------------------------------------------------------------------------------------
+
+
+def test_a_queued_mailbox_holds_a_bounded_number_of_messages_and_counts_the_rest():
+    """The launcher's mailbox queues for its loop: a flood while the loop is busy grew it without bound."""
+    from swarm.net.session import MAX_QUEUED, Mailbox
+
+    box = Mailbox(Context(5))
+    payload = wire.encode("stop", tick=0, reason="flood")
+    for _ in range(MAX_QUEUED + 10):
+        box.post("stop", "ns/coord/stop", payload)
+    assert box.rejected.counts["queue full"] == 10
+    got = [box.get(0.0) for _ in range(MAX_QUEUED + 1)]
+    assert sum(g is not None for g in got) == MAX_QUEUED
+
+
+@pytest.mark.load
+def test_large_payloads_on_every_key_leave_the_swarm_s_memory_within_ten_percent(policies):
+    """81 payloads of 1–10 MB put on the swarm's keys grew its total RSS 566 → 994 MiB, kept (every process: glibc
+    kept the freed buffers in its heap). Now each is refused before it is copied (`oversized`) and large buffers go
+    back when freed: ≤ 10 % more, and the run goes on."""
+    import os
+
+    import psutil
+
+    from conftest import SWARM, Children, SwarmWatch, namespace
+    from swarm.net.session import ZenohOptions, free_tcp_port
+
+    ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
+    argv = [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "0"]
+
+    def rss(pid: int) -> int:
+        proc = psutil.Process(pid)
+        return sum(p.memory_info().rss for p in [proc, *proc.children(recursive=True)])
+
+    with Children() as children:
+        up = children.start([*argv, "--clock", "lockstep", "--json", "--listen", endpoint])
+        keys = Keys(ns)
+        with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
+            watch = SwarmWatch(session, keys)
+            start = watch.wait_for_status(lambda s: s["tick"] > 100, 120)["tick"]
+            before = rss(up.pid)
+            targets = [keys.robot(i, t) for i in range(5) for t in ("state", "cmd", "odom")]
+            targets += [keys.env, keys.behavior, keys.params, keys.status]
+            for k in range(81):
+                session.put(targets[k % len(targets)], os.urandom(16) * ((1 + k % 10) * 1_000_000 // 16))
+            status = watch.wait_for_status(lambda s: s["tick"] > start + 300, 120)
+            after = rss(up.pid)
+            watch.close()
+    assert after <= 1.10 * before, f"{before / 2**20:.0f} → {after / 2**20:.0f} MiB"
+    assert status["rejected"]["reasons"].get("oversized", 0) >= 81 // len(targets)  # the coordinator's own share

@@ -31,7 +31,7 @@ from typing import Protocol, TextIO
 import zenoh
 
 from swarm.errors import SwarmError
-from swarm.net.process import LAUNCHER_ENV, Participant
+from swarm.net.process import LAUNCHER_ENV, Participant, give_back_large_buffers
 from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
 from swarm.wire import number
 
@@ -209,6 +209,7 @@ def open_router(listen: list[str], zenoh_config: Path | None, namespace: str, le
     """The swarm's router session and the endpoints it listens on (a bad or taken endpoint: a one-line error)."""
     endpoints = router_endpoints(listen, zenoh_config)
     options = ZenohOptions("router", (), tuple(endpoints), False, zenoh_config, namespace, lease)
+    give_back_large_buffers()  # the router carries every payload: as every process of the swarm (joined)
     return options.open(), endpoints
 
 

@@ -7,6 +7,7 @@ started it (see :func:`supervise`), or by its own loop.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import sys
@@ -80,6 +81,24 @@ class Participant:
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.ident))
 
 
+M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
+MMAP_THRESHOLD = 128 * 1024  # bytes: glibc's own starting value, held fixed
+
+
+def give_back_large_buffers() -> None:
+    """Make every allocation past 128 kB a mapping of its own, given back to the system when freed (glibc).
+
+    glibc raises its threshold for that to the largest block freed so far (up to 32 MB), so after a stranger's
+    1–10 MB payloads each later one comes from the heap and stays: 81 of them grew every process of a swarm by
+    33–52 MB (+55 % in all, benchmarks/large_payloads.py); held fixed, +5 %. Zenoh's buffers (Rust, the same malloc)
+    and Python's are both served so. Elsewhere than glibc: nothing to do."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+    except (OSError, AttributeError):
+        return
+
+
 @contextmanager
 def joined(options: ZenohOptions, wait: float = 0.0) -> Iterator[zenoh.Session]:
     """A process's session (see :meth:`ZenohOptions.open`), closed on the way out. A close that fails ends the
@@ -87,6 +106,7 @@ def joined(options: ZenohOptions, wait: float = 0.0) -> Iterator[zenoh.Session]:
     and the process would hang instead of leaving. It leaves with code 0 if its work was done (a close can time out
     on a peer that no longer answers — a router stopped with SIGSTOP — after everything was said), else with 1 and
     the error that ended the work."""
+    give_back_large_buffers()
     session = options.open(wait)
     done = False
     try:

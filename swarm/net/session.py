@@ -25,7 +25,7 @@ import zenoh
 
 from swarm.errors import SwarmError
 from swarm.nodes.team import Liveliness, natural
-from swarm.wire import Context, RejectCounter, Rejected, decode, number
+from swarm.wire import Context, RejectCounter, Rejected, decode, max_payload, number
 
 if TYPE_CHECKING:
     from swarm.net.impair import Impairment
@@ -199,6 +199,9 @@ class Received:
     source: str | None = None
 
 
+MAX_QUEUED = 4096  # messages a queued mailbox holds for its loop (the launcher's: minutes of a swarm's env + status)
+
+
 class Mailbox:
     """Every subscription of a process, in one place: queued for a loop, or handled as they arrive.
 
@@ -228,10 +231,15 @@ class Mailbox:
 
     def subscribe(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
         arrive, clock, sourced = self._arrive, time.monotonic, kind in SOURCED
+        largest = max_payload(kind, self.context)
 
         def callback(sample: zenoh.Sample) -> None:
+            payload = sample.payload
+            if len(payload) > largest:  # before it is copied out of zenoh's buffer: a 10 MB one costs nothing
+                self.reject("oversized")
+                return
             source = source_of(sample) if sourced else None
-            arrive(kind, str(sample.key_expr), sample.payload.to_bytes(), clock(), source)
+            arrive(kind, str(sample.key_expr), payload.to_bytes(), clock(), source)
 
         return session.declare_subscriber(key, callback)
 
@@ -265,7 +273,9 @@ class Mailbox:
 
     def _receive(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> None:
         if self._handler is None:
-            if not self._closed:
+            if self._queue.qsize() >= MAX_QUEUED:
+                self.reject("queue full")  # a flood while the loop is busy: memory stays bounded
+            elif not self._closed:
                 self._queue.put((kind, key, payload, at, source))
             return
         with self.lock:
