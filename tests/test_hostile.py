@@ -379,3 +379,67 @@ def test_large_payloads_on_every_key_leave_the_swarm_s_memory_within_ten_percent
             watch.close()
     assert after <= 1.10 * before, f"{before / 2**20:.0f} → {after / 2**20:.0f} MiB"
     assert status["rejected"]["reasons"].get("oversized", 0) >= 81 // len(targets)  # the coordinator's own share
+
+
+# --- each key by its role: conflicts refused and said ------------------------------------------------------------
+
+
+@pytest.mark.process
+def test_two_sessions_answering_the_run_differently_are_refused_not_raced(box):
+    """A stranger answering `coord/run` beside the coordinator won the race 10/10 (with a zenoh timestamp): the
+    robot that asked ran the stranger's run. Zenoh names each reply's session: two that differ, with different
+    runs, are refused in one line naming both (exit 2), by a robot and by `swarm status` alike."""
+    from conftest import SWARM, Children
+    from swarm.net.session import ZenohOptions, free_tcp_port
+
+    endpoint, ns = f"tcp/127.0.0.1:{free_tcp_port()}", "twice"
+    real = RunSpec(box.table, 7, EVAL_STREAM, 1, "lockstep").encode()
+    forged = RunSpec(box.table, 8, EVAL_STREAM, 1, "lockstep").encode()
+    with (
+        ZenohOptions("router", (), (endpoint,)).open() as router,
+        ZenohOptions("client", (endpoint,)).open(wait=30) as stranger,
+        Children() as children,
+    ):
+        run = Keys(ns).run
+        answers = [
+            router.declare_queryable(run, lambda query: query.reply(run, real)),
+            stranger.declare_queryable(run, lambda query: query.reply(run, forged)),
+        ]
+        zids = sorted(str(s.info.zid()) for s in (router, stranger))
+        common = ["--connect", endpoint, "--namespace", ns, "--wait", "60"]
+        robot = children.start([*SWARM, "agent", "--id", "0", "--mode", "client", *common])
+        status = children.start([*SWARM, "status", "--once", "--json", *common])
+        for proc in (robot, status):
+            out, err = proc.communicate(timeout=120)
+            assert proc.returncode == 2 and err.count("\n") == 1, (proc.returncode, err)
+            assert f"2 sessions answer as the coordinator on {run} ({', '.join(zids)})" in err, err
+        for answer in answers:
+            answer.undeclare()
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("role", ["world", "coordinator", "agent"])
+def test_a_second_world_coordinator_or_robot_in_a_running_swarm_is_refused_and_the_run_finishes(role, policies):
+    """A second `swarm world` (or coordinator, or robot 2) started against a running swarm put on the same keys
+    as the first: now it refuses in one line, exit 2, and the run it would have raced finishes its episodes."""
+    from conftest import SWARM, Children, SwarmWatch, last_json, leftovers, namespace
+    from swarm.net.session import ZenohOptions, free_tcp_port
+
+    ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
+    argv = [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1"]
+    with Children() as children:
+        up = children.start([*argv, "--json", "--listen", endpoint])
+        with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
+            watch = SwarmWatch(session, Keys(ns))
+            watch.wait_for_status(lambda s: s["tick"] > 10, 120)
+            watch.close()
+        common = ["--connect", endpoint, "--namespace", ns, "--mode", "client"]
+        extra = {"world": [], "agent": ["--id", "2"], "coordinator": ["--policy", str(policies["box"])]}[role]
+        second = children.start([*SWARM, role, *extra, *common])
+        _, err = second.communicate(timeout=120)
+        assert second.returncode == 2 and err.count("\n") == 1, (second.returncode, err)
+        assert f"{role} {'2' if role == 'agent' else '0'} is running already in swarm {ns}" in err, err
+        out, err = up.communicate(timeout=600)
+    assert up.returncode == 0, err
+    assert last_json(out)["episodes"] == 1
+    assert leftovers(ns) == []

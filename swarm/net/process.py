@@ -21,7 +21,7 @@ import zenoh
 
 from swarm import wire
 from swarm.errors import SwarmError
-from swarm.net.session import Keys, Mailbox, Outbox, ZenohOptions, source_of, zenoh_reason
+from swarm.net.session import Keys, Mailbox, Outbox, ZenohOptions, alive_ids, source_of, zenoh_reason
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with
 LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still there
@@ -39,6 +39,13 @@ class Participant:
         self.stop = stop
         self.stopped_by: dict | None = None  # the first stop message heard: its reason and the session it came from
         self.zid = str(session.info.zid())
+        if str(ident) in alive_ids(session, keys, role):
+            # A second world, coordinator or robot i of the same swarm would race the first on the same keys: refuse
+            # before subscribing or answering anything.
+            raise SwarmError(
+                f"{role} {ident} is running already in swarm {keys.namespace} (its liveliness token is up): stop it "
+                "first, or use another --namespace"
+            )
         self._stop_sub = session.declare_subscriber(keys.stop, self._on_stop)
         self._token: zenoh.LivelinessToken | None = None
 

@@ -445,11 +445,27 @@ def wait_alive(
 def query_one(
     session: zenoh.Session, key: str, timeout: float, what: str, stop: Callable[[], bool] | None = None
 ) -> bytes:
-    """The payload of the first answer to a query on ``key``, asking again until ``timeout``."""
+    """The payload of the one answer to a query on ``key``, asking again until ``timeout``. Answers that differ
+    from sessions that differ (zenoh names each reply's session) are refused, not raced: another swarm in the same
+    namespace, or a stranger answering in the ``what``'s place (raises :class:`SwarmError` naming both)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not (stop is not None and stop()):
-        for reply in session.get(key, timeout=1.0):
+        answers: dict[str, bytes] = {}
+        # Every queryable's answer, unconsolidated: zenoh's default keeps one answer a key (the latest timestamp's),
+        # which is how a stranger's answer won the race.
+        replies = session.get(
+            key, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=1.0
+        )
+        for reply in replies:
             if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
+                replier = "unknown" if reply.replier_id is None else str(reply.replier_id.zid)
+                answers.setdefault(replier, reply.ok.payload.to_bytes())
+        if len(set(answers.values())) > 1:
+            raise SwarmError(
+                f"{len(answers)} sessions answer as the {what} on {key} ({', '.join(sorted(answers))}), and their "
+                "answers differ: another swarm uses this namespace, or someone answers in its place; not joining"
+            )
+        if answers:
+            return next(iter(answers.values()))
         time.sleep(0.05)
     raise SwarmError(f"no {what} answered on {key} within {timeout:g} s")
