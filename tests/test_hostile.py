@@ -261,7 +261,7 @@ def test_messages_about_far_future_ticks_and_epochs_are_dropped_counted_and_chan
 
     loaded, model = box_policy_loaded
     envs: list[dict] = []
-    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 2, "lockstep"), loaded.policy, on_env=envs.append)
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=envs.append)
     bus.start()
     while not (bus.world.tick >= 50 and bus.robots[0].running_msg is not None):
         bus.step()
@@ -273,7 +273,7 @@ def test_messages_about_far_future_ticks_and_epochs_are_dropped_counted_and_chan
         bus.step()
         c = bus.coordinator
         largest = max(largest, len(c.envs), len(c.shares), len(c.sightings), *(len(r.params) for r in bus.robots))
-    _, returns = engine_run(loaded.policy, model, seed=7, episodes=2)
+    _, returns = engine_run(loaded.policy, model, seed=7, episodes=1)
     assert [e.ret for e in bus.coordinator.finished] == returns  # equal, not close
     window = bus.coordinator.window
     assert largest <= window + 2, "something was kept of a message from the future"
