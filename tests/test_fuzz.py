@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from conftest import Children, assert_the_engines_episode, last_json, leftovers, lockstep_box, namespace
+from conftest import Children, assert_the_engines_episode, engine_episode, last_json, leftovers, lockstep_box, namespace
 from swarm import policy_file, wire
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
@@ -240,4 +240,72 @@ def test_ten_thousand_bad_payloads_on_every_key_are_counted_and_change_nothing(c
     assert summary["episodes"] == 1 and summary["successes"] == 1
     assert summary["rejected_messages"] == sum(LISTENERS[kind] for _, kind, _ in payloads)
     assert_the_engines_episode(record, cyclic_only, SEED)
+    assert leftovers(ns) == []
+
+
+def hostile(keys: Keys, env: dict, behavior: dict) -> list[tuple[str, bytes, int]]:
+    """Well-formed messages that did harm (issue 28's table), made from the running tick's `env` and the running
+    `behavior` as a stranger on the router sees them: (key, payload, how many processes drop it)."""
+    t, epoch = env["tick"], behavior["epoch"]
+    bare = lambda msg: {k: v for k, v in msg.items() if k not in ("v", "k")}  # noqa: E731
+    env, behavior = bare(env), bare(behavior)
+    cmd = dict(tick=t, epoch=epoch, robot=1, linear=0.0, angular=0.0, share=1e9, rejected=0, horizon=0, sights=[])
+    state = dict(tick=t + 1000, epoch=epoch, robot=1, point=[0.0, 0.0], pose=[0.0, 0.0, 0.0])
+    odom = dict(tick=t + 1000, robot=0, pose=[0.0, 0.0, 0.0], ids=[], centres=[], lag=0, sights=[])
+    out = [  # an env stream that ends episodes (the coordinator), far-future ticks and epochs (robots)
+        (keys.env, wire.encode("env", **(env | {"tick": k, "ended": True, "reached": True})), 1)
+        for k in range(t + 30, t + 3001, 5)
+    ]
+    out += [
+        (keys.robot(1, "state"), wire.encode("state", **state), LISTENERS["state"]),
+        (keys.robot(0, "odom"), wire.encode("odom", **odom), 1),
+        (keys.params, wire.encode("params", tick=t + 1000, epoch=epoch, theta=0.9, phi=[0.0, 0.0]), N),
+        (keys.behavior, wire.encode("behavior", **(behavior | {"epoch": epoch + 1000})), N),
+        (keys.robot(1, "cmd"), wire.encode("cmd", **(cmd | {"rejected": 2**63})), 2),  # killed the coordinator
+        (keys.robot(1, "cmd").replace("/1/", "/²/"), wire.encode("cmd", **cmd), 2),  # a launcher traceback
+    ]
+    out += [(keys.robot(1, "cmd"), wire.encode("cmd", **(cmd | {"tick": t + 10_000 + k})), 2) for k in range(2000)]
+    return out
+
+
+def test_a_stream_of_every_hostile_well_formed_kind_changes_nothing(cyclic_only):
+    """One lockstep run under every well-formed hostile kind of issue 28 at once (a far-future env stream that ends
+    episodes, far-future state, odometry, parameters and behavior, a 2**63 count, a key in other digits, 2000
+    far-future commands, a status saying done): rc 0, the episode's return the engine's to the last bit, and each
+    payload counted by every process that hears it."""
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(ns)
+    with Children() as children:
+        proc = children.start(lockstep_box(ns, cyclic_only, SEED, "--listen", endpoint, "--json"))
+        with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
+            latest: dict[str, dict] = {}
+            ready = threading.Event()
+
+            def keep(kind: str):
+                def on(sample) -> None:
+                    msg = msgpack.unpackb(sample.payload.to_bytes())
+                    if kind not in latest or msg["tick"] >= latest[kind]["tick"]:
+                        latest[kind] = msg
+                    if "env" in latest and "behavior" in latest and "status" in latest and latest["env"]["tick"] >= 20:
+                        ready.set()
+
+                return on
+
+            subs = [
+                session.declare_subscriber(getattr(keys, kind), keep(kind)) for kind in ("env", "behavior", "status")
+            ]
+            assert ready.wait(60), "the swarm never started ticking"
+            for sub in subs:
+                sub.undeclare()
+            payloads = hostile(keys, latest["env"], latest["behavior"])
+            status = {k: v for k, v in latest["status"].items() if k not in ("v", "k")} | {"done": True}
+            session.put(keys.status, wire.encode("status", **status))  # it stopped the run: rc 1
+            for key, payload, _ in payloads:
+                session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            out, err = proc.communicate(timeout=600)  # the session stays open: its puts all go out
+    assert proc.returncode == 0, err
+    summary = last_json(out)
+    _, engine_return = engine_episode(cyclic_only, SEED)
+    assert summary["episodes"] == 1 and summary["returns"] == [engine_return]
+    assert summary["rejected_messages"] == sum(listeners for _, _, listeners in payloads)
     assert leftovers(ns) == []
