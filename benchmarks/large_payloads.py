@@ -78,7 +78,8 @@ def main() -> None:
         for name, rss in before.items():
             print(f"  {name:20s} {rss / 2**20:6.0f} → {after.get(name, 0) / 2**20:6.0f} MiB")
         b, a = sum(before.values()), sum(after.values())
-        print(f"total RSS of the swarm: {b / 2**20:.0f} MiB before, {a / 2**20:.0f} MiB after ({100 * (a - b) / b:+.1f} %)")
+        growth = 100 * (a - b) / b
+        print(f"total RSS of the swarm: {b / 2**20:.0f} MiB before, {a / 2**20:.0f} MiB after ({growth:+.1f} %)")
     finally:
         up.terminate()
         try:

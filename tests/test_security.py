@@ -39,7 +39,8 @@ def certificates(tmp_path_factory) -> Path:
     """The examples' directory, copied, with throwaway certificates made by its script (and a rogue CA's)."""
     where = tmp_path_factory.mktemp("secure")
     shutil.copytree(EXAMPLES, where, dirs_exist_ok=True)
-    for directory, names in (("certs", ["member", "viewer", "bridge"]), ("rogue", ["member"])):
+    roles = ["coordinator", "world", "robot"]
+    for directory, names in (("certs", ["member", "viewer", "bridge", *roles]), ("rogue", ["member"])):
         done = subprocess.run(
             ["sh", str(where / "make-certs.sh"), directory, *names],
             cwd=where,
@@ -55,7 +56,7 @@ def configs(where: Path, scheme: str, ns: str) -> Path:
     """The example configs of ``scheme`` with access control on namespace ``ns``, and two intruders' configs."""
     out = where / f"{scheme}-{ns}"
     out.mkdir()
-    for name in ("router", "member", "viewer", "bridge"):
+    for name in ("router", "member", "viewer", "bridge", "coordinator", "world", "robot"):
         text = (where / scheme / f"{name}.json5").read_text()
         (out / f"{name}.json5").write_text(text.replace('"swarm/', f'"{ns}/'))
     tls: dict = {"root_ca_certificate": "certs/ca.pem"}
@@ -232,4 +233,71 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
         up.send_signal(signal.SIGINT)
         out, err = up.communicate(timeout=60)
     assert up.returncode == 0, err
+    assert leftovers(ns) == []
+
+
+@pytest.mark.parametrize("scheme", ["mtls", "password"])
+def test_with_one_identity_a_role_each_writes_only_its_own_keys(scheme, certificates, policies, tmp_path, box):
+    """`--member-config '{role}.json5'`: the coordinator, the world and the robots each their own identity. A robot
+    identity gone rogue answers `coord/run` with another run and puts near-future environment, parameters and
+    odometry (within every window: only the router can stop them); a world identity puts a behavior and a stop.
+    None of it reaches anyone: a viewer asking `coord/run` hears the coordinator alone, the episode is the engine's,
+    nothing is counted as rejected (nothing arrived), the stop stopped nothing."""
+    from swarm.engine import EVAL_STREAM
+    from swarm.run import RunSpec
+
+    ns, port = namespace(), free_tcp_port()
+    endpoint, keys = f"tls/127.0.0.1:{port}", Keys(ns)
+    conf = configs(certificates, scheme, ns)
+    record = tmp_path / "ticks.jsonl"
+    argv = lockstep_box(ns, policies["box"], 7, "--listen", endpoint, "--zenoh-config", str(conf / "router.json5"))
+    argv += ["--member-config", str(conf / "{role}.json5"), "--record", str(record), "--json"]
+    with Children() as children:
+        up = subprocess.Popen(
+            argv, cwd=certificates, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL
+        )
+        children.procs.append(up)
+        with session_as(certificates, conf / "viewer.json5", endpoint, wait=30) as viewer, ExitStack() as later:
+            envs: list[dict] = []
+            heard = threading.Event()
+
+            def on_env(sample) -> None:
+                envs.append(msgpack.unpackb(sample.payload.to_bytes()))
+                if envs[-1]["tick"] >= 5:
+                    heard.set()
+
+            sub = viewer.declare_subscriber(keys.env, on_env)
+            robot = later.enter_context(session_as(certificates, conf / "robot.json5", endpoint, wait=30))
+            world = later.enter_context(session_as(certificates, conf / "world.json5", endpoint, wait=30))
+            rogue = str(robot.info.zid())
+            forged_run = RunSpec(box.table, 8, EVAL_STREAM, 1, "lockstep").encode()
+            answer = robot.declare_queryable(keys.run, lambda query: query.reply(keys.run, forged_run))
+            assert heard.wait(60), "the viewer heard nothing"
+            t = envs[-1]["tick"]
+            env = {k: v for k, v in envs[-1].items() if k not in ("v", "k")}
+            block = zenoh.CongestionControl.BLOCK
+            for k in range(t + 1, t + 4):
+                robot.put(keys.env, wire.encode("env", **(env | {"tick": k, "ended": True})), congestion_control=block)
+                robot.put(keys.params, wire.encode("params", tick=k, epoch=0, theta=0.9, phi=[0.0, 0.0]))
+                odom = dict(tick=k, robot=0, pose=[0.0, 0.0, 0.0], ids=[], centres=[], lag=0, sights=[])
+                robot.put(keys.robot(0, "odom"), wire.encode("odom", **odom), congestion_control=block)
+            world.put(keys.stop, wire.encode("stop", tick=0, reason="forged"), congestion_control=block)
+            repliers = {
+                str(r.replier_id.zid)
+                for r in viewer.get(
+                    keys.run, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=5.0
+                )
+                if r.ok is not None
+            }
+            forged_at = envs[-1]["tick"]
+            out, err = up.communicate(timeout=600)
+            answer.undeclare()
+            sub.undeclare()
+    assert rogue not in repliers and len(repliers) == 1, repliers
+    assert envs[-1]["tick"] > forged_at + 30
+    assert up.returncode == 0, err
+    summary = last_json(out)
+    assert summary["episodes"] == 1 and summary["successes"] == 1
+    assert summary["rejected_messages"] == 0
+    assert_the_engines_episode(record, policies["box"], 7)
     assert leftovers(ns) == []

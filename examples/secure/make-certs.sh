@@ -6,13 +6,13 @@
 # DIR (default: certs, beside this script when run from here) gets a certificate
 # authority (ca.pem, ca-key.pem), a router certificate (router.pem, router-key.pem,
 # valid for localhost, 127.0.0.1 and $SWARM_ROUTER_HOSTS) and one client certificate
-# per NAME (NAME.pem, NAME-key.pem, common name NAME; default: member viewer bridge). The
+# per NAME (NAME.pem, NAME-key.pem, common name NAME; default: member viewer bridge coordinator world robot). The
 # common name is what access control matches (subjects' cert_common_names).
 # For testing and trying only: the keys are unencrypted and the CA lives 30 days.
 set -eu
 dir=${1:-certs}
 [ $# -gt 0 ] && shift
-names=${*:-member viewer bridge}
+names=${*:-member viewer bridge coordinator world robot}
 mkdir -p "$dir"
 cd "$dir"
 days=30

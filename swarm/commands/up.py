@@ -60,7 +60,7 @@ def up_command(
         None,
         "--member-config",
         help="zenoh config file of the swarm's processes (credentials); they then connect as clients, through the "
-        "router's access control",
+        "router's access control. {role} in its name: each role its own (coordinator, world, robot)",
     ),
     lease: float = LeaseOpt,
     train_episodes: int | None = TrainEpisodesOpt,
@@ -68,7 +68,16 @@ def up_command(
 ) -> None:
     """Start a whole swarm: coordinator, world and the robots' processes over Zenoh, with a live view."""
     from swarm.launcher.mains import parse_ids
-    from swarm.launcher.up import UpPlan, keep_logs, open_router, robots_per_process, run_logs, run_swarm
+    from swarm.launcher.up import (
+        ROLES,
+        UpPlan,
+        keep_logs,
+        open_router,
+        robots_per_process,
+        role_config,
+        run_logs,
+        run_swarm,
+    )
     from swarm.launcher.view import Reporter
     from swarm.run import check_clock, check_links
 
@@ -85,7 +94,8 @@ def up_command(
     address = _foxglove_address(foxglove) if foxglove is not None else None
     checked_zenoh("router", [], listen, False, zenoh_config, namespace, lease)
     if member_config is not None:
-        checked_zenoh("client", [], [], False, member_config, namespace, lease)
+        for role in ROLES:  # each its own config when the name holds {role}
+            checked_zenoh("client", [], [], False, role_config(member_config, role), namespace, lease)
     remote = set(parse_ids(remote_agents)) if remote_agents else set()
     # What the coordinator will serve, checked once, here; without a policy, once one is trained (below).
     train_one = not run.resume and run.policy is None and not run.learn

@@ -205,6 +205,15 @@ def reachable(endpoint: str) -> str:
     return f"{m['proto']}/{_WILDCARDS[m['host']]}:{m['port']}{m['rest'] or ''}"
 
 
+ROLES = ("coordinator", "world", "robot")  # the identities of a swarm's processes (the robots share one)
+
+
+def role_config(member: Path, role: str) -> Path:
+    """The zenoh config of ``role``: ``member`` with ``{role}`` in its name replaced (``mtls/{role}.json5``: one
+    identity a role, which access control tells apart), or ``member`` itself for every process."""
+    return Path(str(member).replace("{role}", role))
+
+
 def open_router(listen: list[str], zenoh_config: Path | None, namespace: str, lease: float | None):
     """The swarm's router session and the endpoints it listens on (a bad or taken endpoint: a one-line error)."""
     endpoints = router_endpoints(listen, zenoh_config)
@@ -234,19 +243,22 @@ def run_swarm(
     if not clients:
         for endpoint in dict.fromkeys(any_port(e) for e in plan.listen):
             common += ["--listen", endpoint]
-    if member is not None:
-        common += ["--zenoh-config", str(member)]
     own = plan.mission_file
     joining = [*common, "--mission", str(own)] if own is not None else common  # each loads its own copy
+
+    def as_(role: str, argv: list[str]) -> list[str]:
+        """``argv`` with the zenoh config of ``role`` (its identity, under access control), if there is one."""
+        return argv if member is None else [*argv, "--zenoh-config", str(role_config(member, role))]
+
     logs = plan.workdir
     summary = logs / "summary.json"
     children = [
         Child(
             "coordinator",
-            _child_argv("coordinator", "--run", str(plan.run), "--summary", str(summary), *common),
+            _child_argv("coordinator", "--run", str(plan.run), "--summary", str(summary), *as_("coordinator", common)),
             logs / "coordinator.log",
         ),
-        Child("world", _child_argv("world", *joining), logs / "world.log"),
+        Child("world", _child_argv("world", *as_("world", joining)), logs / "world.log"),
     ]
     local = [i for i in range(plan.robots) if i not in plan.remote]
     for a in range(0, len(local), plan.per_process):
@@ -255,7 +267,7 @@ def run_swarm(
         children.append(
             Child(
                 f"robot {label}",
-                _child_argv("agent", "--ids", label, *joining),
+                _child_argv("agent", "--ids", label, *as_("robot", joining)),
                 logs / f"robot-{label}.log",
                 tuple(group),
             )
