@@ -1,76 +1,116 @@
-"""The robot process: :class:`swarm.nodes.robot.RobotNode` on Zenoh.
+"""The robot process: the :class:`swarm.nodes.robot.RobotNode` of each of its robots, on one Zenoh session.
 
-The node decides everything (see its module); this shell only feeds it — every
-checked message as it arrives, every liveliness change of the world, the
-coordinator, the bridges (and, degrading, the other robots), and the time — and
-carries out what it returns: puts, following a neighbour's state key or not,
-queries, log lines. It answers queries for the robot's latest state.
+The nodes decide everything (see their module); this shell only feeds them — every
+checked message as it arrives, to the robots it is for, every liveliness change of
+the world, the coordinator, the bridges (and, degrading, the other robots), and the
+time — and carries out what they return: puts, following a neighbour's state key or
+not, queries, log lines. It answers queries for each robot's latest state.
+
+However many robots a process serves, it has one session, one mailbox and one
+thread that handles what comes in (:meth:`swarm.net.session.Mailbox.serve`), one
+liveliness watcher, and one subscription per key its robots need: the behavior and
+the parameters once, each robot's odometry and override, and each neighbour's state
+key once for all the robots of the process that read it (zenoh calls back on its
+own thread, which only queues: no Python thread per subscription).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from functools import partial
 
 import zenoh
 
+from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
-from swarm.net.session import Presence, Received
+from swarm.net.session import Presence, Received, key_robot
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.robot import RobotNode
 from swarm.run import RunSpec
+from swarm.wire import RejectCounter
+
+TEND = 0.1  # s between two looks at the time when no robot waits on it
 
 
-class RobotAgent:
-    """Robot ``i`` of a swarm run, served over Zenoh."""
+class Robots:
+    """Robots ``ids`` of a swarm run, served in one process over ``participant``'s session."""
 
-    def __init__(self, participant: Participant, spec: RunSpec, i: int):
-        self.p, self.i = participant, i
-        self.node = RobotNode(spec, i, participant.mailbox.rejected)
-        self.subs: dict[int, zenoh.Subscriber] = {}
-        self.failure: Exception | None = None
+    def __init__(self, participant: Participant, spec: RunSpec, ids: list[int]):
+        self.p, self.ids = participant, ids
         keys, session, box = participant.keys, participant.session, participant.mailbox
+        # The process's own drops (bad payloads, wrong keys: before any robot sees them) count as its first robot's.
+        self.nodes = {i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter()) for k, i in enumerate(ids)}
+        self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
+        self.readers: dict[int, set[int]] = {}  # a robot whose state key the process follows -> its robots that read it
+        self.subs: dict[int, zenoh.Subscriber] = {}
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
         roles = ("world", "coordinator", "bridge", *(("agent",) if spec.degrade else ()))
-        self.presence = Presence(session, keys, roles=roles, on_change=self._on_alive)
-        box.serve(self.on_message)
-        box.impair(spec, i, {"odom", "state", "behavior", "params"})  # all that reaches a robot
-        box.subscribe(session, keys.robot(i, "odom"), "odom")
+        self.presence = Presence(session, keys, roles=roles, on_change=box.alive)
+        participant.serve(self._on_message, self._on_alive)
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
-        box.subscribe(session, keys.robot(i, "override"), "override")
-        self._queryable = session.declare_queryable(keys.robot(i, "state"), self._answer)
+        for i in ids:
+            box.subscribe(session, keys.robot(i, "odom"), "odom")
+            box.subscribe(session, keys.robot(i, "override"), "override")
+        self._queryables = [session.declare_queryable(keys.robot(i, "state"), partial(self._answer, i)) for i in ids]
         participant.announce()
 
-    def _answer(self, query: zenoh.Query) -> None:
-        state = self.node.latest_state  # one read: the node may replace it meanwhile
+    def _link(self, spec: RunSpec, i: int) -> Impairment | None:
+        """Robot ``i``'s impaired link (all that reaches a robot passes through it), if the run impairs links."""
+        if not spec.impaired:
+            return None
+        late = lambda item: self.p.mailbox.call(partial(self._arrived, *item))  # noqa: E731
+        return Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(i), late)
+
+    def _answer(self, i: int, query: zenoh.Query) -> None:
+        state = self.nodes[i].latest_state  # one read: the node may replace it meanwhile
         if state is not None:
-            query.reply(self.p.keys.robot(self.i, "state"), state)
+            query.reply(self.p.keys.robot(i, "state"), state)
 
     def _on_alive(self, role: str, ident: str, up: bool) -> None:
-        with self.p.mailbox.lock:
-            self.node.alive(role, ident, up)
+        for node in self.nodes.values():
+            node.alive(role, ident, up)
 
-    def on_message(self, got: Received) -> None:
-        """A message, on the thread that received it (under the mailbox's lock): the node acts on it at once."""
-        self._guarded(lambda: self.node.receive(got.kind, got.msg, got.at, got.source))
+    def _for(self, got: Received) -> list[int]:
+        """The robots of the process a message is for: its own robot's odometry and override, a neighbour's state
+        to those that read it, the behavior and the parameters to all."""
+        if got.kind in ("odom", "override"):
+            i = key_robot(got.key)
+            return [i] if i in self.nodes else []
+        if got.kind == "state":
+            return sorted(self.readers.get(got.msg["robot"], ()))
+        return self.ids
 
-    def _guarded(self, step: Callable[[], list[Effect]]) -> None:
-        try:
-            self._do(step())
-        except Exception as exc:  # zenoh would swallow it on its thread: end the robot's loop with it
-            self.failure = exc
-            self.p.stop.set()
+    def _on_message(self, got: Received) -> None:
+        """A message, on the mailbox's thread (under its lock): each robot it is for acts on it at once, or once its
+        impaired link has carried it."""
+        for i in self._for(got):
+            link = self.links[i]
+            if link is None:
+                self._do(i, self.nodes[i].receive(got.kind, got.msg, got.at, got.source))
+            else:
+                link.pass_on((i, got))
 
-    def _do(self, effects: list[Effect]) -> None:
+    def _arrived(self, i: int, got: Received) -> None:
+        """A message robot ``i``'s impaired link delivers, late, now."""
+        self._do(i, self.nodes[i].receive(got.kind, got.msg, time.monotonic(), got.source))
+
+    def _do(self, i: int, effects: list[Effect]) -> None:
         keys, session, box = self.p.keys, self.p.session, self.p.mailbox
         for e in effects:
             if isinstance(e, Put):
                 self.p.out.put(keys.of(e.topic, e.robot), e.payload)
             elif isinstance(e, Follow):
-                self.subs[e.robot] = box.subscribe(session, keys.robot(e.robot, "state"), "state")
+                readers = self.readers.setdefault(e.robot, set())
+                if not readers:
+                    self.subs[e.robot] = box.subscribe(session, keys.robot(e.robot, "state"), "state")
+                readers.add(i)
             elif isinstance(e, Unfollow):
-                self.subs.pop(e.robot).undeclare()
+                readers = self.readers[e.robot]
+                readers.discard(i)
+                if not readers:
+                    del self.readers[e.robot]
+                    self.subs.pop(e.robot).undeclare()
             elif isinstance(e, Ask):
                 self.p.ask(keys.behavior if e.robot is None else keys.robot(e.robot, e.what), e.what)
             elif isinstance(e, Log):
@@ -81,11 +121,12 @@ class RobotAgent:
         box, stop = self.p.mailbox, self.p.stop
         while not stop.is_set():
             with box.lock:
-                wake = self.node.wake_at()
-            wait = 0.1 if wake is None else max(wake - time.monotonic(), 0.0)
-            if stop.wait(min(wait, 0.1)):
+                wakes = [w for node in self.nodes.values() if (w := node.wake_at()) is not None]
+            wait = TEND if not wakes else max(min(wakes) - time.monotonic(), 0.0)
+            if stop.wait(min(wait, TEND)):
                 break
             with box.lock:
-                self._guarded(lambda: self.node.tend(time.monotonic()))
-        if self.failure is not None:
-            raise self.failure
+                now = time.monotonic()
+                for i, node in self.nodes.items():
+                    self._do(i, node.tend(now))
+        self.p.raise_failure()

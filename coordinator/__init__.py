@@ -33,10 +33,9 @@ class CoordinatorProcess:
     ):
         self.p, self.learning = participant, learning
         self.node = CoordinatorNode(spec, policy, learning, participant.mailbox.rejected)
-        self.failure: Exception | None = None
         box, session, keys = participant.mailbox, participant.session, participant.keys
-        self.presence = Presence(session, keys, on_change=self._on_alive)
-        box.serve(self._on_message)
+        self.presence = Presence(session, keys, on_change=box.alive)
+        participant.serve(self._on_message, self._on_alive)
         box.impair(spec, self.node.model.n + 1, {"cmd"})  # the robots' commands (and shares) come over their links
         box.subscribe(session, keys.env, "env")
         box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
@@ -55,16 +54,11 @@ class CoordinatorProcess:
             query.reply(self.p.keys.behavior, payload)
 
     def _on_alive(self, role: str, ident: str, up: bool) -> None:
-        with self.p.mailbox.lock:
-            self.node.alive(role, ident, up, time.time())
+        self.node.alive(role, ident, up, time.time())
 
     def _on_message(self, got: Received) -> None:
-        """A message, on the thread that received it (under the mailbox's lock): the node acts on it at once."""
-        try:
-            self._do(self.node.receive(got.kind, got.msg, got.at, got.source))
-        except Exception as exc:  # zenoh would swallow it on its thread: end the loop with it
-            self.failure = exc
-            self.p.stop.set()
+        """A message, on the mailbox's thread (under its lock): the node acts on it at once."""
+        self._do(self.node.receive(got.kind, got.msg, got.at, got.source))
 
     def _do(self, effects: list[Effect]) -> None:
         for e in effects:
@@ -87,11 +81,10 @@ class CoordinatorProcess:
         wait_alive(p.session, p.keys, "world", {"0"}, timeout, p.stop.is_set)
         with p.mailbox.lock:
             self._do(node.start(time.monotonic()))
-        while not p.stop.wait(TEND) and not node.done and self.failure is None:
+        while not p.stop.wait(TEND) and not node.done:
             with p.mailbox.lock:
                 self._do(node.tend(time.monotonic()))
-        if self.failure is not None:
-            raise self.failure
+        p.raise_failure()
         with p.mailbox.lock:
             p.out.put(p.keys.status, node.status())
             if node.done:

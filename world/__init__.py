@@ -27,10 +27,9 @@ class WorldProcess:
     def __init__(self, participant: Participant, spec: RunSpec):
         self.p, self.spec = participant, spec
         self.node = WorldNode(spec, participant.mailbox.rejected)
-        self.failure: Exception | None = None
         n, box, keys, session = self.node.model.n, participant.mailbox, participant.keys, participant.session
-        self.presence = Presence(session, keys, roles=("agent", "coordinator"), on_change=self._on_alive)
-        box.serve(self._on_message)
+        self.presence = Presence(session, keys, roles=("agent", "coordinator"), on_change=box.alive)
+        participant.serve(self._on_message, self.node.alive)
         box.impair(spec, n, {"cmd"})  # the robots' commands come over their links
         box.subscribe(session, keys.all_robots("cmd"), "cmd")
         box.subscribe(session, keys.all_robots("vehicle"), "vehicle")
@@ -47,16 +46,8 @@ class WorldProcess:
         if payload is not None:
             query.reply(self.p.keys.robot(robot, "cmd"), payload)
 
-    def _on_alive(self, role: str, ident: str, up: bool) -> None:
-        with self.p.mailbox.lock:
-            self.node.alive(role, ident, up)
-
     def _on_message(self, got: Received) -> None:
-        try:
-            self._put(self.node.receive(got.kind, got.msg, got.at))
-        except Exception as exc:  # zenoh would swallow it on its thread: end the loop with it
-            self.failure = exc
-            self.p.stop.set()
+        self._put(self.node.receive(got.kind, got.msg, got.at))
 
     def _put(self, effects: list[Effect]) -> None:
         keys, out = self.p.keys, self.p.out
@@ -73,17 +64,15 @@ class WorldProcess:
         lock = p.mailbox.lock
         with lock:
             self._put(node.start(time.monotonic()))
-        while node.running and self.failure is None:
+        while node.running:
             with lock:
                 wake = node.wake_at()
             wait = LOCKSTEP_TEND if wake is None else max(wake - time.monotonic(), 0.0)
             if p.stop.wait(wait):
                 break
             with lock:
-                if self.failure is None:
-                    self._put(node.tend(time.monotonic()))
-        if self.failure is not None:
-            raise self.failure
+                self._put(node.tend(time.monotonic()))
+        p.raise_failure()
         # The episodes are done: stay (the coordinator may still want the last tick) until it says stop, or is
         # gone, or the lockstep timeout says it never will.
         deadline = time.monotonic() + node.emulator["lockstep_timeout"]

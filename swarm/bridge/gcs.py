@@ -51,8 +51,10 @@ class GroundStationBridge:
         for enc in self.encoders:
             enc.signing = self.conn.mav.signing  # one key, one timestamp: every robot signs (or none does)
         self.lock = threading.Lock()  # the node and the encoders
-        self.presence = Presence(participant.session, participant.keys, roles=("agent",), on_change=self._on_alive)
-        participant.mailbox.serve(self._on_env)
+        self.presence = Presence(
+            participant.session, participant.keys, roles=("agent",), on_change=participant.mailbox.alive
+        )
+        participant.serve(self._on_env, self._on_alive)
         participant.mailbox.subscribe(participant.session, participant.keys.env, "env")
         participant.announce()
 
@@ -76,7 +78,7 @@ class GroundStationBridge:
                 self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload, sourced=True)
 
     def run(self) -> None:
-        receiver = receiving(self.conn, self.p.stop, self.lock, self.handle, "mavlink-receive")
+        receiver = receiving(self.conn, self.p.stop, self.lock, self.handle, "mavlink-receive", self.p.fail)
         next_status = 0.0
         try:
             while not self.p.stop.wait(LOOP_PERIOD):
@@ -89,3 +91,4 @@ class GroundStationBridge:
         finally:
             receiver.join(timeout=1.0)
             self.conn.close()
+        self.p.raise_failure()

@@ -67,18 +67,26 @@ def signing_key(text: str) -> bytes:
 
 
 def receiving(
-    conn, stop: threading.Event, lock: threading.Lock, handle: Callable[[object, float], None], name: str
+    conn,
+    stop: threading.Event,
+    lock: threading.Lock,
+    handle: Callable[[object, float], None],
+    name: str,
+    fail: Callable[[BaseException], None],
 ) -> threading.Thread:
     """A started thread that hands every message of ``conn`` to ``handle(msg, now)`` under ``lock`` until
-    ``stop``."""
+    ``stop``; an exception ends it, handed to ``fail`` (which stops the process with it: never silently)."""
 
     def loop() -> None:
-        while not stop.is_set():
-            msgs = receive(conn, 0.05)
-            if msgs:
-                with lock:
-                    for msg in msgs:
-                        handle(msg, time.monotonic())
+        try:
+            while not stop.is_set():
+                msgs = receive(conn, 0.05)
+                if msgs:
+                    with lock:
+                        for msg in msgs:
+                            handle(msg, time.monotonic())
+        except BaseException as exc:
+            fail(exc)
 
     thread = threading.Thread(target=loop, name=name, daemon=True)
     thread.start()

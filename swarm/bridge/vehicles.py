@@ -47,9 +47,11 @@ class VehicleBridge:
             robot: open_link(url, 1, mav.MAV_COMP_ID_ONBOARD_COMPUTER, signing_key) for robot, url in endpoints.items()
         }
         self.lock = threading.Lock()  # the node and the links
-        self.presence = Presence(participant.session, participant.keys, roles=("agent",), on_change=self._on_alive)
+        self.presence = Presence(
+            participant.session, participant.keys, roles=("agent",), on_change=participant.mailbox.alive
+        )
         box, keys = participant.mailbox, participant.keys
-        box.serve(self._on_cmd)
+        participant.serve(self._on_cmd, self._on_alive)
         for robot in endpoints:
             box.subscribe(participant.session, keys.robot(robot, "cmd"), "cmd")
         participant.announce()
@@ -79,7 +81,7 @@ class VehicleBridge:
 
     def run(self) -> None:
         threads = [
-            receiving(conn, self.p.stop, self.lock, partial(self.handle, robot), f"vehicle-{robot}")
+            receiving(conn, self.p.stop, self.lock, partial(self.handle, robot), f"vehicle-{robot}", self.p.fail)
             for robot, conn in self.links.items()
         ]
         next_status, period = 0.0, 1.0 / SETPOINT_RATE
@@ -99,3 +101,4 @@ class VehicleBridge:
                 t.join(timeout=1.0)
             for conn in self.links.values():
                 conn.close()
+        self.p.raise_failure()

@@ -17,7 +17,7 @@ from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 from swarm import policy_file
-from swarm.agents import RobotAgent
+from swarm.agents import Robots
 from swarm.coordinator import CoordinatorProcess, EpisodeSummary, Learning
 from swarm.net.process import Participant, joined, supervise
 from swarm.net.session import Keys, ZenohOptions, query_one
@@ -62,18 +62,18 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
-    with ExitStack() as stack:
-        sessions = [stack.enter_context(joined(options, wait)) for _ in ids]  # each robot its own participant
-        spec = fetch_run(sessions[0], keys, wait, stop)
+    with joined(options, wait) as session:  # one session for all the process's robots
+        spec = fetch_run(session, keys, wait, stop)
         n = spec.model().n
         bad = [i for i in ids if not 0 <= i < n]
         if bad:
             from swarm.errors import SwarmError
 
             raise SwarmError(f"robot id(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
-        participants = [stack.enter_context(Participant(s, keys, n, "agent", i, stop)) for s, i in zip(sessions, ids)]
-        with announced(robot_names(ids), options, spec, "its control law from its neighbours' states"):
-            run_agents(participants, spec, ids)
+        with Participant(session, keys, n, "agent", robot_names(ids), stop, idents=ids) as participant:
+            robots = Robots(participant, spec, ids)
+            with announced(robot_names(ids), options, spec, "its control law from its neighbours' states"):
+                robots.run()
 
 
 def serve_coordinator(
@@ -184,27 +184,3 @@ def parse_ids(text: str) -> list[int]:
             raise SwarmError(f"robot ids '{text}': range {part} runs backwards")
         ids.update(range(a, b + 1))
     return sorted(ids)
-
-
-def run_agents(participants: list[Participant], spec: RunSpec, ids: list[int]) -> None:
-    """Robots ``ids`` in one process, each its own participant, each served by its own thread."""
-    agents = [RobotAgent(p, spec, i) for p, i in zip(participants, ids)]
-    if len(agents) == 1:
-        agents[0].run()
-        return
-    errors: list[BaseException] = []
-
-    def serve(agent: RobotAgent) -> None:
-        try:
-            agent.run()
-        except BaseException as exc:  # a robot's failure ends the process, as it would alone
-            errors.append(exc)
-            agent.p.stop.set()
-
-    threads = [threading.Thread(target=serve, args=(a,), name=f"robot-{a.i}", daemon=True) for a in agents]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]

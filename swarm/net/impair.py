@@ -28,21 +28,22 @@ class Impairment:
     delay: float  # s each other one takes, ± ``jitter``
     jitter: float
     rng: np.random.Generator
-    deliver: Callable[[str, str, bytes], None]  # the receiver's own path, from the checks on
+    deliver: Callable[[tuple], None]  # the receiver's own path, from there on: handed each message as passed on
     dropped: int = 0
     _due: list = field(default_factory=list)
     _order: itertools.count = field(default_factory=itertools.count)
     _wake: threading.Condition = field(default_factory=threading.Condition)
     _thread: threading.Thread | None = None
 
-    def pass_on(self, kind: str, key: str, payload: bytes) -> None:
-        """A message as it comes off the wire: dropped, or handed to ``deliver`` after its delay."""
+    def pass_on(self, item: tuple) -> None:
+        """A message (whatever the receiver makes of it: a tuple) as it comes off the wire: dropped, or handed to
+        ``deliver`` after its delay."""
         with self._wake:
             if self.rng.random() < self.drop:
                 self.dropped += 1
                 return
             wait = max(self.delay + self.jitter * (2.0 * self.rng.random() - 1.0), 0.0)
-            heapq.heappush(self._due, (time.monotonic() + wait, next(self._order), kind, key, payload))
+            heapq.heappush(self._due, (time.monotonic() + wait, next(self._order), item))
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="impaired-link", daemon=True)
                 self._thread.start()
@@ -53,5 +54,5 @@ class Impairment:
             with self._wake:
                 while not self._due or self._due[0][0] > time.monotonic():
                     self._wake.wait(None if not self._due else self._due[0][0] - time.monotonic())
-                _, _, kind, key, payload = heapq.heappop(self._due)
-            self.deliver(kind, key, payload)
+                _, _, item = heapq.heappop(self._due)
+            self.deliver(item)

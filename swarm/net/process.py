@@ -13,7 +13,7 @@ import signal
 import sys
 import threading
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import NoReturn
 
@@ -21,33 +21,55 @@ import zenoh
 
 from swarm import wire
 from swarm.errors import SwarmError
-from swarm.net.session import Keys, Mailbox, Outbox, ZenohOptions, alive_ids, source_of, zenoh_reason
+from swarm.net.session import (
+    Keys,
+    Mailbox,
+    Outbox,
+    Received,
+    ZenohOptions,
+    alive_ids,
+    on_zenoh_thread,
+    source_of,
+    zenoh_reason,
+)
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with
 LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still there
 
 
 class Participant:
-    """One Zenoh participant of a swarm: a role (``world``, ``coordinator``, ``agent``) and an id."""
+    """One Zenoh participant of a swarm: a role (``world``, ``coordinator``, ``agent``) and an id — or, for the
+    robots of one process, their ids (``idents``), each with its token on the process's one session."""
 
     def __init__(
-        self, session: zenoh.Session, keys: Keys, robots: int, role: str, ident: int | str, stop: threading.Event
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        robots: int,
+        role: str,
+        ident: int | str,
+        stop: threading.Event,
+        idents: list[int] | None = None,
     ):
         self.session, self.keys, self.role, self.ident = session, keys, role, ident
+        self.idents: list[int | str] = list(idents) if idents is not None else [ident]
         self.mailbox = Mailbox(wire.Context(robots))
         self.out = Outbox(session)
         self.stop = stop
+        self.failure: BaseException | None = None  # what ended a thread of the process (see fail)
         self.stopped_by: dict | None = None  # the first stop message heard: its reason and the session it came from
         self.zid = str(session.info.zid())
-        if str(ident) in alive_ids(session, keys, role):
-            # A second world, coordinator or robot i of the same swarm would race the first on the same keys: refuse
-            # before subscribing or answering anything.
-            raise SwarmError(
-                f"{role} {ident} is running already in swarm {keys.namespace} (its liveliness token is up): stop it "
-                "first, or use another --namespace"
-            )
-        self._stop_sub = session.declare_subscriber(keys.stop, self._on_stop)
-        self._token: zenoh.LivelinessToken | None = None
+        up = alive_ids(session, keys, role)
+        for one in self.idents:
+            if str(one) in up:
+                # A second world, coordinator or robot i of the same swarm would race the first on the same keys:
+                # refuse before subscribing or answering anything.
+                raise SwarmError(
+                    f"{role} {one} is running already in swarm {keys.namespace} (its liveliness token is up): stop "
+                    "it first, or use another --namespace"
+                )
+        self._stop_sub = session.declare_subscriber(keys.stop, on_zenoh_thread(self._on_stop))
+        self._tokens: list[zenoh.LivelinessToken] = []
 
     def __enter__(self) -> Participant:
         return self
@@ -81,11 +103,27 @@ class Participant:
             if answer.ok is not None:
                 self.mailbox.post(kind, str(answer.ok.key_expr), answer.ok.payload.to_bytes())
 
-        self.session.get(key, reply, timeout=5.0)
+        self.session.get(key, on_zenoh_thread(reply), timeout=5.0)
+
+    def serve(self, handler: Callable[[Received], None], on_alive: Callable[[str, str, bool], None]) -> None:
+        """Hand the mailbox's messages and liveliness changes to ``handler`` and ``on_alive`` on its one thread
+        (:meth:`Mailbox.serve`); an exception there stops the process, and :meth:`raise_failure` raises it."""
+        self.mailbox.serve(handler, on_alive, self.fail)
+
+    def fail(self, exc: BaseException) -> None:
+        """A thread of the process (the mailbox's, a MAVLink link's) ended on ``exc``: stop the process with it."""
+        if self.failure is None:
+            self.failure = exc
+        self.stop.set()
+
+    def raise_failure(self) -> None:
+        """Raise what ended a thread of the process, if anything did (for the process's loop, as it ends)."""
+        if self.failure is not None:
+            raise self.failure
 
     def announce(self) -> None:
-        """Hold this participant's liveliness token: it is up and subscribed."""
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.ident))
+        """Hold this participant's liveliness token (each of its ids'): it is up and subscribed."""
+        self._tokens = [self.session.liveliness().declare_token(self.keys.alive(self.role, i)) for i in self.idents]
 
 
 M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)

@@ -199,35 +199,77 @@ class Received:
     source: str | None = None
 
 
-MAX_QUEUED = 4096  # messages a queued mailbox holds for its loop (the launcher's: minutes of a swarm's env + status)
+MAX_QUEUED = 4096  # messages a mailbox holds for its loop (the launcher's: minutes of a swarm's env + status)
+
+Item = tuple  # ("msg", kind, key, payload, at, source) | ("alive", role, ident, up) | ("call", step): in a mailbox
+
+
+def on_zenoh_thread(callback: Callable) -> zenoh.handlers.Callback:
+    """``callback`` run on zenoh's own receiving thread, not on a Python thread of its own (zenoh-python's default
+    starts one per subscriber: a robot hearing 19 neighbours had 19 threads, each woken per message). It must be
+    quick and must not call into the session (no put, no declare): it only checks and queues."""
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 class Mailbox:
-    """Every subscription of a process, in one place: queued for a loop, or handled as they arrive.
+    """Every subscription of a process, in one place, in one queue: for a loop (:meth:`get`), or for a handler on
+    the mailbox's one thread (:meth:`serve`).
 
-    Payloads are checked on the way (:func:`swarm.wire.decode`); bad ones are
-    dropped and counted in ``rejected`` and never reach the caller. A message
-    whose ``robot`` field is not the robot its key names is refused too.
-
-    By default messages wait in one queue for :meth:`get`. After :meth:`serve`,
-    each good message is handed to the handler at once on the receiving thread,
-    under :attr:`lock` (hold it to touch what the handler touches): a thread
-    wake-up less per message, which is most of a lockstep tick's latency.
+    Zenoh's receiving thread only measures a payload and queues it (see :func:`on_zenoh_thread`); payloads are
+    checked off the queue (:func:`swarm.wire.decode`); bad ones are dropped and counted in ``rejected`` and never
+    reach the caller. A message whose ``robot`` field is not the robot its key names is refused too. Liveliness
+    changes told to :meth:`alive` queue with the messages, so a handler sees both in the order they came.
     """
 
     def __init__(self, context: Context):
         self.context = context
         self.rejected = RejectCounter()
         self.lock = threading.RLock()
+        self.failure: BaseException | None = None  # what ended the handler's thread, if anything did
         self._handler: Callable[[Received], None] | None = None
+        self._on_alive: Callable[[str, str, bool], None] | None = None
+        self._on_failure: Callable[[BaseException], None] | None = None
         self._impairment: Impairment | None = None  # of the kinds in _impaired, if the run impairs links
         self._impaired: frozenset[str] = frozenset()
-        self._queue: queue.SimpleQueue[tuple[str, str, bytes, float, str | None]] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
         self._closed = False
 
-    def serve(self, handler: Callable[[Received], None]) -> None:
-        """Hand every good message to ``handler`` as it arrives (call before subscribing)."""
-        self._handler = handler
+    def serve(
+        self,
+        handler: Callable[[Received], None],
+        on_alive: Callable[[str, str, bool], None] | None = None,
+        on_failure: Callable[[BaseException], None] | None = None,
+    ) -> None:
+        """Hand every good message to ``handler``, and every liveliness change to ``on_alive``, in the order they
+        came, on one thread of the mailbox's own, under :attr:`lock` (hold it to touch what they touch). An
+        exception in either ends that thread: it is kept in :attr:`failure` and given to ``on_failure``."""
+        self._handler, self._on_alive, self._on_failure = handler, on_alive, on_failure
+        threading.Thread(target=self._serve, name="mailbox", daemon=True).start()
+
+    def _serve(self) -> None:
+        while (item := self._queue.get()) is not None:
+            with self.lock:
+                if self._closed:
+                    return
+                try:
+                    self._handle(item)
+                except BaseException as exc:  # on its own thread it would vanish: hand it to the process
+                    self.failure = exc
+                    if self._on_failure is not None:
+                        self._on_failure(exc)
+                    return
+
+    def _handle(self, item: Item) -> None:
+        if item[0] == "alive":
+            if self._on_alive is not None:
+                self._on_alive(item[1], item[2], item[3])
+            return
+        if item[0] == "call":
+            item[1]()
+            return
+        got = self._check(*item[1:])
+        if got is not None and self._handler is not None:
+            self._handler(got)
 
     def subscribe(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
         arrive, clock, sourced = self._arrive, time.monotonic, kind in SOURCED
@@ -241,11 +283,21 @@ class Mailbox:
             source = source_of(sample) if sourced else None
             arrive(kind, str(sample.key_expr), payload.to_bytes(), clock(), source)
 
-        return session.declare_subscriber(key, callback)
+        return session.declare_subscriber(key, on_zenoh_thread(callback))
 
     def post(self, kind: str, key: str, payload: bytes) -> None:
         """A payload that came another way (a query's reply)."""
         self._arrive(kind, key, payload, time.monotonic())
+
+    def alive(self, role: str, ident: str, up: bool) -> None:
+        """A liveliness change, for the handler's ``on_alive`` (a :class:`Presence`'s ``on_change``)."""
+        if not self._closed:
+            self._queue.put(("alive", role, ident, up))
+
+    def call(self, step: Callable[[], None]) -> None:
+        """Run ``step`` on the handler's thread, in turn with the messages (what an impaired link delivers late)."""
+        if not self._closed:
+            self._queue.put(("call", step))
 
     def impair(self, spec: RunSpec, receiver: int, kinds: set[str]) -> None:
         """If the run impairs the robots' links, pass messages of ``kinds`` through receiver ``receiver``'s
@@ -254,36 +306,29 @@ class Mailbox:
             return
         from swarm.net.impair import Impairment
 
-        deliver = lambda kind, key, payload: self._receive(kind, key, payload, time.monotonic(), None)  # noqa: E731
+        deliver = lambda item: self._receive(item[0], item[1], item[2], time.monotonic(), None)  # noqa: E731
         self._impairment = Impairment(spec.drop, spec.delay, spec.jitter, spec.link_rng(receiver), deliver)
         self._impaired = frozenset(kinds)
 
     def _arrive(self, kind: str, key: str, payload: bytes, at: float, source: str | None = None) -> None:
         if self._impairment is not None and kind in self._impaired:
-            self._impairment.pass_on(kind, key, payload)
+            self._impairment.pass_on((kind, key, payload))
             return
         self._receive(kind, key, payload, at, source)
 
     def close(self) -> None:
         """Take no more messages. Once it returns no handler is running or will run, so the session can close
-        without racing one: a handler that acts (puts, follows, asks) calls into the session on zenoh's thread,
-        and zenoh-python refuses to close a session another thread is inside ("Already borrowed")."""
+        without racing one: a handler that acts (puts, follows, asks) calls into the session, and zenoh-python
+        refuses to close a session another thread is inside ("Already borrowed")."""
         with self.lock:
             self._closed = True
+        self._queue.put(None)  # the handler's thread, if any, ends
 
     def _receive(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> None:
-        if self._handler is None:
-            if self._queue.qsize() >= MAX_QUEUED:
-                self.reject("queue full")  # a flood while the loop is busy: memory stays bounded
-            elif not self._closed:
-                self._queue.put((kind, key, payload, at, source))
-            return
-        with self.lock:
-            if self._closed:
-                return
-            got = self._check(kind, key, payload, at, source)
-            if got is not None:
-                self._handler(got)
+        if self._queue.qsize() >= MAX_QUEUED:
+            self.reject("queue full")  # a flood faster than the loop: memory stays bounded
+        elif not self._closed:
+            self._queue.put(("msg", kind, key, payload, at, source))
 
     def reject(self, reason: str) -> None:
         with self.lock:
@@ -302,14 +347,16 @@ class Mailbox:
         return Received(kind, key, msg, at, source)
 
     def get(self, timeout: float) -> Received | None:
-        """The next good message within ``timeout`` seconds, or None."""
+        """The next good message within ``timeout`` seconds, or None (liveliness changes are not queued here)."""
         deadline = time.monotonic() + timeout
         while True:
             try:
-                kind, key, payload, at, source = self._queue.get(timeout=max(deadline - time.monotonic(), 0.0))
+                item = self._queue.get(timeout=max(deadline - time.monotonic(), 0.0))
             except queue.Empty:
                 return None
-            got = self._check(kind, key, payload, at, source)
+            if item is None or item[0] != "msg":
+                continue
+            got = self._check(*item[1:])
             if got is not None:
                 return got
 
@@ -372,9 +419,11 @@ class Presence:
         self.view = Liveliness()
         self.lost: list[dict] = []
         self._keep = keep
-        self._on_change = on_change  # told of every token that appears or drops, outside our lock
+        self._on_change = on_change  # told of every token that appears or drops, outside our lock: quick (a queue)
         patterns = [f"{self._prefix}{role}/*" for role in roles] or [f"{self._prefix}**"]  # just these roles, or all
-        self._subs = [session.liveliness().declare_subscriber(p, self._on_sample, history=True) for p in patterns]
+        self._subs = [
+            session.liveliness().declare_subscriber(p, on_zenoh_thread(self._on_sample), history=True) for p in patterns
+        ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         role, _, ident = str(sample.key_expr)[len(self._prefix) :].partition("/")
