@@ -112,7 +112,7 @@ class Robots:
                     del self.readers[e.robot]
                     self.subs.pop(e.robot).undeclare()
             elif isinstance(e, Ask):
-                self.p.ask(keys.behavior if e.robot is None else keys.robot(e.robot, e.what), e.what)
+                self.p.ask(keys.of(e.what, e.robot), e.what)
             elif isinstance(e, Log):
                 log(e.line)
 

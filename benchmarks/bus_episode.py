@@ -39,10 +39,10 @@ def main() -> None:
         Bus(spec, policy, on_env=ticks.append).run()
         bus_times.append(time.perf_counter() - t)
         t = time.perf_counter()
-        engine = Engine(model, batch=1, record_poses=True)
+        engine = Engine(model, batch=1, record=True)
         engine.run([Job(episode_seed(7, EVAL_STREAM, 0), policy.episode, 0)])
         engine_times.append(time.perf_counter() - t)
-        equal &= bool(np.array_equal(np.array([m["poses"] for m in ticks]), np.array(engine.poses[0])))
+        equal &= bool(np.array_equal(np.array([m["poses"] for m in ticks]), np.array(engine.traces[0].poses)))
     n_ticks = len(ticks)
     for name, times in (("bus", bus_times), ("engine", engine_times)):
         best, median = min(times), float(np.median(times))

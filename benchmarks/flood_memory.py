@@ -57,7 +57,7 @@ def rss(procs: list[psutil.Process]) -> dict[str, float]:
     for p in procs:
         try:
             argv = p.cmdline()
-            role = " ".join(argv[4:7]) if argv[3:4] == ["swarm"] else "launcher"
+            role = " ".join(argv[4:7]) if argv[3:4] in (["swarm"], ["swarm.launcher.child"]) else "launcher"
             out[f"{p.pid} {role}"] = p.memory_info().rss / 1e6
         except psutil.NoSuchProcess:
             pass

@@ -64,8 +64,8 @@ class CoordinatorProcess:
         for e in effects:
             if isinstance(e, Put):
                 self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload)
-            elif isinstance(e, Ask) and e.robot is not None:  # a command the world had and this node missed
-                self.p.ask(self.p.keys.robot(e.robot, e.what), e.what)
+            elif isinstance(e, Ask):  # a command the world had and this node missed, or a lost environment
+                self.p.ask(self.p.keys.of(e.what, e.robot), e.what)
             elif isinstance(e, Save) and self.learning is not None:
                 self.learning.checkpoint(self.learning.learner, e.episodes)
 

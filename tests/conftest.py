@@ -151,7 +151,8 @@ def namespace() -> str:
 
 
 def process_of(ns: str, role: str, *args: str) -> int:
-    """The pid of the ``swarm ROLE`` process of swarm ``ns`` whose command line holds ``args`` in a row."""
+    """The pid of the ``swarm ROLE`` process of swarm ``ns`` (or ``swarm up``'s child of that role) whose command
+    line holds ``args`` in a row."""
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
@@ -161,7 +162,7 @@ def process_of(ns: str, role: str, *args: str) -> int:
             continue
         if (
             ns in argv
-            and argv[3:5] == ["swarm", role]
+            and argv[3:5] in (["swarm", role], ["swarm.launcher.child", role])
             and any(argv[k : k + len(args)] == list(args) for k in range(len(argv)))
         ):
             return int(entry.name)

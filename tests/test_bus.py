@@ -146,6 +146,7 @@ def test_garbage_is_dropped_and_counted_by_its_receivers_and_the_episode_is_the_
         ("behavior", "the first switch", None, "2"),
         ("cmd", 40, 2, "world"),
         ("cmd", 40, 2, "coordinator"),
+        ("env", 50, None, "coordinator"),
     ],
 )
 def test_a_lost_message_is_sent_again_and_the_lockstep_episode_is_still_the_engines(
@@ -154,7 +155,8 @@ def test_a_lost_message_is_sent_again_and_the_lockstep_episode_is_still_the_engi
     """Lockstep resends, whichever message is lost: the world puts a silent robot's odometry again, the
     coordinator a stuck tick's behavior and parameters, a robot asks a silent neighbour for its state, and one
     asked again for its command sends it again. A command the world had but the coordinator lost (the world went
-    on, the robot with it) the coordinator asks the world for. A behavior is lost at the episode's first switch."""
+    on, the robot with it) the coordinator asks the world for, and an environment too (the world kept its last few:
+    lost as a link went down, it stalled the run for good). A behavior is lost at the episode's first switch."""
     loaded, model = convoy_policy
     ticks: list[dict] = []
     if tick == "the first switch":

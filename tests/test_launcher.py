@@ -254,7 +254,7 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
         children.procs.append(up)
         procs = swarm_processes(up.pid, 7, timeout=60)
         wait_listening(procs, timeout=60)
-        world = next(p for p in procs[1:] if p.cmdline()[3:5] == ["swarm", "world"])
+        world = next(p for p in procs[1:] if p.cmdline()[3:5] == ["swarm.launcher.child", "world"])
         world.kill()
         out, err = up.communicate(timeout=60)
     assert up.returncode == 1, err

@@ -161,9 +161,9 @@ def test_a_mission_that_gives_a_nan_reward_or_a_wrong_state_is_one_line_and_leav
 def test_a_mission_file_that_never_finishes_importing_is_one_line_within_the_bound(tmp_path, monkeypatch, name, code):
     """Its module's top level is a user's code: one that never returns hung the command for ever. (The bound is
     10 s; 1 s here.)"""
-    from swarm.commands import common
+    from swarm.launcher import user_code
 
-    monkeypatch.setattr(common, "IMPORT_TIMEOUT", 1.0)
+    monkeypatch.setattr(user_code, "IMPORT_TIMEOUT", 1.0)
     path = _mission_file(tmp_path, name, code, _toml(name))
     for command in (["train", "--episodes", "1"], ["up", "--json"]):
         line = assert_refused(swarm_here(*command, "--mission", str(path), cwd=tmp_path), f"{name}.py")

@@ -33,8 +33,10 @@ class WorldProcess:
         box.impair(spec, n, {"cmd"})  # the robots' commands come over their links
         box.subscribe(session, keys.all_robots("cmd"), "cmd")
         box.subscribe(session, keys.all_robots("vehicle"), "vehicle")
-        # A coordinator that missed a command of a tick the world went past asks for it here.
+        # A coordinator that missed a command of a tick the world went past asks for it here; one that missed an
+        # environment (lockstep), for the last few.
         self._queryable = session.declare_queryable(keys.all_robots("cmd"), self._answer_command)
+        self._env_queryable = session.declare_queryable(keys.env, self._answer_env)
         participant.announce()
 
     def _answer_command(self, query: zenoh.Query) -> None:
@@ -45,6 +47,12 @@ class WorldProcess:
             payload = self.node.command_payload(robot)  # None for a robot it has no command of (or no such robot)
         if payload is not None:
             query.reply(self.p.keys.robot(robot, "cmd"), payload)
+
+    def _answer_env(self, query: zenoh.Query) -> None:
+        with self.p.mailbox.lock:
+            payloads = self.node.env_payloads()
+        for payload in payloads:
+            query.reply(self.p.keys.env, payload)
 
     def _on_message(self, got: Received) -> None:
         self._put(self.node.receive(got.kind, got.msg, got.at))

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import functools
 import inspect
-import signal
 import tempfile
 import time
 from collections import deque
@@ -28,28 +27,14 @@ from swarm.wire import MAX_COUNT
 err = Console(stderr=True)
 
 
-IMPORT_TIMEOUT = 10.0  # s a mission's file may take to import: a file that never finishes is one line, not a hang
-
-
 def _imported(ref: str | None) -> str | None:
-    """``--mission``: a mission's file is made known and imported here, once, within :data:`IMPORT_TIMEOUT` (its
-    module's top level is a user's code; the rest of the process finds it loaded)."""
+    """``--mission``: a mission's file is made known and imported here, once, within its bound
+    (:func:`swarm.missions.import_mission`)."""
     if ref is None or not str(ref).endswith(".py"):
         return ref
-    from swarm.missions import mission_class
+    from swarm.launcher.user_code import import_mission
 
-    name = config.use_mission(str(ref))
-
-    def too_long(signum: int, frame: Any) -> None:
-        raise SwarmError(f"mission file {ref}: importing it did not finish within {IMPORT_TIMEOUT:g} s")
-
-    previous = signal.signal(signal.SIGALRM, too_long)
-    signal.setitimer(signal.ITIMER_REAL, IMPORT_TIMEOUT)
-    try:
-        mission_class(name)
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
+    import_mission(str(ref))
     return ref
 
 

@@ -15,16 +15,16 @@ import threading
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from swarm import policy_file
-from swarm.agents import Robots
-from swarm.coordinator import CoordinatorProcess, EpisodeSummary, Learning
 from swarm.net.process import Participant, joined, supervise
 from swarm.net.session import Keys, ZenohOptions, query_one
-from swarm.policies import Policy
 from swarm.run import RunSpec
 from swarm.wire import number
-from swarm.world import WorldProcess
+
+if TYPE_CHECKING:  # each main imports what its role needs, when it runs: a robot process no coordinator's code
+    from swarm.coordinator import EpisodeSummary, Learning
+    from swarm.policies import Policy
 
 
 def fetch_run(session, keys: Keys, wait: float, stop: threading.Event) -> RunSpec:
@@ -49,6 +49,8 @@ def announced(who: str, options: ZenohOptions, spec: RunSpec, serving: str) -> I
 
 
 def serve_world(options: ZenohOptions, wait: float) -> None:
+    from swarm.world import WorldProcess
+
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
@@ -59,6 +61,8 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
 
 
 def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
+    from swarm.agents import Robots
+
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
@@ -86,6 +90,9 @@ def serve_coordinator(
     # other callback back — a robot killed then was seen gone 0.9-2.8 s late, not 0.05 s (3 CPU hogs, 2 runs of 4).
     # Here, not with the module: only the coordinator's process needs it.
     import scipy.optimize  # noqa: F401
+
+    from swarm import policy_file
+    from swarm.coordinator import CoordinatorProcess
 
     stop = threading.Event()
     supervise(stop)

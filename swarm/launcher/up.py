@@ -31,6 +31,7 @@ from typing import Protocol, TextIO
 import zenoh
 
 from swarm.errors import SwarmError
+from swarm.launcher.child import child_argv
 from swarm.net.process import LAUNCHER_ENV, Participant, give_back_large_buffers
 from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
 from swarm.wire import number
@@ -39,6 +40,7 @@ STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTER
 RESTARTS = 3  # times a robot process is started again after it dies
 RESTART_BACKOFF = 0.5  # s before the first restart; doubled for each further one
 TERM_GRACE = 3.0  # s after SIGTERM, before SIGKILL
+CHILD_WAIT = 60.0  # s a world or robot process waits for the coordinator to answer (the command's --wait default)
 
 
 @dataclass
@@ -243,12 +245,24 @@ def run_swarm(
     if not clients:
         for endpoint in dict.fromkeys(any_port(e) for e in plan.listen):
             common += ["--listen", endpoint]
-    own = plan.mission_file
-    joining = [*common, "--mission", str(own)] if own is not None else common  # each loads its own copy
+    own = plan.mission_file  # the world and the robots each load their own copy of a mission's file
 
     def as_(role: str, argv: list[str]) -> list[str]:
         """``argv`` with the zenoh config of ``role`` (its identity, under access control), if there is one."""
         return argv if member is None else [*argv, "--zenoh-config", str(role_config(member, role))]
+
+    def joining(role: str, ids: list[int] | None = None) -> list[str]:
+        """A world's or a robot process's command line (:mod:`swarm.launcher.child`: light, not the CLI)."""
+        options = ZenohOptions(
+            "client" if clients else "peer",
+            tuple(connect),
+            () if clients else tuple(dict.fromkeys(any_port(e) for e in plan.listen)),
+            False,
+            None if member is None else role_config(member, "robot" if role == "agent" else role),
+            plan.namespace,
+            plan.lease,
+        )
+        return child_argv(role, options, CHILD_WAIT, ids, own)
 
     logs = plan.workdir
     summary = logs / "summary.json"
@@ -258,20 +272,13 @@ def run_swarm(
             _child_argv("coordinator", "--run", str(plan.run), "--summary", str(summary), *as_("coordinator", common)),
             logs / "coordinator.log",
         ),
-        Child("world", _child_argv("world", *as_("world", joining)), logs / "world.log"),
+        Child("world", joining("world"), logs / "world.log"),
     ]
     local = [i for i in range(plan.robots) if i not in plan.remote]
     for a in range(0, len(local), plan.per_process):
         group = local[a : a + plan.per_process]
         label = ",".join(map(str, group))
-        children.append(
-            Child(
-                f"robot {label}",
-                _child_argv("agent", "--ids", label, *as_("robot", joining)),
-                logs / f"robot-{label}.log",
-                tuple(group),
-            )
-        )
+        children.append(Child(f"robot {label}", joining("agent", group), logs / f"robot-{label}.log", tuple(group)))
     interrupted = threading.Event()
     previous = {
         sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)

@@ -103,7 +103,9 @@ class Participant:
             if answer.ok is not None:
                 self.mailbox.post(kind, str(answer.ok.key_expr), answer.ok.payload.to_bytes())
 
-        self.session.get(key, on_zenoh_thread(reply), timeout=5.0)
+        # Unconsolidated: zenoh's default keeps one answer a key, and the world answers its last few environments.
+        consolidation = zenoh.ConsolidationMode.NONE
+        self.session.get(key, on_zenoh_thread(reply), consolidation=consolidation, timeout=5.0)
 
     def serve(self, handler: Callable[[Received], None], on_alive: Callable[[str, str, bool], None]) -> None:
         """Hand the mailbox's messages and liveliness changes to ``handler`` and ``on_alive`` on its one thread

@@ -167,21 +167,25 @@ class Bus:
             elif isinstance(e, Unfollow):
                 self.following[int(who)].discard(e.robot)
             elif isinstance(e, Ask):
-                answer = self._answer(e)
-                if answer:
+                for answer in self._answers(e):
                     self._send([who], e.what, e.robot, answer)
             elif isinstance(e, Log):
                 self.logs.append(e.line)
             elif isinstance(e, Save) and self.coordinator.learning is not None:
                 self.coordinator.learning.checkpoint(self.coordinator.learning.learner, e.episodes)
 
-    def _answer(self, ask: Ask) -> bytes | None:
+    def _answers(self, ask: Ask) -> list[bytes]:
         """What the queryable of the asked would answer (a dead robot answers nothing)."""
+        if ask.what == "env":
+            return self.world.env_payloads()
+        answer: bytes | None
         if ask.robot is None:
-            return self.coordinator.behavior_payload
-        if ask.what == "cmd":
-            return self.world.command_payload(ask.robot)
-        return self.robots[ask.robot].latest_state if ask.robot in self.up else None
+            answer = self.coordinator.behavior_payload
+        elif ask.what == "cmd":
+            answer = self.world.command_payload(ask.robot)
+        else:
+            answer = self.robots[ask.robot].latest_state if ask.robot in self.up else None
+        return [answer] if answer else []
 
     def _deliver(self, d: Delivery) -> None:
         if d.to == "world":

@@ -193,6 +193,9 @@ class CoordinatorNode:
             out.append(Put("behavior", None, self.behavior_payload))  # the very same bytes
             self._publish_params(self.tick, out)  # a robot may have missed them
             out.extend(Ask("cmd", int(i)) for i in self._unheard_past())
+        elif self._env_lost(now - self.waiting_since):
+            self.waiting_since = now
+            out.append(Ask("env", None))  # the world keeps its last few
         if now >= self.status_at:
             self.status_at = now + self.status_period
             out.append(Put("status", None, self.status()))
@@ -239,6 +242,11 @@ class CoordinatorNode:
         """Lockstep: this tick's commands are overdue (a robot may have missed the behavior or parameters)."""
         overdue = waited > self.emulator["resend_after"]
         return not self.realtime and self.epoch >= 0 and self.tick in self.envs and overdue
+
+    def _env_lost(self, waited: float) -> bool:
+        """Lockstep: this tick's environment never came, though a later one did (the world went on: it was lost)."""
+        overdue = waited > self.emulator["resend_after"]
+        return not self.realtime and overdue and self.tick not in self.envs and any(t > self.tick for t in self.envs)
 
     def _unheard_past(self) -> np.ndarray:
         """Lockstep: the robots whose share of the awaited tick never came although the world went on past it

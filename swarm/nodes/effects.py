@@ -31,8 +31,9 @@ class Unfollow:
 
 @dataclass(frozen=True)
 class Ask:
-    """Query for ``what`` (``state`` or ``cmd`` of robot ``robot``, or the running ``behavior``); the answer comes
-    back as a message of that kind. A robot's state is answered by the robot, its command by the world."""
+    """Query for ``what`` (``state`` or ``cmd`` of robot ``robot``, or with ``robot`` None the running ``behavior``
+    or the world's last environments, ``env``); the answers come back as messages of that kind. A robot's state is
+    answered by the robot, its command and the environments by the world, the behavior by the coordinator."""
 
     what: str
     robot: int | None

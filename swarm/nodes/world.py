@@ -69,6 +69,8 @@ class WorldNode:
         self.tick = 0
         self.sent_at: dict[int, float] = {}
         self.odom: list[bytes] = [b""] * n  # this tick's odometry payloads, to send again if one is lost
+        self.recent_envs: dict[int, bytes] = {}  # lockstep: the last ticks' environments, for a coordinator lost one
+        self._keep_envs = spec.window(self.model)
         self.running = True
         self.ended = False
         self._live = np.ones(1, dtype=bool)
@@ -105,6 +107,12 @@ class WorldNode:
         if not self.realtime:
             self._lockstep_step(at, out)
         return out
+
+    def env_payloads(self) -> list[bytes]:
+        """The environments of the last few ticks (the run's window), oldest first: lockstep, the coordinator needs
+        every tick's, and one put just before a link went down is lost with it (the world, stopped for longer than
+        the lease, came back a tick ahead of the coordinator for good)."""
+        return [self.recent_envs[t] for t in sorted(self.recent_envs)]
 
     def command_payload(self, robot: int) -> bytes | None:
         """Robot ``robot``'s newest command, encoded again, for a coordinator that missed it (lockstep: the world
@@ -186,6 +194,9 @@ class WorldNode:
             paused=self.paused,
         )
         out.append(Put("env", None, env))
+        if not self.realtime:  # (real time, the coordinator goes past a lost tick: it does not wait for it)
+            self.recent_envs[self.tick] = env
+            self.recent_envs.pop(self.tick - self._keep_envs, None)
 
     def _take(self, msg: dict, at: float) -> None:
         """A command: kept if it is the robot's newest."""
