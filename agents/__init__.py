@@ -9,9 +9,12 @@ not, queries, log lines. It answers queries for each robot's latest state.
 However many robots a process serves, it has one session, one mailbox and one
 thread that handles what comes in (:meth:`swarm.net.session.Mailbox.serve`), one
 liveliness watcher, and one subscription per key its robots need: the behavior and
-the parameters once, each robot's odometry and override, and each neighbour's state
-key once for all the robots of the process that read it (zenoh calls back on its
-own thread, which only queues: no Python thread per subscription).
+the parameters once, each robot's odometry and override, and the robots' states
+once, ``robot/*/states`` (zenoh calls back on its own thread, which only queues: no
+Python thread per subscription). Its robots' states go out together, one
+``states`` message per burst of what came in (a tick's odometry, mostly) on the key
+of the first of them; each state in a message is handed to the robots of the
+process that read it.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from functools import partial
 
 import zenoh
 
+from swarm import wire
 from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
 from swarm.net.session import Presence, Received, key_robot
@@ -41,12 +45,13 @@ class Robots:
         # The process's own drops (bad payloads, wrong keys: before any robot sees them) count as its first robot's.
         self.nodes = {i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter()) for k, i in enumerate(ids)}
         self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
-        self.readers: dict[int, set[int]] = {}  # a robot whose state key the process follows -> its robots that read it
-        self.subs: dict[int, zenoh.Subscriber] = {}
+        self.readers: dict[int, set[int]] = {}  # a robot whose states the process's robots read -> those robots
+        self.outgoing: dict[int, dict] = {}  # the newest state each robot has made since the last went out
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
         roles = ("world", "coordinator", "bridge", *(("agent",) if spec.degrade else ()))
         self.presence = Presence(session, keys, roles=roles, on_change=box.alive)
-        participant.serve(self._on_message, self._on_alive)
+        participant.serve(self._on_message, self._on_alive, self._send_states)
+        box.subscribe(session, keys.all_robots("states"), "states", remote=True)  # its own robots': at once
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
         for i in ids:
@@ -83,7 +88,12 @@ class Robots:
 
     def _on_message(self, got: Received) -> None:
         """A message, on the mailbox's thread (under its lock): each robot it is for acts on it at once, or once its
-        impaired link has carried it."""
+        impaired link has carried it; a batch of states, each of its states."""
+        if got.kind == "states":
+            for state in wire.states_of(got.msg):
+                if state["robot"] in self.readers:
+                    self._on_message(Received("state", got.key, state, got.at))
+            return
         for i in self._for(got):
             link = self.links[i]
             if link is None:
@@ -96,25 +106,38 @@ class Robots:
         self._do(i, self.nodes[i].receive(got.kind, got.msg, time.monotonic(), got.source))
 
     def _do(self, i: int, effects: list[Effect]) -> None:
-        keys, session, box = self.p.keys, self.p.session, self.p.mailbox
+        keys = self.p.keys
         for e in effects:
-            if isinstance(e, Put):
+            if isinstance(e, Put) and e.topic == "state":
+                state = self.nodes[i].state
+                assert state is not None, "a node puts a state it has made"
+                self.outgoing[i] = state  # out with the others' (_send_states); a newer one replaces it (real time)
+            elif isinstance(e, Put):
                 self.p.out.put(keys.of(e.topic, e.robot), e.payload)
             elif isinstance(e, Follow):
-                readers = self.readers.setdefault(e.robot, set())
-                if not readers:
-                    self.subs[e.robot] = box.subscribe(session, keys.robot(e.robot, "state"), "state")
-                readers.add(i)
+                self.readers.setdefault(e.robot, set()).add(i)
             elif isinstance(e, Unfollow):
                 readers = self.readers[e.robot]
                 readers.discard(i)
                 if not readers:
                     del self.readers[e.robot]
-                    self.subs.pop(e.robot).undeclare()
             elif isinstance(e, Ask):
                 self.p.ask(keys.of(e.what, e.robot), e.what)
             elif isinstance(e, Log):
                 log(e.line)
+
+    def _send_states(self) -> None:
+        """The states the process's robots made since the last went out, in one message (after a burst), and to the
+        process's own robots that read them."""
+        if not self.outgoing:
+            return
+        made, self.outgoing = list(self.outgoing.values()), {}
+        key = self.p.keys.robot(min(s["robot"] for s in made), "states")  # the key names the message's first robot
+        self.p.out.put(key, wire.states(made))
+        now = time.monotonic()
+        for state in made:
+            if state["robot"] in self.readers:
+                self._on_message(Received("state", key, state, now))
 
     def run(self) -> None:
         """Serve ticks until stopped: messages are handled as they arrive; this loop keeps the time."""
@@ -129,4 +152,5 @@ class Robots:
                 now = time.monotonic()
                 for i, node in self.nodes.items():
                     self._do(i, node.tend(now))
+                self._send_states()
         self.p.raise_failure()

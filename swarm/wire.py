@@ -214,6 +214,16 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "point": floats("point", 2),
         "pose": floats("pose", 3),
     },
+    # the robots of one process -> every robot process: their states as they came, in one message on the key of the
+    # first of them (robot/<robots[0]>/states); entry k is robot robots[k]'s state at ticks[k] (see states_of).
+    "states": {
+        "tick": count("tick"),  # the newest of ``ticks``
+        "robots": robot_ids("robots"),  # ascending, one entry each
+        "ticks": Field(list[Count]),
+        "epochs": Field(list[Count]),
+        "points": points("points"),
+        "poses": sequence("poses", floats("poses", 3)),
+    },
     # robot i -> world and coordinator: its unicycle command for a tick and its share of the behavior's energy.
     "cmd": {
         "tick": count("tick"),
@@ -386,11 +396,46 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
         raise Rejected("wrong shape", "ids and centres differ in length")
     if kind == "override" and checked["mode"] not in OPERATOR_MODES:
         raise Rejected("out of range", f"mode {checked['mode']!r}")
+    if kind == "states":
+        robots = checked["robots"]
+        if not robots or any(len(checked[f]) != len(robots) for f in ("ticks", "epochs", "points", "poses")):
+            raise Rejected("wrong shape", "robots, ticks, epochs, points and poses must be as many, and some")
+        if any(a >= b for a, b in zip(robots, robots[1:])):
+            raise Rejected("wrong shape", "robots must ascend")
+        if checked["tick"] != max(checked["ticks"]):
+            raise Rejected("wrong shape", "tick must be the newest of ticks")
     if kind == "behavior":
         members = checked["members"]
         if len(members) < 2 or any(a >= b for a, b in zip(members, members[1:])):
             raise Rejected("wrong shape", "members must be 2 or more ascending robot ids")
     return checked
+
+
+def keyed_robot(kind: str, msg: dict[str, Any]) -> int | None:
+    """The robot a checked message's key must name (``robot/<i>/…``): its ``robot``, a batch of states' first."""
+    return msg["robots"][0] if kind == "states" else msg.get("robot")
+
+
+def states_of(msg: dict[str, Any]) -> list[dict[str, Any]]:
+    """A checked ``states`` message as the ``state`` messages of its robots, each as if put alone."""
+    return [
+        {"tick": t, "epoch": e, "robot": r, "point": x, "pose": p}
+        for r, t, e, x, p in zip(msg["robots"], msg["ticks"], msg["epochs"], msg["points"], msg["poses"])
+    ]
+
+
+def states(entries: list[dict[str, Any]]) -> bytes:
+    """The ``states`` payload of robots' ``state`` messages (fields), ascending by robot."""
+    entries = sorted(entries, key=lambda s: s["robot"])
+    return encode(
+        "states",
+        tick=max(s["tick"] for s in entries),
+        robots=[s["robot"] for s in entries],
+        ticks=[s["tick"] for s in entries],
+        epochs=[s["epoch"] for s in entries],
+        points=[s["point"] for s in entries],
+        poses=[s["pose"] for s in entries],
+    )
 
 
 @dataclass

@@ -2,9 +2,10 @@
 
 No process dies, the mission completes, the episode is still the engine's tick
 for tick, and every payload is counted once by every process that listens on its
-key. The swarm runs one behavior only (cyclic pursuit: each robot's state key
-then has exactly two listeners, the robots before and after it on the cycle), so
-the count is exact on the state keys too.
+key (every robot process hears every robot's ``states`` key). The swarm runs one
+behavior only (cyclic pursuit: each robot's state is then read by exactly two
+robots, those before and after it on the cycle), so the count of well-formed
+states dropped by their readers is exact too.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
     pose = [float(v) for v in rng.normal(size=3)]
     fields = {
         "odom": dict(tick=3, robot=robot, pose=pose, ids=[1], centres=[[0.1, 0.2]], lag=0, sights=[]),
-        "state": dict(tick=3, epoch=0, robot=robot, point=[0.1, 0.2], pose=pose),
+        "states": dict(tick=3, robots=[robot], ticks=[3], epochs=[0], points=[[0.1, 0.2]], poses=[pose]),
         "cmd": dict(tick=3, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.5, rejected=0, horizon=0, sights=[]),
         "behavior": dict(
             tick=3,
@@ -130,7 +131,7 @@ def broken(kind: str, rng: np.random.Generator, robot: int) -> bytes:
 def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
     """``PAYLOADS`` bad payloads, each checked to be refused by the stateless checks: (key, kind, payload)."""
     targets = [
-        (keys.robot(i, part), part, i) for i in range(N) for part in ("odom", "state", "cmd", "override", "vehicle")
+        (keys.robot(i, part), part, i) for i in range(N) for part in ("odom", "states", "cmd", "override", "vehicle")
     ]
     targets += [
         (keys.robot(N + 2, "cmd"), "cmd", N + 2),
@@ -153,12 +154,12 @@ def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
 
 
 # Who listens on each kind of key in `swarm up --record` with a robot a process: the world and the coordinator
-# hear commands; a robot its odometry; its two neighbours on the cycle its state; every robot behaviors and
-# parameters; the coordinator and the recording launcher the environment; the launcher the status; all eight
-# participants the stop key; a robot and the coordinator its operator's overrides; the world the vehicles' poses.
+# hear commands; a robot its odometry; every robot (a process each) the robots' states, behaviors and parameters;
+# the coordinator and the recording launcher the environment; the launcher the status; all eight participants the
+# stop key; a robot and the coordinator its operator's overrides; the world the vehicles' poses.
 LISTENERS = {
     "odom": 1,
-    "state": 2,
+    "states": N,
     "cmd": 2,
     "behavior": N,
     "params": N,
@@ -257,7 +258,8 @@ def hostile(keys: Keys, env: dict, behavior: dict) -> list[tuple[str, bytes, int
         for k in range(t + 30, t + 3001, 5)
     ]
     out += [
-        (keys.robot(1, "state"), wire.encode("state", **state), LISTENERS["state"]),
+        (keys.robot(1, "states"), wire.states([state]), 2),  # dropped by the robots that read robot 1: its two
+        # neighbours on the cycle
         (keys.robot(0, "odom"), wire.encode("odom", **odom), 1),
         (keys.params, wire.encode("params", tick=t + 1000, epoch=epoch, theta=0.9, phi=[0.0, 0.0]), N),
         (keys.behavior, wire.encode("behavior", **(behavior | {"epoch": epoch + 1000})), N),

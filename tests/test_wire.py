@@ -18,6 +18,9 @@ GOOD = {
         tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]], lag=1, sights=[]
     ),
     "state": dict(tick=4, epoch=1, robot=1, point=[0.2, 0.3], pose=[0.15, 0.3, 0.0]),
+    "states": dict(
+        tick=5, robots=[0, 2], ticks=[5, 4], epochs=[1, 1], points=[[0.2, 0.3], [0.1, 0.0]], poses=[[0.1, 0.3, 0.0]] * 2
+    ),
     "cmd": dict(
         tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0, share=0.002, rejected=0, horizon=2, sights=[[0.4, 0.5]]
     ),
@@ -141,6 +144,27 @@ def test_garbage_is_rejected_with_its_reason(payload, reason):
     with pytest.raises(Rejected) as caught:
         decode("odom", payload, CTX)
     assert caught.value.reason == reason
+
+
+def test_a_batch_of_states_is_its_robots_states_and_its_shape_is_checked():
+    """A robot process's ``states``: what a watcher splits into each robot's ``state``; robots ascend, every list has
+    an entry per robot, ``tick`` is the newest, and the key names the first robot."""
+    alone = [dict(GOOD["state"], robot=2, tick=4), dict(GOOD["state"], robot=0, tick=5)]
+    batch = decode("states", wire.states(alone), CTX)
+    assert wire.states_of(batch) == sorted(alone, key=lambda s: s["robot"])
+    assert wire.keyed_robot("states", batch) == 0 and wire.keyed_robot("state", GOOD["state"]) == 1
+    for changes in (
+        {"robots": [2, 0]},
+        {"robots": [0, 0]},
+        {"ticks": [5]},
+        {"points": [[0.2, 0.3]]},
+        {"tick": 4},
+        {"robots": [], "ticks": [], "epochs": [], "points": [], "poses": []},
+    ):
+        fields = {"v": wire.SCHEMA_VERSION, "k": "states", **GOOD["states"], **changes}
+        with pytest.raises(Rejected) as caught:
+            decode("states", _raw(**fields), CTX)
+        assert caught.value.reason == "wrong shape", changes
 
 
 def test_behavior_tables_must_fit_the_team():

@@ -107,10 +107,16 @@ class Participant:
         consolidation = zenoh.ConsolidationMode.NONE
         self.session.get(key, on_zenoh_thread(reply), consolidation=consolidation, timeout=5.0)
 
-    def serve(self, handler: Callable[[Received], None], on_alive: Callable[[str, str, bool], None]) -> None:
-        """Hand the mailbox's messages and liveliness changes to ``handler`` and ``on_alive`` on its one thread
-        (:meth:`Mailbox.serve`); an exception there stops the process, and :meth:`raise_failure` raises it."""
-        self.mailbox.serve(handler, on_alive, self.fail)
+    def serve(
+        self,
+        handler: Callable[[Received], None],
+        on_alive: Callable[[str, str, bool], None],
+        on_idle: Callable[[], None] | None = None,
+    ) -> None:
+        """Hand the mailbox's messages and liveliness changes to ``handler`` and ``on_alive`` on its one thread,
+        ``on_idle`` after each burst (:meth:`Mailbox.serve`); an exception there stops the process, and
+        :meth:`raise_failure` raises it."""
+        self.mailbox.serve(handler, on_alive, self.fail, on_idle)
 
     def fail(self, exc: BaseException) -> None:
         """A thread of the process (the mailbox's, a MAVLink link's) ended on ``exc``: stop the process with it."""

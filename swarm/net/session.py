@@ -25,7 +25,7 @@ import zenoh
 
 from swarm.errors import SwarmError
 from swarm.nodes.team import Liveliness, natural
-from swarm.wire import Context, RejectCounter, Rejected, decode, max_payload, number
+from swarm.wire import Context, RejectCounter, Rejected, decode, keyed_robot, max_payload, number
 
 if TYPE_CHECKING:
     from swarm.net.impair import Impairment
@@ -229,6 +229,7 @@ class Mailbox:
         self._handler: Callable[[Received], None] | None = None
         self._on_alive: Callable[[str, str, bool], None] | None = None
         self._on_failure: Callable[[BaseException], None] | None = None
+        self._on_idle: Callable[[], None] | None = None
         self._impairment: Impairment | None = None  # of the kinds in _impaired, if the run impairs links
         self._impaired: frozenset[str] = frozenset()
         self._queue: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
@@ -239,11 +240,14 @@ class Mailbox:
         handler: Callable[[Received], None],
         on_alive: Callable[[str, str, bool], None] | None = None,
         on_failure: Callable[[BaseException], None] | None = None,
+        on_idle: Callable[[], None] | None = None,
     ) -> None:
         """Hand every good message to ``handler``, and every liveliness change to ``on_alive``, in the order they
-        came, on one thread of the mailbox's own, under :attr:`lock` (hold it to touch what they touch). An
-        exception in either ends that thread: it is kept in :attr:`failure` and given to ``on_failure``."""
+        came, on one thread of the mailbox's own, under :attr:`lock` (hold it to touch what they touch), and call
+        ``on_idle`` when none is left waiting (a burst is over: what it made may go out together). An exception in
+        any ends that thread: it is kept in :attr:`failure` and given to ``on_failure``."""
         self._handler, self._on_alive, self._on_failure = handler, on_alive, on_failure
+        self._on_idle = on_idle
         threading.Thread(target=self._serve, name="mailbox", daemon=True).start()
 
     def _serve(self) -> None:
@@ -253,6 +257,8 @@ class Mailbox:
                     return
                 try:
                     self._handle(item)
+                    if self._on_idle is not None and self._queue.empty():
+                        self._on_idle()
                 except BaseException as exc:  # on its own thread it would vanish: hand it to the process
                     self.failure = exc
                     if self._on_failure is not None:
@@ -271,7 +277,8 @@ class Mailbox:
         if got is not None and self._handler is not None:
             self._handler(got)
 
-    def subscribe(self, session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
+    def subscribe(self, session: zenoh.Session, key: str, kind: str, remote: bool = False) -> zenoh.Subscriber:
+        """Take the messages of ``kind`` on ``key`` (``remote``: only other sessions' puts, not this one's own)."""
         arrive, clock, sourced = self._arrive, time.monotonic, kind in SOURCED
         largest = max_payload(kind, self.context)
 
@@ -283,7 +290,8 @@ class Mailbox:
             source = source_of(sample) if sourced else None
             arrive(kind, str(sample.key_expr), payload.to_bytes(), clock(), source)
 
-        return session.declare_subscriber(key, on_zenoh_thread(callback))
+        origin = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
+        return session.declare_subscriber(key, on_zenoh_thread(callback), allowed_origin=origin)
 
     def post(self, kind: str, key: str, payload: bytes) -> None:
         """A payload that came another way (a query's reply)."""
@@ -340,7 +348,7 @@ class Mailbox:
         except Rejected as exc:
             self.reject(exc.reason)
             return None
-        robot = msg.get("robot")
+        robot = keyed_robot(kind, msg)
         if robot is not None and key_robot(key) != robot:
             self.reject("wrong key")
             return None

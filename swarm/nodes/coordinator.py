@@ -244,9 +244,9 @@ class CoordinatorNode:
         return not self.realtime and self.epoch >= 0 and self.tick in self.envs and overdue
 
     def _env_lost(self, waited: float) -> bool:
-        """Lockstep: this tick's environment never came, though a later one did (the world went on: it was lost)."""
-        overdue = waited > self.emulator["resend_after"]
-        return not self.realtime and overdue and self.tick not in self.envs and any(t > self.tick for t in self.envs)
+        """Lockstep: this tick's environment is overdue (lost as a link went down: the world went on to the next
+        tick, or waits for commands that need it)."""
+        return not self.realtime and waited > self.emulator["resend_after"] and self.tick not in self.envs
 
     def _unheard_past(self) -> np.ndarray:
         """Lockstep: the robots whose share of the awaited tick never came although the world went on past it

@@ -99,7 +99,8 @@ class RobotNode:
         self.params: dict[int, dict] = {}  # by tick
         self.heard: dict[int, tuple[int, complex, float]] = {}  # neighbour -> (tick, point, arrival)
         self.following: set[int] = set()
-        self.latest_state: bytes | None = None  # what it answers a query for its state with
+        self.state: dict | None = None  # this tick's state: its fields (a shell may put several robots' in one)
+        self.latest_state: bytes | None = None  # and its payload, what it answers a query for its state with
         self.last_cmd: bytes | None = None
         self.asked_at = 0.0
         self.asked_behavior_at = -float("inf")
@@ -198,9 +199,8 @@ class RobotNode:
         centre, self.head, x = from_poses([odom["pose"]], self.model.robot.projection_distance)
         self.centre, self.x = complex(centre[0]), complex(x[0])
         epoch = self.running.epoch if self.running else 0
-        self.latest_state = wire.encode(
-            "state", tick=odom["tick"], epoch=epoch, robot=i, point=[self.x.real, self.x.imag], pose=odom["pose"]
-        )
+        self.state = dict(tick=odom["tick"], epoch=epoch, robot=i, point=[self.x.real, self.x.imag], pose=odom["pose"])
+        self.latest_state = wire.encode("state", **self.state)
         return Put("state", i, self.latest_state)
 
     def _switch(self, msg: dict, out: list[Effect]) -> None:
