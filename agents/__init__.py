@@ -9,12 +9,14 @@ not, queries, log lines. It answers queries for each robot's latest state.
 However many robots a process serves, it has one session, one mailbox and one
 thread that handles what comes in (:meth:`swarm.net.session.Mailbox.serve`), one
 liveliness watcher, and one subscription per key its robots need: the behavior and
-the parameters once, each robot's odometry and override, and the robots' states
-once, ``robot/*/states`` (zenoh calls back on its own thread, which only queues: no
-Python thread per subscription). Its robots' states go out together, one
-``states`` message per burst of what came in (a tick's odometry, mostly) on the key
-of the first of them; each state in a message is handed to the robots of the
-process that read it.
+the parameters once, each robot's odometry and override, and the states its robots
+read (zenoh calls back on its own thread, which only queues: no Python thread per
+subscription). Its robots' states go out together, one ``states`` message per burst
+of what came in (a tick's odometry, mostly) on a key that names each of them
+(``robot/<first>/states/<second>/…``), so a process hears exactly the messages that
+hold a state its robots read — two key expressions a robot it reads, or one for
+everyone's when its robots read more than half the team (a formation's complete
+graph); each state in a message is handed to the robots of the process that read it.
 """
 
 from __future__ import annotations
@@ -47,11 +49,12 @@ class Robots:
         self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
         self.readers: dict[int, set[int]] = {}  # a robot whose states the process's robots read -> those robots
         self.outgoing: dict[int, dict] = {}  # the newest state each robot has made since the last went out
+        self.hearing: dict[str, zenoh.Subscriber] = {}  # the states' key expressions it subscribes to
+        self.team = self.nodes[ids[0]].model.n
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
         roles = ("world", "coordinator", "bridge", *(("agent",) if spec.degrade else ()))
         self.presence = Presence(session, keys, roles=roles, on_change=box.alive)
         participant.serve(self._on_message, self._on_alive, self._send_states)
-        box.subscribe(session, keys.all_robots("states"), "states", remote=True)  # its own robots': at once
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
         for i in ids:
@@ -106,7 +109,7 @@ class Robots:
         self._do(i, self.nodes[i].receive(got.kind, got.msg, time.monotonic(), got.source))
 
     def _do(self, i: int, effects: list[Effect]) -> None:
-        keys = self.p.keys
+        keys, followed = self.p.keys, False
         for e in effects:
             if isinstance(e, Put) and e.topic == "state":
                 state = self.nodes[i].state
@@ -116,7 +119,9 @@ class Robots:
                 self.p.out.put(keys.of(e.topic, e.robot), e.payload)
             elif isinstance(e, Follow):
                 self.readers.setdefault(e.robot, set()).add(i)
+                followed = True
             elif isinstance(e, Unfollow):
+                followed = True
                 readers = self.readers[e.robot]
                 readers.discard(i)
                 if not readers:
@@ -125,6 +130,20 @@ class Robots:
                 self.p.ask(keys.of(e.what, e.robot), e.what)
             elif isinstance(e, Log):
                 log(e.line)
+        if followed:
+            self._hear()  # the robots' neighbours changed (a switch): hear theirs
+
+    def _hear(self) -> None:
+        """Subscribe to exactly the states the process's robots read from other processes (its own robots' it hands
+        over itself): each one's two key expressions, or everyone's when that is more than half the team."""
+        others = sorted(j for j in self.readers if j not in self.nodes)
+        keys = self.p.keys
+        everyone = 2 * len(others) > self.team
+        wanted = set(keys.states_of("*")) if everyone else {k for j in others for k in keys.states_of(j)}
+        for key in sorted(wanted - set(self.hearing)):  # the new first: no state falls between the two
+            self.hearing[key] = self.p.mailbox.subscribe(self.p.session, key, "states", remote=True)
+        for key in set(self.hearing) - wanted:
+            self.hearing.pop(key).undeclare()
 
     def _send_states(self) -> None:
         """The states the process's robots made since the last went out, in one message (after a burst), and to the
@@ -132,7 +151,7 @@ class Robots:
         if not self.outgoing:
             return
         made, self.outgoing = list(self.outgoing.values()), {}
-        key = self.p.keys.robot(min(s["robot"] for s in made), "states")  # the key names the message's first robot
+        key = self.p.keys.states(sorted(s["robot"] for s in made))
         self.p.out.put(key, wire.states(made))
         now = time.monotonic()
         for state in made:

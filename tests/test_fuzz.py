@@ -2,10 +2,9 @@
 
 No process dies, the mission completes, the episode is still the engine's tick
 for tick, and every payload is counted once by every process that listens on its
-key (every robot process hears every robot's ``states`` key). The swarm runs one
-behavior only (cyclic pursuit: each robot's state is then read by exactly two
-robots, those before and after it on the cycle), so the count of well-formed
-states dropped by their readers is exact too.
+key. The swarm runs one behavior only (cyclic pursuit: each robot's states key
+then has exactly two listeners, the robots before and after it on the cycle), so
+the count is exact on the states keys too.
 """
 
 from __future__ import annotations
@@ -154,12 +153,13 @@ def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
 
 
 # Who listens on each kind of key in `swarm up --record` with a robot a process: the world and the coordinator
-# hear commands; a robot its odometry; every robot (a process each) the robots' states, behaviors and parameters;
-# the coordinator and the recording launcher the environment; the launcher the status; all eight participants the
-# stop key; a robot and the coordinator its operator's overrides; the world the vehicles' poses.
+# hear commands; a robot its odometry; the robots that read a robot (its two neighbours on the cycle) its states;
+# every robot behaviors and parameters; the coordinator and the recording launcher the environment; the launcher
+# the status; all eight participants the stop key; a robot and the coordinator its operator's overrides; the world
+# the vehicles' poses.
 LISTENERS = {
     "odom": 1,
-    "states": N,
+    "states": 2,
     "cmd": 2,
     "behavior": N,
     "params": N,

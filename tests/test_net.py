@@ -122,7 +122,7 @@ def test_two_namespaces_never_see_each_other(endpoint):
 
 
 def test_a_served_mailbox_hands_good_messages_over_as_they_arrive(endpoint):
-    """After serve(), the handler gets each good message on the receiving thread; a robot speaking on
+    """After serve(), the handler gets each good message on the mailbox's thread; a robot speaking on
     another robot's key is refused like any bad payload."""
     router = ZenohOptions(mode="router", listen=(endpoint,))
     peer = ZenohOptions(mode="peer", connect=(endpoint,))
@@ -157,3 +157,37 @@ def test_bad_options_are_one_line_errors(tmp_path):
     bad.write_text("{ mode: ")
     with pytest.raises(SwarmError, match="zenoh config"):
         ZenohOptions(config_file=bad).config()
+
+
+def test_a_process_hears_exactly_the_states_its_robots_read(endpoint):
+    """A batch of states goes out on a key naming each of its robots; the two key expressions of robot j hear every
+    batch that holds j's state and no other; a batch whose key names other robots than it holds is refused."""
+    keys = Keys("t4")
+    assert keys.states([0, 1, 2]) == "t4/robot/0/states/1/2" and keys.states([3]) == "t4/robot/3/states"
+    batches = [[3], [0, 1, 2, 3, 4], [0, 1, 2], [3, 4], [13]]
+    for j in (0, 3, 4, 13):
+        heard = [b for b in batches if any(zenoh.KeyExpr(e).intersects(keys.states(b)) for e in keys.states_of(j))]
+        assert heard == [b for b in batches if j in b], j
+    everyone = keys.states_of("*")
+    assert all(zenoh.KeyExpr(everyone[0]).intersects(keys.states(b)) for b in batches)
+    state = dict(tick=1, epoch=0, point=[0.0, 0.0], pose=[0.0, 0.0, 0.0])
+    router = ZenohOptions(mode="router", listen=(endpoint,))
+    peer = ZenohOptions(mode="peer", connect=(endpoint,))
+    box, got, done = Mailbox(CTX), [], threading.Event()
+
+    def handler(received: Received) -> None:
+        got.append((received.key, received.msg["robots"]))
+        done.set()
+
+    box.serve(handler)
+    with router.open(), peer.open() as sender, peer.open() as receiver:
+        sub = box.subscribe(receiver, everyone[0], "states")
+        subscribed(sender, keys.states([0]))
+        block = zenoh.CongestionControl.BLOCK
+        two = wire.states([dict(state, robot=0), dict(state, robot=2)])
+        sender.put(keys.states([0, 1]), two, congestion_control=block)  # robots 0 and 2 under 0 and 1's key
+        sender.put(keys.states([0, 2]), two, congestion_control=block)
+        assert done.wait(5.0)
+        sub.undeclare()
+    assert got == [(keys.states([0, 2]), [0, 2])]
+    assert dict(box.rejected.counts) == {"wrong key": 1}

@@ -144,6 +144,17 @@ class Keys:
     def all_robots(self, topic: str) -> str:
         return self.robot("*", topic)
 
+    def states(self, robots: list[int]) -> str:
+        """The key of a ``states`` message of ``robots`` (ascending): ``robot/<first>/states/<second>/…``, every one
+        named, so a process can hear exactly the robots it reads (:meth:`states_of`)."""
+        return self.robot(robots[0], "states") + "".join(f"/{r}" for r in robots[1:])
+
+    def states_of(self, robot: int | str) -> list[str]:
+        """The key expressions of every ``states`` message that holds robot ``robot``'s (``*``: everyone's)."""
+        if robot == "*":
+            return [f"{self.robot('*', 'states')}/**"]
+        return [f"{self.robot(robot, 'states')}/**", f"{self.robot('*', 'states')}/**/{robot}/**"]
+
     @property
     def behavior(self) -> str:
         return f"{self.namespace}/coord/behavior"
@@ -348,6 +359,9 @@ class Mailbox:
         except Rejected as exc:
             self.reject(exc.reason)
             return None
+        if kind == "states" and list(key_robots(key)) != msg["robots"]:
+            self.reject("wrong key")  # the key names every robot of the message
+            return None
         robot = keyed_robot(kind, msg)
         if robot is not None and key_robot(key) != robot:
             self.reject("wrong key")
@@ -379,6 +393,19 @@ def key_robot(key: str) -> int | None:
     return None
 
 
+@lru_cache(maxsize=4096)
+def key_robots(key: str) -> tuple[int | None, ...]:
+    """The robots a ``…/robot/<i>/states/<j>/<k>…`` key names, ``(i, j, k, …)`` (``()`` for any other key)."""
+    parts = key.split("/")
+    for n in range(len(parts) - 2):
+        if parts[n] == "robot" and parts[n + 2] == "states":
+            return tuple(number(p) for p in [parts[n + 1], *parts[n + 3 :]])
+    return ()
+
+
+MAX_PUBLISHERS = 4096  # publishers an outbox keeps declared (the oldest goes first)
+
+
 class Outbox:
     """A session's publishers, one per key, declared on first use: reliable, blocking, unbatched."""
 
@@ -386,6 +413,7 @@ class Outbox:
         self.session = session
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._sent = 0  # sourced puts so far (their sequence numbers)
+        self._keep = MAX_PUBLISHERS
 
     def put(self, key: str, payload: bytes, sourced: bool = False) -> None:
         """Put ``payload`` on ``key``; ``sourced``: name this session as its source (for overrides and stops,
@@ -395,6 +423,8 @@ class Outbox:
             # BLOCK: lockstep must not lose a sample. Not express: zenoh sends at once on an idle link and batches
             # only what queues behind a busy one (50 robots: lockstep 17 → 21 ticks/s, real-time command age
             # p50 444 → 87 ms; 5 and 20 robots alike within the noise; docs/benchmarks.md).
+            if len(self._publishers) >= self._keep:  # keys that vary (states: whichever robots made theirs): bounded
+                self._publishers.pop(next(iter(self._publishers))).undeclare()
             publisher = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
             self._publishers[key] = publisher
         if sourced:
