@@ -457,22 +457,26 @@ class Presence:
         self.view = Liveliness()
         self.lost: list[dict] = []
         self._keep = keep
-        self._on_change = on_change  # told of every token that appears or drops, outside our lock: quick (a queue)
-        patterns = [f"{self._prefix}{role}/*" for role in roles] or [f"{self._prefix}**"]  # just these roles, or all
-        self._subs = [
-            session.liveliness().declare_subscriber(p, on_zenoh_thread(self._on_sample), history=True) for p in patterns
-        ]
+        self._on_change = on_change  # told of every token that appears or drops, in order, under our lock: quick
+        self._roles = frozenset(roles)  # just these roles, or all
+        # One subscription, on a Python thread of its own (zenoh-python's default), not on zenoh's threads: a token's
+        # drop (its link's lease run out) and its return (over another link) come on two of zenoh's threads, and the
+        # one that took the GIL first went first — a coordinator stopped past the lease saw the world come back,
+        # then go, for good. zenoh's own order is the order they are queued in here.
+        self._sub = session.liveliness().declare_subscriber(f"{self._prefix}**", self._on_sample, history=True)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         role, _, ident = str(sample.key_expr)[len(self._prefix) :].partition("/")
+        if self._roles and role not in self._roles:
+            return
         up = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             self.view.alive(role, ident, up)
             if not up:
                 self.lost.append({"role": role, "id": ident, "at": time.time()})
                 del self.lost[: -self._keep]
-        if self._on_change is not None:
-            self._on_change(role, ident, up)
+            if self._on_change is not None:
+                self._on_change(role, ident, up)  # (a mailbox's queue) in the order of the view's changes
 
     def ids(self, role: str) -> list[str]:
         """The ids of ``role`` whose tokens are up, in natural order."""
