@@ -176,6 +176,31 @@ def test_a_lost_message_is_sent_again_and_the_lockstep_episode_is_still_the_engi
     assert [e.ret for e in bus.coordinator.finished] == returns
 
 
+def test_a_command_and_the_next_environment_both_lost_to_the_coordinator_do_not_stall_lockstep(convoy_policy):
+    """A link down across two ticks (a coordinator stopped past its lease): robot 2's command of tick 40 and the
+    environment of tick 41 both lost on their way to the coordinator. The world went on to tick 41 and waits for
+    its parameters; the coordinator, still at tick 40, could not tell the world had gone on, never asked it for the
+    command, and the run stalled ('no command for tick 31 from robot(s) [0, 1, 2, 3, 4]' in the SIGSTOP test)."""
+    loaded, model = convoy_policy
+    ticks: list[dict] = []
+    lost = {("cmd", 40), ("env", 41)}
+
+    def lose(d) -> bool:
+        if d.to != "coordinator" or isinstance(d.msg, str) or (d.kind, d.msg["tick"]) not in lost:
+            return False
+        if d.kind == "cmd" and d.robot != 2:
+            return False
+        lost.discard((d.kind, d.msg["tick"]))
+        return True
+
+    bus = Bus(RunSpec(model.table, 7, EVAL_STREAM, 1, "lockstep"), loaded.policy, on_env=ticks.append, lose=lose)
+    bus.run(until=600.0)
+    assert sorted((d.kind, d.msg["tick"]) for d in bus.lost) == [("cmd", 40), ("env", 41)]
+    expected, returns = engine_run(loaded.policy, model, seed=7)
+    assert np.array_equal(poses_of(ticks, 0), expected[0])
+    assert [e.ret for e in bus.coordinator.finished] == returns
+
+
 def test_a_robot_restarted_mid_behavior_asks_for_it_and_the_lockstep_episode_is_the_engines(convoy_policy):
     """Robot 2 dies at tick 200, in the middle of a behavior (the world pauses the tick, without timing out, for
     30 s of virtual time) and starts again knowing nothing: it asks for the running behavior, and the episode goes

@@ -249,11 +249,11 @@ class CoordinatorNode:
         return not self.realtime and waited > self.emulator["resend_after"] and self.tick not in self.envs
 
     def _unheard_past(self) -> np.ndarray:
-        """Lockstep: the robots whose share of the awaited tick never came although the world went on past it
-        (so it had their commands — the robot may have died between its two sends, or the share was lost): the
-        world is asked for those commands, the robots cannot answer a tick they have left."""
-        if self.tick + 1 not in self.envs:
-            return np.zeros(0, dtype=int)  # the world waits too: it asks the silent robots again itself
+        """Lockstep: the robots whose share of the awaited tick has not come. The world is asked for their
+        commands: if it went on past the tick it had them (a robot may have died between its two sends, or the share
+        was lost), and the robots cannot answer a tick they have left; if it waits too, it has none of this tick and
+        answers an older one, which is ignored. Whether it went on cannot be told from here: the next tick's
+        environment may have been lost with the shares (a coordinator stopped past its lease)."""
         heard = self.heard.get(self.tick, np.zeros(self.model.n, dtype=bool))
         awaited = np.zeros(self.model.n, dtype=bool)
         awaited[self._awaited()] = True
