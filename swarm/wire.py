@@ -20,7 +20,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal, TypedDict
 
-import msgpack
 import msgspec
 
 from swarm.mavlink import OPERATOR_MODES
@@ -341,7 +340,20 @@ def encode(kind: str, **fields: Any) -> bytes:
     if fields.keys() != names:
         missing, extra = names - set(fields), set(fields) - names
         raise ValueError(f"{kind}: missing {sorted(missing)}, unexpected {sorted(extra)}")
-    return msgpack.packb({"v": SCHEMA_VERSION, "k": kind, **fields}, use_bin_type=True)
+    return _ENCODER.encode({"v": SCHEMA_VERSION, "k": kind, **fields})
+
+
+def _plain(value: Any) -> Any:
+    """A numpy scalar as the Python number it holds (msgspec encodes only Python's own)."""
+    if hasattr(value, "item"):
+        return value.item()
+    raise NotImplementedError(f"cannot encode {type(value).__name__}")
+
+
+# msgspec, not msgpack-python, encodes: the same bytes (floats as doubles, ints and strings in their smallest form,
+# bytes as bin), but msgpack's packb allocates a 256 kB buffer a call, which is an mmap and a munmap of its own with
+# the process's mmap threshold held at 128 kB (net.process.give_back_large_buffers): 15 us an encode, not 4.
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_plain)
 
 
 def _decoder(kind: str) -> msgspec.msgpack.Decoder:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import msgpack
 import pytest
 
 from swarm import config, wire
@@ -64,7 +65,7 @@ def test_a_bad_run_description_is_a_one_line_error(change, message):
         speed=1.0,
     )
     fields.update(change)
-    payload = wire.msgpack.packb({"v": wire.SCHEMA_VERSION, "k": "run", **fields})
+    payload = msgpack.packb({"v": wire.SCHEMA_VERSION, "k": "run", **fields})
     with pytest.raises(SwarmError, match=message):
         RunSpec.decode(payload)
 

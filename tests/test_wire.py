@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import msgpack
+import numpy as np
 import pytest
 
 from swarm import wire
@@ -102,6 +103,16 @@ GOOD = {
 @pytest.mark.parametrize("kind", sorted(GOOD))
 def test_round_trip(kind):
     assert decode(kind, encode(kind, **GOOD[kind]), CTX) == {k: _lists(v) for k, v in GOOD[kind].items()}
+
+
+@pytest.mark.parametrize("kind", sorted(GOOD))
+def test_a_payload_is_the_bytes_msgpack_makes_of_it(kind):
+    """The wire encodes with msgspec, the bytes any msgpack library makes of the same map (a watcher outside the
+    project decodes them with msgpack-python); numpy's numbers as the Python numbers they hold."""
+    fields = {"v": wire.SCHEMA_VERSION, "k": kind, **GOOD[kind]}
+    assert encode(kind, **GOOD[kind]) == msgpack.packb(fields, use_bin_type=True)
+    numpy_fields = dict(GOOD["cmd"], linear=np.float64(0.1), tick=np.int64(4))
+    assert encode("cmd", **numpy_fields) == encode("cmd", **GOOD["cmd"])
 
 
 def _lists(value):
