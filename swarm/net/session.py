@@ -8,6 +8,7 @@ untouched and the other options are applied on top of it.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import queue
 import re
@@ -219,7 +220,29 @@ def on_zenoh_thread(callback: Callable) -> zenoh.handlers.Callback:
     """``callback`` run on zenoh's own receiving thread, not on a Python thread of its own (zenoh-python's default
     starts one per subscriber: a robot hearing 19 neighbours had 19 threads, each woken per message). It must be
     quick and must not call into the session (no put, no declare): it only checks and queues."""
-    return zenoh.handlers.Callback(callback, indirect=False)
+
+    def called(sample: zenoh.Sample) -> None:
+        keep_thread_state()
+        callback(sample)
+
+    return zenoh.handlers.Callback(called, indirect=False)
+
+
+_KEPT: set[int] = set()  # the zenoh threads that keep their Python thread state
+
+
+def keep_thread_state() -> None:
+    """Let the (zenoh, not Python) thread this is called on keep its Python thread state between two calls.
+
+    zenoh-python takes the GIL for a callback with ``PyGILState_Ensure`` and gives it back with
+    ``PyGILState_Release``; on a thread Python did not start, that makes a thread state and deletes it again for each
+    message (with its 16 kB frame stack: an mmap and a munmap): ~15 us a message, measured with a bare pair of
+    sessions (benchmarks/callback_thread_state.py). One ``PyGILState_Ensure`` more, never released, holds the count
+    above zero, so the thread state stays and each later call only swaps the GIL. A handful of threads a process."""
+    ident = threading.get_ident()
+    if ident not in _KEPT:
+        _KEPT.add(ident)
+        ctypes.pythonapi.PyGILState_Ensure()
 
 
 class Mailbox:
