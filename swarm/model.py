@@ -87,32 +87,48 @@ def team_control(
     graph: TeamGraphs,
     theta: np.ndarray,
     phi: np.ndarray,
+    rows: slice | np.ndarray = slice(None),
+    members: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each robot's single-integrator command and energy share under its team's behavior.
+    """The single-integrator command and energy share of robots ``rows`` of each team under its behavior: the one
+    law, for the engine (every robot of every team) and for a robot process (its robot, from what it heard).
 
-    ``x`` ``(B, N)`` control points with their pairwise ``diff``/``dist2`` ``(B, N, N)``
-    (:func:`swarm.barrier.relative`); ``graph`` each team's graph as its behavior
-    started; ``theta``, ``phi`` ``(B,)``. Returns ``u`` ``(B, N)`` and shares ``(B, N)``.
+    ``x`` ``(B, N)`` control points (a robot process: its own and the states it heard, zeros elsewhere: only
+    neighbours enter the law) with ``diff``/``dist2`` ``(B, N, R)`` of the ``R`` rows against the team
+    (:func:`swarm.barrier.relative`); ``graph`` each team's graph as its behavior started; ``theta``, ``phi``
+    ``(B,)``; ``members`` the robots the graph spans, when not the whole team (a degraded run: the cycle's spacing
+    and a sweep's centroid are theirs). Returns ``u`` and shares ``(B, R)``.
+
+    A robot process passes its one robot twice (``rows = [i, i]``): numpy then sums over the neighbours one by
+    one, in the engine's order, instead of pairwise along a contiguous axis (which moves the last bit).
     """
+    x_rows = x[:, rows]
     cyclic = graph.cyclic
     some_cyclic = cyclic.any()
     if some_cyclic and cyclic.all():  # skip what no team runs (a batch of one, mostly)
-        u, share = np.zeros_like(x), np.zeros(x.shape)
+        u, share = np.zeros_like(x_rows), np.zeros(x_rows.shape)
     else:
-        lengths2 = (theta * theta)[:, None, None] * graph.lengths2
-        u, share = consensus_terms(diff, dist2, graph.adjacency, lengths2)
+        lengths2 = (theta * theta)[:, None, None] * graph.lengths2[:, :, rows]
+        u, share = consensus_terms(diff, dist2, graph.adjacency[:, :, rows], lengths2)
         if graph.led.any():
-            u_lead, share_lead = leader_terms(x, phi[:, None], graph.leader_gain)
+            u_lead, share_lead = leader_terms(x_rows, phi[:, None], graph.leader_gain[:, rows])
             u, share = u + u_lead, share + share_lead
         if graph.tracks.any():
-            u_mean, share_mean = centroid_terms(centroid(x)[:, None], phi[:, None], graph.centroid_gain)
+            mean = centroid(x if members is None else x[:, members])[:, None]
+            u_mean, share_mean = centroid_terms(mean, phi[:, None], graph.centroid_gain[:, rows])
             u, share = u + u_mean, share + share_mean
     if some_cyclic:
         rel = x - phi[:, None]
-        gap_next = cycle_gap(rel, rel.ravel()[graph.next_flat()])
-        gap_prev = gap_next.ravel()[graph.prev_flat()]  # the previous robot's gap ends at i
-        radius = library.cycle_radius(theta)[:, None]
-        u_cyc, share_cyc = cyclic_terms(x, gap_next, gap_prev, phi[:, None], radius, library)
+        rel_rows = rel[:, rows]
+        if isinstance(rows, slice):  # every robot: the previous robot's gap ends at i
+            gap_next = cycle_gap(rel, rel.ravel()[graph.next_flat()])
+            gap_prev = gap_next.ravel()[graph.prev_flat()]
+        else:
+            gap_next = cycle_gap(rel_rows, np.take_along_axis(rel, graph.nxt[:, rows], axis=1))
+            gap_prev = cycle_gap(np.take_along_axis(rel, graph.prev[:, rows], axis=1), rel_rows)
+        size = None if members is None else members.size  # the cycle: the whole team, or the robots left
+        radius = library.cycle_radius(theta, size)[:, None]
+        u_cyc, share_cyc = cyclic_terms(x_rows, gap_next, gap_prev, phi[:, None], radius, library, size)
         u = np.where(cyclic[:, None], u_cyc, u)
         share = np.where(cyclic[:, None], share_cyc, share)
     return u, share
@@ -239,41 +255,23 @@ def aged(model: Model, lag: int) -> Model:
 
 
 def robot_control(
-    library: Library, i: int, x_team: np.ndarray, graph: TeamGraph, cyclic: bool, theta: float, phi: complex
+    library: Library, i: int, x_team: np.ndarray, graph: TeamGraphs, theta: float, phi: complex, members: np.ndarray
 ) -> tuple[complex, float]:
-    """Robot ``i``'s command and energy share from what it knows: itself and its neighbours.
+    """Robot ``i``'s command and energy share from what it knows, itself and its neighbours (``x_team`` ``(N,)``,
+    zeros elsewhere): :func:`team_control`'s row of it, on its graph as a batch of one (:func:`team_graphs`)."""
+    pair = np.array([i, i])  # robot i twice: the engine's summation order (see team_control)
+    diff, dist2 = relative(x_team[pair], x_team[:, None])
+    spans = None if members.size == x_team.size else members
+    theta_, phi_ = np.array([theta]), np.array([phi])
+    u, share = team_control(library, x_team[None], diff[None], dist2[None], graph, theta_, phi_, pair, spans)
+    return complex(u[0, 0]), float(share[0, 0])
 
-    ``x_team`` ``(N,)`` holds the control points robot ``i`` received from its graph
-    neighbours (and its own), zeros elsewhere: only neighbours enter the law. The
-    same code and the same summation order as :func:`team_control`, so a robot
-    process computes exactly what the engine does for that robot.
-    """
-    if cyclic:
-        rel = x_team - phi
-        gap_next = cycle_gap(rel[i : i + 1], rel[graph.nxt[i] : graph.nxt[i] + 1])
-        prev = graph.prev[i]
-        gap_prev = cycle_gap(rel[prev : prev + 1], rel[i : i + 1])
-        size = graph.members.size  # the cycle: the whole team, or the robots left
-        radius = library.cycle_radius(np.array([theta]), size)
-        u, share = cyclic_terms(x_team[i : i + 1], gap_next, gap_prev, np.array([phi]), radius, library, size)
-        return complex(u[0]), float(share[0])
-    # Robot i twice, as two columns: numpy then sums over the neighbours one by one, in the
-    # engine's order, instead of pairwise along a contiguous axis (which moves the last bit).
-    pair = np.array([i, i])
-    x_self = x_team[pair]
-    diff, dist2 = relative(x_self, x_team[:, None])
-    lengths2 = (theta * theta) * graph.lengths2[:, pair]
-    u, share = consensus_terms(diff, dist2, graph.adjacency[:, pair], lengths2)
-    if np.any(graph.leader_gain):
-        u_lead, share_lead = leader_terms(x_self, np.array([phi, phi]), graph.leader_gain[pair])
-        u, share = u + u_lead, share + share_lead
-    if np.any(graph.centroid_gain):
-        # A sweep's graph is complete: robot i has heard every member, and sums them as the engine does.
-        members = x_team[graph.members]
-        mean = centroid(members[None])
-        u_mean, share_mean = centroid_terms(mean, np.array([phi]), graph.centroid_gain[[i]])
-        u, share = u + u_mean, share + share_mean
-    return complex(u[0]), float(share[0])
+
+def team_graphs(graph: TeamGraph, cyclic: bool) -> TeamGraphs:
+    """One team's graph as a batch of one, as :func:`team_control` takes it."""
+    graphs = TeamGraphs.empty(1, graph.adjacency.shape[0])
+    graphs.set(0, graph, cyclic)
+    return graphs
 
 
 def neighbours(graph: TeamGraph, i: int, cyclic: bool) -> np.ndarray:

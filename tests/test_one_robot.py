@@ -12,7 +12,7 @@ import pytest
 from conftest import make_model
 from swarm.barrier import relative
 from swarm.behaviors import BEHAVIORS, EXTRA_BEHAVIORS, start_graph
-from swarm.model import TeamGraphs, robot_command, robot_control, robot_speeds, team_control
+from swarm.model import TeamGraphs, robot_command, robot_control, robot_speeds, team_control, team_graphs
 from swarm.robot import control_points, heading
 
 
@@ -51,7 +51,8 @@ def test_robot_control_from_neighbours_equals_the_engine(name, robots):
             else:
                 heard = (graph.adjacency[:, i] > 0) | (np.arange(robots) == i)
             known = np.where(heard, x[b], 0.0)
-            u_i, share_i = robot_control(lib, i, known, graph, bool(lib.cyclic[m]), float(theta[b]), complex(phi[b]))
+            one = team_graphs(graph, bool(lib.cyclic[m]))
+            u_i, share_i = robot_control(lib, i, known, one, float(theta[b]), complex(phi[b]), graph.members)
             # The same operations in the same order: the very same bits.
             assert u_i == u[b, i] and share_i == share[b, i]
 
@@ -109,7 +110,8 @@ def test_the_robots_left_run_the_smaller_teams_laws(name, lost):
             heard = [i, graph.prev[i], graph.nxt[i]] if lib.cyclic[m] else [i, *np.flatnonzero(graph.adjacency[:, i])]
             known[heard] = x[heard]
             assert set(heard) <= set(members.tolist())
-            u_i, share_i = robot_control(full.library, i, known, graph, bool(lib.cyclic[m]), theta, phi)
+            one = team_graphs(graph, bool(lib.cyclic[m]))
+            u_i, share_i = robot_control(full.library, i, known, one, theta, phi, graph.members)
             assert np.isclose(u_i, u[0, k], rtol=1e-12, atol=1e-12) and np.isclose(
                 share_i, share[0, k], rtol=1e-12, atol=1e-12
             )

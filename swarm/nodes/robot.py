@@ -41,7 +41,7 @@ import numpy as np
 from swarm import wire
 from swarm.behaviors import TeamGraph
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
-from swarm.model import Model, aged, neighbours, robot_control, robot_speeds
+from swarm.model import Model, TeamGraphs, aged, neighbours, robot_control, robot_speeds, team_graphs
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.team import Liveliness
 from swarm.robot import from_poses
@@ -55,6 +55,7 @@ class Running:
 
     epoch: int
     graph: TeamGraph
+    graphs: TeamGraphs  # the same, as the law takes it (a batch of one)
     cyclic: bool
     needs: np.ndarray
     member: bool  # whether the graph spans this robot (else it stands by)
@@ -208,7 +209,8 @@ class RobotNode:
         graph = graph_of(msg)
         needs = neighbours(graph, self.i, msg["cyclic"])
         needs = needs[needs != self.i]
-        self.running = Running(msg["epoch"], graph, msg["cyclic"], needs, self.i in msg["members"])
+        graphs = team_graphs(graph, msg["cyclic"])
+        self.running = Running(msg["epoch"], graph, graphs, msg["cyclic"], needs, self.i in msg["members"])
         self.running_msg = msg
         wanted = set(needs.tolist())
         for j in sorted(self.following - wanted):
@@ -263,19 +265,19 @@ class RobotNode:
         x_team = self.x_team
         x_team[:] = 0.0
         x_team[i] = self.x
-        graph = run.graph
+        graphs = run.graphs
         for j in run.needs.tolist():
             heard = self.heard.get(j)
             if heard is not None and (not self.realtime or now - heard[2] <= self.max_age):
                 x_team[j] = heard[1]
             elif not run.cyclic:  # real time: a neighbour not heard from lately is left out
-                graph = replace(graph, adjacency=graph.adjacency.copy())
-                graph.adjacency[j, i] = 0.0
+                graphs = replace(graphs, adjacency=graphs.adjacency.copy())
+                graphs.adjacency[0, j, i] = 0.0
         phi = complex(*params["phi"])
         if not run.member:  # left out of the running graph: stand by until the coordinator takes it in
             self._command(k, run.epoch, 0.0, 0.0, 0.0, out)
             return
-        u, share = robot_control(model.library, i, x_team, graph, run.cyclic, params["theta"], phi)
+        u, share = robot_control(model.library, i, x_team, graphs, params["theta"], phi, run.graph.members)
         operator = self._operator(out)
         if operator is not None:
             if operator["mode"] == "hold" or not operator["armed"]:
