@@ -316,7 +316,7 @@ class Children:
         for proc in self.procs:
             if proc.poll() is None:
                 proc.kill()
-                proc.communicate()
+            proc.wait()  # reaped whatever became of its pipes (communicate() raised on a closed stdin: a zombie left)
 
 
 def last_json(out: str) -> dict:

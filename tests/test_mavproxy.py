@@ -108,6 +108,9 @@ def test_mavproxy_drives_the_robot_it_names_and_its_unsigned_arm_is_refused(poli
             sub.undeclare()
             watch.close()
             stop_swarm(router, keys, [p for p in children.procs if p is not mavproxy])
-            mavproxy.wait(timeout=10)
+            try:
+                mavproxy.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # MAVProxy's own exit, slow on a busy machine: not what is tested
+                mavproxy.kill()
     assert bridge.returncode == 0
     assert leftovers(ns) == []
