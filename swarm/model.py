@@ -82,8 +82,8 @@ class Model:
 def team_control(
     library: Library,
     x: np.ndarray,
-    diff: np.ndarray,
-    dist2: np.ndarray,
+    diff: np.ndarray | None,
+    dist2: np.ndarray | None,
     graph: TeamGraphs,
     theta: np.ndarray,
     phi: np.ndarray,
@@ -95,9 +95,10 @@ def team_control(
 
     ``x`` ``(B, N)`` control points (a robot process: its own and the states it heard, zeros elsewhere: only
     neighbours enter the law) with ``diff``/``dist2`` ``(B, N, R)`` of the ``R`` rows against the team
-    (:func:`swarm.barrier.relative`); ``graph`` each team's graph as its behavior started; ``theta``, ``phi``
-    ``(B,)``; ``members`` the robots the graph spans, when not the whole team (a degraded run: the cycle's spacing
-    and a sweep's centroid are theirs). Returns ``u`` and shares ``(B, R)``.
+    (:func:`swarm.barrier.relative`; None will do when every team runs cyclic pursuit, which reads neither);
+    ``graph`` each team's graph as its behavior started; ``theta``, ``phi`` ``(B,)``; ``members`` the robots the
+    graph spans, when not the whole team (a degraded run: the cycle's spacing and a sweep's centroid are theirs).
+    Returns ``u`` and shares ``(B, R)``.
 
     A robot process passes its one robot twice (``rows = [i, i]``): numpy then sums over the neighbours one by
     one, in the engine's order, instead of pairwise along a contiguous axis (which moves the last bit).
@@ -105,9 +106,9 @@ def team_control(
     x_rows = x[:, rows]
     cyclic = graph.cyclic
     some_cyclic = cyclic.any()
-    if some_cyclic and cyclic.all():  # skip what no team runs (a batch of one, mostly)
-        u, share = np.zeros_like(x_rows), np.zeros(x_rows.shape)
-    else:
+    all_cyclic = some_cyclic and cyclic.all()
+    if not all_cyclic:  # skip what no team runs (a batch of one, mostly)
+        assert diff is not None and dist2 is not None, "the consensus laws need the rows' geometry"
         lengths2 = (theta * theta)[:, None, None] * graph.lengths2[:, :, rows]
         u, share = consensus_terms(diff, dist2, graph.adjacency[:, :, rows], lengths2)
         if graph.led.any():
@@ -124,11 +125,15 @@ def team_control(
             gap_next = cycle_gap(rel, rel.ravel()[graph.next_flat()])
             gap_prev = gap_next.ravel()[graph.prev_flat()]
         else:
-            gap_next = cycle_gap(rel_rows, np.take_along_axis(rel, graph.nxt[:, rows], axis=1))
-            gap_prev = cycle_gap(np.take_along_axis(rel, graph.prev[:, rows], axis=1), rel_rows)
+            at = rel.shape[1] * np.arange(rel.shape[0])[:, None]  # each team's offset in the flattened team array
+            flat = rel.ravel()
+            gap_next = cycle_gap(rel_rows, flat[graph.nxt[:, rows] + at])
+            gap_prev = cycle_gap(flat[graph.prev[:, rows] + at], rel_rows)
         size = None if members is None else members.size  # the cycle: the whole team, or the robots left
         radius = library.cycle_radius(theta, size)[:, None]
         u_cyc, share_cyc = cyclic_terms(x_rows, gap_next, gap_prev, phi[:, None], radius, library, size)
+        if all_cyclic:
+            return u_cyc, share_cyc
         u = np.where(cyclic[:, None], u_cyc, u)
         share = np.where(cyclic[:, None], share_cyc, share)
     return u, share
@@ -260,10 +265,12 @@ def robot_control(
     """Robot ``i``'s command and energy share from what it knows, itself and its neighbours (``x_team`` ``(N,)``,
     zeros elsewhere): :func:`team_control`'s row of it, on its graph as a batch of one (:func:`team_graphs`)."""
     pair = np.array([i, i])  # robot i twice: the engine's summation order (see team_control)
-    diff, dist2 = relative(x_team[pair], x_team[:, None])
+    diff = dist2 = None
+    if not graph.cyclic[0]:  # (cyclic pursuit reads no pairwise geometry)
+        diff, dist2 = (a[None] for a in relative(x_team[pair], x_team[:, None]))
     spans = None if members.size == x_team.size else members
     theta_, phi_ = np.array([theta]), np.array([phi])
-    u, share = team_control(library, x_team[None], diff[None], dist2[None], graph, theta_, phi_, pair, spans)
+    u, share = team_control(library, x_team[None], diff, dist2, graph, theta_, phi_, pair, spans)
     return complex(u[0, 0]), float(share[0, 0])
 
 
