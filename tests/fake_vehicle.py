@@ -44,6 +44,8 @@ class FakeVehicle:
         self.drive_mode = GUIDED if autopilot == "ardupilot" else PX4_OFFBOARD
         self.setpoints: list[tuple[float, float, float, float, int, int]] = []  # (at, vn, ve, yaw rate, mask, frame)
         self.modes: list[tuple[float, int]] = []  # (at, custom_mode) it switched to
+        self.setpoint_boot_ms: list[int] = []  # each setpoint's time_boot_ms: when the bridge sent it, on its clock
+        self.setpoints_before_mode: list[int] = []  # for each mode change, how many setpoints had come before it
         self.arm_requests = 0
         self.refused_offboard = 0
         self.heartbeats = True  # False: silent (the bridge's watchdog should notice)
@@ -74,12 +76,14 @@ class FakeVehicle:
         if custom != self.custom_mode:
             self.custom_mode = custom
             self.modes.append((now, custom))
+            self.setpoints_before_mode.append(len(self.setpoints))
         return mav.MAV_RESULT_ACCEPTED
 
     def _handle(self, msg, now: float) -> None:
         kind = msg.get_type()
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.setpoints.append((now, msg.vx, msg.vy, msg.yaw_rate, msg.type_mask, msg.coordinate_frame))
+            self.setpoint_boot_ms.append(msg.time_boot_ms)
         elif kind == "COMMAND_LONG":
             result = mav.MAV_RESULT_UNSUPPORTED
             if msg.command == mav.MAV_CMD_DO_SET_MODE:

@@ -30,6 +30,7 @@ from conftest import (
     swarm_here,
     until,
 )
+from swarm.mavlink import OFFBOARD_LEAD
 from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
@@ -145,9 +146,13 @@ def test_a_px4_rover_gets_setpoints_a_second_before_offboard(policies):
         try:
             until(lambda: rover.custom_mode == PX4_OFFBOARD, 30, "the rover never went OFFBOARD")
             switched = rover.modes[-1][0]
-            first = rover.setpoints[0][0]
-            assert switched - first >= 1.0, switched - first
-            print(f"\nOFFBOARD {switched - first:.2f} s after the first setpoint")
+            # On the bridge's clock (each setpoint's time_boot_ms), not on the rover's: a first setpoint that reached
+            # a busy rover late made the stream look shorter than it was (0.998 s, once).
+            before = rover.setpoints_before_mode[-1]
+            streamed_ms = rover.setpoint_boot_ms[before - 1] - rover.setpoint_boot_ms[0]
+            assert streamed_ms >= OFFBOARD_LEAD * 1e3, streamed_ms
+            received = switched - rover.setpoints[0][0]
+            print(f"\nOFFBOARD after {streamed_ms} ms of setpoints ({received:.2f} s as the rover received them)")
             assert rover.refused_offboard == 0  # it never asked before the setpoints streamed
             streamed = sum(s[0] >= switched for s in rover.setpoints)
             until(lambda: sum(s[0] >= switched for s in rover.setpoints) >= streamed + 10, 30, "setpoints stopped")
