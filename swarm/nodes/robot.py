@@ -56,9 +56,13 @@ class Running:
     epoch: int
     graph: TeamGraph
     graphs: TeamGraphs  # the same, as the law takes it (a batch of one)
-    cyclic: bool
     needs: np.ndarray
     member: bool  # whether the graph spans this robot (else it stands by)
+
+    @property
+    def cyclic(self) -> bool:
+        """Whether the behavior is cyclic pursuit (its graph says so)."""
+        return bool(self.graphs.cyclic[0])
 
 
 def graph_of(msg: dict) -> TeamGraph:
@@ -210,7 +214,7 @@ class RobotNode:
         needs = neighbours(graph, self.i, msg["cyclic"])
         needs = needs[needs != self.i]
         graphs = team_graphs(graph, msg["cyclic"])
-        self.running = Running(msg["epoch"], graph, graphs, msg["cyclic"], needs, self.i in msg["members"])
+        self.running = Running(msg["epoch"], graph, graphs, needs, self.i in msg["members"])
         self.running_msg = msg
         wanted = set(needs.tolist())
         for j in sorted(self.following - wanted):
