@@ -135,8 +135,8 @@ def test_a_bad_replay_is_a_one_line_error(recording, args, message):
 
 
 async def _watch(port: int, deadline: float) -> tuple[dict, list[bytes]]:
-    """Connect as the Foxglove app does, wait for the channels, subscribe to the arena and its poses, and return
-    the channels advertised and the first messages received."""
+    """Connect as the Foxglove app does, take the channels of its first advertisement (all of them: a server
+    starts once its channels are made), subscribe to the arena, and return the channels and the first messages."""
     while True:
         try:
             ws = await websockets.connect(
@@ -148,10 +148,11 @@ async def _watch(port: int, deadline: float) -> tuple[dict, list[bytes]]:
                 raise
             await asyncio.sleep(0.3)  # how often to try again, until the deadline
     async with ws:
-        channels: dict[str, dict] = {}
-        while "/arena" not in channels:
+        message: dict = {}
+        while message.get("op") != "advertise":
             message = json.loads(await asyncio.wait_for(ws.recv(), deadline - time.monotonic()))
-            channels.update({c["topic"]: c for c in message.get("channels", [])})
+        channels = {c["topic"]: c for c in message["channels"]}
+        assert "/arena" in channels, sorted(channels)
         subscriptions = [{"id": 1, "channelId": channels["/arena"]["id"]}]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
         got: list[bytes] = []

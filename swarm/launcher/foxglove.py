@@ -131,9 +131,6 @@ class FoxgloveSink:
         self.model, self.dt = model, model.dt
         self.context = foxglove.Context()
         self.writer = foxglove.open_mcap(mcap, context=self.context) if mcap is not None else None
-        self.server = None
-        if address is not None:
-            self.server = foxglove.start_server(name="swarm", host=address[0], port=address[1], context=self.context)
         ctx, n = self.context, model.n
         self.scene = SceneUpdateChannel("/arena", context=ctx)
         self.poses = [PoseInFrameChannel(f"/robot/{i}/pose", context=ctx) for i in range(n)]
@@ -141,6 +138,11 @@ class FoxgloveSink:
         self.behavior_topic = _json_channel("/swarm/behavior", "swarm.Behavior", BEHAVIOR_SCHEMA, ctx)
         self.switches = LogChannel("/swarm/switches", context=ctx)
         self.raw = {kind: _json_channel(f"/swarm/{kind}", f"swarm.{kind}", {"type": "object"}, ctx) for kind in RAW}
+        # The server after every channel: a client that connects sees them all in its first advertisement, not some
+        # then the rest (a client that stopped at the scene's missed those made after it).
+        self.server = None
+        if address is not None:
+            self.server = foxglove.start_server(name="swarm", host=address[0], port=address[1], context=ctx)
         if self.writer is not None:  # what swarm replay needs to draw the live view again
             source = config.mission_file(model.mission.name)
             self.writer.write_metadata(

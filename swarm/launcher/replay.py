@@ -93,12 +93,8 @@ def _play(
     watch = Replayed(model.n)
     context = foxglove.Context()
     server = None
+    channels: dict[int, Any] = {}  # every recorded channel, made before the server: its first advertisement has all
     if address is not None:
-        server = foxglove.start_server(name="swarm replay", host=address[0], port=address[1], context=context)
-        if on_served is not None:
-            on_served(int(server.port))
-    channels: dict[int, Any] = {}  # every recorded channel, advertised from the start as a live run's are
-    if server is not None:
         for schema, channel in recorded:
             channels[channel.id] = foxglove.Channel(
                 channel.topic,
@@ -106,6 +102,9 @@ def _play(
                 schema=foxglove.Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
                 context=context,
             )
+        server = foxglove.start_server(name="swarm replay", host=address[0], port=address[1], context=context)
+        if on_served is not None:
+            on_served(int(server.port))
     start, first, ticks = time.monotonic(), None, 0
     try:
         for _schema, channel, message in messages:
