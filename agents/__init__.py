@@ -9,14 +9,17 @@ not, queries, log lines. It answers queries for each robot's latest state.
 However many robots a process serves, it has one session, one mailbox and one
 thread that handles what comes in (:meth:`swarm.net.session.Mailbox.serve`), one
 liveliness watcher, and one subscription per key its robots need: the behavior and
-the parameters once, each robot's odometry and override, and the states its robots
-read (zenoh calls back on its own thread, which only queues: no Python thread per
-subscription). Its robots' states go out together, one ``states`` message per burst
-of what came in (a tick's odometry, mostly) on a key that names each of them
-(``robot/<first>/states/<second>/…``), so a process hears exactly the messages that
-hold a state its robots read — two key expressions a robot it reads, or one for
-everyone's when its robots read more than half the team (a formation's complete
-graph); each state in a message is handed to the robots of the process that read it.
+the parameters once, its robots' odometry (one batch a tick from the world, which
+its process token ``alive/process/<ids>`` tells how its robots are served; each
+robot's own key too, for a robot sent alone) and overrides, and the states its
+robots read (zenoh calls back on its own thread, which only queues: no Python
+thread per subscription). What its robots make in one burst of what came in (a
+tick's odometry, mostly) goes out together (:class:`swarm.net.session.Batches`):
+one ``states`` batch, on a key that names each of them (``robot/<first>/states/
+<second>/…``), so a process hears exactly the batches that hold a state its robots
+read — two key expressions a robot it reads, or one for everyone's when its robots
+read more than half the team (a formation's complete graph) — and one ``cmds``
+batch (a robot's alone on ``robot/<i>/cmd``).
 """
 
 from __future__ import annotations
@@ -26,10 +29,9 @@ from functools import partial
 
 import zenoh
 
-from swarm import wire
 from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
-from swarm.net.session import Presence, Received, key_robot
+from swarm.net.session import Batches, Presence, Received
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.robot import RobotNode
 from swarm.run import RunSpec
@@ -48,19 +50,25 @@ class Robots:
         self.nodes = {i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter()) for k, i in enumerate(ids)}
         self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
         self.readers: dict[int, set[int]] = {}  # a robot whose states the process's robots read -> those robots
-        self.outgoing: dict[int, dict] = {}  # the newest state each robot has made since the last went out
+        self.made: dict[int, dict] = {}  # the newest state each robot has made since the last went out
+        self.states = Batches(participant.out, keys, "state")
+        self.commands = Batches(participant.out, keys, "cmd")
         self.hearing: dict[str, zenoh.Subscriber] = {}  # the states' key expressions it subscribes to
         self.team = self.nodes[ids[0]].model.n
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
         roles = ("world", "coordinator", "bridge", *(("agent",) if spec.degrade else ()))
         self.presence = Presence(session, keys, roles=roles, on_change=box.alive)
-        participant.serve(self._on_message, self._on_alive, self._send_states)
+        participant.serve(self._on_message, self._on_alive, self._send)
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
+        if len(ids) > 1:
+            box.subscribe(session, keys.batch("odoms", ids), "odoms")
         for i in ids:
             box.subscribe(session, keys.robot(i, "odom"), "odom")
             box.subscribe(session, keys.robot(i, "override"), "override")
         self._queryables = [session.declare_queryable(keys.robot(i, "state"), partial(self._answer, i)) for i in ids]
+        # Before the robots' tokens: the world starts once they are up, and it should know to batch from tick 0.
+        self._process_token = session.liveliness().declare_token(keys.process(ids))
         participant.announce()
 
     def _link(self, spec: RunSpec, i: int) -> Impairment | None:
@@ -83,7 +91,7 @@ class Robots:
         """The robots of the process a message is for: its own robot's odometry and override, a neighbour's state
         to those that read it, the behavior and the parameters to all."""
         if got.kind in ("odom", "override"):
-            i = key_robot(got.key)
+            i = got.msg["robot"]  # (the mailbox has checked that the key names it)
             return [i] if i in self.nodes else []
         if got.kind == "state":
             return sorted(self.readers.get(got.msg["robot"], ()))
@@ -91,12 +99,7 @@ class Robots:
 
     def _on_message(self, got: Received) -> None:
         """A message, on the mailbox's thread (under its lock): each robot it is for acts on it at once, or once its
-        impaired link has carried it; a batch of states, each of its states."""
-        if got.kind == "states":
-            for state in wire.states_of(got.msg):
-                if state["robot"] in self.readers:
-                    self._on_message(Received("state", got.key, state, got.at))
-            return
+        impaired link has carried it."""
         for i in self._for(got):
             link = self.links[i]
             if link is None:
@@ -114,7 +117,10 @@ class Robots:
             if isinstance(e, Put) and e.topic == "state":
                 state = self.nodes[i].state
                 assert state is not None, "a node puts a state it has made"
-                self.outgoing[i] = state  # out with the others' (_send_states); a newer one replaces it (real time)
+                self.states.add(i, e.payload)  # out with the others' (_send)
+                self.made[i] = state
+            elif isinstance(e, Put) and e.topic == "cmd":
+                self.commands.add(i, e.payload)
             elif isinstance(e, Put):
                 self.p.out.put(keys.of(e.topic, e.robot), e.payload)
             elif isinstance(e, Follow):
@@ -138,25 +144,24 @@ class Robots:
         over itself): each one's two key expressions, or everyone's when that is more than half the team."""
         others = sorted(j for j in self.readers if j not in self.nodes)
         keys = self.p.keys
-        everyone = 2 * len(others) > self.team
-        wanted = set(keys.states_of("*")) if everyone else {k for j in others for k in keys.states_of(j)}
+        heard: list[int | str] = ["*"] if 2 * len(others) > self.team else list(others)  # "*": everyone's
+        wanted = {k for j in heard for k in keys.batches_of("states", j)}
         for key in sorted(wanted - set(self.hearing)):  # the new first: no state falls between the two
             self.hearing[key] = self.p.mailbox.subscribe(self.p.session, key, "states", remote=True)
         for key in set(self.hearing) - wanted:
             self.hearing.pop(key).undeclare()
 
-    def _send_states(self) -> None:
-        """The states the process's robots made since the last went out, in one message (after a burst), and to the
-        process's own robots that read them."""
-        if not self.outgoing:
-            return
-        made, self.outgoing = list(self.outgoing.values()), {}
-        key = self.p.keys.states(sorted(s["robot"] for s in made))
-        self.p.out.put(key, wire.states(made))
-        now = time.monotonic()
-        for state in made:
-            if state["robot"] in self.readers:
-                self._on_message(Received("state", key, state, now))
+    def _send(self) -> None:
+        """What the process's robots made since the last went out (after a burst): their states in one batch, and to
+        the process's own robots that read them; then their commands in one."""
+        self.states.put()
+        if self.made:
+            made, self.made = self.made, {}
+            key, now = self.p.keys.batch("states", sorted(made)), time.monotonic()
+            for i, state in made.items():
+                if i in self.readers:
+                    self._on_message(Received("state", key, state, now))
+        self.commands.put()
 
     def run(self) -> None:
         """Serve ticks until stopped: messages are handled as they arrive; this loop keeps the time."""
@@ -171,5 +176,5 @@ class Robots:
                 now = time.monotonic()
                 for i, node in self.nodes.items():
                     self._do(i, node.tend(now))
-                self._send_states()
+                self._send()
         self.p.raise_failure()

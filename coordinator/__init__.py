@@ -36,9 +36,9 @@ class CoordinatorProcess:
         box, session, keys = participant.mailbox, participant.session, participant.keys
         self.presence = Presence(session, keys, on_change=box.alive)
         participant.serve(self._on_message, self._on_alive)
-        box.impair(spec, self.node.model.n + 1, {"cmd"})  # the robots' commands (and shares) come over their links
+        box.impair(spec, self.node.model.n + 1, {"cmd", "cmds"})  # the robots' commands come over their links
         box.subscribe(session, keys.env, "env")
-        box.subscribe(session, keys.all_robots("cmd"), "cmd")  # the commands carry the energy shares
+        box.subscribe_every(session, keys, "cmd")  # the commands carry the energy shares
         box.subscribe(session, keys.all_robots("override"), "override")  # shown: who takes robots from the swarm
         self._queryable = session.declare_queryable(keys.run, self._answer_run)
         # A robot that (re)joins mid-behavior asks for it: behaviors are put only at a switch.

@@ -3,7 +3,8 @@
 Pure: bytes in, a checked dict out (or :class:`Rejected` naming why), and the
 reverse. The process shells put and take these over Zenoh; nothing here knows
 about Zenoh. Every payload carries the schema version ``v``, its kind ``k`` and
-a ``tick``; those about a behavior carry its ``epoch`` too.
+a ``tick`` (a batch of robots' payloads: each of them); those about a behavior
+carry its ``epoch`` too.
 
 Points travel as ``[x, y]`` (m), poses as ``[x, y, ψ]`` (m, m, rad), speeds in
 m/s and rad/s. A receiver drops (and counts, see :class:`RejectCounter`) any
@@ -25,8 +26,8 @@ import msgspec
 from swarm.mavlink import OPERATOR_MODES
 
 # 2: odometry and commands carry what a robot senses ("sights"); 3: a run names its mission's file; 4: by its name
-# and its contents' hash, not a path to load
-SCHEMA_VERSION = 4
+# and its contents' hash, not a path to load; 5: states, odometry and commands batched as their robots' own payloads
+SCHEMA_VERSION = 5
 MAX_PAYLOAD = 64 * 1024  # bytes: any message but a behavior (an env message for 1000 robots is ~40 kB)
 TABLE_ENTRY = 10  # bytes a behavior's two robots × robots tables may take per entry (a msgpack float is 9)
 
@@ -213,16 +214,8 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "point": floats("point", 2),
         "pose": floats("pose", 3),
     },
-    # the robots of one process -> every robot process: their states as they came, in one message on the key of the
-    # first of them (robot/<robots[0]>/states); entry k is robot robots[k]'s state at ticks[k] (see states_of).
-    "states": {
-        "tick": count("tick"),  # the newest of ``ticks``
-        "robots": robot_ids("robots"),  # ascending, one entry each
-        "ticks": Field(list[Count]),
-        "epochs": Field(list[Count]),
-        "points": points("points"),
-        "poses": sequence("poses", floats("poses", 3)),
-    },
+    # the robots of one process -> every robot process: their states as they came, in one batch (see BATCHES).
+    "states": {"items": Field(list[bytes])},
     # robot i -> world and coordinator: its unicycle command for a tick and its share of the behavior's energy.
     "cmd": {
         "tick": count("tick"),
@@ -235,6 +228,10 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "horizon": count("horizon"),  # steps after its tick the command is safe for (real time); then: stop
         "sights": points("sights"),  # what the robot sensed at this tick's odometry, for the coordinator
     },
+    # the world -> the robots of one process: their odometry of a tick, in one batch.
+    "odoms": {"items": Field(list[bytes])},
+    # the robots of one process -> world and coordinator: their commands of one burst, in one batch.
+    "cmds": {"items": Field(list[bytes])},
     # coordinator -> all robots, at a switch: the behavior to run from ``tick`` on, and its graph.
     "behavior": {
         "tick": count("tick"),
@@ -386,8 +383,11 @@ def _rejected(error: msgspec.ValidationError) -> Rejected:
 
 
 def max_payload(kind: str, ctx: Context) -> int:
-    """The most bytes a payload of ``kind`` may have: :data:`MAX_PAYLOAD`, and for a behavior room for its two
-    robots × robots tables on top (100 robots: ~200 kB), which grow with the team's square."""
+    """The most bytes a payload of ``kind`` may have: :data:`MAX_PAYLOAD`, for a behavior room for its two robots ×
+    robots tables on top (100 robots: ~200 kB), which grow with the team's square, and for a batch
+    :data:`BATCH_PAYLOAD`."""
+    if kind in BATCHES:
+        return BATCH_PAYLOAD
     return MAX_PAYLOAD + (2 * TABLE_ENTRY * ctx.robots**2 if kind == "behavior" else 0)
 
 
@@ -408,14 +408,8 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
         raise Rejected("wrong shape", "ids and centres differ in length")
     if kind == "override" and checked["mode"] not in OPERATOR_MODES:
         raise Rejected("out of range", f"mode {checked['mode']!r}")
-    if kind == "states":
-        robots = checked["robots"]
-        if not robots or any(len(checked[f]) != len(robots) for f in ("ticks", "epochs", "points", "poses")):
-            raise Rejected("wrong shape", "robots, ticks, epochs, points and poses must be as many, and some")
-        if any(a >= b for a, b in zip(robots, robots[1:])):
-            raise Rejected("wrong shape", "robots must ascend")
-        if checked["tick"] != max(checked["ticks"]):
-            raise Rejected("wrong shape", "tick must be the newest of ticks")
+    if kind in BATCHES:
+        checked["items"] = _items(kind, checked, ctx)
     if kind == "behavior":
         members = checked["members"]
         if len(members) < 2 or any(a >= b for a, b in zip(members, members[1:])):
@@ -423,31 +417,38 @@ def decode(kind: str, payload: bytes, ctx: Context) -> dict[str, Any]:
     return checked
 
 
+BATCHES = {"states": "state", "odoms": "odom", "cmds": "cmd"}
+"""A batch's kind -> the kind of its items. A batch is several robots' payloads of one kind, each as it would be
+put alone, in one message: ``items``, ascending by robot, on a key that names each of them in that order
+(``robot/<first>/<batch>/<second>/…``). The robots of one process put their
+states and their commands so, and the world their odometry: a message per process, not per robot."""
+
+BATCH_OF = {item: kind for kind, item in BATCHES.items()}  # a kind -> the kind of its batches
+
+BATCH_PAYLOAD = 4 * MAX_PAYLOAD  # bytes a batch may take (a process of 100 robots' odometry: ~30 kB)
+
+
+def _items(kind: str, checked: dict[str, Any], ctx: Context) -> list[dict[str, Any]]:
+    """A batch's items, each checked as its own message; raises :class:`Rejected` for the batch at the first bad
+    one, or if its robots do not ascend."""
+    payloads = checked["items"]
+    if not 0 < len(payloads) <= ctx.robots:
+        raise Rejected("wrong shape", f"{len(payloads)} items: a batch holds 1 to {ctx.robots}")
+    of = BATCHES[kind]
+    items = [decode(of, payload, ctx) for payload in payloads]
+    if any(a["robot"] >= b["robot"] for a, b in zip(items, items[1:])):
+        raise Rejected("wrong shape", "robots must ascend")
+    return items
+
+
+def batch(kind: str, payloads: list[bytes]) -> bytes:
+    """The ``kind`` batch (:data:`BATCHES`) of robots' payloads, ascending by robot."""
+    return encode(kind, items=payloads)
+
+
 def keyed_robot(kind: str, msg: dict[str, Any]) -> int | None:
-    """The robot a checked message's key must name (``robot/<i>/…``): its ``robot``, a batch of states' first."""
-    return msg["robots"][0] if kind == "states" else msg.get("robot")
-
-
-def states_of(msg: dict[str, Any]) -> list[dict[str, Any]]:
-    """A checked ``states`` message as the ``state`` messages of its robots, each as if put alone."""
-    return [
-        {"tick": t, "epoch": e, "robot": r, "point": x, "pose": p}
-        for r, t, e, x, p in zip(msg["robots"], msg["ticks"], msg["epochs"], msg["points"], msg["poses"])
-    ]
-
-
-def states(entries: list[dict[str, Any]]) -> bytes:
-    """The ``states`` payload of robots' ``state`` messages (fields), ascending by robot."""
-    entries = sorted(entries, key=lambda s: s["robot"])
-    return encode(
-        "states",
-        tick=max(s["tick"] for s in entries),
-        robots=[s["robot"] for s in entries],
-        ticks=[s["tick"] for s in entries],
-        epochs=[s["epoch"] for s in entries],
-        points=[s["point"] for s in entries],
-        poses=[s["pose"] for s in entries],
-    )
+    """The robot a checked message's key must name (``robot/<i>/…``): its ``robot``, a batch's first item's."""
+    return msg["items"][0]["robot"] if kind in BATCHES else msg.get("robot")
 
 
 @dataclass

@@ -33,10 +33,13 @@ ODD_VALUES = [math.nan, math.inf, -math.inf, "text", None, [], {}, -1, True, [[1
 def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
     """A message of ``kind`` that would pass the checks (the fuzz starts from it and breaks it)."""
     pose = [float(v) for v in rng.normal(size=3)]
+    cmd = lambda robot: dict(  # noqa: E731
+        tick=3, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.5, rejected=0, horizon=0, sights=[]
+    )
     fields = {
         "odom": dict(tick=3, robot=robot, pose=pose, ids=[1], centres=[[0.1, 0.2]], lag=0, sights=[]),
-        "states": dict(tick=3, robots=[robot], ticks=[3], epochs=[0], points=[[0.1, 0.2]], poses=[pose]),
-        "cmd": dict(tick=3, epoch=0, robot=robot, linear=0.1, angular=0.0, share=0.5, rejected=0, horizon=0, sights=[]),
+        "states": dict(items=[wire.encode("state", tick=3, epoch=0, robot=robot, point=[0.1, 0.2], pose=pose)]),
+        "cmd": cmd(robot),
         "behavior": dict(
             tick=3,
             epoch=0,
@@ -53,6 +56,7 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
             members=list(range(N)),
         ),
         "params": dict(tick=3, epoch=0, theta=0.3, phi=[0.0, 0.0]),
+        "cmds": dict(items=[wire.encode("cmd", **cmd(robot)), wire.encode("cmd", **cmd(robot + 1))]),
         "env": dict(
             tick=3,
             episode=0,
@@ -102,6 +106,9 @@ def broken(kind: str, rng: np.random.Generator, robot: int) -> bytes:
     """One random bad payload for a key of ``kind``: random bytes, a cut or mutated message, a wrong shape."""
     how = rng.integers(9)
     msg = well_formed(kind, rng, robot)
+    if kind in wire.BATCHES and rng.random() < 0.5:  # a batch with one bad item in it: all of it is refused
+        msg["items"][-1] = broken(wire.BATCHES[kind], rng, robot)
+        return msgpack.packb(msg)
     if how == 0:
         return rng.bytes(int(rng.integers(0, 300)))
     if how == 1:
@@ -132,6 +139,7 @@ def fuzz(keys: Keys, rng: np.random.Generator) -> list[tuple[str, str, bytes]]:
     targets = [
         (keys.robot(i, part), part, i) for i in range(N) for part in ("odom", "states", "cmd", "override", "vehicle")
     ]
+    targets += [(keys.batch("cmds", [i, i + 1]), "cmds", i) for i in range(N - 1)]
     targets += [
         (keys.robot(N + 2, "cmd"), "cmd", N + 2),
         (keys.behavior, "behavior", 0),
@@ -161,6 +169,7 @@ LISTENERS = {
     "odom": 1,
     "states": 2,
     "cmd": 2,
+    "cmds": 2,
     "behavior": N,
     "params": N,
     "env": 2,
@@ -258,8 +267,8 @@ def hostile(keys: Keys, env: dict, behavior: dict) -> list[tuple[str, bytes, int
         for k in range(t + 30, t + 3001, 5)
     ]
     out += [
-        (keys.robot(1, "states"), wire.states([state]), 2),  # dropped by the robots that read robot 1: its two
-        # neighbours on the cycle
+        # dropped by the robots that read robot 1: its two neighbours on the cycle
+        (keys.batch("states", [1]), wire.batch("states", [wire.encode("state", **state)]), 2),
         (keys.robot(0, "odom"), wire.encode("odom", **odom), 1),
         (keys.params, wire.encode("params", tick=t + 1000, epoch=epoch, theta=0.9, phi=[0.0, 0.0]), N),
         (keys.behavior, wire.encode("behavior", **(behavior | {"epoch": epoch + 1000})), N),

@@ -13,7 +13,8 @@ import zenoh
 from conftest import subscribed
 from swarm import wire
 from swarm.errors import SwarmError
-from swarm.net.session import Keys, Mailbox, Received, ZenohOptions, free_tcp_port
+from swarm.net.session import Batches, Keys, Mailbox, Received, ZenohOptions, free_tcp_port
+from swarm.nodes.team import Liveliness
 from swarm.wire import Context, encode
 
 CTX = Context(robots=3)
@@ -159,35 +160,99 @@ def test_bad_options_are_one_line_errors(tmp_path):
         ZenohOptions(config_file=bad).config()
 
 
-def test_a_process_hears_exactly_the_states_its_robots_read(endpoint):
-    """A batch of states goes out on a key naming each of its robots; the two key expressions of robot j hear every
-    batch that holds j's state and no other; a batch whose key names other robots than it holds is refused."""
+def test_a_process_hears_exactly_the_batches_of_the_robots_it_reads(endpoint):
+    """A batch (states, odometry, commands) goes out on a key naming each of its robots; the two key expressions of
+    robot j hear every batch that holds j's and no other; a batch whose key names other robots than it holds is
+    refused; a good one reaches the handler as its robots' messages, each as if put alone."""
     keys = Keys("t4")
-    assert keys.states([0, 1, 2]) == "t4/robot/0/states/1/2" and keys.states([3]) == "t4/robot/3/states"
+    assert keys.batch("states", [0, 1, 2]) == "t4/robot/0/states/1/2" and keys.batch("odoms", [3]) == "t4/robot/3/odoms"
     batches = [[3], [0, 1, 2, 3, 4], [0, 1, 2], [3, 4], [13]]
-    for j in (0, 3, 4, 13):
-        heard = [b for b in batches if any(zenoh.KeyExpr(e).intersects(keys.states(b)) for e in keys.states_of(j))]
-        assert heard == [b for b in batches if j in b], j
-    everyone = keys.states_of("*")
-    assert all(zenoh.KeyExpr(everyone[0]).intersects(keys.states(b)) for b in batches)
+    for kind in wire.BATCHES:
+        for j in (0, 3, 4, 13):
+            expressions = [zenoh.KeyExpr(e) for e in keys.batches_of(kind, j)]
+            heard = [b for b in batches if any(e.intersects(keys.batch(kind, b)) for e in expressions)]
+            assert heard == [b for b in batches if j in b], (kind, j)
+        everyone = keys.batches_of(kind, "*")
+        assert all(zenoh.KeyExpr(everyone[0]).intersects(keys.batch(kind, b)) for b in batches)
+        assert not zenoh.KeyExpr(everyone[0]).intersects(keys.robot(3, wire.BATCHES[kind]))  # one alone: not a batch
     state = dict(tick=1, epoch=0, point=[0.0, 0.0], pose=[0.0, 0.0, 0.0])
     router = ZenohOptions(mode="router", listen=(endpoint,))
     peer = ZenohOptions(mode="peer", connect=(endpoint,))
     box, got, done = Mailbox(CTX), [], threading.Event()
 
     def handler(received: Received) -> None:
-        got.append((received.key, received.msg["robots"]))
-        done.set()
+        got.append((received.kind, received.key, received.msg["robot"]))
+        if len(got) == 2:
+            done.set()
 
     box.serve(handler)
     with router.open(), peer.open() as sender, peer.open() as receiver:
-        sub = box.subscribe(receiver, everyone[0], "states")
-        subscribed(sender, keys.states([0]))
+        sub = box.subscribe(receiver, keys.batches_of("states", "*")[0], "states")
+        subscribed(sender, keys.batch("states", [0]))
         block = zenoh.CongestionControl.BLOCK
-        two = wire.states([dict(state, robot=0), dict(state, robot=2)])
-        sender.put(keys.states([0, 1]), two, congestion_control=block)  # robots 0 and 2 under 0 and 1's key
-        sender.put(keys.states([0, 2]), two, congestion_control=block)
+        two = wire.batch("states", [wire.encode("state", **state, robot=r) for r in (0, 2)])
+        sender.put(keys.batch("states", [0, 1]), two, congestion_control=block)  # robots 0 and 2 under 0 and 1's key
+        sender.put(keys.batch("states", [0, 2]), two, congestion_control=block)
         assert done.wait(5.0)
         sub.undeclare()
-    assert got == [(keys.states([0, 2]), [0, 2])]
+    assert got == [("state", keys.batch("states", [0, 2]), 0), ("state", keys.batch("states", [0, 2]), 2)]
     assert dict(box.rejected.counts) == {"wrong key": 1}
+
+
+def test_the_world_batches_odometry_for_each_robot_process_and_believes_no_two_that_claim_one_robot():
+    """A robot process's token names the robots it serves; the world puts their odometry as one batch on the key of
+    all of them. A token naming a robot outside the team or out of order is no process; two that claim the same
+    robot (a stranger's token beside the real one) are both disbelieved, so their robots are sent to alone, on keys
+    they always hear: a forged token costs the batching, never a robot its odometry."""
+    view = Liveliness()
+    for ident in ("0/1/2", "3/4", "5", "7/6", "8/99", "8/x", "²"):
+        view.alive("process", ident, True)
+    assert view.processes(10) == [(0, 1, 2), (3, 4), (5,)]
+    view.alive("process", "4/9", True)  # claims robot 4 too
+    assert view.processes(10) == [(0, 1, 2), (5,)]
+    view.alive("process", "4/9", False)
+    view.alive("process", "0/1/2", False)
+    assert view.processes(10) == [(3, 4), (5,)]
+
+
+class _Recorded:
+    """An outbox that keeps what is put, in order (what a Batches puts, read back)."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, list[int]]] = []
+
+    def put(self, key: str, payload: bytes, sourced: bool = False) -> None:
+        msg = msgpack.unpackb(payload)
+        robots = [msgpack.unpackb(p)["robot"] for p in msg["items"]] if "items" in msg else [msg["robot"]]
+        self.sent.append((key, robots))
+
+
+def test_a_burst_of_robots_payloads_goes_out_as_one_batch_per_process_and_none_is_replaced():
+    """What a burst made goes out at its end: a process's robots' commands as one batch naming them all, a robot
+    alone on its own key; the world's odometry a batch per robot process whose robots all have one, the rest alone;
+    a robot's second payload in one burst sends the first out before it (none is lost); a state alone is still a
+    batch (its readers hear only batches)."""
+    keys, out = Keys("t5"), _Recorded()
+    cmd = lambda robot: _cmd(robot, 1)  # noqa: E731
+    commands = Batches(out, keys, "cmd")  # type: ignore[arg-type]
+    for robot in (2, 0, 1):
+        commands.add(robot, cmd(robot))
+    assert commands.put() == [0, 1, 2] and out.sent == [(keys.batch("cmds", [0, 1, 2]), [0, 1, 2])]
+    out.sent.clear()
+    commands.add(3, cmd(3))
+    commands.add(4, cmd(4))
+    commands.add(3, cmd(3))  # again in the same burst: the first two go out first
+    commands.put()
+    assert out.sent == [(keys.batch("cmds", [3, 4]), [3, 4]), (keys.robot(3, "cmd"), [3])]
+    out.sent.clear()
+    odometry = Batches(out, keys, "odom")  # type: ignore[arg-type]
+    odom = lambda robot: wire.encode("odom", tick=1, robot=robot, pose=[0.0] * 3, ids=[], centres=[], lag=0, sights=[])  # noqa: E731
+    for robot in range(6):
+        odometry.add(robot, odom(robot))
+    odometry.put([(0, 1, 2), (3,), (4, 5, 6)])  # robot 6 has none pending: 4 and 5 go alone
+    assert out.sent == [(keys.batch("odoms", [0, 1, 2]), [0, 1, 2])] + [(keys.robot(r, "odom"), [r]) for r in (3, 4, 5)]
+    out.sent.clear()
+    states = Batches(out, keys, "state")  # type: ignore[arg-type]
+    states.add(7, wire.encode("state", tick=1, epoch=0, robot=7, point=[0.0, 0.0], pose=[0.0] * 3))
+    states.put()
+    assert out.sent == [(keys.batch("states", [7]), [7])]

@@ -19,9 +19,6 @@ GOOD = {
         tick=4, robot=0, pose=[0.1, -0.2, 3.0], ids=[1, 2], centres=[[0.3, 0.1], [-0.5, 0.2]], lag=1, sights=[]
     ),
     "state": dict(tick=4, epoch=1, robot=1, point=[0.2, 0.3], pose=[0.15, 0.3, 0.0]),
-    "states": dict(
-        tick=5, robots=[0, 2], ticks=[5, 4], epochs=[1, 1], points=[[0.2, 0.3], [0.1, 0.0]], poses=[[0.1, 0.3, 0.0]] * 2
-    ),
     "cmd": dict(
         tick=4, epoch=1, robot=1, linear=0.1, angular=-2.0, share=0.002, rejected=0, horizon=2, sights=[[0.4, 0.5]]
     ),
@@ -99,10 +96,17 @@ GOOD = {
     ),
 }
 
+for _batch, _item in wire.BATCHES.items():  # robots 0 and 2, each as it would be put alone
+    GOOD[_batch] = dict(items=[encode(_item, **dict(GOOD[_item], robot=r, tick=5 - r // 2)) for r in (0, 2)])
+
 
 @pytest.mark.parametrize("kind", sorted(GOOD))
 def test_round_trip(kind):
-    assert decode(kind, encode(kind, **GOOD[kind]), CTX) == {k: _lists(v) for k, v in GOOD[kind].items()}
+    """What goes out comes back; a batch as its items, each decoded as it would be alone."""
+    expected = {k: _lists(v) for k, v in GOOD[kind].items()}
+    if kind in wire.BATCHES:
+        expected = {"items": [decode(wire.BATCHES[kind], item, CTX) for item in GOOD[kind]["items"]]}
+    assert decode(kind, encode(kind, **GOOD[kind]), CTX) == expected
 
 
 @pytest.mark.parametrize("kind", sorted(GOOD))
@@ -157,25 +161,34 @@ def test_garbage_is_rejected_with_its_reason(payload, reason):
     assert caught.value.reason == reason
 
 
-def test_a_batch_of_states_is_its_robots_states_and_its_shape_is_checked():
-    """A robot process's ``states``: what a watcher splits into each robot's ``state``; robots ascend, every list has
-    an entry per robot, ``tick`` is the newest, and the key names the first robot."""
-    alone = [dict(GOOD["state"], robot=2, tick=4), dict(GOOD["state"], robot=0, tick=5)]
-    batch = decode("states", wire.states(alone), CTX)
-    assert wire.states_of(batch) == sorted(alone, key=lambda s: s["robot"])
-    assert wire.keyed_robot("states", batch) == 0 and wire.keyed_robot("state", GOOD["state"]) == 1
-    for changes in (
-        {"robots": [2, 0]},
-        {"robots": [0, 0]},
-        {"ticks": [5]},
-        {"points": [[0.2, 0.3]]},
-        {"tick": 4},
-        {"robots": [], "ticks": [], "epochs": [], "points": [], "poses": []},
+@pytest.mark.parametrize("kind", sorted(wire.BATCHES))
+def test_a_batch_is_its_robots_messages_each_checked_and_its_shape_too(kind):
+    """A process's ``states``, ``cmds`` or the world's ``odoms``: its robots' payloads as each would be put alone
+    (a watcher splits it with any msgpack library), robots ascending, 1 to team-size of them, each checked as its
+    own message (the first bad one's reason is the batch's), and the key names the first robot."""
+    item = wire.BATCHES[kind]
+    one = lambda robot, **changes: encode(item, **(GOOD[item] | {"robot": robot} | changes))  # noqa: E731
+    batch = decode(kind, wire.batch(kind, [one(0), one(2)]), CTX)
+    assert batch["items"] == [decode(item, one(0), CTX), decode(item, one(2), CTX)]
+    assert msgpack.unpackb(wire.batch(kind, [one(1)]))["items"] == [one(1)]
+    assert wire.keyed_robot(kind, batch) == 0 and wire.keyed_robot(item, GOOD[item]) == GOOD[item]["robot"]
+    wrong_kind = encode("params", **GOOD["params"])
+    for payloads, reason in (
+        ([one(2), one(0)], "wrong shape"),
+        ([one(0), one(0)], "wrong shape"),
+        ([], "wrong shape"),
+        ([one(0)] * 4, "wrong shape"),  # more than the team
+        ([one(0), b"\xc1"], "not msgpack"),
+        ([one(0), wrong_kind], "wrong kind"),
+        ([one(0), one(2)[:-1]], "not msgpack"),
+        ([one(0), one(2, tick=-1)], "out of range"),
     ):
-        fields = {"v": wire.SCHEMA_VERSION, "k": "states", **GOOD["states"], **changes}
         with pytest.raises(Rejected) as caught:
-            decode("states", _raw(**fields), CTX)
-        assert caught.value.reason == "wrong shape", changes
+            decode(kind, wire.batch(kind, payloads), CTX)
+        assert caught.value.reason == reason, payloads
+    with pytest.raises(Rejected) as caught:
+        decode(kind, _raw(v=wire.SCHEMA_VERSION, k=kind, items=[one(0), _raw(**(GOOD[item] | {"robot": 7}))]), CTX)
+    assert caught.value.reason == "wrong version"  # (an item without its version and kind is not one)
 
 
 def test_behavior_tables_must_fit_the_team():

@@ -13,7 +13,7 @@ import time
 import zenoh
 
 from swarm.net.process import Participant
-from swarm.net.session import Presence, Received, key_robot, wait_alive
+from swarm.net.session import Batches, Presence, Received, key_robot, wait_alive
 from swarm.nodes.effects import Effect, Put
 from swarm.nodes.world import WorldNode
 from swarm.run import RunSpec
@@ -28,10 +28,12 @@ class WorldProcess:
         self.p, self.spec = participant, spec
         self.node = WorldNode(spec, participant.mailbox.rejected)
         n, box, keys, session = self.node.model.n, participant.mailbox, participant.keys, participant.session
-        self.presence = Presence(session, keys, roles=("agent", "coordinator"), on_change=box.alive)
-        participant.serve(self._on_message, self.node.alive)
-        box.impair(spec, n, {"cmd"})  # the robots' commands come over their links
-        box.subscribe(session, keys.all_robots("cmd"), "cmd")
+        self.odometry = Batches(participant.out, keys, "odom")
+        self.processes: list[tuple[int, ...]] = []  # the robot processes up: their robots' odometry goes in one batch
+        self.presence = Presence(session, keys, roles=("agent", "coordinator", "process"), on_change=box.alive)
+        participant.serve(self._on_message, self._on_alive)
+        box.impair(spec, n, {"cmd", "cmds"})  # the robots' commands come over their links
+        box.subscribe_every(session, keys, "cmd")
         box.subscribe(session, keys.all_robots("vehicle"), "vehicle")
         # A coordinator that missed a command of a tick the world went past asks for it here; one that missed an
         # environment (lockstep), for the last few.
@@ -54,14 +56,23 @@ class WorldProcess:
         for payload in payloads:
             query.reply(self.p.keys.env, payload)
 
+    def _on_alive(self, role: str, ident: str, up: bool) -> None:
+        self.node.alive(role, ident, up)
+        if role == "process":
+            self.processes = self.node.tokens.processes(self.node.model.n)
+
     def _on_message(self, got: Received) -> None:
         self._put(self.node.receive(got.kind, got.msg, got.at))
 
     def _put(self, effects: list[Effect]) -> None:
+        """Put what the node returns; the robots' odometry at the end, a batch for each robot process."""
         keys, out = self.p.keys, self.p.out
         for e in effects:
-            if isinstance(e, Put):
+            if isinstance(e, Put) and e.topic == "odom" and e.robot is not None:
+                self.odometry.add(e.robot, e.payload)
+            elif isinstance(e, Put):
                 out.put(keys.of(e.topic, e.robot), e.payload)
+        self.odometry.put(self.processes)
 
     def run(self) -> None:
         """Run the episodes of the run (or until stopped)."""

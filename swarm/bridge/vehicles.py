@@ -54,6 +54,8 @@ class VehicleBridge:
         participant.serve(self._on_cmd, self._on_alive)
         for robot in endpoints:
             box.subscribe(participant.session, keys.robot(robot, "cmd"), "cmd")
+        # and every batch (one subscription, so none comes twice): its robots' commands are handled, the rest dropped
+        box.subscribe(participant.session, keys.batches_of("cmds", "*")[0], "cmds")
         participant.announce()
 
     def _on_alive(self, role: str, ident: str, up: bool) -> None:
@@ -61,6 +63,8 @@ class VehicleBridge:
             self.node.alive(role, ident, up)
 
     def _on_cmd(self, got: Received) -> None:
+        if got.msg["robot"] not in self.links:
+            return  # a robot of a batch this bridge does not stand in for
         with self.lock:
             self._do(self.node.command(got.msg, got.at))
 

@@ -141,7 +141,7 @@ class Watch:
             box.subscribe(participant.session, participant.keys.env, "env")
         if sink is not None:  # and what Foxglove shows besides: the graph, each robot's command
             box.subscribe(participant.session, participant.keys.behavior, "behavior")
-            box.subscribe(participant.session, participant.keys.all_robots("cmd"), "cmd")
+            box.subscribe_every(participant.session, participant.keys, "cmd")
         self.box = box
 
     def alive(self) -> dict[int, bool]:

@@ -15,6 +15,7 @@ import re
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -24,9 +25,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import zenoh
 
+from swarm import wire
 from swarm.errors import SwarmError
 from swarm.nodes.team import Liveliness, natural
-from swarm.wire import Context, RejectCounter, Rejected, decode, keyed_robot, max_payload, number
+from swarm.wire import BATCH_OF, BATCHES, Context, RejectCounter, Rejected, decode, keyed_robot, max_payload, number
 
 if TYPE_CHECKING:
     from swarm.net.impair import Impairment
@@ -145,16 +147,21 @@ class Keys:
     def all_robots(self, topic: str) -> str:
         return self.robot("*", topic)
 
-    def states(self, robots: list[int]) -> str:
-        """The key of a ``states`` message of ``robots`` (ascending): ``robot/<first>/states/<second>/…``, every one
-        named, so a process can hear exactly the robots it reads (:meth:`states_of`)."""
-        return self.robot(robots[0], "states") + "".join(f"/{r}" for r in robots[1:])
+    def batch(self, kind: str, robots: list[int]) -> str:
+        """The key of a batch (:data:`swarm.wire.BATCHES`) of ``robots`` (ascending): ``robot/<first>/<kind>/<second>
+        /…``, every one named, so a process can hear exactly the robots it reads (:meth:`batches_of`)."""
+        return self.robot(robots[0], kind) + "".join(f"/{r}" for r in robots[1:])
 
-    def states_of(self, robot: int | str) -> list[str]:
-        """The key expressions of every ``states`` message that holds robot ``robot``'s (``*``: everyone's)."""
+    def batches_of(self, kind: str, robot: int | str) -> list[str]:
+        """The key expressions of every ``kind`` batch that holds robot ``robot``'s item (``*``: everyone's)."""
         if robot == "*":
-            return [f"{self.robot('*', 'states')}/**"]
-        return [f"{self.robot(robot, 'states')}/**", f"{self.robot('*', 'states')}/**/{robot}/**"]
+            return [f"{self.robot('*', kind)}/**"]
+        return [f"{self.robot(robot, kind)}/**", f"{self.robot('*', kind)}/**/{robot}/**"]
+
+    def process(self, robots: list[int]) -> str:
+        """The liveliness token of a robot process serving ``robots`` (ascending): the world puts their odometry
+        together, on the ``odoms`` batch key of all of them."""
+        return self.alive("process", "/".join(str(r) for r in robots))
 
     @property
     def behavior(self) -> str:
@@ -267,6 +274,7 @@ class Mailbox:
         self._impairment: Impairment | None = None  # of the kinds in _impaired, if the run impairs links
         self._impaired: frozenset[str] = frozenset()
         self._queue: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
+        self._unread: deque[Received] = deque()  # a batch's messages not yet taken by get
         self._closed = False
 
     def serve(
@@ -307,9 +315,10 @@ class Mailbox:
         if item[0] == "call":
             item[1]()
             return
-        got = self._check(*item[1:])
-        if got is not None and self._handler is not None:
-            self._handler(got)
+        handler = self._handler
+        for got in self._check(*item[1:]):
+            if handler is not None:
+                handler(got)
 
     def subscribe(self, session: zenoh.Session, key: str, kind: str, remote: bool = False) -> zenoh.Subscriber:
         """Take the messages of ``kind`` on ``key`` (``remote``: only other sessions' puts, not this one's own)."""
@@ -326,6 +335,11 @@ class Mailbox:
 
         origin = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
         return session.declare_subscriber(key, on_zenoh_thread(callback), allowed_origin=origin)
+
+    def subscribe_every(self, session: zenoh.Session, keys: Keys, kind: str) -> None:
+        """Take every robot's messages of ``kind`` (``cmd``): each put alone, and each process's batches of them."""
+        self.subscribe(session, keys.all_robots(kind), kind)
+        self.subscribe(session, keys.batches_of(BATCH_OF[kind], "*")[0], BATCH_OF[kind])
 
     def post(self, kind: str, key: str, payload: bytes) -> None:
         """A payload that came another way (a query's reply)."""
@@ -376,23 +390,28 @@ class Mailbox:
         with self.lock:
             self.rejected.add(reason)
 
-    def _check(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> Received | None:
+    def _check(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> list[Received]:
+        """A payload as the messages it holds (a batch: each of its items, as if put alone), checked; none if bad."""
         try:
             msg = decode(kind, payload, self.context)
         except Rejected as exc:
             self.reject(exc.reason)
-            return None
-        if kind == "states" and list(key_robots(key)) != msg["robots"]:
-            self.reject("wrong key")  # the key names every robot of the message
-            return None
+            return []
+        if kind in BATCHES:
+            if list(key_robots(key)) != [item["robot"] for item in msg["items"]]:
+                self.reject("wrong key")  # the key names every robot of the batch
+                return []
+            return [Received(BATCHES[kind], key, item, at, source) for item in msg["items"]]
         robot = keyed_robot(kind, msg)
         if robot is not None and key_robot(key) != robot:
             self.reject("wrong key")
-            return None
-        return Received(kind, key, msg, at, source)
+            return []
+        return [Received(kind, key, msg, at, source)]
 
     def get(self, timeout: float) -> Received | None:
         """The next good message within ``timeout`` seconds, or None (liveliness changes are not queued here)."""
+        if self._unread:  # the rest of a batch
+            return self._unread.popleft()
         deadline = time.monotonic() + timeout
         while True:
             try:
@@ -402,8 +421,9 @@ class Mailbox:
             if item is None or item[0] != "msg":
                 continue
             got = self._check(*item[1:])
-            if got is not None:
-                return got
+            if got:
+                self._unread.extend(got[1:])
+                return got[0]
 
 
 @lru_cache(maxsize=4096)  # a process hears a few keys per robot, over and over
@@ -418,10 +438,10 @@ def key_robot(key: str) -> int | None:
 
 @lru_cache(maxsize=4096)
 def key_robots(key: str) -> tuple[int | None, ...]:
-    """The robots a ``…/robot/<i>/states/<j>/<k>…`` key names, ``(i, j, k, …)`` (``()`` for any other key)."""
+    """The robots a batch's key ``…/robot/<i>/<batch>/<j>/<k>…`` names, ``(i, j, k, …)`` (``()`` for any other)."""
     parts = key.split("/")
     for n in range(len(parts) - 2):
-        if parts[n] == "robot" and parts[n + 2] == "states":
+        if parts[n] == "robot" and parts[n + 2] in BATCHES:
             return tuple(number(p) for p in [parts[n + 1], *parts[n + 3 :]])
     return ()
 
@@ -455,6 +475,47 @@ class Outbox:
             publisher.put(payload, source_info=zenoh.SourceInfo(publisher.id, self._sent))
         else:
             publisher.put(payload)
+
+
+class Batches:
+    """Robots' payloads of one kind (``odom``, ``cmd``, ``state``) gathered while a burst of work lasts, put when it
+    ends (:meth:`put`): each process's robots' in one batch (:data:`swarm.wire.BATCHES`) on the key that names them
+    all, a robot alone on its own key (``robot/<i>/<kind>``; a ``state`` alone is a batch of one: its readers hear
+    only batches)."""
+
+    def __init__(self, out: Outbox, keys: Keys, kind: str):
+        self.out, self.keys, self.kind = out, keys, kind
+        self.batch = BATCH_OF[kind]
+        self.pending: dict[int, bytes] = {}
+
+    def add(self, robot: int, payload: bytes) -> None:
+        """Robot ``robot``'s next payload; one it has pending goes out first (each is sent, none replaced)."""
+        if robot in self.pending:
+            self.put()
+        self.pending[robot] = payload
+
+    def put(self, groups: list[tuple[int, ...]] | None = None) -> list[int]:
+        """Put what is pending: as one batch of all (``groups`` None: one process's robots), or one batch for each
+        of ``groups`` whose robots are all pending (the world: a robot process each), the rest each alone. Returns
+        the robots put."""
+        pending, self.pending = self.pending, {}
+        if not pending:
+            return []
+        if groups is None:
+            groups = [tuple(sorted(pending))]
+        alone = set(pending)
+        for group in groups:
+            if len(group) > 1 and alone.issuperset(group):
+                payloads = [pending[r] for r in group]
+                self.out.put(self.keys.batch(self.batch, list(group)), wire.batch(self.batch, payloads))
+                alone.difference_update(group)
+        for robot in sorted(alone):
+            payload = pending[robot]
+            if self.kind == "state":
+                self.out.put(self.keys.batch(self.batch, [robot]), wire.batch(self.batch, [payload]))
+            else:
+                self.out.put(self.keys.robot(robot, self.kind), payload)
+        return sorted(pending)
 
 
 class Presence:

@@ -8,6 +8,8 @@ answered since: a robot back is taken in only once it shows it runs.
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 
 from swarm.graphs import MIN_TEAM
@@ -33,6 +35,20 @@ class Liveliness:
         robot = number(ident)
         if not up and role == "agent" and robot is not None:
             self._answering.discard(robot)
+
+    def processes(self, robots: int) -> list[tuple[int, ...]]:
+        """The robot processes up, each as the robots it serves (its ``process`` token: ``0/1/2``), ascending; a
+        token that names no robot of the team, or names robots out of order, is not one, and two that claim the same
+        robot are both left out (one of them is not what it says): their robots are sent to alone."""
+        groups = []
+        for (role, ident), up in self.tokens.items():
+            if role == "process" and up:
+                parts = ident.split("/")
+                ids = [i for part in parts if (i := number(part)) is not None and i < robots]
+                if len(ids) == len(parts) and ids == sorted(set(ids)):
+                    groups.append(tuple(ids))
+        claimed = Counter(i for group in groups for i in group)
+        return sorted(group for group in groups if all(claimed[i] == 1 for i in group))
 
     def up(self, role: str, ident: str) -> bool:
         """Whether ``role``/``ident`` holds its token now (one dictionary read: cheap enough for every message)."""
