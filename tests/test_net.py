@@ -256,3 +256,30 @@ def test_a_burst_of_robots_payloads_goes_out_as_one_batch_per_process_and_none_i
     states.add(7, wire.encode("state", tick=1, epoch=0, robot=7, point=[0.0, 0.0], pose=[0.0] * 3))
     states.put()
     assert out.sent == [(keys.batch("states", [7]), [7])]
+
+
+def test_a_token_heard_dropped_while_it_is_up_is_taken_back_and_one_truly_dropped_stays_down(endpoint):
+    """A token's drop over one link and its return over another can be heard out of order: a robot believed the
+    coordinator gone after it had come back, and never commanded again. The view asks which tokens are up every
+    ``recheck`` s and corrects what it has had wrong twice running (told on, as a change, in order); a token that
+    truly drops is not brought back."""
+    from conftest import until
+    from swarm.net.session import Presence
+
+    every = 0.5  # s between two looks (RECHECK, shorter)
+    keys, changes = Keys("t6"), []
+    router = ZenohOptions(mode="router", listen=(endpoint,))
+    peer = ZenohOptions(mode="peer", connect=(endpoint,))
+    with router.open(), peer.open() as holder, peer.open() as watcher:
+        token = holder.liveliness().declare_token(keys.alive("coordinator", 0))
+        presence = Presence(watcher, keys, on_change=lambda *change: changes.append(change), recheck=every)
+        until(lambda: presence.up("coordinator", "0"), 10, "the token heard")
+        presence._change("coordinator", "0", False)  # the drop heard last, out of order: it is up
+        until(lambda: presence.up("coordinator", "0"), 20 * every, "the view corrected")
+        assert changes == [("coordinator", "0", True), ("coordinator", "0", False), ("coordinator", "0", True)]
+        token.undeclare()
+        until(lambda: not presence.up("coordinator", "0"), 10, "the drop heard")
+        deadline = time.monotonic() + 4 * every  # (three looks: none may bring it back)
+        while time.monotonic() < deadline:
+            assert not presence.up("coordinator", "0")
+            time.sleep(0.1)  # how often to look

@@ -13,6 +13,7 @@ import json
 import queue
 import re
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -518,6 +519,9 @@ class Batches:
         return sorted(pending)
 
 
+RECHECK = 2.0  # s between two looks at which tokens are up (Presence)
+
+
 class Presence:
     """Who holds a liveliness token in a swarm now, and who lost theirs: a liveliness subscriber's view.
 
@@ -535,8 +539,10 @@ class Presence:
         keep: int = 50,
         roles: tuple[str, ...] = (),
         on_change: Callable[[str, str, bool], None] | None = None,
+        recheck: float = RECHECK,
     ):
         self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
+        self._every = recheck
         self._lock = threading.Lock()
         self.view = Liveliness()
         self.lost: list[dict] = []
@@ -548,12 +554,20 @@ class Presence:
         # one that took the GIL first went first — a coordinator stopped past the lease saw the world come back,
         # then go, for good. zenoh's own order is the order they are queued in here.
         self._sub = session.liveliness().declare_subscriber(f"{self._prefix}**", self._on_sample, history=True)
+        self._session = session
+        threading.Thread(target=self._recheck, name="presence", daemon=True).start()
+
+    def _parse(self, key: str) -> tuple[str, str] | None:
+        """The role and id a token's key names, if it is of a role this view watches."""
+        role, _, ident = key[len(self._prefix) :].partition("/")
+        return None if self._roles and role not in self._roles else (role, ident)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        role, _, ident = str(sample.key_expr)[len(self._prefix) :].partition("/")
-        if self._roles and role not in self._roles:
-            return
-        up = sample.kind == zenoh.SampleKind.PUT
+        token = self._parse(str(sample.key_expr))
+        if token is not None:
+            self._change(*token, sample.kind == zenoh.SampleKind.PUT)
+
+    def _change(self, role: str, ident: str, up: bool) -> None:
         with self._lock:
             self.view.alive(role, ident, up)
             if not up:
@@ -561,6 +575,29 @@ class Presence:
                 del self.lost[: -self._keep]
             if self._on_change is not None:
                 self._on_change(role, ident, up)  # (a mailbox's queue) in the order of the view's changes
+
+    def _recheck(self) -> None:
+        """Every ``recheck`` s (:data:`RECHECK`), ask which tokens are up and correct the view where it has said
+        otherwise twice running. A token dropped over one link and back over another can be heard in the wrong
+        order: a robot once believed the coordinator gone after it came back, and never commanded again (lockstep:
+        'no command for tick 32 from robot(s) [3]'). Two looks in a row, so a drop or a return on its way is not
+        undone."""
+        odd: set[tuple[str, str, bool]] = set()
+        while True:
+            time.sleep(self._every)
+            try:
+                replies = self._session.liveliness().get(f"{self._prefix}**", timeout=self._every / 2)
+                present = {t for r in replies if r.ok is not None and (t := self._parse(str(r.ok.key_expr)))}
+            except zenoh.ZError:
+                return  # the session is closed: the process is leaving
+            with self._lock:
+                believed = {token for token, up in self.view.tokens.items() if up}
+            now = {(*t, True) for t in present - believed} | {(*t, False) for t in believed - present}
+            for role, ident, up in sorted(now & odd):
+                log_line = f"liveliness: {role} {ident} is {'up' if up else 'down'}, not as last heard: corrected"
+                print(log_line, file=sys.stderr, flush=True)
+                self._change(role, ident, up)
+            odd = now
 
     def ids(self, role: str) -> list[str]:
         """The ids of ``role`` whose tokens are up, in natural order."""
