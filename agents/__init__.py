@@ -19,7 +19,9 @@ one ``states`` batch, on a key that names each of them (``robot/<first>/states/
 <second>/…``), so a process hears exactly the batches that hold a state its robots
 read — two key expressions a robot it reads, or one for everyone's when its robots
 read more than half the team (a formation's complete graph) — and one ``cmds``
-batch (a robot's alone on ``robot/<i>/cmd``).
+batch (a robot's alone on ``robot/<i>/cmd``). The robots whose ticks a burst made
+computable are computed together (:func:`swarm.nodes.robot.compute_together`): one
+call of the law and one of the safety filter for all of them.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
 from swarm.net.session import Batches, Presence, Received
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
-from swarm.nodes.robot import RobotNode
+from swarm.nodes.robot import RobotNode, compute_together
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
 
@@ -47,7 +49,9 @@ class Robots:
         self.p, self.ids = participant, ids
         keys, session, box = participant.keys, participant.session, participant.mailbox
         # The process's own drops (bad payloads, wrong keys: before any robot sees them) count as its first robot's.
-        self.nodes = {i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter()) for k, i in enumerate(ids)}
+        self.nodes = {
+            i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter(), together=True) for k, i in enumerate(ids)
+        }
         self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
         self.readers: dict[int, set[int]] = {}  # a robot whose states the process's robots read -> those robots
         self.made: dict[int, dict] = {}  # the newest state each robot has made since the last went out
@@ -153,14 +157,23 @@ class Robots:
 
     def _send(self) -> None:
         """What the process's robots made since the last went out (after a burst): their states in one batch, and to
-        the process's own robots that read them; then their commands in one."""
+        the process's own robots that read them; then the commands of those whose ticks can now be computed,
+        computed together, in one."""
         self.states.put()
+        now = time.monotonic()
         if self.made:
             made, self.made = self.made, {}
-            key, now = self.p.keys.batch("states", sorted(made)), time.monotonic()
+            key = self.p.keys.batch("states", sorted(made))
             for i, state in made.items():
                 if i in self.readers:
                     self._on_message(Received("state", key, state, now))
+        effects: dict[int, list[Effect]] = {i: [] for i in self.ids}
+        ready = [(node, effects[i]) for i, node in self.nodes.items() if node.due(now, effects[i])]
+        if ready:
+            compute_together(ready, now)
+        for i, out in effects.items():
+            if out:
+                self._do(i, out)
         self.commands.put()
 
     def run(self) -> None:

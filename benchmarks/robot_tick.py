@@ -42,7 +42,9 @@ SWARM = [sys.executable, "-P", "-m", "swarm"]
 RATE = 250  # py-spy samples a second
 # What a Python stack is doing, by the first of these found in it (from the leaf up): (category, marker).
 CATEGORIES = (
-    ("control law", "robot_control"),
+    ("control law", "robots_control"),  # (the robots of a process together)
+    ("control law", "robots_speeds"),
+    ("control law", "robot_control"),  # (the layout before: one robot at a time)
     ("control law", "robot_speeds"),
     ("decode and checks", "wire.py"),
     ("zenoh put", "put (swarm/net/session.py"),

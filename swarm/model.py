@@ -259,19 +259,39 @@ def aged(model: Model, lag: int) -> Model:
     return replace(model, barrier=barrier, robot=robot)
 
 
+def robots_control(
+    library: Library,
+    rows: np.ndarray,
+    x_team: np.ndarray,
+    graph: TeamGraphs,
+    theta: float,
+    phi: complex,
+    members: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The commands and energy shares ``(K,)`` of robots ``rows`` (ascending, distinct) of one team from what they
+    know together (``x_team`` ``(N,)``: their own states and their neighbours', zeros elsewhere):
+    :func:`team_control`'s rows of it, on their graph as a batch of one (:func:`team_graphs`). The robots of a
+    process are computed in one call, each robot bit for bit what it would compute alone."""
+    count = rows.size
+    # One robot twice: numpy then sums over the neighbours in the engine's order (see team_control); two or more
+    # distinct rows already do.
+    pick = np.repeat(rows, 2) if count == 1 else rows
+    diff = dist2 = None
+    if not graph.cyclic[0]:  # (cyclic pursuit reads no pairwise geometry)
+        diff, dist2 = (a[None] for a in relative(x_team[pick], x_team[:, None]))
+    spans = None if members.size == x_team.size else members
+    theta_, phi_ = np.array([theta]), np.array([phi])
+    u, share = team_control(library, x_team[None], diff, dist2, graph, theta_, phi_, pick, spans)
+    return u[0, :count], share[0, :count]
+
+
 def robot_control(
     library: Library, i: int, x_team: np.ndarray, graph: TeamGraphs, theta: float, phi: complex, members: np.ndarray
 ) -> tuple[complex, float]:
     """Robot ``i``'s command and energy share from what it knows, itself and its neighbours (``x_team`` ``(N,)``,
-    zeros elsewhere): :func:`team_control`'s row of it, on its graph as a batch of one (:func:`team_graphs`)."""
-    pair = np.array([i, i])  # robot i twice: the engine's summation order (see team_control)
-    diff = dist2 = None
-    if not graph.cyclic[0]:  # (cyclic pursuit reads no pairwise geometry)
-        diff, dist2 = (a[None] for a in relative(x_team[pair], x_team[:, None]))
-    spans = None if members.size == x_team.size else members
-    theta_, phi_ = np.array([theta]), np.array([phi])
-    u, share = team_control(library, x_team[None], diff, dist2, graph, theta_, phi_, pair, spans)
-    return complex(u[0, 0]), float(share[0, 0])
+    zeros elsewhere): :func:`robots_control` of it alone."""
+    u, share = robots_control(library, np.array([i]), x_team, graph, theta, phi, members)
+    return complex(u[0]), float(share[0])
 
 
 def team_graphs(graph: TeamGraph, cyclic: bool) -> TeamGraphs:
@@ -309,6 +329,34 @@ def edges(
     return sorted(pairs)
 
 
+def robots_speeds(
+    model: Model,
+    u: np.ndarray,
+    centre: np.ndarray,
+    head: np.ndarray,
+    seen: np.ndarray,
+    sensed: np.ndarray,
+    avoid_collisions: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Robots' ``(v, ω)`` ``(K,)`` from their commands ``u``, centres and headings ``(K,)`` and the centres each
+    senses: :func:`robot_command` for robots that share a process, in one call, each bit for bit what it would
+    compute alone while it stands in the arena, as a lockstep robot always does (and what the engine computes, when it
+    senses what the engine's robot does). Out of it a wall can push faster than the speed far pairs are skipped for,
+    and a robot computed beside one whose pairs bind counts its far pairs too: only more careful.
+
+    Column ``k`` of ``seen`` ``(N, K)`` holds the centres robot ``k`` senses and its own (zeros elsewhere), of
+    ``sensed`` ``(N, K)`` which of them it senses.
+    """
+    # Each robot a team of its own, twice over, as two columns (the engine's summation order, see robots_control):
+    # whether far constraints can be skipped is then decided for each robot as it would decide alone.
+    twice = lambda a: np.repeat(a[:, None], 2, axis=1)  # noqa: E731
+    d, d2 = relative(twice(centre), seen.T[:, :, None])
+    closest2 = np.min(np.where(sensed.T, d2[:, :, 0], np.inf), axis=1)
+    sensed2 = np.repeat(sensed.T[:, :, None], 2, axis=2)
+    v, omega = robot_command(model, twice(u), twice(centre), twice(head), d, d2, sensed2, avoid_collisions, closest2)
+    return v[:, 0], omega[:, 0]
+
+
 def robot_speeds(
     model: Model,
     u: complex,
@@ -318,25 +366,9 @@ def robot_speeds(
     sensed: np.ndarray,
     avoid_collisions: bool = True,
 ) -> tuple[float, float]:
-    """Robot ``(v, ω)`` from its command ``u`` and the centres it senses.
-
-    ``seen`` ``(N,)`` holds the sensed robots' centres and the robot's own (zeros
-    elsewhere), ``sensed`` ``(N,)`` marks the sensed ones: the arrays
-    :func:`robot_command` takes for one robot, with the closest sensed distance.
-    """
-    # The robot twice, as two columns, for the engine's summation order (see robot_control).
-    twice = np.array([centre, centre])
-    d, d2 = relative(twice, seen[:, None])
-    closest2 = np.full(2, np.min(d2[sensed, 0]) if sensed.any() else np.inf)
-    v, omega = robot_command(
-        model,
-        np.array([u, u]),
-        twice,
-        np.array([head, head]),
-        d,
-        d2,
-        np.column_stack((sensed, sensed)),
-        avoid_collisions,
-        closest2,
+    """Robot ``(v, ω)`` from its command ``u`` and the centres it senses (``seen`` ``(N,)`` the sensed robots'
+    centres and its own, zeros elsewhere; ``sensed`` ``(N,)`` which): :func:`robots_speeds` of it alone."""
+    v, omega = robots_speeds(
+        model, np.array([u]), np.array([centre]), np.array([head]), seen[:, None], sensed[:, None], avoid_collisions
     )
     return float(v[0]), float(omega[0])

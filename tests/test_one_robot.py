@@ -12,7 +12,16 @@ import pytest
 from conftest import make_model
 from swarm.barrier import relative
 from swarm.behaviors import BEHAVIORS, EXTRA_BEHAVIORS, start_graph
-from swarm.model import TeamGraphs, robot_command, robot_control, robot_speeds, team_control, team_graphs
+from swarm.model import (
+    TeamGraphs,
+    robot_command,
+    robot_control,
+    robot_speeds,
+    robots_control,
+    robots_speeds,
+    team_control,
+    team_graphs,
+)
 from swarm.robot import control_points, heading
 
 
@@ -55,6 +64,16 @@ def test_robot_control_from_neighbours_equals_the_engine(name, robots):
             u_i, share_i = robot_control(lib, i, known, one, float(theta[b]), complex(phi[b]), graph.members)
             # The same operations in the same order: the very same bits.
             assert u_i == u[b, i] and share_i == share[b, i]
+        # Robots that share a process, computed together from what they heard together: the same bits again.
+        for _ in range(3):
+            rows = np.sort(rng.choice(robots, int(rng.integers(2, robots + 1)), replace=False))
+            reads = np.zeros(robots, dtype=bool)
+            for i in rows.tolist():
+                reads[[i, graph.prev[i], graph.nxt[i]] if lib.cyclic[m] else graph.adjacency[:, i] > 0] = True
+                reads[i] = True
+            known = np.where(reads, x[b], 0.0)
+            u_k, share_k = robots_control(lib, rows, known, one, float(theta[b]), complex(phi[b]), graph.members)
+            assert (u_k == u[b, rows]).all() and (share_k == share[b, rows]).all()
 
 
 def test_robot_command_from_what_it_senses_equals_the_engine():
@@ -76,6 +95,13 @@ def test_robot_command_from_what_it_senses_equals_the_engine():
                 model, complex(u[b, i]), complex(centre[b, i]), complex(head[b, i]), seen, near & (np.arange(6) != i)
             )
             assert v_i == v[b, i] and omega_i == omega[b, i]
+        # Robots that share a process, in one call: each column what that robot senses (some near, some far).
+        rows = np.sort(rng.choice(6, int(rng.integers(2, 7)), replace=False))
+        near = np.abs(centre[b][:, None] - centre[b, rows]) ** 2 < sensing2
+        seen = np.where(near, centre[b][:, None], 0.0)
+        sensed = near & (np.arange(6)[:, None] != rows)
+        v_k, omega_k = robots_speeds(model, u[b, rows], centre[b, rows], head[b, rows], seen, sensed)
+        assert (v_k == v[b, rows]).all() and (omega_k == omega[b, rows]).all()
 
 
 @pytest.mark.parametrize("name", BEHAVIORS)
@@ -118,3 +144,29 @@ def test_the_robots_left_run_the_smaller_teams_laws(name, lost):
         for i in lost:
             assert not graph.adjacency[i].any() and not graph.adjacency[:, i].any() and graph.leader_gain[i] == 0
             assert graph.prev[i] == graph.nxt[i] == i and graph.slot[i] == -1
+
+
+@pytest.mark.parametrize("lag", [0, 2])
+def test_robots_computed_together_command_what_each_would_alone(lag):
+    """Robots of one process, in one call of the safety filter, anywhere in the arena (some near a wall or a
+    neighbour, some free; a real-time robot's lag inflating its margins): each the bits it computes alone."""
+    from swarm.model import aged
+
+    model = aged(make_model("box", robots=6), lag)
+    arena, radius = model.arena, model.robot.radius
+    rng = np.random.default_rng(lag)
+    sensing2 = model.barrier.sensing_range**2
+    for _ in range(300):
+        centre = rng.uniform(arena.x_min + radius, arena.x_max - radius, 6) + 1j * rng.uniform(
+            arena.y_min + radius, arena.y_max - radius, 6
+        )
+        head = heading(rng.uniform(-np.pi, np.pi, 6))
+        u = rng.normal(0, 0.3, 6) + 1j * rng.normal(0, 0.3, 6)
+        rows = np.sort(rng.choice(6, int(rng.integers(2, 7)), replace=False))
+        near = np.abs(centre[:, None] - centre[rows]) ** 2 < sensing2
+        seen = np.where(near, centre[:, None], 0.0)
+        sensed = near & (np.arange(6)[:, None] != rows)
+        v_k, omega_k = robots_speeds(model, u[rows], centre[rows], head[rows], seen, sensed)
+        for k, i in enumerate(rows.tolist()):
+            alone = robot_speeds(model, complex(u[i]), complex(centre[i]), complex(head[i]), seen[:, k], sensed[:, k])
+            assert (v_k[k], omega_k[k]) == alone

@@ -34,6 +34,7 @@ carries out the :class:`~swarm.nodes.effects.Effect` list each returns.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -41,7 +42,7 @@ import numpy as np
 from swarm import wire
 from swarm.behaviors import TeamGraph
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
-from swarm.model import Model, TeamGraphs, aged, neighbours, robot_control, robot_speeds, team_graphs
+from swarm.model import Model, TeamGraphs, aged, neighbours, robots_control, robots_speeds, team_graphs
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.team import Liveliness
 from swarm.robot import from_poses
@@ -58,6 +59,7 @@ class Running:
     graphs: TeamGraphs  # the same, as the law takes it (a batch of one)
     needs: np.ndarray
     member: bool  # whether the graph spans this robot (else it stands by)
+    reads: np.ndarray  # the entries of its view the law reads: its own, its neighbours' (and a sweep's: the members')
 
     @property
     def cyclic(self) -> bool:
@@ -83,8 +85,9 @@ def graph_of(msg: dict) -> TeamGraph:
 class RobotNode:
     """Robot ``i`` of a swarm run (see the module docstring). ``rejected`` counts what it drops."""
 
-    def __init__(self, spec: RunSpec, i: int, rejected: RejectCounter):
+    def __init__(self, spec: RunSpec, i: int, rejected: RejectCounter, together: bool = False):
         self.spec, self.i, self.rejected = spec, i, rejected
+        self.together = together  # its shell computes its ticks with its other robots' (compute_together)
         self.model: Model = spec.model()
         n = self.model.n
         self.realtime = spec.clock == "realtime"
@@ -127,20 +130,18 @@ class RobotNode:
 
     def receive(self, kind: str, msg: dict, at: float, source: str | None = None) -> list[Effect]:
         """A checked message of ``kind`` that arrived at ``at`` (s); what to do about it, and the command if the
-        tick can be computed now."""
+        tick can be computed now (unless the shell computes it with its other robots': :meth:`due`)."""
         out: list[Effect] = []
         self._take(kind, msg, at, source, out)
-        if self.ready(at, out):
+        if not self.together and self.ready(at, out):
             self.compute(at, out)
         return out
 
     def tend(self, now: float) -> list[Effect]:
         """What the time alone decides: a real-time tick whose neighbours are late; a lockstep one stuck."""
         out: list[Effect] = []
-        if self.ready(now, out):
+        if not self.together and self.due(now, out):
             self.compute(now, out)
-        elif self.odom is not None and now >= self.odom_at + self.patience:
-            self.waited_tick = self.odom["tick"]  # its patience is spent: only a message can make it ready now
         if self._stuck(now) and self.running is not None and self.odom is not None:
             self.asked_at = now
             for j in self.running.needs.tolist():
@@ -214,7 +215,8 @@ class RobotNode:
         needs = neighbours(graph, self.i, msg["cyclic"])
         needs = needs[needs != self.i]
         graphs = team_graphs(graph, msg["cyclic"])
-        self.running = Running(msg["epoch"], graph, graphs, needs, self.i in msg["members"])
+        reads = np.union1d(needs, [self.i, *(graph.members.tolist() if graphs.tracks[0] else ())])
+        self.running = Running(msg["epoch"], graph, graphs, needs, self.i in msg["members"], reads)
         self.running_msg = msg
         wanted = set(needs.tolist())
         for j in sorted(self.following - wanted):
@@ -252,6 +254,15 @@ class RobotNode:
         have = all((j in self.heard and self.heard[j][0] >= k) or self._lost(j) for j in self.running.needs.tolist())
         return have or (self.realtime and now - self.odom_at >= self.patience)
 
+    def due(self, now: float, out: list[Effect]) -> bool:
+        """Whether the tick is to be computed now (:meth:`ready`); if not with its patience spent, only a message
+        can make it ready now (no more wake-ups for it)."""
+        if self.ready(now, out):
+            return True
+        if self.odom is not None and now >= self.odom_at + self.patience:
+            self.waited_tick = self.odom["tick"]
+        return False
+
     def _lost(self, j: int) -> bool:
         """Degraded run: whether neighbour ``j`` has lost its token (the tick does not wait for it)."""
         return self.spec.degrade and not self.tokens.up("agent", str(j))
@@ -262,32 +273,29 @@ class RobotNode:
 
     def compute(self, now: float, out: list[Effect]) -> None:
         """This tick's command and energy share, from the robot's own odometry and its neighbours' states."""
-        odom, run, i, model = self.odom, self.running, self.i, self.model
+        compute_together([(self, out)], now)
+
+    def gather(self, now: float, out: list[Effect]) -> Due | None:
+        """What the law reads for the tick the robot is ready for: its view of the team (its own state and its
+        neighbours', in :attr:`x_team`), and what it senses (:attr:`seen`, :attr:`sensed`). None when it stands
+        by instead (left out of the running graph), its zero command already out."""
+        odom, run, i = self.odom, self.running, self.i
         assert odom is not None and run is not None, "compute only when ready"
         k = odom["tick"]
         params = self.params.get(k) or self.params[max(self.params)]
+        if not run.member:  # left out of the running graph: stand by until the coordinator takes it in
+            self._command(k, run.epoch, 0.0, 0.0, 0.0, out)
+            return None
         x_team = self.x_team
         x_team[:] = 0.0
         x_team[i] = self.x
-        graphs = run.graphs
+        stale = []
         for j in run.needs.tolist():
             heard = self.heard.get(j)
             if heard is not None and (not self.realtime or now - heard[2] <= self.max_age):
                 x_team[j] = heard[1]
             elif not run.cyclic:  # real time: a neighbour not heard from lately is left out
-                graphs = replace(graphs, adjacency=graphs.adjacency.copy())
-                graphs.adjacency[0, j, i] = 0.0
-        phi = complex(*params["phi"])
-        if not run.member:  # left out of the running graph: stand by until the coordinator takes it in
-            self._command(k, run.epoch, 0.0, 0.0, 0.0, out)
-            return
-        u, share = robot_control(model.library, i, x_team, graphs, params["theta"], phi, run.graph.members)
-        operator = self._operator(out)
-        if operator is not None:
-            if operator["mode"] == "hold" or not operator["armed"]:
-                self._command(k, run.epoch, 0.0, 0.0, share, out)
-                return
-            u = complex(*operator["velocity"])  # guided
+                stale.append(j)
         seen, sensed = self.seen, self.sensed
         seen[:] = 0.0
         sensed[:] = False
@@ -302,8 +310,7 @@ class RobotNode:
         # the world would apply later than its horizon, it stops instead. So a robot whose news is sometimes too
         # old stops on those ticks only, not for all the ticks its stalest command is remembered.
         lag = min(odom["lag"], self.max_lag) if self.realtime else 0
-        v, omega = robot_speeds(self._aged(lag), u, self.centre, complex(self.head[0]), seen, sensed)
-        self._command(k, run.epoch, v, omega, share, out, horizon=lag)
+        return Due(self, out, k, run.epoch, params["theta"], complex(*params["phi"]), run.reads, stale, lag)
 
     def _aged(self, lag: int) -> Model:
         """The model for safety with knowledge ``lag`` steps old (:func:`swarm.model.aged`), built once per lag."""
@@ -354,3 +361,92 @@ class RobotNode:
             and self.running is not None
             and now - max(self.odom_at, self.asked_at) > self.resend_after
         )
+
+
+@dataclass
+class Due:
+    """A robot ready for tick ``tick``, and what its law reads besides its view (:meth:`RobotNode.gather`)."""
+
+    node: RobotNode
+    out: list[Effect]  # where its command goes
+    tick: int
+    epoch: int
+    theta: float
+    phi: complex
+    reads: np.ndarray
+    stale: list[int]  # neighbours left out (real time: not heard from lately)
+    lag: int
+
+
+class Together:
+    """Robots of one tick, behavior and parameters whose views agree on every state any of them reads: one call of
+    the law, on their views put together."""
+
+    def __init__(self, first: Due):
+        self.due = [first]
+        self.x_team = first.node.x_team.copy()
+        self.known = np.zeros(self.x_team.size, dtype=bool)
+        self.known[first.reads] = True
+
+    def take(self, due: Due) -> bool:
+        """Take ``due`` in, unless its view and theirs differ on a state both read (a late link, a stale state)."""
+        reads, x_team = due.reads, due.node.x_team
+        both = reads[self.known[reads]]
+        if (self.x_team[both] != x_team[both]).any():
+            return False
+        self.x_team[reads] = x_team[reads]
+        self.known[reads] = True
+        self.due.append(due)
+        return True
+
+    def law(self) -> tuple[np.ndarray, np.ndarray]:
+        """The commands and energy shares of its robots, in their order (:func:`swarm.model.robots_control`)."""
+        first = self.due[0]
+        run, model = first.node.running, first.node.model
+        assert run is not None, "a robot due runs a behavior"
+        graphs = run.graphs
+        if any(d.stale for d in self.due):
+            graphs = replace(graphs, adjacency=graphs.adjacency.copy())
+            for d in self.due:
+                graphs.adjacency[0, d.stale, d.node.i] = 0.0  # (each robot's own column: the weights it reads)
+        x_team = first.node.x_team if len(self.due) == 1 else self.x_team
+        rows = np.array([d.node.i for d in self.due])
+        return robots_control(model.library, rows, x_team, graphs, first.theta, first.phi, run.graph.members)
+
+
+def compute_together(ready: Sequence[tuple[RobotNode, list[Effect]]], now: float) -> None:
+    """The commands of robots ready for their ticks, each to the effects beside it. Robots of one tick, behavior and
+    parameters whose views agree are one call of the law, and of one lag one call of the safety filter
+    (:func:`swarm.model.robots_control`, :func:`swarm.model.robots_speeds`): each robot's command the bits it
+    computes alone, at a fraction of the cost for robots that share a process."""
+    laws: dict[tuple[int, int, float, complex], list[Together]] = {}
+    for node, out in sorted(ready, key=lambda r: r[0].i):  # ascending: the rows of one call
+        due = node.gather(now, out)
+        if due is None:
+            continue
+        parts = laws.setdefault((due.tick, due.epoch, due.theta, due.phi), [])
+        if not any(part.take(due) for part in parts):
+            parts.append(Together(due))
+    speeds: dict[int, list[tuple[Due, complex, float]]] = {}
+    for part in (p for parts in laws.values() for p in parts):
+        u, share = part.law()
+        for due, u_i, share_i in zip(part.due, u.tolist(), share.tolist(), strict=True):
+            operator = due.node._operator(due.out)
+            if operator is not None:
+                if operator["mode"] == "hold" or not operator["armed"]:
+                    due.node._command(due.tick, due.epoch, 0.0, 0.0, share_i, due.out)
+                    continue
+                u_i = complex(*operator["velocity"])  # guided: the operator's velocity, through the safety filter
+            speeds.setdefault(due.lag, []).append((due, u_i, share_i))
+    for lag, group in speeds.items():
+        nodes = [due.node for due, _, _ in group]
+        v, omega = robots_speeds(
+            nodes[0]._aged(lag),
+            np.array([u_i for _, u_i, _ in group]),
+            np.array([node.centre for node in nodes]),
+            np.array([node.head[0] for node in nodes]),
+            np.column_stack([node.seen for node in nodes]),
+            np.column_stack([node.sensed for node in nodes]),
+        )
+        for (due, _, share_i), v_i, omega_i in zip(group, v.tolist(), omega.tolist(), strict=True):
+            due.node._command(due.tick, due.epoch, v_i, omega_i, share_i, due.out, horizon=lag)
