@@ -26,10 +26,12 @@ def engine_run(policy, model, seed: int, episodes: int = 1) -> tuple[list[np.nda
     return [np.array(engine.traces[e].poses) for e in range(episodes)], [r.ret for r in results]
 
 
-def bus_run(policy, model, seed: int, episodes: int = 1, clock: str = "lockstep", **kw) -> tuple[Bus, list[dict]]:
+def bus_run(
+    policy, model, seed: int, episodes: int = 1, clock: str = "lockstep", per_process: int = 1, **kw
+) -> tuple[Bus, list[dict]]:
     ticks: list[dict] = []
     spec = RunSpec(model.table, seed, EVAL_STREAM, episodes, clock, **kw)
-    bus = Bus(spec, policy, on_env=ticks.append)
+    bus = Bus(spec, policy, on_env=ticks.append, per_process=per_process)
     bus.run(until=600.0)
     return bus, ticks
 
@@ -69,12 +71,20 @@ def convoy_policy(policies):
     return loaded, Model.from_config(config.merge(model.table, short, "test"))
 
 
-@pytest.mark.parametrize("mission", ["box", "convoy"])
-def test_a_lockstep_episode_is_the_engines_bit_for_bit(mission, box_policy, convoy_policy):
+@pytest.mark.parametrize("mission, per_process", [("box", 1), ("convoy", 1), ("box", 3), ("convoy", 2)])
+def test_a_lockstep_episode_is_the_engines_bit_for_bit(mission, per_process, box_policy, convoy_policy, monkeypatch):
     """Two episodes (the reset between them too): the box's to the goal, the convoy's short ones with a switch
-    every few seconds."""
+    every few seconds; robots alone, or several to a process computed together."""
+    import swarm.nodes.robot
+
+    calls: list[int] = []  # how many robots each call of the law computed
+    law = swarm.nodes.robot.robots_control
+    monkeypatch.setattr(
+        swarm.nodes.robot, "robots_control", lambda lib, rows, *a: calls.append(rows.size) or law(lib, rows, *a)
+    )
     loaded, model = {"box": box_policy, "convoy": convoy_policy}[mission]
-    bus, ticks = bus_run(loaded.policy, model, seed=7, episodes=2)
+    bus, ticks = bus_run(loaded.policy, model, seed=7, episodes=2, per_process=per_process)
+    assert max(calls) == per_process  # (together, when they share a process)
     expected, returns = engine_run(loaded.policy, model, seed=7, episodes=2)
     for e in range(2):
         assert np.array_equal(poses_of(ticks, e), expected[e])  # not close: equal

@@ -26,7 +26,7 @@ import numpy as np
 from swarm import wire
 from swarm.nodes.coordinator import CoordinatorNode, Learning
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Save, Unfollow
-from swarm.nodes.robot import RobotNode
+from swarm.nodes.robot import RobotNode, compute_together
 from swarm.nodes.world import WorldNode
 from swarm.policies import Policy
 from swarm.run import RunSpec
@@ -61,6 +61,7 @@ class Bus:
         on_env: Callable[[dict], None] | None = None,
         lose: Callable[[Delivery], bool] | None = None,
         jitter: float = 0.0,
+        per_process: int = 1,
     ):
         self.spec, self.latency, self.on_env, self.lose_if = spec, latency, on_env, lose
         self.jitter = jitter  # s: each delivery takes latency ± up to this, uniformly (drawn from the run's seed)
@@ -69,7 +70,10 @@ class Bus:
         self.coordinator = CoordinatorNode(spec, policy, learning, RejectCounter())
         self.world = WorldNode(spec, RejectCounter())
         n = self.n = self.world.model.n
-        self.robots = [RobotNode(spec, i, RejectCounter()) for i in range(n)]
+        # Robots ``per_process`` to a process (``--robots-per-process``): a process's robots are computed together
+        # once the deliveries of a moment are in, as the robot process computes them at a burst's end.
+        self.per_process = per_process
+        self.robots = [self._robot(i) for i in range(n)]
         self.context = wire.Context(n)
         self.now = 0.0
         self.following: list[set[int]] = [set() for _ in range(n)]
@@ -97,9 +101,12 @@ class Bus:
         self.up.discard(robot)
         self._token("agent", str(robot), False)
 
+    def _robot(self, i: int) -> RobotNode:
+        return RobotNode(self.spec, i, RejectCounter(), together=self.per_process > 1)
+
     def restore(self, robot: int) -> None:
         """Robot ``robot`` starts again, a new node that knows nothing yet."""
-        self.robots[robot] = node = RobotNode(self.spec, robot, RejectCounter())
+        self.robots[robot] = node = self._robot(robot)
         self.following[robot] = set()
         self.up.add(robot)
         for role, ident in [("world", "0"), ("coordinator", "0")]:
@@ -244,15 +251,28 @@ class Bus:
         """The next event: every delivery due first, else the next timer."""
         if self._queue and self._queue[0][0] <= self.now:  # no timer can be due before now: it would have run
             self._deliver(heapq.heappop(self._queue)[2])
-            return
-        timer = self._next_timer()
-        if self._queue and self._queue[0][0] <= timer:
-            d = heapq.heappop(self._queue)[2]
-            self.now = max(self.now, d.at)
-            self._deliver(d)
-            return
-        self.now = max(self.now, timer)
-        everyone = self.now >= self._tend_at
-        if everyone:
-            self._tend_at = self.now + TEND
-        self._tend(self.now, everyone)
+        else:
+            timer = self._next_timer()
+            if self._queue and self._queue[0][0] <= timer:
+                d = heapq.heappop(self._queue)[2]
+                self.now = max(self.now, d.at)
+                self._deliver(d)
+            else:
+                self.now = max(self.now, timer)
+                everyone = self.now >= self._tend_at
+                if everyone:
+                    self._tend_at = self.now + TEND
+                self._tend(self.now, everyone)
+        if self.per_process > 1 and not (self._queue and self._queue[0][0] <= self.now):
+            self._compute_together()
+
+    def _compute_together(self) -> None:
+        """The moment's deliveries are in: each process's robots whose ticks can be computed, together."""
+        up = sorted(self.up)
+        for first in range(0, self.n, self.per_process):
+            effects: dict[int, list[Effect]] = {i: [] for i in up if first <= i < first + self.per_process}
+            ready = [(self.robots[i], out) for i, out in effects.items() if self.robots[i].due(self.now, out)]
+            if ready:
+                compute_together(ready, self.now)
+            for i, out in effects.items():
+                self._carry(str(i), out)
