@@ -34,7 +34,7 @@ import zenoh
 from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
 from swarm.net.session import Batches, Presence, Received
-from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
+from swarm.nodes.effects import Ask, Carrier, Effect, Follow, Log, Put, Unfollow, carry
 from swarm.nodes.robot import RobotNode, compute_together
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
@@ -53,6 +53,7 @@ class Robots:
             i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter(), together=True) for k, i in enumerate(ids)
         }
         self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
+        self.carriers = {i: RobotCarrier(self, i) for i in ids}
         self.readers: dict[int, set[int]] = {}  # a robot whose states the process's robots read -> those robots
         self.made: dict[int, dict] = {}  # the newest state each robot has made since the last went out
         self.states = Batches(participant.out, keys, "state")
@@ -116,31 +117,10 @@ class Robots:
         self._do(i, self.nodes[i].receive(got.kind, got.msg, time.monotonic(), got.source))
 
     def _do(self, i: int, effects: list[Effect]) -> None:
-        keys, followed = self.p.keys, False
-        for e in effects:
-            if isinstance(e, Put) and e.topic == "state":
-                state = self.nodes[i].state
-                assert state is not None, "a node puts a state it has made"
-                self.states.add(i, e.payload)  # out with the others' (_send)
-                self.made[i] = state
-            elif isinstance(e, Put) and e.topic == "cmd":
-                self.commands.add(i, e.payload)
-            elif isinstance(e, Put):
-                self.p.out.put(keys.of(e.topic, e.robot), e.payload)
-            elif isinstance(e, Follow):
-                self.readers.setdefault(e.robot, set()).add(i)
-                followed = True
-            elif isinstance(e, Unfollow):
-                followed = True
-                readers = self.readers[e.robot]
-                readers.discard(i)
-                if not readers:
-                    del self.readers[e.robot]
-            elif isinstance(e, Ask):
-                self.p.ask(keys.of(e.what, e.robot), e.what)
-            elif isinstance(e, Log):
-                log(e.line)
-        if followed:
+        carrier = self.carriers[i]
+        carrier.followed = False
+        carry(effects, carrier)
+        if carrier.followed:
             self._hear()  # the robots' neighbours changed (a switch): hear theirs
 
     def _hear(self) -> None:
@@ -191,3 +171,41 @@ class Robots:
                     self._do(i, node.tend(now))
                 self._send()
         self.p.raise_failure()
+
+
+class RobotCarrier(Carrier):
+    """Robot ``i``'s effects, as its process carries them out: its state and command out with its other robots'
+    (:meth:`Robots._send`), the states it follows heard by the process."""
+
+    def __init__(self, robots: Robots, i: int):
+        self.robots, self.i = robots, i
+        self.followed = False  # whether the effects carried changed whom it follows
+
+    def put(self, e: Put) -> None:
+        robots, i = self.robots, self.i
+        if e.topic == "state":
+            state = robots.nodes[i].state
+            assert state is not None, "a node puts a state it has made"
+            robots.states.add(i, e.payload)  # out with the others' (_send)
+            robots.made[i] = state
+        elif e.topic == "cmd":
+            robots.commands.add(i, e.payload)
+        else:
+            robots.p.out.put(robots.p.keys.of(e.topic, e.robot), e.payload)
+
+    def follow(self, e: Follow) -> None:
+        self.robots.readers.setdefault(e.robot, set()).add(self.i)
+        self.followed = True
+
+    def unfollow(self, e: Unfollow) -> None:
+        readers = self.robots.readers[e.robot]
+        readers.discard(self.i)
+        if not readers:
+            del self.robots.readers[e.robot]
+        self.followed = True
+
+    def ask(self, e: Ask) -> None:
+        self.robots.p.ask(self.robots.p.keys.of(e.what, e.robot), e.what)
+
+    def log(self, e: Log) -> None:
+        log(e.line)

@@ -16,7 +16,7 @@ import zenoh
 from swarm.net.process import Participant
 from swarm.net.session import Presence, Received, wait_alive
 from swarm.nodes.coordinator import CoordinatorNode, EpisodeSummary, Learning
-from swarm.nodes.effects import Ask, Effect, Put, Save
+from swarm.nodes.effects import Ask, Carrier, Effect, Put, Save, carry
 from swarm.policies import Policy
 from swarm.run import RunSpec
 
@@ -25,7 +25,7 @@ __all__ = ["CoordinatorProcess", "EpisodeSummary", "Learning"]
 TEND = 0.05  # s between two looks at the time (resends, status)
 
 
-class CoordinatorProcess:
+class CoordinatorProcess(Carrier):
     """The coordinator of one swarm run, served over Zenoh."""
 
     def __init__(
@@ -61,13 +61,17 @@ class CoordinatorProcess:
         self._do(self.node.receive(got.kind, got.msg, got.at, got.source))
 
     def _do(self, effects: list[Effect]) -> None:
-        for e in effects:
-            if isinstance(e, Put):
-                self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload)
-            elif isinstance(e, Ask):  # a command the world had and this node missed, or a lost environment
-                self.p.ask(self.p.keys.of(e.what, e.robot), e.what)
-            elif isinstance(e, Save) and self.learning is not None:
-                self.learning.checkpoint(self.learning.learner, e.episodes)
+        carry(effects, self)
+
+    def put(self, e: Put) -> None:
+        self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload)
+
+    def ask(self, e: Ask) -> None:  # a command the world had and this node missed, or a lost environment
+        self.p.ask(self.p.keys.of(e.what, e.robot), e.what)
+
+    def save(self, e: Save) -> None:
+        if self.learning is not None:
+            self.learning.checkpoint(self.learning.learner, e.episodes)
 
     def outcome(self) -> dict:
         """The run as it ended (:meth:`CoordinatorNode.outcome`), with the stop that ended it."""

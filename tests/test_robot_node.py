@@ -215,3 +215,57 @@ def test_news_older_than_max_lag_still_drives_the_robot_for_max_lag_steps():
     (cmd,) = commands(n.receive("odom", dict(odom(0), lag=15), 10.0) + n.tend(10.0 + n.model.dt))
     assert cmd["horizon"] == n.max_lag == 10
     assert abs(cmd["linear"]) + abs(cmd["angular"]) > 0.0
+
+
+def test_robots_computed_together_command_the_bytes_each_commands_alone(monkeypatch):
+    """A process's robots, due at once, in one call of the law and one of the safety filter per lag (issue 29): each
+    command the bytes the robot computes alone — with views that disagree (robot 2's state heard as two different
+    points: two calls of the law), lags that differ (two calls of the filter), an operator's guided velocity and
+    hold, a robot left out of the graph."""
+    import swarm.nodes.robot
+    from swarm.nodes.robot import compute_together
+    from swarm.robot import from_poses
+
+    def feed(n: RobotNode) -> list:
+        """The robot's messages (the operator's first: its tick is computed as soon as its neighbours are heard)."""
+        i = n.i
+        n.alive("bridge", "gcs", True)
+        out = []
+        if i in (0, 1):
+            mode = "guided" if i == 0 else "hold"
+            override = dict(tick=0, robot=i, mode=mode, armed=True, velocity=[0.05, -0.02])
+            out += n.receive("override", override, 10.0, "s1")
+        out += n.receive("behavior", ring(members=[0, 1, 2, 3]), 10.0)
+        out += n.receive("params", params(0), 10.0)
+        out += n.receive("odom", dict(odom(0, i), lag=2 if i == 3 else 0), 10.0)
+        for j in ((i - 1) % N, (i + 1) % N):  # its neighbours on the ring, where their odometry puts them
+            _, _, x = from_poses([odom(0, j)["pose"]], n.model.robot.projection_distance)
+            heard = dict(state(j, 0), point=[float(x[0].real), float(x[0].imag)])
+            if j == 2 and i == 3:
+                heard["point"] = [0.1, -0.2]  # robot 3 heard another robot 2 than robot 1 did
+            out += n.receive("state", heard, 10.0)
+        return out
+
+    now = 10.0 + 0.6 * node("realtime").model.dt  # past the patience: every robot is due
+    alone, together = [], []
+    for i in range(N):
+        n = node("realtime", robot=i)
+        alone.append([e.payload for e in feed(n) + n.tend(now) if isinstance(e, Put) and e.topic == "cmd"])
+    nodes = [node("realtime", robot=i) for i in range(N)]
+    for n in nodes:
+        n.together = True
+    outs = [feed(n) for n in nodes]
+    calls: dict[str, list[int]] = {"law": [], "filter": []}  # how many robots each call computed
+    law, safety = swarm.nodes.robot.robots_control, swarm.nodes.robot.robots_speeds
+    spy_law = lambda lib, rows, *a: calls["law"].append(rows.size) or law(lib, rows, *a)  # noqa: E731
+    spy_filter = lambda model, u, *a: calls["filter"].append(u.size) or safety(model, u, *a)  # noqa: E731
+    monkeypatch.setattr(swarm.nodes.robot, "robots_control", spy_law)
+    monkeypatch.setattr(swarm.nodes.robot, "robots_speeds", spy_filter)
+    ready = [(n, out) for n, out in zip(nodes, outs, strict=True) if n.due(now, out)]
+    assert len(ready) == N
+    compute_together(ready, now)
+    assert calls == {"law": [3, 1], "filter": [2, 1]}  # robots 0-2 / 3 (its robot 2 differs); lag 0: 0, 2 / 2: 3
+    together = [[e.payload for e in out if isinstance(e, Put) and e.topic == "cmd"] for out in outs]
+    assert together == alone and all(len(c) == 1 for c in alone)
+    speeds = [(c["linear"], c["angular"]) for c in (decode("cmd", p[0], CTX) for p in alone)]
+    assert speeds[1] == speeds[4] == (0.0, 0.0) and speeds[0] != speeds[2] != (0.0, 0.0)  # held, left out; driven

@@ -14,14 +14,14 @@ import zenoh
 
 from swarm.net.process import Participant
 from swarm.net.session import Batches, Presence, Received, key_robot, wait_alive
-from swarm.nodes.effects import Effect, Put
+from swarm.nodes.effects import Carrier, Effect, Put, carry
 from swarm.nodes.world import WorldNode
 from swarm.run import RunSpec
 
 LOCKSTEP_TEND = 0.1  # s between two looks at a lockstep tick that waits (resends, timeout)
 
 
-class WorldProcess:
+class WorldProcess(Carrier):
     """The world of one swarm run, served over Zenoh."""
 
     def __init__(self, participant: Participant, spec: RunSpec):
@@ -66,13 +66,14 @@ class WorldProcess:
 
     def _put(self, effects: list[Effect]) -> None:
         """Put what the node returns; the robots' odometry at the end, a batch for each robot process."""
-        keys, out = self.p.keys, self.p.out
-        for e in effects:
-            if isinstance(e, Put) and e.topic == "odom" and e.robot is not None:
-                self.odometry.add(e.robot, e.payload)
-            elif isinstance(e, Put):
-                out.put(keys.of(e.topic, e.robot), e.payload)
+        carry(effects, self)
         self.odometry.put(self.processes)
+
+    def put(self, e: Put) -> None:
+        if e.topic == "odom" and e.robot is not None:
+            self.odometry.add(e.robot, e.payload)
+        else:
+            self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload)
 
     def run(self) -> None:
         """Run the episodes of the run (or until stopped)."""

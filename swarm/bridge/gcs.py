@@ -20,7 +20,7 @@ from swarm.bridge.link import open_link, receiving
 from swarm.mavlink import Origin
 from swarm.net.process import Participant
 from swarm.net.session import Presence, Received
-from swarm.nodes.effects import Effect, Put, Send
+from swarm.nodes.effects import Carrier, Effect, Put, Send, carry
 from swarm.nodes.gcs import GroundStationNode
 from swarm.run import RunSpec
 
@@ -31,7 +31,7 @@ STATUS_PERIOD = 0.5  # s
 LOOP_PERIOD = 0.01  # s: the send loop's step
 
 
-class GroundStationBridge:
+class GroundStationBridge(Carrier):
     """The ground-station side of one swarm, on ``url``."""
 
     def __init__(
@@ -71,11 +71,13 @@ class GroundStationBridge:
         self._do(self.node.handle(msg, now))
 
     def _do(self, effects: list[Effect]) -> None:
-        for e in effects:
-            if isinstance(e, Send):
-                self.encoders[e.robot].send(e.message)
-            elif isinstance(e, Put):  # overrides, put with this session named: robots log who overrode them
-                self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload, sourced=True)
+        carry(effects, self)
+
+    def send(self, e: Send) -> None:
+        self.encoders[e.robot].send(e.message)
+
+    def put(self, e: Put) -> None:  # overrides, put with this session named: robots log who overrode them
+        self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload, sourced=True)
 
     def run(self) -> None:
         receiver = receiving(self.conn, self.p.stop, self.lock, self.handle, "mavlink-receive", self.p.fail)

@@ -20,7 +20,7 @@ from pymavlink import mavutil
 from swarm.bridge.link import open_link, receiving
 from swarm.net.process import Participant
 from swarm.net.session import Presence, Received
-from swarm.nodes.effects import Effect, Put, Send
+from swarm.nodes.effects import Carrier, Effect, Put, Send, carry
 from swarm.nodes.vehicles import AUTOPILOTS, SETPOINT_RATE, VehicleNode
 from swarm.run import RunSpec
 
@@ -30,7 +30,7 @@ mav = mavutil.mavlink
 STATUS_PERIOD = 0.5  # s
 
 
-class VehicleBridge:
+class VehicleBridge(Carrier):
     """The vehicles side of one swarm: robot ``I``'s vehicle on each ``endpoints[I]``."""
 
     def __init__(
@@ -73,15 +73,17 @@ class VehicleBridge:
         self._do(self.node.handle(robot, msg, now))
 
     def _do(self, effects: list[Effect]) -> None:
-        for e in effects:
-            if isinstance(e, Send):
-                encoder = self.links[e.robot].mav
-                system = self.node.vehicles[e.robot].system
-                if system:
-                    encoder.srcSystem = system  # an onboard controller shares its vehicle's id
-                encoder.send(e.message)
-            elif isinstance(e, Put):
-                self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload)
+        carry(effects, self)
+
+    def send(self, e: Send) -> None:
+        encoder = self.links[e.robot].mav
+        system = self.node.vehicles[e.robot].system
+        if system:
+            encoder.srcSystem = system  # an onboard controller shares its vehicle's id
+        encoder.send(e.message)
+
+    def put(self, e: Put) -> None:
+        self.p.out.put(self.p.keys.of(e.topic, e.robot), e.payload)
 
     def run(self) -> None:
         threads = [

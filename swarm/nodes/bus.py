@@ -25,7 +25,7 @@ import numpy as np
 
 from swarm import wire
 from swarm.nodes.coordinator import CoordinatorNode, Learning
-from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Save, Unfollow
+from swarm.nodes.effects import Ask, Carrier, Effect, Follow, Log, Put, Save, Unfollow, carry
 from swarm.nodes.robot import RobotNode, compute_together
 from swarm.nodes.world import WorldNode
 from swarm.policies import Policy
@@ -166,20 +166,7 @@ class Bus:
             self._send(["world"], topic, robot, payload)
 
     def _carry(self, who: str, effects: list[Effect]) -> None:
-        for e in effects:
-            if isinstance(e, Put):
-                self._put(e)
-            elif isinstance(e, Follow):
-                self.following[int(who)].add(e.robot)
-            elif isinstance(e, Unfollow):
-                self.following[int(who)].discard(e.robot)
-            elif isinstance(e, Ask):
-                for answer in self._answers(e):
-                    self._send([who], e.what, e.robot, answer)
-            elif isinstance(e, Log):
-                self.logs.append(e.line)
-            elif isinstance(e, Save) and self.coordinator.learning is not None:
-                self.coordinator.learning.checkpoint(self.coordinator.learning.learner, e.episodes)
+        carry(effects, BusCarrier(self, who))
 
     def _answers(self, ask: Ask) -> list[bytes]:
         """What the queryable of the asked would answer (a dead robot answers nothing)."""
@@ -276,3 +263,32 @@ class Bus:
                 compute_together(ready, self.now)
             for i, out in effects.items():
                 self._carry(str(i), out)
+
+
+class BusCarrier(Carrier):
+    """The effects of node ``who`` (``world``, ``coordinator`` or a robot's id), carried on the bus as its shell
+    carries them over Zenoh."""
+
+    def __init__(self, bus: Bus, who: str):
+        self.bus, self.who = bus, who
+
+    def put(self, e: Put) -> None:
+        self.bus._put(e)
+
+    def follow(self, e: Follow) -> None:
+        self.bus.following[int(self.who)].add(e.robot)
+
+    def unfollow(self, e: Unfollow) -> None:
+        self.bus.following[int(self.who)].discard(e.robot)
+
+    def ask(self, e: Ask) -> None:
+        for answer in self.bus._answers(e):
+            self.bus._send([self.who], e.what, e.robot, answer)
+
+    def log(self, e: Log) -> None:
+        self.bus.logs.append(e.line)
+
+    def save(self, e: Save) -> None:
+        learning = self.bus.coordinator.learning
+        if learning is not None:
+            learning.checkpoint(learning.learner, e.episodes)
