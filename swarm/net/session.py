@@ -68,6 +68,14 @@ class ZenohOptions:
         # No shared memory: the swarm's messages are small, and with it on every process maps the memory pools of
         # whoever sends it large payloads (a flood of them cost each process ~45 MB of RSS, kept for good).
         conf.insert_json5("transport/shared_memory/enabled", "false")
+        # Of two peers that find each other, only one dials (zenoh's default: both do). Two links in one transport, one
+        # of them expired by a lease (a process stopped past it, then resumed), can leave the pair split for good:
+        # neither hears the other again, nor any token drop (eclipse-zenoh/zenoh#2806; a lockstep run waited for
+        # ever on one robot's command after the world was stopped 5 s). One dialer, one link: it drops, it is dialled
+        # again; and two peers that cannot reach each other are brokered by the router.
+        one_dials = json.dumps({"peer": {"to_router": "always", "to_peer": "greater-zid"}})
+        for scouting in ("gossip", "multicast"):
+            conf.insert_json5(f"scouting/{scouting}/autoconnect_strategy", one_dials)
         for option, endpoints in (("--connect", self.connect), ("--listen", self.listen)):
             for endpoint in endpoints:  # one at a time, to name the bad one
                 try:
