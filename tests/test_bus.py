@@ -324,3 +324,20 @@ def test_late_messages_never_bring_robots_inside_the_safety_distance(latency, ji
     assert episode.late == pytest.approx(last["late"] / last["step"]) and episode.late > 0.9
     assert 2 * (latency - jitter) <= episode.command_age_p50 <= 2 * (latency + jitter)
     assert episode.command_age_p50 <= episode.command_age_p99 <= 2 * (latency + jitter) + model.dt
+
+
+@pytest.mark.claims  # (20 s: the team-size claims' tier)
+def test_fifty_robots_five_to_a_process_are_the_engines_bit_for_bit():
+    """At 50 robots (issue 29), packed as `swarm up` packs 100 (five to a process) and computed together, a short
+    convoy episode under behaviors drawn at random (a switch every 2.5 s at the latest) is the engine's, pose for
+    pose."""
+    from swarm.model import Model
+    from swarm.policies import RandomPolicy
+
+    short = {"mission": {"duration": 5.0}, "switching": {"dwell_limit": 2.5}}
+    model = Model.from_config(config.merge(config.load("convoy", robots=50), short, "test"))
+    policy = RandomPolicy(model.library)
+    bus, ticks = bus_run(policy, model, seed=7, episodes=1, per_process=5)
+    expected, returns = engine_run(policy, model, seed=7, episodes=1)
+    assert len(bus.coordinator.finished) == 1 and np.array_equal(poses_of(ticks, 0), expected[0])
+    assert [e.ret for e in bus.coordinator.finished] == returns
