@@ -38,6 +38,7 @@ def well_formed(kind: str, rng: np.random.Generator, robot: int) -> dict:
     )
     fields = {
         "odom": dict(tick=3, robot=robot, pose=pose, ids=[1], centres=[[0.1, 0.2]], lag=0, sights=[]),
+        "state": dict(tick=3, epoch=0, robot=robot, point=[0.1, 0.2], pose=pose),  # (an item of a states batch)
         "states": dict(items=[wire.encode("state", tick=3, epoch=0, robot=robot, point=[0.1, 0.2], pose=pose)]),
         "cmd": cmd(robot),
         "behavior": dict(
