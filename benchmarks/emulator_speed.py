@@ -282,7 +282,7 @@ def main() -> None:
             policy = one_behavior(model, args.behavior) if args.behavior else train(model, episodes=50, seed=0)[0]
             path = Path(work) / f"convoy{n}.json"
             policy_file.save(path, PolicyFile("convoy", model.table, policy, 0, 50), model)
-            per = args.per_process or robots_per_process(n, int(model.table["emulator"]["robot_processes"]))
+            per = args.per_process or robots_per_process(n, model.table["emulator"])
             mode = "client" if n > model.table["emulator"]["mesh_robots"] else "peer"
             bare = bare_barrier(n, per, args.seconds, mode)
             exchange = bare_barrier(n, per, args.seconds, mode, exchange=True)

@@ -365,8 +365,11 @@ def test_memory_stays_bounded_under_a_flood(policies):
 
 
 def test_robots_share_processes_past_robot_processes():
-    """One process a robot up to emulator.robot_processes robots; past it ceil(N / that) robots to a process."""
-    assert [robots_per_process(n, 20) for n in (2, 5, 20, 21, 40, 41, 50, 100)] == [1, 1, 1, 2, 2, 3, 3, 5]
+    """One process a robot up to emulator.robot_processes robots; past it ceil(N / emulator.shared_processes) robots
+    to a process."""
+    emulator = {"robot_processes": 20, "shared_processes": 5}
+    teams = (2, 5, 20, 21, 40, 41, 50, 100)
+    assert [robots_per_process(n, emulator) for n in teams] == [1, 1, 1, 5, 8, 9, 10, 20]
 
 
 @pytest.mark.process
@@ -375,7 +378,9 @@ def test_a_large_team_packs_its_robots_and_joins_as_clients(tmp_path):
     robots share two processes (3 + 2), every child is a client of the router (no mesh), none listens, and the
     lockstep episode is still the engine's, tick for tick."""
     table = config.merge(
-        config.load("box"), {"emulator": {"mesh_robots": 3, "robot_processes": 2}, "mission": {"duration": 3.0}}, "test"
+        config.load("box"),
+        {"emulator": {"mesh_robots": 3, "robot_processes": 2, "shared_processes": 2}, "mission": {"duration": 3.0}},
+        "test",
     )
     model = Model.from_config(table)
     policy, _ = train(model, episodes=10, seed=3)

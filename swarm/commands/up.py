@@ -39,7 +39,7 @@ def up_command(
         None,
         "--robots-per-process",
         help="robots hosted by each agent process, each still its own participant (default: one each up to "
-        "emulator.robot_processes robots, then shared evenly)",
+        "emulator.robot_processes robots, then emulator.shared_processes processes shared evenly)",
     ),
     record: Path | None = typer.Option(
         None,
@@ -138,7 +138,7 @@ def up_command(
                 zenoh_config,
                 record if record is None or record.suffix != ".mcap" else None,  # JSON lines; MCAP: the sink's
                 workdir,
-                per_process or robots_per_process(model.n, int(model.table["emulator"]["robot_processes"])),
+                per_process or robots_per_process(model.n, model.table["emulator"]),
                 mesh=int(model.table["emulator"]["mesh_robots"]),
                 watch_env=reporter.live is not None,
                 lease=lease,

@@ -2,7 +2,7 @@
 
 The launcher holds the swarm's Zenoh router (a session in router mode on a free
 loopback port, or on ``--listen``), starts the coordinator, the world and the
-robots' processes (one each up to ``emulator.robot_processes`` robots, then shared:
+robots' processes (one each up to ``emulator.robot_processes`` robots, then ``emulator.shared_processes`` shared:
 :func:`robots_per_process`) as children connected to it (as peers; as clients with a
 ``--member-config`` or past ``emulator.mesh_robots`` robots), shows what the
 coordinator and world publish, and stops everything when the run's episodes are
@@ -95,10 +95,12 @@ class UpPlan:
     mission_file: Path | None = None  # a mission from a user's file: given to each process to load its own copy
 
 
-def robots_per_process(robots: int, processes: int) -> int:
-    """How many robots share an agent process by default: one each while the team has at most ``processes``
-    (``emulator.robot_processes``), past it ``ceil(robots / processes)``."""
-    return max(1, -(-robots // processes))
+def robots_per_process(robots: int, emulator: dict) -> int:
+    """How many robots share an agent process by default (``emulator`` the configuration's section): one each while
+    the team has at most ``robot_processes`` robots, past it ``ceil(robots / shared_processes)``."""
+    if robots <= int(emulator["robot_processes"]):
+        return 1
+    return max(1, -(-robots // int(emulator["shared_processes"])))
 
 
 @dataclass
