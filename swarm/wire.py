@@ -349,7 +349,7 @@ def _plain(value: Any) -> Any:
 
 # msgspec, not msgpack-python, encodes: the same bytes (floats as doubles, ints and strings in their smallest form,
 # bytes as bin), but msgpack's packb allocates a 256 kB buffer a call, which is an mmap and a munmap of its own with
-# the process's mmap threshold held at 128 kB (net.process.give_back_large_buffers): 15 us an encode, not 4.
+# the process's mmap threshold held at 128 kB (net.session.give_back_large_buffers): 15 us an encode, not 4.
 _ENCODER = msgspec.msgpack.Encoder(enc_hook=_plain)
 
 

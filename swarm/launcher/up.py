@@ -32,8 +32,8 @@ import zenoh
 
 from swarm.errors import SwarmError
 from swarm.launcher.child import child_argv
-from swarm.net.process import LAUNCHER_ENV, Participant, give_back_large_buffers
-from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port
+from swarm.net.process import LAUNCHER_ENV, Participant
+from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port, give_back_large_buffers
 from swarm.wire import number
 
 STOP_GRACE = 5.0  # s a child has to leave after the stop message, before SIGTERM

@@ -7,7 +7,6 @@ started it (see :func:`supervise`), or by its own loop.
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import sys
@@ -28,6 +27,7 @@ from swarm.net.session import (
     Received,
     ZenohOptions,
     alive_ids,
+    give_back_large_buffers,
     on_zenoh_thread,
     source_of,
     zenoh_reason,
@@ -132,24 +132,6 @@ class Participant:
     def announce(self) -> None:
         """Hold this participant's liveliness token (each of its ids'): it is up and subscribed."""
         self._tokens = [self.session.liveliness().declare_token(self.keys.alive(self.role, i)) for i in self.idents]
-
-
-M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
-MMAP_THRESHOLD = 128 * 1024  # bytes: glibc's own starting value, held fixed
-
-
-def give_back_large_buffers() -> None:
-    """Make every allocation past 128 kB a mapping of its own, given back to the system when freed (glibc).
-
-    glibc raises its threshold for that to the largest block freed so far (up to 32 MB), so after a stranger's
-    1–10 MB payloads each later one comes from the heap and stays: 81 of them grew every process of a swarm by
-    33–52 MB (+55 % in all, benchmarks/large_payloads.py); held fixed, +5 %. Zenoh's buffers (Rust, the same malloc)
-    and Python's are both served so. Elsewhere than glibc: nothing to do."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
-    except (OSError, AttributeError):
-        return
 
 
 @contextmanager

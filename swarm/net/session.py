@@ -203,6 +203,35 @@ class Keys:
         return f"{self.namespace}/bridge/{name}/status"
 
 
+M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
+MMAP_THRESHOLD = 128 * 1024  # bytes: glibc's own starting value, held fixed
+
+
+def give_back_large_buffers() -> None:
+    """Make every allocation past 128 kB a mapping of its own, given back to the system when freed (glibc).
+
+    glibc raises its threshold for that to the largest block freed so far (up to 32 MB), so after a stranger's
+    1–10 MB payloads each later one comes from the heap and stays: 81 of them grew every process of a swarm by
+    33–52 MB (+55 % in all, benchmarks/large_payloads.py); held fixed, +5 %. Zenoh's buffers (Rust, the same malloc)
+    and Python's are both served so. Elsewhere than glibc: nothing to do."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+    except (OSError, AttributeError):
+        return
+
+
+def give_back_freed() -> None:
+    """Give the system back the free pages of every heap (glibc's ``malloc_trim``), once a stranger's large payloads
+    are gone. Zenoh reassembles a 1–10 MB message from 64 kB pieces, below the mmap threshold: on a busy machine,
+    with several arriving at once on several of zenoh's threads, their pieces spread over several heaps, and the
+    freed pages stayed (81 of them: +8–11 % RSS in all, beside 3 CPU hogs). Elsewhere than glibc: nothing to do."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        return
+
+
 SOURCED = frozenset({"override", "stop"})  # kinds whose senders name their session (zenoh's source info)
 
 
@@ -228,6 +257,7 @@ class Received:
 
 
 MAX_QUEUED = 4096  # messages a mailbox holds for its loop (the launcher's: minutes of a swarm's env + status)
+TRIM_AFTER = 0.5  # s without an oversized payload before a mailbox gives the heap's freed pages back
 
 Item = tuple  # ("msg", kind, key, payload, at, source) | ("alive", role, ident, up) | ("call", step): in a mailbox
 
@@ -285,6 +315,9 @@ class Mailbox:
         self._queue: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
         self._unread: deque[Received] = deque()  # a batch's messages not yet taken by get
         self._closed = False
+        self._trim_lock = threading.Lock()
+        self._trim_due = 0.0
+        self._trimmer: threading.Timer | None = None
 
     def serve(
         self,
@@ -337,7 +370,7 @@ class Mailbox:
         def callback(sample: zenoh.Sample) -> None:
             payload = sample.payload
             if len(payload) > largest:  # before it is copied out of zenoh's buffer: a 10 MB one costs nothing
-                self.reject("oversized")
+                self._oversized()
                 return
             source = source_of(sample) if sourced else None
             arrive(kind, str(sample.key_expr), payload.to_bytes(), clock(), source)
@@ -398,6 +431,29 @@ class Mailbox:
     def reject(self, reason: str) -> None:
         with self.lock:
             self.rejected.add(reason)
+
+    def _oversized(self) -> None:
+        """A payload past its kind's largest: counted, and once no more have come for :data:`TRIM_AFTER` s, the
+        heap pages zenoh freed with them given back (:func:`give_back_freed`, on a timer's thread)."""
+        self.reject("oversized")
+        with self._trim_lock:
+            self._trim_due = time.monotonic() + TRIM_AFTER
+            if self._trimmer is None:
+                self._arm_trim(TRIM_AFTER)
+
+    def _arm_trim(self, wait: float) -> None:
+        self._trimmer = threading.Timer(wait, self._trim)
+        self._trimmer.daemon = True
+        self._trimmer.start()
+
+    def _trim(self) -> None:
+        with self._trim_lock:
+            wait = self._trim_due - time.monotonic()
+            if wait > 0:  # another came meanwhile: wait for the quiet after it
+                self._arm_trim(wait)
+                return
+            self._trimmer = None
+        give_back_freed()
 
     def _check(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> list[Received]:
         """A payload as the messages it holds (a batch: each of its items, as if put alone), checked; none if bad."""
