@@ -35,7 +35,7 @@ from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
 from swarm.net.session import Batches, Presence, Received
 from swarm.nodes.effects import Ask, Carrier, Effect, Follow, Log, Put, Unfollow, carry
-from swarm.nodes.robot import RobotNode, compute_together
+from swarm.nodes.robot import RobotNode, burst_end
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
 
@@ -147,11 +147,7 @@ class Robots:
             for i, state in made.items():
                 if i in self.readers:
                     self._on_message(Received("state", key, state, now))
-        effects: dict[int, list[Effect]] = {i: [] for i in self.ids}
-        ready = [(node, effects[i]) for i, node in self.nodes.items() if node.due(now, effects[i])]
-        if ready:
-            compute_together(ready, now)
-        for i, out in effects.items():
+        for i, out in burst_end(list(self.nodes.values()), now).items():
             if out:
                 self._do(i, out)
         self.commands.put()

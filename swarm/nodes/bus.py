@@ -26,7 +26,7 @@ import numpy as np
 from swarm import wire
 from swarm.nodes.coordinator import CoordinatorNode, Learning
 from swarm.nodes.effects import Ask, Carrier, Effect, Follow, Log, Put, Save, Unfollow, carry
-from swarm.nodes.robot import RobotNode, compute_together
+from swarm.nodes.robot import RobotNode, burst_end
 from swarm.nodes.world import WorldNode
 from swarm.policies import Policy
 from swarm.run import RunSpec
@@ -257,11 +257,8 @@ class Bus:
         """The moment's deliveries are in: each process's robots whose ticks can be computed, together."""
         up = sorted(self.up)
         for first in range(0, self.n, self.per_process):
-            effects: dict[int, list[Effect]] = {i: [] for i in up if first <= i < first + self.per_process}
-            ready = [(self.robots[i], out) for i, out in effects.items() if self.robots[i].due(self.now, out)]
-            if ready:
-                compute_together(ready, self.now)
-            for i, out in effects.items():
+            process = [self.robots[i] for i in up if first <= i < first + self.per_process]
+            for i, out in burst_end(process, self.now).items():
                 self._carry(str(i), out)
 
 

@@ -450,3 +450,13 @@ def compute_together(ready: Sequence[tuple[RobotNode, list[Effect]]], now: float
         )
         for (due, _, share_i), v_i, omega_i in zip(group, v.tolist(), omega.tolist(), strict=True):
             due.node._command(due.tick, due.epoch, v_i, omega_i, share_i, due.out, horizon=lag)
+
+
+def burst_end(nodes: Sequence[RobotNode], now: float) -> dict[int, list[Effect]]:
+    """What the robots of one process do once a burst of messages is in (or the time has moved): each robot's effects,
+    by id, with the commands of those whose ticks can be computed now, computed together (:func:`compute_together`)."""
+    effects: dict[int, list[Effect]] = {node.i: [] for node in nodes}
+    ready = [(node, effects[node.i]) for node in nodes if node.due(now, effects[node.i])]
+    if ready:
+        compute_together(ready, now)
+    return effects
