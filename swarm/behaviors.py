@@ -29,8 +29,6 @@ BEHAVIORS = ("static_formation", "formation_with_leader", "cyclic_pursuit", "lea
 # Behaviors past the paper's five, which a mission may add to its library.
 EXTRA_BEHAVIORS = ("sweep",)
 
-TWO_PI = 2.0 * np.pi
-
 
 @dataclass(frozen=True)
 class Behavior:
@@ -151,6 +149,11 @@ class Library:
         if name not in self.names:
             raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(self.names)})")
         return self.names.index(name)
+
+    @property
+    def cyclic_gains(self) -> np.ndarray:
+        """``[k_ρ, k_ψ, ω₀]``, as :func:`swarm.kernels.team_law` takes them."""
+        return np.array([self.radial_gain, self.angular_gain, self.rotation])
 
     def cycle_radius(self, theta: np.ndarray, size: int | None = None) -> np.ndarray:
         """Cyclic-pursuit radius ``r = θ / (2 sin(π/N))`` (θ is the chord) for a cycle of ``size`` robots
@@ -377,78 +380,7 @@ def embed(graph: TeamGraph, members: np.ndarray, n: int) -> TeamGraph:
     return TeamGraph(slot, adjacency, lengths2, leader_gain, prev, nxt, members.copy(), centroid_gain)
 
 
-# --- the laws, for rows of robots -------------------------------------------------
-
-
-def consensus_terms(
-    diff: np.ndarray, dist2: np.ndarray, adjacency: np.ndarray, lengths2: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Consensus control ``Σ_j w_ij (x_j - x_i)`` and energy share of each row.
-
-    ``diff``, ``dist2``: ``x_j - x_i`` and its squared length, ``j`` on axis -2
-    (:func:`swarm.barrier.relative`); ``adjacency``, ``lengths2`` (desired ``d_ij²``)
-    laid out the same way, ``[..., j, i]``. The share
-    is half of each incident edge's energy, so a team's shares sum to its energy.
-    """
-    err = dist2 - lengths2
-    weight = adjacency * err / lengths2
-    return np.add.reduce(weight * diff, axis=-2), 0.125 * np.add.reduce(weight * err, axis=-2)
-
-
-def leader_terms(x_self: np.ndarray, phi: np.ndarray, gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The leader's goal term ``k_l (φ - x_l)`` and its energy ``½ k_l ‖x_l - φ‖²``.
-
-    ``gain`` is ``k_l`` for the leader's row and 0 for the others.
-    """
-    to_goal = phi - x_self
-    return gain * to_goal, 0.5 * gain * (to_goal.real**2 + to_goal.imag**2)
-
-
-def centroid_terms(mean: np.ndarray, phi: np.ndarray, gain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A sweep's pull ``k (φ - x̄)`` of its team's centroid ``mean`` to φ, at every robot, and each robot's share
-    ``½ k ‖x̄ - φ‖²`` of its energy ``½ k N ‖x̄ - φ‖²`` (whose negative gradient in ``x_i`` is the pull).
-
-    ``gain`` is ``k`` for the rows of the team's members and 0 for the others.
-    """
-    to_goal = phi - mean
-    return gain * to_goal, 0.5 * gain * (to_goal.real**2 + to_goal.imag**2)
-
-
-def cycle_gap(rel_from: np.ndarray, rel_to: np.ndarray) -> np.ndarray:
-    """Counter-clockwise angle in [0, 2π) about φ from one robot to another (positions relative to φ)."""
-    gap = np.angle(rel_to * np.conj(rel_from))
-    return gap + TWO_PI * (gap < 0.0)
-
-
-def cyclic_terms(
-    x_self: np.ndarray,
-    gap_next: np.ndarray,
-    gap_prev: np.ndarray,
-    phi: np.ndarray,
-    radius: np.ndarray,
-    library: Library,
-    size: int | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Cyclic-pursuit control and energy share of each row (SPEC §1), on a cycle of ``size`` robots
-    (default: the team).
-
-    ``u = k_ρ (r - ρ) ê_ρ + min(ρ, r) [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ`` with ``g_i`` the angle
-    about φ from robot i to the next robot of the cycle (:func:`cycle_gap`) and
-    ``g_{i-1}`` the one from the previous robot to i; the share is
-    ``½(ρ - r)² + ¼ r² [(g_i - 2π/N)² + (g_{i-1} - 2π/N)²]``.
-    """
-    rel = x_self - phi
-    rho = np.abs(rel)
-    e_rho = rel / np.maximum(rho, 1e-12)
-    # In polar coordinates about φ: radial part + i·tangential part, turned onto ê_ρ.
-    radial = library.radial_gain * (radius - rho)
-    # SPEC's tangential speed is ρ·[…]; beyond the circle we use min(ρ, r)·[…] (same law on
-    # the circle). With ρ it grows with the distance and, saturated, makes a far robot orbit
-    # at full speed instead of coming in: 72 % of runs converged at θ = 0.2 instead of 100 %.
-    tangential = np.minimum(rho, radius) * (library.rotation + library.angular_gain * (gap_next - gap_prev))
-    even = TWO_PI / (size or library.n)
-    share = 0.5 * (rho - radius) ** 2 + 0.25 * radius**2 * ((gap_next - even) ** 2 + (gap_prev - even) ** 2)
-    return (radial + 1j * tangential) * e_rho, share
+# --- where a behavior settles (the laws themselves: swarm.kernels.team_law) -----------
 
 
 def equilibrium_centroid(

@@ -171,15 +171,14 @@ class Engine:
 
     # --- the batched step -----------------------------------------------------
 
-    def _control(self, x: np.ndarray, rows: slice | np.ndarray = slice(None)) -> tuple[np.ndarray, ...]:
-        """Commands, energy shares and the control points' pairwise geometry of ``rows``."""
+    def _control(self, x: np.ndarray, rows: slice | np.ndarray = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Commands and energy shares of the teams ``rows``."""
         c = self.coordinator
-        diff, dist2 = relative(x, x[:, :, None])
         graph = c.graph if isinstance(rows, slice) else c.graph.rows(rows)
-        u, share = team_control(self.model.library, x, diff, dist2, graph, c.theta[rows], c.phi[rows])
+        u, share = team_control(self.model.library, x, graph, c.theta[rows], c.phi[rows])
         if self.record:
             self._shares[rows] = share
-        return u, share, diff, dist2
+        return u, share
 
     def run(self, jobs: Sequence[Job], on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
         """Run every job; results come back in the order the episodes finished."""
@@ -243,7 +242,7 @@ class Engine:
                     owed.clear()
                 continue
             # The robots' part: commands and energy shares from the behavior each team runs.
-            u_now, share, x_diff, x_dist2 = self._control(x)
+            u_now, share = self._control(x)
             u = u_now if running.all() else np.where(running[:, None], u_now, u)
             energy = network_energy(share)
             # The coordinator's part: which intervals end, what runs next, reward and tuning.
@@ -270,7 +269,7 @@ class Engine:
                     rows = np.array(begun)
                     head[rows] = heading(world.psi[rows])
                     x[rows] = control_points(world.centre[rows], head[rows], ahead)
-                    u[rows], _, x_diff[rows], x_dist2[rows] = self._control(x[rows], rows)
+                    u[rows] = self._control(x[rows], rows)[0]
             live = running & self.active
             if coordinator.pending:
                 live[list(coordinator.pending)] = False

@@ -3,8 +3,8 @@
 :class:`Model` gathers the robot, arena, barrier, behavior library and mission of
 a configuration. :func:`team_control` and :func:`robot_command` are the two halves
 of a control tick — what a behavior asks of each robot, and what the robot then
-does within its safety and wheel limits — written over arrays so the batched
-engine and a single robot's process call the very same code.
+does within its safety and wheel limits — compiled in :mod:`swarm.kernels`, so
+that the batched engine and a robot's process call the very same code.
 """
 
 from __future__ import annotations
@@ -14,30 +14,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm.barrier import (
-    BarrierSpec,
-    binding_distance,
-    filter_speed,
-    near_walls,
-    pair_weights,
-    relative,
-    safe_speed_interval,
-    steer,
-)
-from swarm.behaviors import (
-    Library,
-    TeamGraph,
-    build_library,
-    centroid_terms,
-    consensus_terms,
-    cycle_gap,
-    cyclic_terms,
-    leader_terms,
-)
+from swarm import kernels
+from swarm.barrier import BarrierSpec, binding_distance, relative
+from swarm.behaviors import Library, TeamGraph, build_library
 from swarm.config import Table
 from swarm.learning import LearningSpec
 from swarm.missions import Mission, build_mission, start_separation
-from swarm.robot import Arena, RobotSpec, centroid, limit_wheels, near_identity, saturate
+from swarm.robot import Arena, RobotSpec
 
 
 @dataclass(frozen=True)
@@ -78,12 +61,17 @@ class Model:
     def tuning_rate(self) -> float:
         return float(self.table["tuning"]["rate"])
 
+    def speed_parameters(self, avoid_collisions: bool = True) -> np.ndarray:
+        """The figures :func:`swarm.kernels.unicycle_speeds` reads, as its parameter vector (built once)."""
+        cache = self.__dict__.setdefault("_speed_parameters", {})  # a frozen dataclass keeps a cache in its dict
+        if avoid_collisions not in cache:
+            cache[avoid_collisions] = speed_parameters(self.robot, self.arena, self.barrier, avoid_collisions)
+        return cache[avoid_collisions]
+
 
 def team_control(
     library: Library,
     x: np.ndarray,
-    diff: np.ndarray | None,
-    dist2: np.ndarray | None,
     graph: TeamGraphs,
     theta: np.ndarray,
     phi: np.ndarray,
@@ -91,52 +79,34 @@ def team_control(
     members: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The single-integrator command and energy share of robots ``rows`` of each team under its behavior: the one
-    law, for the engine (every robot of every team) and for a robot process (its robot, from what it heard).
+    law (:func:`swarm.kernels.team_law`), for the engine (every robot of every team) and for a robot process (its
+    robots, from what they heard).
 
-    ``x`` ``(B, N)`` control points (a robot process: its own and the states it heard, zeros elsewhere: only
-    neighbours enter the law) with ``diff``/``dist2`` ``(B, N, R)`` of the ``R`` rows against the team
-    (:func:`swarm.barrier.relative`; None will do when every team runs cyclic pursuit, which reads neither);
-    ``graph`` each team's graph as its behavior started; ``theta``, ``phi`` ``(B,)``; ``members`` the robots the
-    graph spans, when not the whole team (a degraded run: the cycle's spacing and a sweep's centroid are theirs).
-    Returns ``u`` and shares ``(B, R)``.
-
-    A robot process passes its one robot twice (``rows = [i, i]``): numpy then sums over the neighbours one by
-    one, in the engine's order, instead of pairwise along a contiguous axis (which moves the last bit).
+    ``x`` ``(B, N)`` control points (a robot process: its robots' own and the states they heard, zeros elsewhere:
+    only neighbours enter the law); ``graph`` each team's graph as its behavior started; ``theta``, ``phi``
+    ``(B,)``; ``members`` the robots the graph spans, when not the whole team (a degraded run: the cycle's spacing
+    and a sweep's centroid are theirs). Returns ``u`` and shares ``(B, R)``.
     """
-    x_rows = x[:, rows]
-    cyclic = graph.cyclic
-    some_cyclic = cyclic.any()
-    all_cyclic = some_cyclic and cyclic.all()
-    if not all_cyclic:  # skip what no team runs (a batch of one, mostly)
-        assert diff is not None and dist2 is not None, "the consensus laws need the rows' geometry"
-        lengths2 = (theta * theta)[:, None, None] * graph.lengths2[:, :, rows]
-        u, share = consensus_terms(diff, dist2, graph.adjacency[:, :, rows], lengths2)
-        if graph.led.any():
-            u_lead, share_lead = leader_terms(x_rows, phi[:, None], graph.leader_gain[:, rows])
-            u, share = u + u_lead, share + share_lead
-        if graph.tracks.any():
-            mean = centroid(x if members is None else x[:, members])[:, None]
-            u_mean, share_mean = centroid_terms(mean, phi[:, None], graph.centroid_gain[:, rows])
-            u, share = u + u_mean, share + share_mean
-    if some_cyclic:
-        rel = x - phi[:, None]
-        rel_rows = rel[:, rows]
-        if isinstance(rows, slice):  # every robot: the previous robot's gap ends at i
-            gap_next = cycle_gap(rel, rel.ravel()[graph.next_flat()])
-            gap_prev = gap_next.ravel()[graph.prev_flat()]
-        else:
-            at = rel.shape[1] * np.arange(rel.shape[0])[:, None]  # each team's offset in the flattened team array
-            flat = rel.ravel()
-            gap_next = cycle_gap(rel_rows, flat[graph.nxt[:, rows] + at])
-            gap_prev = cycle_gap(flat[graph.prev[:, rows] + at], rel_rows)
-        size = None if members is None else members.size  # the cycle: the whole team, or the robots left
-        radius = library.cycle_radius(theta, size)[:, None]
-        u_cyc, share_cyc = cyclic_terms(x_rows, gap_next, gap_prev, phi[:, None], radius, library, size)
-        if all_cyclic:
-            return u_cyc, share_cyc
-        u = np.where(cyclic[:, None], u_cyc, u)
-        share = np.where(cyclic[:, None], share_cyc, share)
-    return u, share
+    n = x.shape[-1]
+    picked = np.arange(n)[rows] if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
+    spans = np.arange(n) if members is None else np.asarray(members, dtype=np.int64)
+    theta = np.ascontiguousarray(theta, dtype=float)
+    return kernels.team_law(
+        np.ascontiguousarray(x, dtype=complex),
+        np.ascontiguousarray(picked, dtype=np.int64),
+        graph.adjacency,
+        graph.lengths2,
+        graph.leader_gain,
+        graph.centroid_gain,
+        graph.cyclic,
+        graph.prev,
+        graph.nxt,
+        theta,
+        np.ascontiguousarray(phi, dtype=complex),
+        np.ascontiguousarray(library.cycle_radius(theta, spans.size), dtype=float),
+        spans,
+        library.cyclic_gains,
+    )
 
 
 @dataclass
@@ -197,6 +167,26 @@ class TeamGraphs:
         return TeamGraphs(*(getattr(self, f)[rows] for f in fields))
 
 
+def speed_parameters(robot: RobotSpec, arena: Arena, barrier: BarrierSpec, avoid_collisions: bool) -> np.ndarray:
+    """The parameter vector of :func:`swarm.kernels.unicycle_speeds` (its indices are named there)."""
+    # A command of at most this speed (with a margin) is what the far constraints are skipped for.
+    speed = 1.01 * robot.max_linear_speed
+    near = robot.radius + speed / barrier.wall_gain  # a centre nearer a wall than this may be pushed by it
+    p = np.zeros(kernels.PARAMETERS)
+    p[kernels.MAX_SPEED], p[kernels.PROJECTION] = robot.max_linear_speed, robot.projection_distance
+    p[kernels.BINDING2] = binding_distance(barrier, speed) ** 2
+    p[kernels.WALL_X_LO], p[kernels.WALL_Y_LO] = arena.x_min + robot.radius, arena.y_min + robot.radius
+    p[kernels.WALL_X_HI], p[kernels.WALL_Y_HI] = arena.x_max - robot.radius, arena.y_max - robot.radius
+    p[kernels.MIDDLE_X], p[kernels.MIDDLE_Y] = (arena.x_min + arena.x_max) / 2.0, (arena.y_min + arena.y_max) / 2.0
+    p[kernels.NEAR_X] = (arena.x_max - arena.x_min) / 2.0 - near
+    p[kernels.NEAR_Y] = (arena.y_max - arena.y_min) / 2.0 - near
+    p[kernels.GAIN], p[kernels.SAFETY2] = barrier.gain, barrier.safety_distance**2
+    p[kernels.WALL_GAIN], p[kernels.RANGE2] = barrier.wall_gain, barrier.sensing_range**2
+    p[kernels.RIGHT_HAND], p[kernels.AXLE], p[kernels.RIM] = barrier.right_hand, robot.axle_length, robot.rim_speed
+    p[kernels.PASSES], p[kernels.AVOID] = barrier.steering_passes, float(avoid_collisions)
+    return p
+
+
 def robot_command(
     model: Model,
     u: np.ndarray,
@@ -208,39 +198,28 @@ def robot_command(
     avoid_collisions: bool = True,
     closest2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Unicycle speeds ``(v, ω)`` of robots given their commands ``u``.
+    """Unicycle speeds ``(v, ω)`` ``(B, R)`` of robots given their commands ``u`` ``(B, R)``.
 
-    The command is saturated to the robot's speed, steered around the sensed
-    robots, mapped through the near-identity map, clipped to the barrier's safe
-    speeds, and limited at the wheels. ``diff``/``dist2`` relate each robot's
-    centre to the sensed centres; ``sensed`` masks which of those are real;
-    ``closest2``, if known, is the smallest of the ``dist2``.
+    The command is saturated to the robot's speed, steered around the sensed robots, mapped through the
+    near-identity map, clipped to the barrier's safe speeds, and limited at the wheels
+    (:func:`swarm.kernels.unicycle_speeds`). ``diff``/``dist2`` ``(B, S, R)`` relate each robot's centre to the ``S``
+    sensed centres; ``sensed`` masks which of those are real (True: all); ``closest2`` ``(B,)``, if known, is each
+    team's smallest pair distance squared (of the ``dist2``).
     """
-    robot, barrier = model.robot, model.barrier
-    u = saturate(u, robot.max_linear_speed)
-    if not avoid_collisions:
-        return limit_wheels(*near_identity(u, head, robot.projection_distance), robot)
-    # Constraints too far to bind change nothing: skip them, per team (the result is the same,
-    # bit for bit, and most teams most of the time have no robot or wall within reach).
-    speed = 1.01 * robot.max_linear_speed
+    teams = u.shape[0]
     if closest2 is None:
-        closest2 = np.asarray(np.min(np.where(dist2 > 0.0, dist2, np.inf), axis=(-1, -2)) if dist2.size else np.inf)
-    pairs_bind = np.asarray(closest2 < binding_distance(barrier, speed) ** 2)
-    need = pairs_bind | near_walls(centre, model.arena, robot.radius + speed / barrier.wall_gain)
-    v, omega = near_identity(u, head, robot.projection_distance)
-    if need.any():
-        rows = slice(None) if need.all() else np.flatnonzero(need)
-        c, h, d, d2 = centre[rows], head[rows], diff[rows], dist2[rows]
-        inv_dist = (
-            pair_weights(d2, sensed if isinstance(sensed, bool) else sensed[rows], barrier)
-            if pairs_bind.any()
-            else None
-        )
-        steered = steer(u[rows], c, d, d2, inv_dist, model.arena, robot.radius, barrier)
-        v_rows, omega[rows] = near_identity(steered, h, robot.projection_distance)
-        lo, hi = safe_speed_interval(c, h, d, d2, inv_dist, model.arena, robot.radius, barrier)
-        v[rows] = filter_speed(v_rows, lo, hi)
-    return limit_wheels(v, omega, robot)
+        closest2 = np.min(np.where(dist2 > 0.0, dist2, np.inf), axis=(-1, -2)) if dist2.size else np.full(teams, np.inf)
+    mask = np.ones(diff.shape, dtype=bool) if sensed is True else np.ascontiguousarray(sensed, dtype=bool)
+    return kernels.unicycle_speeds(
+        np.ascontiguousarray(u, dtype=complex),
+        np.ascontiguousarray(centre, dtype=complex),
+        np.ascontiguousarray(head, dtype=complex),
+        np.ascontiguousarray(diff, dtype=complex),
+        np.ascontiguousarray(dist2, dtype=float),
+        mask,
+        np.ascontiguousarray(np.broadcast_to(closest2, (teams,)), dtype=float),
+        model.speed_parameters(avoid_collisions),
+    )
 
 
 def aged(model: Model, lag: int) -> Model:
@@ -272,17 +251,9 @@ def robots_control(
     know together (``x_team`` ``(N,)``: their own states and their neighbours', zeros elsewhere):
     :func:`team_control`'s rows of it, on their graph as a batch of one (:func:`team_graphs`). The robots of a
     process are computed in one call, each robot bit for bit what it would compute alone."""
-    count = rows.size
-    # One robot twice: numpy then sums over the neighbours in the engine's order (see team_control); two or more
-    # distinct rows already do.
-    pick = np.repeat(rows, 2) if count == 1 else rows
-    diff = dist2 = None
-    if not graph.cyclic[0]:  # (cyclic pursuit reads no pairwise geometry)
-        diff, dist2 = (a[None] for a in relative(x_team[pick], x_team[:, None]))
     spans = None if members.size == x_team.size else members
-    theta_, phi_ = np.array([theta]), np.array([phi])
-    u, share = team_control(library, x_team[None], diff, dist2, graph, theta_, phi_, pick, spans)
-    return u[0, :count], share[0, :count]
+    u, share = team_control(library, x_team[None], graph, np.array([theta]), np.array([phi]), rows, spans)
+    return u[0], share[0]
 
 
 def robot_control(
@@ -347,13 +318,12 @@ def robots_speeds(
     Column ``k`` of ``seen`` ``(N, K)`` holds the centres robot ``k`` senses and its own (zeros elsewhere), of
     ``sensed`` ``(N, K)`` which of them it senses.
     """
-    # Each robot a team of its own, twice over, as two columns (the engine's summation order, see robots_control):
-    # whether far constraints can be skipped is then decided for each robot as it would decide alone.
-    twice = lambda a: np.repeat(a[:, None], 2, axis=1)  # noqa: E731
-    d, d2 = relative(twice(centre), seen.T[:, :, None])
+    # Each robot a team of its own, one row against the centres it senses: what it would compute alone.
+    d, d2 = relative(centre[:, None], seen.T[:, :, None])
     closest2 = np.min(np.where(sensed.T, d2[:, :, 0], np.inf), axis=1)
-    sensed2 = np.repeat(sensed.T[:, :, None], 2, axis=2)
-    v, omega = robot_command(model, twice(u), twice(centre), twice(head), d, d2, sensed2, avoid_collisions, closest2)
+    v, omega = robot_command(
+        model, u[:, None], centre[:, None], head[:, None], d, d2, sensed.T[:, :, None], avoid_collisions, closest2
+    )
     return v[:, 0], omega[:, 0]
 
 

@@ -115,35 +115,6 @@ def from_poses(poses: np.ndarray | list, projection_distance: float) -> tuple[np
     return centre, head, control_points(centre, head, projection_distance)
 
 
-def saturate(u: np.ndarray, limit: float) -> np.ndarray:
-    """Scale each command down to magnitude at most ``limit`` (direction kept)."""
-    size = np.abs(u)
-    return u * np.minimum(1.0, limit / np.maximum(size, 1e-300))
-
-
-def near_identity(u: np.ndarray, head: np.ndarray, projection_distance: float) -> tuple[np.ndarray, np.ndarray]:
-    """Unicycle speeds ``(v, ω)`` that move the control point with velocity ``u``.
-
-    ``v = cosψ·u_x + sinψ·u_y``, ``ω = (-sinψ·u_x + cosψ·u_y) / l`` (SPEC §3), i.e.
-    ``conj(e^{iψ})·u = v + i·l·ω``.
-    """
-    body = np.conj(head) * u
-    return body.real, body.imag / projection_distance
-
-
-def limit_wheels(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
-    """Clip each wheel's speed to its limit, then map back to ``(v, ω)``.
-
-    Clipping moves ``v`` toward zero and never past it, which keeps any speed
-    interval that contains zero (the barrier certificate's) satisfied.
-    """
-    spin = 0.5 * robot.axle_length * omega
-    limit = robot.rim_speed
-    left = np.minimum(np.maximum(v - spin, -limit), limit)
-    right = np.minimum(np.maximum(v + spin, -limit), limit)
-    return 0.5 * (left + right), (right - left) / robot.axle_length
-
-
 def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
     """Left and right wheel speeds (rad/s) of unicycle speeds."""
     spin = 0.5 * robot.axle_length * omega

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from conftest import make_model
-from swarm.barrier import relative
 from swarm.behaviors import BEHAVIORS, EXTRA_BEHAVIORS, start_graph
 from swarm.model import TeamGraphs, team_control
 
@@ -24,8 +23,7 @@ def _team(model, m: int, x: np.ndarray, theta: float, phi: complex):
     graphs.set(0, start_graph(model.library, m, x, theta, phi), bool(model.library.cyclic[m]))
 
     def evaluate(points: np.ndarray):
-        diff, dist2 = relative(points[None], points[None, :, None])
-        return team_control(model.library, points[None], diff, dist2, graphs, np.array([theta]), np.array([phi]))
+        return team_control(model.library, points[None], graphs, np.array([theta]), np.array([phi]))
 
     return evaluate
 

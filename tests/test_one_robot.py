@@ -49,8 +49,7 @@ def test_robot_control_from_neighbours_equals_the_engine(name, robots):
         graph = start_graph(lib, m, x[b], theta[b], phi[b])
         graphs.set(b, graph, bool(lib.cyclic[m]))
         per_team.append(graph)
-    diff, dist2 = relative(x, x[:, :, None])
-    u, share = team_control(lib, x, diff, dist2, graphs, theta, phi)
+    u, share = team_control(lib, x, graphs, theta, phi)
     for b in range(batch):
         graph = per_team[b]
         for i in range(robots):
@@ -129,8 +128,7 @@ def test_the_robots_left_run_the_smaller_teams_laws(name, lost):
         graphs = TeamGraphs.empty(1, members.size)
         graphs.set(0, sub, bool(lib.cyclic[m]))
         xs = x[members][None]
-        diff, dist2 = relative(xs, xs[:, :, None])
-        u, share = team_control(small.library, xs, diff, dist2, graphs, np.array([theta]), np.array([phi]))
+        u, share = team_control(small.library, xs, graphs, np.array([theta]), np.array([phi]))
         for k, i in enumerate(members):
             known = np.zeros(5, dtype=complex)
             heard = [i, graph.prev[i], graph.nxt[i]] if lib.cyclic[m] else [i, *np.flatnonzero(graph.adjacency[:, i])]

@@ -61,8 +61,10 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
 
 
 def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
+    from swarm import kernels
     from swarm.agents import Robots
 
+    kernels.warm()  # before it joins: its first tick is not late by numba's start
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)

@@ -297,6 +297,10 @@ def run_swarm(
         participant = Participant(router, keys, plan.robots, "launcher", 0, threading.Event())
         watch = Watch(participant, record, plan.watch_env, sink)
         try:
+            if local:  # robot processes load the laws compiled here, instead of each compiling them at once
+                from swarm import kernels
+
+                kernels.warm()
             for child in children:
                 child.start()
             failed = _supervise(watch, children, interrupted, on_tick, restarted, participant.stop, gone)
