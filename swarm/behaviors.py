@@ -20,10 +20,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from swarm import graphs
+from swarm import graphs, kernels
 from swarm.config import Table
 from swarm.errors import SwarmError
-from swarm.robot import Arena, centroid
+from swarm.robot import Arena
 
 BEHAVIORS = ("static_formation", "formation_with_leader", "cyclic_pursuit", "leader_follower", "triangulation_coverage")
 # Behaviors past the paper's five, which a mission may add to its library.
@@ -133,12 +133,21 @@ class Library:
         object.__setattr__(self, "led", np.array([x.led for x in b]))
         object.__setattr__(self, "spreads", np.array([x.spread for x in b]))
         object.__setattr__(self, "sweeps", np.array([x.sweeps for x in b]))
+        # What the compiled laws read (swarm.kernels): team_law's gains, tuning_steps' per-behavior rows and box.
+        object.__setattr__(self, "cyclic_gains", np.array([self.radial_gain, self.angular_gain, self.rotation]))
+        table = np.array([self.led, self.follows_phi, self.spreads, self.theta_lo, self.theta_hi], dtype=float)
+        object.__setattr__(self, "tuning_table", table)
+        corners = [self.phi_lo.real, self.phi_lo.imag, self.phi_hi.real, self.phi_hi.imag]
+        object.__setattr__(self, "phi_box", np.array(corners))
 
     cyclic: np.ndarray = field(init=False, repr=False)
     follows_phi: np.ndarray = field(init=False, repr=False)
     led: np.ndarray = field(init=False, repr=False)
     spreads: np.ndarray = field(init=False, repr=False)
     sweeps: np.ndarray = field(init=False, repr=False)
+    cyclic_gains: np.ndarray = field(init=False, repr=False)  # [k_ρ, k_ψ, ω₀]
+    tuning_table: np.ndarray = field(init=False, repr=False)  # (5, M): led, follows φ, spread rate, θ_min, θ_max
+    phi_box: np.ndarray = field(init=False, repr=False)  # [x_lo, y_lo, x_hi, y_hi] of Φ
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -149,11 +158,6 @@ class Library:
         if name not in self.names:
             raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(self.names)})")
         return self.names.index(name)
-
-    @property
-    def cyclic_gains(self) -> np.ndarray:
-        """``[k_ρ, k_ψ, ω₀]``, as :func:`swarm.kernels.team_law` takes them."""
-        return np.array([self.radial_gain, self.angular_gain, self.rotation])
 
     def cycle_radius(self, theta: np.ndarray, size: int | None = None) -> np.ndarray:
         """Cyclic-pursuit radius ``r = θ / (2 sin(π/N))`` (θ is the chord) for a cycle of ``size`` robots
@@ -385,15 +389,17 @@ def embed(graph: TeamGraph, members: np.ndarray, n: int) -> TeamGraph:
 
 def equilibrium_centroid(
     library: Library, behavior: np.ndarray, x: np.ndarray, phi: np.ndarray, leader: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Where each team's centroid settles under its behavior, and whether φ moves it.
-
-    Unled formations keep their centroid; cyclic pursuit centres on φ; led ones
-    bring the leader to φ with the team at its current offset from the leader.
-    ``behavior`` ``(B,)``, ``x`` ``(B, N)``, ``phi`` ``(B,)``, ``leader`` ``(B,)``: the column of
-    ``x`` that leads (any, for a team whose behavior is not led).
+) -> np.ndarray:
+    """Where each team's centroid settles under its behavior (:func:`swarm.kernels.equilibria`): unled formations
+    keep their centroid; cyclic pursuit centres on φ; led ones bring the leader to φ with the team at its current
+    offset from the leader. ``behavior`` ``(B,)``, ``x`` ``(B, N)``, ``phi`` ``(B,)``, ``leader`` ``(B,)``: the
+    column of ``x`` that leads (any, for a team whose behavior is not led).
     """
-    mean = centroid(x)
-    offset = np.where(library.led[behavior], mean - np.take_along_axis(x, leader[:, None], axis=1)[:, 0], 0.0)
-    follows = library.follows_phi[behavior]
-    return np.where(follows, phi + offset, mean), follows
+    return kernels.equilibria(
+        np.ascontiguousarray(x, dtype=complex),
+        np.ascontiguousarray(behavior, dtype=np.int64),
+        np.ascontiguousarray(phi, dtype=complex),
+        np.ascontiguousarray(leader, dtype=np.int64),
+        library.led,
+        library.follows_phi,
+    )

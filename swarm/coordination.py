@@ -227,11 +227,7 @@ class Coordinator:
             return
         model, x = self.model, self.team(x)
         target = model.mission.tuning_target(x, env)
-        theta, phi = tuning_step(
-            self.library, self.behavior, self.theta, self.phi, x, self.leader(), target, model.tuning_rate * model.dt
+        step = model.tuning_rate * model.dt
+        self.theta, self.phi = tuning_step(
+            self.library, self.behavior, self.theta, self.phi, x, self.leader(), target, step, tuned
         )
-        if tuned.all():
-            self.theta, self.phi = theta, phi
-        else:
-            self.theta = np.where(tuned, theta, self.theta)
-            self.phi = np.where(tuned, phi, self.phi)

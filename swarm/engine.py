@@ -17,7 +17,6 @@ from functools import partial
 
 import numpy as np
 
-from swarm.barrier import closest2, relative
 from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator, Interval, network_energy
 from swarm.model import Model, robot_command, team_control
 from swarm.physics import World
@@ -109,7 +108,7 @@ class Engine:
         self.coordinator = Coordinator(model, batch)
         self.active = np.zeros(batch, dtype=bool)
         self._jobs: list[Job | None] = [None] * batch
-        self._off_diagonal = np.where(np.eye(model.n, dtype=bool), np.inf, 0.0)  # a robot is not its own neighbour
+        self._sensed = np.ones((batch, model.n, model.n), dtype=bool)  # the engine's robots sense every other
 
     # --- slot bookkeeping (events only) ---------------------------------------
 
@@ -286,9 +285,7 @@ class Engine:
         everyone = bool(live.all())  # the common case: no masking needed
         coordinator.reward_and_tune(x, world.env, world.step, None if everyone else live)
         # The robots again: what each does within its safety and wheel limits.
-        c_diff, c_dist2 = relative(world.centre, world.centre[:, :, None])
-        closest = closest2(c_dist2, self._off_diagonal)
-        v, omega = robot_command(model, u, world.centre, head, c_diff, c_dist2, True, self.avoid_collisions, closest)
+        v, omega, closest = robot_command(model, u, world.centre, head, None, self._sensed, self.avoid_collisions)
         if self.record:
             self._record_commands(live, v, omega)
         # The world's part: move, and keep the safety record.

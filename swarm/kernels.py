@@ -58,138 +58,132 @@ def _cmul(ar: float, ai: float, br: float, bi: float) -> tuple[float, float]:
 
 @njit(cache=True)
 def unicycle_speeds(
-    u: np.ndarray,
-    centre: np.ndarray,
-    head: np.ndarray,
-    diff: np.ndarray,
-    dist2: np.ndarray,
-    sensed: np.ndarray,
-    closest2: np.ndarray,
-    p: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+    u: np.ndarray, centre: np.ndarray, head: np.ndarray, seen: np.ndarray, sensed: np.ndarray, p: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unicycle speeds ``(v, ω)`` ``(B, R)`` of robots from their single-integrator commands ``u`` ``(B, R)``.
 
-    Per robot: the command saturated to the robot's speed; if collision avoidance is on and the team has a pair
-    within the binding distance or a robot near a wall, steered around the sensed robots and along the walls
+    Per robot: the command saturated to the robot's speed; if collision avoidance is on and the team has a sensed
+    pair within the binding distance or a robot near a wall, steered around the sensed robots and along the walls
     (:mod:`swarm.barrier`'s stage 1) and its forward speed clipped to the safe interval (stage 2); mapped through
-    the near-identity map; limited at the wheels. ``centre``/``head`` ``(B, R)``; ``diff``/``dist2``/``sensed``
-    ``(B, S, R)`` relate each robot ``i`` (axis 2) to the ``S`` centres it may sense (axis 1; its own slot has
-    ``dist2`` 0); ``closest2`` ``(B,)`` each team's smallest squared pair distance; ``p`` the parameters.
+    the near-identity map; limited at the wheels. ``centre``/``head`` ``(B, R)`` the robots'; ``seen`` ``(B, S)``
+    the centres they may sense (a robot's own among them is ignored: it is at distance 0), ``sensed`` ``(B, S, R)``
+    which of those robot ``i`` senses; ``p`` the parameters. Also returns each team's smallest squared distance of
+    a sensed pair ``(B,)`` (inf: none).
     """
-    teams, sources, rows = diff.shape
+    teams, sources, rows = sensed.shape
     vmax, ahead, axle, rim = p[MAX_SPEED], p[PROJECTION], p[AXLE], p[RIM]
-    x_lo, y_lo, x_hi, y_hi = p[WALL_X_LO], p[WALL_Y_LO], p[WALL_X_HI], p[WALL_Y_HI]
-    gain, safety2, wall_gain = p[GAIN], p[SAFETY2], p[WALL_GAIN]
     passes, avoid = int(p[PASSES]), p[AVOID] > 0.0
-    v, omega = np.empty((teams, rows)), np.empty((teams, rows))
+    v, omega, closest2 = np.empty((teams, rows)), np.empty((teams, rows)), np.empty(teams)
     ur, ui = np.empty(rows), np.empty(rows)
-    inv = np.zeros((sources, rows))  # 1/‖c_i - c_j‖ for each sensed pair within range, else 0
+    # Each team's pairs in turn: c_j - c_i and its squared length, j on axis 0 (the sensed), i on axis 1.
+    dx, dy, d2 = np.empty((sources, rows)), np.empty((sources, rows)), np.empty((sources, rows))
+    inv = np.zeros((sources, rows))  # 1/‖c_j - c_i‖ for each sensed pair within range, else 0
     for b in range(teams):
+        nearest = math.inf
+        for j in range(sources):
+            for i in range(rows):
+                dx[j, i], dy[j, i] = seen[b, j].real - centre[b, i].real, seen[b, j].imag - centre[b, i].imag
+                d2[j, i] = dx[j, i] * dx[j, i] + dy[j, i] * dy[j, i]
+                if sensed[b, j, i] and d2[j, i] > 0.0:
+                    nearest = min(nearest, d2[j, i])
+        closest2[b] = nearest
         # Constraints too far to bind change nothing (bit for bit: they add zeros and clip nothing), so a team with
         # no pair within the binding distance skips the pairs, and one with no robot near a wall too skips both.
-        pairs = closest2[b] < p[BINDING2]
+        pairs = nearest < p[BINDING2]
         need = avoid and pairs
         for i in range(rows):
             a, c = u[b, i].real, u[b, i].imag
-            scale = min(1.0, vmax / max(math.hypot(a, c), 1e-300))
-            ur[i], ui[i] = _cmul(a, c, scale, 0.0)
+            scale = min(1.0, vmax / max(math.sqrt(a * a + c * c), 1e-300))
+            ur[i], ui[i] = a * scale, c * scale
             # Near a wall: outside the arena shrunk by the robot's radius and the distance a wall's push may take.
             off_x = abs(centre[b, i].real - p[MIDDLE_X]) - p[NEAR_X]
             off_y = abs(centre[b, i].imag - p[MIDDLE_Y]) - p[NEAR_Y]
             need = need or (avoid and (off_x > 0.0 or off_y > 0.0))
         if need:
-            _steer(b, ur, ui, centre, diff, dist2, sensed, inv, pairs, p, passes)
+            if pairs:
+                for j in range(sources):
+                    for i in range(rows):
+                        near = sensed[b, j, i] and d2[j, i] > 0.0 and d2[j, i] < p[RANGE2]
+                        inv[j, i] = 1.0 / math.sqrt(d2[j, i]) if near else 0.0
+            _steer(ur, ui, centre[b], dx, dy, d2, inv, pairs, p, passes)
         for i in range(rows):
             hr, hi = head[b, i].real, head[b, i].imag
             forward, side = _cmul(hr, -hi, ur[i], ui[i])  # conj(e^{iψ})·u = v + i·l·ω
             omega[b, i] = side / ahead
             if need:
-                lo, hi_ = _safe_speeds(
-                    b, i, centre, head, diff, dist2, inv, pairs, x_lo, y_lo, x_hi, y_hi, gain, safety2, wall_gain
-                )
-                forward = min(max(forward, lo), hi_)
+                lo, high = _safe_speeds(i, centre[b, i], hr, hi, dx, dy, d2, inv, pairs, p)
+                forward = min(max(forward, lo), high)
             # The wheels: each clipped to its rim speed, which moves v toward 0, never past it.
             spin = (0.5 * axle) * omega[b, i]
             left = min(max(forward - spin, -rim), rim)
             right = min(max(forward + spin, -rim), rim)
             v[b, i] = 0.5 * (left + right)
             omega[b, i] = (right - left) / axle
-    return v, omega
+    return v, omega, closest2
 
 
 @njit(cache=True)
 def _steer(
-    b: int,
     ur: np.ndarray,
     ui: np.ndarray,
     centre: np.ndarray,
-    diff: np.ndarray,
-    dist2: np.ndarray,
-    sensed: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    d2: np.ndarray,
     inv: np.ndarray,
     pairs: bool,
     p: np.ndarray,
     passes: int,
 ) -> None:
-    """Team ``b``'s commands ``(ur, ui)`` moved toward the barrier QP's solution, in place (stage 1); fills ``inv``.
+    """A team's commands ``(ur, ui)`` moved toward the barrier QP's solution, in place (stage 1).
 
     Each pass removes, at once, the part of each command that breaks a pairwise constraint and turns as much of it
     to the right, then the part that runs into a wall, so that a robot pressed against a wall slides along it.
     """
-    _, sources, rows = diff.shape
-    gain, safety2, wall_gain, range2 = p[GAIN], p[SAFETY2], p[WALL_GAIN], p[RANGE2]
-    if pairs:
-        for j in range(sources):
-            for i in range(rows):
-                d2 = dist2[b, j, i]
-                inv[j, i] = 1.0 / math.sqrt(d2) if (d2 > 0.0 and d2 < range2 and sensed[b, j, i]) else 0.0
+    sources, rows = d2.shape
+    gain, safety2, wall_gain = p[GAIN], p[SAFETY2], p[WALL_GAIN]
     turn_r, turn_i = -1.0, p[RIGHT_HAND]  # -(1 - i·right_hand): veer right, so robots meeting head-on pass
     for _ in range(passes):
         for i in range(rows):
             if pairs:
                 # With n = -diff/‖diff‖: n·u ≥ c  ⇔  (g + diff·u)/‖diff‖ ≤ 0, g = -γ h / 4.
-                acc_r, acc_i = 0.0, 0.0
+                acc_x, acc_y = 0.0, 0.0
                 for j in range(sources):
-                    dr, di = diff[b, j, i].real, diff[b, j, i].imag
-                    slack = (-0.25 * gain) * (dist2[b, j, i] - safety2)
-                    short = max(slack + (dr * ur[i] + di * ui[i]), 0.0) * (inv[j, i] * inv[j, i])
-                    acc_r += short * dr
-                    acc_i += short * di
-                tr, ti = _cmul(turn_r, turn_i, acc_r, acc_i)
-                ur[i] += tr
-                ui[i] += ti
+                    if inv[j, i] > 0.0:
+                        slack = (-0.25 * gain) * (d2[j, i] - safety2)
+                        short = max(slack + (dx[j, i] * ur[i] + dy[j, i] * ui[i]), 0.0) * (inv[j, i] * inv[j, i])
+                        acc_x += short * dx[j, i]
+                        acc_y += short * dy[j, i]
+                turned_x, turned_y = _cmul(turn_r, turn_i, acc_x, acc_y)
+                ur[i] += turned_x
+                ui[i] += turned_y
             # Per axis: -γ_w·(c - lo) ≤ u ≤ γ_w·(hi - c).
-            cr, ci = centre[b, i].real, centre[b, i].imag
-            ur[i] = min(max(ur[i], -wall_gain * (cr - p[WALL_X_LO])), wall_gain * (p[WALL_X_HI] - cr))
-            ui[i] = min(max(ui[i], -wall_gain * (ci - p[WALL_Y_LO])), wall_gain * (p[WALL_Y_HI] - ci))
+            cx, cy = centre[i].real, centre[i].imag
+            ur[i] = min(max(ur[i], -wall_gain * (cx - p[WALL_X_LO])), wall_gain * (p[WALL_X_HI] - cx))
+            ui[i] = min(max(ui[i], -wall_gain * (cy - p[WALL_Y_LO])), wall_gain * (p[WALL_Y_HI] - cy))
 
 
 @njit(cache=True)
 def _safe_speeds(
-    b: int,
     i: int,
-    centre: np.ndarray,
-    head: np.ndarray,
-    diff: np.ndarray,
-    dist2: np.ndarray,
+    centre: complex,
+    hr: float,
+    hi: float,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    d2: np.ndarray,
     inv: np.ndarray,
     pairs: bool,
-    x_lo: float,
-    y_lo: float,
-    x_hi: float,
-    y_hi: float,
-    gain: float,
-    safety2: float,
-    wall_gain: float,
+    p: np.ndarray,
 ) -> tuple[float, float]:
-    """The interval of forward speeds that keeps robot ``i`` of team ``b`` safe (stage 2): from the walls (the one
-    ahead caps v, the one behind bounds it below) and from the sensed robots (``inv`` > 0)."""
-    cr, ci = centre[b, i].real, centre[b, i].imag
-    hr, hi = head[b, i].real, head[b, i].imag
+    """The interval of forward speeds that keeps robot ``i`` (its centre, its heading ``hr + i·hi``) safe (stage 2):
+    from the walls (the one ahead caps v, the one behind bounds it below) and from the sensed robots (``inv`` > 0)."""
+    gain, safety2, wall_gain = p[GAIN], p[SAFETY2], p[WALL_GAIN]
+    cx, cy = centre.real, centre.imag
     # A centre at or past its margin counts as clearance 0⁺: v may not close it, and is never pushed. A heading
     # square to an axis meets neither of its walls: dividing by ~0 gives ~∞.
-    ahead_x, ahead_y = max(x_hi - cr, 0.0), max(y_hi - ci, 0.0)
-    behind_x, behind_y = max(cr - x_lo, 0.0), max(ci - y_lo, 0.0)
+    ahead_x, ahead_y = max(p[WALL_X_HI] - cx, 0.0), max(p[WALL_Y_HI] - cy, 0.0)
+    behind_x, behind_y = max(cx - p[WALL_X_LO], 0.0), max(cy - p[WALL_Y_LO], 0.0)
     rate_x, rate_y = wall_gain / max(abs(hr), 1e-300), wall_gain / max(abs(hi), 1e-300)
     lo = max(-rate_x * (behind_x if hr > 0.0 else ahead_x), -rate_y * (behind_y if hi > 0.0 else ahead_y))
     high = min(rate_x * (ahead_x if hr > 0.0 else behind_x), rate_y * (ahead_y if hi > 0.0 else behind_y))
@@ -197,14 +191,11 @@ def _safe_speeds(
         # Pairs: a·v ≥ b with a = 2 (c_i - c_j)·e^{iψ} and b = -γ h / 2 ≤ 0 (h ≥ 0 while safe). With t = a / |b|,
         # a > 0 bounds v below by -1/t and a < 0 above by 1/|t|: the tightest come from the largest and smallest t.
         # (A pair at or inside the safety distance counts as h = 0⁺: v may not close it at all.)
-        t_max, t_min = -math.inf, math.inf
-        for j in range(diff.shape[1]):
+        t_max, t_min = 0.0, 0.0  # (a robot's own slot, and any pair that does not count)
+        for j in range(d2.shape[0]):
             if inv[j, i] > 0.0:
-                d = diff[b, j, i]
-                t = (d.real * hr + d.imag * hi) * ((-4.0 / gain) / max(dist2[b, j, i] - safety2, 1e-300))
-            else:
-                t = 0.0
-            t_max, t_min = max(t_max, t), min(t_min, t)
+                t = (dx[j, i] * hr + dy[j, i] * hi) * ((-4.0 / gain) / max(d2[j, i] - safety2, 1e-300))
+                t_max, t_min = max(t_max, t), min(t_min, t)
         lo = max(lo, -1.0 / max(t_max, 1e-300))
         high = min(high, 1.0 / max(-t_min, 1e-300))
     return lo, high
@@ -317,11 +308,175 @@ def _cycle_gap(rel_from: complex, rel_to: complex) -> float:
     return gap + 2.0 * math.pi if gap < 0.0 else gap
 
 
+@njit(cache=True, inline="always")
+def _unicycle(centre: complex, psi: float, head: complex, v: float, omega: float, dt: float) -> tuple[complex, float]:
+    """One forward-Euler step of the unicycle: the centre moves ``dt·v`` along its heading ``e^{iψ}``, the heading
+    turns ``dt·ω`` (wrapped to (-π, π])."""
+    step = dt * v
+    turned = math.pi - (math.pi - (psi + dt * omega)) % (2.0 * math.pi)
+    return complex(centre.real + step * head.real, centre.imag + step * head.imag), turned
+
+
+@njit(cache=True)
+def unicycle_steps(
+    centre: np.ndarray, psi: np.ndarray, head: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_unicycle` of every robot ``(B, N)``: new centres and headings."""
+    moved, turned = np.empty_like(centre), np.empty_like(psi)
+    for b in range(centre.shape[0]):
+        for i in range(centre.shape[1]):
+            moved[b, i], turned[b, i] = _unicycle(centre[b, i], psi[b, i], head[b, i], v[b, i], omega[b, i], dt)
+    return moved, turned
+
+
+@njit(cache=True)
+def move_bodies(
+    centre: np.ndarray,
+    psi: np.ndarray,
+    head: np.ndarray,
+    v: np.ndarray,
+    omega: np.ndarray,
+    closest2: np.ndarray,
+    live: np.ndarray,
+    p: np.ndarray,
+    wall_contacts: np.ndarray,
+    pair_contacts: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The world's physics for one tick of the ``live`` teams (the others stay where they are): each robot moves
+    by :func:`_unicycle`; a centre that would leave the arena (less the robot's radius) stops at the wall it
+    crosses; robots whose step brings their bodies into contact (centres closer than a diameter, and closing) stay
+    where they were (again, until no step does: one stopped robot may stop the next). Counts each in
+    ``wall_contacts`` ``(B,)`` and ``pair_contacts`` ``(B, N, N)``, in place.
+
+    ``closest2`` ``(B,)`` each team's smallest squared centre distance before the step (pairs cannot touch if it is
+    past ``p[3]``). ``p``: ``[dt, half axle, rim speed limit, near², contact², x_lo, y_lo, x_hi, y_hi]``. Returns the
+    new centres and headings and, per team, whether a wheel was asked past its rim speed.
+    """
+    teams, n = centre.shape
+    dt, half_axle, rim_limit, near2, contact2 = p[0], p[1], p[2], p[3], p[4]
+    x_lo, y_lo, x_hi, y_hi = p[5], p[6], p[7], p[8]
+    moved, turned = centre.copy(), psi.copy()
+    over = np.zeros(teams, dtype=np.bool_)
+    stopped = np.zeros(n, dtype=np.bool_)
+    stop = np.zeros(n, dtype=np.bool_)
+    for b in range(teams):
+        if not live[b]:
+            continue
+        for i in range(n):
+            # The faster wheel turns at (|v| + |ω|·L/2)/R.
+            over[b] = over[b] or abs(v[b, i]) + half_axle * abs(omega[b, i]) > rim_limit
+            c, turned[b, i] = _unicycle(centre[b, i], psi[b, i], head[b, i], v[b, i], omega[b, i], dt)
+            cx, cy = c.real, c.imag
+            if cx < x_lo or cx > x_hi or cy < y_lo or cy > y_hi:
+                wall_contacts[b] += 1
+                c = complex(min(max(cx, x_lo), x_hi), min(max(cy, y_lo), y_hi))
+            moved[b, i] = c
+        if closest2[b] >= near2:
+            continue
+        stopped[:] = False
+        for _ in range(n):
+            stop[:] = False
+            touching = False
+            for i in range(n):
+                for j in range(n):
+                    if j == i or (stopped[i] and stopped[j]):  # a pair both stopped cannot close
+                        continue
+                    d = moved[b, j] - moved[b, i]
+                    w = centre[b, j] - centre[b, i]
+                    now2, was2 = d.real * d.real + d.imag * d.imag, w.real * w.real + w.imag * w.imag
+                    if now2 < contact2 and now2 < was2:
+                        pair_contacts[b, j, i] += 1
+                        touching = True
+                        stop[i] = stop[i] or not stopped[i]
+            if not touching:
+                break
+            for i in range(n):
+                if stop[i]:
+                    stopped[i] = True
+                    moved[b, i] = centre[b, i]
+    return moved, turned, over
+
+
+@njit(cache=True, inline="always")
+def _equilibrium(x: np.ndarray, b: int, led: bool, follows: bool, phi: complex, leader: int) -> complex:
+    """Where team ``b``'s centroid settles under its behavior: an unled formation keeps its centroid, cyclic
+    pursuit centres on φ, a led one brings its leader (column ``leader``) to φ with the team at its current offset
+    from the leader."""
+    n = x.shape[1]
+    total = 0j
+    for i in range(n):
+        total += x[b, i]
+    mean = complex(total.real / n, total.imag / n)
+    if not follows:
+        return mean
+    if led:
+        return complex(phi.real + (mean.real - x[b, leader].real), phi.imag + (mean.imag - x[b, leader].imag))
+    return phi
+
+
+@njit(cache=True)
+def equilibria(
+    x: np.ndarray, behavior: np.ndarray, phi: np.ndarray, leader: np.ndarray, led: np.ndarray, follows: np.ndarray
+) -> np.ndarray:
+    """:func:`_equilibrium` of every team ``(B,)`` (``led``/``follows`` per behavior)."""
+    out = np.empty(x.shape[0], dtype=np.complex128)
+    for b in range(x.shape[0]):
+        m = behavior[b]
+        out[b] = _equilibrium(x, b, led[m], follows[m], phi[b], leader[b])
+    return out
+
+
+@njit(cache=True)
+def tuning_steps(
+    x: np.ndarray,
+    behavior: np.ndarray,
+    theta: np.ndarray,
+    phi: np.ndarray,
+    leader: np.ndarray,
+    tuned: np.ndarray,
+    target: np.ndarray,
+    weights: np.ndarray,
+    library: np.ndarray,
+    box: np.ndarray,
+    step: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One projected gradient step of length ``step`` on the tuning cost
+    ``C = ½ w_c ‖c_eq(θ, φ) + offset - centroid‖² + ½ w_s (s·θ - spread)² + ½ w_θ (θ - θ_min)²`` of each ``tuned``
+    team (the others keep theirs): ``θ`` clipped to the behavior's ``[θ_min, θ_max]``, ``φ`` to the box.
+
+    ``target`` ``(3, B)`` complex: the centroid, offset and spread asked of each team; ``weights`` ``(3, B)``:
+    ``w_c``, ``w_s``, ``w_θ``; ``library`` ``(5, M)`` per behavior: led, follows φ, spread rate ``s``, θ_min,
+    θ_max; ``box`` ``[x_lo, y_lo, x_hi, y_hi]`` of φ.
+    """
+    theta_next, phi_next = theta.copy(), phi.copy()
+    for b in range(x.shape[0]):
+        if not tuned[b]:
+            continue
+        m = behavior[b]
+        led, follows, rate, lo, hi = (
+            library[0, m] > 0.0,
+            library[1, m] > 0.0,
+            library[2, m],
+            library[3, m],
+            library[4, m],
+        )
+        d_theta = weights[1, b] * rate * (rate * theta[b] - target[2, b].real) + weights[2, b] * (theta[b] - lo)
+        theta_next[b] = min(max(theta[b] - step * d_theta, lo), hi)
+        if follows:  # ∂C/∂φ = w_c · miss (the equilibrium moves with φ one for one)
+            miss = _equilibrium(x, b, led, follows, phi[b], leader[b]) + target[1, b] - target[0, b]
+            moved_x = phi[b].real - step * (weights[0, b] * miss.real)
+            moved_y = phi[b].imag - step * (weights[0, b] * miss.imag)
+            phi_next[b] = complex(min(max(moved_x, box[0]), box[2]), min(max(moved_y, box[1]), box[3]))
+        else:
+            phi_next[b] = complex(min(max(phi[b].real, box[0]), box[2]), min(max(phi[b].imag, box[1]), box[3]))
+    return theta_next, phi_next
+
+
 def warm() -> None:
     """Compile every kernel for the argument types the laws' wrappers pass, or load it from the cache: about 0.6 s
-    of CPU (numba's own start) when cached, ~4 s when not. A robot process calls this before it joins, so that its
-    first tick is not late by it; the launcher before it starts any, so that they load what it compiled instead of
-    each compiling it at once."""
+    of CPU (numba's own start) when cached, ~4 s when not. A robot or world process calls this before it joins, so
+    that its first tick is not late by it; the launcher before it starts any, so that they load what it compiled
+    instead of each compiling it at once."""
     teams, robots = 1, 2
     x = np.array([[0j, 1 + 0j]])
     index = np.arange(robots, dtype=np.int64)
@@ -342,6 +497,13 @@ def warm() -> None:
         index,
         np.zeros(3),
     )
-    pairs = np.zeros((teams, robots, robots), dtype=complex)
-    sensed = np.ones(square.shape, dtype=bool)
-    unicycle_speeds(x, x, x + 1.0, pairs, square, sensed, np.ones(teams), np.ones(PARAMETERS))
+    unicycle_speeds(x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), np.ones(PARAMETERS))
+    psi, live = np.zeros((teams, robots)), np.ones(teams, dtype=bool)
+    unicycle_steps(x, psi, x + 1.0, psi, psi, 0.1)
+    counts = np.zeros((teams, robots, robots), dtype=np.int64)
+    move_bodies(x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(9), np.zeros(teams, dtype=np.int64), counts)
+    behavior = np.zeros(teams, dtype=np.int64)
+    table = np.ones((5, 1))
+    equilibria(x, behavior, x[0], behavior, live, live)
+    aims, weights = np.zeros((3, teams), dtype=complex), np.ones((3, teams))
+    tuning_steps(x, behavior, psi[:, 0].copy(), x[:, 0].copy(), behavior, live, aims, weights, table, np.ones(4), 0.1)

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm import kernels
 from swarm.behaviors import Library, equilibrium_centroid
 from swarm.config import Table, section_spec
 from swarm.missions import TuningTarget
-from swarm.robot import clip_box
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ def tuning_cost(
 ) -> np.ndarray:
     """The mission's tuning cost ``C_t`` at ``(θ, φ)`` for each episode (see :class:`TuningTarget`); ``leader``
     ``(B,)`` is the column of ``x`` that leads a led behavior."""
-    centroid, _ = equilibrium_centroid(library, behavior, x, phi, leader)
+    centroid = equilibrium_centroid(library, behavior, x, phi, leader)
     miss = centroid + target.offset - target.centroid
     spread = library.spreads[behavior] * theta - target.spread
     return 0.5 * (
@@ -103,34 +103,6 @@ def tuning_cost(
         + target.spread_weight * spread**2
         + target.theta_weight * (theta - library.theta_lo[behavior]) ** 2
     )
-
-
-def tuning_gradient(
-    library: Library,
-    behavior: np.ndarray,
-    theta: np.ndarray,
-    phi: np.ndarray,
-    x: np.ndarray,
-    leader: np.ndarray,
-    target: TuningTarget,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic ``(∂C/∂θ, ∂C/∂φ)`` of :func:`tuning_cost`."""
-    centroid, follows = equilibrium_centroid(library, behavior, x, phi, leader)
-    miss = centroid + target.offset - target.centroid
-    spread_rate = library.spreads[behavior]
-    d_theta = target.spread_weight * spread_rate * (spread_rate * theta - target.spread) + target.theta_weight * (
-        theta - library.theta_lo[behavior]
-    )
-    d_phi = np.where(follows, target.centroid_weight * miss, 0.0)
-    return d_theta, d_phi
-
-
-def project(
-    library: Library, behavior: np.ndarray, theta: np.ndarray, phi: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Projection onto each behavior's Θ × Φ (a box, so a clip)."""
-    lo, hi = library.theta_lo[behavior], library.theta_hi[behavior]
-    return np.minimum(np.maximum(theta, lo), hi), clip_box(phi, library.phi_lo, library.phi_hi)
 
 
 def tuning_step(
@@ -142,7 +114,24 @@ def tuning_step(
     leader: np.ndarray,
     target: TuningTarget,
     step: float,
+    tuned: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One projected gradient step of length ``step`` (= rate × dt) on ``C_t``."""
-    d_theta, d_phi = tuning_gradient(library, behavior, theta, phi, x, leader, target)
-    return project(library, behavior, theta - step * d_theta, phi - step * d_phi)
+    """One projected gradient step of length ``step`` (= rate × dt) on ``C_t`` for the ``tuned`` teams (None: all),
+    with the analytic gradient, onto each behavior's Θ × Φ (a box, so a clip): :func:`swarm.kernels.tuning_steps`."""
+    batch = x.shape[0]
+    aims, weights = np.empty((3, batch), dtype=complex), np.empty((3, batch))  # filled row by row: a scalar spreads
+    aims[0], aims[1], aims[2] = target.centroid, target.offset, target.spread
+    weights[0], weights[1], weights[2] = target.centroid_weight, target.spread_weight, target.theta_weight
+    return kernels.tuning_steps(
+        np.ascontiguousarray(x, dtype=complex),
+        np.ascontiguousarray(behavior, dtype=np.int64),
+        np.ascontiguousarray(theta, dtype=float),
+        np.ascontiguousarray(phi, dtype=complex),
+        np.ascontiguousarray(leader, dtype=np.int64),
+        np.ones(batch, dtype=bool) if tuned is None else np.ascontiguousarray(tuned, dtype=bool),
+        aims,
+        weights,
+        library.tuning_table,
+        library.phi_box,
+        step,
+    )

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from swarm import kernels
-from swarm.barrier import BarrierSpec, binding_distance, relative
+from swarm.barrier import BarrierSpec, binding_distance
 from swarm.behaviors import Library, TeamGraph, build_library
 from swarm.config import Table
 from swarm.learning import LearningSpec
@@ -192,32 +192,26 @@ def robot_command(
     u: np.ndarray,
     centre: np.ndarray,
     head: np.ndarray,
-    diff: np.ndarray,
-    dist2: np.ndarray,
-    sensed: np.ndarray | bool,
+    seen: np.ndarray | None = None,
+    sensed: np.ndarray | None = None,
     avoid_collisions: bool = True,
-    closest2: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Unicycle speeds ``(v, ω)`` ``(B, R)`` of robots given their commands ``u`` ``(B, R)``.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unicycle speeds ``(v, ω)`` ``(B, R)`` of robots given their commands ``u`` ``(B, R)``, and each team's
+    smallest squared distance of a sensed pair ``(B,)``.
 
     The command is saturated to the robot's speed, steered around the sensed robots, mapped through the
     near-identity map, clipped to the barrier's safe speeds, and limited at the wheels
-    (:func:`swarm.kernels.unicycle_speeds`). ``diff``/``dist2`` ``(B, S, R)`` relate each robot's centre to the ``S``
-    sensed centres; ``sensed`` masks which of those are real (True: all); ``closest2`` ``(B,)``, if known, is each
-    team's smallest pair distance squared (of the ``dist2``).
+    (:func:`swarm.kernels.unicycle_speeds`). ``seen`` ``(B, S)`` the centres the robots may sense (None: their
+    team's, ``centre`` itself); ``sensed`` ``(B, S, R)`` which of them robot ``i`` senses (None: all).
     """
-    teams = u.shape[0]
-    if closest2 is None:
-        closest2 = np.min(np.where(dist2 > 0.0, dist2, np.inf), axis=(-1, -2)) if dist2.size else np.full(teams, np.inf)
-    mask = np.ones(diff.shape, dtype=bool) if sensed is True else np.ascontiguousarray(sensed, dtype=bool)
+    seen = centre if seen is None else seen
+    mask = np.ones((*seen.shape, u.shape[-1]), dtype=bool) if sensed is None else sensed
     return kernels.unicycle_speeds(
         np.ascontiguousarray(u, dtype=complex),
         np.ascontiguousarray(centre, dtype=complex),
         np.ascontiguousarray(head, dtype=complex),
-        np.ascontiguousarray(diff, dtype=complex),
-        np.ascontiguousarray(dist2, dtype=float),
-        mask,
-        np.ascontiguousarray(np.broadcast_to(closest2, (teams,)), dtype=float),
+        np.ascontiguousarray(seen, dtype=complex),
+        np.ascontiguousarray(mask, dtype=bool),
         model.speed_parameters(avoid_collisions),
     )
 
@@ -319,10 +313,8 @@ def robots_speeds(
     ``sensed`` ``(N, K)`` which of them it senses.
     """
     # Each robot a team of its own, one row against the centres it senses: what it would compute alone.
-    d, d2 = relative(centre[:, None], seen.T[:, :, None])
-    closest2 = np.min(np.where(sensed.T, d2[:, :, 0], np.inf), axis=1)
-    v, omega = robot_command(
-        model, u[:, None], centre[:, None], head[:, None], d, d2, sensed.T[:, :, None], avoid_collisions, closest2
+    v, omega, _ = robot_command(
+        model, u[:, None], centre[:, None], head[:, None], seen.T, sensed.T[:, :, None], avoid_collisions
     )
     return v[:, 0], omega[:, 0]
 

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm import kernels
 from swarm.barrier import min_separation, relative
 from swarm.missions import Env, env_row, sample_team
 from swarm.model import Model
-from swarm.robot import control_points, heading, to_xy, unicycle_step
+from swarm.robot import control_points, heading, to_xy
 
 
 class World:
@@ -49,7 +50,20 @@ class World:
         self._contact2 = robot.diameter**2  # centres closer than this: the bodies touch
         # Two centres close by at most twice the rim speed times a step: pairs farther than this cannot touch.
         self._near2 = (robot.diameter + 2.0 * robot.rim_speed * model.dt * (1.0 + 1e-9)) ** 2
-        self._lo, self._hi = model.arena.shrunk(robot.radius)  # where a centre can be
+        lo, hi = model.arena.shrunk(robot.radius)  # where a centre can be
+        self._physics = np.array(
+            [
+                model.dt,
+                self._half_axle,
+                self._rim_limit,
+                self._near2,
+                self._contact2,
+                lo.real,
+                lo.imag,
+                hi.real,
+                hi.imag,
+            ]
+        )  # what swarm.kernels.move_bodies reads
         self._eye = np.eye(n, dtype=bool)
 
     def reset(self, b: int, rng: np.random.Generator) -> None:
@@ -96,15 +110,13 @@ class World:
         ``e^{iψ}`` and control points.
         """
         ahead = self.model.robot.projection_distance
-        # The faster wheel turns at (|v| + |ω|·L/2)/R.
-        over = np.maximum.reduce(np.abs(v) + self._half_axle * np.abs(omega), axis=-1) > self._rim_limit
-        centre, psi = unicycle_step(self.centre, self.psi, head, v, omega, self.model.dt)
-        centre = self._stop_at_contacts(self.centre, self._stop_at_walls(centre), closest2)
+        centre, psi, over = kernels.move_bodies(
+            self.centre, self.psi, head, v, omega, closest2, live, self._physics, self.wall_contacts, self.pair_contacts
+        )
         head_next = heading(psi)
         x_next = control_points(centre, head_next, ahead)
         if everyone:
             self.model.mission.step_env(self.env, x, x_next, self.step)
-            self.centre, self.psi = centre, psi
         else:
             # The teams not running keep their environment as it is (a target does not drift, a box is not pushed,
             # while a team waits for a decision): a mission's step changes only its per-team entries, shape (B,).
@@ -113,12 +125,10 @@ class World:
             for key, value in before.items():
                 self.env[key] = np.where(live, self.env[key], value)
             closest2 = np.where(live, closest2, np.inf)
-            over &= live
             keep = live[:, None]
-            self.centre = np.where(keep, centre, self.centre)
-            self.psi = np.where(keep, psi, self.psi)
             head_next = np.where(keep, head_next, head)
             x_next = np.where(keep, x_next, x)
+        self.centre, self.psi = centre, psi
         self.min_sep2 = np.minimum(self.min_sep2, closest2)
         breached = closest2 < self._safety2
         if breached.any():  # rare: which pairs
@@ -129,40 +139,6 @@ class World:
         self.breaches += over
         self.step += live
         return head_next, x_next
-
-    def _stop_at_walls(self, centre: np.ndarray) -> np.ndarray:
-        """``centre`` with every centre outside the arena (less the radius) stopped at the wall it crossed."""
-        lo, hi = self._lo, self._hi
-        out = (centre.real < lo.real) | (centre.real > hi.real) | (centre.imag < lo.imag) | (centre.imag > hi.imag)
-        if not out.any():
-            return centre
-        self.wall_contacts += out.sum(axis=-1)
-        inside = np.clip(centre.real, lo.real, hi.real) + 1j * np.clip(centre.imag, lo.imag, hi.imag)
-        return np.where(out, inside, centre)
-
-    def _stop_at_contacts(self, before: np.ndarray, after: np.ndarray, closest2: np.ndarray) -> np.ndarray:
-        """``after`` with the robots whose step brings their body into contact with another's kept where they were
-        ``before`` (again, until no step does: one stopped robot may stop the next)."""
-        near = closest2 < self._near2
-        if not near.any():
-            return after
-        rows = np.flatnonzero(near)
-        was, now = before[rows], after[rows].copy()
-        _, dist2_was = relative(was, was[:, :, None])
-        stopped = np.zeros(now.shape, dtype=bool)
-        for _ in range(now.shape[-1]):
-            _, dist2 = relative(now, now[:, :, None])
-            closing = (dist2 < self._contact2) & (dist2 < dist2_was) & ~self._eye
-            touching = closing & ~(stopped[:, :, None] & stopped[:, None, :])  # a pair both stopped cannot close
-            if not touching.any():
-                break
-            self.pair_contacts[rows] += touching
-            stop = touching.any(axis=-2) & ~stopped
-            stopped |= stop
-            now = np.where(stop, was, now)
-        out = after.copy()
-        out[rows] = now
-        return out
 
     def contacts(self, b: int) -> int:
         """Team ``b``'s contacts so far: steps a pair of robots was stopped at contact, and robot-steps stopped at a

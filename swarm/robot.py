@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm import kernels
 from swarm.config import Table, section_spec
 from swarm.errors import SwarmError
 
@@ -121,13 +122,8 @@ def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np
     return (v - spin) / robot.wheel_radius, (v + spin) / robot.wheel_radius
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped to (-π, π]."""
-    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
-
-
 def unicycle_step(
     centre: np.ndarray, psi: np.ndarray, head: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """One forward-Euler step of the unicycle: new centres and headings (wrapped to (-π, π])."""
-    return centre + (dt * v) * head, wrap_angle(psi + dt * omega)
+    return kernels.unicycle_steps(centre, psi, head, v, omega, dt)

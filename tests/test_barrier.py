@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import make_model
-from swarm.barrier import min_separation, relative
+from swarm.barrier import min_separation
 from swarm.engine import EVAL_STREAM, Engine, Job, episode_seed
 from swarm.model import robot_command
 from swarm.policies import RandomPolicy
@@ -19,8 +19,7 @@ def _drive(model, centre, psi, targets_of, steps):
         head = heading(psi)
         x = centre + model.robot.projection_distance * head
         u = 2.0 * (targets_of(k) - x)  # straight at the target, through whoever is in the way
-        diff, dist2 = relative(centre, centre[:, :, None])
-        v, omega = robot_command(model, u, centre, head, diff, dist2, True)
+        v, omega, _ = robot_command(model, u, centre, head)
         left, right = wheel_speeds(v, omega, model.robot)
         assert np.max(np.abs(left)) <= model.robot.max_wheel_speed * (1 + 1e-12)
         assert np.max(np.abs(right)) <= model.robot.max_wheel_speed * (1 + 1e-12)
@@ -77,8 +76,7 @@ def test_one_step_keeps_each_pair_barrier_above_its_decay():
     psi = rng.uniform(-np.pi, np.pi, (batch, 2))
     u = rng.normal(0, 0.3, (batch, 2)) + 1j * rng.normal(0, 0.3, (batch, 2))
     head = heading(psi)
-    diff, dist2 = relative(centre, centre[:, :, None])
-    v, omega = robot_command(model, u, centre, head, diff, dist2, True)
+    v, omega, _ = robot_command(model, u, centre, head)
     after, _ = unicycle_step(centre, psi, head, v, omega, model.dt)
     ds2 = model.barrier.safety_distance**2
     h0 = np.abs(centre[:, 0] - centre[:, 1]) ** 2 - ds2
@@ -117,9 +115,8 @@ def test_a_robot_inside_its_inflated_wall_margin_is_never_driven_toward_anyone()
         )
         psi = np.array([[psi0, 0.0]])
         head = heading(psi)
-        diff, dist2 = relative(centre, centre[:, :, None])
         for u in (0j, -0.3 + 0j, 0.3 + 0j, 0.3j, -0.3j):
-            v, _ = robot_command(late, np.array([[u, 0j]]), centre, head, diff, dist2, True)
+            v, _, _ = robot_command(late, np.array([[u, 0j]]), centre, head)
             moved = v[0, 0] * head[0, 0]
             assert moved.imag >= -1e-12, (psi0, u, v)  # not into the wall
             assert moved.real * (centre[0, 1] - centre[0, 0]).real <= 1e-12, (psi0, u, v)  # not toward robot 1

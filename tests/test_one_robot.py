@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from conftest import make_model
-from swarm.barrier import relative
 from swarm.behaviors import BEHAVIORS, EXTRA_BEHAVIORS, start_graph
 from swarm.model import (
     TeamGraphs,
@@ -82,8 +81,7 @@ def test_robot_command_from_what_it_senses_equals_the_engine():
     centre, psi = _teams(model, batch, rng, 0.5)  # crowded: barriers bind
     head = heading(psi)
     u = rng.normal(0, 0.3, (batch, 6)) + 1j * rng.normal(0, 0.3, (batch, 6))
-    diff, dist2 = relative(centre, centre[:, :, None])
-    v, omega = robot_command(model, u, centre, head, diff, dist2, True)
+    v, omega, _ = robot_command(model, u, centre, head)
     sensing2 = model.barrier.sensing_range**2
     for b in range(batch):
         for i in range(6):

@@ -49,8 +49,10 @@ def announced(who: str, options: ZenohOptions, spec: RunSpec, serving: str) -> I
 
 
 def serve_world(options: ZenohOptions, wait: float) -> None:
+    from swarm import kernels
     from swarm.world import WorldProcess
 
+    kernels.warm()  # before it joins: its first tick is not late by numba's start
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)

@@ -297,7 +297,8 @@ def run_swarm(
         participant = Participant(router, keys, plan.robots, "launcher", 0, threading.Event())
         watch = Watch(participant, record, plan.watch_env, sink)
         try:
-            if local:  # robot processes load the laws compiled here, instead of each compiling them at once
+            # The world's and the robots' processes load the laws compiled here, instead of each compiling them at once.
+            if children:
                 from swarm import kernels
 
                 kernels.warm()
