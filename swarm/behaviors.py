@@ -159,11 +159,6 @@ class Library:
             raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(self.names)})")
         return self.names.index(name)
 
-    def cycle_radius(self, theta: np.ndarray, size: int | None = None) -> np.ndarray:
-        """Cyclic-pursuit radius ``r = θ / (2 sin(π/N))`` (θ is the chord) for a cycle of ``size`` robots
-        (default: the team)."""
-        return theta / (2.0 * np.sin(np.pi / (size or self.n)))
-
     def sweep_point(self, step: np.ndarray, dt: float) -> np.ndarray:
         """Where a sweeping behavior's φ is at episode step ``step`` ``(B,)``: along the lanes at the sweep's
         speed from the episode's start, to their end and back."""

@@ -214,7 +214,6 @@ def team_law(
     nxt: np.ndarray,
     theta: np.ndarray,
     phi: np.ndarray,
-    radius: np.ndarray,
     members: np.ndarray,
     gains: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -225,8 +224,8 @@ def team_law(
     θ²d_ji²`` (``adjacency``/``lengths2`` laid out ``[b, j, i]``), share ``⅛ Σ_j w_ij (‖x_j - x_i‖² - θ²d_ji²)``
     (half of each incident edge's energy); plus a leader's goal term ``k_l (φ - x_l)``, energy ``½ k_l ‖x_l - φ‖²``
     (``leader_gain``), and a sweep's pull of the centroid of ``members``, ``k (φ - x̄)``, share ``½ k ‖x̄ - φ‖²``
-    (``centroid_gain``). Cyclic pursuit (``cyclic``) about φ on the cycle ``prev``/``nxt`` at ``radius``
-    ``(B,)``: ``u = k_ρ (r - ρ) ê_ρ + min(ρ, r) [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ``, share
+    (``centroid_gain``). Cyclic pursuit (``cyclic``) about φ on the cycle ``prev``/``nxt`` at the radius
+    :func:`cycle_radius`: ``u = k_ρ (r - ρ) ê_ρ + min(ρ, r) [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ``, share
     ``½(ρ - r)² + ¼ r² [(g_i - 2π/M)² + (g_{i-1} - 2π/M)²]`` with ``M`` the cycle's size; ``gains`` is
     ``[k_ρ, k_ψ, ω₀]``.
     """
@@ -239,7 +238,7 @@ def team_law(
     for b in range(teams):
         p = phi[b]
         if cyclic[b]:
-            r = radius[b]
+            r = cycle_radius(theta[b], members.size)
             for k in range(count):
                 i = rows[k]
                 rel = x[b, i] - p
@@ -295,6 +294,12 @@ def team_law(
             u[b, k] = complex(ur, ui)
             share[b, k] = energy
     return u, share
+
+
+@njit(cache=True)
+def cycle_radius(theta: float, size: int) -> float:
+    """Cyclic pursuit's radius ``r = θ / (2 sin(π/M))`` on a cycle of ``size`` robots (θ is the chord)."""
+    return theta / (2.0 * math.sin(math.pi / size))
 
 
 @njit(cache=True, inline="always")
@@ -493,7 +498,6 @@ def warm() -> None:
         np.tile(index, (teams, 1)),
         np.ones(teams),
         np.zeros(teams, dtype=complex),
-        np.ones(teams),
         index,
         np.zeros(3),
     )

@@ -90,7 +90,6 @@ def team_control(
     n = x.shape[-1]
     picked = np.arange(n)[rows] if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
     spans = np.arange(n) if members is None else np.asarray(members, dtype=np.int64)
-    theta = np.ascontiguousarray(theta, dtype=float)
     return kernels.team_law(
         np.ascontiguousarray(x, dtype=complex),
         np.ascontiguousarray(picked, dtype=np.int64),
@@ -101,9 +100,8 @@ def team_control(
         graph.cyclic,
         graph.prev,
         graph.nxt,
-        theta,
+        np.ascontiguousarray(theta, dtype=float),
         np.ascontiguousarray(phi, dtype=complex),
-        np.ascontiguousarray(library.cycle_radius(theta, spans.size), dtype=float),
         spans,
         library.cyclic_gains,
     )

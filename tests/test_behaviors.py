@@ -7,6 +7,7 @@ import pytest
 
 from conftest import make_model
 from swarm.behaviors import BEHAVIORS, EXTRA_BEHAVIORS, start_graph
+from swarm.kernels import cycle_radius
 from swarm.model import TeamGraphs, team_control
 
 GRADIENT_BEHAVIORS = ("static_formation", "formation_with_leader", "leader_follower", "triangulation_coverage", "sweep")
@@ -78,7 +79,7 @@ def test_energy_shares_sum_to_the_energy(name, rng):
         _, share = _team(model, m, x, theta, phi)(x)
         if name == "cyclic_pursuit":
             graph = start_graph(model.library, m, x, theta, phi)
-            r = model.library.cycle_radius(theta)
+            r = cycle_radius(theta, model.n)
             rho = np.abs(x - phi)
             gap = np.mod(np.angle(x[graph.nxt] - phi) - np.angle(x - phi), 2 * np.pi)
             expected = float(np.sum(0.5 * (rho - r) ** 2 + 0.5 * r**2 * (gap - 2 * np.pi / n) ** 2))
@@ -92,7 +93,7 @@ def test_cyclic_pursuit_energy_is_zero_on_the_rotating_circle():
     model = make_model("convoy")
     m = model.library.index("cyclic_pursuit")
     theta, phi = 0.5, 0.3 + 0.1j
-    r = model.library.cycle_radius(theta)
+    r = cycle_radius(theta, model.n)
     x = phi + r * np.exp(1j * (2 * np.pi * np.arange(model.n) / model.n + 0.4))
     u, share = _team(model, m, x, theta, phi)(x)
     assert share.sum() == pytest.approx(0.0, abs=1e-20)

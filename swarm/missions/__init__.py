@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -207,7 +208,7 @@ def reward_of(mission: Mission, x: np.ndarray, env: Env) -> np.ndarray:
     numbers = "one finite number per episode"
     if r.shape != x.shape[:1]:
         raise SwarmError(f"mission {mission.name}: reward() gave an array of shape {r.shape}, not {numbers}")
-    if not np.all(np.isfinite(r)):
+    if not math.isfinite(r.sum()) and not np.all(np.isfinite(r)):  # (a sum of finite numbers may yet overflow)
         raise SwarmError(f"mission {mission.name}: reward() gave {r[~np.isfinite(r)][0]}, not {numbers}")
     return r
 

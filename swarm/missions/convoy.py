@@ -50,7 +50,8 @@ class Convoy(Mission):
 
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
         # An episode never steps past its last noise row: it ends at step == steps.
-        z = env["target"] + self.dt * env["velocity"] + env["noise"][np.arange(x.shape[0]), step]
+        noise = env["noise"]
+        z = env["target"] + self.dt * env["velocity"] + noise.ravel()[noise.shape[1] * np.arange(x.shape[0]) + step]
         xy, lo, hi = xy_view(z), self.target_xy_lo, self.target_xy_hi
         below, above = xy < lo, xy > hi
         if below.any() or above.any():
