@@ -20,6 +20,8 @@ the wrappers pass, so that one compiled version serves every caller.
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -477,37 +479,49 @@ def tuning_steps(
     return theta_next, phi_next
 
 
-def warm() -> None:
-    """Compile every kernel for the argument types the laws' wrappers pass, or load it from the cache: about 0.6 s
-    of CPU (numba's own start) when cached, ~4 s when not. A robot or world process calls this before it joins, so
-    that its first tick is not late by it; the launcher before it starts any, so that they load what it compiled
-    instead of each compiling it at once."""
+def warm(role: str = "all") -> None:
+    """Compile the kernels a process of ``role`` calls (``robot``, ``world``, ``coordinator``; ``all``: every one the
+    processes call) for the argument types the laws' wrappers pass, or load them from the cache: 0.5-1 s of CPU
+    (numba's own start) when cached, up to ~4 s when not. Each process calls this before it joins, so that its first
+    tick is not late by it; the launcher has them compiled before it starts any (:func:`compiled`)."""
     teams, robots = 1, 2
     x = np.array([[0j, 1 + 0j]])
-    index = np.arange(robots, dtype=np.int64)
-    square, line = np.ones((teams, robots, robots)), np.zeros((teams, robots))
-    team_law(
-        x,
-        index,
-        square,
-        square,
-        line,
-        line,
-        np.zeros(teams, dtype=bool),
-        np.tile(index, (teams, 1)),
-        np.tile(index, (teams, 1)),
-        np.ones(teams),
-        np.zeros(teams, dtype=complex),
-        index,
-        np.zeros(3),
-    )
-    unicycle_speeds(x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), np.ones(PARAMETERS))
     psi, live = np.zeros((teams, robots)), np.ones(teams, dtype=bool)
-    unicycle_steps(x, psi, x + 1.0, psi, psi, 0.1)
-    counts = np.zeros((teams, robots, robots), dtype=np.int64)
-    move_bodies(x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(9), np.zeros(teams, dtype=np.int64), counts)
-    behavior = np.zeros(teams, dtype=np.int64)
-    table = np.ones((5, 1))
-    equilibria(x, behavior, x[0], behavior, live, live)
-    aims, weights = np.zeros((3, teams), dtype=complex), np.ones((3, teams))
-    tuning_steps(x, behavior, psi[:, 0].copy(), x[:, 0].copy(), behavior, live, aims, weights, table, np.ones(4), 0.1)
+    square, line = np.ones((teams, robots, robots)), np.zeros((teams, robots))
+    if role in ("robot", "all"):
+        index = np.arange(robots, dtype=np.int64)
+        cycle = np.tile(index, (teams, 1))
+        no = np.zeros(teams, dtype=bool)
+        theta, phi = np.ones(teams), x[:, 0].copy()
+        team_law(x, index, square, square, line, line, no, cycle, cycle, theta, phi, index, psi[0])
+        unicycle_speeds(x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), np.ones(PARAMETERS))
+    if role in ("world", "all"):
+        counts = np.zeros((teams, robots, robots), dtype=np.int64)
+        walls = np.zeros(teams, dtype=np.int64)
+        move_bodies(x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(9), walls, counts)
+    if role in ("coordinator", "all"):
+        behavior, table = np.zeros(teams, dtype=np.int64), np.ones((5, 1))
+        aims, weights = np.zeros((3, teams), dtype=complex), np.ones((3, teams))
+        theta, phi = psi[:, 0].copy(), x[:, 0].copy()
+        tuning_steps(x, behavior, theta, phi, behavior, live, aims, weights, table, np.ones(4), 0.1)
+
+
+ROLES: dict[str, tuple[Any, ...]] = {  # (numba's dispatchers, untyped)
+    "robot": (team_law, unicycle_speeds),
+    "world": (move_bodies,),
+    "coordinator": (tuning_steps,),
+}
+
+
+def compiled() -> bool:
+    """Whether every kernel the processes call has a compiled copy in numba's cache newer than this file (what a
+    fresh install lacks: its first run compiles them)."""
+    source = Path(__file__).stat().st_mtime
+    for kernel in (k for kernels in ROLES.values() for k in kernels):
+        try:
+            index = Path(kernel._cache._cache_file._index_path)  # numba's index of the cached copies
+        except AttributeError:  # another numba: say not, and have them compiled once more
+            return False
+        if not index.is_file() or index.stat().st_mtime < source:
+            return False
+    return True

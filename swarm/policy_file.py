@@ -220,3 +220,24 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     if not 0 <= seed <= MAX_SEED or episodes < 0 or schedule < 0:
         raise SwarmError(f"policy file {where}: bad 'seed', 'episodes' or 'schedule'")
     return PolicyFile(name, table, TrainedPolicy(q, store), seed, episodes, schedule), model
+
+
+def shipped_path(mission: str) -> Path:
+    """Where the policy shipped with a mission lives: beside its configuration, ``swarm/missions/<name>.policy.json``
+    (``swarm train --mission <name> --out <it>`` makes it)."""
+    return Path(__file__).parent / "missions" / f"{mission}.policy.json"
+
+
+def shipped(model: Model, episodes: int | None = None) -> PolicyFile | None:
+    """The policy shipped with ``model``'s mission, if it is the one training would make now: a shipped mission (not a
+    user's file), the same configuration to the last figure (team size included), training seed 0 and ``episodes``
+    (None: the mission's own). A test trains each again and checks it is the very same table."""
+    name = model.mission.name
+    path = shipped_path(name)
+    if config.mission_file(name) is not None or not path.is_file():
+        return None
+    loaded, _ = load(path, name)
+    wanted = model.learning.episodes if episodes is None else episodes
+    if loaded.seed != 0 or loaded.episodes != wanted or loaded.table != model.table:
+        return None
+    return loaded

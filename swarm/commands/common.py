@@ -14,7 +14,7 @@ from typing import Any, Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from swarm import config, policy_file
 from swarm.engine import EpisodeResult
@@ -158,6 +158,7 @@ class Meter:
                 MofNCompleteColumn(),
                 TextColumn("{task.fields[note]}"),
                 TimeElapsedColumn(),
+                TimeRemainingColumn(),
             )
             self.bar = Progress(*columns, console=err, transient=False)
             self.task = self.bar.add_task(title, total=total, note="")
@@ -181,11 +182,20 @@ class Meter:
             err.print(f"{self.title}: {self.done}/{self.total}  {note}", markup=False, highlight=False, soft_wrap=True)
 
 
+LONG_TRAINING = 30.0  # s: a training estimated to take longer says how to shorten it
+
+
 def train_with_progress(
-    model: Model, episodes: int, seed: int, quiet: bool, results: list[EpisodeResult] | None = None
+    model: Model,
+    episodes: int,
+    seed: int,
+    quiet: bool,
+    results: list[EpisodeResult] | None = None,
+    fewer: str = "--episodes",
 ) -> PolicyFile:
-    """Train with a progress meter on stderr (episodes/s, mean return of the last 50, ε; piped: a line per tenth);
-    ``results``, if given, receives every training episode's result in episode order."""
+    """Train with a progress meter on stderr (episodes/s, mean return of the last 50, ε, time left; piped: a line
+    per tenth); ``results``, if given, receives every training episode's result in episode order. If a tenth in the
+    estimate of what is left is over :data:`LONG_TRAINING`, it names the option ``fewer`` that trains fewer."""
     recent: deque[float] = deque(maxlen=50)
     start = time.perf_counter()
     tenth = max(1, episodes // 10)
@@ -196,6 +206,12 @@ def train_with_progress(
             rate = (meter.done + 1) / max(time.perf_counter() - start, 1e-9)
             note = f"{rate:6.1f} ep/s  mean return {sum(recent) / len(recent):8.2f}  ε {epsilon:.3f}"
             meter.step(note, (meter.done + 1) % tenth == 0)
+            left = (episodes - meter.done) / rate
+            if meter.done == tenth and left > LONG_TRAINING and not quiet:
+                err.print(
+                    f"training takes about {left:.0f} s more ({episodes} episodes); {fewer} N trains fewer",
+                    soft_wrap=True,
+                )
 
         policy, done = train_policy(model, episodes=episodes, seed=seed, on_episode=tick)
     if results is not None:
@@ -205,11 +221,22 @@ def train_with_progress(
     return PolicyFile(model.mission.name, model.table, policy, seed, episodes)
 
 
-def train_first(model: Model, episodes: int | None, quiet: bool, why: str) -> PolicyFile:
-    """Train before running, saying so (unless quiet)."""
+def train_first(model: Model, episodes: int | None, quiet: bool, why: str) -> tuple[PolicyFile, bool]:
+    """Train before running, saying so (unless quiet) — or, when the mission ships the policy that training would
+    make (:func:`swarm.policy_file.shipped`), that one, saying so. Returns the policy and whether it was shipped."""
+    ready = policy_file.shipped(model, episodes)
+    if ready is not None:
+        if not quiet:
+            name = model.mission.name
+            err.print(
+                f"shipped policy for {name}, {model.n} robots, seed 0: `swarm train --mission {name}` makes it again",
+                soft_wrap=True,
+            )
+        return ready, True
     if not quiet:
         err.print(why)
-    return train_with_progress(model, model.learning.episodes if episodes is None else episodes, 0, quiet=quiet)
+    count = model.learning.episodes if episodes is None else episodes
+    return train_with_progress(model, count, 0, quiet=quiet, fewer="--train-episodes"), False
 
 
 def keep_trained(trained: PolicyFile, model: Model, where: Path = Path(".")) -> Path | None:

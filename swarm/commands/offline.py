@@ -168,7 +168,7 @@ def evaluate_command(
     if record is not None:
         check_record_dir(record, "--record")
     if trained is None:
-        trained = train_first(model, train_episodes, json_out, "no --policy given: training one first")
+        trained, _ = train_first(model, train_episodes, json_out, "no --policy given: training one first")
     start = time.perf_counter()
     recorder = None if record is None else _recorder(model, record)
     compared = policies_to_compare(model, trained.policy)

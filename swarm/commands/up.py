@@ -116,14 +116,14 @@ def up_command(
     with run_logs() as workdir:
         with router:
             if train_one:
-                trained = train_first(
+                trained, ready = train_first(
                     model, train_episodes, json_out, "no --policy given: training one first, in the engine"
                 )
                 policy_file.save(workdir / "policy.json", trained, model)
-                kept = keep_trained(trained, model)
-                if kept is None:
+                kept = None if ready else keep_trained(trained, model)  # (a shipped one is kept where it ships)
+                if kept is None and not ready:
                     err.print("could not save the trained policy here (not writable): it serves this run only")
-                else:
+                elif kept is not None:
                     err.print(f"trained policy saved to {kept}; next time: swarm up --policy {kept}", soft_wrap=True)
                 trained_run = replace(run, policy=workdir / "policy.json", robots=None, config_file=None)
                 served = coordinator_setup(trained_run)

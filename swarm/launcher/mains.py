@@ -52,7 +52,7 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
     from swarm import kernels
     from swarm.world import WorldProcess
 
-    kernels.warm()  # before it joins: its first tick is not late by numba's start
+    kernels.warm("world")  # before it joins: its first tick is not late by numba's start
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
@@ -66,7 +66,7 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
     from swarm import kernels
     from swarm.agents import Robots
 
-    kernels.warm()  # before it joins: its first tick is not late by numba's start
+    kernels.warm("robot")  # before it joins: its first tick is not late by numba's start
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
@@ -95,8 +95,10 @@ def serve_coordinator(
     # Here, not with the module: only the coordinator's process needs it.
     import scipy.optimize  # noqa: F401
 
-    from swarm import policy_file
+    from swarm import kernels, policy_file
     from swarm.coordinator import CoordinatorProcess
+
+    kernels.warm("coordinator")  # (likewise: not numba's start inside the first tick)
 
     stop = threading.Event()
     supervise(stop)

@@ -95,6 +95,36 @@ class UpPlan:
     mission_file: Path | None = None  # a mission from a user's file: given to each process to load its own copy
 
 
+COMPILE_WAIT = 300.0  # s: the most compiling the laws may take (about 3 s on 2 idle cores)
+
+
+def compile_ahead() -> None:
+    """Have the compiled laws in numba's cache before any process starts, so that each loads them instead of all
+    compiling them at once (a fresh install): in two processes side by side, the robots' kernels in one and the
+    world's and the coordinator's in the other. Nothing to do when they are there."""
+    from swarm import kernels
+
+    if kernels.compiled():
+        return
+    code = "from swarm import kernels; [kernels.warm(role) for role in {!r}]"
+    parts = [("robot",), ("world", "coordinator")]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code.format(part)], stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        for part in parts
+    ]
+    for part, proc in zip(parts, procs):
+        try:
+            _, err = proc.communicate(timeout=COMPILE_WAIT)
+        except subprocess.TimeoutExpired:
+            for p in procs:
+                p.kill()
+                p.wait()
+            raise SwarmError(f"compiling the laws took over {COMPILE_WAIT:.0f} s") from None
+        if proc.returncode != 0:
+            last = err.decode("utf-8", "replace").strip().splitlines()[-1:] or ["no output"]
+            raise SwarmError(f"compiling the laws ({', '.join(part)}) failed: {last[0]}")
+
+
 def robots_per_process(robots: int, emulator: dict) -> int:
     """How many robots share an agent process by default (``emulator`` the configuration's section): one each while
     the team has at most ``robot_processes`` robots, past it ``ceil(robots / shared_processes)``."""
@@ -297,11 +327,8 @@ def run_swarm(
         participant = Participant(router, keys, plan.robots, "launcher", 0, threading.Event())
         watch = Watch(participant, record, plan.watch_env, sink)
         try:
-            # The world's and the robots' processes load the laws compiled here, instead of each compiling them at once.
             if children:
-                from swarm import kernels
-
-                kernels.warm()
+                compile_ahead()
             for child in children:
                 child.start()
             failed = _supervise(watch, children, interrupted, on_tick, restarted, participant.stop, gone)
