@@ -170,11 +170,13 @@ class Engine:
 
     # --- the batched step -----------------------------------------------------
 
-    def _control(self, x: np.ndarray, rows: slice | np.ndarray = slice(None)) -> tuple[np.ndarray, np.ndarray]:
-        """Commands and energy shares of the teams ``rows``."""
+    def _control(
+        self, x: np.ndarray, rows: slice | np.ndarray = slice(None), live: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Commands and energy shares of the teams ``rows`` (of those ``live`` among them: None, all)."""
         c = self.coordinator
         graph = c.graph if isinstance(rows, slice) else c.graph.rows(rows)
-        u, share = team_control(self.model.library, x, graph, c.theta[rows], c.phi[rows])
+        u, share = team_control(self.model.library, x, graph, c.theta[rows], c.phi[rows], live=live)
         if self.record:
             self._shares[rows] = share
         return u, share
@@ -241,8 +243,9 @@ class Engine:
                     owed.clear()
                 continue
             # The robots' part: commands and energy shares from the behavior each team runs.
-            u_now, share = self._control(x)
-            u = u_now if running.all() else np.where(running[:, None], u_now, u)
+            everyone = bool(running.all())
+            u_now, share = self._control(x, live=None if everyone else running)
+            u = u_now if everyone else np.where(running[:, None], u_now, u)
             energy = network_energy(share)
             # The coordinator's part: which intervals end, what runs next, reward and tuning.
             ended = world.step >= mission.steps
@@ -285,7 +288,9 @@ class Engine:
         everyone = bool(live.all())  # the common case: no masking needed
         coordinator.reward_and_tune(x, world.env, world.step, None if everyone else live)
         # The robots again: what each does within its safety and wheel limits.
-        v, omega, closest = robot_command(model, u, world.centre, head, None, self._sensed, self.avoid_collisions)
+        v, omega, closest = robot_command(
+            model, u, world.centre, head, None, self._sensed, self.avoid_collisions, None if everyone else live
+        )
         if self.record:
             self._record_commands(live, v, omega)
         # The world's part: move, and keep the safety record.

@@ -60,7 +60,13 @@ def _cmul(ar: float, ai: float, br: float, bi: float) -> tuple[float, float]:
 
 @njit(cache=True)
 def unicycle_speeds(
-    u: np.ndarray, centre: np.ndarray, head: np.ndarray, seen: np.ndarray, sensed: np.ndarray, p: np.ndarray
+    u: np.ndarray,
+    centre: np.ndarray,
+    head: np.ndarray,
+    seen: np.ndarray,
+    sensed: np.ndarray,
+    live: np.ndarray,
+    p: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unicycle speeds ``(v, ω)`` ``(B, R)`` of robots from their single-integrator commands ``u`` ``(B, R)``.
 
@@ -69,18 +75,20 @@ def unicycle_speeds(
     (:mod:`swarm.barrier`'s stage 1) and its forward speed clipped to the safe interval (stage 2); mapped through
     the near-identity map; limited at the wheels. ``centre``/``head`` ``(B, R)`` the robots'; ``seen`` ``(B, S)``
     the centres they may sense (a robot's own among them is ignored: it is at distance 0), ``sensed`` ``(B, S, R)``
-    which of those robot ``i`` senses; ``p`` the parameters. Also returns each team's smallest squared distance of
-    a sensed pair ``(B,)`` (inf: none).
+    which of those robot ``i`` senses; ``live`` ``(B,)`` the teams to compute (the others get 0 and inf); ``p`` the
+    parameters. Also returns each team's smallest squared distance of a sensed pair ``(B,)`` (inf: none).
     """
     teams, sources, rows = sensed.shape
     vmax, ahead, axle, rim = p[MAX_SPEED], p[PROJECTION], p[AXLE], p[RIM]
     passes, avoid = int(p[PASSES]), p[AVOID] > 0.0
-    v, omega, closest2 = np.empty((teams, rows)), np.empty((teams, rows)), np.empty(teams)
+    v, omega, closest2 = np.zeros((teams, rows)), np.zeros((teams, rows)), np.full(teams, math.inf)
     ur, ui = np.empty(rows), np.empty(rows)
     # Each team's pairs in turn: c_j - c_i and its squared length, j on axis 0 (the sensed), i on axis 1.
     dx, dy, d2 = np.empty((sources, rows)), np.empty((sources, rows)), np.empty((sources, rows))
     inv = np.zeros((sources, rows))  # 1/‖c_j - c_i‖ for each sensed pair within range, else 0
     for b in range(teams):
+        if not live[b]:
+            continue
         nearest = math.inf
         for j in range(sources):
             for i in range(rows):
@@ -218,6 +226,7 @@ def team_law(
     phi: np.ndarray,
     members: np.ndarray,
     gains: np.ndarray,
+    live: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The single-integrator command ``u`` and energy share ``(B, R)`` of robots ``rows`` of each team under its
     behavior (SPEC §1), from the control points ``x`` ``(B, N)`` (only a row's neighbours are read).
@@ -229,7 +238,7 @@ def team_law(
     (``centroid_gain``). Cyclic pursuit (``cyclic``) about φ on the cycle ``prev``/``nxt`` at the radius
     :func:`cycle_radius`: ``u = k_ρ (r - ρ) ê_ρ + min(ρ, r) [ω₀ + k_ψ (g_i - g_{i-1})] ê_ψ``, share
     ``½(ρ - r)² + ¼ r² [(g_i - 2π/M)² + (g_{i-1} - 2π/M)²]`` with ``M`` the cycle's size; ``gains`` is
-    ``[k_ρ, k_ψ, ω₀]``.
+    ``[k_ρ, k_ψ, ω₀]``; ``live`` ``(B,)`` the teams to compute (the others get 0).
     """
     teams = x.shape[0]
     count = rows.size
@@ -238,6 +247,8 @@ def team_law(
     radial_gain, angular_gain, rotation = gains[0], gains[1], gains[2]
     even = 2.0 * math.pi / members.size
     for b in range(teams):
+        if not live[b]:
+            continue
         p = phi[b]
         if cyclic[b]:
             r = cycle_radius(theta[b], members.size)
@@ -493,8 +504,8 @@ def warm(role: str = "all") -> None:
         cycle = np.tile(index, (teams, 1))
         no = np.zeros(teams, dtype=bool)
         theta, phi = np.ones(teams), x[:, 0].copy()
-        team_law(x, index, square, square, line, line, no, cycle, cycle, theta, phi, index, psi[0])
-        unicycle_speeds(x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), np.ones(PARAMETERS))
+        team_law(x, index, square, square, line, line, no, cycle, cycle, theta, phi, index, psi[0], live)
+        unicycle_speeds(x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), live, np.ones(PARAMETERS))
     if role in ("world", "all"):
         counts = np.zeros((teams, robots, robots), dtype=np.int64)
         walls = np.zeros(teams, dtype=np.int64)

@@ -77,6 +77,7 @@ def team_control(
     phi: np.ndarray,
     rows: slice | np.ndarray = slice(None),
     members: np.ndarray | None = None,
+    live: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The single-integrator command and energy share of robots ``rows`` of each team under its behavior: the one
     law (:func:`swarm.kernels.team_law`), for the engine (every robot of every team) and for a robot process (its
@@ -85,7 +86,8 @@ def team_control(
     ``x`` ``(B, N)`` control points (a robot process: its robots' own and the states they heard, zeros elsewhere:
     only neighbours enter the law); ``graph`` each team's graph as its behavior started; ``theta``, ``phi``
     ``(B,)``; ``members`` the robots the graph spans, when not the whole team (a degraded run: the cycle's spacing
-    and a sweep's centroid are theirs). Returns ``u`` and shares ``(B, R)``.
+    and a sweep's centroid are theirs); ``live`` ``(B,)`` the teams to compute (None: all; the others get 0).
+    Returns ``u`` and shares ``(B, R)``.
     """
     n = x.shape[-1]
     picked = np.arange(n)[rows] if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
@@ -104,6 +106,7 @@ def team_control(
         np.ascontiguousarray(phi, dtype=complex),
         spans,
         library.cyclic_gains,
+        np.ones(x.shape[0], dtype=bool) if live is None else live,
     )
 
 
@@ -193,6 +196,7 @@ def robot_command(
     seen: np.ndarray | None = None,
     sensed: np.ndarray | None = None,
     avoid_collisions: bool = True,
+    live: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unicycle speeds ``(v, ω)`` ``(B, R)`` of robots given their commands ``u`` ``(B, R)``, and each team's
     smallest squared distance of a sensed pair ``(B,)``.
@@ -200,7 +204,8 @@ def robot_command(
     The command is saturated to the robot's speed, steered around the sensed robots, mapped through the
     near-identity map, clipped to the barrier's safe speeds, and limited at the wheels
     (:func:`swarm.kernels.unicycle_speeds`). ``seen`` ``(B, S)`` the centres the robots may sense (None: their
-    team's, ``centre`` itself); ``sensed`` ``(B, S, R)`` which of them robot ``i`` senses (None: all).
+    team's, ``centre`` itself); ``sensed`` ``(B, S, R)`` which of them robot ``i`` senses (None: all); ``live``
+    ``(B,)`` the teams to compute (None: all; the others get 0 and inf).
     """
     seen = centre if seen is None else seen
     mask = np.ones((*seen.shape, u.shape[-1]), dtype=bool) if sensed is None else sensed
@@ -210,6 +215,7 @@ def robot_command(
         np.ascontiguousarray(head, dtype=complex),
         np.ascontiguousarray(seen, dtype=complex),
         np.ascontiguousarray(mask, dtype=bool),
+        np.ones(u.shape[0], dtype=bool) if live is None else live,
         model.speed_parameters(avoid_collisions),
     )
 

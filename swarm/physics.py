@@ -125,9 +125,8 @@ class World:
             for key, value in before.items():
                 self.env[key] = np.where(live, self.env[key], value)
             closest2 = np.where(live, closest2, np.inf)
-            keep = live[:, None]
-            head_next = np.where(keep, head_next, head)
-            x_next = np.where(keep, x_next, x)
+            # (A team standing still keeps its pose, and so the heading and control points made of it: the very
+            # ones it came with, which were made of that pose the same way.)
         self.centre, self.psi = centre, psi
         self.min_sep2 = np.minimum(self.min_sep2, closest2)
         breached = closest2 < self._safety2

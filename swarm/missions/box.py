@@ -24,6 +24,7 @@ class Box(Mission):
     def __init__(self, table: Table, robot: RobotSpec, arena: Arena):
         super().__init__(table, robot, arena)
         self.goal = complex(*self.mission["goal"])
+        self._contact2 = float(self.mission["contact_distance"]) ** 2
         self.box_lo, self.box_hi = arena.shrunk(table["library"]["phi_margin"], "library.phi_margin")
         corners = [
             complex(x, y) for x in (self.box_lo.real, self.box_hi.real) for y in (self.box_lo.imag, self.box_hi.imag)
@@ -48,7 +49,7 @@ class Box(Mission):
     def in_contact(self, x: np.ndarray, env: Env) -> np.ndarray:
         """Whether the nearest robot is within the contact distance of the box."""
         gap = x - env["box"][:, None]
-        return np.minimum.reduce(gap.real**2 + gap.imag**2, axis=-1) <= self.mission["contact_distance"] ** 2
+        return np.minimum.reduce(gap.real * gap.real + gap.imag * gap.imag, axis=-1) <= self._contact2
 
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
         moved = centroid(x_next) - centroid(x)
