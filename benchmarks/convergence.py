@@ -45,12 +45,12 @@ def main() -> None:
                     Job(episode_seed(7, 5, i), (lambda rng, b=m, t=theta, p=goals[i]: Hold(b, t, p)), i)
                     for i in range(SEEDS)
                 ]
-                engine = Engine(model, SEEDS, record_poses=bool(lib.led[m]))
+                engine = Engine(model, SEEDS, record=bool(lib.led[m]))
                 results = sorted(engine.run(jobs), key=lambda r: r.index)
                 ok = [r.intervals[0].reason == CONVERGED for r in results]
                 rates.append(100.0 * np.mean(ok))
                 for i in np.flatnonzero(~np.array(ok)) if lib.led[m] else []:
-                    poses = np.array(engine.poses[i])
+                    poses = np.array(engine.traces[i].poses)
                     first = control_points(poses[0, :, 0] + 1j * poses[0, :, 1], heading(poses[0, :, 2]), lead)
                     leader = int(np.argmax(start_graph(lib, m, first, theta, goals[i]).leader_gain))
                     end = poses[results[i].intervals[0].end - 1]

@@ -5,7 +5,9 @@ Starts ``swarm up --robots N --mission M --episodes 1`` on a pseudo-terminal (so
 frame with the robots in it); then stops the swarm with Ctrl-C. ``--cold`` first deletes the compiled laws'
 cache (as on a fresh install: the first run compiles them, about 4 s of CPU).
 
-    python benchmarks/first_frame.py [--missions box convoy search] [--robots 5] [--repeat 2] [--cold]
+    python benchmarks/first_frame.py [--missions box convoy search] [--robots 5] [--repeat 2] [--cold] [-- ARGS]
+
+ARGS after ``--`` go to ``swarm up`` as they are (e.g. ``--policy FILE``, to time a tree without shipped policies).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import termios
 import time
 from pathlib import Path
 
-import swarm.kernels
+import swarm
 
 FRAME = b"health:"  # the live view's health line: drawn once the world's state is in
 TIMEOUT = 300.0  # s
@@ -32,18 +34,30 @@ TIMEOUT = 300.0  # s
 
 def clear_compiled() -> int:
     """Delete numba's cache of swarm.kernels beside it; how many files."""
-    cache = Path(swarm.kernels.__file__).parent / "__pycache__"
+    cache = Path(swarm.__file__).parent / "__pycache__"
     files = list(cache.glob("kernels.*.nbi")) + list(cache.glob("kernels.*.nbc"))
     for f in files:
         f.unlink()
     return len(files)
 
 
-def first_frame(mission: str, robots: int) -> float:
+def first_frame(mission: str, robots: int, extra: list[str]) -> float:
     """Seconds from starting the command to its first frame with the world in it."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 50, 160, 0, 0))
-    argv = [sys.executable, "-m", "swarm", "up", "--robots", str(robots), "--mission", mission, "--episodes", "1"]
+    argv = [
+        sys.executable,
+        "-m",
+        "swarm",
+        "up",
+        "--robots",
+        str(robots),
+        "--mission",
+        mission,
+        "--episodes",
+        "1",
+        *extra,
+    ]
     with tempfile.TemporaryDirectory() as where:
         start = time.monotonic()
         proc = subprocess.Popen(argv, stdin=slave, stdout=slave, stderr=slave, cwd=where, start_new_session=True)
@@ -83,6 +97,7 @@ def main() -> None:
     parser.add_argument("--robots", type=int, default=5)
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--cold", action="store_true", help="delete the compiled laws' cache before each run")
+    parser.add_argument("extra", nargs="*", help="more arguments for swarm up (after --)")
     args = parser.parse_args()
     print(f"| mission | robots | {'cold cache' if args.cold else 'warm cache'}: command → first frame, s |")
     print("|---|---:|---|")
@@ -91,7 +106,7 @@ def main() -> None:
         for _ in range(args.repeat):
             if args.cold:
                 clear_compiled()
-            times.append(first_frame(mission, args.robots))
+            times.append(first_frame(mission, args.robots, args.extra))
         print(f"| {mission} | {args.robots} | {', '.join(f'{t:.1f}' for t in times)} |", flush=True)
 
 
