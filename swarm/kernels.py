@@ -20,11 +20,24 @@ the wrappers pass, so that one compiled version serves every caller.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
+
+INTERPRETED = "SWARM_LAWS"  # = "interpreted": this process runs the laws as plain Python (no numba), bit for bit
+
+
+def _plain(*args: Any, **options: Any) -> Any:
+    """``njit`` that compiles nothing: each law stays the Python function it is written as."""
+    return args[0] if args and callable(args[0]) else (lambda function: function)
+
+
+if os.environ.get(INTERPRETED) == "interpreted":
+    njit = _plain
+else:
+    from numba import njit
 
 # Indices into the parameter vector of :func:`unicycle_speeds` (built once per model, swarm.model.speed_parameters).
 (
@@ -257,7 +270,7 @@ def team_law(
                 rel = x[b, i] - p
                 gap_next = _cycle_gap(rel, x[b, nxt[b, i]] - p)
                 gap_prev = _cycle_gap(x[b, prev[b, i]] - p, rel)
-                rho = math.hypot(rel.real, rel.imag)
+                rho = math.sqrt(rel.real * rel.real + rel.imag * rel.imag)
                 # SPEC's tangential speed is ρ·[…]; beyond the circle we use min(ρ, r)·[…] (the same law on the
                 # circle). With ρ it grows with the distance and, saturated, makes a far robot orbit at full speed
                 # instead of coming in: 72 % of runs converged at θ = 0.2 instead of 100 %.
@@ -266,7 +279,8 @@ def team_law(
                 scale = 1.0 / max(rho, 1e-12)
                 er, ei = rel.real * scale, rel.imag * scale
                 u[b, k] = complex(radial * er - tangential * ei, radial * ei + tangential * er)
-                share[b, k] = 0.5 * (rho - r) ** 2 + 0.25 * r * r * ((gap_next - even) ** 2 + (gap_prev - even) ** 2)
+                off, ahead, behind = rho - r, gap_next - even, gap_prev - even
+                share[b, k] = 0.5 * (off * off) + 0.25 * r * r * (ahead * ahead + behind * behind)
             continue
         t2 = theta[b] * theta[b]
         mean = 0j
@@ -299,7 +313,7 @@ def team_law(
                     total = 0j
                     for m in range(members.size):
                         total += x[b, members[m]]
-                    mean, mean_known = total / members.size, True
+                    mean, mean_known = complex(total.real / members.size, total.imag / members.size), True
                 gr, gi = p.real - mean.real, p.imag - mean.imag
                 ur += gain * gr
                 ui += gain * gi
@@ -504,7 +518,7 @@ def warm(role: str = "all") -> None:
         cycle = np.tile(index, (teams, 1))
         no = np.zeros(teams, dtype=bool)
         theta, phi = np.ones(teams), x[:, 0].copy()
-        team_law(x, index, square, square, line, line, no, cycle, cycle, theta, phi, index, psi[0], live)
+        team_law(x, index, square, square, line, line, no, cycle, cycle, theta, phi, index, np.zeros(3), live)
         unicycle_speeds(x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), live, np.ones(PARAMETERS))
     if role in ("world", "all"):
         counts = np.zeros((teams, robots, robots), dtype=np.int64)

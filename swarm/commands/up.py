@@ -140,6 +140,7 @@ def up_command(
                 workdir,
                 per_process or robots_per_process(model.n, model.table["emulator"]),
                 mesh=int(model.table["emulator"]["mesh_robots"]),
+                interpreted=int(model.table["emulator"]["interpreted_laws"]),
                 watch_env=reporter.live is not None,
                 lease=lease,
                 member_config=member_config,

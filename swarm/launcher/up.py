@@ -31,6 +31,7 @@ from typing import Protocol, TextIO
 import zenoh
 
 from swarm.errors import SwarmError
+from swarm.kernels import INTERPRETED
 from swarm.launcher.child import child_argv
 from swarm.net.process import LAUNCHER_ENV, Participant
 from swarm.net.session import Keys, ZenohOptions, alive_ids, free_tcp_port, give_back_large_buffers
@@ -53,9 +54,12 @@ class Child:
     robots: tuple[int, ...] = ()
     proc: subprocess.Popen | None = None
     restarts: int = 0
+    interpreted: bool = False  # it runs the laws interpreted (swarm.kernels.INTERPRETED): no numba to start
 
     def start(self) -> None:
         env = {**os.environ, LAUNCHER_ENV: str(os.getpid())}  # it stops when this process is gone
+        if self.interpreted:
+            env[INTERPRETED] = "interpreted"
         with open(self.log, "ab") as out:  # a restart appends: the log keeps why it died
             self.proc = subprocess.Popen(
                 self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env
@@ -87,6 +91,7 @@ class UpPlan:
     record: Path | None = None
     workdir: Path = Path(".")
     per_process: int = 1  # robots to an agent process (robots_per_process)
+    interpreted: int = 0  # an agent process whose robots × team size is at most this runs the laws interpreted
     mesh: int = 1000  # up to this many robots the processes are peers, past it clients (emulator.mesh_robots)
     watch_env: bool = True
     lease: float | None = None
@@ -310,7 +315,8 @@ def run_swarm(
     for a in range(0, len(local), plan.per_process):
         group = local[a : a + plan.per_process]
         label = ",".join(map(str, group))
-        children.append(Child(f"robot {label}", joining("agent", group), logs / f"robot-{label}.log", tuple(group)))
+        log, light = logs / f"robot-{label}.log", len(group) * plan.robots <= plan.interpreted
+        children.append(Child(f"robot {label}", joining("agent", group), log, tuple(group), interpreted=light))
     interrupted = threading.Event()
     previous = {
         sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)

@@ -1,0 +1,81 @@
+"""The compiled laws and the same laws interpreted (``SWARM_LAWS=interpreted``, what a robot process of one robot
+runs): the very same bits, on teams crowded and spread, near the walls and in the middle, every behavior."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from swarm import config, kernels
+from swarm.behaviors import start_graph
+from swarm.learning import tuning_step
+from swarm.missions import TuningTarget
+from swarm.model import Model, robot_command, team_control, team_graphs
+from swarm.physics import World
+
+
+def outputs() -> list[np.ndarray]:
+    """Every law's outputs on a fixed set of random inputs."""
+    out: list[np.ndarray] = []
+    for mission, n in [("box", 5), ("convoy", 8), ("search", 5), ("box", 20)]:
+        model = Model.from_config(config.load(mission, robots=n))
+        lib = model.library
+        rng = np.random.default_rng(n)
+        for _ in range(60):
+            spread = rng.uniform(0.15, 1.6)  # crowded (barriers bind, bodies touch) to spread (walls near)
+            x = rng.uniform(-spread, spread, (1, n)) + 1j * rng.uniform(-0.6 * spread, 0.6 * spread, (1, n))
+            m = int(rng.integers(len(lib.behaviors)))
+            theta = float(rng.uniform(lib.theta_lo[m], lib.theta_hi[m]))
+            phi = complex(rng.uniform(-1, 1), rng.uniform(-0.6, 0.6))
+            graph = team_graphs(start_graph(lib, m, x[0], theta, phi), bool(lib.cyclic[m]))
+            u, share = team_control(lib, x, graph, np.array([theta]), np.array([phi]))
+            head = np.exp(1j * rng.uniform(-np.pi, np.pi, (1, n)))
+            v, omega, closest2 = robot_command(model, u * rng.uniform(0.5, 5.0), x, head)
+            world = World(model, 1)
+            world.centre, world.psi = x.copy(), np.angle(head)
+            # The world moves them as commanded at random, so that bodies meet and walls stop them.
+            rim = model.robot.rim_speed
+            v_any, omega_any = rng.uniform(-rim, rim, (1, n)), rng.uniform(-5.0, 5.0, (1, n))
+            head_next, x_next = world.advance(v_any, omega_any, head, x, closest2, np.ones(1, dtype=bool), True)
+            target = TuningTarget(np.array([phi + 0.3]), np.array([0.1j]), np.array([0.4]), 1.0, 0.5, 0.2)
+            leader = np.array([int(np.argmax(graph.leader_gain[0]))])
+            tuned = tuning_step(lib, np.array([m]), np.array([theta]), np.array([phi]), x, leader, target, 0.01)
+            out += [u, share, v, omega, closest2, world.centre, world.psi, head_next, x_next, *tuned]
+            out += [world.pair_contacts.copy(), world.wall_contacts.copy()]
+    return out
+
+
+def test_the_interpreted_laws_are_the_compiled_ones_bit_for_bit():
+    assert hasattr(kernels.team_law, "py_func"), "this process must run the compiled laws (SWARM_LAWS unset)"
+    here = outputs()
+    code = f"import pickle, sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); from test_kernels import outputs; "
+    code += "sys.stdout.buffer.write(pickle.dumps(outputs()))"
+    env = {**os.environ, kernels.INTERPRETED: "interpreted"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, timeout=300)
+    assert done.returncode == 0, done.stderr.decode()[-2000:]
+    there = pickle.loads(done.stdout)
+    assert len(there) == len(here)
+    differ = [k for k, (a, b) in enumerate(zip(here, there)) if a.tobytes() != np.ascontiguousarray(b).tobytes()]
+    assert not differ, f"{len(differ)} of {len(here)} outputs differ, the first at {differ[0]}"
+    # The cases reach every branch: pairs within the binding distance, bodies stopped at contact and at a wall.
+    per_case = 13
+    assert any(a[0] < kernels_binding2() for a in here[4::per_case])
+    assert any(a.sum() > 0 for a in here[11::per_case]) and any(a.sum() > 0 for a in here[12::per_case])
+
+
+def kernels_binding2() -> float:
+    """The squared distance within which a pair's constraints may bind (box, 5 robots: the same for every team)."""
+    return float(Model.from_config(config.load("box")).speed_parameters()[kernels.BINDING2])
+
+
+def test_an_interpreted_process_does_not_import_numba():
+    code = "import sys; from swarm import kernels, model; kernels.warm('robot'); print('numba' in sys.modules)"
+    env = {**os.environ, kernels.INTERPRETED: "interpreted"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"
