@@ -5,16 +5,22 @@ robot's safe speeds were ~60 array operations on arrays of a few elements. Here 
 call that loops over teams, robots and neighbours, so the batched engine and a robot process pay
 one call per tick, whatever the team.
 
-These functions are *the* laws: the engine, the bus and every robot process call them (through
-:func:`swarm.model.robot_command`), so they agree bit for bit by construction. Every operation is
-IEEE double arithmetic in a fixed order (numba compiles without fast-math: no reassociation, no
+These functions are *the* laws: the engine, the bus and every process call them (through
+:func:`swarm.model.team_control`, :func:`swarm.model.robot_command`, :class:`swarm.physics.World`
+and :func:`swarm.learning.tuning_step`), so they agree bit for bit by construction. Every operation
+is IEEE double arithmetic in a fixed order (numba compiles without fast-math: no reassociation, no
 fused multiply-add), so results do not depend on which SIMD units the CPU has, as numpy's
-vectorised complex products do. A complex product is written out (:func:`_cmul`) as numpy's
-scalar loop computes it.
+vectorised complex products do.
+
+The same functions also run as plain Python, with the very same results, in a process started with
+``SWARM_LAWS=interpreted`` (what the launcher gives a robot process of a small team: numba's start
+costs a process ~0.7 s of CPU, more than such a process saves in a run). For that they avoid what
+CPython and numba compute differently in the last bit: ``math.hypot``, complex division, ``**``;
+``tests/test_kernels.py`` checks both ways on every law.
 
 Compiled code is cached beside this file (numba's ``cache=True``): the first run on an install
-compiles (about 2 s of CPU), later ones load it. Arguments must be C-contiguous with the dtypes
-the wrappers pass, so that one compiled version serves every caller.
+compiles (about 5 s of CPU, :func:`warm`), later ones load it. Arguments must be C-contiguous with
+the dtypes the wrappers pass, so that one compiled version serves every caller.
 """
 
 from __future__ import annotations
