@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,15 +36,49 @@ import numpy as np
 INTERPRETED = "SWARM_LAWS"  # = "interpreted": this process runs the laws as plain Python (no numba), bit for bit
 
 
-def _plain(*args: Any, **options: Any) -> Any:
-    """``njit`` that compiles nothing: each law stays the Python function it is written as."""
-    return args[0] if args and callable(args[0]) else (lambda function: function)
+_LAWS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {}  # every law of this module, by name, with its options
 
 
-if os.environ.get(INTERPRETED) == "interpreted":
-    njit = _plain
-else:
+def _compile() -> None:
+    """Put numba's dispatcher of every law in this module's namespace, where the laws call each other (numba reads
+    a callee from it when it compiles its caller): numba is imported here, at the first call of a law, not with the
+    module, so that a command that only checks its options or reads a file does not pay its 0.23 s."""
     from numba import njit
+
+    for name, (function, options) in _LAWS.items():
+        if isinstance(globals()[name], _Deferred):
+            globals()[name] = njit(**options)(function)
+
+
+class _Deferred:
+    """A law before :func:`_compile`: the first call (or look at its attributes) compiles every law, then goes to
+    numba's dispatcher. The wrappers look a law up in the module at each call, so they reach the dispatcher."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def _law(self) -> Any:
+        _compile()
+        return globals()[self.name]
+
+    def __call__(self, *args: Any) -> Any:
+        return self._law()(*args)
+
+    def __getattr__(self, attribute: str) -> Any:
+        return getattr(self._law(), attribute)
+
+
+def law(**options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """Mark a law, compiled by numba with ``options`` — or, with ``SWARM_LAWS=interpreted``, left as it is."""
+
+    def mark(function: Callable[..., Any]) -> Any:
+        if os.environ.get(INTERPRETED) == "interpreted":
+            return function
+        _LAWS[function.__name__] = (function, options)
+        return _Deferred(function.__name__)
+
+    return mark
+
 
 # Indices into the parameter vector of :func:`unicycle_speeds` (built once per model, swarm.model.speed_parameters).
 (
@@ -71,13 +106,13 @@ else:
 PARAMETERS = 20
 
 
-@njit(cache=True, inline="always")
+@law(cache=True, inline="always")
 def _cmul(ar: float, ai: float, br: float, bi: float) -> tuple[float, float]:
     """``(ar + i·ai)(br + i·bi)``."""
     return ar * br - ai * bi, ar * bi + ai * br
 
 
-@njit(cache=True)
+@law(cache=True)
 def unicycle_speeds(
     u: np.ndarray,
     centre: np.ndarray,
@@ -151,7 +186,7 @@ def unicycle_speeds(
     return v, omega, closest2
 
 
-@njit(cache=True)
+@law(cache=True)
 def _steer(
     ur: np.ndarray,
     ui: np.ndarray,
@@ -192,7 +227,7 @@ def _steer(
             ui[i] = min(max(ui[i], -wall_gain * (cy - p[WALL_Y_LO])), wall_gain * (p[WALL_Y_HI] - cy))
 
 
-@njit(cache=True)
+@law(cache=True)
 def _safe_speeds(
     i: int,
     centre: complex,
@@ -230,7 +265,7 @@ def _safe_speeds(
     return lo, high
 
 
-@njit(cache=True)
+@law(cache=True)
 def team_law(
     x: np.ndarray,
     rows: np.ndarray,
@@ -329,13 +364,13 @@ def team_law(
     return u, share
 
 
-@njit(cache=True)
+@law(cache=True)
 def cycle_radius(theta: float, size: int) -> float:
     """Cyclic pursuit's radius ``r = θ / (2 sin(π/M))`` on a cycle of ``size`` robots (θ is the chord)."""
     return theta / (2.0 * math.sin(math.pi / size))
 
 
-@njit(cache=True, inline="always")
+@law(cache=True, inline="always")
 def _cycle_gap(rel_from: complex, rel_to: complex) -> float:
     """Counter-clockwise angle in [0, 2π) about φ from one robot to another (positions relative to φ)."""
     # rel_to · conj(rel_from)
@@ -346,7 +381,7 @@ def _cycle_gap(rel_from: complex, rel_to: complex) -> float:
     return gap + 2.0 * math.pi if gap < 0.0 else gap
 
 
-@njit(cache=True, inline="always")
+@law(cache=True, inline="always")
 def _unicycle(centre: complex, psi: float, head: complex, v: float, omega: float, dt: float) -> tuple[complex, float]:
     """One forward-Euler step of the unicycle: the centre moves ``dt·v`` along its heading ``e^{iψ}``, the heading
     turns ``dt·ω`` (wrapped to (-π, π])."""
@@ -355,7 +390,7 @@ def _unicycle(centre: complex, psi: float, head: complex, v: float, omega: float
     return complex(centre.real + step * head.real, centre.imag + step * head.imag), turned
 
 
-@njit(cache=True)
+@law(cache=True)
 def unicycle_steps(
     centre: np.ndarray, psi: np.ndarray, head: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -367,7 +402,7 @@ def unicycle_steps(
     return moved, turned
 
 
-@njit(cache=True)
+@law(cache=True)
 def move_bodies(
     centre: np.ndarray,
     psi: np.ndarray,
@@ -435,7 +470,7 @@ def move_bodies(
     return moved, turned, over
 
 
-@njit(cache=True, inline="always")
+@law(cache=True, inline="always")
 def _equilibrium(x: np.ndarray, b: int, led: bool, follows: bool, phi: complex, leader: int) -> complex:
     """Where team ``b``'s centroid settles under its behavior: an unled formation keeps its centroid, cyclic
     pursuit centres on φ, a led one brings its leader (column ``leader``) to φ with the team at its current offset
@@ -452,7 +487,7 @@ def _equilibrium(x: np.ndarray, b: int, led: bool, follows: bool, phi: complex, 
     return phi
 
 
-@njit(cache=True)
+@law(cache=True)
 def equilibria(
     x: np.ndarray, behavior: np.ndarray, phi: np.ndarray, leader: np.ndarray, led: np.ndarray, follows: np.ndarray
 ) -> np.ndarray:
@@ -464,7 +499,7 @@ def equilibria(
     return out
 
 
-@njit(cache=True)
+@law(cache=True)
 def tuning_steps(
     x: np.ndarray,
     behavior: np.ndarray,
@@ -510,48 +545,52 @@ def tuning_steps(
     return theta_next, phi_next
 
 
-def warm(role: str = "all") -> None:
-    """Compile the kernels a process of ``role`` calls (``robot``, ``world``, ``coordinator``; ``all``: every one the
-    processes call) for the argument types the laws' wrappers pass, or load them from the cache: 0.5-1 s of CPU
-    (numba's own start) when cached, up to ~4 s when not. Each process calls this before it joins, so that its first
-    tick is not late by it; the launcher has them compiled before it starts any (:func:`compiled`)."""
+ROLES = {"robot": ("team_law", "unicycle_speeds"), "world": ("move_bodies",), "coordinator": ("tuning_steps",)}
+
+
+def _role_laws(role: str) -> list[str]:
+    """The laws a process of ``role`` calls (``all``: every one the processes call), by name."""
+    return [name for each, names in ROLES.items() if role in (each, "all") for name in names]
+
+
+def _samples() -> dict[str, tuple]:
+    """Arguments for each law the processes call, of the types its wrapper passes (a team of two robots)."""
     teams, robots = 1, 2
     x = np.array([[0j, 1 + 0j]])
     psi, live = np.zeros((teams, robots)), np.ones(teams, dtype=bool)
     square, line = np.ones((teams, robots, robots)), np.zeros((teams, robots))
-    if role in ("robot", "all"):
-        index = np.arange(robots, dtype=np.int64)
-        cycle = np.tile(index, (teams, 1))
-        no = np.zeros(teams, dtype=bool)
-        theta, phi = np.ones(teams), x[:, 0].copy()
-        team_law(x, index, square, square, line, line, no, cycle, cycle, theta, phi, index, np.zeros(3), live)
-        unicycle_speeds(x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), live, np.ones(PARAMETERS))
-    if role in ("world", "all"):
-        counts = np.zeros((teams, robots, robots), dtype=np.int64)
-        walls = np.zeros(teams, dtype=np.int64)
-        move_bodies(x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(9), walls, counts)
-    if role in ("coordinator", "all"):
-        behavior, table = np.zeros(teams, dtype=np.int64), np.ones((5, 1))
-        aims, weights = np.zeros((3, teams), dtype=complex), np.ones((3, teams))
-        theta, phi = psi[:, 0].copy(), x[:, 0].copy()
-        tuning_steps(x, behavior, theta, phi, behavior, live, aims, weights, table, np.ones(4), 0.1)
+    index = np.arange(robots, dtype=np.int64)
+    cycle = np.tile(index, (teams, 1))
+    behavior = np.zeros(teams, dtype=np.int64)
+    return {
+        "team_law": (x, index, square, square, line, line, ~live, cycle, cycle, psi[:, 0] + 1.0, x[:, 0].copy())
+        + (index, np.zeros(3), live),
+        "unicycle_speeds": (x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), live, np.ones(PARAMETERS)),
+        "move_bodies": (x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(9), behavior.copy())
+        + (np.zeros((teams, robots, robots), dtype=np.int64),),
+        "tuning_steps": (x, behavior, psi[:, 0].copy(), x[:, 0].copy(), behavior, live)
+        + (np.zeros((3, teams), dtype=complex), np.ones((3, teams)), np.ones((5, 1)), np.ones(4), 0.1),
+    }
 
 
-ROLES: dict[str, tuple[Any, ...]] = {  # (numba's dispatchers, untyped)
-    "robot": (team_law, unicycle_speeds),
-    "world": (move_bodies,),
-    "coordinator": (tuning_steps,),
-}
+def warm(role: str = "all") -> None:
+    """Compile the laws a process of ``role`` calls (``robot``, ``world``, ``coordinator``; ``all``: every one the
+    processes call) for the argument types the laws' wrappers pass, or load them from the cache: 0.5-1 s of CPU
+    (numba's own start) when cached, up to ~4 s when not. Each process calls this before it joins, so that its first
+    tick is not late by it; the launcher has them compiled before it starts any (:func:`compiled`)."""
+    samples = _samples()
+    for name in _role_laws(role):
+        globals()[name](*samples[name])
 
 
 def compiled() -> bool:
-    """Whether every kernel the processes call has a compiled copy in numba's cache newer than this file (what a
+    """Whether every law the processes call has a compiled copy in numba's cache newer than this file (what a
     fresh install lacks: its first run compiles them)."""
     source = Path(__file__).stat().st_mtime
-    for kernel in (k for kernels in ROLES.values() for k in kernels):
+    for name in _role_laws("all"):
         try:
-            index = Path(kernel._cache._cache_file._index_path)  # numba's index of the cached copies
-        except AttributeError:  # another numba: say not, and have them compiled once more
+            index = Path(globals()[name]._cache._cache_file._index_path)  # numba's index of the cached copies
+        except AttributeError:  # interpreted, or another numba: say not, and have them compiled once more
             return False
         if not index.is_file() or index.stat().st_mtime < source:
             return False

@@ -308,10 +308,9 @@ def robots_speeds(
     avoid_collisions: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Robots' ``(v, ω)`` ``(K,)`` from their commands ``u``, centres and headings ``(K,)`` and the centres each
-    senses: :func:`robot_command` for robots that share a process, in one call, each bit for bit what it would
-    compute alone while it stands in the arena, as a lockstep robot always does (and what the engine computes, when it
-    senses what the engine's robot does). Out of it a wall can push faster than the speed far pairs are skipped for,
-    and a robot computed beside one whose pairs bind counts its far pairs too: only more careful.
+    senses: :func:`robot_command` for robots that share a process, in one call, each robot a team of its own, so
+    each bit for bit what it computes alone (and what the engine computes, when it senses what the engine's robot
+    does, while it stands in the arena: out of it a wall can push faster than the speed far pairs are skipped for).
 
     Column ``k`` of ``seen`` ``(N, K)`` holds the centres robot ``k`` senses and its own (zeros elsewhere), of
     ``sensed`` ``(N, K)`` which of them it senses.
