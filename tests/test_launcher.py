@@ -28,7 +28,7 @@ from conftest import (
     swarm_up,
     until,
 )
-from swarm import config, policy_file, wire
+from swarm import config, kernels, policy_file, wire
 from swarm.launcher.up import any_port, reachable, robots_per_process, sweep_logs
 from swarm.model import Model
 from swarm.net.session import Keys, Outbox, ZenohOptions
@@ -94,11 +94,15 @@ def _running(proc: psutil.Process) -> bool:
 def test_every_process_listens_only_on_loopback_and_a_stop_from_outside_is_a_failed_run(policies, tmp_path):
     """Without --listen no process of the swarm is bound to a wildcard address (zenoh's own default for a
     peer is every interface). A stop put from outside ends the run with exit 1 naming who stopped it, and the
-    robots that left on it are not restarted."""
+    robots that left on it are not restarted. (And a team of five, the default, runs every law interpreted: no
+    process pays numba's start.)"""
     ns = namespace()
     with Children() as children:
         up = children.start(up_box(ns, policies["box"], "--episodes", "0", "--json"))
         procs = swarm_processes(up.pid, 7, timeout=60)
+        assert {child_label(p.cmdline()): laws_of(p) for p in procs[1:]} == dict.fromkeys(
+            ["coordinator", "world", "0", "1", "2", "3", "4"], "interpreted"
+        )
         bound = wait_listening(procs, timeout=60)
         assert all(bound.values()), bound
         for pid, addresses in bound.items():
@@ -372,16 +376,25 @@ def test_robots_share_processes_past_robot_processes():
     assert [robots_per_process(n, emulator) for n in teams] == [1, 1, 1, 5, 8, 9, 10, 20]
 
 
+def child_label(argv: list[str]) -> str:
+    """A child of ``swarm up`` by its command line: its role (``python -P -m MODULE ROLE``), or a robot process's
+    ids."""
+    return argv[argv.index("--ids") + 1] if "--ids" in argv else argv[4]
+
+
+def laws_of(proc) -> str | None:
+    """How a child runs the laws, as its launcher set them: ``SWARM_LAWS`` in its environment."""
+    return proc.environ().get(kernels.INTERPRETED)
+
+
 @pytest.mark.process
 def test_a_large_team_packs_its_robots_and_joins_as_clients(tmp_path):
-    """The layout of a big team, at five robots by its two constants (3 robots to a mesh, 2 robot processes): the
-    robots share two processes (3 + 2), every child is a client of the router (no mesh), none listens, and the
-    lockstep episode is still the engine's, tick for tick."""
-    table = config.merge(
-        config.load("box"),
-        {"emulator": {"mesh_robots": 3, "robot_processes": 2, "shared_processes": 2}, "mission": {"duration": 3.0}},
-        "test",
-    )
+    """The layout of a big team, at five robots by its constants (3 robots to a mesh, 2 robot processes, the laws
+    interpreted up to 10 robots × team size): the robots share two processes (3 + 2), every child is a client of the
+    router (no mesh), none listens, only the process of 2 robots runs the laws interpreted (the world and the
+    coordinator compute for 5 × 5), and the lockstep episode is still the engine's, tick for tick."""
+    emulator = {"mesh_robots": 3, "robot_processes": 2, "shared_processes": 2, "interpreted_laws": 10}
+    table = config.merge(config.load("box"), {"emulator": emulator, "mission": {"duration": 3.0}}, "test")
     model = Model.from_config(table)
     policy, _ = train(model, episodes=10, seed=3)
     path = tmp_path / "big.json"
@@ -395,6 +408,8 @@ def test_a_large_team_packs_its_robots_and_joins_as_clients(tmp_path):
         agents = sorted(line.partition("--ids ")[2].split()[0] for line in lines if " agent " in line)
         assert agents == ["0,1,2", "3,4"], lines
         assert all("--mode client" in line and "--listen" not in line for line in lines), lines
+        laws = {child_label(p.cmdline()): laws_of(p) for p in procs}
+        assert laws == {"coordinator": None, "world": None, "0,1,2": None, "3,4": "interpreted"}, lines
         out, err = up.communicate(timeout=600)
     assert up.returncode == 0, err
     assert_the_engines_episode(record, path, 7)

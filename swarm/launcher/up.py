@@ -91,7 +91,8 @@ class UpPlan:
     record: Path | None = None
     workdir: Path = Path(".")
     per_process: int = 1  # robots to an agent process (robots_per_process)
-    interpreted: int = 0  # an agent process whose robots × team size is at most this runs the laws interpreted
+    interpreted: int = 0  # a process whose robots × team size is at most this runs the laws interpreted (the world
+    # and the coordinator compute for the whole team)
     mesh: int = 1000  # up to this many robots the processes are peers, past it clients (emulator.mesh_robots)
     watch_env: bool = True
     lease: float | None = None
@@ -103,16 +104,17 @@ class UpPlan:
 COMPILE_WAIT = 300.0  # s: the most compiling the laws may take (about 3 s on 2 idle cores)
 
 
-def compile_ahead() -> None:
-    """Have the compiled laws in numba's cache before any process starts, so that each loads them instead of all
-    compiling them at once (a fresh install): in two processes side by side, the robots' kernels in one and the
-    world's and the coordinator's in the other. Nothing to do when they are there."""
+def compile_ahead(roles: set[str]) -> None:
+    """Have the compiled laws of ``roles`` (those of the processes that run them compiled) in numba's cache before
+    any process starts, so that each loads them instead of all compiling them at once (a fresh install): in up to two
+    processes side by side, the robots' kernels in one and the world's and the coordinator's in the other. Nothing to
+    do when they are there, or when every process runs its laws interpreted."""
     from swarm import kernels
 
-    if kernels.compiled():
+    parts = [part for part in (("robot",), ("world", "coordinator")) if roles & set(part)]
+    if not parts or kernels.compiled():
         return
     code = "from swarm import kernels; [kernels.warm(role) for role in {!r}]"
-    parts = [("robot",), ("world", "coordinator")]
     procs = [
         subprocess.Popen([sys.executable, "-c", code.format(part)], stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
         for part in parts
@@ -301,6 +303,11 @@ def run_swarm(
         )
         return child_argv(role, options, CHILD_WAIT, ids, own)
 
+    def light(robots: int) -> bool:
+        """Whether a process that computes for ``robots`` of the team runs the laws interpreted (no numba to start:
+        cheaper than compiled until a tick's laws outweigh numba's start)."""
+        return robots * plan.robots <= plan.interpreted
+
     logs = plan.workdir
     summary = logs / "summary.json"
     children = [
@@ -308,15 +315,19 @@ def run_swarm(
             "coordinator",
             _child_argv("coordinator", "--run", str(plan.run), "--summary", str(summary), *as_("coordinator", common)),
             logs / "coordinator.log",
+            interpreted=light(plan.robots),
         ),
-        Child("world", joining("world"), logs / "world.log"),
+        Child("world", joining("world"), logs / "world.log", interpreted=light(plan.robots)),
     ]
+    compiled = set() if light(plan.robots) else {"world", "coordinator"}
     local = [i for i in range(plan.robots) if i not in plan.remote]
     for a in range(0, len(local), plan.per_process):
         group = local[a : a + plan.per_process]
         label = ",".join(map(str, group))
-        log, light = logs / f"robot-{label}.log", len(group) * plan.robots <= plan.interpreted
-        children.append(Child(f"robot {label}", joining("agent", group), log, tuple(group), interpreted=light))
+        interpreted = light(len(group))
+        compiled |= set() if interpreted else {"robot"}
+        log = logs / f"robot-{label}.log"
+        children.append(Child(f"robot {label}", joining("agent", group), log, tuple(group), interpreted=interpreted))
     interrupted = threading.Event()
     previous = {
         sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
@@ -333,8 +344,7 @@ def run_swarm(
         participant = Participant(router, keys, plan.robots, "launcher", 0, threading.Event())
         watch = Watch(participant, record, plan.watch_env, sink)
         try:
-            if children:
-                compile_ahead()
+            compile_ahead(compiled)
             for child in children:
                 child.start()
             failed = _supervise(watch, children, interrupted, on_tick, restarted, participant.stop, gone)
