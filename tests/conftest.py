@@ -220,6 +220,11 @@ def policies(shared_dir) -> dict[str, Path]:
     return {mission: shared_dir / "policies" / f"{mission}.json" for mission, _ in missions}
 
 
+QUICK_SEED = 8  # an evaluation seed whose box episode with the `policies` fixture's box policy reaches the goal in
+# 8.4 s, 256 ticks (seed 7's takes 35 s): the seed of a lockstep run whose test is about anything but the episode's
+# length (tests/test_emulator.py checks that it stays quick)
+
+
 @pytest.fixture(scope="session")
 def short_box(policies, shared_dir) -> Path:
     """The box policy with 6 s episodes: a run or a recording of a few hundred ticks."""

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import (
+    QUICK_SEED,
     SWARM,
     Children,
     SwarmWatch,
@@ -41,10 +42,17 @@ def up(*args: str, ns: str, timeout: float = 200) -> subprocess.CompletedProcess
     return done
 
 
+def test_the_quick_seed_brings_the_box_home_early(policies):
+    """The tests' lockstep runs take seed QUICK_SEED for an episode of a few hundred ticks: if the fixture's policy
+    changes so that it no longer is, the suite would slow by minutes, unseen."""
+    poses, _ = engine_episode(policies["box"], QUICK_SEED)
+    assert len(poses) <= 400, len(poses)
+
+
 def test_lockstep_poses_equal_the_engine_tick_by_tick(policies, tmp_path):
     """A box episode through real processes and Zenoh is the engine's (every mission, and learning online, on the
     nodes: tests/test_bus.py)."""
-    seed, mission = 7, "box"
+    seed, mission = QUICK_SEED, "box"
     record = tmp_path / "ticks.jsonl"
     done = up(
         "--mission",
@@ -84,7 +92,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
     with Children() as children:
         proc = children.start(
             lockstep_box(
-                ns, policies["box"], 7, "--listen", endpoint, "--remote-agents", "2-4", "--record", str(record)
+                ns, policies["box"], QUICK_SEED, "--listen", endpoint, "--remote-agents", "2-4", "--record", str(record)
             )
         )
         agents = children.start(  # it waits for the router to be up (--wait, 60 s)
@@ -94,7 +102,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         agents.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert agents.returncode == 0
-    assert_the_engines_episode(record, policies["box"], 7)
+    assert_the_engines_episode(record, policies["box"], QUICK_SEED)
     assert leftovers(ns) == []
 
 

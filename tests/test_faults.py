@@ -20,6 +20,7 @@ import msgpack
 import pytest
 
 from conftest import (
+    QUICK_SEED,
     SWARM,
     Children,
     SwarmWatch,
@@ -59,7 +60,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     record = tmp_path / "ticks.jsonl"
     with Children() as children:
         up = children.start(
-            lockstep_box(ns, policies["box"], 7, "--listen", endpoint, "--record", str(record), "--json")
+            lockstep_box(ns, policies["box"], QUICK_SEED, "--listen", endpoint, "--record", str(record), "--json")
         )
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             mid = threading.Event()
@@ -73,7 +74,7 @@ def test_a_robot_killed_mid_episode_is_restarted_and_the_episode_is_the_engines(
     assert up.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1 and summary["restarts"] == 1
-    assert_the_engines_episode(record, policies["box"], 7)
+    assert_the_engines_episode(record, policies["box"], QUICK_SEED)
     assert leftovers(ns) == []
 
 
@@ -245,7 +246,7 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
                     "--speed",
                     "2",
                     "--seed",
-                    "7",
+                    str(QUICK_SEED),
                     *common,
                 ]
             ),
@@ -278,7 +279,7 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
     assert episode["reached"], episode
     record = tmp_path / "ticks.jsonl"
     record.write_text("".join(json.dumps(m) + "\n" for _, m in watch.envs))
-    assert_the_engines_episode(record, policy, 7)
+    assert_the_engines_episode(record, policy, QUICK_SEED)
     assert leftovers(ns) == []
 
 

@@ -428,7 +428,8 @@ def test_a_second_world_coordinator_or_robot_in_a_running_swarm_is_refused_and_t
     ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
     argv = [*SWARM, "up", "--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "1"]
     with Children() as children:
-        up = children.start([*argv, "--json", "--listen", endpoint])
+        # Twice real time: the episode still lasts ~14 s, long past the second process's refusal (~2 s).
+        up = children.start([*argv, "--speed", "2", "--json", "--listen", endpoint])
         with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
             watch = SwarmWatch(session, Keys(ns))
             watch.wait_for_status(lambda s: s["tick"] > 10, 120)

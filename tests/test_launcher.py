@@ -14,6 +14,7 @@ import psutil
 import pytest
 
 from conftest import (
+    QUICK_SEED,
     SWARM,
     Children,
     SwarmWatch,
@@ -220,7 +221,7 @@ def test_a_paused_launcher_still_reports_every_episode(policies):
     ns = namespace()
     with Children() as children:
         up = children.start(
-            up_box(ns, policies["box"], "--episodes", "1", "--clock", "lockstep", "--seed", "7", "--json")
+            up_box(ns, policies["box"], "--episodes", "1", "--clock", "lockstep", "--seed", str(QUICK_SEED), "--json")
         )
         procs = swarm_processes(up.pid, 7, timeout=60)
         wait_listening(procs, timeout=60)
@@ -234,7 +235,7 @@ def test_a_paused_launcher_still_reports_every_episode(policies):
     assert up.returncode == 0, err
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1 and summary["restarts"] == 0
-    assert summary["returns"] == [engine_episode(policies["box"], 7)[1]]  # the very episode the swarm ran
+    assert summary["returns"] == [engine_episode(policies["box"], QUICK_SEED)[1]]  # the very episode the swarm ran
     assert leftovers(ns) == []
 
 
@@ -279,7 +280,7 @@ def test_a_failed_run_keeps_its_logs_and_names_them(policies, tmp_path):
             "--clock",
             "lockstep",
             "--seed",
-            "7",  # an episode that reaches the goal early: the test is about the folder, not the run
+            str(QUICK_SEED),  # the test is about the folder, not the run
             "--json",
         ),
         capture_output=True,

@@ -17,7 +17,7 @@ import uuid
 
 import pytest
 
-from conftest import Children, assert_the_engines_episode, last_json, leftovers, lockstep_box
+from conftest import QUICK_SEED, Children, assert_the_engines_episode, last_json, leftovers, lockstep_box
 from swarm.net.session import free_tcp_port
 
 pytestmark = pytest.mark.process
@@ -71,7 +71,7 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
             lockstep_box(
                 ns,
                 policies["box"],
-                7,
+                QUICK_SEED,
                 "--listen",
                 f"tcp/0.0.0.0:{port}",
                 "--remote-agents",
@@ -114,5 +114,5 @@ def test_robots_on_another_host_join_and_the_episode_is_the_engines(other_host, 
     assert _received_bytes(netns, device) - before > 100_000  # the robots' traffic crossed the interface
     summary = last_json(out)
     assert summary["episodes"] == 1 and summary["successes"] == 1
-    assert_the_engines_episode(record, policies["box"], 7)
+    assert_the_engines_episode(record, policies["box"], QUICK_SEED)
     assert leftovers(ns) == []
