@@ -136,6 +136,63 @@ def report(model: Model, by_policy: dict[str, list[EpisodeResult]]) -> dict:
     }
 
 
+CONFIDENCE = 0.95  # the level of the intervals over training seeds
+
+
+def seed_name(seed: int) -> str:
+    """The name of the policy trained with ``seed`` in an evaluation over several training seeds."""
+    return f"trained:seed{seed}"
+
+
+def interval(values: list[float], level: float = CONFIDENCE, bounds: tuple[float, float] | None = None) -> dict:
+    """The mean of ``values`` (one per training seed), their standard deviation and the Student-t confidence
+    interval of the mean at ``level`` (none from a single value), within ``bounds`` if given (a rate's [0, 1])."""
+    a = np.array(values, dtype=float)
+    mean = float(a.mean())
+    if a.size < 2:
+        return {"mean": mean, "sd": None, "low": None, "high": None, "seeds": int(a.size)}
+    from scipy.stats import t  # only here: its import costs a command that never reports over seeds
+
+    sd = float(a.std(ddof=1))
+    half = float(t.ppf(0.5 + level / 2, a.size - 1)) * sd / np.sqrt(a.size)
+    low, high = mean - half, mean + half
+    if bounds is not None:
+        low, high = max(low, bounds[0]), min(high, bounds[1])
+    return {"mean": mean, "sd": sd, "low": low, "high": high, "seeds": int(a.size)}
+
+
+def seed_report(model: Model, by_policy: dict[str, list[EpisodeResult]], seed: int) -> dict:
+    """The evaluation of the policy trained with ``seed`` against the others (those not trained), in the shape of
+    :func:`report`: what the single-seed table and plot show."""
+    others = {name: results for name, results in by_policy.items() if not name.startswith("trained:")}
+    return report(model, {"trained": by_policy[seed_name(seed)], **others})
+
+
+def report_seeds(model: Model, by_policy: dict[str, list[EpisodeResult]], seeds: list[int]) -> dict:
+    """An evaluation over several training seeds as one JSON-ready object: every policy's row (the trained ones as
+    ``trained:seedS``), each seed's normalised score and margin over the best behavior alone, and over the seeds
+    the mean of each with its confidence interval (:func:`interval`)."""
+    each = [seed_report(model, by_policy, s) for s in seeds]
+    rows = [
+        {"seed": s, "rho": rep["rho"], "margin": rep["margin"], **rep["policies"]["trained"]}
+        for s, rep in zip(seeds, each)
+    ]
+    success = [row["success_rate"] for row in rows]
+    return {
+        "mission": model.mission.name,
+        "episodes": each[0]["episodes"],
+        "confidence": CONFIDENCE,
+        "seeds": rows,
+        "over_seeds": {
+            "mean_return": interval([row["mean_return"] for row in rows]),
+            "margin": None if rows[0]["margin"] is None else interval([row["margin"]["difference"] for row in rows]),
+            "rho": None if rows[0]["rho"] is None else interval([row["rho"] for row in rows]),
+            "success_rate": None if success[0] is None else interval(success, bounds=(0.0, 1.0)),
+        },
+        "policies": {name: summarise(model, results).as_dict() for name, results in by_policy.items()},
+    }
+
+
 def _pyplot() -> Any:
     """matplotlib's pyplot, drawing to files (no display needed); imported only when a plot is asked for."""
     import matplotlib
@@ -225,29 +282,76 @@ def learning_curve(results: list[EpisodeResult], actors: int) -> dict[str, np.nd
     }
 
 
-def plot_learning(model: Model, results: list[EpisodeResult], path: Path) -> None:
-    """The learning curve of ``swarm train --plot``: mean return per round of actors with a band from the 10th to
-    the 90th percentile over them (and, for a mission with a goal, the share of episodes that reached it)."""
+def plot_learning(model: Model, runs: dict[int, list[EpisodeResult]], path: Path) -> None:
+    """The learning curve of ``swarm train --plot``: mean return per round of actors, for each training seed of
+    ``runs`` (seed → its episodes' results). One seed: a band from the 10th to the 90th percentile over its actors;
+    several: each seed's curve, their mean, and a band from the lowest to the highest seed's. For a mission with a
+    goal, below: the share of episodes that reached it."""
     plt = _pyplot()
-    actors = min(model.learning.actors, len(results))
-    curve = learning_curve(results, actors)
+    first = next(iter(runs.values()))
+    actors = min(model.learning.actors, len(first))
+    curves = {seed: learning_curve(results, actors) for seed, results in runs.items()}
+    episode = next(iter(curves.values()))["episode"]
+    means = np.array([c["mean"] for c in curves.values()])
+    success = np.array([c["success"] for c in curves.values()]).mean(axis=0)
+    if len(curves) == 1:
+        (curve,) = curves.values()
+        low, high, band = curve["low"], curve["high"], f"10th–90th percentile over {actors} actors"
+        seeds = f"seed {next(iter(curves))}"
+    else:
+        low, high, band = means.min(axis=0), means.max(axis=0), f"lowest to highest of {len(curves)} training seeds"
+        seeds = f"{len(curves)} training seeds"
     has_goal = model.mission.has_goal
     fig, axes = plt.subplots(2 if has_goal else 1, 1, figsize=(9, 6 if has_goal else 4), sharex=True, squeeze=False)
     ax = axes[0, 0]
-    ax.fill_between(curve["episode"], curve["low"], curve["high"], color="tab:blue", alpha=0.25,
-                    label=f"10th–90th percentile over {actors} actors")  # fmt: skip
-    ax.plot(curve["episode"], curve["mean"], color="tab:blue", lw=1.5, label="mean return")
+    ax.fill_between(episode, low, high, color="tab:blue", alpha=0.25, label=band)
+    if len(curves) > 1:
+        for row in means:
+            ax.plot(episode, row, color="tab:blue", lw=0.6, alpha=0.5)
+    ax.plot(episode, means.mean(axis=0), color="tab:blue", lw=1.5, label="mean return")
     ax.set_ylabel("return J", fontsize=FIGURE_FONT)
-    ax.set_title(f"{model.mission.name}: learning curve, {len(results)} episodes in rounds of {actors} actors",
+    ax.set_title(f"{model.mission.name}: learning curve, {len(first)} episodes in rounds of {actors} actors, {seeds}",
                  fontsize=FIGURE_FONT + 1)  # fmt: skip
     ax.legend(fontsize=FIGURE_FONT - 1, loc="lower right")
     if has_goal:
-        axes[1, 0].plot(curve["episode"], 100 * curve["success"], color="tab:green", marker="o", ms=3)
+        axes[1, 0].plot(episode, 100 * success, color="tab:green", marker="o", ms=3)
         axes[1, 0].set_ylabel("reached the goal (%)", fontsize=FIGURE_FONT)
         axes[1, 0].set_ylim(-5, 105)
     axes[-1, 0].set_xlabel("training episode", fontsize=FIGURE_FONT)
     for a in axes[:, 0]:
         a.tick_params(labelsize=FIGURE_FONT - 1)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def seeds_plot_path(plot_path: Path) -> Path:
+    """Where ``swarm eval --seeds --plot FILE`` draws the margin of each training seed: beside FILE."""
+    return plot_path.with_name(f"{plot_path.stem}-seeds{plot_path.suffix or '.png'}")
+
+
+def plot_seeds(report_: dict, path: Path) -> None:
+    """Each training seed's margin over the best behavior alone with its standard error, and their mean with its
+    confidence interval (:func:`report_seeds`)."""
+    plt = _pyplot()
+    rows, over = report_["seeds"], report_["over_seeds"]["margin"]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    x = np.arange(len(rows))
+    shown = f"trained − best alone, ± 1 SE ({report_['episodes']} paired episodes)"
+    ax.errorbar(x, [r["margin"]["difference"] for r in rows], yerr=[r["margin"]["se"] for r in rows], fmt="o",
+                color="tab:blue", capsize=4, label=shown)  # fmt: skip
+    if over["low"] is not None:
+        ax.axhspan(over["low"], over["high"], color="tab:blue", alpha=0.15,
+                   label=f"mean over seeds, {100 * report_['confidence']:.0f} % confidence interval")  # fmt: skip
+    ax.axhline(over["mean"], color="tab:blue", lw=1.2)
+    ax.axhline(0.0, color="black", lw=0.8)
+    ax.set_xticks(x, [str(r["seed"]) for r in rows])
+    ax.set_xlabel("training seed", fontsize=FIGURE_FONT)
+    ax.set_ylabel(f"J trained − J {label(rows[0]['margin']['over'])}", fontsize=FIGURE_FONT)
+    ax.set_title(f"{report_['mission']}: the learned sequence over the best behavior alone, per training seed",
+                 fontsize=FIGURE_FONT + 1)  # fmt: skip
+    ax.legend(fontsize=FIGURE_FONT - 1)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

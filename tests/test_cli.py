@@ -76,6 +76,40 @@ def test_eval_json_has_the_documented_shape(trained, tmp_path):
     assert (tmp_path / "fig.png").stat().st_size > 10_000
 
 
+def test_train_and_eval_over_seeds(tmp_path):
+    """`--seeds`: `swarm train` writes a policy per seed (each the one `--seed S` writes), `swarm eval` trains one
+    per seed and reports each seed's margin and the mean over seeds with its confidence interval."""
+    short = ["--mission", "convoy", "--config", "short.toml"]
+    (tmp_path / "short.toml").write_text("[mission]\nduration = 3.0\n")
+    done = swarm_here("train", *short, "--episodes", "6", "--seeds", "2,0", "--out", "c.json", "--plot", "curve.png",
+                      cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    one = swarm_here("train", *short, "--episodes", "6", "--seed", "2", "--out", "c2.json", cwd=tmp_path)
+    assert one.returncode == 0, one.stderr
+    assert (tmp_path / "c.seed2.json").read_bytes() == (tmp_path / "c2.json").read_bytes()
+    assert json.loads((tmp_path / "c.seed0.json").read_text())["seed"] == 0
+    assert (tmp_path / "curve.png").stat().st_size > 10_000
+    done = swarm_here("eval", *short, "--seeds", "0-2", "--train-episodes", "6", "--episodes", "3", "--json",
+                      "--plot", "e.png", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert [row["seed"] for row in report["seeds"]] == [0, 1, 2] and report["confidence"] == 0.95
+    policies = report["policies"]
+    assert {"trained:seed0", "trained:seed1", "trained:seed2", "random", "adhoc"} <= set(policies)
+    assert "trained" not in policies
+    best = max((name for name in policies if name.startswith("single:")), key=lambda n: policies[n]["mean_return"])
+    for row in report["seeds"]:
+        mine = policies[f"trained:seed{row['seed']}"]
+        paired = [a - b for a, b in zip(mine["returns"], policies[best]["returns"])]
+        assert row["margin"]["over"] == best and row["margin"]["difference"] == pytest.approx(sum(paired) / 3)
+        assert row["mean_return"] == mine["mean_return"]
+    margins = [row["margin"]["difference"] for row in report["seeds"]]
+    over = report["over_seeds"]["margin"]
+    assert over["mean"] == pytest.approx(sum(margins) / 3) and over["low"] < over["mean"] < over["high"]
+    assert report["over_seeds"]["success_rate"] is None and report["over_seeds"]["rho"]["seeds"] == 3
+    assert (tmp_path / "e-seeds.png").stat().st_size > 10_000
+
+
 def test_eval_table_names_every_policy(trained, tmp_path):
     done = swarm_here("eval", "--mission", "convoy", "--policy", str(trained), "--episodes", "2", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
@@ -146,6 +180,16 @@ def test_missing_config_file(tmp_path):
         (("eval", "--mission", "box", "--episodes", "0"), "--episodes must be at least 1"),
         (("eval", "--mission", "box", "--seed", "-3"), "--seed must be at least 0"),
         (("eval", "--mission", "box", "--train-episodes", "0"), "--train-episodes must be at least 1"),
+        (("train", "--mission", "box", "--seeds", "4-2"), "--seeds '4-2': the range 4-2 runs backwards"),
+        (("train", "--mission", "box", "--seeds", "0-"), "give training seeds as a range or a list, e.g. 0-4"),
+        (("train", "--mission", "box", "--seeds", "-1"), "give training seeds as a range or a list"),
+        (("train", "--mission", "box", "--seeds", "0,,2"), "give training seeds as a range or a list"),
+        (("train", "--mission", "box", "--seeds", "0-100"), "at most 100 seeds"),
+        (("train", "--mission", "box", "--seed", "3", "--seeds", "0-1"), "give --seed or --seeds, not both"),
+        (("train", "--mission", "box", "--seeds", "0-1", "--out", "/proc/p.json"), "--out /proc/p.seed0.json"),
+        (("eval", "--mission", "box", "--seeds", "0-1", "--policy", "keep.json"), "leave --policy out"),
+        (("eval", "--mission", "box", "--seeds", "1-0"), "runs backwards"),
+        (("eval", "--mission", "box", "--seeds", "0-1", "--plot", "/proc/p.png"), "cannot write in /proc"),
         (("train", "--mission", "box", "--out", "."), "is a directory"),
         (("train", "--mission", "box", "--out", "/proc/p.json"), "cannot write in /proc"),
         (("eval", "--mission", "box", "--plot", "/proc/p.png"), "cannot write in /proc"),

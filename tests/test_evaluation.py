@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import make_model
 from swarm.engine import EpisodeResult, Interval
@@ -55,3 +56,25 @@ def test_the_learning_curve_is_each_round_of_actors_mean_and_spread():
     assert curve["low"][0] == np.percentile(returns[:10], 10) and curve["high"][1] == np.percentile(returns[10:20], 90)
     assert curve["success"].tolist() == [0.5, 0.5, 0.5]
     assert label("adhoc") == "ad-hoc" and label("single:sweep") == "sweep"
+
+
+def test_seeds_are_read_as_ranges_and_lists_each_once_in_order():
+    from swarm.commands.common import parse_seeds
+
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("7") == [7]
+    assert parse_seeds("3,0-2, 9,1") == [3, 0, 1, 2, 9]
+
+
+def test_the_interval_over_seeds_is_students():
+    """Three seeds' margins 1, 2, 3: mean 2, sd 1, the 95 % interval 2 ± t(0.975, 2)/√3 = 2 ± 2.484; a rate's
+    interval stays within [0, 1]; one seed has no interval."""
+    from swarm.evaluation import interval
+
+    over = interval([1.0, 2.0, 3.0])
+    assert over["mean"] == 2.0 and over["sd"] == 1.0 and over["seeds"] == 3
+    assert over["low"] == pytest.approx(2 - 4.302653 / 3**0.5, abs=1e-6)
+    assert over["high"] == pytest.approx(2 + 4.302653 / 3**0.5, abs=1e-6)
+    rate = interval([0.9, 1.0, 1.0], bounds=(0.0, 1.0))
+    assert rate["high"] == 1.0 and rate["low"] < rate["mean"]
+    assert interval([5.0]) == {"mean": 5.0, "sd": None, "low": None, "high": None, "seeds": 1}

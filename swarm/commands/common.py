@@ -72,6 +72,27 @@ RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the m
 SeedOpt = typer.Option(0, "--seed", help="training seed")
 
 
+MAX_SEEDS = 100  # training seeds one command trains: each is a whole training
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``--seeds``: training seeds as a range ``0-4``, a list ``0,2,7`` or both (``0-2,9``), each once, in order."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        if not first.isdecimal() or (dash and not last.isdecimal()):
+            raise SwarmError(f"--seeds {text!r}: give training seeds as a range or a list, e.g. 0-4 or 0,2,7")
+        low, high = int(first), int(last) if dash else int(first)
+        if high < low:
+            raise SwarmError(f"--seeds {text!r}: the range {part.strip()} runs backwards")
+        if high > MAX_COUNT or high - low >= MAX_SEEDS:
+            raise SwarmError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds, each at most {MAX_COUNT}")
+        seeds += [s for s in range(low, high + 1) if s not in seeds]
+    if len(seeds) > MAX_SEEDS:
+        raise SwarmError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds, each at most {MAX_COUNT}")
+    return seeds
+
+
 TrainEpisodesOpt = typer.Option(None, "--train-episodes", help="episodes when training first")
 
 
@@ -192,14 +213,17 @@ def train_with_progress(
     quiet: bool,
     results: list[EpisodeResult] | None = None,
     fewer: str = "--episodes",
+    several: bool = False,
 ) -> PolicyFile:
     """Train with a progress meter on stderr (episodes/s, mean return of the last 50, ε, time left; piped: a line
     per tenth); ``results``, if given, receives every training episode's result in episode order. If a tenth in the
-    estimate of what is left is over :data:`LONG_TRAINING`, it names the option ``fewer`` that trains fewer."""
+    estimate of what is left is over :data:`LONG_TRAINING`, it names the option ``fewer`` that trains fewer.
+    ``several``: one of several training seeds, so the meter names its seed."""
     recent: deque[float] = deque(maxlen=50)
     start = time.perf_counter()
     tenth = max(1, episodes // 10)
-    with Meter(f"training {model.mission.name}", episodes, quiet) as meter:
+    title = f"training {model.mission.name}" + (f" (seed {seed})" if several else "")
+    with Meter(title, episodes, quiet) as meter:
 
         def tick(result, epsilon: float) -> None:
             recent.append(result.ret)
@@ -217,14 +241,18 @@ def train_with_progress(
     if results is not None:
         results.extend(done)
     if not quiet:
-        err.print(f"trained {episodes} episodes in {time.perf_counter() - start:.1f} s")
+        which = f" (seed {seed})" if several else ""
+        err.print(f"trained {episodes} episodes{which} in {time.perf_counter() - start:.1f} s")
     return PolicyFile(model.mission.name, model.table, policy, seed, episodes)
 
 
-def train_first(model: Model, episodes: int | None, quiet: bool, why: str) -> tuple[PolicyFile, bool]:
-    """Train before running, saying so (unless quiet) — or, when the mission ships the policy that training would
-    make (:func:`swarm.policy_file.shipped`), that one, saying so. Returns the policy and whether it was shipped."""
-    ready = policy_file.shipped(model, episodes)
+def train_first(
+    model: Model, episodes: int | None, quiet: bool, why: str, seed: int = 0, several: bool = False
+) -> tuple[PolicyFile, bool]:
+    """Train with ``seed`` before running, saying so (unless quiet) — or, when the mission ships the policy that
+    training would make (:func:`swarm.policy_file.shipped`: seed 0), that one, saying so. Returns the policy and
+    whether it was shipped. ``several``: one of several training seeds (:func:`train_with_progress`)."""
+    ready = policy_file.shipped(model, episodes) if seed == 0 else None
     if ready is not None:
         if not quiet:
             name = model.mission.name
@@ -236,7 +264,7 @@ def train_first(model: Model, episodes: int | None, quiet: bool, why: str) -> tu
     if not quiet:
         err.print(why)
     count = model.learning.episodes if episodes is None else episodes
-    return train_with_progress(model, count, 0, quiet=quiet, fewer="--train-episodes"), False
+    return train_with_progress(model, count, seed, quiet=quiet, fewer="--train-episodes", several=several), False
 
 
 def keep_trained(trained: PolicyFile, model: Model, where: Path = Path(".")) -> Path | None:
