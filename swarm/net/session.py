@@ -207,25 +207,40 @@ M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
 MMAP_THRESHOLD = 128 * 1024  # bytes: glibc's own starting value, held fixed
 
 
+TRIM_EVERY = 1.0  # s between a process's returns of its freed heap pages (a microsecond each when there are none)
+_trimming = threading.Event()  # the trimmer of this process runs
+
+
 def give_back_large_buffers() -> None:
-    """Make every allocation past 128 kB a mapping of its own, given back to the system when freed (glibc).
+    """Make every allocation past 128 kB a mapping of its own, given back to the system when freed (glibc); and
+    from now on give the free pages of every heap back each :data:`TRIM_EVERY` s (:func:`give_back_freed`).
 
     glibc raises its threshold for that to the largest block freed so far (up to 32 MB), so after a stranger's
     1–10 MB payloads each later one comes from the heap and stays: 81 of them grew every process of a swarm by
     33–52 MB (+55 % in all, benchmarks/large_payloads.py); held fixed, +5 %. Zenoh's buffers (Rust, the same malloc)
-    and Python's are both served so. Elsewhere than glibc: nothing to do."""
+    and Python's are both served so. But zenoh reassembles a large message from 64 kB pieces, below the threshold,
+    on whichever of its threads is free, and a router forwards payloads on keys its own process never reads: the
+    freed pieces stayed in several heaps with no refusal of ours to say when (+8–11 % beside CPU hogs), so the pages
+    go back on a clock. Elsewhere than glibc: nothing to do."""
     try:
         libc = ctypes.CDLL("libc.so.6")
         libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
     except (OSError, AttributeError):
         return
+    if not _trimming.is_set():
+        _trimming.set()
+        threading.Thread(target=_trim_forever, name="trim", daemon=True).start()
+
+
+def _trim_forever() -> None:
+    while True:
+        time.sleep(TRIM_EVERY)
+        give_back_freed()
 
 
 def give_back_freed() -> None:
-    """Give the system back the free pages of every heap (glibc's ``malloc_trim``), once a stranger's large payloads
-    are gone. Zenoh reassembles a 1–10 MB message from 64 kB pieces, below the mmap threshold: on a busy machine,
-    with several arriving at once on several of zenoh's threads, their pieces spread over several heaps, and the
-    freed pages stayed (81 of them: +8–11 % RSS in all, beside 3 CPU hogs). Elsewhere than glibc: nothing to do."""
+    """Give the system back the free pages of every heap (glibc's ``malloc_trim``). Elsewhere than glibc: nothing
+    to do."""
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):
@@ -257,7 +272,6 @@ class Received:
 
 
 MAX_QUEUED = 4096  # messages a mailbox holds for its loop (the launcher's: minutes of a swarm's env + status)
-TRIM_AFTER = 0.5  # s without an oversized payload before a mailbox gives the heap's freed pages back
 
 Item = tuple  # ("msg", kind, key, payload, at, source) | ("alive", role, ident, up) | ("call", step): in a mailbox
 
@@ -315,9 +329,6 @@ class Mailbox:
         self._queue: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
         self._unread: deque[Received] = deque()  # a batch's messages not yet taken by get
         self._closed = False
-        self._trim_lock = threading.Lock()
-        self._trim_due = 0.0
-        self._trimmer: threading.Timer | None = None
 
     def serve(
         self,
@@ -433,27 +444,8 @@ class Mailbox:
             self.rejected.add(reason)
 
     def _oversized(self) -> None:
-        """A payload past its kind's largest: counted, and once no more have come for :data:`TRIM_AFTER` s, the
-        heap pages zenoh freed with them given back (:func:`give_back_freed`, on a timer's thread)."""
+        """A payload past its kind's largest: counted (its memory goes back with the process's next trim)."""
         self.reject("oversized")
-        with self._trim_lock:
-            self._trim_due = time.monotonic() + TRIM_AFTER
-            if self._trimmer is None:
-                self._arm_trim(TRIM_AFTER)
-
-    def _arm_trim(self, wait: float) -> None:
-        self._trimmer = threading.Timer(wait, self._trim)
-        self._trimmer.daemon = True
-        self._trimmer.start()
-
-    def _trim(self) -> None:
-        with self._trim_lock:
-            wait = self._trim_due - time.monotonic()
-            if wait > 0:  # another came meanwhile: wait for the quiet after it
-                self._arm_trim(wait)
-                return
-            self._trimmer = None
-        give_back_freed()
 
     def _check(self, kind: str, key: str, payload: bytes, at: float, source: str | None) -> list[Received]:
         """A payload as the messages it holds (a batch: each of its items, as if put alone), checked; none if bad."""
