@@ -583,6 +583,30 @@ def warm(role: str = "all") -> None:
         globals()[name](*samples[name])
 
 
+def interpreted_for(robots: int, team: int, limit: int) -> bool:
+    """Whether a process that computes for ``robots`` of a team of ``team`` runs the laws interpreted: while robots ×
+    team is at most ``limit`` (``emulator.interpreted_laws``) its ticks' laws cost less than numba's start (the world
+    and the coordinator compute for the whole team)."""
+    return robots * team <= limit
+
+
+def interpret() -> None:
+    """Run every law not compiled yet in this process as plain Python from now on (bit for bit the same; what
+    ``SWARM_LAWS=interpreted`` does from the start)."""
+    for name, (function, _) in _LAWS.items():
+        if isinstance(globals()[name], _Deferred):
+            globals()[name] = function
+
+
+def prepare(role: str, robots: int, team: int, limit: int) -> None:
+    """Ready the laws a process of ``role`` calls, before its first tick: interpreted when
+    :func:`interpreted_for` says so (no numba to start), else compiled or loaded from the cache (:func:`warm`)."""
+    if interpreted_for(robots, team, limit):
+        interpret()
+    else:
+        warm(role)
+
+
 def compiled() -> bool:
     """Whether every law the processes call has a compiled copy in numba's cache newer than this file (what a
     fresh install lacks: its first run compiles them)."""

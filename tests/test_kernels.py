@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from swarm import config, kernels
 from swarm.behaviors import start_graph
@@ -79,3 +80,24 @@ def test_an_interpreted_process_does_not_import_numba():
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize(
+    "role, robots, team, numba",
+    [("world", 5, 5, False), ("robot", 1, 20, False), ("robot", 2, 20, True), ("coordinator", 6, 6, True)],
+)
+def test_a_process_started_by_hand_chooses_its_laws_as_the_launcher_would(role, robots, team, numba):
+    """Without SWARM_LAWS (`swarm world` started by hand), a process learns the run and then prepares its laws by
+    the launcher's own rule (robots × team ≤ emulator.interpreted_laws = 25): a team of five's world imports no numba
+    (on a fresh install nothing is compiled), a world of six does."""
+    code = (
+        "import sys; from swarm import config, kernels; from swarm.model import Model; from swarm.run import RunSpec; "
+        f"table = Model.from_config(config.load('box', robots={team})).table; "
+        "spec = RunSpec.decode(RunSpec(table, 7, 0, 1, 'lockstep').encode()); n = spec.model().n; "
+        f"kernels.prepare({role!r}, {robots}, n, int(spec.model().table['emulator']['interpreted_laws'])); "
+        "print('numba' in sys.modules)"
+    )
+    env = {k: v for k, v in os.environ.items() if k != kernels.INTERPRETED}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(numba)

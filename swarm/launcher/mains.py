@@ -48,16 +48,22 @@ def announced(who: str, options: ZenohOptions, spec: RunSpec, serving: str) -> I
         say(f"{who} left swarm '{options.namespace}'")
 
 
+def laws_limit(spec: RunSpec) -> int:
+    """The run's ``emulator.interpreted_laws``: up to what robots × team size a process runs the laws interpreted."""
+    return int(spec.model().table["emulator"]["interpreted_laws"])
+
+
 def serve_world(options: ZenohOptions, wait: float) -> None:
     from swarm import kernels
     from swarm.world import WorldProcess
 
-    kernels.warm("world")  # before it joins: its first tick is not late by numba's start
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
     with joined(options, wait) as session:
         spec = fetch_run(session, keys, wait, stop)
+        n = spec.model().n
+        kernels.prepare("world", n, n, laws_limit(spec))  # before it announces itself: no first tick late by numba
         with Participant(session, keys, spec.model().n, "world", 0, stop) as participant:
             WorldProcess(participant, spec).run()
 
@@ -66,7 +72,6 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
     from swarm import kernels
     from swarm.agents import Robots
 
-    kernels.warm("robot")  # before it joins: its first tick is not late by numba's start
     stop = threading.Event()
     supervise(stop)
     keys = Keys(options.namespace)
@@ -78,6 +83,7 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
             from swarm.errors import SwarmError
 
             raise SwarmError(f"robot id(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
+        kernels.prepare("robot", len(ids), n, laws_limit(spec))  # (as the world's)
         with Participant(session, keys, n, "agent", robot_names(ids), stop, idents=ids) as participant:
             robots = Robots(participant, spec, ids)
             with announced(robot_names(ids), options, spec, "its control law from its neighbours' states"):
@@ -98,7 +104,8 @@ def serve_coordinator(
     from swarm import kernels, policy_file
     from swarm.coordinator import CoordinatorProcess
 
-    kernels.warm("coordinator")  # (likewise: not numba's start inside the first tick)
+    n = spec.model().n
+    kernels.prepare("coordinator", n, n, laws_limit(spec))  # (likewise: not numba's start inside the first tick)
 
     stop = threading.Event()
     supervise(stop)

@@ -304,9 +304,11 @@ def run_swarm(
         return child_argv(role, options, CHILD_WAIT, ids, own)
 
     def light(robots: int) -> bool:
-        """Whether a process that computes for ``robots`` of the team runs the laws interpreted (no numba to start:
-        cheaper than compiled until a tick's laws outweigh numba's start)."""
-        return robots * plan.robots <= plan.interpreted
+        """Whether a process that computes for ``robots`` of the team runs the laws interpreted (as it would decide
+        itself: :func:`swarm.kernels.prepare`; said in its environment, where it is seen)."""
+        from swarm import kernels
+
+        return kernels.interpreted_for(robots, plan.robots, plan.interpreted)
 
     logs = plan.workdir
     summary = logs / "summary.json"
