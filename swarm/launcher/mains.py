@@ -50,7 +50,7 @@ def announced(who: str, options: ZenohOptions, spec: RunSpec, serving: str) -> I
 
 def laws_limit(spec: RunSpec) -> int:
     """The run's ``emulator.interpreted_laws``: up to what robots × team size a process runs the laws interpreted."""
-    return int(spec.model().table["emulator"]["interpreted_laws"])
+    return int(spec.table["emulator"]["interpreted_laws"])  # read, not a model built again
 
 
 def serve_world(options: ZenohOptions, wait: float) -> None:
@@ -64,7 +64,7 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
         spec = fetch_run(session, keys, wait, stop)
         n = spec.model().n
         kernels.prepare("world", n, n, laws_limit(spec))  # before it announces itself: no first tick late by numba
-        with Participant(session, keys, spec.model().n, "world", 0, stop) as participant:
+        with Participant(session, keys, n, "world", 0, stop) as participant:
             WorldProcess(participant, spec).run()
 
 
@@ -114,7 +114,7 @@ def serve_coordinator(
         if learning is not None:
             stack.enter_context(policy_file.learner_lock(learning.checkpoint.path))
         session = stack.enter_context(joined(options))
-        participant = stack.enter_context(Participant(session, keys, spec.model().n, "coordinator", 0, stop))
+        participant = stack.enter_context(Participant(session, keys, n, "coordinator", 0, stop))
         process = CoordinatorProcess(participant, spec, policy, learning)
         try:
             return process.run()
