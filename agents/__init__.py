@@ -33,7 +33,7 @@ import zenoh
 
 from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
-from swarm.net.session import Batches, Presence, Received
+from swarm.net.session import Batches, Received
 from swarm.nodes.effects import Ask, Carrier, Effect, Follow, Log, Put, Unfollow, carry
 from swarm.nodes.robot import RobotNode, burst_end
 from swarm.run import RunSpec
@@ -62,7 +62,7 @@ class Robots:
         self.team = self.nodes[ids[0]].model.n
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
         roles = ("world", "coordinator", "bridge", *(("agent",) if spec.degrade else ()))
-        self.presence = Presence(session, keys, roles=roles, on_change=box.alive)
+        self.presence = participant.presence(roles)
         participant.serve(self._on_message, self._on_alive, self._send)
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")

@@ -14,7 +14,7 @@ import time
 import zenoh
 
 from swarm.net.process import Participant
-from swarm.net.session import Presence, Received, wait_alive
+from swarm.net.session import Received, wait_alive
 from swarm.nodes.coordinator import CoordinatorNode, EpisodeSummary, Learning
 from swarm.nodes.effects import Ask, Carrier, Effect, Put, Save, carry
 from swarm.policies import Policy
@@ -34,7 +34,7 @@ class CoordinatorProcess(Carrier):
         self.p, self.learning = participant, learning
         self.node = CoordinatorNode(spec, policy, learning, participant.mailbox.rejected)
         box, session, keys = participant.mailbox, participant.session, participant.keys
-        self.presence = Presence(session, keys, on_change=box.alive)
+        self.presence = participant.presence()
         participant.serve(self._on_message, self._on_alive)
         box.impair(spec, self.node.model.n + 1, {"cmd", "cmds"})  # the robots' commands come over their links
         box.subscribe(session, keys.env, "env")

@@ -283,3 +283,38 @@ def test_a_token_heard_dropped_while_it_is_up_is_taken_back_and_one_truly_droppe
         while time.monotonic() < deadline:
             assert not presence.up("coordinator", "0")
             time.sleep(0.1)  # how often to look
+
+
+def test_a_token_back_that_only_the_router_passes_on_is_seen_through_the_witness(endpoint, tmp_path):
+    """Issue 28's stall: the world stopped past the lease came back, its link to robot 0 was never dialled again,
+    and the router, believing the pair linked, did not pass robot 0's token on: the world waited for ever on a
+    robot whose commands it kept getting. Here that split is made on purpose (no gossip, so no peer dials another;
+    no failover brokering at the router): the watcher hears robot 0's token over a direct link, hears it drop,
+    and never hears its return through the router — its own look agrees with its view. A view with a witness (a
+    client session on the router) sees it up again, and down once it truly drops; a view without one never does."""
+    from conftest import until
+    from swarm.net.session import Presence, alive_ids
+
+    every, keys = 0.3, Keys("t28")  # s between two looks (RECHECK, shorter)
+    alone = tmp_path / "alone.json5"
+    alone.write_text("{scouting: {gossip: {enabled: false}}, routing: {router: {peers_failover_brokering: false}}}")
+    direct = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = ZenohOptions("router", listen=(endpoint,), config_file=alone)
+    watching = ZenohOptions("peer", connect=(endpoint,), listen=(direct,), config_file=alone)
+    assert watching.witness() == ZenohOptions("client", connect=(endpoint,), config_file=alone)
+    with router.open() as hub, watching.open() as watcher:
+        witnessed = Presence(watcher, keys, roles=("agent",), recheck=every, witness=watching.witness())
+        plain = Presence(watcher, keys, roles=("agent",), recheck=every)
+        with ZenohOptions("peer", connect=(direct,), config_file=alone).open() as first:  # linked to the watcher
+            token = first.liveliness().declare_token(keys.alive("agent", 0))
+            until(lambda: witnessed.up("agent", "0") and plain.up("agent", "0"), 10, "the token heard")
+            token.undeclare()
+        until(lambda: not witnessed.up("agent", "0") and not plain.up("agent", "0"), 10, "the drop heard")
+        with ZenohOptions("peer", connect=(endpoint,), config_file=alone).open() as back:  # linked to the router
+            token = back.liveliness().declare_token(keys.alive("agent", 0))
+            until(lambda: "0" in alive_ids(hub, keys, "agent"), 10, "the router holding the token")
+            assert "0" not in alive_ids(watcher, keys, "agent")  # the split: the watcher's own look misses it
+            until(lambda: witnessed.up("agent", "0"), 20 * every, "the witnessed view corrected")
+            assert not plain.up("agent", "0") and "0" not in alive_ids(watcher, keys, "agent")
+            token.undeclare()
+            until(lambda: not witnessed.up("agent", "0"), 20 * every, "the true drop seen")

@@ -13,7 +13,7 @@ import time
 import zenoh
 
 from swarm.net.process import Participant
-from swarm.net.session import Batches, Presence, Received, key_robot, wait_alive
+from swarm.net.session import Batches, Received, key_robot, wait_alive
 from swarm.nodes.effects import Carrier, Effect, Put, carry
 from swarm.nodes.world import WorldNode
 from swarm.run import RunSpec
@@ -30,7 +30,7 @@ class WorldProcess(Carrier):
         n, box, keys, session = self.node.model.n, participant.mailbox, participant.keys, participant.session
         self.odometry = Batches(participant.out, keys, "odom")
         self.processes: list[tuple[int, ...]] = []  # the robot processes up: their robots' odometry goes in one batch
-        self.presence = Presence(session, keys, roles=("agent", "coordinator", "process"), on_change=box.alive)
+        self.presence = participant.presence(("agent", "coordinator", "process"))
         participant.serve(self._on_message, self._on_alive)
         box.impair(spec, n, {"cmd", "cmds"})  # the robots' commands come over their links
         box.subscribe_every(session, keys, "cmd")

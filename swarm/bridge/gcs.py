@@ -19,7 +19,7 @@ from pymavlink import mavutil
 from swarm.bridge.link import open_link, receiving
 from swarm.mavlink import Origin
 from swarm.net.process import Participant
-from swarm.net.session import Presence, Received
+from swarm.net.session import Received
 from swarm.nodes.effects import Carrier, Effect, Put, Send, carry
 from swarm.nodes.gcs import GroundStationNode
 from swarm.run import RunSpec
@@ -51,9 +51,7 @@ class GroundStationBridge(Carrier):
         for enc in self.encoders:
             enc.signing = self.conn.mav.signing  # one key, one timestamp: every robot signs (or none does)
         self.lock = threading.Lock()  # the node and the encoders
-        self.presence = Presence(
-            participant.session, participant.keys, roles=("agent",), on_change=participant.mailbox.alive
-        )
+        self.presence = participant.presence(roles=("agent",))
         participant.serve(self._on_env, self._on_alive)
         participant.mailbox.subscribe(participant.session, participant.keys.env, "env")
         participant.announce()

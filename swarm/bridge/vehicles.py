@@ -19,7 +19,7 @@ from pymavlink import mavutil
 
 from swarm.bridge.link import open_link, receiving
 from swarm.net.process import Participant
-from swarm.net.session import Presence, Received
+from swarm.net.session import Received
 from swarm.nodes.effects import Carrier, Effect, Put, Send, carry
 from swarm.nodes.vehicles import AUTOPILOTS, SETPOINT_RATE, VehicleNode
 from swarm.run import RunSpec
@@ -47,9 +47,7 @@ class VehicleBridge(Carrier):
             robot: open_link(url, 1, mav.MAV_COMP_ID_ONBOARD_COMPUTER, signing_key) for robot, url in endpoints.items()
         }
         self.lock = threading.Lock()  # the node and the links
-        self.presence = Presence(
-            participant.session, participant.keys, roles=("agent",), on_change=participant.mailbox.alive
-        )
+        self.presence = participant.presence(roles=("agent",))
         box, keys = participant.mailbox, participant.keys
         participant.serve(self._on_cmd, self._on_alive)
         for robot in endpoints:

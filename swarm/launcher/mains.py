@@ -64,7 +64,7 @@ def serve_world(options: ZenohOptions, wait: float) -> None:
         spec = fetch_run(session, keys, wait, stop)
         n = spec.model().n
         kernels.prepare("world", n, n, laws_limit(spec))  # before it announces itself: no first tick late by numba
-        with Participant(session, keys, n, "world", 0, stop) as participant:
+        with Participant(session, keys, n, "world", 0, stop, witness=options.witness()) as participant:
             WorldProcess(participant, spec).run()
 
 
@@ -84,7 +84,9 @@ def serve_agents(options: ZenohOptions, ids: list[int], wait: float) -> None:
 
             raise SwarmError(f"robot id(s) {bad} outside 0..{n - 1}: this swarm has {n} robots")
         kernels.prepare("robot", len(ids), n, laws_limit(spec))  # (as the world's)
-        with Participant(session, keys, n, "agent", robot_names(ids), stop, idents=ids) as participant:
+        with Participant(
+            session, keys, n, "agent", robot_names(ids), stop, idents=ids, witness=options.witness()
+        ) as participant:
             robots = Robots(participant, spec, ids)
             with announced(robot_names(ids), options, spec, "its control law from its neighbours' states"):
                 robots.run()
@@ -114,7 +116,8 @@ def serve_coordinator(
         if learning is not None:
             stack.enter_context(policy_file.learner_lock(learning.checkpoint.path))
         session = stack.enter_context(joined(options))
-        participant = stack.enter_context(Participant(session, keys, n, "coordinator", 0, stop))
+        witness = options.witness()
+        participant = stack.enter_context(Participant(session, keys, n, "coordinator", 0, stop, witness=witness))
         process = CoordinatorProcess(participant, spec, policy, learning)
         try:
             return process.run()
@@ -131,7 +134,7 @@ def serve_bridge(options: ZenohOptions, wait: float, name: str, make, serving) -
     keys = Keys(options.namespace)
     with joined(options, wait) as session:
         spec = fetch_run(session, keys, wait, stop)
-        with Participant(session, keys, spec.model().n, "bridge", name, stop) as participant:
+        with Participant(session, keys, spec.model().n, "bridge", name, stop, witness=options.witness()) as participant:
             bridge = make(participant, spec)
             with announced(f"the {name} bridge", options, spec, serving(spec)):
                 bridge.run()

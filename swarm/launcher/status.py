@@ -53,7 +53,9 @@ def attach(options: ZenohOptions, wait: float, once: bool, json_out: bool) -> No
         model = spec.model()
         watcher = Participant(session, keys, model.n, "watcher", uuid.uuid4().hex[:8], threading.Event())
         watch = Watch(watcher, None, env=True)
-        gone = Gone(Presence(session, keys, roles=("coordinator",)), options.lease or DEFAULT_LEASE)
+        gone = Gone(
+            Presence(session, keys, roles=("coordinator",), witness=options.witness()), options.lease or DEFAULT_LEASE
+        )
         reporter = Reporter(model, live=sys.stdout.isatty() and not once and not json_out, quiet=json_out)
         stopped = False
         reporter.say(f"watching swarm '{options.namespace}' ({model.mission.name}, {model.n} robots): Ctrl-C to leave")

@@ -24,6 +24,7 @@ from swarm.net.session import (
     Keys,
     Mailbox,
     Outbox,
+    Presence,
     Received,
     ZenohOptions,
     alive_ids,
@@ -50,8 +51,10 @@ class Participant:
         ident: int | str,
         stop: threading.Event,
         idents: list[int] | None = None,
+        witness: ZenohOptions | None = None,
     ):
         self.session, self.keys, self.role, self.ident = session, keys, role, ident
+        self.witness = witness  # a second look at the tokens (ZenohOptions.witness), for the presence it watches
         self.idents: list[int | str] = list(idents) if idents is not None else [ident]
         self.mailbox = Mailbox(wire.Context(robots))
         self.out = Outbox(session)
@@ -128,6 +131,11 @@ class Participant:
         """Raise what ended a thread of the process, if anything did (for the process's loop, as it ends)."""
         if self.failure is not None:
             raise self.failure
+
+    def presence(self, roles: tuple[str, ...] = ()) -> Presence:
+        """Watch the tokens of ``roles`` (or all): each change into the mailbox, in turn with the messages; a lost
+        one looked at again through the witness, if the process has one (:class:`Presence`)."""
+        return Presence(self.session, self.keys, roles=roles, on_change=self.mailbox.alive, witness=self.witness)
 
     def announce(self) -> None:
         """Hold this participant's liveliness token (each of its ids'): it is up and subscribed."""

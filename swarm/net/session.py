@@ -18,7 +18,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -89,6 +89,14 @@ class ZenohOptions:
                 raise SwarmError(f"--lease must be between 0.1 and 3600 s, got {self.lease:g}")
             conf.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease * 1000)))
         return conf
+
+    def witness(self) -> ZenohOptions | None:
+        """The options of a client session on this one's ``--connect`` endpoints (the swarm's router, as the
+        launcher starts its children): a second look at who holds a token, for :class:`Presence`. None when there
+        is nobody to connect to, or this session is a client already (its look is the router's)."""
+        if not self.connect or self.mode == "client":
+            return None
+        return replace(self, mode="client", listen=())
 
     def open(self, wait: float = 0.0) -> zenoh.Session:
         """Open a session, trying again for ``wait`` seconds while its endpoints cannot be reached.
@@ -596,8 +604,11 @@ class Presence:
         roles: tuple[str, ...] = (),
         on_change: Callable[[str, str, bool], None] | None = None,
         recheck: float = RECHECK,
+        witness: ZenohOptions | None = None,
     ):
         self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
+        self._witness = witness  # where to open a second look, when a token is lost (see _recheck)
+        self._witness_session: zenoh.Session | None = None
         self._every = recheck
         self._lock = threading.Lock()
         self.view = Liveliness()
@@ -637,23 +648,52 @@ class Presence:
         otherwise twice running. A token dropped over one link and back over another can be heard in the wrong
         order: a robot once believed the coordinator gone after it came back, and never commanded again (lockstep:
         'no command for tick 32 from robot(s) [3]'). Two looks in a row, so a drop or a return on its way is not
-        undone."""
+        undone.
+
+        While a token is lost, the look is also the witness's (a client session on the swarm's router): a token
+        either sees is up. A peer link dropped while a process was stopped past the lease is not always dialled
+        again (zenoh's gossip offers the pair to each other once), and the router, believing the pair linked, did
+        not pass the token on either: the world waited for ever on a robot whose commands it kept receiving through
+        the router (issue 28; a liveliness get on the world's own session agreed with its view)."""
         odd: set[tuple[str, str, bool]] = set()
         while True:
             time.sleep(self._every)
             try:
-                replies = self._session.liveliness().get(f"{self._prefix}**", timeout=self._every / 2)
-                present = {t for r in replies if r.ok is not None and (t := self._parse(str(r.ok.key_expr)))}
-            except zenoh.ZError:
-                return  # the session is closed: the process is leaving
+                present = self._look(self._session)
+            except zenoh.ZError:  # the session is closed: the process is leaving
+                if self._witness_session is not None:
+                    self._witness_session.close()
+                return
             with self._lock:
                 believed = {token for token, up in self.view.tokens.items() if up}
+                lost = not all(self.view.tokens.values())
+            if lost:
+                present |= self._witnessed()
             now = {(*t, True) for t in present - believed} | {(*t, False) for t in believed - present}
             for role, ident, up in sorted(now & odd):
                 log_line = f"liveliness: {role} {ident} is {'up' if up else 'down'}, not as last heard: corrected"
                 print(log_line, file=sys.stderr, flush=True)
                 self._change(role, ident, up)
             odd = now
+
+    def _look(self, session: zenoh.Session) -> set[tuple[str, str]]:
+        """The tokens up now (of the roles this view watches), as ``session`` is told of them."""
+        replies = session.liveliness().get(f"{self._prefix}**", timeout=self._every / 2)
+        return {t for r in replies if r.ok is not None and (t := self._parse(str(r.ok.key_expr)))}
+
+    def _witnessed(self) -> set[tuple[str, str]]:
+        """The tokens up as the witness sees them: its session opened at the first need and kept; nothing without a
+        witness, or while it cannot be reached (the router stopped: the view's own look stands)."""
+        if self._witness is None:
+            return set()
+        try:
+            if self._witness_session is None:
+                conf = self._witness.config()
+                conf.insert_json5("listen/endpoints", "[]")  # none a config file names: the process's own session has
+                self._witness_session = zenoh.open(conf)
+            return self._look(self._witness_session)
+        except (zenoh.ZError, SwarmError):
+            return set()
 
     def ids(self, role: str) -> list[str]:
         """The ids of ``role`` whose tokens are up, in natural order."""
