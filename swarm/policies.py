@@ -47,6 +47,13 @@ class ParameterStore:
     def copy(self) -> ParameterStore:
         return ParameterStore(self.theta.copy(), self.phi.copy())
 
+    def placed_afresh(self, library: Library, rng: np.random.Generator) -> ParameterStore:
+        """An episode's start: this store's shapes ``θ_m``, and places ``φ_m ~ U(Φ)`` drawn as
+        :meth:`uniform` draws them (a behavior alone, tuned, starts an episode from the same ``φ``)."""
+        start = ParameterStore.uniform(library, rng)
+        start.theta[:] = self.theta
+        return start
+
     def keep(self, m: int, theta: float, phi: complex) -> None:
         self.theta[m] = theta
         self.phi[m] = phi
@@ -95,14 +102,19 @@ class _QEpisode(EpisodePolicy):
 
 @dataclass
 class TrainedPolicy(Policy):
-    """Greedy on a learned Q-table, tuning from the learned parameters (each episode its own copy)."""
+    """Greedy on a learned Q-table, each episode tuning from the learned shapes ``θ_m`` and from places ``φ_m``
+    drawn for it. A place belongs to one episode's target or box: where training's last episode left a
+    formation is no start for the next (box, seed 0: cyclic pursuit from the learned ``φ`` lost 4.1 ± 3.8 of
+    return to cyclic pursuit alone from random starts — the whole gap of the learned sequence, which was that
+    behavior in every state; from a fresh ``φ``, −0.2 ± 1.8; docs/model.md)."""
 
     q: np.ndarray
     store: ParameterStore
+    library: Library
     name: str = "trained"
 
     def episode(self, rng: np.random.Generator) -> EpisodePolicy:
-        return _QEpisode(self.q, self.store.copy(), 0.0, None)
+        return _QEpisode(self.q, self.store.placed_afresh(self.library, rng), 0.0, None)
 
 
 @dataclass
@@ -125,7 +137,7 @@ class Learner:
         return _QEpisode(self.q, self.store, epsilon, self.spec, alpha)
 
     def trained(self) -> TrainedPolicy:
-        return TrainedPolicy(self.q.copy(), self.store.copy())
+        return TrainedPolicy(self.q.copy(), self.store.copy(), self.library)
 
 
 @dataclass

@@ -219,7 +219,7 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     schedule = _field(data, "schedule", int, where) if "schedule" in data else episodes
     if not 0 <= seed <= MAX_SEED or episodes < 0 or schedule < 0:
         raise SwarmError(f"policy file {where}: bad 'seed', 'episodes' or 'schedule'")
-    return PolicyFile(name, table, TrainedPolicy(q, store), seed, episodes, schedule), model
+    return PolicyFile(name, table, TrainedPolicy(q, store, model.library), seed, episodes, schedule), model
 
 
 def shipped_path(mission: str) -> Path:

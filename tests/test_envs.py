@@ -63,7 +63,7 @@ def test_a_seed_gives_the_same_episode_for_the_same_actions():
 
 
 def test_the_episode_is_swarm_evals_for_the_same_seed_and_actions(policies):
-    """A trained policy's greedy choices, played on swarm/Box-v0 from reset(seed=7) with its parameters, give the
+    """A trained policy's greedy choices, played on swarm/Box-v0 from reset(seed=7) with its start, give the
     episode `swarm eval --seed 7` runs first: interval by interval the same rewards, the same length."""
     loaded, model = policy_file.load(policies["box"])
     q = loaded.policy.q
@@ -71,7 +71,9 @@ def test_the_episode_is_swarm_evals_for_the_same_seed_and_actions(policies):
     expected = evaluate(model, [loaded.policy], episodes=1, seed=7)["trained"][0]
     env = gym.make("swarm/Box-v0")
     env.reset(seed=7)
-    env.unwrapped.store = loaded.policy.store.copy()
+    # The policy's start for that episode (its learned θ, the episode's own φ), drawn from the episode's generator.
+    start = loaded.policy.episode(episode_generators(episode_seed(7, EVAL_STREAM, 0))[1])
+    env.unwrapped.store = start.store  # type: ignore[attr-defined]
     played = []
     state = env.unwrapped.teams.observe(0)
     while True:

@@ -44,7 +44,7 @@ def squeeze_policy(robots: int, where: Path) -> Path:
     q[:, lib.names.index("static_formation")] = 1.0
     store = ParameterStore(lib.theta_lo.copy(), np.zeros(len(lib.behaviors), dtype=complex))
     path = where / f"squeeze{robots}.json"
-    policy_file.save(path, PolicyFile("box", model.table, TrainedPolicy(q, store), 0, 0), model)
+    policy_file.save(path, PolicyFile("box", model.table, TrainedPolicy(q, store, model.library), 0, 0), model)
     return path
 
 

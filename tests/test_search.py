@@ -36,7 +36,7 @@ def sweep_then_ring(model) -> TrainedPolicy:
     q = np.zeros((model.mission.n_states, len(lib.behaviors)))
     q[0, lib.index("sweep")] = 1.0
     q[1:, lib.index("cyclic_pursuit")] = 1.0
-    return TrainedPolicy(q, ParameterStore.uniform(lib, learner_generator(0)), name="sweep, then ring")
+    return TrainedPolicy(q, ParameterStore.uniform(lib, learner_generator(0)), lib, name="sweep, then ring")
 
 
 def test_the_lanes_cover_phi_and_the_waypoint_runs_along_them_and_back():
