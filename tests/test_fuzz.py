@@ -181,9 +181,10 @@ LISTENERS = {
 }
 
 
-# An episode the cyclic pursuit runs as one interval (582 ticks): its ring, and so who listens to whose state,
-# is built once.
-SEED = 9
+# An episode the cyclic pursuit runs as one interval (592 ticks): its ring, and so who listens to whose state,
+# is built once. (Seed 9's was, until a trained policy drew each episode's place: now its ring runs to the dwell
+# limit and is chosen again.)
+SEED = 17
 
 
 @pytest.fixture
