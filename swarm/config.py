@@ -209,6 +209,9 @@ def merge(base: Table, override: Table, where: str) -> Table:
     return merged
 
 
+MAX_SWITCH_RULES = 10  # switching rules a behavior may be paired with (the Q-table grows with each)
+
+
 def validate(table: Table) -> Table:
     """Check every constant's range and the relations between constants."""
     mission = table["mission"]["kind"]
@@ -226,6 +229,11 @@ def validate(table: Table) -> Table:
         raise SwarmError("config learning.q_init_low must not exceed learning.q_init_high")
     if table["barrier"]["gain"] * robot["time_step"] > 1.0 or table["barrier"]["wall_gain"] * robot["time_step"] > 1.0:
         raise SwarmError("config barrier gains times robot.time_step must be <= 1 (discrete-time safety)")
+    scales = table["learning"]["switch_scales"]
+    if not 1 <= len(scales) <= MAX_SWITCH_RULES or len(set(scales)) != len(scales):
+        raise SwarmError(
+            f"config learning.switch_scales must be 1 to {MAX_SWITCH_RULES} different scales of ε, got {scales}"
+        )
     bins = table["mission"].get("state_bins")
     if bins is not None and (len(bins) == 0 or any(b >= a for b, a in zip(bins, bins[1:]))):
         raise SwarmError("config mission.state_bins must be a non-empty increasing list")

@@ -134,7 +134,7 @@ class Coordinator:
         phi = complex(lib.sweep_point(np.array([step]), self.model.dt)[0]) if lib.sweeps[m] else decision.phi
         self.theta[b], self.phi[b] = decision.theta, phi
         self.tuning[b] = decision.tune
-        self.threshold[b] = lib.energy_threshold[m]
+        self.threshold[b] = lib.energy_threshold[m] * decision.scale
         self.dwell_limit[b] = lib.dwell_steps[m]
         self.start[b] = step
         self.risen[b] = False

@@ -1,6 +1,7 @@
 """Algorithm 1's learner: ε-greedy Q-learning over behaviors, online tuning of (θ, φ).
 
-The Q-table ``Q ∈ R^{|S|×M}`` scores behavior ``m`` in environment state ``s``.
+The Q-table ``Q ∈ R^{|S|×M}`` scores behavior ``m`` in environment state ``s`` (with learned switching times,
+``Q ∈ R^{|S|×MK}``: behavior ``m`` run until its energy falls below ``ε_m`` times the ``k``-th of K scales).
 At each switching time a behavior is chosen ε-greedily on ``Q(s, ·)``; when its
 interval ends ``Q(s, m) ← Q(s, m) + α (r + γ max_j Q(s', j) - Q(s, m))``, with the
 max taken as 0 when the episode ended. While behavior ``m`` runs, projected
@@ -32,6 +33,7 @@ class LearningSpec:
     epsilon_end: float
     q_init_low: float
     q_init_high: float
+    switch_scales: tuple[float, ...]  # ε × each: the switching rules an action may pair with its behavior
 
     @classmethod
     def from_config(cls, table: Table) -> LearningSpec:
@@ -67,6 +69,14 @@ def greedy(q_row: np.ndarray, rng: np.random.Generator) -> int:
     """The best behavior of a Q row, ties broken at random."""
     best = np.flatnonzero(q_row == q_row.max())
     return int(best[0] if best.size == 1 else rng.choice(best))
+
+
+def action_of(a: int, scales: tuple[float, ...]) -> tuple[int, float]:
+    """Column ``a`` of a Q-table over behaviors × switching rules (behavior-major): its behavior, and the scale of
+    that behavior's ε it switches at (learned switching times, issue 31; ``scales`` ``(1.0,)``: the paper's rule,
+    and the columns are the behaviors)."""
+    m, k = divmod(a, len(scales))
+    return m, scales[k]
 
 
 def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:

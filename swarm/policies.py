@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.behaviors import Library
-from swarm.learning import LearningSpec, epsilon_greedy, initial_q, q_update
+from swarm.learning import LearningSpec, action_of, epsilon_greedy, initial_q, q_update
 from swarm.missions import Env, Mission, uniform_point
 
 
@@ -26,6 +26,7 @@ class Decision:
     theta: float
     phi: complex
     tune: bool
+    scale: float = 1.0  # of the behavior's ε: when its interval ends (learned switching times)
 
 
 @dataclass
@@ -89,15 +90,18 @@ class _QEpisode(EpisodePolicy):
     epsilon: float
     learning: LearningSpec | None  # None: act only, never update
     alpha: float = 0.0
+    scales: tuple[float, ...] = (1.0,)  # the switching rules the table's columns pair with each behavior
+    action: int = -1  # the column chosen for the interval running
 
     def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
-        m = epsilon_greedy(self.q[s], self.epsilon, rng)
-        return Decision(m, float(self.store.theta[m]), complex(self.store.phi[m]), tune=True)
+        self.action = epsilon_greedy(self.q[s], self.epsilon, rng)
+        m, scale = action_of(self.action, self.scales)
+        return Decision(m, float(self.store.theta[m]), complex(self.store.phi[m]), tune=True, scale=scale)
 
     def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
         self.store.keep(m, theta, phi)
         if self.learning is not None:
-            q_update(self.q, s, m, reward, s_next, terminal, self.alpha, self.learning.gamma)
+            q_update(self.q, s, self.action, reward, s_next, terminal, self.alpha, self.learning.gamma)
 
 
 @dataclass
@@ -111,10 +115,11 @@ class TrainedPolicy(Policy):
     q: np.ndarray
     store: ParameterStore
     library: Library
+    scales: tuple[float, ...] = (1.0,)  # the switching rules of the table's columns (LearningSpec.switch_scales)
     name: str = "trained"
 
     def episode(self, rng: np.random.Generator) -> EpisodePolicy:
-        return _QEpisode(self.q, self.store.placed_afresh(self.library, rng), 0.0, None)
+        return _QEpisode(self.q, self.store.placed_afresh(self.library, rng), 0.0, None, scales=self.scales)
 
 
 @dataclass
@@ -129,15 +134,16 @@ class Learner:
     store: ParameterStore = field(init=False)
 
     def __post_init__(self) -> None:
-        self.q = initial_q(self.mission.n_states, len(self.library.behaviors), self.spec, self.rng)
+        actions = len(self.library.behaviors) * len(self.spec.switch_scales)
+        self.q = initial_q(self.mission.n_states, actions, self.spec, self.rng)
         self.store = ParameterStore.uniform(self.library, self.rng)
 
     def episode_with(self, epsilon: float, alpha: float) -> EpisodePolicy:
         """An actor for one training episode, exploring with ``epsilon`` and learning at rate ``alpha``."""
-        return _QEpisode(self.q, self.store, epsilon, self.spec, alpha)
+        return _QEpisode(self.q, self.store, epsilon, self.spec, alpha, self.spec.switch_scales)
 
     def trained(self) -> TrainedPolicy:
-        return TrainedPolicy(self.q.copy(), self.store.copy(), self.library)
+        return TrainedPolicy(self.q.copy(), self.store.copy(), self.library, self.spec.switch_scales)
 
 
 @dataclass

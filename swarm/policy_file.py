@@ -202,7 +202,8 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     if _field(data, "behaviors", list, where) != list(model.library.names):
         raise SwarmError(f"policy file {where}: its behaviors do not match its config's library")
     m, s = len(model.library.behaviors), model.mission.n_states
-    q = _matrix(_field(data, "q", list, where), s, m, "q", where)
+    scales = model.learning.switch_scales  # a column for each behavior with each switching rule
+    q = _matrix(_field(data, "q", list, where), s, m * len(scales), "q", where)
     theta = _matrix([_field(data, "theta", list, where)], 1, m, "theta", where)[0]
     phi_xy = _matrix(_field(data, "phi", list, where), m, 2, "phi", where)
     lib = model.library
@@ -219,7 +220,7 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     schedule = _field(data, "schedule", int, where) if "schedule" in data else episodes
     if not 0 <= seed <= MAX_SEED or episodes < 0 or schedule < 0:
         raise SwarmError(f"policy file {where}: bad 'seed', 'episodes' or 'schedule'")
-    return PolicyFile(name, table, TrainedPolicy(q, store, model.library), seed, episodes, schedule), model
+    return PolicyFile(name, table, TrainedPolicy(q, store, model.library, scales), seed, episodes, schedule), model
 
 
 def shipped_path(mission: str) -> Path:

@@ -341,6 +341,9 @@ class View:
         q = np.asarray(status["q"], dtype=float)
         names = self.model.library.names
         states = self.model.mission.state_names
+        if q.ndim != 2 or q.shape[0] != len(states) or q.shape[1] % len(names):
+            return None  # not this run's table
+        q = q.reshape(len(states), len(names), -1).max(axis=2)  # learned switching: each behavior's best rule
         column = (width - max(len(s) for s in states)) // len(names) - 1
         full = column >= FULL_NAME
         wide = column >= 8  # room for two decimals
