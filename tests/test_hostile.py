@@ -198,14 +198,15 @@ def test_a_process_stopped_for_five_seconds_and_resumed_lets_the_run_finish(role
     import signal
     import time
 
-    from conftest import Children, SwarmWatch, last_json, leftovers, namespace, process_of, swarm_up
+    from conftest import QUICK_SEED, Children, SwarmWatch, last_json, leftovers, namespace, process_of, swarm_up
     from swarm.net.session import ZenohOptions, free_tcp_port
 
     ns, endpoint = namespace(), f"tcp/127.0.0.1:{free_tcp_port()}"
     argv = swarm_up("--namespace", ns, "--mission", "box", "--policy", str(policies["box"]), "--episodes", "2")
-    speed = ["--speed", "4"] if clock == "realtime" else []
+    # Real time at 4× on seed 7's long episode, so the stop falls inside it; lockstep on the quick seed's.
+    speed, seed = (["--speed", "4"], 7) if clock == "realtime" else ([], QUICK_SEED)
     with Children() as children:
-        up = children.start([*argv, "--clock", clock, *speed, "--seed", "7", "--json", "--listen", endpoint])
+        up = children.start([*argv, "--clock", clock, *speed, "--seed", str(seed), "--json", "--listen", endpoint])
         with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
             watch = SwarmWatch(session, Keys(ns))
             watch.wait_for(lambda w: w.envs and w.envs[-1][1]["tick"] >= 30, 120)
