@@ -225,7 +225,7 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
 
 def shipped_path(mission: str) -> Path:
     """Where the policy shipped with a mission lives: beside its configuration, ``swarm/missions/<name>.policy.json``
-    (``swarm train --mission <name> --out <it>`` makes it)."""
+    (``swarm train --mission <name> --out <it> --force`` makes it)."""
     return Path(__file__).parent / "missions" / f"{mission}.policy.json"
 
 

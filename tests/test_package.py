@@ -36,3 +36,36 @@ def test_site_packages_holds_one_package_of_ours():
     files = importlib.metadata.distribution("swarm").files or []
     tops = {f.parts[0] for f in files if f.parts[0] not in ("..",)}  # ../../bin/swarm: the entry point
     assert tops == {"swarm", f"swarm-{importlib.metadata.version('swarm')}.dist-info"}, tops
+
+
+def test_everything_a_command_imports_is_a_dependency_of_the_plain_install():
+    """Issue 32: `swarm replay` failed on the README's install (`No module named 'mcap'`: it was only in the test
+    extra). Every module the package imports, at the top or inside a function, is the standard library's, ours,
+    or a distribution the plain install requires."""
+    import ast
+    import re
+    import sys
+
+    required = set()
+    for requirement in importlib.metadata.requires("swarm") or []:
+        if "extra ==" not in requirement:
+            required.add(re.split(r"[\s<>=!~;\[]", requirement, maxsplit=1)[0].lower().replace("_", "-"))
+    providers = importlib.metadata.packages_distributions()
+    missing = {}
+    for folder in ("swarm", "agents", "world", "coordinator"):
+        for path in (REPO / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text("utf-8"))):
+                if isinstance(node, ast.Import):
+                    names = [alias.name for alias in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    names = [node.module]
+                else:
+                    continue
+                for name in names:
+                    top = name.split(".")[0]
+                    if top in sys.stdlib_module_names or top in ("swarm", "agents", "world", "coordinator"):
+                        continue
+                    dists = {d.lower().replace("_", "-") for d in providers.get(top, [top])}
+                    if not dists & required:
+                        missing.setdefault(top, set()).add(path.relative_to(REPO).as_posix())
+    assert not missing, f"imported but not required by the plain install: {missing}"

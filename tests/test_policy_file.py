@@ -87,7 +87,7 @@ def test_a_full_disk_is_one_line_and_the_file_there_is_kept(tmp_path, command):
     old = tmp_path / "p.json"
     old.write_text("the previous checkpoint\n")
     run = {
-        "train": "main(['train', '--mission', 'box', '--episodes', '1', '--out', 'p.json'])",
+        "train": "main(['train', '--mission', 'box', '--episodes', '1', '--out', 'p.json', '--force'])",
         "checkpoint": "from swarm import policy_file\nwith policy_file.learner_lock(Path('p.json')):\n"
         "    policy_file.write_atomic(Path('p.json'), 'x' * 5000)",
     }[command]

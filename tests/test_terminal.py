@@ -98,6 +98,26 @@ def test_every_option_is_refused_before_any_training(tmp_path, args, message):
     assert list(tmp_path.iterdir()) == []  # nothing trained, nothing written
 
 
+def test_train_never_writes_over_a_policy_without_force(tmp_path):
+    """Issue 32: `swarm train` wrote over an existing policy file without a word. Now it refuses before any training
+    and the file is kept, byte for byte; `--force` writes over it; with --seeds, each seed's file is checked."""
+    short = ["--mission", "convoy", "--config", "short.toml", "--episodes", "2"]
+    (tmp_path / "short.toml").write_text("[mission]\nduration = 1.0\n")
+    (tmp_path / "p.json").write_text("minutes of training\n")
+    (tmp_path / "q.seed1.json").write_text("another seed's\n")
+    for more, message in (
+        (["--out", "p.json"], "--out p.json exists"),
+        (["--out", "q.json", "--seeds", "0-1"], "--out q.seed1.json exists"),
+    ):
+        done = swarm_here("train", *short, *more, cwd=tmp_path)
+        assert_refused(done, message)
+        assert "--force" in done.stderr and "training" not in done.stderr
+    assert (tmp_path / "p.json").read_text() == "minutes of training\n" and not (tmp_path / "q.seed0.json").exists()
+    done = swarm_here("train", *short, "--out", "p.json", "--force", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert json.loads((tmp_path / "p.json").read_text())["format"] == "swarm-policy"
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -182,3 +202,25 @@ def test_piped_progress_is_a_line_per_stage_and_train_draws_its_learning_curve(s
     stages = [line for line in evaluated.stderr.splitlines() if line.startswith("evaluating box: ")]
     assert len(stages) == 12 and stages[-1].startswith("evaluating box: 24/24")  # 12 policies, 2 episodes each
     assert "trained done" in evaluated.stderr and "━" not in evaluated.stderr
+
+
+@pytest.mark.process
+def test_up_says_where_to_attach_and_status_attaches_with_that_line(policies):
+    """Issue 32: `swarm up` opened its router on a free loopback port and never said which; `swarm status` alone
+    asked for --connect. Now `up` prints the exact `swarm status` line, and that line attaches."""
+    import shlex
+
+    ns = namespace()
+    with Children() as children:
+        up = children.start([*SWARM, "up", "--policy", str(policies["convoy"]), "--namespace", ns,
+                             "--episodes", "50", "--clock", "realtime"])  # fmt: skip
+        said = Lines(up).wait_for("watch it with: ", 120)
+        attach = shlex.split(said.split("watch it with: ", 1)[1])
+        assert attach[:3] == ["swarm", "status", "--connect"] and attach[-2:] == ["--namespace", ns], said
+        status = children.start([*SWARM, *attach[1:], "--once", "--wait", "60"])
+        out, err = status.communicate(timeout=90)
+        assert status.returncode == 0, err
+        assert f"swarm '{ns}'" in out + err
+        up.send_signal(signal.SIGINT)
+        up.communicate(timeout=60)
+    until(lambda: leftovers(ns) == [], 30, "the swarm's processes never left")

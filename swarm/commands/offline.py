@@ -83,6 +83,7 @@ def train(
         "band over the seeds)",
     ),
     config_file: Path | None = ConfigOpt,
+    force: bool = typer.Option(False, "--force", help="write over an existing --out"),
 ) -> None:
     """Learn a policy in the batched engine (Algorithm 1) and write it atomically; with --seeds, one per seed."""
     check_count(seed, "--seed", 0)
@@ -96,6 +97,8 @@ def train(
     outs = {s: out if seeds_text is None else seed_path(out, s) for s in seeds}
     for path in outs.values():
         check_output(path, "--out")
+        if path.exists() and not force:  # a policy may be minutes of training: never replaced without a word
+            raise SwarmError(f"--out {path} exists: give --force to write over it, or another --out")
     if plot_path is not None:
         check_output(plot_path, "--plot")
     runs: dict[int, list[EpisodeResult]] = {}

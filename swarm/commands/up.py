@@ -73,6 +73,7 @@ def up_command(
         UpPlan,
         keep_logs,
         open_router,
+        reachable,
         robots_per_process,
         role_config,
         run_logs,
@@ -147,6 +148,9 @@ def up_command(
                 episodes=asked,
                 mission_file=config.mission_file(model.mission.name),
             )
+            # Where the swarm is: a port of its own on loopback unless --listen said, so a watcher needs the line.
+            attach = f"swarm status --connect {reachable(endpoints[0])} --namespace {namespace}"
+            reporter.say(f"swarm '{namespace}' listening on {', '.join(endpoints)}; watch it with: {attach}")
             if remote:
                 where = endpoints[0].replace("0.0.0.0", "<this host>")
                 copy = "" if plan.mission_file is None else f" --mission <its copy of {plan.mission_file.name}>"
