@@ -44,7 +44,9 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app on ``argv`` (default: the command line's), turning every user error into one line
     and exit code 2."""
     try:
-        app(args=argv, prog_name="swarm", standalone_mode=False)
+        code = app(args=argv, prog_name="swarm", standalone_mode=False)  # a command's typer.Exit(code) comes back
+        if isinstance(code, int) and code:
+            sys.exit(code)
     except SwarmError as exc:
         _say(f"swarm: error: {exc}")
         sys.exit(exc.exit_code)

@@ -341,3 +341,19 @@ def test_fifty_robots_five_to_a_process_are_the_engines_bit_for_bit():
     expected, returns = engine_run(policy, model, seed=7, episodes=1)
     assert len(bus.coordinator.finished) == 1 and np.array_equal(poses_of(ticks, 0), expected[0])
     assert [e.ret for e in bus.coordinator.finished] == returns
+
+
+def test_a_run_stopped_inside_an_episode_keeps_it_as_partial(box_policy):
+    """The coordinator's account of a run stopped mid-episode holds that episode's record so far (issue 32: Ctrl-C
+    lost it): its last tick taken, the return accrued until then (the box's rewards are all negative: above the
+    whole episode's), not reached; once the episode has finished there is nothing partial."""
+    loaded, model = box_policy
+    bus, ticks = started(loaded.policy, model, "lockstep")
+    run_until(bus, lambda: bus.world.tick >= 50)
+    partial = bus.coordinator.partial()
+    assert partial is not None and partial.episode == 0 and not partial.reached
+    assert partial.steps == bus.coordinator.last_env["step"] and partial.ret < 0
+    assert bus.coordinator.outcome(None)["partial"]["return"] == partial.ret
+    run_until(bus, lambda: bool(bus.coordinator.finished))
+    assert bus.coordinator.finished[0].ret < partial.ret and bus.coordinator.partial() is None
+    assert bus.coordinator.outcome(None)["partial"] is None

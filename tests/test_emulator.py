@@ -187,14 +187,15 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
     assert health["breaches"] == 0 and health["contacts"] == 0 and health["closest"] > 0
     assert proc.returncode == 0, err
     assert "episode 0: return" in err and "goal" in err and "% late, command age p50" in err
-    assert "box: 1 episodes over Zenoh" in out and "rejected messages: 0" in out and "age p50/p99" in out
+    assert "box: 1 episode over Zenoh" in out and "rejected messages: 0" in out and "age p50/p99" in out
     assert leftovers(ns) == []
 
 
 @pytest.mark.process
 @pytest.mark.parametrize("signal_name, group", [("SIGTERM", False), ("SIGINT", True)])
 def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, policies):
-    """SIGINT or SIGTERM to the launcher, or SIGINT to its whole process group (a terminal's Ctrl-C)."""
+    """SIGINT or SIGTERM to the launcher, or SIGINT to its whole process group (a terminal's Ctrl-C): the swarm
+    stops, the summary keeps the episode in progress as partial, and the launcher exits 128 + the signal."""
     import os
     import signal as signals
 
@@ -202,10 +203,10 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
     argv = [*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy", str(policies["convoy"]), "--json"]
     with Children() as children:
         proc = children.start([*argv, "--listen", endpoint], new_session=group)
-        # Running in real time: the world's first tick (the launcher's handlers are in place before any child).
+        # Running in real time, some ticks into the episode (the launcher's handlers are in place before any child).
         with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
             watch = SwarmWatch(session, Keys(ns))
-            watch.wait_for(lambda w: len(w.envs) > 0, 120)
+            watch.wait_for(lambda w: len(w.envs) > 0 and w.envs[-1][1]["step"] >= 10, 120)
             watch.close()
         if group:
             os.killpg(proc.pid, signals.SIGINT)
@@ -217,9 +218,12 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
             proc.kill()
             out, err = proc.communicate()
             pytest.fail(f"the launcher did not stop within 60 s of {signal_name}; its stderr ends: {err[-3000:]}")
-    assert proc.returncode == 0, err
+    assert proc.returncode == 128 + getattr(signals, signal_name), err  # the shell's convention: Ctrl-C exits 130
     summary = last_json(out)
     assert summary["episodes"] == 0 and summary["rejected_messages"] == 0 and summary["restarts"] == 0
+    # The episode the signal cut short is kept, marked (issue 32: it vanished from the summary).
+    partial = summary["partial"]
+    assert partial["episode"] == 0 and partial["steps"] > 0 and partial["return"] < 0 and not partial["reached"]
     assert leftovers(ns) == []
 
 

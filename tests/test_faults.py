@@ -125,7 +125,7 @@ def test_in_real_time_a_restarted_robot_rejoins_on_the_running_behavior(policies
                 sub.undeclare()
         up.send_signal(signal.SIGINT)
         out, err = up.communicate(timeout=60)
-    assert up.returncode == 0, err
+    assert up.returncode == 130, err  # Ctrl-C's: 128 + SIGINT
     assert last_json(out)["restarts"] == 1
     assert leftovers(ns) == []
 

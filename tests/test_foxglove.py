@@ -190,7 +190,7 @@ def test_a_foxglove_client_sees_the_channels_and_receives_the_scene(short_box, t
     for message in messages:
         op, subscription, ns = struct.unpack_from("<BIQ", message)
         assert (op, subscription) == (1, 1) and len(message) > 13 + 100  # a scene: five robots and more
-    assert up.returncode in (0, 130), err
+    assert up.returncode == 130, err
 
 
 def test_a_bad_foxglove_address_is_refused_before_any_work(tmp_path):

@@ -364,7 +364,7 @@ def test_memory_stays_bounded_under_a_flood(policies):
             watch.close()
         up.send_signal(signal.SIGINT)
         up.communicate(timeout=60)
-    assert up.returncode == 0
+    assert up.returncode == 130
     assert after <= 1.2 * before, (before / 1e6, after / 1e6)
     assert leftovers(ns) == []
 

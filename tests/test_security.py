@@ -232,7 +232,7 @@ def test_with_access_control_the_bridge_identity_overrides_and_is_named(scheme, 
             token.undeclare()
         up.send_signal(signal.SIGINT)
         out, err = up.communicate(timeout=60)
-    assert up.returncode == 0, err
+    assert up.returncode == 130, err
     assert leftovers(ns) == []
 
 

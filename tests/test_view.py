@@ -228,3 +228,28 @@ def test_a_robot_on_the_goal_does_not_hide_it():
     grid = reporter.view._arena(env, _status(), Sizes.of(model, 100, 30)).renderable
     on_goal = [span for span in grid.spans if "on dark_goldenrod" in str(span.style)]
     assert len(on_goal) == 1 and grid.plain[on_goal[0].start] == "→"  # robot 0, drawn on the goal's colour
+
+
+def test_the_summary_keeps_the_episode_a_stop_cut_short_marked_partial():
+    """Issue 32: after Ctrl-C the episode in progress vanished from the summary ("box: 0 episodes over Zenoh" over
+    an empty table). It is a row of its own, marked, and the title counts it apart; one episode is "1 episode"."""
+    from swarm.launcher.up import Outcome
+
+    def row(episode: int, ret: float, reached: bool) -> dict:
+        return dict(episode=episode, steps=300, reached=reached, time_to_goal=9.9 if reached else None,
+                    switches=2, collisions=0, contacts=0, min_separation=0.3, late=0.0, command_age_p50=0.01,
+                    command_age_p99=0.02, **{"return": ret})  # fmt: skip
+
+    reporter = Reporter(make_model("box"), live=False, quiet=False)
+    reporter.out = Console(file=io.StringIO(), width=120)
+    reporter.summary(Outcome([row(0, -40.0, True)], 0, 0, 2, None, row(1, -12.5, False)))
+    shown = reporter.out.file.getvalue()
+    assert "box: 1 episode and one cut short over Zenoh" in shown
+    (cut,) = [line for line in shown.splitlines() if "(partial)" in line]
+    assert re.search(r"1 \(partial\)\W+-12\.50\W+no\b", cut) and "(interrupted)" in shown
+    assert (
+        Reporter(make_model("box"), live=False, quiet=True).summary_json(
+            Outcome([], 0, 0, 2, None, row(0, -12.5, False))
+        )["partial"]["return"]
+        == -12.5
+    )

@@ -147,8 +147,9 @@ class Outcome:
     episodes: list[dict]
     rejected: int
     restarts: int
-    interrupted: bool
+    interrupted: int | None  # the signal that interrupted the run (SIGINT: Ctrl-C), if one did
     failed: str | None
+    partial: dict | None = None  # the episode the run stopped inside: its record so far
 
 
 class Sink(Protocol):
@@ -331,9 +332,13 @@ def run_swarm(
         log = logs / f"robot-{label}.log"
         children.append(Child(f"robot {label}", joining("agent", group), log, tuple(group), interpreted=interpreted))
     interrupted = threading.Event()
-    previous = {
-        sig: signal.signal(sig, lambda signum, frame: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
-    }
+    by: list[int] = []  # the signal(s) that interrupted it
+
+    def interrupt(signum: int, frame: object) -> None:
+        by.append(signum)
+        interrupted.set()
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         record = open(plan.record, "w", encoding="utf-8") if plan.record is not None else None
     except OSError as exc:
@@ -370,7 +375,8 @@ def run_swarm(
                 (s for s in (heard, result["stopped_by"]) if s is not None and s["session"] != participant.zid), None
             )
             failed = _ended_early(stop, gone[0] if gone else None, len(episodes), plan.episodes)
-        return Outcome(episodes, rejected, len(restarted), interrupted.is_set(), failed)
+        partial = result.get("partial") if isinstance(result.get("partial"), dict) else None
+        return Outcome(episodes, rejected, len(restarted), by[0] if by else None, failed, partial)
     finally:
         if record is not None:
             record.close()

@@ -166,14 +166,19 @@ class Reporter:
     def summary(self, outcome) -> None:
         if self.quiet:
             return
-        table = Table(title=f"{self.model.mission.name}: {len(outcome.episodes)} episodes over Zenoh")
+        count = len(outcome.episodes)
+        cut = " and one cut short" if outcome.partial is not None else ""
+        title = f"{self.model.mission.name}: {count} episode{'' if count == 1 else 's'}{cut} over Zenoh"
+        table = Table(title=title)
         columns = ("episode", "return", "goal (s)", "behaviors", "collisions", "contacts", "closest (m)", "late")
         for column in (*columns, "age p50/p99 (ms)"):
             table.add_column(column, justify="right")
-        for e in outcome.episodes:
+        rows = [*outcome.episodes, *([] if outcome.partial is None else [outcome.partial])]
+        for e in rows:
             goal = "—" if not self.model.mission.has_goal else (f"{e['time_to_goal']:.1f}" if e["reached"] else "no")
+            partial = e is outcome.partial
             table.add_row(
-                str(e["episode"]),
+                f"{e['episode']} (partial)" if partial else str(e["episode"]),
                 f"{e['return']:.2f}",
                 goal,
                 str(e["switches"]),
@@ -186,7 +191,7 @@ class Reporter:
         self.out.print(table)
         self.out.print(
             f"rejected messages: {outcome.rejected}  restarts: {outcome.restarts}"
-            + ("  (interrupted)" if outcome.interrupted else "")
+            + ("  (interrupted)" if outcome.interrupted is not None else "")
         )
 
     def summary_json(self, outcome) -> dict:
@@ -200,6 +205,7 @@ class Reporter:
             "min_separation": min((e["min_separation"] for e in outcome.episodes), default=None),
             "rejected_messages": outcome.rejected,
             "restarts": outcome.restarts,
+            "partial": outcome.partial,  # the episode a stop cut short (its return and record so far), or null
             "paused": [e.get("paused", 0.0) for e in outcome.episodes],
             "degraded": [e.get("degraded", 0.0) for e in outcome.episodes],
             **{k: [e.get(k, 0.0) for e in outcome.episodes] for k in ("late", "command_age_p50", "command_age_p99")},

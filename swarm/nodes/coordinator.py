@@ -327,26 +327,37 @@ class CoordinatorNode:
         self.late_before, self.episode_ages = env_msg["late"], []
         self.c.begin(0, policy, policy_rng, x[0], env)
 
-    def _finish(self, env_msg: dict, out: list[Effect]) -> None:
+    def _summary(self, env_msg: dict) -> EpisodeSummary:
+        """The episode as it stands at ``env_msg``: its return and record so far."""
         c = self.c
         ages = health.command_ages(self.episode_ages)
-        self.finished.append(
-            EpisodeSummary(
-                env_msg["episode"],
-                float(c.ret[0]),
-                env_msg["step"],
-                env_msg["reached"],
-                env_msg["collisions"],
-                env_msg["min_separation"],
-                len(c.intervals[0]),
-                env_msg["paused"],
-                self.degraded_steps * self.model.dt,
-                env_msg["contacts"],
-                health.late_share(env_msg["late"] - self.late_before, env_msg["step"]),
-                ages["command_age_p50"],
-                ages["command_age_p99"],
-            )
+        return EpisodeSummary(
+            env_msg["episode"],
+            float(c.ret[0]),
+            env_msg["step"],
+            env_msg["reached"],
+            env_msg["collisions"],
+            env_msg["min_separation"],
+            len(c.intervals[0]),
+            env_msg["paused"],
+            self.degraded_steps * self.model.dt,
+            env_msg["contacts"],
+            health.late_share(env_msg["late"] - self.late_before, env_msg["step"]),
+            ages["command_age_p50"],
+            ages["command_age_p99"],
         )
+
+    def partial(self) -> EpisodeSummary | None:
+        """The episode in progress, if the run stops inside one: its return and record up to its last tick taken."""
+        last = self.last_env
+        if last is None or last["ended"] or last["episode"] != self.episode or last["step"] == 0:
+            return None  # (at its first tick nothing of it has happened yet)
+        if self.finished and self.finished[-1].episode == self.episode:
+            return None
+        return self._summary(last)
+
+    def _finish(self, env_msg: dict, out: list[Effect]) -> None:
+        self.finished.append(self._summary(env_msg))
         done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
         if self.learning is not None:
             out.append(Save(done))
@@ -498,8 +509,10 @@ class CoordinatorNode:
     def outcome(self, stopped_by: dict | None) -> dict:
         """The run as it ended: every finished episode, whether its episodes are all done, the stop that ended it
         otherwise (its reason and the session it came from), and the payloads dropped."""
+        partial = self.partial()
         return {
             "episodes": [e.as_dict(self.model.dt) for e in self.finished],
+            "partial": None if partial is None else partial.as_dict(self.model.dt),  # the episode a stop cut short
             "done": self.done,
             "stopped_by": stopped_by,
             "rejected": self.rejected_counts(),
