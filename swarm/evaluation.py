@@ -215,7 +215,19 @@ FIGURE_FONT = 10  # pt: tick labels and legends a printed page can read
 def plot(report_: dict, path: Path, main: tuple[str, ...] = ("trained", "adhoc", "random")) -> None:
     """Return per evaluation episode, one line per policy, like the paper's Fig. 2 / Fig. 4; below, each line's
     difference to the reference (ad-hoc where the mission has one, else the best behavior alone), where lines a
-    few units apart on the returns' scale would draw as one; on the right, every policy's mean."""
+    few units apart on the returns' scale would draw as one; on the right, every policy's mean (written to
+    ``path``; :func:`comparison_figure`)."""
+    plt = _pyplot()
+    fig = comparison_figure(report_, main)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def comparison_figure(report_: dict, main: tuple[str, ...] = ("trained", "adhoc", "random")) -> Any:
+    """The figure :func:`plot` writes: the returns, their differences to the reference, and every policy's mean
+    return with its standard error (the claims are in standard errors) and its success rate."""
     plt = _pyplot()
 
     fig = plt.figure(figsize=(13, 6.5))
@@ -245,25 +257,31 @@ def plot(report_: dict, path: Path, main: tuple[str, ...] = ("trained", "adhoc",
     returns.set_title(title, fontsize=FIGURE_FONT + 1)
     returns.legend(fontsize=FIGURE_FONT - 1)
     against = "ad-hoc" if reference == "adhoc" else f"best alone ({label(best)})" if best else "—"
-    differences.set_ylabel(f"J − J of {against}", fontsize=FIGURE_FONT - 1)
+    differences.set_ylabel(f"J − J({against}),\nepisode by episode", fontsize=FIGURE_FONT - 1)
     differences.set_xlabel("evaluation episode", fontsize=FIGURE_FONT)
     names = list(policies)
     colors = {name: STYLE[key][0] for key, name in lines.items()}
+    n = max(report_["episodes"], 1)
+    mean = [policies[name]["mean_return"] for name in names]
     means.barh(
         range(len(names)),
-        [policies[n]["mean_return"] for n in names],
-        xerr=[policies[n]["std_return"] for n in names],
-        color=[colors.get(n, "silver") for n in names],
+        mean,
+        xerr=[policies[name]["std_return"] / np.sqrt(n) for name in names],  # the standard error of the mean
+        color=[colors.get(name, "silver") for name in names],
     )
-    means.set_yticks(range(len(names)), [label(n) for n in names], fontsize=FIGURE_FONT)
+    for k, name in enumerate(names):  # the success rate at each bar's end, where the mission has a goal
+        rate = policies[name]["success_rate"]
+        if rate is not None:
+            means.annotate(f"{100 * rate:.0f} %", (mean[k], k), xytext=(-3, 0), textcoords="offset points",
+                           ha="right", va="center", fontsize=FIGURE_FONT - 2)  # fmt: skip
+    means.set_yticks(range(len(names)), [label(name) for name in names], fontsize=FIGURE_FONT)
     means.invert_yaxis()
-    means.set_xlabel("mean return ± std", fontsize=FIGURE_FONT)
+    goal = " (at each bar: success)" if any(policies[name]["success_rate"] is not None for name in names) else ""
+    means.set_title(f"every policy: mean return ± SE over {n} episodes{goal}", fontsize=FIGURE_FONT)
+    means.set_xlabel("mean return ± standard error", fontsize=FIGURE_FONT)
     for ax in (returns, differences, means):
         ax.tick_params(labelsize=FIGURE_FONT - 1)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
 def learning_curve(results: list[EpisodeResult], actors: int) -> dict[str, np.ndarray]:
@@ -425,6 +443,8 @@ def plot_timeline(model: Model, shown: list[ShownEpisode], path: Path) -> None:
     ax.invert_yaxis()
     ax.set_xlabel("time (s)")
     ax.set_title(f"{model.mission.name}: the behaviors the trained policy ran (★: at the goal)")
+    fig.text(0.01, 0.01, "each bar is one interval: a behavior chosen again (it converged, or reached its dwell limit) "
+             "starts a bar of its own", fontsize=8, color="dimgray")  # fmt: skip
     handles = [Patch(color=colors[m], label=label(names[m])) for m in sorted(used)]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.35), ncol=min(len(handles), 5), fontsize=9)
     fig.tight_layout()
@@ -440,10 +460,10 @@ def moments(result: EpisodeResult) -> list[int]:
     return [0, middle, result.steps]
 
 
-def draw_arena(ax: Any, model: Model, poses: np.ndarray, point: complex) -> None:
+def draw_arena(ax: Any, model: Model, poses: np.ndarray, point: complex, axes: bool = False) -> None:
     """The arena on ``ax`` at one moment: its walls, the robots at ``poses`` ``(N, 3)`` with their headings, the
     target or box at ``point`` with the radius within which robots sense or touch it, the goal with its radius
-    (what the mission says a view draws of it)."""
+    (what the mission says a view draws of it); ``axes``: with its axes in metres (a figure's, not an image's)."""
     from matplotlib.patches import Circle, Rectangle
 
     arena, mission = model.arena, model.mission
@@ -465,7 +485,12 @@ def draw_arena(ax: Any, model: Model, poses: np.ndarray, point: complex) -> None
     ax.set_xlim(arena.x_min - 0.05, arena.x_max + 0.05)
     ax.set_ylim(arena.y_min - 0.05, arena.y_max + 0.05)
     ax.set_aspect("equal")
-    ax.axis("off")
+    if axes:
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.tick_params(labelsize=8)
+    else:
+        ax.axis("off")
 
 
 def arena_image(model: Model, poses: np.ndarray, point: complex) -> np.ndarray:
@@ -478,6 +503,37 @@ def arena_image(model: Model, poses: np.ndarray, point: complex) -> np.ndarray:
     image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
     return image
+
+
+def trajectory_legend(model: Model, behaviors: set[int]) -> list[Any]:
+    """What the trajectory plot's marks mean: each behavior's track colour, the target's or box's track and the
+    radius within which it is sensed or touched, the goal and its radius, a robot and its heading."""
+    from matplotlib.lines import Line2D
+
+    mission, names, colors = model.mission, model.library.names, _colors(model)
+    thing = "box" if mission.shape == "square" else "target"
+    handles = [
+        Line2D([], [], color=colors[m], lw=1.5, label=f"tracks under {label(names[m])}") for m in sorted(behaviors)
+    ]
+    handles.append(
+        Line2D(
+            [], [], color="tab:red", lw=1.0, marker="s" if thing == "box" else "o", label=f"the {thing} and its track"
+        )
+    )
+    if mission.object_radius > 0:
+        handles.append(
+            Line2D(
+                [], [], color="tab:red", ls=":", lw=0.8, label=f"within {mission.object_radius:.2f} m of the {thing}"
+            )
+        )
+    if mission.goal is not None:
+        handles.append(Line2D([], [], color="gold", marker="*", ms=10, mec="black", ls="", label="the goal"))
+        if mission.goal_radius > 0:
+            handles.append(
+                Line2D([], [], color="goldenrod", ls="--", lw=0.8, label=f"the goal's {mission.goal_radius:.2f} m")
+            )
+    handles.append(Line2D([], [], color="tab:blue", marker="o", ls="", label="a robot (arrow: its heading)"))
+    return handles
 
 
 def plot_trajectory(model: Model, episode: ShownEpisode, path: Path) -> None:
@@ -499,10 +555,12 @@ def plot_trajectory(model: Model, episode: ShownEpisode, path: Path) -> None:
                     ax.plot(track[:, i, 0], track[:, i, 1], lw=0.8, color=colors[interval.behavior], alpha=0.6)
         points = episode.points[since : step + 1]
         ax.plot(points.real, points.imag, lw=1.0, color="tab:red", alpha=0.7)
-        draw_arena(ax, model, episode.poses[step], complex(points[-1]))
+        draw_arena(ax, model, episode.poses[step], complex(points[-1]), axes=True)
         ax.set_title(f"t = {step * dt:.1f} s: {label(names[running.behavior])}", color=colors[running.behavior])
     fig.suptitle(f"{mission.name}, evaluation episode {episode.result.index}: the arena at three moments")
-    fig.tight_layout()
+    fig.legend(handles=trajectory_legend(model, {i.behavior for i in episode.result.intervals}), loc="lower center",
+               ncol=4, fontsize=8, frameon=False)  # fmt: skip
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike
 
 HEALTH_WINDOW = 1.0  # s of wall time the live late share is measured over
 UNHEALTHY_LATE = 0.5  # share of late ticks from which the machine is not holding real time
+STRAINED_LATE = 0.2  # ... and from which it is holding it only just (the live view's health line turns yellow)
 
 
 def late_share(late: int, ticks: int) -> float:

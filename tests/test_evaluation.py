@@ -78,3 +78,49 @@ def test_the_interval_over_seeds_is_students():
     rate = interval([0.9, 1.0, 1.0], bounds=(0.0, 1.0))
     assert rate["high"] == 1.0 and rate["low"] < rate["mean"]
     assert interval([5.0]) == {"mean": 5.0, "sd": None, "low": None, "high": None, "seeds": 1}
+
+
+def test_the_comparison_plot_shows_standard_errors_success_rates_and_what_is_subtracted():
+    """Issue 32: the bars' error bars were standard deviations while the claim is in standard errors, the bar
+    panel had no title and no success rates, the difference panel did not say what is subtracted from what."""
+    from swarm.evaluation import comparison_figure
+
+    returns = {"trained": [-40.0, -44.0, -36.0, -40.0], "random": [-250.0, -260.0, -240.0, -250.0],
+               "single:cyclic_pursuit:tuned": [-41.0, -43.0, -38.0, -42.0]}  # fmt: skip
+    policies = {
+        name: {
+            "returns": r,
+            "mean_return": float(np.mean(r)),
+            "std_return": float(np.std(r, ddof=1)),
+            "success_rate": {"trained": 1.0, "random": 0.25}.get(name, 0.75),
+            "mean_time_to_goal": 20.0,
+            "collisions": 0,
+        }  # fmt: skip
+        for name, r in returns.items()
+    }
+    fig = comparison_figure({"mission": "box", "episodes": 4, "rho": None, "policies": policies})
+    returns_ax, differences, means = fig.axes
+    assert "± SE" in means.get_title() and "success" in means.get_title()
+    assert means.get_xlabel() == "mean return ± standard error"
+    texts = [t.get_text() for t in means.texts]
+    assert texts == ["100 %", "25 %", "75 %"]
+    (bars,) = [c for c in means.containers if type(c).__name__ == "BarContainer"]
+    spans = [segment[1][0] - segment[0][0] for segment in bars.errorbar.lines[2][0].get_segments()]
+    assert spans == pytest.approx([2 * policies[n]["std_return"] / 2.0 for n in returns])  # ± std/√4 each side
+    assert (
+        "J − J(best alone (cyclic pursuit" in differences.get_ylabel()
+        and "episode by episode" in differences.get_ylabel()
+    )
+
+
+def test_the_trajectory_plot_says_what_its_marks_are_in_metres():
+    """Issue 32: the trajectory plot had no axes, units or legend (the dotted and dashed circles, the tracks'
+    colours). Its legend names each behavior's track colour, the box and its radius, the goal and its radius."""
+    from swarm.evaluation import trajectory_legend
+
+    model = make_model("search")
+    ring, sweep = model.library.index("cyclic_pursuit"), model.library.index("sweep")
+    labels = [h.get_label() for h in trajectory_legend(model, {sweep, ring})]
+    assert labels[:2] == ["tracks under cyclic pursuit", "tracks under sweep"]
+    assert "the box and its track" in labels and any(text.startswith("within 0.30 m of the box") for text in labels)
+    assert "the goal" in labels and any("goal's" in text for text in labels)

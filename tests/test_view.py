@@ -253,3 +253,43 @@ def test_the_summary_keeps_the_episode_a_stop_cut_short_marked_partial():
         )["partial"]["return"]
         == -12.5
     )
+
+
+@pytest.mark.parametrize("width", [80, 120, 200])
+def test_the_end_of_run_table_cuts_no_header_and_no_figure_at_any_width(width):
+    """Issue 32: at 80 columns every header of the end-of-run table was cut (`episo…`, `colli…`, `p50/p…`). Below
+    its natural width it has short headers and no side borders; the widest figures fit at 80."""
+    from swarm.launcher.up import Outcome
+    from swarm.launcher.view import SUMMARY_COLUMNS, SUMMARY_COLUMNS_SHORT, SUMMARY_WIDE
+
+    wide = dict(episode=999, steps=3600, reached=True, time_to_goal=119.9, switches=120, collisions=9999,
+                contacts=99999, min_separation=0.123, late=1.0, command_age_p50=9.999, command_age_p99=99.99,
+                **{"return": -9999.99})  # fmt: skip
+    reporter = Reporter(make_model("box"), live=False, quiet=False)
+    reporter.out = Console(file=io.StringIO(), width=width)
+    reporter.summary(Outcome([wide, wide], 0, 0, None, None, dict(wide, reached=False, episode=1000)))
+    shown = reporter.out.file.getvalue()
+    assert "…" not in shown and max(len(line) for line in shown.splitlines()) <= width, shown
+    for header in SUMMARY_COLUMNS_SHORT if width < SUMMARY_WIDE else SUMMARY_COLUMNS:
+        assert header in shown, (header, shown)
+    assert "-9999.99" in shown and "9999/99990" in shown and "1000" in shown
+
+
+@pytest.mark.parametrize("width", [80, 120, 200])
+@pytest.mark.parametrize("late_every", [1, 3])  # every tick late (not holding), or every third (strained)
+def test_the_health_line_fits_says_whose_minimum_closest_is_and_warns_before_it_is_red(width, late_every):
+    """Issue 32: at 120 columns the health line was cut (`breaches 0  cont`); at 42–48 % late it stayed green;
+    "closest" did not say it is the episode's minimum. Each of the line's forms fits its terminal whole; about
+    a third of the ticks late is yellow, every tick late red; the words say "episode"."""
+    from swarm.launcher.view import Health
+
+    health = Health()
+    for k in range(40):
+        env = _env(k, (k + 1) // late_every, collisions=0)
+        env.update(ages=[9.9, 9.9, 99.9], min_separation=0.123)
+        health.update(env, 0.033 * k)
+    line = health.line(width)
+    assert len(line.plain) <= width and line.plain.rstrip().endswith(("contacts 0", "--speed", "NOT REAL TIME"))
+    assert "episode" in line.plain or width < 100
+    assert line.style == ("bold red" if late_every == 1 else "yellow"), (health.late_share(), line.style)
+    assert Health().line(width).plain.startswith("health: waiting")  # not an empty region before the first tick

@@ -302,7 +302,8 @@ class View:
         phi = status["phi"]
         text = Text(no_wrap=True, overflow="ellipsis")
         text.append(label(status["behavior"]), style="bold")
-        text.append(f"  epoch {status['epoch']}\n")
+        # The status's epoch counts the run's switches; said as such ("epoch 1" beside "ep 1" read as training's).
+        text.append(f"  the run's behavior #{status['epoch'] + 1}\n")
         text.append(f"θ = {status['theta']:.3f} m  φ = ({phi[0]:+.2f}, {phi[1]:+.2f})\n")
         energy = f"energy {status['energy']:.2e}  ε {status['threshold']:.1e}  "
         text.append(energy)

@@ -9,6 +9,7 @@ import sys
 import time
 from collections import deque
 
+from rich import box
 from rich.console import Console, RenderableType
 from rich.live import Live
 from rich.table import Table
@@ -69,18 +70,37 @@ class Health:
         """One line of at most ``width`` columns, red when robots have been unsafe or real time is not held, with
         the figures (shorter words where the terminal is narrow)."""
         if self.env is None:
-            return Text("")
+            return Text("health: waiting for the world's first tick", style="dim", no_wrap=True, overflow="crop")
         f = self.figures()
         late, p50, p99 = 100 * f["late"], 1e3 * f["command_age_p50"], 1e3 * f["command_age_p99"]
-        rest = f"closest {f['closest']:.3f} m  breaches {f['breaches']}  contacts {f['contacts']}"
-        text = f"health: late {late:.0f} % of the last second  command age p50 {p50:.0f} ms p99 {p99:.0f} ms  {rest}"
-        warning = "  — this machine is not holding real time at this --speed"
-        if len(text) > width:
-            text, warning = f"late {late:3.0f} %  age p50 {p50:3.0f} p99 {p99:4.0f} ms  {rest}", "  NOT REAL TIME"
-        if not self.holding():
-            text = text + warning if len(text + warning) <= width else "NOT REAL TIME " + text
-        style = "bold red" if self.unsafe() or not self.holding() else "green"
+        closest, breaches, contacts = f"{f['closest']:.3f}", f["breaches"], f["contacts"]
+        held = self.holding()
+        # From the fullest words to the fewest: the first that fits the terminal (120 columns cut the first).
+        lines = [
+            f"health: late {late:.0f} % of the last second  command age p50 {p50:.0f} ms p99 {p99:.0f} ms  closest "
+            f"this episode {closest} m  breaches {breaches}  contacts {contacts}"
+            + ("" if held else "  — this machine is not holding real time at this --speed"),
+            f"late {late:3.0f} %  age p50 {p50:3.0f} p99 {p99:4.0f} ms  episode's closest {closest} m  breaches "
+            f"{breaches}  contacts {contacts}" + ("" if held else "  NOT REAL TIME"),
+            ("" if held else "NOT REAL TIME ")
+            + f"late {late:.0f}%  age {p50:.0f}/{p99:.0f} ms  closest {closest} m  breaches {breaches}  "
+            f"contacts {contacts}",
+            ("NOT REAL TIME " if not held else "")
+            + f"late {late:.0f}% age {p50:.0f}/{p99:.0f}ms closest {closest}m breaches {breaches} contacts {contacts}",
+        ]
+        text = next((line for line in lines if len(line) <= width), lines[-1])
+        if self.unsafe() or not held:
+            style = "bold red"
+        else:
+            style = "yellow" if self.late_share() >= health.STRAINED_LATE else "green"
         return Text(text, style=style, no_wrap=True, overflow="crop")
+
+
+SUMMARY_COLUMNS = (
+    "episode", "return", "goal (s)", "behaviors", "collisions", "contacts", "closest (m)", "late", "age p50/p99 (ms)"
+)  # fmt: skip
+SUMMARY_COLUMNS_SHORT = ("ep", "return", "goal s", "runs", "coll.", "cont.", "closest m", "late", "age ms 50/99")
+SUMMARY_WIDE = 112  # columns the end-of-run table needs with its long headers
 
 
 class Reporter:
@@ -169,16 +189,22 @@ class Reporter:
         count = len(outcome.episodes)
         cut = " and one cut short" if outcome.partial is not None else ""
         title = f"{self.model.mission.name}: {count} episode{'' if count == 1 else 's'}{cut} over Zenoh"
-        table = Table(title=title)
-        columns = ("episode", "return", "goal (s)", "behaviors", "collisions", "contacts", "closest (m)", "late")
-        for column in (*columns, "age p50/p99 (ms)"):
-            table.add_column(column, justify="right")
+        # Below the table's natural width (112 columns) short headers and no side borders, not headers cut to
+        # "episo…" (an 80-column terminal cut every one).
+        compact = self.out.width < SUMMARY_WIDE
+        table = (
+            Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1, 0, 0), show_edge=False)
+            if compact
+            else Table(title=title)
+        )
+        for column in SUMMARY_COLUMNS_SHORT if compact else SUMMARY_COLUMNS:
+            table.add_column(column, justify="right", no_wrap=compact)
         rows = [*outcome.episodes, *([] if outcome.partial is None else [outcome.partial])]
         for e in rows:
             goal = "—" if not self.model.mission.has_goal else (f"{e['time_to_goal']:.1f}" if e["reached"] else "no")
             partial = e is outcome.partial
             table.add_row(
-                f"{e['episode']} (partial)" if partial else str(e["episode"]),
+                f"{e['episode']}{'*' if compact else ' (partial)'}" if partial else str(e["episode"]),
                 f"{e['return']:.2f}",
                 goal,
                 str(e["switches"]),
@@ -189,6 +215,8 @@ class Reporter:
                 f"{1e3 * e.get('command_age_p50', 0.0):.0f}/{1e3 * e.get('command_age_p99', 0.0):.0f}",
             )
         self.out.print(table)
+        if compact and outcome.partial is not None:
+            self.out.print(f"* episode {outcome.partial['episode']} was cut short: its record until the stop")
         self.out.print(
             f"rejected messages: {outcome.rejected}  restarts: {outcome.restarts}"
             + ("  (interrupted)" if outcome.interrupted is not None else "")
