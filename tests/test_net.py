@@ -316,5 +316,9 @@ def test_a_token_back_that_only_the_router_passes_on_is_seen_through_the_witness
             assert "0" not in alive_ids(watcher, keys, "agent")  # the split: the watcher's own look misses it
             until(lambda: witnessed.up("agent", "0"), 20 * every, "the witnessed view corrected")
             assert not plain.up("agent", "0") and "0" not in alive_ids(watcher, keys, "agent")
+            deadline = time.monotonic() + 6 * every  # (five looks more: the correction holds, it does not flap)
+            while time.monotonic() < deadline:
+                assert witnessed.up("agent", "0"), "the witnessed view took the token down again"
+                time.sleep(0.05)  # how often to look
             token.undeclare()
             until(lambda: not witnessed.up("agent", "0"), 20 * every, "the true drop seen")

@@ -667,7 +667,10 @@ class Presence:
             with self._lock:
                 believed = {token for token, up in self.view.tokens.items() if up}
                 lost = not all(self.view.tokens.values())
-            if lost:
+            if lost or self._witness_session is not None:
+                # Once asked, always: a token the witness brought back is missing from the own look for good, and
+                # without the witness's word the next looks took it down again, and so on (a lockstep run paused
+                # at every other correction: four CPU hogs, the world stopped 5 s).
                 present |= self._witnessed()
             now = {(*t, True) for t in present - believed} | {(*t, False) for t in believed - present}
             for role, ident, up in sorted(now & odd):
