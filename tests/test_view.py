@@ -293,3 +293,20 @@ def test_the_health_line_fits_says_whose_minimum_closest_is_and_warns_before_it_
     assert "episode" in line.plain or width < 100
     assert line.style == ("bold red" if late_every == 1 else "yellow"), (health.late_share(), line.style)
     assert Health().line(width).plain.startswith("health: waiting")  # not an empty region before the first tick
+
+
+def test_robots_on_one_spot_keep_their_ids_and_the_box_under_a_robot_stays_visible():
+    """Issue 32: overlapping robots lost their ids (`↘ →14←5`), and the box under a robot was hidden though the
+    goal was kept visible. Robots sharing a cell are drawn as one mark with all their ids beside it; the box under
+    a robot is shown by its colour (a background), as the goal is."""
+    env = _team_env(5, 10, 0.9)
+    env["poses"][4] = list(env["poses"][1])  # robot 4 on robot 1
+    env["poses"][2] = [0.5, 0.5, 0.0]  # robot 2 on the box
+    console = Console(width=160, height=50, record=True, file=io.StringIO(), color_system="truecolor")
+    console.print(Reporter(make_model("box"), live=False, quiet=True).render(_status(), env, {}, (160, 50)))
+    text = console.export_text(clear=False)
+    arena = [line for line in text.splitlines() if "◆" in line]
+    assert len(arena) >= 1 and "1,4" in "".join(arena), arena
+    assert "robots on one spot" in text
+    styles = console.export_html(inline_styles=True)
+    assert "background-color: #870000" in styles  # dark_red: the box's cell, under robot 2

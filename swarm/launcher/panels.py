@@ -39,6 +39,7 @@ MIN_ARENA_ROWS = 5  # the arena's grid never shrinks below this (a large team's 
 SPARK = "▁▂▃▄▅▆▇█"
 HEAT = ["grey23", "blue", "cyan", "green", "yellow", "red"]
 ARROWS = "→↗↑↖←↙↓↘"  # a robot's heading, in eighths of a turn from east
+TOGETHER = "◆"  # two or more robots on one cell of the arena (their ids beside it)
 FULL_NAME = 13  # columns a behavior's name needs to be written out in the Q-table (its longest word)
 INSIDE = 4  # a panel's columns around its content: the borders and a space each side
 PANELS = ("arena", "robots", "behavior", "Q-table", "returns", "switches")  # every panel's title starts so
@@ -184,19 +185,30 @@ class View:
             r = int((arena.y_max - y) / (arena.y_max - arena.y_min) * (rows - 1) + 0.5)
             return min(max(r, 0), rows - 1), min(max(c, 0), cols - 1)
 
-        r, c = cell(*env["point"])
-        chars[r][c], styles[r][c] = (mission.marker, "bold red") if found else ("?", "bold yellow")
-        taken = {(r, c)}
-        cells = [cell(x, y) for x, y, _ in env["poses"]]
-        for (r, c), (_x, _y, psi) in zip(cells, env["poses"]):
-            chars[r][c], styles[r][c] = ARROWS[int(round(psi / (math.pi / 4))) % 8], "bold cyan"
+        point = cell(*env["point"])
+        chars[point[0]][point[1]], styles[point[0]][point[1]] = (
+            (mission.marker, "bold red") if found else ("?", "bold yellow")
+        )
+        taken = {point}
+        together: dict[tuple[int, int], list[int]] = {}  # the robots of each cell: several share one when close
+        for i, (x, y, _psi) in enumerate(env["poses"]):
+            together.setdefault(cell(x, y), []).append(i)
+        for (r, c), ids in together.items():
+            psi = env["poses"][ids[0]][2]
+            arrow = ARROWS[int(round(psi / (math.pi / 4))) % 8] if len(ids) == 1 else TOGETHER
+            chars[r][c], styles[r][c] = arrow, "bold cyan" if len(ids) == 1 else "bold magenta"
             taken.add((r, c))
-        for i, (r, c) in enumerate(cells):  # each id beside its robot, where there is room
-            name = str(i)
-            if all((r, c + 1 + k) not in taken and c + 1 + k < cols for k in range(len(name))):
-                for k, ch in enumerate(name):
-                    chars[r][c + 1 + k], styles[r][c + 1 + k] = ch, "cyan"
-                    taken.add((r, c + 1 + k))
+        for (r, c), ids in together.items():  # the ids beside their cell: right, left, above or below, where free
+            name = ",".join(map(str, ids))
+            for r2, c2 in ((r, c + 1), (r, c - len(name)), (r - 1, c), (r + 1, c)):
+                spots = [(r2, c2 + k) for k in range(len(name))]
+                if all(0 <= a < rows and 0 <= b < cols and (a, b) not in taken for a, b in spots):
+                    for (a, b), ch in zip(spots, name):
+                        chars[a][b], styles[a][b] = ch, "cyan"
+                        taken.add((a, b))
+                    break
+        if point in together:  # the target or box under a robot: shown by its colour, as the goal
+            styles[point[0]][point[1]] += " on dark_red"
         if mission.goal is not None:  # on top of whatever is there, by its colour: the goal never hides
             r, c = cell(mission.goal.real, mission.goal.imag)
             if (r, c) in taken:
@@ -222,6 +234,7 @@ class View:
         mission = self.model.mission
         legend = Text(no_wrap=True, overflow="crop")
         legend.append("→", style="bold cyan").append("0", style="cyan").append(" robot 0  ")
+        legend.append(TOGETHER, style="bold magenta").append(" robots on one spot  ")
         legend.append(mission.marker if found else "?", style="bold red" if found else "bold yellow")
         legend.append(f" {mission.observed or 'object'}" + ("" if found else " not found") + "  ")
         if mission.goal is not None:
