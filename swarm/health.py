@@ -18,6 +18,11 @@ UNHEALTHY_LATE = 0.5  # share of late ticks from which the machine is not holdin
 STRAINED_LATE = 0.2  # ... and from which it is holding it only just (the live view's health line turns yellow)
 
 
+def strained(late: float) -> bool:
+    """Whether a late share holds real time only just (the live view warns before it is lost)."""
+    return STRAINED_LATE <= late < UNHEALTHY_LATE
+
+
 def late_share(late: int, ticks: int) -> float:
     """The share of ``ticks`` that were late (0 for no ticks)."""
     return late / ticks if ticks > 0 else 0.0

@@ -92,7 +92,7 @@ class Health:
         if self.unsafe() or not held:
             style = "bold red"
         else:
-            style = "yellow" if self.late_share() >= health.STRAINED_LATE else "green"
+            style = "yellow" if health.strained(self.late_share()) else "green"
         return Text(text, style=style, no_wrap=True, overflow="crop")
 
 

@@ -351,9 +351,7 @@ class CoordinatorNode:
         """The episode in progress, if the run stops inside one: its return and record up to its last tick taken."""
         last = self.last_env
         if last is None or last["ended"] or last["episode"] != self.episode or last["step"] == 0:
-            return None  # (at its first tick nothing of it has happened yet)
-        if self.finished and self.finished[-1].episode == self.episode:
-            return None
+            return None  # (at its first tick nothing of it has happened yet; a finished one's last message ended it)
         return self._summary(last)
 
     def _finish(self, env_msg: dict, out: list[Effect]) -> None:
