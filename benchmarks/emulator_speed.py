@@ -249,13 +249,10 @@ def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict
 
 
 def one_behavior(model, name: str):
-    """A policy that runs behavior ``name`` in every state, at Θ's low end and Φ's centre, without tuning."""
-    from swarm.policies import ParameterStore, TrainedPolicy
+    """A policy that runs behavior ``name`` in every state, tuning from parameters drawn per episode."""
+    from swarm.policies import SinglePolicy
 
-    lib = model.library
-    q = np.zeros((model.mission.n_states, len(lib.behaviors)))
-    q[:, lib.names.index(name)] = 1.0
-    return TrainedPolicy(q, ParameterStore(lib.theta_lo.copy(), np.zeros(len(lib.behaviors), dtype=complex)))
+    return SinglePolicy(model.library, model.library.index(name), tune=True)
 
 
 def main() -> None:

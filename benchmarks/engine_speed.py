@@ -32,7 +32,9 @@ def measure(robots: int, batch: int, seconds: float, repeat: int) -> tuple[float
     rng = np.random.default_rng(0)
     # An untrained table: ties broken at random, so every behavior runs, with tuning on.
     policy = TrainedPolicy(
-        np.zeros((model.mission.n_states, len(model.library.behaviors))), ParameterStore.uniform(model.library, rng)
+        np.zeros((model.mission.n_states, len(model.library.behaviors))),
+        ParameterStore.uniform(model.library, rng),
+        model.library,
     )
     best = 0.0
     for r in range(repeat):

@@ -22,11 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm import kernels
 from swarm.behaviors import Library, TeamGraph, embed, start_graph, team_library
 from swarm.learning import tuning_step
 from swarm.missions import Env, env_row, reward_of, state_of
-from swarm.model import Model, TeamGraphs
+from swarm.model import Model, TeamGraphs, every_team
 from swarm.policies import Decision, EpisodePolicy
+from swarm.robot import any_of
 
 # Why an interval ended: its energy fell below ε, the dwell limit passed, the episode ended.
 CONVERGED, DWELL, ENDED = "converged", "dwell", "ended"
@@ -151,10 +153,9 @@ class Coordinator:
         second later (the least dwell) with the state unchanged and cost almost nothing, so a briefly trained
         policy could loop on it for a whole episode: a box policy trained 60 episodes chose the static formation
         in "no contact" 100 times in a row."""
-        dwell = step - self.start
-        self.risen |= energy > self.threshold
-        converged = (energy <= self.threshold) & self.risen & (dwell >= self.library.min_dwell_steps)
-        return converged | ended | (dwell >= self.dwell_limit), converged
+        return kernels.intervals_due(
+            energy, step, ended, self.start, self.threshold, self.dwell_limit, self.library.min_dwell_steps, self.risen
+        )
 
     def close(self, b: int, step: int, s_next: int, reason: str, energy: float) -> None:
         """End team ``b``'s interval at ``step``, its network energy then ``energy``; its policy learns from it."""
@@ -180,7 +181,7 @@ class Coordinator:
         interval ended."""
         due, converged = self.due(energy, step, ended)
         due &= live
-        if due.any():
+        if any_of(due):
             s_now = state_of(self.model.mission, self.team(x), env)
             for b in np.flatnonzero(due).tolist():
                 reason = ENDED if ended[b] else (CONVERGED if converged[b] else DWELL)
@@ -196,34 +197,27 @@ class Coordinator:
         intervals and returns, then a tuning step and the sweeps' next waypoint — for the ``live`` teams (None:
         all)."""
         model = self.model
-        r = reward_of(model.mission, self.team(x), env) * model.dt
-        if live is None:
-            self.accrue(r)
-            self.tune(x, env, self.tuning)
-        else:
-            self.accrue(np.where(live, r, 0.0))
-            self.tune(x, env, live & self.tuning)
+        r = reward_of(model.mission, self.team(x), env)
+        kernels.accrue_rewards(
+            r, model.dt, every_team(r.shape[0]) if live is None else live, self.interval_reward, self.ret
+        )
+        self.tune(x, env, self.tuning if live is None else live & self.tuning)
         self.sweep(step + 1)
-
-    def accrue(self, reward: np.ndarray) -> None:
-        """Add a tick's reward × dt (0 for teams not running) to the intervals and returns."""
-        self.interval_reward += reward
-        self.ret += reward
 
     def sweep(self, step: np.ndarray) -> None:
         """The φ of teams running a sweep, for episode step ``step``: its point on the lanes (not tuned)."""
         sweeping = self.library.sweeps[self.behavior]
-        if sweeping.any():
+        if any_of(sweeping):
             self.phi = np.where(sweeping, self.library.sweep_point(step, self.model.dt), self.phi)
 
     def leader(self) -> np.ndarray:
         """The member (a column of :meth:`team`) that leads each team's behavior; 0 for a team not led."""
-        leader = np.argmax(self.graph.leader_gain, axis=1)
+        leader = self.graph.leader
         return leader if self.members is None else np.searchsorted(self.members, leader)
 
     def tune(self, x: np.ndarray, env: Env, tuned: np.ndarray) -> None:
         """One projected gradient step on the parameters of the ``tuned`` teams."""
-        if not tuned.any():
+        if not any_of(tuned):
             return
         model, x = self.model, self.team(x)
         target = model.mission.tuning_target(x, env)

@@ -21,7 +21,7 @@ from swarm.coordination import CONVERGED, DWELL, ENDED, Coordinator, Interval, n
 from swarm.model import Model, robot_command, team_control
 from swarm.physics import World
 from swarm.policies import EpisodePolicy
-from swarm.robot import control_points, heading
+from swarm.robot import all_of, any_of, control_points, heading
 
 # Seed streams: an episode's seed is SeedSequence([seed, stream, index]); evaluation
 # and training never share a stream, so evaluation always runs on unseen seeds.
@@ -232,7 +232,7 @@ class Engine:
             if coordinator.pending:  # the rare case: only an environment's agent leaves decisions for later
                 running = self.active.copy()
                 running[list(coordinator.pending)] = False
-            if not running.any():
+            if not any_of(running):
                 if not coordinator.pending:
                     break
                 yield sorted(coordinator.pending)
@@ -243,7 +243,7 @@ class Engine:
                     owed.clear()
                 continue
             # The robots' part: commands and energy shares from the behavior each team runs.
-            everyone = bool(running.all())
+            everyone = all_of(running)
             u_now, share = self._control(x, live=None if everyone else running)
             u = u_now if everyone else np.where(running[:, None], u_now, u)
             energy = network_energy(share)
@@ -259,7 +259,7 @@ class Engine:
                 self._next_episode, reached=reached, take=take, results=results, on_result=on_result, begun=begun
             )
             asked = set(coordinator.pending)
-            if coordinator.switch(energy, world.step, ended, x, world.env, running, finish).any():
+            if any_of(coordinator.switch(energy, world.step, ended, x, world.env, running, finish)):
                 if coordinator.pending:
                     for b in set(coordinator.pending) - asked:
                         owed[b] = None if b in begun else u[b].copy()
@@ -275,7 +275,7 @@ class Engine:
             live = running & self.active
             if coordinator.pending:
                 live[list(coordinator.pending)] = False
-            if live.any():
+            if any_of(live):
                 head, x = self._second_half(live, head, x, u)
         return
 
@@ -285,7 +285,7 @@ class Engine:
         """The rest of a tick for the ``live`` teams, once their commands ``u`` are known: reward and tuning, the
         robots' safe speeds, the world's step (and the record)."""
         model, coordinator, world = self.model, self.coordinator, self.world
-        everyone = bool(live.all())  # the common case: no masking needed
+        everyone = all_of(live)  # the common case: no masking needed
         coordinator.reward_and_tune(x, world.env, world.step, None if everyone else live)
         # The robots again: what each does within its safety and wheel limits.
         v, omega, closest = robot_command(

@@ -412,6 +412,9 @@ def move_bodies(
     closest2: np.ndarray,
     live: np.ndarray,
     p: np.ndarray,
+    min_sep2: np.ndarray,
+    collisions: np.ndarray,
+    breaches: np.ndarray,
     wall_contacts: np.ndarray,
     pair_contacts: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -422,28 +425,37 @@ def move_bodies(
     ``wall_contacts`` ``(B,)`` and ``pair_contacts`` ``(B, N, N)``, in place.
 
     ``closest2`` ``(B,)`` each team's smallest squared centre distance before the step (pairs cannot touch if it is
-    past ``p[3]``). ``p``: ``[dt, half axle, rim speed limit, near², contact², x_lo, y_lo, x_hi, y_hi]``. Returns the
-    new centres and headings and, per team, whether a wheel was asked past its rim speed.
+    past ``p[3]``). ``p``: ``[dt, half axle, rim speed limit, near², contact², x_lo, y_lo, x_hi, y_hi, safety²]``.
+    The safety record of a live team, in place: ``min_sep2`` takes in ``closest2``,
+    ``collisions`` counts a ``closest2`` under safety², ``breaches`` a step that asked a wheel past its rim speed.
+    Returns the new centres and headings, and which teams were under safety² (their pairs to count).
     """
     teams, n = centre.shape
     dt, half_axle, rim_limit, near2, contact2 = p[0], p[1], p[2], p[3], p[4]
-    x_lo, y_lo, x_hi, y_hi = p[5], p[6], p[7], p[8]
+    x_lo, y_lo, x_hi, y_hi, safety2 = p[5], p[6], p[7], p[8], p[9]
     moved, turned = centre.copy(), psi.copy()
-    over = np.zeros(teams, dtype=np.bool_)
+    breached = np.zeros(teams, dtype=np.bool_)
     stopped = np.zeros(n, dtype=np.bool_)
     stop = np.zeros(n, dtype=np.bool_)
     for b in range(teams):
         if not live[b]:
             continue
+        min_sep2[b] = min(min_sep2[b], closest2[b])
+        if closest2[b] < safety2:
+            breached[b] = True
+            collisions[b] += 1
+        over = False
         for i in range(n):
             # The faster wheel turns at (|v| + |ω|·L/2)/R.
-            over[b] = over[b] or abs(v[b, i]) + half_axle * abs(omega[b, i]) > rim_limit
+            over = over or abs(v[b, i]) + half_axle * abs(omega[b, i]) > rim_limit
             c, turned[b, i] = _unicycle(centre[b, i], psi[b, i], head[b, i], v[b, i], omega[b, i], dt)
             cx, cy = c.real, c.imag
             if cx < x_lo or cx > x_hi or cy < y_lo or cy > y_hi:
                 wall_contacts[b] += 1
                 c = complex(min(max(cx, x_lo), x_hi), min(max(cy, y_lo), y_hi))
             moved[b, i] = c
+        if over:
+            breaches[b] += 1
         if closest2[b] >= near2:
             continue
         stopped[:] = False
@@ -467,7 +479,7 @@ def move_bodies(
                 if stop[i]:
                     stopped[i] = True
                     moved[b, i] = centre[b, i]
-    return moved, turned, over
+    return moved, turned, breached
 
 
 @law(cache=True, inline="always")
@@ -545,7 +557,49 @@ def tuning_steps(
     return theta_next, phi_next
 
 
-ROLES = {"robot": ("team_law", "unicycle_speeds"), "world": ("move_bodies",), "coordinator": ("tuning_steps",)}
+@law(cache=True)
+def intervals_due(
+    energy: np.ndarray,
+    step: np.ndarray,
+    ended: np.ndarray,
+    start: np.ndarray,
+    threshold: np.ndarray,
+    dwell_limit: np.ndarray,
+    min_dwell: int,
+    risen: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which teams' intervals end at this tick, and which of those converged (the rule of
+    :meth:`swarm.coordination.Coordinator.due`): a team's energy above its ``threshold`` ε marks it ``risen``, in
+    place; it converges when its energy is at most ε once risen, past the least dwell ``min_dwell``; its interval
+    also ends with its episode (``ended``) and at its ``dwell_limit``."""
+    teams = energy.shape[0]
+    due, converged = np.zeros(teams, dtype=np.bool_), np.zeros(teams, dtype=np.bool_)
+    for b in range(teams):
+        dwell = step[b] - start[b]
+        if energy[b] > threshold[b]:
+            risen[b] = True
+        converged[b] = energy[b] <= threshold[b] and risen[b] and dwell >= min_dwell
+        due[b] = converged[b] or ended[b] or dwell >= dwell_limit[b]
+    return due, converged
+
+
+@law(cache=True)
+def accrue_rewards(
+    reward: np.ndarray, dt: float, live: np.ndarray, interval_reward: np.ndarray, ret: np.ndarray
+) -> None:
+    """Add a tick's ``reward × dt`` (0 for the teams not ``live``) to each team's interval reward and return, in
+    place."""
+    for b in range(reward.shape[0]):
+        earned = reward[b] * dt if live[b] else 0.0
+        interval_reward[b] += earned
+        ret[b] += earned
+
+
+ROLES = {
+    "robot": ("team_law", "unicycle_speeds"),
+    "world": ("move_bodies",),
+    "coordinator": ("tuning_steps", "intervals_due", "accrue_rewards"),
+}
 
 
 def _role_laws(role: str) -> list[str]:
@@ -566,10 +620,12 @@ def _samples() -> dict[str, tuple]:
         "team_law": (x, index, square, square, line, line, ~live, cycle, cycle, psi[:, 0] + 1.0, x[:, 0].copy())
         + (index, np.zeros(3), live),
         "unicycle_speeds": (x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), live, np.ones(PARAMETERS)),
-        "move_bodies": (x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(9), behavior.copy())
-        + (np.zeros((teams, robots, robots), dtype=np.int64),),
+        "move_bodies": (x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(10), np.ones(teams))
+        + (behavior.copy(), behavior.copy(), behavior.copy(), np.zeros((teams, robots, robots), dtype=np.int64)),
         "tuning_steps": (x, behavior, psi[:, 0].copy(), x[:, 0].copy(), behavior, live)
         + (np.zeros((3, teams), dtype=complex), np.ones((3, teams)), np.ones((5, 1)), np.ones(4), 0.1),
+        "intervals_due": (np.ones(teams), behavior, ~live, behavior, np.ones(teams), behavior, 1, ~live),
+        "accrue_rewards": (np.ones(teams), 0.1, live, np.zeros(teams), np.zeros(teams)),
     }
 
 

@@ -9,6 +9,7 @@ that the batched engine and a robot's process call the very same code.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
@@ -69,6 +70,18 @@ class Model:
         return cache[avoid_collisions]
 
 
+@functools.cache
+def every_team(batch: int) -> np.ndarray:
+    """``live`` for a law that computes every one of ``batch`` teams (made once: a law never writes it)."""
+    return np.ones(batch, dtype=bool)
+
+
+@functools.cache
+def every_robot(n: int) -> np.ndarray:
+    """The ids ``0..n-1`` of a team's robots (made once, as :func:`every_team`)."""
+    return np.arange(n, dtype=np.int64)
+
+
 def team_control(
     library: Library,
     x: np.ndarray,
@@ -90,8 +103,11 @@ def team_control(
     Returns ``u`` and shares ``(B, R)``.
     """
     n = x.shape[-1]
-    picked = np.arange(n)[rows] if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
-    spans = np.arange(n) if members is None else np.asarray(members, dtype=np.int64)
+    if isinstance(rows, slice):
+        picked = every_robot(n) if rows == slice(None) else every_robot(n)[rows]
+    else:
+        picked = np.asarray(rows, dtype=np.int64)
+    spans = every_robot(n) if members is None else np.asarray(members, dtype=np.int64)
     return kernels.team_law(
         np.ascontiguousarray(x, dtype=complex),
         np.ascontiguousarray(picked, dtype=np.int64),
@@ -106,7 +122,7 @@ def team_control(
         np.ascontiguousarray(phi, dtype=complex),
         spans,
         library.cyclic_gains,
-        np.ones(x.shape[0], dtype=bool) if live is None else live,
+        every_team(x.shape[0]) if live is None else live,
     )
 
 
@@ -123,6 +139,7 @@ class TeamGraphs:
     led: np.ndarray
     centroid_gain: np.ndarray
     tracks: np.ndarray  # whether each team's behavior pulls its centroid (a sweep)
+    leader: np.ndarray  # the robot that leads each team's behavior (0 for a team not led): read at every tuning step
 
     @classmethod
     def empty(cls, batch: int, n: int) -> TeamGraphs:
@@ -137,6 +154,7 @@ class TeamGraphs:
             led=np.zeros(batch, dtype=bool),
             centroid_gain=np.zeros((batch, n)),
             tracks=np.zeros(batch, dtype=bool),
+            leader=np.zeros(batch, dtype=np.int64),
         )
 
     def set(self, b: int, graph: TeamGraph, cyclic: bool) -> None:
@@ -146,6 +164,7 @@ class TeamGraphs:
         self.led[b] = bool(np.any(graph.leader_gain))
         self.centroid_gain[b] = graph.centroid_gain
         self.tracks[b] = bool(np.any(graph.centroid_gain))
+        self.leader[b] = np.argmax(graph.leader_gain)
 
     def prev_flat(self) -> np.ndarray:
         """``prev`` as indices into the flattened ``(B·N,)`` team array."""
@@ -164,7 +183,18 @@ class TeamGraphs:
         return edges(self.adjacency[b], self.prev[b], self.nxt[b], members, bool(self.cyclic[b]))
 
     def rows(self, rows: np.ndarray) -> TeamGraphs:
-        fields = ("adjacency", "lengths2", "leader_gain", "cyclic", "prev", "nxt", "led", "centroid_gain", "tracks")
+        fields = (
+            "adjacency",
+            "lengths2",
+            "leader_gain",
+            "cyclic",
+            "prev",
+            "nxt",
+            "led",
+            "centroid_gain",
+            "tracks",
+            "leader",
+        )
         return TeamGraphs(*(getattr(self, f)[rows] for f in fields))
 
 
@@ -215,7 +245,7 @@ def robot_command(
         np.ascontiguousarray(head, dtype=complex),
         np.ascontiguousarray(seen, dtype=complex),
         np.ascontiguousarray(mask, dtype=bool),
-        np.ones(u.shape[0], dtype=bool) if live is None else live,
+        every_team(u.shape[0]) if live is None else live,
         model.speed_parameters(avoid_collisions),
     )
 

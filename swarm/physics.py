@@ -25,7 +25,7 @@ from swarm import kernels
 from swarm.barrier import min_separation, relative
 from swarm.missions import Env, env_row, sample_team
 from swarm.model import Model
-from swarm.robot import control_points, heading, to_xy
+from swarm.robot import any_of, control_points, heading, to_xy
 
 
 class World:
@@ -62,6 +62,7 @@ class World:
                 lo.imag,
                 hi.real,
                 hi.imag,
+                self._safety2,
             ]
         )  # what swarm.kernels.move_bodies reads
         self._eye = np.eye(n, dtype=bool)
@@ -110,8 +111,20 @@ class World:
         ``e^{iψ}`` and control points.
         """
         ahead = self.model.robot.projection_distance
-        centre, psi, over = kernels.move_bodies(
-            self.centre, self.psi, head, v, omega, closest2, live, self._physics, self.wall_contacts, self.pair_contacts
+        centre, psi, breached = kernels.move_bodies(
+            self.centre,
+            self.psi,
+            head,
+            v,
+            omega,
+            closest2,
+            live,
+            self._physics,
+            self.min_sep2,
+            self.collisions,
+            self.breaches,
+            self.wall_contacts,
+            self.pair_contacts,
         )
         head_next = heading(psi)
         x_next = control_points(centre, head_next, ahead)
@@ -124,19 +137,14 @@ class World:
             self.model.mission.step_env(self.env, x, x_next, self.step)
             for key, value in before.items():
                 self.env[key] = np.where(live, self.env[key], value)
-            closest2 = np.where(live, closest2, np.inf)
             # (A team standing still keeps its pose, and so the heading and control points made of it: the very
             # ones it came with, which were made of that pose the same way.)
         self.centre, self.psi = centre, psi
-        self.min_sep2 = np.minimum(self.min_sep2, closest2)
-        breached = closest2 < self._safety2
-        if breached.any():  # rare: which pairs
+        self.step += live
+        if any_of(breached):  # rare: which pairs
             rows = np.flatnonzero(breached)
             _, dist2 = relative(self.centre[rows], self.centre[rows][:, :, None])
             self.pair_breaches[rows] += (dist2 < self._safety2) & ~self._eye
-        self.collisions += breached
-        self.breaches += over
-        self.step += live
         return head_next, x_next
 
     def contacts(self, b: int) -> int:

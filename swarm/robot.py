@@ -98,6 +98,17 @@ def centroid(x: np.ndarray) -> np.ndarray:
     return np.add.reduce(x, axis=-1) * (1.0 / x.shape[-1])
 
 
+def any_of(mask: np.ndarray) -> bool:
+    """Whether any entry of a boolean array is set (``mask.any()`` costs ~4× more on the few teams of a batch: a
+    step of the engine asks about ten times)."""
+    return bool(np.count_nonzero(mask))
+
+
+def all_of(mask: np.ndarray) -> bool:
+    """Whether every entry of a boolean array is set (as :func:`any_of`, for ``mask.all()``)."""
+    return np.count_nonzero(mask) == mask.size
+
+
 def heading(psi: np.ndarray) -> np.ndarray:
     """Unit heading ``e^{iψ}``."""
     return np.exp(1j * psi)

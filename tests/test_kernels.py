@@ -3,6 +3,7 @@ runs): the very same bits, on teams crowded and spread, near the walls and in th
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import subprocess
@@ -48,7 +49,46 @@ def outputs() -> list[np.ndarray]:
             tuned = tuning_step(lib, np.array([m]), np.array([theta]), np.array([phi]), x, leader, target, 0.01)
             out += [u, share, v, omega, closest2, world.centre, world.psi, head_next, x_next, *tuned]
             out += [world.pair_contacts.copy(), world.wall_contacts.copy()]
+            out += [world.min_sep2.copy(), world.collisions.copy(), world.breaches.copy()]
+            # The coordinator's laws on four teams at once, some not running.
+            teams = 4
+            risen = rng.random(teams) < 0.5
+            energy, ended, live = rng.uniform(0.0, 2.0, teams), rng.random(teams) < 0.2, rng.random(teams) < 0.7
+            step, start, limit = rng.integers(0, 50, teams), rng.integers(0, 10, teams), np.full(teams, 40)
+            out += [*kernels.intervals_due(energy, step, ended, start, np.ones(teams), limit, 5, risen), risen]
+            interval_reward, ret = rng.normal(size=teams), rng.normal(size=teams)
+            kernels.accrue_rewards(rng.normal(size=teams), model.dt, live, interval_reward, ret)
+            out += [interval_reward, ret]
     return out
+
+
+SIGNATURES = """
+import json
+import numpy as np
+from swarm import config, kernels
+from swarm.engine import Engine, Job, episode_seed
+from swarm.model import Model
+from swarm.policies import RandomPolicy
+kernels.warm("all")
+for mission in ("convoy", "box", "search"):
+    table = config.load(mission, robots=4)
+    table["mission"]["duration"] = 3.0
+    model = Model.from_config(table)
+    policy = RandomPolicy(model.library)
+    # Three slots for four jobs: the last episode runs beside slots that stand idle (the masked path).
+    Engine(model, 3).run([Job(episode_seed(0, 1, i), policy.episode, i) for i in range(4)])
+print(json.dumps({name: len(getattr(kernels, name).signatures) for name in kernels._role_laws("all")}))
+"""
+
+
+def test_each_law_is_compiled_once_for_every_caller():
+    """:func:`kernels.warm` compiles each law the processes call for the very argument types the engine's calls
+    pass, all teams running or not: a process that warmed its laws compiles none at its first tick."""
+    env = {key: value for key, value in os.environ.items() if key != kernels.INTERPRETED}
+    done = subprocess.run([sys.executable, "-c", SIGNATURES], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    counts = json.loads(done.stdout.strip().splitlines()[-1])
+    assert counts == dict.fromkeys(kernels._role_laws("all"), 1)
 
 
 def test_the_interpreted_laws_are_the_compiled_ones_bit_for_bit():
@@ -64,9 +104,13 @@ def test_the_interpreted_laws_are_the_compiled_ones_bit_for_bit():
     differ = [k for k, (a, b) in enumerate(zip(here, there)) if a.tobytes() != np.ascontiguousarray(b).tobytes()]
     assert not differ, f"{len(differ)} of {len(here)} outputs differ, the first at {differ[0]}"
     # The cases reach every branch: pairs within the binding distance, bodies stopped at contact and at a wall.
-    per_case = 13
+    # And intervals that converge and that end otherwise.
+    per_case = 21
     assert any(a[0] < kernels_binding2() for a in here[4::per_case])
     assert any(a.sum() > 0 for a in here[11::per_case]) and any(a.sum() > 0 for a in here[12::per_case])
+    assert any(a.any() for a in here[17::per_case]) and any(
+        (d & ~c).any() for d, c in zip(here[16::per_case], here[17::per_case])
+    )
 
 
 def kernels_binding2() -> float:

@@ -48,8 +48,8 @@ class TuningTarget:
     """
 
     centroid: np.ndarray
-    offset: np.ndarray
-    spread: np.ndarray
+    offset: np.ndarray | complex  # a number: the same for every episode
+    spread: np.ndarray | float
     centroid_weight: float | np.ndarray
     spread_weight: float | np.ndarray
     theta_weight: float | np.ndarray
@@ -204,11 +204,11 @@ def state_of(mission: Mission, x: np.ndarray, env: Env) -> np.ndarray:
 def reward_of(mission: Mission, x: np.ndarray, env: Env) -> np.ndarray:
     """The mission's reward ``r_t`` of each episode (:meth:`Mission.reward`), checked: finite numbers only (one
     NaN and the Q-table is NaN, and no greedy action is left)."""
-    r = np.asarray(mission.reward(x, env), dtype=float)
+    r = np.ascontiguousarray(mission.reward(x, env), dtype=float)
     numbers = "one finite number per episode"
     if r.shape != x.shape[:1]:
         raise SwarmError(f"mission {mission.name}: reward() gave an array of shape {r.shape}, not {numbers}")
-    if not math.isfinite(r.sum()) and not np.all(np.isfinite(r)):  # (a sum of finite numbers may yet overflow)
+    if not math.isfinite(np.add.reduce(r)) and not np.all(np.isfinite(r)):  # (a sum of finite numbers may yet overflow)
         raise SwarmError(f"mission {mission.name}: reward() gave {r[~np.isfinite(r)][0]}, not {numbers}")
     return r
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from swarm.config import Table
 from swarm.missions import Env, Mission, TuningTarget, uniform_point
-from swarm.robot import Arena, RobotSpec, centroid, xy_view
+from swarm.robot import Arena, RobotSpec, any_of, centroid, xy_view
 
 
 class Convoy(Mission):
@@ -51,10 +51,10 @@ class Convoy(Mission):
     def step_env(self, env: Env, x: np.ndarray, x_next: np.ndarray, step: np.ndarray) -> None:
         # An episode never steps past its last noise row: it ends at step == steps.
         noise = env["noise"]
-        z = env["target"] + self.dt * env["velocity"] + noise.ravel()[noise.shape[1] * np.arange(x.shape[0]) + step]
+        z = env["target"] + self.dt * env["velocity"] + noise[np.arange(x.shape[0]), step]
         xy, lo, hi = xy_view(z), self.target_xy_lo, self.target_xy_hi
         below, above = xy < lo, xy > hi
-        if below.any() or above.any():
+        if any_of(below) or any_of(above):
             # Reflect at the walls of the target's region: position and velocity, per axis.
             xy = np.minimum(np.maximum(np.where(below, 2 * lo - xy, np.where(above, 2 * hi - xy, xy)), lo), hi)
             vel = np.where(below | above, -xy_view(env["velocity"]), xy_view(env["velocity"]))
@@ -76,11 +76,10 @@ class Convoy(Mission):
         return -(gap * gap.conj()).real - np.add.reduce(ring * ring, axis=-1) * (1.0 / x.shape[-1])
 
     def tuning_target(self, x: np.ndarray, env: Env) -> TuningTarget:
-        batch = x.shape[0]
         return TuningTarget(
             centroid=env["target"],
-            offset=np.zeros(batch, dtype=complex),
-            spread=np.full(batch, self.standoff),
+            offset=0j,
+            spread=self.standoff,
             centroid_weight=self.tuning["centroid_weight"],
             spread_weight=self.tuning["spread_weight"],
             theta_weight=0.0,
