@@ -417,7 +417,7 @@ def move_bodies(
     breaches: np.ndarray,
     wall_contacts: np.ndarray,
     pair_contacts: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The world's physics for one tick of the ``live`` teams (the others stay where they are): each robot moves
     by :func:`_unicycle`; a centre that would leave the arena (less the robot's radius) stops at the wall it
     crosses; robots whose step brings their bodies into contact (centres closer than a diameter, and closing) stay
@@ -425,14 +425,16 @@ def move_bodies(
     ``wall_contacts`` ``(B,)`` and ``pair_contacts`` ``(B, N, N)``, in place.
 
     ``closest2`` ``(B,)`` each team's smallest squared centre distance before the step (pairs cannot touch if it is
-    past ``p[3]``). ``p``: ``[dt, half axle, rim speed limit, near², contact², x_lo, y_lo, x_hi, y_hi, safety²]``.
-    The safety record of a live team, in place: ``min_sep2`` takes in ``closest2``,
+    past ``p[3]``). ``p``: ``[dt, half axle, rim speed limit, near², contact², x_lo, y_lo, x_hi, y_hi, safety²,
+    projection distance]``. The safety record of a live team, in place: ``min_sep2`` takes in ``closest2``,
     ``collisions`` counts a ``closest2`` under safety², ``breaches`` a step that asked a wheel past its rim speed.
-    Returns the new centres and headings, and which teams were under safety² (their pairs to count).
+    Returns the new centres and headings ψ, the headings as ``e^{iψ}`` and the control points made of them (the
+    bits of :func:`swarm.robot.heading` and :func:`swarm.robot.control_points`), and which teams were under
+    safety² (their pairs to count).
     """
     teams, n = centre.shape
     dt, half_axle, rim_limit, near2, contact2 = p[0], p[1], p[2], p[3], p[4]
-    x_lo, y_lo, x_hi, y_hi, safety2 = p[5], p[6], p[7], p[8], p[9]
+    x_lo, y_lo, x_hi, y_hi, safety2, ahead = p[5], p[6], p[7], p[8], p[9], p[10]
     moved, turned = centre.copy(), psi.copy()
     breached = np.zeros(teams, dtype=np.bool_)
     stopped = np.zeros(n, dtype=np.bool_)
@@ -479,7 +481,14 @@ def move_bodies(
                 if stop[i]:
                     stopped[i] = True
                     moved[b, i] = centre[b, i]
-    return moved, turned, breached
+    # e^{iψ} as cos ψ + i sin ψ: the bits of numpy's complex exp of an imaginary number (libm's sin and cos).
+    head_next, ahead_of = np.empty_like(head), np.empty_like(centre)
+    for b in range(teams):
+        for i in range(n):
+            h = complex(math.cos(turned[b, i]), math.sin(turned[b, i]))
+            head_next[b, i] = h
+            ahead_of[b, i] = complex(moved[b, i].real + ahead * h.real, moved[b, i].imag + ahead * h.imag)
+    return moved, turned, head_next, ahead_of, breached
 
 
 @law(cache=True, inline="always")
@@ -620,7 +629,7 @@ def _samples() -> dict[str, tuple]:
         "team_law": (x, index, square, square, line, line, ~live, cycle, cycle, psi[:, 0] + 1.0, x[:, 0].copy())
         + (index, np.zeros(3), live),
         "unicycle_speeds": (x, x, x + 1.0, x, np.ones(square.shape, dtype=bool), live, np.ones(PARAMETERS)),
-        "move_bodies": (x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(10), np.ones(teams))
+        "move_bodies": (x, psi, x + 1.0, psi, psi, np.ones(teams), live, np.ones(11), np.ones(teams))
         + (behavior.copy(), behavior.copy(), behavior.copy(), np.zeros((teams, robots, robots), dtype=np.int64)),
         "tuning_steps": (x, behavior, psi[:, 0].copy(), x[:, 0].copy(), behavior, live)
         + (np.zeros((3, teams), dtype=complex), np.ones((3, teams)), np.ones((5, 1)), np.ones(4), 0.1),

@@ -63,6 +63,7 @@ class World:
                 hi.real,
                 hi.imag,
                 self._safety2,
+                model.robot.projection_distance,
             ]
         )  # what swarm.kernels.move_bodies reads
         self._eye = np.eye(n, dtype=bool)
@@ -110,8 +111,7 @@ class World:
         the teams running (the others stay as they are). Returns the new headings
         ``e^{iψ}`` and control points.
         """
-        ahead = self.model.robot.projection_distance
-        centre, psi, breached = kernels.move_bodies(
+        centre, psi, head_next, x_next, breached = kernels.move_bodies(
             self.centre,
             self.psi,
             head,
@@ -126,8 +126,6 @@ class World:
             self.wall_contacts,
             self.pair_contacts,
         )
-        head_next = heading(psi)
-        x_next = control_points(centre, head_next, ahead)
         if everyone:
             self.model.mission.step_env(self.env, x, x_next, self.step)
         else:

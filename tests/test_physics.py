@@ -53,3 +53,21 @@ def test_a_robot_driven_at_a_wall_stops_at_it_and_never_leaves_the_arena():
     xs = np.array([[c.real for c in s] for s in seen])
     assert xs.min() >= arena.x_min + r - 1e-12 and xs.max() <= arena.x_max - r + 1e-12
     assert world.wall_contacts[0] > 0 and np.isclose(xs[-1], [arena.x_min + r, arena.x_max - r]).all()
+
+
+def test_the_worlds_new_headings_and_control_points_are_those_the_robots_make_of_its_poses():
+    """The world's step hands back ``e^{iψ}`` and the control points of the poses it moved to: the very bits a robot
+    makes of those poses (:func:`heading`, :func:`control_points`), at every heading, or lockstep would drift."""
+    model = make_model("convoy", robots=8)
+    rng = np.random.default_rng(3)
+    world = World(model, 64)
+    live = rng.random(64) < 0.8
+    for _ in range(20):
+        world.centre = rng.uniform(-1.0, 1.0, (64, 8)) + 1j * rng.uniform(-0.6, 0.6, (64, 8))
+        world.psi = rng.uniform(-np.pi, np.pi, (64, 8))
+        head = heading(world.psi)
+        x = control_points(world.centre, head, model.robot.projection_distance)
+        v, omega = rng.uniform(-0.2, 0.2, (64, 8)), rng.uniform(-4.0, 4.0, (64, 8))
+        head_next, x_next = world.advance(v, omega, head, x, np.zeros(64), live, False)
+        assert head_next.tobytes() == heading(world.psi).tobytes()
+        assert x_next.tobytes() == control_points(world.centre, head_next, model.robot.projection_distance).tobytes()
