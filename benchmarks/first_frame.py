@@ -28,7 +28,7 @@ from pathlib import Path
 
 import swarm
 
-FRAME = b"health:"  # the live view's health line: drawn once the world's state is in
+FRAME = b"breaches"  # in every form of the live view's health line with the world's figures (not in its wait)
 TIMEOUT = 300.0  # s
 
 

@@ -24,7 +24,7 @@ def main() -> None:
     args = parser.parse_args()
     times = []
     with tempfile.TemporaryDirectory() as where:
-        for _ in range(args.repeat):
+        for k in range(args.repeat):
             command = [
                 sys.executable,
                 "-m",
@@ -35,7 +35,7 @@ def main() -> None:
                 "--episodes",
                 str(args.episodes),
                 "--out",
-                str(Path(where) / "policy.json"),
+                str(Path(where) / f"policy.{k}.json"),  # train refuses an --out that exists
             ]
             start = time.perf_counter()
             subprocess.run(command, check=True, capture_output=True)
