@@ -6,6 +6,14 @@ At each switching time a behavior is chosen ε-greedily on ``Q(s, ·)``; when it
 interval ends ``Q(s, m) ← Q(s, m) + α (r + γ max_j Q(s', j) - Q(s, m))``, with the
 max taken as 0 when the episode ended. While behavior ``m`` runs, projected
 gradient descent moves its ``(θ_m, φ_m)`` on the mission's tuning cost.
+
+Decentralized (the paper's first future direction; ours, after QD-learning, Kar et al. 2013): each robot ``i``
+keeps its own table ``Q_i``. At each switching time every robot proposes its greedy behavior and the team runs
+the plurality of the proposals (ties: the lowest column), or, with probability ε, a column drawn at random from the
+episode's shared generator. When the interval ends every robot, at once, mixes its table with its learning
+neighbours' (consensus) and adds its own temporal-difference step (innovation):
+``Q_i ← Σ_j W_ij Q_j``, then ``Q_i(s, a) += α (r + γ max_b Q_i(s', b) - Q_i(s, a))`` with ``Q_i`` before the mix,
+``W`` the Metropolis weights of the robots' ring (:func:`learning_ring`).
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ class LearningSpec:
     epsilon_end: float
     q_init_low: float
     q_init_high: float
+    table_spread: float  # decentralized: how far apart the robots' own tables start
     switch_scales: tuple[float, ...]  # ε × each: the switching rules an action may pair with its behavior
 
     @classmethod
@@ -92,6 +101,83 @@ def q_update(
     """One Q-learning update of ``q`` in place."""
     future = 0.0 if terminal else float(q[s_next].max())
     q[s, m] += alpha * (reward + gamma * future - q[s, m])
+
+
+def learning_ring(robots: list[int]) -> dict[int, tuple[int, ...]]:
+    """Each robot's learning neighbours: the nearest robots before and after it in the ring of ``robots`` (ascending
+    ids; a robot lost is left out, and the ring closes over it), none for a robot alone."""
+    ids = sorted(robots)
+    if len(ids) < 2:
+        return {i: () for i in ids}
+    ring = {i: tuple(sorted({ids[k - 1], ids[(k + 1) % len(ids)]})) for k, i in enumerate(ids)}
+    return ring
+
+
+def mixing_weights(ring: dict[int, tuple[int, ...]]) -> dict[int, tuple[tuple[int, float], ...]]:
+    """The consensus weights of each robot over itself and its neighbours, in ascending ids: Metropolis weights
+    ``W_ij = 1 / (1 + max(d_i, d_j))`` for a neighbour, ``W_ii = 1 - Σ_j W_ij`` (symmetric, rows summing to 1, so the
+    team's mean table is kept by a mix and every disagreement shrinks on a connected ring)."""
+    weights: dict[int, tuple[tuple[int, float], ...]] = {}
+    for i, near in ring.items():
+        w = {j: 1.0 / (1.0 + max(len(near), len(ring[j]))) for j in near}
+        w[i] = 1.0 - sum(w[j] for j in near)
+        weights[i] = tuple(sorted(w.items()))
+    return weights
+
+
+def qd_update(
+    tables: dict[int, np.ndarray],
+    weights: tuple[tuple[int, float], ...],
+    own: int,
+    s: int,
+    a: int,
+    reward: float,
+    s_next: int,
+    terminal: bool,
+    alpha: float,
+    gamma: float,
+) -> np.ndarray:
+    """Robot ``own``'s next table: the weighted mix of the ``tables`` it holds (its own and its neighbours', before
+    anyone's update), summed in ascending ids, then its own temporal-difference step at ``(s, a)`` (see the module
+    docstring). The same arithmetic in the engine and in a robot process."""
+    mine = tables[own]
+    mixed = np.zeros_like(mine)
+    for j, w in weights:
+        mixed += w * tables[j]
+    future = 0.0 if terminal else float(mine[s_next].max())
+    mixed[s, a] += alpha * (reward + gamma * future - mine[s, a])
+    return mixed
+
+
+def proposal(q_row: np.ndarray) -> int:
+    """A robot's proposal: the best column of its Q row, ties to the lowest (every robot breaks them alike)."""
+    return int(np.argmax(q_row))
+
+
+def vote(proposals: list[int]) -> int:
+    """The team's choice: the column most robots propose, ties to the lowest."""
+    counts: dict[int, int] = {}
+    for a in proposals:
+        counts[a] = counts.get(a, 0) + 1
+    most = max(counts.values())
+    return min(a for a, c in counts.items() if c == most)
+
+
+def voted_choice(q: np.ndarray, s: int, epsilon: float, rng: np.random.Generator) -> int:
+    """The column a team of tables ``q`` ``(R, S, A)`` runs from state ``s``: with probability ε one drawn from the
+    episode's shared generator, else the vote of the robots' proposals."""
+    if rng.random() < epsilon:
+        return int(rng.integers(q.shape[2]))
+    return vote([proposal(q[r, s]) for r in range(q.shape[0])])
+
+
+def disagreement(q: np.ndarray) -> float:
+    """The robots' largest disagreement: the widest spread of one entry over the tables ``(R, S, A)``, as a share
+    of the range of their mean table (0: every robot holds the same table)."""
+    spread = float((q.max(axis=0) - q.min(axis=0)).max())
+    mean = q.mean(axis=0)
+    scale = float(mean.max() - mean.min())
+    return spread / scale if scale > 0.0 else spread
 
 
 def tuning_cost(

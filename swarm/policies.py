@@ -9,12 +9,22 @@ the tuned parameters.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from swarm.behaviors import Library
-from swarm.learning import LearningSpec, action_of, epsilon_greedy, initial_q, q_update
+from swarm.learning import (
+    LearningSpec,
+    action_of,
+    epsilon_greedy,
+    initial_q,
+    learning_ring,
+    mixing_weights,
+    q_update,
+    qd_update,
+    voted_choice,
+)
 from swarm.missions import Env, Mission, uniform_point
 
 
@@ -144,6 +154,91 @@ class Learner:
 
     def trained(self) -> TrainedPolicy:
         return TrainedPolicy(self.q.copy(), self.store.copy(), self.library, self.spec.switch_scales)
+
+
+@dataclass
+class _VotedEpisode(EpisodePolicy):
+    """One episode of a team of robots each with its own table ``q[i]`` (decentralized: see :mod:`swarm.learning`):
+    the team runs the vote of their proposals, and, learning, every robot mixes and updates its table as each
+    interval ends."""
+
+    q: np.ndarray  # (R, S, A): robot i's table is q[i]
+    store: ParameterStore
+    epsilon: float
+    learning: LearningSpec | None  # None: act only, never update
+    weights: dict[int, tuple[tuple[int, float], ...]]  # each robot's consensus weights (learning.mixing_weights)
+    alpha: float = 0.0
+    scales: tuple[float, ...] = (1.0,)
+    action: int = -1
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
+        self.action = voted_choice(self.q, s, self.epsilon, rng)
+        m, scale = action_of(self.action, self.scales)
+        return Decision(m, float(self.store.theta[m]), complex(self.store.phi[m]), tune=True, scale=scale)
+
+    def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
+        self.store.keep(m, theta, phi)
+        if self.learning is not None:
+            tables = {i: self.q[i].copy() for i in range(self.q.shape[0])}  # every robot mixes what the others held
+            for i in tables:
+                self.q[i] = qd_update(
+                    tables,
+                    self.weights[i],
+                    i,
+                    s,
+                    self.action,
+                    reward,
+                    s_next,
+                    terminal,
+                    self.alpha,
+                    self.learning.gamma,
+                )
+
+
+@dataclass
+class VotedPolicy(Policy):
+    """The robots' own tables, learned decentralized: each episode the team runs the vote of their greedy
+    proposals, tuning from the learned shapes and from places drawn for it (as :class:`TrainedPolicy`)."""
+
+    q: np.ndarray  # (R, S, A)
+    store: ParameterStore
+    library: Library
+    scales: tuple[float, ...] = (1.0,)
+    name: str = "trained"
+
+    def episode(self, rng: np.random.Generator) -> EpisodePolicy:
+        store = self.store.placed_afresh(self.library, rng)
+        return _VotedEpisode(self.q, store, 0.0, None, {}, scales=self.scales)
+
+
+@dataclass
+class DecentralizedLearner:
+    """Algorithm 1 learned by the robots themselves: each robot its own table, started apart (``table_spread``),
+    mixed over the ring of robots (:func:`swarm.learning.learning_ring`); parallel actors share the tables and one
+    parameter store, as :class:`Learner`'s share one table."""
+
+    library: Library
+    mission: Mission
+    spec: LearningSpec
+    rng: np.random.Generator
+    q: np.ndarray = field(init=False)
+    store: ParameterStore = field(init=False)
+    weights: dict[int, tuple[tuple[int, float], ...]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        actions = len(self.library.behaviors) * len(self.spec.switch_scales)
+        robots = self.library.n
+        spread = replace(self.spec, q_init_high=self.spec.q_init_high + self.spec.table_spread)
+        self.q = np.stack([initial_q(self.mission.n_states, actions, spread, self.rng) for _ in range(robots)])
+        self.store = ParameterStore.uniform(self.library, self.rng)
+        self.weights = mixing_weights(learning_ring(list(range(robots))))
+
+    def episode_with(self, epsilon: float, alpha: float) -> EpisodePolicy:
+        """An actor for one training episode, exploring with ``epsilon`` and learning at rate ``alpha``."""
+        return _VotedEpisode(self.q, self.store, epsilon, self.spec, self.weights, alpha, self.spec.switch_scales)
+
+    def trained(self) -> VotedPolicy:
+        return VotedPolicy(self.q.copy(), self.store.copy(), self.library, self.spec.switch_scales)
 
 
 @dataclass

@@ -16,7 +16,7 @@ import numpy as np
 from swarm.engine import TRAIN_STREAM, Engine, EpisodeResult, Job, episode_seed, learner_generator
 from swarm.learning import schedules
 from swarm.model import Model
-from swarm.policies import EpisodePolicy, Learner, TrainedPolicy
+from swarm.policies import DecentralizedLearner, EpisodePolicy, Learner, TrainedPolicy, VotedPolicy
 
 
 def train(
@@ -27,10 +27,44 @@ def train(
     on_episode: Callable[[EpisodeResult, float], None] | None = None,
 ) -> tuple[TrainedPolicy, list[EpisodeResult]]:
     """Learn a policy; ``on_episode(result, epsilon)`` is called as each episode ends."""
+    learner = Learner(model.library, model.mission, model.learning, learner_generator(seed))
+    results = _learn(model, learner, episodes, seed, actors, on_episode)
+    return learner.trained(), results
+
+
+def train_decentralized(
+    model: Model,
+    episodes: int | None = None,
+    seed: int = 0,
+    actors: int | None = None,
+    on_episode: Callable[[EpisodeResult, float], None] | None = None,
+    learner: DecentralizedLearner | None = None,
+) -> tuple[VotedPolicy, list[EpisodeResult]]:
+    """Learn as :func:`train` does, the robots each with its own table (:class:`swarm.policies.DecentralizedLearner`).
+    ``learner``: the one to train (:func:`decentralized_learner`), for a caller whose ``on_episode`` watches its
+    tables (``learner.q``) as each episode ends."""
+    learner = decentralized_learner(model, seed) if learner is None else learner
+    results = _learn(model, learner, episodes, seed, actors, on_episode)
+    return learner.trained(), results
+
+
+def decentralized_learner(model: Model, seed: int = 0) -> DecentralizedLearner:
+    """The learner :func:`train_decentralized` starts from for ``seed``."""
+    return DecentralizedLearner(model.library, model.mission, model.learning, learner_generator(seed))
+
+
+def _learn(
+    model: Model,
+    learner: Learner | DecentralizedLearner,
+    episodes: int | None,
+    seed: int,
+    actors: int | None,
+    on_episode: Callable[[EpisodeResult, float], None] | None,
+) -> list[EpisodeResult]:
+    """Run the training episodes into ``learner``; their results in episode order."""
     spec = model.learning
     episodes = spec.episodes if episodes is None else episodes
     actors = spec.actors if actors is None else actors
-    learner = Learner(model.library, model.mission, spec, learner_generator(seed))
     epsilons, alphas = schedules(spec, episodes)
     jobs = [
         Job(episode_seed(seed, TRAIN_STREAM, k), _scheduled(learner, float(epsilons[k]), float(alphas[k])), k)
@@ -38,9 +72,11 @@ def train(
     ]
     callback = None if on_episode is None else (lambda result: on_episode(result, float(epsilons[result.index])))
     results = Engine(model, batch=min(actors, episodes)).run(jobs, on_result=callback)
-    return learner.trained(), sorted(results, key=lambda r: r.index)
+    return sorted(results, key=lambda r: r.index)
 
 
-def _scheduled(learner: Learner, epsilon: float, alpha: float) -> Callable[[np.random.Generator], EpisodePolicy]:
+def _scheduled(
+    learner: Learner | DecentralizedLearner, epsilon: float, alpha: float
+) -> Callable[[np.random.Generator], EpisodePolicy]:
     """An episode's policy: the shared learner at this episode's ε and α (its generator is not needed)."""
     return lambda rng: learner.episode_with(epsilon, alpha)
