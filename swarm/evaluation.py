@@ -17,12 +17,12 @@ import numpy as np
 
 from swarm.engine import EVAL_STREAM, Engine, EpisodeResult, Job, Trace, episode_seed
 from swarm.model import Model
-from swarm.policies import AdhocPolicy, Policy, RandomPolicy, SinglePolicy, TrainedPolicy
+from swarm.policies import AdhocPolicy, Policy, RandomPolicy, SinglePolicy
 
 EVAL_BATCH = 256  # episodes in flight at once: large enough to amortise the step, small enough for the cache
 
 
-def policies_to_compare(model: Model, trained: TrainedPolicy) -> list[Policy]:
+def policies_to_compare(model: Model, trained: Policy) -> list[Policy]:
     """Trained, random, ad-hoc (convoy), and every behavior alone, fixed and tuned."""
     lib = model.library
     policies: list[Policy] = [trained, RandomPolicy(lib)]

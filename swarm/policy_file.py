@@ -22,7 +22,7 @@ from swarm import __version__, config
 from swarm.config import Table
 from swarm.errors import SwarmError
 from swarm.model import Model
-from swarm.policies import ParameterStore, TrainedPolicy
+from swarm.policies import ParameterStore, TrainedPolicy, VotedPolicy
 from swarm.wire import MAX_COUNT
 
 FORMAT = "swarm-policy"
@@ -36,7 +36,7 @@ class PolicyFile:
 
     mission: str
     table: Table
-    policy: TrainedPolicy
+    policy: TrainedPolicy | VotedPolicy  # (a VotedPolicy: the robots' own tables, learned decentralized)
     seed: int
     episodes: int
     schedule: int = 0  # the episodes ε and α decay over (0: ``episodes``); a checkpoint's run resumes on it
@@ -54,7 +54,9 @@ class PolicyFile:
             "schedule": self.schedule or self.episodes,
             "behaviors": list(model.library.names),
             "states": list(model.mission.state_names),
-            "q": self.policy.q.tolist(),
+            # The robots' own tables, learned decentralized: each one, and their mean where one table is read.
+            **({"tables": self.policy.q.tolist()} if isinstance(self.policy, VotedPolicy) else {}),
+            "q": (self.policy.q.mean(axis=0) if isinstance(self.policy, VotedPolicy) else self.policy.q).tolist(),
             "theta": self.policy.store.theta.tolist(),
             "phi": [[z.real, z.imag] for z in self.policy.store.phi],
             "config": self.table,
@@ -220,7 +222,14 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
     schedule = _field(data, "schedule", int, where) if "schedule" in data else episodes
     if not 0 <= seed <= MAX_SEED or episodes < 0 or schedule < 0:
         raise SwarmError(f"policy file {where}: bad 'seed', 'episodes' or 'schedule'")
-    return PolicyFile(name, table, TrainedPolicy(q, store, model.library, scales), seed, episodes, schedule), model
+    policy: TrainedPolicy | VotedPolicy = TrainedPolicy(q, store, model.library, scales)
+    if "tables" in data:  # learned decentralized: the robots' own tables
+        rows = _field(data, "tables", list, where)
+        if len(rows) != model.n:
+            raise SwarmError(f"policy file {where}: 'tables' holds {len(rows)} tables, not one for each of {model.n}")
+        tables = np.stack([_matrix(t, s, m * len(scales), "tables", where) for t in rows])
+        policy = VotedPolicy(tables, store, model.library, scales)
+    return PolicyFile(name, table, policy, seed, episodes, schedule), model
 
 
 def shipped_path(mission: str) -> Path:

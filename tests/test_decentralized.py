@@ -4,10 +4,12 @@ the team runs the vote of the robots' proposals. The rules on their own, then th
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from conftest import make_model
+from conftest import assert_refused, make_model, swarm_here
 from swarm.evaluation import evaluate
 from swarm.learning import (
     disagreement,
@@ -91,6 +93,36 @@ def test_the_engines_decentralized_learner_brings_the_tables_together_and_is_det
     assert again.q.tobytes() == policy.q.tobytes()
     assert policy.q.shape == (4, model.mission.n_states, len(model.library.behaviors))
     assert len(results) == 12
+
+
+def test_swarm_train_decentralized_writes_each_robots_table_eval_reads_them_and_up_refuses_them(tmp_path):
+    done = swarm_here(
+        "train",
+        "--mission",
+        "convoy",
+        "--robots",
+        "4",
+        "--episodes",
+        "6",
+        "--decentralized",
+        "--out",
+        "d.json",
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr
+    data = json.loads((tmp_path / "d.json").read_text())
+    tables, mean = np.array(data["tables"]), np.array(data["q"])
+    assert tables.shape == (4, len(data["states"]), len(data["behaviors"])) and np.allclose(tables.mean(axis=0), mean)
+    evaluated = swarm_here("eval", "--policy", "d.json", "--episodes", "2", "--json", cwd=tmp_path)
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert "trained" in json.loads(evaluated.stdout)["policies"]
+    assert_refused(swarm_here("up", "--policy", "d.json", cwd=tmp_path), "holds the robots' own tables")
+    assert_refused(
+        swarm_here("eval", "--policy", "d.json", "--decentralized", cwd=tmp_path), "--decentralized trains the policy"
+    )
+    data["tables"] = data["tables"][:3]
+    (tmp_path / "three.json").write_text(json.dumps(data))
+    assert_refused(swarm_here("eval", "--policy", "three.json", cwd=tmp_path), "'tables' holds 3 tables")
 
 
 @pytest.mark.claims

@@ -22,6 +22,7 @@ from swarm.errors import SwarmError
 from swarm.model import Model
 from swarm.policy_file import PolicyFile
 from swarm.training import train as train_policy
+from swarm.training import train_decentralized
 from swarm.wire import MAX_COUNT
 
 err = Console(stderr=True)
@@ -214,15 +215,18 @@ def train_with_progress(
     results: list[EpisodeResult] | None = None,
     fewer: str = "--episodes",
     several: bool = False,
+    decentralized: bool = False,
 ) -> PolicyFile:
     """Train with a progress meter on stderr (episodes/s, mean return of the last 50, ε, time left; piped: a line
     per tenth); ``results``, if given, receives every training episode's result in episode order. If a tenth in the
     estimate of what is left is over :data:`LONG_TRAINING`, it names the option ``fewer`` that trains fewer.
-    ``several``: one of several training seeds, so the meter names its seed."""
+    ``several``: one of several training seeds, so the meter names its seed. ``decentralized``: the robots learn,
+    each its own table (:func:`swarm.training.train_decentralized`)."""
     recent: deque[float] = deque(maxlen=50)
     start = time.perf_counter()
     tenth = max(1, episodes // 10)
     title = f"training {model.mission.name}" + (f" (seed {seed})" if several else "")
+    title += " decentralized" if decentralized else ""
     with Meter(title, episodes, quiet) as meter:
 
         def tick(result, epsilon: float) -> None:
@@ -237,7 +241,8 @@ def train_with_progress(
                     soft_wrap=True,
                 )
 
-        policy, done = train_policy(model, episodes=episodes, seed=seed, on_episode=tick)
+        learn = train_decentralized if decentralized else train_policy
+        policy, done = learn(model, episodes=episodes, seed=seed, on_episode=tick)
     if results is not None:
         results.extend(done)
     if not quiet:
@@ -247,12 +252,18 @@ def train_with_progress(
 
 
 def train_first(
-    model: Model, episodes: int | None, quiet: bool, why: str, seed: int = 0, several: bool = False
+    model: Model,
+    episodes: int | None,
+    quiet: bool,
+    why: str,
+    seed: int = 0,
+    several: bool = False,
+    decentralized: bool = False,
 ) -> tuple[PolicyFile, bool]:
     """Train with ``seed`` before running, saying so (unless quiet) — or, when the mission ships the policy that
-    training would make (:func:`swarm.policy_file.shipped`: seed 0), that one, saying so. Returns the policy and
-    whether it was shipped. ``several``: one of several training seeds (:func:`train_with_progress`)."""
-    ready = policy_file.shipped(model, episodes) if seed == 0 else None
+    training would make (:func:`swarm.policy_file.shipped`: seed 0, central), that one, saying so. Returns the policy
+    and whether it was shipped. ``several``, ``decentralized``: as :func:`train_with_progress`'s."""
+    ready = policy_file.shipped(model, episodes) if seed == 0 and not decentralized else None
     if ready is not None:
         if not quiet:
             name = model.mission.name
@@ -264,7 +275,10 @@ def train_first(
     if not quiet:
         err.print(why)
     count = model.learning.episodes if episodes is None else episodes
-    return train_with_progress(model, count, seed, quiet=quiet, fewer="--train-episodes", several=several), False
+    trained = train_with_progress(
+        model, count, seed, quiet=quiet, fewer="--train-episodes", several=several, decentralized=decentralized
+    )
+    return trained, False
 
 
 def keep_trained(trained: PolicyFile, model: Model, where: Path = Path(".")) -> Path | None:

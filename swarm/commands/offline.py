@@ -53,9 +53,18 @@ from swarm.evaluation import (
     shown_episodes,
 )
 from swarm.model import Model
+from swarm.policies import Policy
 
 SeedsOpt = typer.Option(
     None, "--seeds", help="several training seeds, each trained in turn: a range or a list, e.g. 0-4 or 0,2,7"
+)
+
+
+DecentralizedOpt = typer.Option(
+    False,
+    "--decentralized",
+    help="the robots learn, each its own Q-table mixed with its ring neighbours', and run the vote of their "
+    "proposals (decentralized Q-learning, docs/model.md)",
 )
 
 
@@ -84,6 +93,7 @@ def train(
     ),
     config_file: Path | None = ConfigOpt,
     force: bool = typer.Option(False, "--force", help="write over an existing --out"),
+    decentralized: bool = DecentralizedOpt,
 ) -> None:
     """Learn a policy in the batched engine (Algorithm 1) and write it atomically; with --seeds, one per seed."""
     check_count(seed, "--seed", 0)
@@ -104,7 +114,9 @@ def train(
     runs: dict[int, list[EpisodeResult]] = {}
     for s, path in outs.items():
         runs[s] = []
-        trained = train_with_progress(model, episodes, s, quiet=False, results=runs[s], several=len(seeds) > 1)
+        trained = train_with_progress(
+            model, episodes, s, quiet=False, results=runs[s], several=len(seeds) > 1, decentralized=decentralized
+        )
         try:
             policy_file.save(path, trained, model)
         except OSError as exc:
@@ -238,6 +250,7 @@ def evaluate_command(
         help="a new or empty directory to write every evaluated episode of every policy to, as Foxglove "
         "recordings (POLICY/episode-NNN.mcap, docs/foxglove.md); about 1 s and 2.5 MB per 2-minute episode",
     ),
+    decentralized: bool = DecentralizedOpt,
 ) -> None:
     """Compare the trained policy with random, ad-hoc and each behavior alone (SPEC §5); with --seeds, the policies
     of several training seeds."""
@@ -245,6 +258,8 @@ def evaluate_command(
     seeds = None if seeds_text is None else parse_seeds(seeds_text)
     if seeds is not None and policy is not None:
         raise SwarmError("--seeds trains a policy with each seed: leave --policy out")
+    if decentralized and policy is not None:
+        raise SwarmError("--decentralized trains the policy first: leave --policy out (a file says how it was learned)")
     trained, model = policy_or_model(mission, policy, config_file, robots)  # the files read: no work yet
     plot_path = Path(f"{model.mission.name}-eval.png") if plot_path is None else plot_path
     timeline_path, trajectory_path = sequence_plot_paths(plot_path)
@@ -255,12 +270,15 @@ def evaluate_command(
         check_record_dir(record, "--record")
     if seeds is not None:
         why, several = "--seeds: training a policy with each seed first", len(seeds) > 1
-        by_seed = {s: train_first(model, train_episodes, json_out, why, s, several)[0].policy for s in seeds}
-        named = [replace(by_seed[s], name=seed_name(s)) for s in seeds]
+        by_seed = {
+            s: train_first(model, train_episodes, json_out, why, s, several, decentralized)[0].policy for s in seeds
+        }
+        named: list[Policy] = [replace(by_seed[s], name=seed_name(s)) for s in seeds]
         compared = named + policies_to_compare(model, named[0])[1:]  # the others once: no seed changes them
     else:
         if trained is None:
-            trained, _ = train_first(model, train_episodes, json_out, "no --policy given: training one first")
+            why = "no --policy given: training one first" + (" (decentralized)" if decentralized else "")
+            trained, _ = train_first(model, train_episodes, json_out, why, decentralized=decentralized)
         compared = policies_to_compare(model, trained.policy)
     start = time.perf_counter()
     recorder = None if record is None else _recorder(model, record)

@@ -201,6 +201,7 @@ def run_setup(run: RunOptions) -> CoordinatorPlan:
     if policy is None and mission is None:
         raise SwarmError("--learn without --policy needs --mission")
     loaded, model = policy_or_model(mission, policy, run.config_file, run.robots)
+    central_only(loaded, policy)
     spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, run.clock, run.speed)
     if not learn:
         assert policy is not None  # a run that does not learn has a policy (checked above)
@@ -214,6 +215,18 @@ def run_setup(run: RunOptions) -> CoordinatorPlan:
             "--resume to continue its run, or choose another --checkpoint"
         )
     return CoordinatorPlan(spec, None if policy is None else Path(policy), path)
+
+
+def central_only(loaded: PolicyFile | None, path: Path | None) -> None:
+    """Refuse a policy of the robots' own tables (``--decentralized``) for a swarm: its coordinator would hold every
+    table, which is the one thing decentralized learning must not do (over Zenoh it is not built yet)."""
+    from swarm.policies import VotedPolicy
+
+    if loaded is not None and isinstance(loaded.policy, VotedPolicy):
+        raise SwarmError(
+            f"policy file {path} holds the robots' own tables (trained --decentralized): a swarm over Zenoh does "
+            f"not run them yet; compare it with swarm eval --policy {path}"
+        )
 
 
 def checkpoint_path(checkpoint: Path | None, mission: str) -> Path:
@@ -251,6 +264,7 @@ def resume_setup(run: RunOptions) -> CoordinatorPlan:
         loaded, model = policy_file.load(path, mission)
     except SwarmError as exc:
         raise SwarmError(f"cannot resume: {exc} (the file is left as it is)") from None
+    central_only(loaded, path)
     if seed is not None and seed != loaded.seed:
         raise SwarmError(f"--resume: {path} is a run of seed {loaded.seed}, not --seed {seed}")
     if episodes is not None and episodes != loaded.schedule:
