@@ -66,6 +66,9 @@ class Robots:
         participant.serve(self._on_message, self._on_alive, self._send)
         box.subscribe(session, keys.behavior, "behavior")
         box.subscribe(session, keys.params, "params")
+        if spec.decentralized:  # each robot learns its own table: the coordinator's rounds, the others' tables
+            box.subscribe(session, keys.learn, "learn")
+            box.subscribe(session, keys.all_robots("table"), "table")  # (its own robots' too: they read each other's)
         if len(ids) > 1:
             box.subscribe(session, keys.batch("odoms", ids), "odoms")
         for i in ids:

@@ -40,6 +40,9 @@ class CoordinatorProcess(Carrier):
         box.subscribe(session, keys.env, "env")
         box.subscribe_every(session, keys, "cmd")  # the commands carry the energy shares
         box.subscribe(session, keys.all_robots("override"), "override")  # shown: who takes robots from the swarm
+        if spec.decentralized:  # the robots learn: their votes, and their tables (copied, for the checkpoint)
+            box.subscribe(session, keys.all_robots("vote"), "vote")
+            box.subscribe(session, keys.all_robots("table"), "table")
         self._queryable = session.declare_queryable(keys.run, self._answer_run)
         # A robot that (re)joins mid-behavior asks for it: behaviors are put only at a switch.
         self._behavior_queryable = session.declare_queryable(keys.behavior, self._answer_behavior)

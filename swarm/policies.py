@@ -156,6 +156,20 @@ class Learner:
         return TrainedPolicy(self.q.copy(), self.store.copy(), self.library, self.spec.switch_scales)
 
 
+def column_decision(a: int, store: ParameterStore, scales: tuple[float, ...]) -> Decision:
+    """Column ``a`` of a Q-table as the behavior to run: its behavior and switching rule, from the store's
+    ``(θ_m, φ_m)``, tuned."""
+    m, scale = action_of(a, scales)
+    return Decision(m, float(store.theta[m]), complex(store.phi[m]), tune=True, scale=scale)
+
+
+def initial_tables(library: Library, mission: Mission, spec: LearningSpec, rng: np.random.Generator) -> np.ndarray:
+    """The robots' own first tables ``(R, S, A)``, drawn apart (``table_spread``), robot by robot from ``rng``."""
+    actions = len(library.behaviors) * len(spec.switch_scales)
+    spread = replace(spec, q_init_high=spec.q_init_high + spec.table_spread)
+    return np.stack([initial_q(mission.n_states, actions, spread, rng) for _ in range(library.n)])
+
+
 @dataclass
 class _VotedEpisode(EpisodePolicy):
     """One episode of a team of robots each with its own table ``q[i]`` (decentralized: see :mod:`swarm.learning`):
@@ -173,8 +187,7 @@ class _VotedEpisode(EpisodePolicy):
 
     def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision:
         self.action = voted_choice(self.q, s, self.epsilon, rng)
-        m, scale = action_of(self.action, self.scales)
-        return Decision(m, float(self.store.theta[m]), complex(self.store.phi[m]), tune=True, scale=scale)
+        return column_decision(self.action, self.store, self.scales)
 
     def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
         self.store.keep(m, theta, phi)
@@ -226,16 +239,71 @@ class DecentralizedLearner:
     weights: dict[int, tuple[tuple[int, float], ...]] = field(init=False)
 
     def __post_init__(self) -> None:
-        actions = len(self.library.behaviors) * len(self.spec.switch_scales)
-        robots = self.library.n
-        spread = replace(self.spec, q_init_high=self.spec.q_init_high + self.spec.table_spread)
-        self.q = np.stack([initial_q(self.mission.n_states, actions, spread, self.rng) for _ in range(robots)])
+        self.q = initial_tables(self.library, self.mission, self.spec, self.rng)
         self.store = ParameterStore.uniform(self.library, self.rng)
-        self.weights = mixing_weights(learning_ring(list(range(robots))))
+        self.weights = mixing_weights(learning_ring(list(range(self.library.n))))
 
     def episode_with(self, epsilon: float, alpha: float) -> EpisodePolicy:
         """An actor for one training episode, exploring with ``epsilon`` and learning at rate ``alpha``."""
         return _VotedEpisode(self.q, self.store, epsilon, self.spec, self.weights, alpha, self.spec.switch_scales)
+
+    def trained(self) -> VotedPolicy:
+        return VotedPolicy(self.q.copy(), self.store.copy(), self.library, self.spec.switch_scales)
+
+
+@dataclass
+class _AskedEpisode(EpisodePolicy):
+    """An episode of a swarm whose robots learn (``swarm up --learn --decentralized``), as its coordinator plays it:
+    it holds no table. At a switching time it draws the exploration coin from the episode's generator (as
+    :func:`swarm.learning.voted_choice` does) and, unless it explores, leaves the choice for later
+    (``decide`` → None: :attr:`asked`), for the robots' vote (:meth:`voted`); an interval that ends is kept in
+    :attr:`ended` for the robots to learn from. The coordinator node publishes both."""
+
+    store: ParameterStore
+    epsilon: float
+    actions: int
+    scales: tuple[float, ...] = (1.0,)
+    action: int = -1
+    asked: int | None = None  # the state whose choice waits for the robots' vote
+    ended: tuple[int, int, float, int, bool] | None = None  # (s, a, r, s', terminal) of the interval just ended
+
+    def decide(self, s: int, env: Env, rng: np.random.Generator) -> Decision | None:
+        if rng.random() < self.epsilon:
+            self.action = int(rng.integers(self.actions))
+            return column_decision(self.action, self.store, self.scales)
+        self.asked = s
+        return None
+
+    def voted(self, a: int) -> Decision:
+        """The robots' vote came: column ``a``."""
+        self.action, self.asked = a, None
+        return column_decision(a, self.store, self.scales)
+
+    def interval_ended(self, s, m, reward, s_next, terminal, theta, phi) -> None:
+        self.store.keep(m, theta, phi)
+        self.ended = (s, self.action, float(reward), s_next, terminal)
+
+
+@dataclass
+class RobotsLearner:
+    """The coordinator's part of decentralized learning: the tuned parameters' store and the exploration, no table
+    (the robots hold theirs). Drawn from the learner's generator as :class:`DecentralizedLearner` is — the robots'
+    first tables, then the store — so that the emulator's run is the engine's."""
+
+    library: Library
+    mission: Mission
+    spec: LearningSpec
+    rng: np.random.Generator
+    store: ParameterStore = field(init=False)
+    q: np.ndarray = field(init=False)  # the robots' tables as last heard (a copy, for the status and the checkpoint)
+
+    def __post_init__(self) -> None:
+        self.q = initial_tables(self.library, self.mission, self.spec, self.rng)
+        self.store = ParameterStore.uniform(self.library, self.rng)
+
+    def episode_with(self, epsilon: float, alpha: float) -> _AskedEpisode:
+        actions = len(self.library.behaviors) * len(self.spec.switch_scales)
+        return _AskedEpisode(self.store, epsilon, actions, self.spec.switch_scales)
 
     def trained(self) -> VotedPolicy:
         return VotedPolicy(self.q.copy(), self.store.copy(), self.library, self.spec.switch_scales)

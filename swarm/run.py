@@ -84,10 +84,13 @@ class RunSpec:
     delay: float = 0.0  # s each of them takes (plus or minus ``jitter``)
     jitter: float = 0.0
     degrade: bool = False  # a lost robot: carry on with the others (graphs rebuilt for them), not pause
+    decentralized: bool = False  # the robots learn, each its own table; the coordinator asks and counts their votes
 
     def __post_init__(self) -> None:
         check_clock(self.clock, self.speed)
         check_links(self.drop, self.delay, self.jitter, self.clock)
+        if self.decentralized and self.clock != "lockstep":
+            raise SwarmError("--decentralized learns in lockstep only (for now): use --clock lockstep")
         if self.episodes and not 0 <= self.first < self.episodes:
             raise SwarmError(f"the run's first episode {self.first} is not before its last ({self.episodes})")
 
@@ -136,6 +139,7 @@ class RunSpec:
             delay=self.delay,
             jitter=self.jitter,
             degrade=self.degrade,
+            decentralized=self.decentralized,
         )
 
     @classmethod
@@ -166,4 +170,5 @@ class RunSpec:
             msg["delay"],
             msg["jitter"],
             msg["degrade"],
+            msg["decentralized"],
         )

@@ -139,6 +139,11 @@ def matrix(name: str) -> Field:
     return sequence(name, floats(name, "robots"), "robots")
 
 
+def grid(name: str) -> Field:
+    """Rows of finite numbers (a Q-table: its receiver checks the shape against its mission's states and actions)."""
+    return sequence(name, sequence(name, real(name)))
+
+
 def text(name: str) -> Field:
     return Field(str)
 
@@ -304,6 +309,27 @@ SCHEMAS: dict[str, dict[str, Field]] = {
     "vehicle": {"tick": count("tick"), "robot": robot_id("robot"), "pose": floats("pose", 3)},
     # a bridge -> watchers, twice a second: what it has dropped or clipped, and each vehicle's state.
     "bridge": {"tick": count("tick"), "rejected": table("rejected"), "vehicles": table("vehicles")},
+    # coordinator -> all robots, decentralized learning (--decentralized): round ``round`` of the robots' learning —
+    # an interval ended (``update``: its state, column, reward and next state; every robot mixes and updates its
+    # table at the episode's rate ``alpha``), and/or the team's next choice is asked (``ask``: from ``ask_state``).
+    "learn": {
+        "tick": count("tick"),
+        "round": count("round"),
+        "update": flag("update"),
+        "state": count("state"),
+        "action": count("action"),
+        "reward": real("reward"),
+        "next_state": count("next_state"),
+        "terminal": flag("terminal"),
+        "alpha": real("alpha"),
+        "ask": flag("ask"),
+        "ask_state": count("ask_state"),
+        "learners": robot_ids("learners"),  # the robots that learn this round (ascending; a lost one is out for good)
+    },
+    # robot i -> the robots (its ring neighbours read it): its Q-table as it stood before round ``round``'s update.
+    "table": {"tick": count("tick"), "round": count("round"), "robot": robot_id("robot"), "q": grid("q")},
+    # robot i -> coordinator: its proposal for round ``round``'s choice (a column of its table, ties to the lowest).
+    "vote": {"tick": count("tick"), "round": count("round"), "robot": robot_id("robot"), "action": count("action")},
     # coordinator -> everyone: the run is over; processes close their sessions and exit.
     "stop": {"tick": count("tick"), "reason": text("reason")},
     # coordinator's answer to a query on its run key: what every other process needs to join.
@@ -322,6 +348,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "delay": real("delay"),
         "jitter": real("jitter"),
         "degrade": flag("degrade"),  # carry on without lost robots instead of pausing
+        "decentralized": flag("decentralized"),  # the robots learn, each its own table (learn, table, vote)
     },
 }
 

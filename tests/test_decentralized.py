@@ -125,6 +125,78 @@ def test_swarm_train_decentralized_writes_each_robots_table_eval_reads_them_and_
     assert_refused(swarm_here("eval", "--policy", "three.json", cwd=tmp_path), "'tables' holds 3 tables")
 
 
+def robots_learning(model, episodes: int, seed: int = 5, **run):
+    """A bus whose robots learn (``--learn --decentralized``, lockstep), not yet started; and its coordinator's
+    learner."""
+    from swarm.engine import TRAIN_STREAM, learner_generator
+    from swarm.nodes.bus import Bus
+    from swarm.nodes.coordinator import Learning
+    from swarm.policies import RobotsLearner
+    from swarm.run import RunSpec
+
+    learner = RobotsLearner(model.library, model.mission, model.learning, learner_generator(seed))
+    spec = RunSpec(model.table, seed, TRAIN_STREAM, episodes, "lockstep", decentralized=True, **run)
+    return Bus(spec, learning=Learning(learner, episodes, lambda *_: None)), learner
+
+
+def test_a_robot_lost_mid_training_takes_no_learning_from_the_others():
+    """`--degrade`: robot 2 of 5 lost in the middle of the first of three episodes. The others close their ring over
+    it and go on learning (their rounds go on past the loss, their tables agree with one another) and the run
+    finishes every episode; what they had learned stays theirs (the lost one's table is in no one's mix)."""
+    model = make_model("box", robots=5)
+    bus, learner = robots_learning(model, 3, degrade=True)
+    bus.start()
+    while bus.world.tick < 400:
+        bus.step()
+    bus.lose(2)
+    at_loss = {i: bus.robots[i].table.done for i in (0, 1, 3, 4)}
+    while not bus.coordinator.done:
+        assert bus.now <= 900.0, "the run never finished"
+        bus.step()
+    assert len(bus.coordinator.finished) == 3
+    survivors = np.stack([bus.robots[i].table.q for i in (0, 1, 3, 4)])
+    assert all(bus.robots[i].table.done > at_loss[i] for i in at_loss)  # they learned on
+    assert disagreement(survivors) < 1e-6
+    assert not np.allclose(bus.robots[2].table.q, survivors[0])  # the lost one stopped where it was
+
+
+def test_hostile_learning_messages_are_dropped_and_counted_and_change_nothing():
+    """Well-formed but wrong: a round far ahead, a state or column out of range, a rate past 1, a table of the wrong
+    shape, a vote for a column that is not there, a second vote that differs. Each is dropped and counted by its
+    receiver; the run's tables and returns are those of the run without them."""
+    from swarm import wire
+
+    model = make_model("box", robots=4, learning__epsilon_start=0.0)  # no exploring: every choice is the robots'
+    clean, _ = robots_learning(model, 1)
+    clean.run(until=600.0)
+    bus, _ = robots_learning(model, 1)
+    bus.start()
+    while bus.coordinator.asked_round is None:
+        assert bus.now < 60.0, "the robots were never asked"
+        bus.step()
+    r = bus.coordinator.asked_round
+    learn = dict(tick=0, round=r, update=True, state=0, action=0, reward=-1.0, next_state=0, terminal=False)
+    learn |= dict(alpha=0.1, ask=False, ask_state=0, learners=[0, 1, 2, 3])
+    for bad in (
+        dict(round=r + 1000),
+        dict(round=r + 1, state=99),
+        dict(round=r + 1, action=99),
+        dict(round=r + 1, alpha=3.0),
+    ):
+        bus.inject("learn", None, wire.encode("learn", **(learn | bad)))
+    bus.inject("table", 1, wire.encode("table", tick=0, round=r, robot=1, q=[[0.0] * 3] * 2))
+    bus.inject("vote", 3, wire.encode("vote", tick=0, round=r, robot=3, action=99))
+    bus.inject("vote", 0, wire.encode("vote", tick=0, round=r + 7, robot=0, action=1))
+    bus.run(until=600.0)
+    assert [e.ret for e in bus.coordinator.finished] == [e.ret for e in clean.coordinator.finished]
+    assert np.stack([n.table.q for n in bus.robots]).tobytes() == np.stack([n.table.q for n in clean.robots]).tobytes()
+    reasons = sum(
+        (n.rejected.counts for n in (bus.coordinator, *bus.robots)), start=__import__("collections").Counter()
+    )
+    assert reasons["future round"] >= 4 and reasons["out of range"] >= 4 * 3 + 1 and reasons["wrong shape"] >= 3
+    assert reasons["wrong round"] == 1
+
+
 @pytest.mark.claims
 def test_on_the_search_the_robots_own_tables_do_as_well_as_the_central_learner_over_five_seeds():
     """Issue 31's claim, training seeds 0–4, 50 unseen episodes each, paired with the central learner trained on the
@@ -142,3 +214,102 @@ def test_on_the_search_the_robots_own_tables_do_as_well_as_the_central_learner_o
         differences.append(np.array([r.ret for r in results["decentralized"]]) - [r.ret for r in results["central"]])
     pooled = np.concatenate(differences)
     assert abs(pooled.mean()) <= pooled.std(ddof=1) / np.sqrt(pooled.size)
+
+
+def test_the_robots_learning_over_the_bus_is_the_engines_bit_for_bit():
+    """`--learn --decentralized` in lockstep on the in-memory bus: each robot node holds its own table, the
+    coordinator none; after two episodes every robot's table, the coordinator's store and the returns are the
+    engine's decentralized learner's (one actor) to the last bit, and the coordinator's copies of the tables as last
+    heard are the robots'."""
+    from swarm.engine import TRAIN_STREAM, learner_generator
+    from swarm.nodes.bus import Bus
+    from swarm.nodes.coordinator import Learning
+    from swarm.policies import RobotsLearner
+    from swarm.run import RunSpec
+
+    model = make_model("box", robots=4)
+    learner = RobotsLearner(model.library, model.mission, model.learning, learner_generator(5))
+    bus = Bus(
+        RunSpec(model.table, 5, TRAIN_STREAM, 2, "lockstep", decentralized=True),
+        learning=Learning(learner, 2, lambda *_: None),
+    )
+    bus.run(until=600.0)
+    expected, results = train_decentralized(model, episodes=2, seed=5, actors=1)
+    assert [e.ret for e in bus.coordinator.finished] == [r.ret for r in results]
+    tables = np.stack([robot.table.q for robot in bus.robots])
+    assert tables.tobytes() == expected.q.tobytes()
+    assert bus.coordinator.round > 4  # rounds were learned from, not only asked
+    assert np.array_equal(learner.store.theta, expected.store.theta)
+    assert np.array_equal(learner.store.phi, expected.store.phi)
+    assert all(node.rejected.total == 0 for node in (bus.world, bus.coordinator, *bus.robots))
+
+
+@pytest.mark.process
+def test_swarm_up_learn_decentralized_is_the_engines_through_real_processes(tmp_path):
+    """`swarm up --learn --decentralized`, lockstep, 4 robots each its own process over Zenoh: the two episodes'
+    returns and every robot's table in the checkpoint (the coordinator's copies, as the robots put them) are the
+    engine's decentralized learner's, to the last bit."""
+    from conftest import Children, last_json, leftovers, namespace, swarm_up
+    from swarm import policy_file
+
+    ns = namespace()
+    checkpoint = tmp_path / "learned.json"
+    run = ["--namespace", ns, "--mission", "box", "--robots", "4", "--clock", "lockstep", "--seed", "5"]
+    with Children() as children:
+        up = children.start(
+            swarm_up(*run, "--learn", "--decentralized", "--episodes", "2", "--checkpoint", str(checkpoint), "--json")
+        )
+        out, err = up.communicate(timeout=300)
+    assert up.returncode == 0, err
+    assert leftovers(ns) == []
+    expected, results = train_decentralized(make_model("box", robots=4), episodes=2, seed=5, actors=1)
+    assert last_json(out)["returns"] == [r.ret for r in results]
+    kept, _ = policy_file.load(checkpoint, "box")
+    assert kept.policy.q.tobytes() == expected.q.tobytes() and kept.episodes == 2
+
+
+@pytest.mark.process
+def test_a_robot_process_killed_mid_training_with_degrade_takes_no_learning_from_the_others(tmp_path):
+    """`swarm up --learn --decentralized --degrade`: robot 2's process killed (SIGKILL) in the middle of the first of
+    three episodes. The run finishes every episode; the four left go on learning, their tables (the checkpoint's
+    copies, as they put them) agreeing, and none of them mixes in the lost one's again."""
+    import os
+    import signal
+    import threading
+
+    import msgpack
+
+    from conftest import Children, last_json, leftovers, namespace, process_of, swarm_up
+    from swarm import policy_file
+    from swarm.net.session import Keys, ZenohOptions, free_tcp_port
+
+    ns, port = namespace(), free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    checkpoint = tmp_path / "learned.json"
+    run = ["--namespace", ns, "--mission", "box", "--clock", "lockstep", "--seed", "5", "--listen", endpoint]
+    with Children() as children:
+        up = children.start(
+            swarm_up(
+                *run, "--learn", "--decentralized", "--degrade", "--episodes", "3", "--checkpoint", str(checkpoint)
+            )
+            + ["--json"]
+        )
+        with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
+            mid = threading.Event()
+
+            def watch(sample) -> None:
+                msg = msgpack.unpackb(sample.payload.to_bytes())
+                if msg["episode"] == 0 and msg["step"] >= 300:
+                    mid.set()
+
+            sub = session.declare_subscriber(Keys(ns).env, watch)
+            assert mid.wait(180), "the swarm never got that far"
+            os.kill(process_of(ns, "agent", "--ids", "2"), signal.SIGKILL)
+            sub.undeclare()
+        out, err = up.communicate(timeout=400)
+    assert leftovers(ns) == []
+    assert len(last_json(out)["returns"]) == 3, err
+    kept, _ = policy_file.load(checkpoint, "box")
+    survivors = kept.policy.q[[0, 1, 3, 4]]
+    assert disagreement(survivors) < 1e-6
+    assert not np.allclose(kept.policy.q[2], survivors[0])  # the lost one's copy stopped where it was

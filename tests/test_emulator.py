@@ -137,6 +137,9 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
             ["coordinator", "--mission", "convoy", "--learn", "--resume", "--checkpoint", "{box}"],
             "trained for mission 'box'",
         ),
+        (["up", "--mission", "box", "--decentralized"], "give --learn too"),
+        (["up", "--mission", "box", "--learn", "--decentralized", "--policy", "{box}"], "leave --resume and --policy"),
+        (["up", "--mission", "box", "--learn", "--decentralized"], "lockstep only"),
     ],
 )
 def test_bad_options_are_one_line_errors(args, message, policies):

@@ -61,6 +61,7 @@ def test_a_bad_run_description_is_a_one_line_error(change, message):
         delay=0.0,
         jitter=0.0,
         degrade=False,
+        decentralized=False,
         clock="realtime",
         speed=1.0,
     )

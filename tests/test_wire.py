@@ -93,7 +93,24 @@ GOOD = {
         delay=0.0,
         jitter=0.0,
         degrade=False,
+        decentralized=True,
     ),
+    "learn": dict(
+        tick=7,
+        round=3,
+        update=True,
+        state=1,
+        action=4,
+        reward=-2.5,
+        next_state=2,
+        terminal=False,
+        alpha=0.1,
+        ask=True,
+        ask_state=2,
+        learners=[0, 2],
+    ),
+    "table": dict(tick=7, round=3, robot=2, q=[[0.0, -1.5], [2.0, 3.25]]),
+    "vote": dict(tick=7, round=3, robot=1, action=4),
 }
 
 for _batch, _item in wire.BATCHES.items():  # robots 0 and 2, each as it would be put alone

@@ -68,7 +68,7 @@ class CoordinatorPlan:
         """The policy to run, or the learner (with its schedule and checkpoints)."""
         from swarm.engine import learner_generator
         from swarm.nodes.coordinator import Learning
-        from swarm.policies import Learner
+        from swarm.policies import Learner, RobotsLearner
 
         model = self.spec.model()
         if self.checkpoint is None:
@@ -81,10 +81,13 @@ class CoordinatorPlan:
             return None, Learning(
                 learner, loaded.schedule, Checkpointer(self.checkpoint, model, loaded.seed, loaded.schedule)
             )
+        schedule = self.spec.episodes or model.learning.episodes
+        if self.spec.decentralized:  # the robots learn, each its own table: the coordinator holds none
+            robots = RobotsLearner(model.library, model.mission, model.learning, learner_generator(self.spec.seed))
+            return None, Learning(robots, schedule, Checkpointer(self.checkpoint, model, self.spec.seed, schedule))
         learner = Learner(model.library, model.mission, model.learning, learner_generator(self.spec.seed))
         if self.policy is not None:  # continue from what the file learned
             restore(learner, policy_file.load(self.policy)[0])
-        schedule = self.spec.episodes or model.learning.episodes
         return None, Learning(learner, schedule, Checkpointer(self.checkpoint, model, self.spec.seed, schedule))
 
     def write(self, path: Path) -> None:
@@ -141,6 +144,7 @@ class RunOptions:
     delay: float = 0.0  # ms
     jitter: float = 0.0  # ms
     degrade: bool = False
+    decentralized: bool = False  # --learn: the robots learn, each its own table
     seed: int | None = None
     robots: int | None = None
     config_file: Path | None = None
@@ -148,8 +152,8 @@ class RunOptions:
 
 def run_options(policy_help: str) -> Callable:
     """Give a command the run's options (``--mission --policy --episodes --clock --speed --learn --checkpoint
-    --resume --drop --delay --jitter --degrade --seed --robots --config``); it takes them as its parameter ``run``
-    (a :class:`RunOptions`). ``policy_help``: what ``--policy`` does for this command."""
+    --resume --drop --delay --jitter --degrade --decentralized --seed --robots --config``); it takes them as its
+    parameter ``run`` (a :class:`RunOptions`). ``policy_help``: what ``--policy`` does for this command."""
     declared = [
         ("mission", Optional[str], PolicyMissionOpt),
         ("policy", Optional[Path], typer.Option(None, "--policy", help=policy_help)),
@@ -163,6 +167,7 @@ def run_options(policy_help: str) -> Callable:
         ("delay", float, DelayOpt),
         ("jitter", float, JitterOpt),
         ("degrade", bool, DegradeOpt),
+        ("decentralized", bool, RobotsLearnOpt),
         ("seed", Optional[int], typer.Option(None, "--seed", help="seed of the episodes (default 0)")),
         ("robots", Optional[int], RobotsOpt),
         ("config_file", Optional[Path], ConfigOpt),
@@ -174,17 +179,40 @@ EpisodesOpt = typer.Option(None, "--episodes", help="episodes to run, then stop 
 ClockOpt = typer.Option("realtime", "--clock", help="realtime (the 0.033 s step, scaled by --speed) or lockstep")
 SpeedOpt = typer.Option(1.0, "--speed", help="real-time factor (2: twice as fast)")
 LearnOpt = typer.Option(False, "--learn", help="run Algorithm 1 online in the coordinator, checkpointing each episode")
+RobotsLearnOpt = typer.Option(
+    False,
+    "--decentralized",
+    help="with --learn: the robots learn, each its own Q-table mixed with its ring neighbours', and vote for the "
+    "next behavior; the coordinator holds no table (lockstep; docs/model.md)",
+)
 CheckpointOpt = typer.Option(
     None, "--checkpoint", help="where --learn writes the policy (default: <mission>.learned.json)"
 )
+
+
+def check_learning(run: RunOptions) -> None:
+    """How the run learns, if it does: ``--decentralized`` only with ``--learn``, from the robots' first tables."""
+    if run.decentralized:
+        if not run.learn:
+            raise SwarmError("--decentralized is how a --learn run learns: give --learn too")
+        if run.resume or run.policy is not None:
+            raise SwarmError("--decentralized learns from the robots' first tables: leave --resume and --policy out")
 
 
 def coordinator_setup(run: RunOptions) -> CoordinatorPlan:
     """The plan a coordinator starts with, from the command line's run (all checks before any session)."""
     from dataclasses import replace
 
+    check_learning(run)
     plan = resume_setup(run) if run.resume else run_setup(run)
-    spec = replace(plan.spec, drop=run.drop, delay=run.delay / 1e3, jitter=run.jitter / 1e3, degrade=run.degrade)
+    spec = replace(
+        plan.spec,
+        drop=run.drop,
+        delay=run.delay / 1e3,
+        jitter=run.jitter / 1e3,
+        degrade=run.degrade,
+        decentralized=run.decentralized,
+    )
     return replace(plan, spec=spec)
 
 

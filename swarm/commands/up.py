@@ -24,7 +24,7 @@ from swarm.commands.common import (
     policy_or_model,
     train_first,
 )
-from swarm.commands.plan import coordinator_setup, run_options
+from swarm.commands.plan import check_learning, coordinator_setup, run_options
 from swarm.errors import RunFailed, SwarmError
 
 
@@ -99,6 +99,7 @@ def up_command(
             checked_zenoh("client", [], [], False, role_config(member_config, role), namespace, lease)
     remote = set(parse_ids(remote_agents)) if remote_agents else set()
     # What the coordinator will serve, checked once, here; without a policy, once one is trained (below).
+    check_learning(run)
     train_one = not run.resume and run.policy is None and not run.learn
     if train_one:
         _, model = policy_or_model(run.mission, None, run.config_file, run.robots)

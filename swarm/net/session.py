@@ -200,6 +200,10 @@ class Keys:
         return f"{self.namespace}/coord/params"
 
     @property
+    def learn(self) -> str:
+        return f"{self.namespace}/coord/learn"
+
+    @property
     def stop(self) -> str:
         return f"{self.namespace}/coord/stop"
 

@@ -33,7 +33,15 @@ from swarm.run import RunSpec
 from swarm.wire import RejectCounter
 
 TEND = 0.05  # s of virtual time between two looks of the nodes without timers (the shells look as often)
-ROBOT_TOPICS = {"odom", "state", "cmd", "override", "vehicle"}  # keys robot/<i>/<topic>; the rest are the swarm's
+ROBOT_TOPICS = {
+    "odom",
+    "state",
+    "cmd",
+    "override",
+    "vehicle",
+    "table",
+    "vote",
+}  # keys robot/<i>/<topic>; the rest are the swarm's
 
 
 @dataclass
@@ -152,8 +160,12 @@ class Bus:
             self._send([str(j) for j in range(self.n) if robot in self.following[j]], topic, robot, payload)
         elif topic == "cmd":
             self._send(["world", "coordinator"], topic, robot, payload)
-        elif topic in ("behavior", "params"):
+        elif topic in ("behavior", "params", "learn"):
             self._send([str(j) for j in range(self.n)], topic, None, payload)
+        elif topic == "table":  # to every other robot (the ring neighbours read it) and the coordinator (a copy)
+            self._send([str(j) for j in range(self.n) if j != robot] + ["coordinator"], topic, robot, payload)
+        elif topic == "vote":
+            self._send(["coordinator"], topic, robot, payload)
         elif topic == "env":
             self._send(["coordinator"], topic, None, payload)
             if self.on_env is not None:

@@ -34,12 +34,12 @@ import numpy as np
 from swarm import health, wire
 from swarm.coordination import Coordinator, network_energy
 from swarm.graphs import MIN_TEAM
-from swarm.learning import schedules
+from swarm.learning import schedules, vote
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force, override_mode
 from swarm.model import Model
 from swarm.nodes.effects import Ask, Effect, Put, Save
 from swarm.nodes.team import Liveliness
-from swarm.policies import EpisodePolicy, Learner, Policy
+from swarm.policies import EpisodePolicy, Learner, Policy, RobotsLearner, _AskedEpisode
 from swarm.robot import from_poses
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
@@ -92,9 +92,9 @@ class Learning:
     """``--learn``: Algorithm 1 online, with the engine's schedules over the run's episodes. ``checkpoint`` (the
     shell's) writes the learner after each episode, when the node says :class:`~swarm.nodes.effects.Save`."""
 
-    learner: Learner
+    learner: Learner | RobotsLearner  # (RobotsLearner: the robots learn, each its own table: --decentralized)
     episodes: int
-    checkpoint: Callable[[Learner, int], None]
+    checkpoint: Callable[[Learner | RobotsLearner, int], None]
     epsilons: np.ndarray = field(init=False)
     alphas: np.ndarray = field(init=False)
 
@@ -105,6 +105,10 @@ class Learning:
         k = min(e, self.episodes - 1)
         return self.learner.episode_with(float(self.epsilons[k]), float(self.alphas[k]))
 
+    def alpha(self, e: int) -> float:
+        """Episode ``e``'s learning rate."""
+        return float(self.alphas[min(e, self.episodes - 1)])
+
 
 class CoordinatorNode:
     """The coordinator of one swarm run (see the module docstring). ``rejected`` counts what it drops."""
@@ -112,6 +116,8 @@ class CoordinatorNode:
     def __init__(self, spec: RunSpec, policy: Policy | None, learning: Learning | None, rejected: RejectCounter):
         if (policy is None) == (learning is None):
             raise ValueError("give a policy to run or a learner, not both")
+        if spec.decentralized != (learning is not None and isinstance(learning.learner, RobotsLearner)):
+            raise ValueError("a run whose robots learn (decentralized) takes the robots' learner, and only it")
         self.spec, self.policy, self.learning, self.rejected = spec, policy, learning, rejected
         self.model: Model = spec.model()
         n = self.model.n
@@ -149,6 +155,16 @@ class CoordinatorNode:
         self.tokens = Liveliness()
         self.lost: deque[dict] = deque(maxlen=KEEP_LOSSES)
         self.overrides: dict[int, tuple[dict, str | None]] = {}  # robot -> its latest override and whose session
+        # Decentralized learning: the robots' rounds so far, the one whose vote is awaited, its votes, the learn
+        # message last put (put again when the vote is overdue), and the rest of the tick that waits for the vote.
+        self.round = 0
+        self.learners = list(range(n))  # the robots that learn; one lost leaves it for the run (--degrade)
+        self.asked_round: int | None = None
+        self.votes: dict[int, int] = {}
+        self.learn_payload = b""
+        self.owed: Callable[[list[Effect]], None] | None = None
+        self.table_round = np.zeros(n, dtype=int)  # the round each robot's table copy is of
+        self.closing: list[tuple[int, int]] = []  # finished episodes (count, last round) awaiting the robots' tables
 
     # --- what comes in -----------------------------------------------------------------
 
@@ -157,6 +173,11 @@ class CoordinatorNode:
         self.tokens.alive(role, ident, up)
         if not up:
             self.lost.append({"role": role, "id": ident, "at": at})
+            robot = wire.number(ident) if role == "agent" else None
+            if self.spec.degrade and robot in self.learners:
+                # Out of the robots' learning for the run: one that comes back starts from nothing, and its table
+                # would pull the others' back (it votes and mixes no more; the others lose none of theirs).
+                self.learners.remove(robot)
 
     def start(self, now: float) -> list[Effect]:
         """The run begins (every robot and the world are up)."""
@@ -171,6 +192,10 @@ class CoordinatorNode:
         out: list[Effect] = []
         self._take(kind, msg, source)
         if self.started:
+            if kind == "vote":
+                self._counted(out)
+            elif kind == "table" and self.closing:
+                self._closed(out)
             self._advance(at, out)
         return out
 
@@ -187,8 +212,14 @@ class CoordinatorNode:
         if not self.started or self.done:
             return out
         if self.spec.degrade:
+            self._counted(out)  # a robot lost while its vote was awaited: count the others'
+            self._closed(out)  # (or its last table)
             self._advance(now, out)  # a robot lost while its tick's share was awaited: go on without it
-        if self._stuck(now - self.waiting_since):
+        if self.owed is not None:
+            if now - self.waiting_since > self.emulator["resend_after"]:
+                self.waiting_since = now
+                out.append(Put("learn", None, self.learn_payload))  # the very same bytes: a robot may have missed it
+        elif self._stuck(now - self.waiting_since):
             self.waiting_since = now
             out.append(Put("behavior", None, self.behavior_payload))  # the very same bytes
             self._publish_params(self.tick, out)  # a robot may have missed them
@@ -204,6 +235,9 @@ class CoordinatorNode:
     def _take(self, kind: str, msg: dict, source: str | None) -> None:
         if kind == "override":
             self.overrides[msg["robot"]] = (msg, source)
+            return
+        if kind in ("vote", "table"):
+            self._take_learning(kind, msg)
             return
         if msg["tick"] > self.tick + self.window:
             self.rejected.add("future tick")  # no honest world or robot is that far ahead: keep nothing of it
@@ -235,6 +269,83 @@ class CoordinatorNode:
         shares = self.shares.setdefault(k, np.zeros(self.model.n))
         heard = self.heard.setdefault(k, np.zeros(self.model.n, dtype=bool))
         shares[i], heard[i] = msg["share"], True
+
+    def _take_learning(self, kind: str, msg: dict) -> None:
+        """A robot's vote for the awaited round, or its table (kept, as last heard, for the status and the
+        checkpoint: the robots learn; the coordinator only copies)."""
+        learning = self.learning
+        if not self.spec.decentralized or learning is None or not isinstance(learning.learner, RobotsLearner):
+            self.rejected.add("not learning decentralized")
+            return
+        learner, i = learning.learner, msg["robot"]
+        if kind == "table":
+            q = np.asarray(msg["q"], dtype=float) if all(len(row) == learner.q.shape[2] for row in msg["q"]) else None
+            if q is None or q.shape != learner.q.shape[1:]:
+                self.rejected.add("wrong shape")
+                return
+            if self.table_round[i] <= msg["round"] <= self.round:
+                learner.q[i], self.table_round[i] = q, msg["round"]
+            return
+        if msg["action"] >= learner.q.shape[2]:
+            self.rejected.add("out of range")
+            return
+        if msg["round"] != self.asked_round:
+            self.rejected.add("stale round" if msg["round"] < self.round else "wrong round")
+            return
+        if self.votes.setdefault(i, msg["action"]) != msg["action"]:
+            self.rejected.add("conflicting vote")
+
+    def _voters(self) -> list[int]:
+        """Whose votes a choice waits for: every robot's, or in a degraded run those still in the team."""
+        if not self.spec.degrade:
+            return list(range(self.model.n))
+        team = set(self.tokens.team().tolist())
+        return [i for i in self.learners if i in team]
+
+    def _ask(self, k: int, out: list[Effect]) -> bool:
+        """Decentralized learning: put what the robots must hear of this tick's switch — the interval that ended (they
+        learn from it), the choice asked of them — as one round; whether the tick waits for their vote."""
+        policy = self.c.policies[0]
+        if not isinstance(policy, _AskedEpisode) or (policy.ended is None and policy.asked is None):
+            return False
+        assert self.learning is not None
+        s, a, r, s_next, terminal = policy.ended if policy.ended is not None else (0, 0, 0.0, 0, False)
+        self.round += 1
+        self.learn_payload = wire.encode(
+            "learn",
+            tick=k,
+            round=self.round,
+            update=policy.ended is not None,
+            state=s,
+            action=a,
+            reward=r,
+            next_state=s_next,
+            terminal=terminal,
+            alpha=self.learning.alpha(self.episode),
+            ask=policy.asked is not None,
+            ask_state=0 if policy.asked is None else policy.asked,
+            learners=self.learners,
+        )
+        out.append(Put("learn", None, self.learn_payload))
+        policy.ended = None
+        if policy.asked is None:
+            return False
+        self.asked_round, self.votes = self.round, {}
+        return True
+
+    def _counted(self, out: list[Effect]) -> None:
+        """The awaited vote, once every voter's is in: the plurality, ties to the lowest column; the tick that
+        waited goes on."""
+        if self.asked_round is None or self.owed is None:
+            return
+        voters = self._voters()
+        if not voters or any(i not in self.votes for i in voters):
+            return
+        policy = self.c.policies[0]
+        assert isinstance(policy, _AskedEpisode)
+        self.c.resolve(0, policy.voted(vote([self.votes[i] for i in voters])))
+        self.asked_round, owed, self.owed = None, self.owed, None
+        owed(out)
 
     # --- a tick ------------------------------------------------------------------------
 
@@ -357,15 +468,32 @@ class CoordinatorNode:
     def _finish(self, env_msg: dict, out: list[Effect]) -> None:
         self.finished.append(self._summary(env_msg))
         done = self.spec.first + len(self.finished)  # a resumed run counts the episodes before it
+        if self.spec.decentralized:
+            # The robots' tables after the episode's last round, before its checkpoint (and the run's end).
+            self.closing.append((done, self.round))
+            self._closed(out)
+            return
         if self.learning is not None:
             out.append(Save(done))
         if self.spec.episodes and done >= self.spec.episodes:
             self.done = True
 
+    def _closed(self, out: list[Effect]) -> None:
+        """Decentralized learning: each finished episode whose last round's tables every voter has put is
+        checkpointed (its copies of the robots' tables are then those the robots hold), in order."""
+        while self.closing:
+            done, last = self.closing[0]
+            if any(self.table_round[i] < last for i in self._voters()):
+                return
+            self.closing.pop(0)
+            out.append(Save(done))
+            if self.spec.episodes and done >= self.spec.episodes:
+                self.done = True
+
     def step(self, env_msg: dict, shares: np.ndarray | None, out: list[Effect]) -> None:
         """Tick ``env_msg['tick']``: the coordinator's part of the engine's tick (:meth:`Coordinator.switch`, then
         :meth:`Coordinator.reward_and_tune`), and what the robots must hear of it."""
-        c, model, mission = self.c, self.model, self.model.mission
+        model, mission = self.model, self.model.mission
         k, step = env_msg["tick"], env_msg["step"]
         _, _, x = from_poses([env_msg["poses"]], model.robot.projection_distance)
         env = mission.observed_env(
@@ -378,16 +506,45 @@ class CoordinatorNode:
         self.last_env = env_msg
         if first:
             self._begin(env_msg, x, env)
+            if self._ask(k, out):  # the robots choose the episode's first behavior: the tick waits for their vote
+                self.owed = lambda later: self._switch(env_msg, shares, x, env, ended, regrouped, first, later)
+                return
+        self._switch(env_msg, shares, x, env, ended, regrouped, first, out)
+
+    def _switch(
+        self,
+        env_msg: dict,
+        shares: np.ndarray | None,
+        x: np.ndarray,
+        env: dict,
+        ended: bool,
+        regrouped: bool,
+        first: bool,
+        out: list[Effect],
+    ) -> None:
+        """The tick's switching (:meth:`Coordinator.switch`): the energy, an interval that ends, the next behavior."""
+        c, k, step = self.c, env_msg["tick"], env_msg["step"]
         self.episode_ages.append(env_msg["ages"])
         # The first tick of a behavior has no shares yet: its energy is not below any threshold.
         energy = network_energy(shares[None]) if shares is not None else np.full(1, np.inf)
         if shares is not None:
             self.energy = float(energy[0])
         due = c.switch(energy, np.array([step]), np.array([ended]), x, env, np.ones(1, dtype=bool), lambda b: None)
+        waits = self._ask(k, out)  # (decentralized: the interval that ended, and the next choice, to the robots)
         if ended:
             self._finish(env_msg, out)
             return
-        if first or due[0]:  # the episode's first behavior takes effect now, a switch at the next tick
+        if waits:
+            self.owed = lambda later: self._rest(env_msg, x, env, regrouped, first, bool(due[0]), later)
+            return
+        self._rest(env_msg, x, env, regrouped, first, bool(due[0]), out)
+
+    def _rest(
+        self, env_msg: dict, x: np.ndarray, env: dict, regrouped: bool, first: bool, due: bool, out: list[Effect]
+    ) -> None:
+        """The rest of the tick once its behavior is known: what the robots must hear of it, reward and tuning."""
+        c, k, step = self.c, env_msg["tick"], env_msg["step"]
+        if first or due:  # the episode's first behavior takes effect now, a switch at the next tick
             self._new_behavior(k if first else k + 1, out)
         elif regrouped:  # the same behavior, its graph for the robots left (or back)
             c.regraph(0, x[0])
@@ -453,8 +610,8 @@ class CoordinatorNode:
         return kept
 
     def _advance(self, now: float, out: list[Effect]) -> None:
-        """Every tick whose inputs are all in, in order."""
-        while not self.done:
+        """Every tick whose inputs are all in, in order (none while a tick waits for the robots' vote)."""
+        while not self.done and self.owed is None:
             self._go_past_lost(out)
             ready = None if self.done else self._ready()
             if ready is None:
@@ -520,6 +677,8 @@ class CoordinatorNode:
         c, lib = self.c, self.model.library
         phi = complex(c.phi[0])
         q = self.learning.learner.q if self.learning else getattr(self.policy, "q", None)
+        if q is not None and np.ndim(q) == 3:  # the robots' own tables (decentralized): their mean, as last heard
+            q = np.asarray(q).mean(axis=0)
         shares = self.latest_share if self.realtime else self.shares.get(self.tick - 1, np.zeros(self.model.n))
         return wire.encode(
             "status",

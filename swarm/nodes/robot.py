@@ -41,13 +41,109 @@ import numpy as np
 
 from swarm import wire
 from swarm.behaviors import TeamGraph
+from swarm.engine import learner_generator
+from swarm.learning import learning_ring, mixing_weights, proposal, qd_update
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model, TeamGraphs, aged, neighbours, robots_control, robots_speeds, team_graphs
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.team import Liveliness
+from swarm.policies import initial_tables
 from swarm.robot import from_poses
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
+
+
+class TableKeeper:
+    """Robot ``i``'s own Q-table, when the robots learn (``--decentralized``; :mod:`swarm.learning`). It takes the
+    coordinator's rounds in order — an interval that ended, the choice asked. For a round with an update it waits for
+    its ring neighbours' tables as they stood after the round before, mixes them into its own and adds its own step;
+    it puts its proposal if one was asked, and after every round its table as it stands (tagged with the round:
+    what its neighbours mix at the next, and the coordinator's copy)."""
+
+    def __init__(self, spec: RunSpec, i: int, model: Model, rejected: RejectCounter, window: int):
+        self.i, self.model, self.rejected, self.window = i, model, rejected, window
+        rng = learner_generator(spec.seed)
+        self.q = initial_tables(model.library, model.mission, model.learning, rng)[i]  # its own of the draws
+        self.done = 0  # the last round taken
+        self.rounds: dict[int, dict] = {}  # coordinator's rounds not taken yet
+        self.heard: dict[int, dict[int, np.ndarray]] = {}  # round -> robot -> its table after that round
+        self.told = False  # whether its first table went out (tagged round 0), at the first round it heard
+
+    def take(self, kind: str, msg: dict, live: list[int], out: list[Effect]) -> None:
+        """A ``learn`` round or a robot's ``table``; then every round it can take now."""
+        r = msg["round"]
+        if kind == "learn":
+            if r <= self.done or r > self.done + self.window:
+                self.rejected.add("stale round" if r <= self.done else "future round")
+                return
+            states, actions = self.model.mission.n_states, self.q.shape[1]
+            if max(msg["state"], msg["next_state"], msg["ask_state"]) >= states or msg["action"] >= actions:
+                self.rejected.add("out of range")
+                return
+            if not 0.0 <= msg["alpha"] <= 1.0:
+                self.rejected.add("out of range")
+                return
+            if self.rounds.setdefault(r, msg) != msg:
+                self.rejected.add("conflicting round")  # another round under a number known (the first stands)
+                return
+            if not self.told and r == 1:  # its first table, for the first round with an update
+                self.told = True
+                out.append(Put("table", self.i, self._table(msg["tick"], 0)))
+            elif not self.told:  # it joined a run already learning: the rounds it missed are not its to take
+                self.told, self.done = True, r - 1
+        elif msg["robot"] != self.i:
+            if r > self.done + self.window:
+                self.rejected.add("future round")
+                return
+            if r < self.done:
+                return  # (honest, and no longer needed: rounds that asked only went by without it)
+            q = np.asarray(msg["q"], dtype=float) if all(len(row) == self.q.shape[1] for row in msg["q"]) else None
+            if q is None or q.shape != self.q.shape:
+                self.rejected.add("wrong shape")
+                return
+            self.heard.setdefault(r, {}).setdefault(msg["robot"], q)
+        self.go_on(live, out)
+
+    def go_on(self, live: list[int], out: list[Effect]) -> None:
+        """Take the rounds in order while what they need is in (``live``: the robots of the ring)."""
+        while (msg := self.rounds.get(self.done + 1)) is not None:
+            r = msg["round"]
+            if self.i not in msg["learners"]:  # out of the learning (it was lost, or joined late): it looks on
+                self.done = r
+                del self.rounds[r]
+                continue
+            if msg["update"]:
+                ring = learning_ring(sorted((set(live) & set(msg["learners"])) | {self.i}))
+                heard = self.heard.get(r - 1, {})
+                if any(j not in heard for j in ring[self.i]):
+                    return  # a neighbour's table of the round before is still to come
+                tables = {self.i: self.q, **{j: heard[j] for j in ring[self.i]}}
+                weights = mixing_weights(ring)[self.i]
+                self.q = qd_update(
+                    tables,
+                    weights,
+                    self.i,
+                    msg["state"],
+                    msg["action"],
+                    msg["reward"],
+                    msg["next_state"],
+                    msg["terminal"],
+                    msg["alpha"],
+                    self.model.learning.gamma,
+                )
+            if msg["ask"]:
+                choice = proposal(self.q[msg["ask_state"]])
+                out.append(
+                    Put("vote", self.i, wire.encode("vote", tick=msg["tick"], round=r, robot=self.i, action=choice))
+                )
+            self.done = r
+            del self.rounds[r]
+            self.heard.pop(r - 1, None)
+            out.append(Put("table", self.i, self._table(msg["tick"], r)))
+
+    def _table(self, tick: int, r: int) -> bytes:
+        """Its table as it stands, after round ``r``."""
+        return wire.encode("table", tick=tick, round=r, robot=self.i, q=self.q.tolist())
 
 
 @dataclass
@@ -118,6 +214,8 @@ class RobotNode:
         self.obeying: tuple[str, str | None] | None = None  # the override obeyed now (logged when it changes)
         self.seen = np.zeros(n, dtype=complex)
         self.x_team = np.zeros(n, dtype=complex)
+        # Its own Q-table, when the robots learn (--decentralized).
+        self.table = TableKeeper(spec, i, self.model, rejected, self.window) if spec.decentralized else None
         self.sensed = np.zeros(n, dtype=bool)
         self.centre = self.x = 0j
         self.head = np.zeros(1, dtype=complex)
@@ -140,6 +238,9 @@ class RobotNode:
     def tend(self, now: float) -> list[Effect]:
         """What the time alone decides: a real-time tick whose neighbours are late; a lockstep one stuck."""
         out: list[Effect] = []
+        if self.table is not None and self.spec.degrade:  # a neighbour lost while its table was awaited: go on
+            live = [j for j in range(self.model.n) if self.tokens.up("agent", str(j))]
+            self.table.go_on(live, out)
         if not self.together and self.due(now, out):
             self.compute(now, out)
         if self._stuck(now) and self.running is not None and self.odom is not None:
@@ -177,6 +278,12 @@ class RobotNode:
             self.params[msg["tick"]] = msg
         elif kind == "override":
             self.override, self.override_source = msg, source
+        elif kind in ("learn", "table"):
+            if self.table is None:
+                self.rejected.add("not learning decentralized")
+                return
+            live = [j for j in range(self.model.n) if not self.spec.degrade or self.tokens.up("agent", str(j))]
+            self.table.take(kind, msg, live, out)
         elif kind == "behavior":
             newest = max([self.running.epoch if self.running else -1, *self.pending])
             if newest >= 0 and msg["epoch"] > newest + self.window:
