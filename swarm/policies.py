@@ -132,9 +132,14 @@ class TrainedPolicy(Policy):
         return _QEpisode(self.q, self.store.placed_afresh(self.library, rng), 0.0, None, scales=self.scales)
 
 
+def columns(library: Library, spec: LearningSpec) -> int:
+    """A Q-table's columns: every behavior with each switching rule (:func:`swarm.learning.action_of`)."""
+    return len(library.behaviors) * len(spec.switch_scales)
+
+
 @dataclass
-class Learner:
-    """Algorithm 1 in training: parallel actors share one Q-table and one parameter store."""
+class _Learning:
+    """What every learner is drawn from and holds: its table(s) ``q`` and its store of tuned parameters."""
 
     library: Library
     mission: Mission
@@ -143,9 +148,13 @@ class Learner:
     q: np.ndarray = field(init=False)
     store: ParameterStore = field(init=False)
 
+
+@dataclass
+class Learner(_Learning):
+    """Algorithm 1 in training: parallel actors share one Q-table and one parameter store."""
+
     def __post_init__(self) -> None:
-        actions = len(self.library.behaviors) * len(self.spec.switch_scales)
-        self.q = initial_q(self.mission.n_states, actions, self.spec, self.rng)
+        self.q = initial_q(self.mission.n_states, columns(self.library, self.spec), self.spec, self.rng)
         self.store = ParameterStore.uniform(self.library, self.rng)
 
     def episode_with(self, epsilon: float, alpha: float) -> EpisodePolicy:
@@ -165,9 +174,8 @@ def column_decision(a: int, store: ParameterStore, scales: tuple[float, ...]) ->
 
 def initial_tables(library: Library, mission: Mission, spec: LearningSpec, rng: np.random.Generator) -> np.ndarray:
     """The robots' own first tables ``(R, S, A)``, drawn apart (``table_spread``), robot by robot from ``rng``."""
-    actions = len(library.behaviors) * len(spec.switch_scales)
     spread = replace(spec, q_init_high=spec.q_init_high + spec.table_spread)
-    return np.stack([initial_q(mission.n_states, actions, spread, rng) for _ in range(library.n)])
+    return np.stack([initial_q(mission.n_states, columns(library, spec), spread, rng) for _ in range(library.n)])
 
 
 @dataclass
@@ -225,17 +233,11 @@ class VotedPolicy(Policy):
 
 
 @dataclass
-class DecentralizedLearner:
+class DecentralizedLearner(_Learning):
     """Algorithm 1 learned by the robots themselves: each robot its own table, started apart (``table_spread``),
     mixed over the ring of robots (:func:`swarm.learning.learning_ring`); parallel actors share the tables and one
     parameter store, as :class:`Learner`'s share one table."""
 
-    library: Library
-    mission: Mission
-    spec: LearningSpec
-    rng: np.random.Generator
-    q: np.ndarray = field(init=False)
-    store: ParameterStore = field(init=False)
     weights: dict[int, tuple[tuple[int, float], ...]] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -285,25 +287,18 @@ class _AskedEpisode(EpisodePolicy):
 
 
 @dataclass
-class RobotsLearner:
+class RobotsLearner(_Learning):
     """The coordinator's part of decentralized learning: the tuned parameters' store and the exploration, no table
-    (the robots hold theirs). Drawn from the learner's generator as :class:`DecentralizedLearner` is — the robots'
-    first tables, then the store — so that the emulator's run is the engine's."""
-
-    library: Library
-    mission: Mission
-    spec: LearningSpec
-    rng: np.random.Generator
-    store: ParameterStore = field(init=False)
-    q: np.ndarray = field(init=False)  # the robots' tables as last heard (a copy, for the status and the checkpoint)
+    (the robots hold theirs; ``q`` is its copy of them as last heard, for the status and the checkpoint). Drawn from
+    the learner's generator as :class:`DecentralizedLearner` is — the robots' first tables, then the store — so that
+    the emulator's run is the engine's."""
 
     def __post_init__(self) -> None:
         self.q = initial_tables(self.library, self.mission, self.spec, self.rng)
         self.store = ParameterStore.uniform(self.library, self.rng)
 
     def episode_with(self, epsilon: float, alpha: float) -> _AskedEpisode:
-        actions = len(self.library.behaviors) * len(self.spec.switch_scales)
-        return _AskedEpisode(self.store, epsilon, actions, self.spec.switch_scales)
+        return _AskedEpisode(self.store, epsilon, columns(self.library, self.spec), self.spec.switch_scales)
 
     def trained(self) -> VotedPolicy:
         return VotedPolicy(self.q.copy(), self.store.copy(), self.library, self.spec.switch_scales)

@@ -22,7 +22,7 @@ from swarm import __version__, config
 from swarm.config import Table
 from swarm.errors import SwarmError
 from swarm.model import Model
-from swarm.policies import ParameterStore, TrainedPolicy, VotedPolicy
+from swarm.policies import ParameterStore, TrainedPolicy, VotedPolicy, columns
 from swarm.wire import MAX_COUNT
 
 FORMAT = "swarm-policy"
@@ -205,7 +205,7 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
         raise SwarmError(f"policy file {where}: its behaviors do not match its config's library")
     m, s = len(model.library.behaviors), model.mission.n_states
     scales = model.learning.switch_scales  # a column for each behavior with each switching rule
-    q = _matrix(_field(data, "q", list, where), s, m * len(scales), "q", where)
+    q = _matrix(_field(data, "q", list, where), s, columns(model.library, model.learning), "q", where)
     theta = _matrix([_field(data, "theta", list, where)], 1, m, "theta", where)[0]
     phi_xy = _matrix(_field(data, "phi", list, where), m, 2, "phi", where)
     lib = model.library
@@ -227,7 +227,7 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
         rows = _field(data, "tables", list, where)
         if len(rows) != model.n:
             raise SwarmError(f"policy file {where}: 'tables' holds {len(rows)} tables, not one for each of {model.n}")
-        tables = np.stack([_matrix(t, s, m * len(scales), "tables", where) for t in rows])
+        tables = np.stack([_matrix(t, s, columns(model.library, model.learning), "tables", where) for t in rows])
         policy = VotedPolicy(tables, store, model.library, scales)
     return PolicyFile(name, table, policy, seed, episodes, schedule), model
 
