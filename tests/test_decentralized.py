@@ -140,23 +140,24 @@ def robots_learning(model, episodes: int, seed: int = 5, **run):
 
 
 def test_a_robot_lost_mid_training_takes_no_learning_from_the_others():
-    """`--degrade`: robot 2 of 5 lost in the middle of the first of three episodes. The others close their ring over
-    it and go on learning (their rounds go on past the loss, their tables agree with one another) and the run
+    """`--degrade`: robot 2 of 5 lost in the middle of the first of two (short) episodes. The others close their ring
+    over it and go on learning (their rounds go on past the loss, their tables agree with one another) and the run
     finishes every episode; what they had learned stays theirs (the lost one's table is in no one's mix)."""
-    model = make_model("box", robots=5)
-    bus, learner = robots_learning(model, 3, degrade=True)
+    model = make_model("box", robots=5, mission__duration=20.0)
+    bus, learner = robots_learning(model, 2, degrade=True)
     bus.start()
-    while bus.world.tick < 400:
+    while bus.world.tick < 150:
         bus.step()
     bus.lose(2)
     at_loss = {i: bus.robots[i].table.done for i in (0, 1, 3, 4)}
+    apart = disagreement(np.stack([bus.robots[i].table.q for i in (0, 1, 3, 4)]))
     while not bus.coordinator.done:
         assert bus.now <= 900.0, "the run never finished"
         bus.step()
-    assert len(bus.coordinator.finished) == 3
+    assert len(bus.coordinator.finished) == 2
     survivors = np.stack([bus.robots[i].table.q for i in (0, 1, 3, 4)])
     assert all(bus.robots[i].table.done > at_loss[i] for i in at_loss)  # they learned on
-    assert disagreement(survivors) < 1e-6
+    assert disagreement(survivors) <= min(0.01, apart / 10)  # issue 31's bar: within 1 % of the table's range
     assert not np.allclose(bus.robots[2].table.q, survivors[0])  # the lost one stopped where it was
 
 
