@@ -206,10 +206,12 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
     argv = [*SWARM, "up", "--namespace", ns, "--mission", "convoy", "--policy", str(policies["convoy"]), "--json"]
     with Children() as children:
         proc = children.start([*argv, "--listen", endpoint], new_session=group)
-        # Running in real time, some ticks into the episode (the launcher's handlers are in place before any child).
+        # Running in real time, some ticks into the episode (the launcher's handlers are in place before any child) —
+        # as the coordinator has taken them, not only as the world put them: on a busy machine the coordinator's
+        # queue may still hold the episode's first ticks, and an episode it has seen nothing of is no partial one.
         with ZenohOptions("client", (endpoint,)).open(wait=120) as session:
             watch = SwarmWatch(session, Keys(ns))
-            watch.wait_for(lambda w: len(w.envs) > 0 and w.envs[-1][1]["step"] >= 10, 120)
+            watch.wait_for_status(lambda status: status["tick"] > 10, 120)
             watch.close()
         if group:
             os.killpg(proc.pid, signals.SIGINT)
