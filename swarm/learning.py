@@ -149,6 +149,13 @@ def qd_update(
     return mixed
 
 
+def table_of(rows: list[list[float]], shape: tuple[int, ...]) -> np.ndarray | None:
+    """A table a message carries, as an array, if it has ``shape`` (states × columns); None if not."""
+    if len(rows) != shape[0] or any(len(row) != shape[1] for row in rows):
+        return None
+    return np.asarray(rows, dtype=float)
+
+
 def proposal(q_row: np.ndarray) -> int:
     """A robot's proposal: the best column of its Q row, ties to the lowest (every robot breaks them alike)."""
     return int(np.argmax(q_row))

@@ -34,7 +34,7 @@ import numpy as np
 from swarm import health, wire
 from swarm.coordination import Coordinator, network_energy
 from swarm.graphs import MIN_TEAM
-from swarm.learning import schedules, vote
+from swarm.learning import schedules, table_of, vote
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force, override_mode
 from swarm.model import Model
 from swarm.nodes.effects import Ask, Effect, Put, Save
@@ -279,8 +279,8 @@ class CoordinatorNode:
             return
         learner, i = learning.learner, msg["robot"]
         if kind == "table":
-            q = np.asarray(msg["q"], dtype=float) if all(len(row) == learner.q.shape[2] for row in msg["q"]) else None
-            if q is None or q.shape != learner.q.shape[1:]:
+            q = table_of(msg["q"], learner.q.shape[1:])
+            if q is None:
                 self.rejected.add("wrong shape")
                 return
             if self.table_round[i] <= msg["round"] <= self.round:

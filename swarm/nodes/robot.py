@@ -42,7 +42,7 @@ import numpy as np
 from swarm import wire
 from swarm.behaviors import TeamGraph
 from swarm.engine import learner_generator
-from swarm.learning import learning_ring, mixing_weights, proposal, qd_update
+from swarm.learning import learning_ring, mixing_weights, proposal, qd_update, table_of
 from swarm.mavlink import OVERRIDING_BRIDGE, describe, in_force
 from swarm.model import Model, TeamGraphs, aged, neighbours, robots_control, robots_speeds, team_graphs
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
@@ -97,8 +97,8 @@ class TableKeeper:
                 return
             if r < self.done:
                 return  # (honest, and no longer needed: rounds that asked only went by without it)
-            q = np.asarray(msg["q"], dtype=float) if all(len(row) == self.q.shape[1] for row in msg["q"]) else None
-            if q is None or q.shape != self.q.shape:
+            q = table_of(msg["q"], self.q.shape)
+            if q is None:
                 self.rejected.add("wrong shape")
                 return
             self.heard.setdefault(r, {}).setdefault(msg["robot"], q)
@@ -239,8 +239,7 @@ class RobotNode:
         """What the time alone decides: a real-time tick whose neighbours are late; a lockstep one stuck."""
         out: list[Effect] = []
         if self.table is not None and self.spec.degrade:  # a neighbour lost while its table was awaited: go on
-            live = [j for j in range(self.model.n) if self.tokens.up("agent", str(j))]
-            self.table.go_on(live, out)
+            self.table.go_on(self._live(), out)
         if not self.together and self.due(now, out):
             self.compute(now, out)
         if self._stuck(now) and self.running is not None and self.odom is not None:
@@ -282,8 +281,7 @@ class RobotNode:
             if self.table is None:
                 self.rejected.add("not learning decentralized")
                 return
-            live = [j for j in range(self.model.n) if not self.spec.degrade or self.tokens.up("agent", str(j))]
-            self.table.take(kind, msg, live, out)
+            self.table.take(kind, msg, self._live(), out)
         elif kind == "behavior":
             newest = max([self.running.epoch if self.running else -1, *self.pending])
             if newest >= 0 and msg["epoch"] > newest + self.window:
@@ -369,6 +367,10 @@ class RobotNode:
         if self.odom is not None and now >= self.odom_at + self.patience:
             self.waited_tick = self.odom["tick"]
         return False
+
+    def _live(self) -> list[int]:
+        """The robots up, as this robot sees them: every one, or in a degraded run those whose tokens are up."""
+        return [j for j in range(self.model.n) if not self._lost(j)]
 
     def _lost(self, j: int) -> bool:
         """Degraded run: whether neighbour ``j`` has lost its token (the tick does not wait for it)."""
