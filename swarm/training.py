@@ -9,7 +9,8 @@ its own schedule (both decay exponentially over the episodes).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -62,17 +63,55 @@ def _learn(
     on_episode: Callable[[EpisodeResult, float], None] | None,
 ) -> list[EpisodeResult]:
     """Run the training episodes into ``learner``; their results in episode order."""
+    [results] = learn_together(model, [(learner, seed)], episodes, actors, on_episode)
+    return results
+
+
+def learn_together(
+    model: Model,
+    learners: Sequence[tuple[Learner | DecentralizedLearner, int]],
+    episodes: int | None = None,
+    actors: int | None = None,
+    on_episode: Callable[[EpisodeResult, float], None] | None = None,
+) -> list[list[EpisodeResult]]:
+    """Train each ``(learner, seed)`` as :func:`train` would alone, all in one run of the engine: each learner's
+    episodes in slots of their own (``actors`` of them), which take its jobs in the order a run of its own would.
+    Teams share nothing but their learner, so each learns exactly what it would alone, to the last bit; the wider
+    batch only makes a step cheaper per episode. Each learner's results in episode order."""
     spec = model.learning
     episodes = spec.episodes if episodes is None else episodes
-    actors = spec.actors if actors is None else actors
+    slots = min(spec.actors if actors is None else actors, episodes)
     epsilons, alphas = schedules(spec, episodes)
-    jobs = [
-        Job(episode_seed(seed, TRAIN_STREAM, k), _scheduled(learner, float(epsilons[k]), float(alphas[k])), k)
-        for k in range(episodes)
+    # Learner r's episode k is job r·episodes + k: which learner a result is of, whichever slot ran it.
+    queues = [
+        iter(
+            [
+                Job(
+                    episode_seed(seed, TRAIN_STREAM, k),
+                    _scheduled(learner, float(epsilons[k]), float(alphas[k])),
+                    r * episodes + k,
+                )
+                for k in range(episodes)
+            ]
+        )
+        for r, (learner, seed) in enumerate(learners)
     ]
-    callback = None if on_episode is None else (lambda result: on_episode(result, float(epsilons[result.index])))
-    results = Engine(model, batch=min(actors, episodes)).run(jobs, on_result=callback)
-    return sorted(results, key=lambda r: r.index)
+
+    def own(result: EpisodeResult) -> EpisodeResult:
+        return replace(result, index=result.index % episodes)
+
+    callback = (
+        None if on_episode is None else (lambda result: on_episode(own(result), float(epsilons[own(result).index])))
+    )
+    finished: list[EpisodeResult] = []
+    for waiting in Engine(model, batch=slots * len(learners)).steps(
+        lambda b: next(queues[b // slots], None), finished, callback
+    ):
+        raise RuntimeError(f"teams {waiting} wait for a decision: a learner decides at once")
+    apart: list[list[EpisodeResult]] = [[] for _ in learners]
+    for result in sorted(finished, key=lambda r: r.index):
+        apart[result.index // episodes].append(own(result))
+    return apart
 
 
 def _scheduled(

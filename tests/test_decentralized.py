@@ -21,7 +21,7 @@ from swarm.learning import (
     vote,
     voted_choice,
 )
-from swarm.training import decentralized_learner, train, train_decentralized
+from swarm.training import decentralized_learner, learn_together, train_decentralized
 
 
 def test_the_ring_closes_over_a_lost_robot_and_a_robot_alone_has_no_neighbours():
@@ -203,11 +203,23 @@ def test_on_the_search_the_robots_own_tables_do_as_well_as_the_central_learner_o
     """Issue 31's claim, training seeds 0–4, 50 unseen episodes each, paired with the central learner trained on the
     same seed: success ≥ 95 % on every seed, the robots' tables at the end within 1 % of the table's range, and the
     pooled difference of returns within one standard error."""
+    from swarm.engine import learner_generator
+    from swarm.policies import Learner
+
     model = make_model("search")
+    seeds = range(5)
+    learners = [
+        (
+            Learner(model.library, model.mission, model.learning, learner_generator(seed)),
+            decentralized_learner(model, seed),
+        )
+        for seed in seeds
+    ]
+    # In one run of the engine: each learns what `train` and `train_decentralized` would (tests/test_engine.py).
+    learn_together(model, [(learner, seed) for seed, pair in zip(seeds, learners) for learner in pair])
     differences = []
-    for seed in range(5):
-        central, _ = train(model, seed=seed)
-        voted, _ = train_decentralized(model, seed=seed)
+    for seed, pair in zip(seeds, learners):
+        central, voted = (learner.trained() for learner in pair)
         central.name, voted.name = "central", "decentralized"
         results = evaluate(model, [central, voted], episodes=50, seed=seed)
         assert np.mean([r.reached for r in results["decentralized"]]) >= 0.95, f"seed {seed}"

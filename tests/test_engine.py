@@ -52,6 +52,28 @@ def test_training_is_deterministic_for_a_seed_and_actor_count():
     assert not np.array_equal(first.q, other.q)
 
 
+def test_learners_trained_together_learn_each_what_it_learns_alone():
+    """One engine run for three learners (two central, one decentralized; seeds apart) gives each the table, the
+    tuned parameters and the episodes' results it gets trained alone, to the last bit."""
+    from swarm.engine import learner_generator
+    from swarm.policies import Learner
+    from swarm.training import decentralized_learner, learn_together, train_decentralized
+
+    model = make_model("box", mission__duration=20.0)
+    central = [Learner(model.library, model.mission, model.learning, learner_generator(s)) for s in (9, 10)]
+    voted = decentralized_learner(model, 11)
+    together = learn_together(model, [(central[0], 9), (central[1], 10), (voted, 11)], episodes=20, actors=10)
+    alone = [train(model, episodes=20, seed=s, actors=10) for s in (9, 10)]
+    alone.append(train_decentralized(model, episodes=20, seed=11, actors=10))
+    for learner, results, (policy, expected) in zip([*central, voted], together, alone):
+        trained = learner.trained()
+        assert trained.q.tobytes() == policy.q.tobytes()
+        assert trained.store.theta.tobytes() == policy.store.theta.tobytes()
+        assert trained.store.phi.tobytes() == policy.store.phi.tobytes()
+        assert [(r.index, r.ret, r.steps) for r in results] == [(r.index, r.ret, r.steps) for r in expected]
+    assert not np.array_equal(central[0].trained().q, central[1].trained().q)
+
+
 @pytest.mark.parametrize("mission", ["convoy", "box"])
 def test_intervals_tile_the_episode_and_rewards_add_up(mission):
     model = make_model(mission)
