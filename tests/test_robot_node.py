@@ -116,6 +116,28 @@ def test_a_stuck_lockstep_tick_asks_the_silent_neighbours_again():
     assert n.tend(0.7) == []  # and not again at once
 
 
+def test_a_lockstep_tick_stalled_for_four_resends_is_logged_once_with_what_it_waits_for():
+    n = node()
+    n.receive("behavior", ring(), 0.0)
+    n.receive("odom", odom(0), 0.0)
+    assert not [e for e in n.tend(1.9) if isinstance(e, Log)]  # 4 × resend_after (0.5 s) not yet past
+    assert [e for e in n.tend(2.1) if isinstance(e, Log)] == [Log("robot 0: lockstep tick 0 waits for its parameters")]
+    n.receive("params", params(0), 2.2)
+    n.receive("state", state(1, 0), 2.2)
+    assert not [e for e in n.tend(5.0) if isinstance(e, Log)]  # once a tick
+    n.receive("odom", odom(1), 5.0)
+    n.receive("params", params(1), 5.0)
+    n.alive("world", "0", False)
+    said = [e for e in n.tend(7.1) if isinstance(e, Log)]
+    assert said == [Log("robot 0: lockstep tick 1 waits for the world to be up (its token is down)")]
+    n.alive("world", "0", True)
+    n.receive("odom", odom(2), 8.0)
+    n.receive("params", params(2), 8.0)
+    n.receive("state", state(1, 2), 8.0)
+    said = [e for e in n.tend(10.1) if isinstance(e, Log)]
+    assert said == [Log("robot 0: lockstep tick 2 waits for the states of robot(s) [4]")]
+
+
 def test_real_time_commands_without_late_neighbours_once_its_patience_runs_out():
     n = node("realtime")
     running(n, at=10.0)

@@ -52,6 +52,8 @@ from swarm.robot import from_poses
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
 
+STALL_SAID_AFTER = 4  # resend periods a lockstep tick waits before the robot logs what for
+
 
 class TableKeeper:
     """Robot ``i``'s own Q-table, when the robots learn (``--decentralized``; :mod:`swarm.learning`). It takes the
@@ -207,6 +209,7 @@ class RobotNode:
         self.latest_state: bytes | None = None  # and its payload, what it answers a query for its state with
         self.last_cmd: bytes | None = None
         self.asked_at = 0.0
+        self.said_stuck = -1  # the latest tick whose stall it logged
         self.asked_behavior_at = -float("inf")
         self.tokens = Liveliness()  # the world's, the coordinator's, the bridges' (and degrading, the robots')
         self.override: dict | None = None  # the operator's latest, from a bridge
@@ -242,6 +245,11 @@ class RobotNode:
             self.table.go_on(self._live(), out)
         if not self.together and self.due(now, out):
             self.compute(now, out)
+        odom = self.odom
+        if not self.realtime and odom is not None and self.said_stuck < odom["tick"] > self.done_tick:
+            if now - self.odom_at > STALL_SAID_AFTER * self.resend_after:
+                self.said_stuck = odom["tick"]  # once a tick: what an operator reads of a stalled run
+                out.append(Log(f"robot {self.i}: lockstep tick {odom['tick']} waits for {self._waiting_for()}"))
         if self._stuck(now) and self.running is not None and self.odom is not None:
             self.asked_at = now
             for j in self.running.needs.tolist():
@@ -460,6 +468,20 @@ class RobotNode:
         self.done_tick = k
         for old in [t for t in self.params if t < k]:
             del self.params[old]
+
+    def _waiting_for(self) -> str:
+        """What the latest odometry's tick still lacks, in words (:meth:`ready`'s conditions)."""
+        k = self.odom["tick"] if self.odom is not None else -1
+        down = [role for role in ("world", "coordinator") if not self.tokens.up(role, "0")]
+        if down:
+            return f"the {' and '.join(down)} to be up (its token is down)"
+        params = self.params.get(k)
+        if params is None:
+            return "its parameters"
+        if self.running is None or self.running.epoch != params["epoch"]:
+            return f"the behavior of epoch {params['epoch']}"
+        unheard = [j for j in self.running.needs.tolist() if j not in self.heard or self.heard[j][0] < k]
+        return f"the states of robot(s) {unheard}"
 
     def _stuck(self, now: float) -> bool:
         """Lockstep: waiting on neighbours' states for longer than a message should take."""
