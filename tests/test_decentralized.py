@@ -266,16 +266,20 @@ def test_swarm_up_learn_decentralized_is_the_engines_through_real_processes(tmp_
     from swarm import policy_file
 
     ns = namespace()
-    checkpoint = tmp_path / "learned.json"
+    checkpoint, short = tmp_path / "learned.json", tmp_path / "short.toml"
+    short.write_text("[mission]\nduration = 20.0\n")  # three intervals an episode: two rounds learned from in each
     run = ["--namespace", ns, "--mission", "box", "--robots", "4", "--clock", "lockstep", "--seed", "5"]
     with Children() as children:
         up = children.start(
-            swarm_up(*run, "--learn", "--decentralized", "--episodes", "2", "--checkpoint", str(checkpoint), "--json")
+            swarm_up(*run, "--learn", "--decentralized", "--episodes", "2", "--checkpoint", str(checkpoint))
+            + ["--config", str(short), "--json"]
         )
         out, err = up.communicate(timeout=300)
     assert up.returncode == 0, err
     assert leftovers(ns) == []
-    expected, results = train_decentralized(make_model("box", robots=4), episodes=2, seed=5, actors=1)
+    model = make_model("box", robots=4, mission__duration=20.0)
+    expected, results = train_decentralized(model, episodes=2, seed=5, actors=1)
+    assert [len(r.intervals) for r in results] == [3, 3]
     assert last_json(out)["returns"] == [r.ret for r in results]
     kept, _ = policy_file.load(checkpoint, "box")
     assert kept.policy.q.tobytes() == expected.q.tobytes() and kept.episodes == 2
@@ -298,14 +302,15 @@ def test_a_robot_process_killed_mid_training_with_degrade_takes_no_learning_from
 
     ns, port = namespace(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    checkpoint = tmp_path / "learned.json"
+    checkpoint, short = tmp_path / "learned.json", tmp_path / "short.toml"
+    short.write_text("[mission]\nduration = 30.0\n")  # (the second episode, 3458 steps at 120 s, cut to 909)
     run = ["--namespace", ns, "--mission", "box", "--clock", "lockstep", "--seed", "5", "--listen", endpoint]
     with Children() as children:
         up = children.start(
             swarm_up(
                 *run, "--learn", "--decentralized", "--degrade", "--episodes", "3", "--checkpoint", str(checkpoint)
             )
-            + ["--json"]
+            + ["--config", str(short), "--json"]
         )
         with ZenohOptions("client", (endpoint,)).open(wait=30) as session:
             mid = threading.Event()
