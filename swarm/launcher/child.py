@@ -1,9 +1,10 @@
-"""How ``swarm up`` starts its world and its robot processes: ``python -P -m swarm.launcher.child ROLE OPTIONS``.
+"""How ``swarm up`` starts its coordinator, its world and its robot processes: ``python -P -m
+swarm.launcher.child ROLE OPTIONS``.
 
-Not the ``swarm`` command: a child imports only what its role needs (no command line library, no training, no
-terminal), so it joins in a fraction of the CPU. OPTIONS are the ``swarm world`` and ``swarm agent`` options the
-launcher passes (:func:`child_argv`; the launcher has checked them), so a process list reads the same; errors
-are the command's: one line, ``swarm: error: …``, and exit 2.
+Not the ``swarm`` command: a child imports only what its role needs (no parsing of the command line's options, no
+terminal), so it joins in a fraction of the CPU. OPTIONS are the ``swarm coordinator``, ``swarm world`` and
+``swarm agent`` options the launcher passes (:func:`child_argv`; the launcher has checked them), so a process list
+reads the same; errors are the command's: one line, ``swarm: error: …``, and exit 2.
 """
 
 from __future__ import annotations
@@ -15,13 +16,23 @@ from pathlib import Path
 from swarm.errors import SwarmError
 from swarm.net.session import ZenohOptions
 
-ROLES = ("world", "agent")
+ROLES = ("coordinator", "world", "agent")
 
 
-def child_argv(role: str, options: ZenohOptions, wait: float, ids: list[int] | None, mission: Path | None) -> list[str]:
-    """The command line of a child of role ``role`` (``world``, or ``agent`` for robots ``ids``)."""
+def child_argv(
+    role: str,
+    options: ZenohOptions,
+    wait: float,
+    ids: list[int] | None = None,
+    mission: Path | None = None,
+    run: tuple[Path, Path] | None = None,
+) -> list[str]:
+    """The command line of a child of role ``role``: ``world``; ``agent`` for robots ``ids``; ``coordinator`` with
+    ``run``, its plan's file and where it leaves its summary (``swarm coordinator --run --summary``)."""
     argv = [sys.executable, "-P", "-m", "swarm.launcher.child", role, "--mode", options.mode]
     argv += ["--namespace", options.namespace, "--wait", repr(wait)]
+    if run is not None:
+        argv += ["--run", str(run[0]), "--summary", str(run[1])]
     for endpoint in options.connect:
         argv += ["--connect", endpoint]
     for endpoint in options.listen:
@@ -54,6 +65,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--zenoh-config", type=Path, default=None)
     parser.add_argument("--mission", default=None)
     parser.add_argument("--ids", default=None)
+    parser.add_argument("--run", type=Path, default=None)
+    parser.add_argument("--summary", type=Path, default=None)
     return parser
 
 
@@ -76,7 +89,15 @@ def main(argv: list[str]) -> None:
             from swarm.launcher.user_code import import_mission
 
             import_mission(given.mission)
-        if given.role == "world":
+        if given.role == "coordinator":
+            from swarm.commands.plan import CoordinatorPlan
+            from swarm.launcher.mains import serve_coordinator
+
+            if given.run is None:
+                raise SwarmError("a child of swarm up: the coordinator needs --run")
+            plan = CoordinatorPlan.read(given.run)
+            serve_coordinator(options, plan.spec, *plan.start(), given.summary)
+        elif given.role == "world":
             from swarm.launcher.mains import serve_world
 
             serve_world(options, given.wait)

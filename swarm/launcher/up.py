@@ -210,10 +210,6 @@ class Watch:
             got = self.box.get(0.0)
 
 
-def _child_argv(role: str, *args: str) -> list[str]:
-    return [sys.executable, "-P", "-m", "swarm", role, *args]
-
-
 def router_endpoints(listen: list[str], zenoh_config: Path | None) -> list[str]:
     """Where the swarm's router listens: ``--listen``, else the zenoh config's own listen endpoints, else a free
     port on loopback (nothing of the swarm is reachable from elsewhere unless the user asks)."""
@@ -277,22 +273,11 @@ def run_swarm(
     # team past plan.mesh robots: a mesh of N sessions is N²/2 links.
     member = plan.member_config or plan.zenoh_config
     clients = plan.member_config is not None or plan.robots > plan.mesh
-    common = ["--mode", "client" if clients else "peer", "--namespace", plan.namespace]
-    if plan.lease is not None:
-        common += ["--lease", str(plan.lease)]
-    for endpoint in connect:
-        common += ["--connect", endpoint]
-    if not clients:
-        for endpoint in dict.fromkeys(any_port(e) for e in plan.listen):
-            common += ["--listen", endpoint]
     own = plan.mission_file  # the world and the robots each load their own copy of a mission's file
 
-    def as_(role: str, argv: list[str]) -> list[str]:
-        """``argv`` with the zenoh config of ``role`` (its identity, under access control), if there is one."""
-        return argv if member is None else [*argv, "--zenoh-config", str(role_config(member, role))]
-
-    def joining(role: str, ids: list[int] | None = None) -> list[str]:
-        """A world's or a robot process's command line (:mod:`swarm.launcher.child`: light, not the CLI)."""
+    def joining(role: str, ids: list[int] | None = None, run: tuple[Path, Path] | None = None) -> list[str]:
+        """A coordinator's, world's or robot process's command line (:mod:`swarm.launcher.child`: light, not the
+        CLI)."""
         options = ZenohOptions(
             "client" if clients else "peer",
             tuple(connect),
@@ -302,7 +287,7 @@ def run_swarm(
             plan.namespace,
             plan.lease,
         )
-        return child_argv(role, options, CHILD_WAIT, ids, own)
+        return child_argv(role, options, CHILD_WAIT, ids, None if role == "coordinator" else own, run)
 
     def light(robots: int) -> bool:
         """Whether a process that computes for ``robots`` of the team runs the laws interpreted (as it would decide
@@ -316,7 +301,7 @@ def run_swarm(
     children = [
         Child(
             "coordinator",
-            _child_argv("coordinator", "--run", str(plan.run), "--summary", str(summary), *as_("coordinator", common)),
+            joining("coordinator", run=(plan.run, summary)),
             logs / "coordinator.log",
             interpreted=light(plan.robots),
         ),
