@@ -320,17 +320,13 @@ def placements(behavior: Behavior, x: np.ndarray, theta: float, phi: complex) ->
 
 def least_travel(x: np.ndarray, goals: np.ndarray) -> tuple[float, np.ndarray]:
     """The robots at ``x`` given to the slots at ``goals`` with the least total squared distance (the Hungarian
-    method): that total, and the robot of each slot."""
-    # Imported here, not with the module: scipy.optimize costs 0.6 s and megabytes to import, and only the
-    # process that starts behaviors (the coordinator, the engine) ever needs it — never a robot's. The coordinator
-    # process loads it before it joins (swarm.launcher.mains), so that no callback of its waits on the import.
-    from scipy.optimize import linear_sum_assignment
-
+    method, :func:`swarm.kernels.least_assignment`): that total, and the robot of each slot."""
     cost = np.abs(x[:, None] - goals[None, :]) ** 2
-    robots, slots = linear_sum_assignment(cost)
-    order = np.empty(x.size, dtype=int)
-    order[slots] = robots
-    return float(cost[robots, slots].sum()), order
+    order = kernels.least_assignment(np.ascontiguousarray(cost))
+    robots = np.arange(x.size)
+    slot = np.empty_like(order)
+    slot[order] = robots
+    return float(cost[robots, slot].sum()), order  # (summed robot by robot)
 
 
 def unit(z: complex) -> complex:

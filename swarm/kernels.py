@@ -604,10 +604,51 @@ def accrue_rewards(
         ret[b] += earned
 
 
+@law(cache=True)
+def least_assignment(cost: np.ndarray) -> np.ndarray:
+    """The assignment of ``n`` robots (rows) to ``n`` slots (columns) of least total ``cost`` (the Hungarian method,
+    as shortest augmenting paths with potentials): the robot of each slot. Only sums, differences and comparisons
+    of the costs, so compiled and interpreted agree to the bit; of several least assignments, the one the first
+    least column found at each step leads to."""
+    n = cost.shape[0]
+    u, v = np.zeros(n + 1), np.zeros(n + 1)  # the rows' and the columns' potentials (index 0: the free start)
+    owner = np.zeros(n + 1, dtype=np.int64)  # the row (1-based) holding each column; 0: none yet
+    way = np.zeros(n + 1, dtype=np.int64)  # the column before each on the path found
+    for row in range(1, n + 1):
+        owner[0] = row
+        column = 0
+        least = np.full(n + 1, np.inf)
+        used = np.zeros(n + 1, dtype=np.bool_)
+        while True:  # grow the tree of tight edges from the new row until it reaches a free column
+            used[column] = True
+            here, delta, step_to = owner[column], np.inf, 0
+            for j in range(1, n + 1):
+                if not used[j]:
+                    reduced = cost[here - 1, j - 1] - u[here] - v[j]
+                    if reduced < least[j]:
+                        least[j], way[j] = reduced, column
+                    if least[j] < delta:
+                        delta, step_to = least[j], j
+            for j in range(n + 1):
+                if used[j]:
+                    u[owner[j]] += delta
+                    v[j] -= delta
+                else:
+                    least[j] -= delta
+            column = step_to
+            if owner[column] == 0:
+                break
+        while column != 0:  # the augmenting path, back to the start: each column to the row before it
+            before = way[column]
+            owner[column] = owner[before]
+            column = before
+    return owner[1:] - 1
+
+
 ROLES = {
     "robot": ("team_law", "unicycle_speeds"),
     "world": ("move_bodies",),
-    "coordinator": ("tuning_steps", "intervals_due", "accrue_rewards"),
+    "coordinator": ("tuning_steps", "intervals_due", "accrue_rewards", "least_assignment"),
 }
 
 
@@ -635,6 +676,7 @@ def _samples() -> dict[str, tuple]:
         + (np.zeros((3, teams), dtype=complex), np.ones((3, teams)), np.ones((5, 1)), np.ones(4), 0.1),
         "intervals_due": (np.ones(teams), behavior, ~live, behavior, np.ones(teams), behavior, 1, ~live),
         "accrue_rewards": (np.ones(teams), 0.1, live, np.zeros(teams), np.zeros(teams)),
+        "least_assignment": (np.ones((robots, robots)),),
     }
 
 

@@ -59,6 +59,10 @@ def outputs() -> list[np.ndarray]:
             interval_reward, ret = rng.normal(size=teams), rng.normal(size=teams)
             kernels.accrue_rewards(rng.normal(size=teams), model.dt, live, interval_reward, ret)
             out += [interval_reward, ret]
+            # Which robot takes which slot (the Hungarian method), on the team's squared distances to the slots of
+            # another shape: some nearly tied.
+            slots = x[0] * np.exp(1j * rng.uniform(-np.pi, np.pi)) + rng.normal(scale=0.01, size=n)
+            out.append(kernels.least_assignment(np.ascontiguousarray(np.abs(x[0][:, None] - slots[None, :]) ** 2)))
     return out
 
 
@@ -105,12 +109,27 @@ def test_the_interpreted_laws_are_the_compiled_ones_bit_for_bit():
     assert not differ, f"{len(differ)} of {len(here)} outputs differ, the first at {differ[0]}"
     # The cases reach every branch: pairs within the binding distance, bodies stopped at contact and at a wall.
     # And intervals that converge and that end otherwise.
-    per_case = 21
+    per_case = 22
     assert any(a[0] < kernels_binding2() for a in here[4::per_case])
     assert any(a.sum() > 0 for a in here[11::per_case]) and any(a.sum() > 0 for a in here[12::per_case])
     assert any(a.any() for a in here[17::per_case]) and any(
         (d & ~c).any() for d, c in zip(here[16::per_case], here[17::per_case])
     )
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 7])
+def test_the_least_assignment_is_the_least_of_every_assignment(n):
+    """The Hungarian method against every one of the n! assignments, on random costs, ties and all."""
+    from itertools import permutations
+
+    rng = np.random.default_rng(n)
+    every = np.array(list(permutations(range(n))))  # every[k][slot] = robot
+    for case in range(40):
+        cost = rng.uniform(0.0, 1.0, (n, n)) if case % 2 else rng.integers(0, 3, (n, n)).astype(float)  # ties
+        order = kernels.least_assignment(cost)
+        assert sorted(order.tolist()) == list(range(n))
+        totals = cost[every, np.arange(n)].sum(axis=1)
+        assert cost[order, np.arange(n)].sum() == pytest.approx(totals.min(), abs=1e-12)
 
 
 def kernels_binding2() -> float:

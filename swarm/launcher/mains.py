@@ -97,17 +97,13 @@ def serve_coordinator(
 ) -> list[EpisodeSummary]:
     """The coordinator's main. A learner holds its checkpoint's lock the whole run (one learner per
     file); ``summary``: where to leave the run's outcome for the launcher, however the run ends."""
-    # Loaded before the process joins, not where swarm.behaviors first assigns slots: that is inside the first
-    # behavior's start, on zenoh's thread, and the import's 0.7 s of CPU (seconds on a busy machine) held every
-    # other callback back — a robot killed then was seen gone 0.9-2.8 s late, not 0.05 s (3 CPU hogs, 2 runs of 4).
-    # Here, not with the module: only the coordinator's process needs it.
-    import scipy.optimize  # noqa: F401
-
     from swarm import kernels, policy_file
     from swarm.coordinator import CoordinatorProcess
 
     n = spec.model().n
-    kernels.prepare("coordinator", n, n, laws_limit(spec))  # (likewise: not numba's start inside the first tick)
+    # Before it joins, not at the first tick or the first formation's slots, on zenoh's thread: numba's start (or a
+    # heavy import) there held every other callback back — a robot killed then was seen gone 0.9-2.8 s late.
+    kernels.prepare("coordinator", n, n, laws_limit(spec))
 
     stop = threading.Event()
     supervise(stop)
