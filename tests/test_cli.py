@@ -277,7 +277,8 @@ def test_a_coordinator_plan_round_trips_and_a_bad_one_is_a_one_line_error(traine
     """`swarm up` checks the run once and hands it to its coordinator as a plan file (`--run`): the plan read
     back is the one written; a plan with other run options, or a broken plan file, is refused before any
     session, naming the problem."""
-    from swarm.commands.plan import CoordinatorPlan, RunOptions, coordinator_setup
+    from swarm.commands.plan import RunOptions, coordinator_setup
+    from swarm.launcher.run_plan import CoordinatorPlan
 
     plan = coordinator_setup(RunOptions(policy=trained, episodes=3, clock="lockstep", seed=4))
     plan.write(tmp_path / "run.json")

@@ -3,13 +3,11 @@ coordinator`` or ``swarm up``, before any session or process."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Optional
 
-import numpy as np
 import typer
 
 from swarm import config, policy_file
@@ -28,103 +26,12 @@ from swarm.commands.common import (
     policy_or_model,
 )
 from swarm.errors import SwarmError
-from swarm.model import Model
+from swarm.launcher.run_plan import CoordinatorPlan
 from swarm.policy_file import PolicyFile
 from swarm.run import RunSpec
 
 if TYPE_CHECKING:
-    from swarm.nodes.coordinator import Learning
-    from swarm.policies import Policy
-
-
-@dataclass(frozen=True)
-class Checkpointer:
-    """Writes a learner's policy to ``path`` after each episode (the run's seed and schedule with it)."""
-
-    path: Path
-    model: Model
-    seed: int
-    schedule: int
-
-    def __call__(self, learner, episodes: int) -> None:
-        policy = PolicyFile(
-            self.model.mission.name, self.model.table, learner.trained(), self.seed, episodes, self.schedule
-        )
-        policy_file.save(self.path, policy, self.model)
-
-
-@dataclass(frozen=True)
-class CoordinatorPlan:
-    """What a coordinator serves, checked: the run, and where its policy (``policy``) or learner (``checkpoint``,
-    which it writes after each episode; ``resume``: and reads first) comes from. ``swarm up`` checks it once and
-    hands it to its coordinator as a file (``swarm coordinator --run FILE``): the options are not rebuilt."""
-
-    spec: RunSpec
-    policy: Path | None = None  # the policy file to run, or to start learning from
-    checkpoint: Path | None = None  # --learn: where the learner checkpoints
-    resume: bool = False  # --learn --resume: the learner is the checkpoint's, from its next episode
-
-    def start(self) -> tuple[Policy | None, Learning | None]:
-        """The policy to run, or the learner (with its schedule and checkpoints)."""
-        from swarm.engine import learner_generator
-        from swarm.nodes.coordinator import Learning
-        from swarm.policies import Learner, RobotsLearner
-
-        model = self.spec.model()
-        if self.checkpoint is None:
-            assert self.policy is not None, "a plan runs a policy or learns"
-            return policy_file.load(self.policy)[0].policy, None
-        if self.resume:
-            loaded, _ = policy_file.load(self.checkpoint)
-            learner = Learner(model.library, model.mission, model.learning, np.random.default_rng(0))  # restored next
-            restore(learner, loaded)
-            return None, Learning(
-                learner, loaded.schedule, Checkpointer(self.checkpoint, model, loaded.seed, loaded.schedule)
-            )
-        schedule = self.spec.episodes or model.learning.episodes
-        if self.spec.decentralized:  # the robots learn, each its own table: the coordinator holds none
-            robots = RobotsLearner(model.library, model.mission, model.learning, learner_generator(self.spec.seed))
-            return None, Learning(robots, schedule, Checkpointer(self.checkpoint, model, self.spec.seed, schedule))
-        learner = Learner(model.library, model.mission, model.learning, learner_generator(self.spec.seed))
-        if self.policy is not None:  # continue from what the file learned
-            restore(learner, policy_file.load(self.policy)[0])
-        return None, Learning(learner, schedule, Checkpointer(self.checkpoint, model, self.spec.seed, schedule))
-
-    def write(self, path: Path) -> None:
-        """The plan as a file for ``swarm coordinator --run``."""
-        mission = config.mission_file(self.spec.table["mission"]["kind"])
-        policy_file.write_atomic(
-            path,
-            json.dumps(
-                {
-                    "run": self.spec.encode().hex(),
-                    "mission_file": None if mission is None else str(mission),  # the launcher's own, given it
-                    "policy": None if self.policy is None else str(self.policy.resolve()),
-                    "checkpoint": None if self.checkpoint is None else str(self.checkpoint.resolve()),
-                    "resume": self.resume,
-                }
-            )
-            + "\n",
-        )
-
-    @classmethod
-    def read(cls, path: Path) -> CoordinatorPlan:
-        """The plan in a file :meth:`write` wrote; raises :class:`SwarmError` naming what is wrong."""
-        try:
-            raw = json.loads(path.read_text())
-            if raw.get("mission_file"):  # a local file the launcher was given, as if on this command line
-                config.use_mission(raw["mission_file"])
-            spec = RunSpec.decode(bytes.fromhex(raw["run"]))
-            policy, checkpoint, resume = raw["policy"], raw["checkpoint"], raw["resume"]
-        except OSError as exc:
-            raise SwarmError(f"--run {path}: {exc.strerror}") from None
-        except (ValueError, KeyError, TypeError) as exc:
-            raise SwarmError(f"--run {path}: not a run plan ({exc})") from None
-        if (policy is None and checkpoint is None) or not isinstance(resume, bool):
-            raise SwarmError(f"--run {path}: names neither a policy nor a checkpoint")
-        return cls(
-            spec, None if policy is None else Path(policy), None if checkpoint is None else Path(checkpoint), resume
-        )
+    pass
 
 
 @dataclass(frozen=True)
@@ -259,12 +166,6 @@ def central_only(loaded: PolicyFile | None, path: Path | None) -> None:
 
 def checkpoint_path(checkpoint: Path | None, mission: str) -> Path:
     return Path(f"{mission}.learned.json") if checkpoint is None else checkpoint
-
-
-def restore(learner, loaded: PolicyFile) -> None:
-    """A learner's state (its Q-table and parameter store) as a policy file holds it."""
-    learner.q[:] = loaded.policy.q
-    learner.store.theta[:], learner.store.phi[:] = loaded.policy.store.theta, loaded.policy.store.phi
 
 
 def resume_setup(run: RunOptions) -> CoordinatorPlan:

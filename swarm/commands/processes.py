@@ -9,8 +9,9 @@ from typing import Any, Optional
 import typer
 
 from swarm.commands.common import OwnMissionOpt, WaitOpt, check_count, check_output, zenoh_options
-from swarm.commands.plan import CoordinatorPlan, RunOptions, coordinator_setup, run_options
+from swarm.commands.plan import RunOptions, coordinator_setup, run_options
 from swarm.errors import SwarmError
+from swarm.launcher.run_plan import CoordinatorPlan
 from swarm.wire import number
 
 

@@ -90,8 +90,8 @@ def main(argv: list[str]) -> None:
 
             import_mission(given.mission)
         if given.role == "coordinator":
-            from swarm.commands.plan import CoordinatorPlan
             from swarm.launcher.mains import serve_coordinator
+            from swarm.launcher.run_plan import CoordinatorPlan
 
             if given.run is None:
                 raise SwarmError("a child of swarm up: the coordinator needs --run")

@@ -83,7 +83,7 @@ class UpPlan:
     remote."""
 
     robots: int
-    run: Path  # the coordinator's plan (swarm.commands.plan.CoordinatorPlan.write)
+    run: Path  # the coordinator's plan (swarm.launcher.run_plan.CoordinatorPlan.write)
     listen: list[str]  # the router's endpoints (see open_router)
     namespace: str
     remote: set[int] = field(default_factory=set)
