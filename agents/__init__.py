@@ -33,7 +33,7 @@ import zenoh
 
 from swarm.net.impair import Impairment
 from swarm.net.process import Participant, log
-from swarm.net.session import Batches, Received
+from swarm.net.session import Batches, Heard, Received
 from swarm.nodes.effects import Ask, Carrier, Effect, Follow, Log, Put, Unfollow, carry
 from swarm.nodes.robot import RobotNode, burst_end
 from swarm.run import RunSpec
@@ -58,7 +58,7 @@ class Robots:
         self.made: dict[int, dict] = {}  # the newest state each robot has made since the last went out
         self.states = Batches(participant.out, keys, "state")
         self.commands = Batches(participant.out, keys, "cmd")
-        self.hearing: dict[str, zenoh.Subscriber] = {}  # the states' key expressions it subscribes to
+        self.hearing: dict[str, Heard] = {}  # the states' key expressions it subscribes to
         self.team = self.nodes[ids[0]].model.n
         # A degraded run also watches the other robots: it does not wait for lost neighbours.
         roles = ("world", "coordinator", "bridge", *(("agent",) if spec.degrade else ()))

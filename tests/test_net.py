@@ -322,3 +322,53 @@ def test_a_token_back_that_only_the_router_passes_on_is_seen_through_the_witness
                 time.sleep(0.05)  # how often to look
             token.undeclare()
             until(lambda: not witnessed.up("agent", "0"), 20 * every, "the true drop seen")
+
+
+def test_a_peer_reachable_only_through_the_router_is_heard_and_answered_through_it(endpoint, tmp_path):
+    """The split of the test above, with messages: a coordinator stopped past the lease in real time came back
+    hearing the world's environment never again — its witness saw the world's token, but the router, believing the
+    pair linked, passed on no more of its messages than of its token — and the world ran both episodes to their end
+    without it. Once the witness has seen a token its own look misses, twice running, the process hears and puts
+    through the witness's session too: here the peer's puts reach the watcher's mailbox, and the watcher's reach
+    the peer, which neither did before."""
+    from conftest import until
+    from swarm.net.session import Mailbox, Outbox, Presence
+
+    every, keys = 0.3, Keys("t28b")
+    alone = tmp_path / "alone.json5"
+    alone.write_text("{scouting: {gossip: {enabled: false}}, routing: {router: {peers_failover_brokering: false}}}")
+    direct = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = ZenohOptions("router", listen=(endpoint,), config_file=alone)
+    watching = ZenohOptions("peer", connect=(endpoint,), listen=(direct,), config_file=alone)
+    params = [wire.encode("params", tick=k, epoch=0, theta=0.4, phi=[0.0, 0.0]) for k in range(40)]
+    with router.open(), watching.open() as watcher:
+        box, out = Mailbox(wire.Context(5)), Outbox(watcher)
+        box.subscribe(watcher, keys.params, "params")
+        heard_back: list[bytes] = []
+        bypassed = threading.Event()
+
+        def bypass(session: zenoh.Session) -> None:  # what a process's presence does (Participant.bypass)
+            box.bypass(session)
+            out.bypass(session)
+            bypassed.set()
+
+        presence = Presence(watcher, keys, roles=("agent",), recheck=every, witness=watching.witness(), on_split=bypass)
+        with ZenohOptions("peer", connect=(direct,), config_file=alone).open() as first:
+            token = first.liveliness().declare_token(keys.alive("agent", 0))
+            until(lambda: presence.up("agent", "0"), 10, "the token heard")
+            token.undeclare()
+        until(lambda: not presence.up("agent", "0"), 10, "the drop heard")
+        with ZenohOptions("peer", connect=(endpoint,), config_file=alone).open() as back:  # linked to the router
+            sub = back.declare_subscriber(keys.status, lambda s: heard_back.append(s.payload.to_bytes()))
+            token = back.liveliness().declare_token(keys.alive("agent", 0))
+            back.put(keys.params, params[0])
+            out.put(keys.status, b"before")
+            assert box.get(1.0) is None and heard_back == []  # the split: neither way
+            until(bypassed.is_set, 20 * every, "the bypass")
+            assert presence.up("agent", "0")
+            until(lambda: back.put(keys.params, params[1]) or box.get(0.2) is not None, 10, "a put heard through it")
+            out.put(keys.status, b"after")
+            until(lambda: b"after" in heard_back, 10, "a put answered through it")
+            assert b"before" not in heard_back
+            sub.undeclare()
+            token.undeclare()

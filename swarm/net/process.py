@@ -135,7 +135,14 @@ class Participant:
     def presence(self, roles: tuple[str, ...] = ()) -> Presence:
         """Watch the tokens of ``roles`` (or all): each change into the mailbox, in turn with the messages; a lost
         one looked at again through the witness, if the process has one (:class:`Presence`)."""
-        return Presence(self.session, self.keys, roles=roles, on_change=self.mailbox.alive, witness=self.witness)
+        alive, witness = self.mailbox.alive, self.witness
+        return Presence(self.session, self.keys, roles=roles, on_change=alive, witness=witness, on_split=self.bypass)
+
+    def bypass(self, session: zenoh.Session) -> None:
+        """Hear and put every message through ``session`` too (the witness's client session on the router): a peer
+        is reachable only that way (:class:`swarm.net.session.Presence`)."""
+        self.mailbox.bypass(session)
+        self.out.bypass(session)
 
     def announce(self) -> None:
         """Hold this participant's liveliness token (each of its ids'): it is up and subscribed."""

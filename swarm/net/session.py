@@ -341,6 +341,9 @@ class Mailbox:
         self._queue: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
         self._unread: deque[Received] = deque()  # a batch's messages not yet taken by get
         self._closed = False
+        self._heard: list[Heard] = []  # every subscription, to declare again on a bypass
+        self._heard_lock = threading.Lock()
+        self._bypass: zenoh.Session | None = None  # the router's way to peers the direct one lost (bypass)
 
     def serve(
         self,
@@ -385,7 +388,7 @@ class Mailbox:
             if handler is not None:
                 handler(got)
 
-    def subscribe(self, session: zenoh.Session, key: str, kind: str, remote: bool = False) -> zenoh.Subscriber:
+    def subscribe(self, session: zenoh.Session, key: str, kind: str, remote: bool = False) -> Heard:
         """Take the messages of ``kind`` on ``key`` (``remote``: only other sessions' puts, not this one's own)."""
         arrive, clock, sourced = self._arrive, time.monotonic, kind in SOURCED
         largest = max_payload(kind, self.context)
@@ -399,7 +402,24 @@ class Mailbox:
             arrive(kind, str(sample.key_expr), payload.to_bytes(), clock(), source)
 
         origin = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
-        return session.declare_subscriber(key, on_zenoh_thread(callback), allowed_origin=origin)
+        first = session.declare_subscriber(key, on_zenoh_thread(callback), allowed_origin=origin)
+        heard = Heard(self, key, callback, [first])
+        with self._heard_lock:
+            self._heard.append(heard)
+            if self._bypass is not None:
+                heard.also(self._bypass)
+        return heard
+
+    def bypass(self, session: zenoh.Session) -> None:
+        """Hear every key this mailbox hears through ``session`` too, from now on (a client session on the swarm's
+        router: :meth:`Presence` found a peer reachable only through it). A message that also comes the direct way
+        comes twice; the nodes take each tick's once."""
+        with self._heard_lock:
+            if self._bypass is not None:
+                return
+            self._bypass = session
+            for heard in self._heard:
+                heard.also(session)
 
     def subscribe_every(self, session: zenoh.Session, keys: Keys, kind: str) -> None:
         """Take every robot's messages of ``kind`` (``cmd``): each put alone, and each process's batches of them."""
@@ -518,6 +538,25 @@ def key_robots(key: str) -> tuple[int | None, ...]:
 MAX_PUBLISHERS = 4096  # publishers an outbox keeps declared (the oldest goes first)
 
 
+class Heard:
+    """One subscription of a mailbox: on its process's session, and on the bypass once there is one."""
+
+    def __init__(self, mailbox: Mailbox, key: str, callback: Callable, subs: list[zenoh.Subscriber]):
+        self._mailbox, self.key, self._callback, self._subs = mailbox, key, callback, subs
+
+    def also(self, session: zenoh.Session) -> None:
+        """Hear the key through ``session`` too (every origin: its puts come from the process's other session)."""
+        self._subs.append(session.declare_subscriber(self.key, on_zenoh_thread(self._callback)))
+
+    def undeclare(self) -> None:
+        with self._mailbox._heard_lock:
+            if self in self._mailbox._heard:
+                self._mailbox._heard.remove(self)
+            for sub in self._subs:
+                sub.undeclare()
+            self._subs.clear()
+
+
 class Outbox:
     """A session's publishers, one per key, declared on first use: reliable, blocking, unbatched."""
 
@@ -526,6 +565,11 @@ class Outbox:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._sent = 0  # sourced puts so far (their sequence numbers)
         self._keep = MAX_PUBLISHERS
+        self._bypass: zenoh.Session | None = None  # puts also go the router's way (Mailbox.bypass)
+
+    def bypass(self, session: zenoh.Session) -> None:
+        """Put every payload through ``session`` too, from now on (see :meth:`Mailbox.bypass`)."""
+        self._bypass = session
 
     def put(self, key: str, payload: bytes, sourced: bool = False) -> None:
         """Put ``payload`` on ``key``; ``sourced``: name this session as its source (for overrides and stops,
@@ -544,6 +588,12 @@ class Outbox:
             publisher.put(payload, source_info=zenoh.SourceInfo(publisher.id, self._sent))
         else:
             publisher.put(payload)
+        bypass = self._bypass
+        if bypass is not None and not sourced:  # (a sourced put names this session: it goes the direct way only)
+            try:
+                bypass.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            except zenoh.ZError:  # the bypass closed (the process leaving): the direct put stands
+                pass
 
 
 class Batches:
@@ -609,8 +659,10 @@ class Presence:
         on_change: Callable[[str, str, bool], None] | None = None,
         recheck: float = RECHECK,
         witness: ZenohOptions | None = None,
+        on_split: Callable[[zenoh.Session], None] | None = None,
     ):
         self._prefix = keys.alive("", "")[:-1]  # "<ns>/alive/"
+        self._on_split = on_split  # told once of the witness's session when a token is up only through it
         self._witness = witness  # where to open a second look, when a token is lost (see _recheck)
         self._witness_session: zenoh.Session | None = None
         self._every = recheck
@@ -660,6 +712,7 @@ class Presence:
         not pass the token on either: the world waited for ever on a robot whose commands it kept receiving through
         the router (issue 28; a liveliness get on the world's own session agreed with its view)."""
         odd: set[tuple[str, str, bool]] = set()
+        odd_split: set[tuple[str, str]] = set()
         while True:
             time.sleep(self._every)
             try:
@@ -671,17 +724,37 @@ class Presence:
             with self._lock:
                 believed = {token for token, up in self.view.tokens.items() if up}
                 lost = not all(self.view.tokens.values())
+            split: set[tuple[str, str]] = set()
             if lost or self._witness_session is not None:
                 # Once asked, always: a token the witness brought back is missing from the own look for good, and
                 # without the witness's word the next looks took it down again, and so on (a lockstep run paused
                 # at every other correction: four CPU hogs, the world stopped 5 s).
-                present |= self._witnessed()
+                witnessed = self._witnessed()
+                split = witnessed - present
+                present |= witnessed
+            self._split(split, odd_split)
+            odd_split = split
             now = {(*t, True) for t in present - believed} | {(*t, False) for t in believed - present}
             for role, ident, up in sorted(now & odd):
                 log_line = f"liveliness: {role} {ident} is {'up' if up else 'down'}, not as last heard: corrected"
                 print(log_line, file=sys.stderr, flush=True)
                 self._change(role, ident, up)
             odd = now
+
+    def _split(self, split: set[tuple[str, str]], before: set[tuple[str, str]]) -> None:
+        """Tokens only the witness has seen, two looks running: their holders' peer links to this process are gone
+        and not dialled again, and the router, believing the pair linked, passes their messages on no more than
+        their tokens (a coordinator stopped past the lease in real time then heard the world's environment never
+        again, while the world ran both episodes to their end). Tell ``on_split`` once: the process's messages go
+        the router's way too from then on."""
+        both = split & before
+        if not both or self._on_split is None or self._witness_session is None:
+            return
+        on_split, self._on_split = self._on_split, None
+        names = ", ".join(f"{role} {ident}" for role, ident in sorted(both))
+        line = f"zenoh: {names} reachable only through the router: messages now pass it too"
+        print(line, file=sys.stderr, flush=True)
+        on_split(self._witness_session)
 
     def _look(self, session: zenoh.Session) -> set[tuple[str, str]]:
         """The tokens up now (of the roles this view watches), as ``session`` is told of them."""
