@@ -14,6 +14,7 @@ late it was.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -48,20 +49,24 @@ def squeeze_policy(robots: int, where: Path) -> Path:
     return path
 
 
-def run_teams(where: Path, *args: str) -> dict[int, tuple[dict, list[dict]]]:
+def run_teams(where: Path, *args: str, hogs: int = 0) -> dict[int, tuple[dict, list[dict]]]:
     """One real-time episode (seed 7) of every team of :data:`GROUPS`, each group's teams at once; each one's
-    summary and ticks."""
+    summary and ticks. ``hogs``: CPU hogs spinning beside each group from its first tick to its end (a swarm's own
+    start beside them took most of the test's minute, and is not what it is about)."""
     out = {}
     for group in GROUPS:
-        out.update(_run_at_once(group, where, *args))
+        out.update(_run_at_once(group, where, hogs, *args))
     return out
 
 
-def _run_at_once(teams: tuple[int, ...], where: Path, *args: str) -> dict[int, tuple[dict, list[dict]]]:
+def _run_at_once(teams: tuple[int, ...], where: Path, hogs: int, *args: str) -> dict[int, tuple[dict, list[dict]]]:
+    from conftest import SwarmWatch, until
+    from swarm.net.session import Keys, ZenohOptions, free_tcp_port
+
     runs = {}
     with Children() as children:
         for robots in teams:
-            ns, record = namespace(), where / f"ticks{robots}.jsonl"
+            ns, record, endpoint = namespace(), where / f"ticks{robots}.jsonl", f"tcp/127.0.0.1:{free_tcp_port()}"
             argv = swarm_up(
                 "--namespace",
                 ns,
@@ -76,16 +81,35 @@ def _run_at_once(teams: tuple[int, ...], where: Path, *args: str) -> dict[int, t
                 str(record),
                 "--robots-per-process",
                 str(max(robots // 4, 1)),
+                "--listen",
+                endpoint,
                 *args,
             )
-            runs[robots] = (ns, record, children.start(argv))
-        done = {robots: proc.communicate(timeout=600) for robots, (_, _, proc) in runs.items()}
+            runs[robots] = (ns, record, children.start(argv), endpoint)
+        begun = {}
+        if hogs:  # from the first tick of the group's first team (the others start beside the hogs)
+            with contextlib.ExitStack() as stack:
+                sessions = [
+                    (ns, stack.enter_context(ZenohOptions("client", (endpoint,)).open(wait=120)))
+                    for ns, _, _, endpoint in runs.values()
+                ]
+                watches = dict(zip(runs, (SwarmWatch(session, Keys(ns)) for ns, session in sessions)))
+                until(lambda: any(w.envs for w in watches.values()), 180, "a team's first tick")
+                spinning = [children.start([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
+                for robots, watch in watches.items():
+                    begun[robots] = watch.envs[-1][1]["step"] + 1 if watch.envs else 0  # ticks gone before
+                    watch.close()
+        done = {robots: proc.communicate(timeout=600) for robots, (_, _, proc, _) in runs.items()}
+        if hogs:
+            assert all(h.poll() is None for h in spinning)  # the machine was busy to the end
     out = {}
-    for robots, (ns, record, proc) in runs.items():
+    for robots, (ns, record, proc, _) in runs.items():
         stdout, stderr = done[robots]
         assert proc.returncode == 0, stderr
         assert leftovers(ns) == []
         out[robots] = last_json(stdout), [json.loads(line) for line in record.read_text().splitlines()]
+        if hogs:  # busy for all of the episode but its first ticks
+            assert begun[robots] <= 0.1 * len(out[robots][1]), (robots, begun[robots])
     return out
 
 
@@ -121,18 +145,9 @@ def assert_driven_together(runs: dict[int, tuple[dict, list[dict]]]) -> None:
         assert pressed(runs[robots][1], robots) > 0.0, robots
 
 
-@pytest.fixture
-def hogs():
-    """:data:`HOGS` processes spinning for the test's whole duration."""
-    with Children() as children:
-        procs = [children.start([sys.executable, "-c", "while True: pass"]) for _ in range(HOGS)]
-        yield procs
-
-
-def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(hogs, tmp_path):
+def test_a_busy_machine_makes_ticks_late_but_never_robots_unsafe(tmp_path):
     """Teams of 5, 10 and 20 pressed together, all at once beside four CPU hogs: late ticks, and no breach."""
-    runs = run_teams(tmp_path)
-    assert all(h.poll() is None for h in hogs)  # the machine was busy the whole time
+    runs = run_teams(tmp_path, hogs=HOGS)
     for robots, (summary, ticks) in runs.items():
         assert_safe(robots, summary, ticks)
     assert_driven_together(runs)
