@@ -177,6 +177,9 @@ def test_every_panel_is_on_screen_and_no_line_is_wider_than_the_terminal(mission
         assert f"─ {title}" in shown, (title, shown)
     assert "health" in lines[0] or "late" in lines[0]
     assert "PAUSED" in shown and "OVERRIDE" in shown and "HOLD" in shown
+    legend = ["robot 0", "robots on one spot", model.mission.observed or "object"]  # whole, however many lines
+    legend += ["goal"] if model.mission.goal is not None else []
+    assert all(entry in shown for entry in legend), shown  # (at 80×24 it was cut: "◆ robots on one sp")
     grid = shown[shown.index("─ arena") : shown.index(" robot 0 ")]  # the arena's cells, above its legend
     if model.mission.goal is not None:
         assert "G" in grid  # the goal drawn (no robot on it here)

@@ -175,7 +175,8 @@ class View:
         if env is None:
             return Panel(Text("waiting for the world…"), title="arena")
         found = not mission.senses or bool(status and status["known"].get("found"))
-        cols, rows = sizes.arena_cols, sizes.arena_rows
+        legend = self._legend(found, sizes.arena_cols)
+        cols, rows = sizes.arena_cols, max(1, sizes.arena_rows - (len(legend) - 1))  # a narrow legend's lines
         arena = self.model.arena
         chars = [[" "] * cols for _ in range(rows)]
         styles: list[list[str]] = [[""] * cols for _ in range(rows)]
@@ -220,7 +221,10 @@ class View:
             for ch, style in zip(chars[r], styles[r]):
                 grid.append(ch, style=style or None)
             grid.append("\n")
-        grid.append_text(self._legend(found))
+        for k, line in enumerate(legend):
+            grid.append_text(line)
+            if k < len(legend) - 1:
+                grid.append("\n")
         t = env["step"] * dt
         if sizes.compact:
             title = f"arena  ep {env['episode']}  t {t:.1f} s"
@@ -230,16 +234,28 @@ class View:
                 title += f"  sensing {mission.sensing_radius:.2f} m"
         return Panel(grid, title=title, title_align="left")
 
-    def _legend(self, found: bool) -> Text:
+    def _legend(self, found: bool, width: int) -> list[Text]:
+        """What the arena's marks mean, on as many lines of ``width`` as it takes (none cut: at 80 columns it
+        is two)."""
         mission = self.model.mission
-        legend = Text(no_wrap=True, overflow="crop")
-        legend.append("→", style="bold cyan").append("0", style="cyan").append(" robot 0  ")
-        legend.append(TOGETHER, style="bold magenta").append(" robots on one spot  ")
-        legend.append(mission.marker if found else "?", style="bold red" if found else "bold yellow")
-        legend.append(f" {mission.observed or 'object'}" + ("" if found else " not found") + "  ")
+        entries = [
+            [("→", "bold cyan"), ("0", "cyan"), (" robot 0", None)],
+            [(TOGETHER, "bold magenta"), (" robots on one spot", None)],
+        ]
+        thing = f" {mission.observed or 'object'}" + ("" if found else " not found")
+        entries.append([(mission.marker if found else "?", "bold red" if found else "bold yellow"), (thing, None)])
         if mission.goal is not None:
-            legend.append("G", style="bold yellow").append(" goal")
-        return legend
+            entries.append([("G", "bold yellow"), (" goal", None)])
+        lines = [Text(no_wrap=True, overflow="crop")]
+        for entry in entries:
+            size = sum(len(part) for part, _ in entry)
+            if lines[-1].cell_len and lines[-1].cell_len + 2 + size > width:
+                lines.append(Text(no_wrap=True, overflow="crop"))
+            elif lines[-1].cell_len:
+                lines[-1].append("  ")
+            for part, style in entry:
+                lines[-1].append(part, style=style)
+        return lines
 
     # --- the robots -----------------------------------------------------------------------
 
