@@ -124,6 +124,7 @@ def test_a_recording_plays_back_in_the_live_view_at_its_speed(recording):
     [
         (["nowhere.mcap"], "no such file"),
         (["run.json"], "corrupt"),
+        (["ticks.jsonl"], "holds JSON lines (swarm up --record with a name not ending .mcap)"),
         (["run.mcap", "--speed", "0"], "--speed must be above 0"),
         (["run.mcap", "--foxglove", "8765:x"], "--foxglove"),
     ],
@@ -131,6 +132,7 @@ def test_a_recording_plays_back_in_the_live_view_at_its_speed(recording):
 def test_a_bad_replay_is_a_one_line_error(recording, args, message):
     record, _ = recording
     (record.parent / "run.json").write_text("{}")
+    (record.parent / "ticks.jsonl").write_text('{"tick": 0, "step": 0}\n{"tick": 1, "step": 1}\n')  # (--record FILE)
     assert_refused(swarm_here("replay", *args, cwd=record.parent), message)
 
 

@@ -76,7 +76,26 @@ def replay(
             messages = reader.iter_messages(log_time_order=True)
             return _play(messages, recorded, model, speed, address, tick, on_served)
         except (McapError, struct.error, EOFError) as exc:  # the reader's own, and what a short file raises
+            if _json_lines(path):
+                raise SwarmError(
+                    f"{path} holds JSON lines (swarm up --record with a name not ending .mcap): swarm replay plays "
+                    "MCAP recordings, which swarm up --record FILE.mcap makes"
+                ) from None
             raise SwarmError(f"recording {path} is corrupt (not MCAP: {exc})") from None
+
+
+def _json_lines(path: Path) -> bool:
+    """Whether ``path``'s first line is a tick's environment message as JSON (what ``swarm up --record FILE.jsonl``
+    writes)."""
+    import json
+
+    try:
+        with path.open("rb") as handle:
+            first = handle.readline(1 << 20)
+        line = json.loads(first)
+        return isinstance(line, dict) and "tick" in line and "step" in line
+    except (OSError, ValueError):
+        return False
 
 
 def _play(
