@@ -258,6 +258,24 @@ def test_the_summary_keeps_the_episode_a_stop_cut_short_marked_partial():
     )
 
 
+@pytest.mark.parametrize("width", [80, 95, 120])
+def test_the_evaluation_table_cuts_no_header_no_name_and_no_figure_at_any_width(width):
+    """Issue 32: at 80 columns `swarm eval`'s table cut its headers (`succ…`, `coll…`) and figures (`-116…`). Below
+    its natural width it has short headers and no side borders, as the end-of-run table; the longest policy name
+    and the widest figures fit at 80."""
+    from swarm.commands.offline import EVAL_COLUMNS, EVAL_COLUMNS_SHORT, EVAL_WIDE, _table
+
+    widest = dict(success_rate=1.0, mean_time_to_goal=119.9, mean_return=-9999.99, std_return=9999.99, collisions=9999)
+    names = ["trained", "random", "single:triangulation_coverage:tuned", "single:formation_with_leader:tuned"]
+    out = Console(file=io.StringIO(), width=width)
+    out.print(_table({"mission": "convoy", "episodes": 50, "policies": dict.fromkeys(names, widest)}, out.width))
+    shown = out.file.getvalue()
+    assert "…" not in shown and max(len(line) for line in shown.splitlines()) <= width, shown
+    for header in EVAL_COLUMNS_SHORT if width < EVAL_WIDE else EVAL_COLUMNS:
+        assert header in shown, (header, shown)
+    assert all(name in shown for name in names) and "-9999.99" in shown and "100 %" in shown
+
+
 @pytest.mark.parametrize("width", [80, 120, 200])
 def test_the_end_of_run_table_cuts_no_header_and_no_figure_at_any_width(width):
     """Issue 32: at 80 columns every header of the end-of-run table was cut (`episo…`, `colli…`, `p50/p…`). Below

@@ -130,11 +130,22 @@ def train(
         err.print(f"learning curve drawn to {plot_path}")
 
 
-def _table(rep: dict) -> Table:
-    table = Table(title=f"{rep['mission']}: {rep['episodes']} evaluation episodes on unseen seeds")
+EVAL_COLUMNS = ("mean J", "std J", "success", "to goal (s)", "collisions")
+EVAL_COLUMNS_SHORT = ("mean J", "std J", "success", "goal s", "coll.")
+EVAL_WIDE = 96  # columns the evaluation's table needs with its long headers and the longest policy names
+
+
+def _table(rep: dict, width: int) -> Table:
+    """Each policy's row of an evaluation, fitted to a terminal ``width`` wide
+    (:func:`swarm.launcher.view.fitted_table`)."""
+    from swarm.launcher.view import fitted_table
+
+    table, compact = fitted_table(
+        f"{rep['mission']}: {rep['episodes']} evaluation episodes on unseen seeds", width, EVAL_WIDE
+    )
     table.add_column("policy", no_wrap=True)
-    for column in ("mean J", "std J", "success", "to goal (s)", "collisions"):
-        table.add_column(column, justify="right")
+    for column in EVAL_COLUMNS_SHORT if compact else EVAL_COLUMNS:
+        table.add_column(column, justify="right", no_wrap=compact)
     for name, row in rep["policies"].items():
         success = "—" if row["success_rate"] is None else f"{100 * row['success_rate']:.0f} %"
         ttg = "—" if row["mean_time_to_goal"] is None else f"{row['mean_time_to_goal']:.1f}"
@@ -300,7 +311,7 @@ def evaluate_command(
         sys.stdout.write(json.dumps(rep) + "\n")
         return
     out = Console(width=None if sys.stdout.isatty() else 120)  # a pipe or a file gets the whole table
-    out.print(_table(rep))
+    out.print(_table(rep, out.width))
     if seeds is not None:
         out.print(_seeds_table(rep))
     if rep.get("rho") is not None:

@@ -103,6 +103,16 @@ SUMMARY_COLUMNS_SHORT = ("ep", "return", "goal s", "runs", "coll.", "cont.", "cl
 SUMMARY_WIDE = 112  # columns the end-of-run table needs with its long headers
 
 
+def fitted_table(title: str, width: int, natural: int) -> tuple[Table, bool]:
+    """A table for a terminal ``width`` wide, and whether it is compact: below the table's ``natural`` width (with
+    its long headers), short headers and no side borders, not headers and figures cut to "episo…" (an 80-column
+    terminal cut every one)."""
+    compact = width < natural
+    if compact:
+        return Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1, 0, 0), show_edge=False), True
+    return Table(title=title), False
+
+
 class Reporter:
     """Live view or log lines while the swarm runs; the summary after."""
 
@@ -189,14 +199,7 @@ class Reporter:
         count = len(outcome.episodes)
         cut = " and one cut short" if outcome.partial is not None else ""
         title = f"{self.model.mission.name}: {count} episode{'' if count == 1 else 's'}{cut} over Zenoh"
-        # Below the table's natural width (112 columns) short headers and no side borders, not headers cut to
-        # "episo…" (an 80-column terminal cut every one).
-        compact = self.out.width < SUMMARY_WIDE
-        table = (
-            Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1, 0, 0), show_edge=False)
-            if compact
-            else Table(title=title)
-        )
+        table, compact = fitted_table(title, self.out.width, SUMMARY_WIDE)
         for column in SUMMARY_COLUMNS_SHORT if compact else SUMMARY_COLUMNS:
             table.add_column(column, justify="right", no_wrap=compact)
         rows = [*outcome.episodes, *([] if outcome.partial is None else [outcome.partial])]
