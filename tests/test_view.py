@@ -331,3 +331,22 @@ def test_robots_on_one_spot_keep_their_ids_and_the_box_under_a_robot_stays_visib
     assert "robots on one spot" in text
     styles = console.export_html(inline_styles=True)
     assert "background-color: #870000" in styles  # dark_red: the box's cell, under robot 2
+
+
+@pytest.mark.parametrize("width", [80, 120])
+def test_a_progress_bar_cuts_nothing_its_note_below_it_on_a_narrow_terminal(width, monkeypatch):
+    """Issue 32: at 80 columns `swarm train`'s bar line was cut to `300…  105.6 ep/s … 0:0… 0:00:…`. Below
+    METER_WIDE columns the note has a line of its own."""
+    from swarm.commands import common
+
+    terminal = Console(file=io.StringIO(), width=width, force_terminal=True, color_system=None)
+    monkeypatch.setattr(common, "err", terminal)
+    note = " 105.6 ep/s  mean return    -5.54  ε 0.020"
+    with common.Meter("training convoy", 300, quiet=False) as meter:
+        for _ in range(300):
+            meter.step(note, False)
+    shown = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", terminal.file.getvalue()).replace("\r", "\n")
+    last = [line for line in shown.splitlines() if line.strip()][-2:]
+    assert "…" not in "".join(last) and "300/300" in "".join(last) and note.strip() in "".join(last), last
+    assert len(last[-1]) <= width
+    assert (width < common.METER_WIDE) == (note.strip() in last[-1] and "300/300" not in last[-1]), last

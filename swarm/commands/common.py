@@ -8,13 +8,22 @@ import inspect
 import tempfile
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.console import Console, RenderableType
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.text import Text
 
 from swarm import config, policy_file
 from swarm.engine import EpisodeResult
@@ -166,6 +175,22 @@ def check_record_dir(path: Path, what: str) -> None:
         check_output(path, what)  # its parent is there and writable
 
 
+METER_WIDE = 110  # columns a progress line needs with its note beside the bar
+
+
+class NoteBelow(Progress):
+    """A progress bar with each task's note on the line below it (a narrow terminal)."""
+
+    def get_renderables(self) -> Iterable[RenderableType]:
+        yield self.make_tasks_table(self.tasks)
+        for task in self.tasks:
+            yield Text(str(task.fields.get("note", "")), no_wrap=True, overflow="ellipsis")
+
+
+def _is_note(column: ProgressColumn) -> bool:
+    return isinstance(column, TextColumn) and "note" in str(column.text_format)
+
+
 class Meter:
     """Progress on stderr over ``total`` steps: a bar on a terminal; anywhere else (a pipe, a file, CI's log) a
     line at each stage instead, where a bar would be cut to the width rich guesses."""
@@ -182,7 +207,10 @@ class Meter:
                 TimeElapsedColumn(),
                 TimeRemainingColumn(),
             )
-            self.bar = Progress(*columns, console=err, transient=False)
+            if err.width < METER_WIDE:  # the note on a line of its own, not everything cut to "0:0…"
+                self.bar = NoteBelow(*(c for c in columns if not _is_note(c)), console=err, transient=False)
+            else:
+                self.bar = Progress(*columns, console=err, transient=False)
             self.task = self.bar.add_task(title, total=total, note="")
 
     def __enter__(self) -> Meter:
