@@ -350,3 +350,12 @@ def test_a_progress_bar_cuts_nothing_its_note_below_it_on_a_narrow_terminal(widt
     assert "…" not in "".join(last) and "300/300" in "".join(last) and note.strip() in "".join(last), last
     assert len(last[-1]) <= width
     assert (width < common.METER_WIDE) == (note.strip() in last[-1] and "300/300" not in last[-1]), last
+
+
+def test_an_episode_line_counts_in_words_that_agree():
+    """Issue 32 ("1 episodes"): the episode's line said "1 behaviors" too."""
+    reporter = Reporter(make_model("box"), live=False, quiet=False)
+    episode = dict(episode=0, reached=False, time_to_goal=None, switches=1, collisions=0, min_separation=0.4)
+    line = reporter._episode_line({**episode, "return": -4.44})
+    assert "1 behavior, 0 collisions" in line
+    assert "2 behaviors, 1 collision," in reporter._episode_line({**episode, "switches": 2, "collisions": 1, "return": 0})

@@ -103,6 +103,11 @@ SUMMARY_COLUMNS_SHORT = ("ep", "return", "goal s", "runs", "coll.", "cont.", "cl
 SUMMARY_WIDE = 112  # columns the end-of-run table needs with its long headers
 
 
+def counted(n: int, noun: str) -> str:
+    """``n`` and ``noun``, plural but for one ("1 episode", "2 episodes")."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def fitted_table(title: str, width: int, natural: int) -> tuple[Table, bool]:
     """A table for a terminal ``width`` wide, and whether it is compact: below the table's ``natural`` width (with
     its long headers), short headers and no side borders, not headers and figures cut to "episo…" (an 80-column
@@ -168,9 +173,9 @@ class Reporter:
         paused = f", paused {e['paused']:.1f} s" if e.get("paused") else ""
         paused += f", {e['degraded']:.1f} s without some robots" if e.get("degraded") else ""
         return (
-            f"episode {e['episode']}: return {e['return']:.2f}{goal}, {e['switches']} behaviors, "
-            f"{e['collisions']} collisions, closest {e['min_separation']:.3f} m, {100 * e.get('late', 0.0):.0f} % "
-            f"late, command age p50 {1e3 * e.get('command_age_p50', 0.0):.0f} ms "
+            f"episode {e['episode']}: return {e['return']:.2f}{goal}, {counted(e['switches'], 'behavior')}, "
+            f"{counted(e['collisions'], 'collision')}, closest {e['min_separation']:.3f} m, "
+            f"{100 * e.get('late', 0.0):.0f} % late, command age p50 {1e3 * e.get('command_age_p50', 0.0):.0f} ms "
             f"p99 {1e3 * e.get('command_age_p99', 0.0):.0f} ms{paused}"
         )
 
@@ -198,7 +203,7 @@ class Reporter:
             return
         count = len(outcome.episodes)
         cut = " and one cut short" if outcome.partial is not None else ""
-        title = f"{self.model.mission.name}: {count} episode{'' if count == 1 else 's'}{cut} over Zenoh"
+        title = f"{self.model.mission.name}: {counted(count, 'episode')}{cut} over Zenoh"
         table, compact = fitted_table(title, self.out.width, SUMMARY_WIDE)
         for column in SUMMARY_COLUMNS_SHORT if compact else SUMMARY_COLUMNS:
             table.add_column(column, justify="right", no_wrap=compact)
