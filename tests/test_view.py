@@ -358,4 +358,5 @@ def test_an_episode_line_counts_in_words_that_agree():
     episode = dict(episode=0, reached=False, time_to_goal=None, switches=1, collisions=0, min_separation=0.4)
     line = reporter._episode_line({**episode, "return": -4.44})
     assert "1 behavior, 0 collisions" in line
-    assert "2 behaviors, 1 collision," in reporter._episode_line({**episode, "switches": 2, "collisions": 1, "return": 0})
+    two = reporter._episode_line({**episode, "switches": 2, "collisions": 1, "return": 0.0})
+    assert "2 behaviors, 1 collision," in two
