@@ -14,15 +14,7 @@ from typing import Any, Optional
 
 import typer
 from rich.console import Console, RenderableType
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    ProgressColumn,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.text import Text
 
 from swarm import config, policy_file
@@ -187,10 +179,6 @@ class NoteBelow(Progress):
             yield Text(str(task.fields.get("note", "")), no_wrap=True, overflow="ellipsis")
 
 
-def _is_note(column: ProgressColumn) -> bool:
-    return isinstance(column, TextColumn) and "note" in str(column.text_format)
-
-
 class Meter:
     """Progress on stderr over ``total`` steps: a bar on a terminal; anywhere else (a pipe, a file, CI's log) a
     line at each stage instead, where a bar would be cut to the width rich guesses."""
@@ -199,18 +187,12 @@ class Meter:
         self.title, self.total, self.quiet, self.done = title, total, quiet, 0
         self.bar: Progress | None = None
         if not quiet and err.is_terminal:
-            columns = (
-                TextColumn(f"[bold]{title}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[note]}"),
-                TimeElapsedColumn(),
-                TimeRemainingColumn(),
-            )
+            bar = (TextColumn(f"[bold]{title}"), BarColumn(), MofNCompleteColumn())
+            times = (TimeElapsedColumn(), TimeRemainingColumn())
             if err.width < METER_WIDE:  # the note on a line of its own, not everything cut to "0:0…"
-                self.bar = NoteBelow(*(c for c in columns if not _is_note(c)), console=err, transient=False)
+                self.bar = NoteBelow(*bar, *times, console=err, transient=False)
             else:
-                self.bar = Progress(*columns, console=err, transient=False)
+                self.bar = Progress(*bar, TextColumn("{task.fields[note]}"), *times, console=err, transient=False)
             self.task = self.bar.add_task(title, total=total, note="")
 
     def __enter__(self) -> Meter:

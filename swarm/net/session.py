@@ -410,6 +410,12 @@ class Mailbox:
                 heard.also(self._bypass)
         return heard
 
+    def forget(self, heard: Heard) -> None:
+        """A subscription undeclared: none to declare again on a bypass."""
+        with self._heard_lock:
+            if heard in self._heard:
+                self._heard.remove(heard)
+
     def bypass(self, session: zenoh.Session) -> None:
         """Hear every key this mailbox hears through ``session`` too, from now on (a client session on the swarm's
         router: :meth:`Presence` found a peer reachable only through it). A message that also comes the direct way
@@ -549,12 +555,10 @@ class Heard:
         self._subs.append(session.declare_subscriber(self.key, on_zenoh_thread(self._callback)))
 
     def undeclare(self) -> None:
-        with self._mailbox._heard_lock:
-            if self in self._mailbox._heard:
-                self._mailbox._heard.remove(self)
-            for sub in self._subs:
-                sub.undeclare()
-            self._subs.clear()
+        self._mailbox.forget(self)
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs.clear()
 
 
 class Outbox:

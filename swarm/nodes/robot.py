@@ -210,6 +210,7 @@ class RobotNode:
         self.last_cmd: bytes | None = None
         self.asked_at = 0.0
         self.said_stuck = -1  # the latest tick whose stall it logged
+        self.lacking = ""  # what ready() last found the tick lacking: tokens, params, behavior or states
         self.asked_behavior_at = -float("inf")
         self.tokens = Liveliness()  # the world's, the coordinator's, the bridges' (and degrading, the robots')
         self.override: dict | None = None  # the operator's latest, from a bridge
@@ -247,7 +248,7 @@ class RobotNode:
             self.compute(now, out)
         odom = self.odom
         if not self.realtime and odom is not None and self.said_stuck < odom["tick"] > self.done_tick:
-            if now - self.odom_at > STALL_SAID_AFTER * self.resend_after:
+            if now - self.odom_at > STALL_SAID_AFTER * self.resend_after and not self.ready(now, out):
                 self.said_stuck = odom["tick"]  # once a tick: what an operator reads of a stalled run
                 out.append(Log(f"robot {self.i}: lockstep tick {odom['tick']} waits for {self._waiting_for()}"))
         if self._stuck(now) and self.running is not None and self.odom is not None:
@@ -348,11 +349,13 @@ class RobotNode:
         if odom is None or odom["tick"] <= self.done_tick:
             return False
         if not self.commanding():
+            self.lacking = "tokens"
             return False
         k = odom["tick"]
         params = self.params.get(k)
         if params is None:
             if not self.realtime or not self.params:
+                self.lacking = "params"
                 return False
             params = self.params[max(self.params)]  # real time: the latest parameters
         for epoch in sorted(self.pending):
@@ -363,7 +366,9 @@ class RobotNode:
                 # Parameters of a behavior never received (a robot joining or restarted mid-behavior): ask.
                 self.asked_behavior_at = now
                 out.append(Ask("behavior", None))
+            self.lacking = "behavior"
             return False
+        self.lacking = "states"
         have = all((j in self.heard and self.heard[j][0] >= k) or self._lost(j) for j in self.running.needs.tolist())
         return have or (self.realtime and now - self.odom_at >= self.patience)
 
@@ -470,18 +475,18 @@ class RobotNode:
             del self.params[old]
 
     def _waiting_for(self) -> str:
-        """What the latest odometry's tick still lacks, in words (:meth:`ready`'s conditions)."""
+        """What :meth:`ready` last found the latest odometry's tick lacking, in words."""
         k = self.odom["tick"] if self.odom is not None else -1
-        down = [role for role in ("world", "coordinator") if not self.tokens.up(role, "0")]
-        if down:
+        if self.lacking == "tokens":
+            down = [role for role in ("world", "coordinator") if not self.tokens.up(role, "0")]
             return f"the {' and '.join(down)} to be up (its token is down)"
-        params = self.params.get(k)
-        if params is None:
+        if self.lacking == "params":
             return "its parameters"
-        if self.running is None or self.running.epoch != params["epoch"]:
-            return f"the behavior of epoch {params['epoch']}"
-        unheard = [j for j in self.running.needs.tolist() if j not in self.heard or self.heard[j][0] < k]
-        return f"the states of robot(s) {unheard}"
+        if self.lacking == "behavior":
+            return f"the behavior of epoch {self.params[k]['epoch']}"
+        assert self.running is not None  # (ready found the behavior running)
+        unheard = [j for j in self.running.needs.tolist() if (j not in self.heard or self.heard[j][0] < k)]
+        return f"the states of robot(s) {[j for j in unheard if not self._lost(j)]}"
 
     def _stuck(self, now: float) -> bool:
         """Lockstep: waiting on neighbours' states for longer than a message should take."""
