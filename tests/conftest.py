@@ -369,10 +369,9 @@ class SwarmWatch:
             sub.undeclare()
 
 
-def stop_swarm(session, keys, procs: list[subprocess.Popen]) -> None:
-    """Tell a swarm started by hand to stop, and wait for each of its processes."""
+def stop_swarm(session, keys, procs: list[subprocess.Popen]) -> list[str]:
+    """Tell a swarm started by hand to stop, wait for each of its processes, and give back each one's standard error."""
     from swarm import wire
 
     session.put(keys.stop, wire.encode("stop", tick=0, reason="test"))
-    for proc in procs:
-        proc.communicate(timeout=30)
+    return [proc.communicate(timeout=30)[1] for proc in procs]

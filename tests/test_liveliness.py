@@ -61,7 +61,9 @@ def test_a_killed_robot_is_seen_gone_at_once_and_a_hung_one_after_the_lease(poli
                 stopped.send_signal(signal.SIGCONT)
                 stopped.send_signal(signal.SIGTERM)  # its links were dropped: it may not hear the stop message
             watch.close()
-            stop_swarm(router, keys, children.procs)
+            logs = stop_swarm(router, keys, children.procs)
+    log = logs[children.procs.index(stopped)]
+    assert stopped.returncode == 0, f"the resumed robot did not leave as told (its log):\n{log}"
     assert leftovers(ns) == []
 
 

@@ -372,3 +372,39 @@ def test_a_peer_reachable_only_through_the_router_is_heard_and_answered_through_
             assert b"before" not in heard_back
             sub.undeclare()
             token.undeclare()
+
+
+STUCK = """
+import threading
+from swarm.net import process
+process.LEAVE_GRACE = 1.0  # (15 s in a swarm)
+stop = threading.Event()
+process.supervise(stop)
+held = threading.Lock()
+held.acquire()
+print("ready", flush=True)
+def stuck_in_a_call():
+    held.acquire()  # never given back: SIGTERM sets the flag, and the main thread waits on here
+stuck_in_a_call()
+"""
+
+
+def test_a_process_told_to_stop_leaves_within_its_grace_whatever_holds_it_and_logs_what_did():
+    """A process stuck in a call no flag reaches (a CI run once saw a robot stay 30 s past SIGTERM) still leaves, with
+    every thread's stack in its log: the one that held it names the call."""
+    import signal
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", STUCK], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None and child.stdout.readline() == "ready\n"
+        child.send_signal(signal.SIGTERM)
+        _, err = child.communicate(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+        child.wait()
+    assert child.returncode == 1, err
+    assert "swarm: still here 1 s after being told to stop: leaving at once; its threads were:" in err
+    assert "stuck_in_a_call" in err, err

@@ -7,10 +7,12 @@ started it (see :func:`supervise`), or by its own loop.
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -36,6 +38,7 @@ from swarm.net.session import (
 
 LAUNCHER_ENV = "SWARM_LAUNCHER_PID"  # set by `swarm up` for its children: the process they live and die with
 LAUNCHER_POLL = 0.2  # s between two looks at whether the launcher is still there
+LEAVE_GRACE = 15.0  # s a process has to leave once its stop flag is set (`swarm up` itself waits 5 s, then SIGTERM)
 
 
 class Participant:
@@ -190,16 +193,30 @@ def leave(code: int = 0) -> NoReturn:
     os._exit(code)
 
 
+def _leave_in_time(stop: threading.Event) -> None:
+    """Once ``stop`` is set, leave within :data:`LEAVE_GRACE` s whatever a thread is stuck in: a process told to stop
+    must not stay, and what held it is logged — every thread's stack — so the log says why. A thread stuck holding the
+    interpreter is out of Python's reach; faulthandler's own thread does the same a little later, without it."""
+    stop.wait()
+    faulthandler.dump_traceback_later(LEAVE_GRACE + 5.0, exit=True)
+    time.sleep(LEAVE_GRACE)
+    log(f"swarm: still here {LEAVE_GRACE:.0f} s after being told to stop: leaving at once; its threads were:")
+    faulthandler.dump_traceback(all_threads=True)
+    leave(1)
+
+
 def supervise(stop: threading.Event) -> None:
     """SIGTERM and SIGINT set ``stop``, and so does the end of the launcher the process was started by.
 
-    Loops end at their next bounded wait and close their sessions. A child of ``swarm up``
+    Loops end at their next bounded wait and close their sessions; a process still there :data:`LEAVE_GRACE` s later
+    logs its threads' stacks and leaves at once (:func:`_leave_in_time`). A child of ``swarm up``
     (:data:`LAUNCHER_ENV` names its launcher) must not outlive it: killed with SIGKILL, the
     launcher cannot stop anyone, so each child watches its parent itself; its parent becomes
     another process (init, a subreaper) the moment the launcher dies.
     """
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, frame: stop.set())
+    threading.Thread(target=_leave_in_time, args=(stop,), name="leave-watch", daemon=True).start()
     launcher = os.environ.get(LAUNCHER_ENV)
     pid = None if launcher is None else wire.number(launcher)
     if pid is None:
