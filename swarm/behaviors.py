@@ -16,11 +16,12 @@ its neighbours sent (zeros elsewhere). The same code runs both ways.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from swarm import graphs, kernels
+from swarm import graphs, kernels, user_files
 from swarm.config import Table
 from swarm.errors import SwarmError
 from swarm.robot import Arena
@@ -28,6 +29,7 @@ from swarm.robot import Arena
 BEHAVIORS = ("static_formation", "formation_with_leader", "cyclic_pursuit", "leader_follower", "triangulation_coverage")
 # Behaviors past the paper's five, which a mission may add to its library.
 EXTRA_BEHAVIORS = ("sweep",)
+ORDERINGS = ("around_centroid", "around_phi", "led", "along_axis")  # how robots take slots (slot_order)
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,8 @@ class Behavior:
     pulling the team's centroid to it (:func:`centroid_terms`). ``hangs`` marks a
     formation that hangs from its leader at φ (the leader at one vertex), whose far
     side lies a diameter from the goal: its Θ is fitted to that (:func:`parameter_sets`).
+    ``theta``, if given, is the behavior's own Θ = [θ_lo, θ_hi] (m), in place of the
+    library's fitted one: a behavior from a user's file may declare it (docs/behaviors.md).
     """
 
     name: str
@@ -58,6 +62,7 @@ class Behavior:
     ordering: str
     sweeps: bool = False
     hangs: bool = False
+    theta: tuple[float, float] | None = None
 
     @property
     def spread(self) -> float:
@@ -65,8 +70,98 @@ class Behavior:
         return float(np.mean(np.abs(self.template - self.template.mean())))
 
 
+def use_behavior(ref: str) -> str:
+    """The name of the behavior a user's Python file ``ref`` defines (docs/behaviors.md), made known by it from
+    then on in this process; a run's description carries its hash to the others, each with its own copy."""
+    if not str(ref).endswith(".py"):
+        raise SwarmError(f"--behavior {ref}: give a behavior's .py file (docs/behaviors.md)")
+    return user_files.use("behavior", str(ref), BEHAVIORS + EXTRA_BEHAVIORS)
+
+
+def behavior_from_file(name: str, n: int, leader_gain: float) -> Behavior:
+    """The behavior of the user's file called ``name`` for a team of ``n``: what its ``BEHAVIOR(n, leader_gain)``
+    makes, checked (:func:`checked_behavior`)."""
+    module = user_files.module("behavior", name)
+    make = getattr(module, "BEHAVIOR", None)
+    where = f"behavior file {user_files.file_of('behavior', name)}"
+    if not callable(make):
+        raise SwarmError(f"{where}: it must set BEHAVIOR to a function (n, leader_gain) -> swarm.behaviors.Behavior")
+    made = user_files.calling("behavior", name, make, n, leader_gain)
+    if not isinstance(made, Behavior):
+        raise SwarmError(f"{where}: BEHAVIOR({n}, {leader_gain:g}) gave {made!r:.60}, not a swarm.behaviors.Behavior")
+    return checked_behavior(made, name, n, where)
+
+
+def checked_behavior(b: Behavior, name: str, n: int, where: str) -> Behavior:
+    """``b`` as the laws need it for ``n`` robots, its arrays made exact (float, complex), or a one-line error
+    saying ``where`` what is wrong: named ``name``; a symmetric 0/1 adjacency without loops, connected unless it is
+    cyclic pursuit (whose cycle is made when it starts); positive finite edge lengths; finite non-negative leader
+    gains; a finite template; a known ordering; a Θ inside (0, ∞) if it gives one."""
+
+    def bad(what: str) -> SwarmError:
+        return SwarmError(f"{where}: {what} (for {n} robots)")
+
+    if b.name != name:
+        raise bad(f"its behavior is named {b.name!r}, not the file's {name!r}")
+    try:
+        adj = np.asarray(b.adjacency, dtype=float)
+        lengths = np.asarray(b.lengths, dtype=float)
+        gain = np.asarray(b.leader_gain, dtype=float)
+        template = np.asarray(b.template, dtype=complex)
+    except (TypeError, ValueError) as exc:
+        raise bad(f"an array of it is not numbers ({exc})") from None
+    for array, label, shape in ((adj, "adjacency", (n, n)), (lengths, "lengths", (n, n))):
+        if array.shape != shape:
+            raise bad(f"its {label} has shape {array.shape}, not {shape}")
+    for array, label in ((gain, "leader_gain"), (template, "template")):
+        if array.shape != (n,):
+            raise bad(f"its {label} has shape {array.shape}, not ({n},)")
+    if not (np.isin(adj, (0.0, 1.0)).all() and (adj == adj.T).all() and not adj.diagonal().any()):
+        raise bad("its adjacency must be symmetric, of 0s and 1s, with no robot its own neighbour")
+    if not b.cyclic and not _connected(adj):
+        raise bad("its graph is not connected: some robots would never agree with the others")
+    if not (np.isfinite(lengths).all() and (lengths > 0).all()):
+        raise bad("its lengths must be finite and positive (1 where there is no edge)")
+    if not (np.isfinite(gain).all() and (gain >= 0).all()):
+        raise bad("its leader_gain must be finite and not negative")
+    if not np.isfinite(template).all():
+        raise bad("its template has a point that is not finite")
+    if b.ordering not in ORDERINGS:
+        raise bad(f"its ordering {b.ordering!r} is none of {', '.join(ORDERINGS)}")
+    theta = b.theta
+    if theta is not None:
+        lo, hi = (float(v) for v in theta)
+        if not (math.isfinite(hi) and 0.0 < lo <= hi):
+            raise bad(f"its theta {theta!r} must be [low, high] with 0 < low <= high, finite")
+        theta = (lo, hi)
+    return replace(
+        b,
+        adjacency=adj,
+        lengths=lengths,
+        leader_gain=gain,
+        template=template,
+        theta=theta,
+        cyclic=bool(b.cyclic),
+        follows_phi=bool(b.follows_phi),
+        led=bool(b.led),
+        sweeps=bool(b.sweeps),
+        hangs=bool(b.hangs),
+    )
+
+
+def _connected(adjacency: np.ndarray) -> bool:
+    """Whether every robot is reached from robot 0 along the graph's edges."""
+    reached = np.zeros(adjacency.shape[0], dtype=bool)
+    reached[0] = True
+    for _ in range(adjacency.shape[0]):
+        reached = reached | (adjacency[reached].sum(axis=0) > 0)
+    return bool(reached.all())
+
+
 def make_behavior(name: str, n: int, leader_gain: float) -> Behavior:
-    """The behavior called ``name`` for a team of ``n`` robots."""
+    """The behavior called ``name`` for a team of ``n`` robots: one of the library's, or a user's file's."""
+    if user_files.file_of("behavior", name) is not None:
+        return behavior_from_file(name, n, leader_gain)
     gain = np.zeros(n)
     gain[0] = leader_gain  # at slot 0: the robot that takes it when the behavior starts leads
     none = np.zeros(n)
@@ -95,7 +190,8 @@ def make_behavior(name: str, n: int, leader_gain: float) -> Behavior:
         adj, template = graphs.triangle_strip(n), graphs.strip(n)
         lengths = graphs.edge_lengths(adj, template)
         return Behavior(name, adj, lengths, none, template, False, False, False, "along_axis")
-    raise SwarmError(f"unknown behavior '{name}' (choose from: {', '.join(BEHAVIORS + EXTRA_BEHAVIORS)})")
+    known = ", ".join(BEHAVIORS + EXTRA_BEHAVIORS + user_files.given("behavior"))
+    raise SwarmError(f"unknown behavior '{name}' (choose from: {known}, or give a behavior's file with --behavior)")
 
 
 @dataclass(frozen=True)
@@ -214,13 +310,18 @@ def parameter_sets(
     """
     lib, m = table["library"], len(behaviors)
     if lib["parameter_sets"] == "paper":
-        return np.full(m, 0.05), np.full(m, 1.1), complex(-1.0, -1.0), complex(1.0, 1.0)
-    n = int(table["mission"]["robots"])
-    room = np.array([lib["led_circumradius_max" if b.hangs else "circumradius_max"] for b in behaviors])
-    upper = np.minimum(lib["theta_max"], 2.0 * room * np.sin(np.pi / n))
-    # Past ~16 robots no formation of side θ_min fits the arena (it grows, hold_team): Θ collapses to θ_min.
-    lo, hi = arena.shrunk(lib["phi_margin"], "library.phi_margin")
-    return np.full(m, lib["theta_min"]), np.maximum(lib["theta_min"], upper), lo, hi
+        theta_lo, theta_hi, phi_lo, phi_hi = np.full(m, 0.05), np.full(m, 1.1), complex(-1.0, -1.0), complex(1.0, 1.0)
+    else:
+        n = int(table["mission"]["robots"])
+        room = np.array([lib["led_circumradius_max" if b.hangs else "circumradius_max"] for b in behaviors])
+        upper = np.minimum(lib["theta_max"], 2.0 * room * np.sin(np.pi / n))
+        # Past ~16 robots no formation of side θ_min fits the arena (it grows, hold_team): Θ collapses to θ_min.
+        theta_lo, theta_hi = np.full(m, lib["theta_min"]), np.maximum(lib["theta_min"], upper)
+        phi_lo, phi_hi = arena.shrunk(lib["phi_margin"], "library.phi_margin")
+    for k, b in enumerate(behaviors):
+        if b.theta is not None:  # its own (a user's file)
+            theta_lo[k], theta_hi[k] = b.theta
+    return theta_lo, theta_hi, phi_lo, phi_hi
 
 
 def build_library(table: Table) -> Library:

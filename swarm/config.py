@@ -12,7 +12,6 @@ beside the default (:func:`schema`): the schema lives once.
 from __future__ import annotations
 
 import copy
-import hashlib
 import math
 import re
 import tomllib
@@ -22,10 +21,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar, get_type_hints
 
+from swarm import user_files
 from swarm.errors import SwarmError
 
 MISSIONS = ("convoy", "box", "search")  # the shipped missions: swarm/missions/<name>.py and .toml
-_FROM_FILES: dict[str, Path] = {}  # missions from users' Python files, by name (the file's stem)
 
 Table = dict[str, dict[str, Any]]
 S = TypeVar("S")
@@ -58,39 +57,31 @@ def use_mission(ref: str) -> str:
         return ref
     if not ref.endswith(".py"):
         raise SwarmError(f"unknown mission '{ref}' (choose from: {', '.join(MISSIONS)}, or give a mission's .py file)")
-    path = Path(ref).resolve()
-    name = path.stem
-    if not path.is_file():
-        raise SwarmError(f"mission file {ref}: no such file")
-    if not path.with_suffix(".toml").is_file():
-        raise SwarmError(f"mission file {ref}: its constants belong in {name}.toml beside it, which is missing")
-    if name in MISSIONS or not name.isidentifier():
-        raise SwarmError(f"mission file {ref}: '{name}' cannot name a mission (a shipped one's, or not a Python name)")
-    if _FROM_FILES.setdefault(name, path) != path:
-        raise SwarmError(f"mission file {ref}: another file already defines mission '{name}' ({_FROM_FILES[name]})")
-    return name
+    return user_files.use("mission", ref, MISSIONS)
 
 
 def known_missions() -> tuple[str, ...]:
     """The shipped missions and those from files used so far."""
-    return (*MISSIONS, *_FROM_FILES)
+    return (*MISSIONS, *user_files.given("mission"))
 
 
 def mission_file(mission: str) -> Path | None:
     """The Python file a user's mission is defined in (None for a shipped mission)."""
-    return _FROM_FILES.get(mission)
+    return user_files.file_of("mission", mission)
 
 
-def mission_digest(mission: str) -> str:
-    """The SHA-256 of a user's mission: its Python file's bytes, then its TOML file's. A run names its mission
-    file by this, so that each process runs its own copy, and only one with the same contents."""
-    path = mission_file(mission)
-    if path is None:
-        raise ValueError(f"mission {mission!r} is a shipped one, not a file")
-    digest = hashlib.sha256()
-    for part in (path, path.with_suffix(".toml")):
-        digest.update(part.read_bytes())
-    return digest.hexdigest()
+def behavior_files(table: Table) -> dict[str, Path]:
+    """The behaviors of ``table``'s library that come from users' files, each one's file, in the library's order."""
+    found = {str(b): user_files.file_of("behavior", str(b)) for b in table["library"]["behaviors"]}
+    return {name: path for name, path in found.items() if path is not None}
+
+
+def users_files(table: Table) -> list[tuple[str, Path]]:
+    """The users' files every process of a run of ``table`` needs its own copy of, as ``(kind, path)``: its
+    mission's, if it comes from a file, then its library's behaviors' that do."""
+    mission = mission_file(table["mission"]["kind"])
+    own = [("mission", mission)] if mission is not None else []
+    return own + [("behavior", path) for path in behavior_files(table).values()]
 
 
 def _files(mission: str) -> list[tuple[str, str]]:
@@ -240,9 +231,12 @@ def validate(table: Table) -> Table:
     return table
 
 
-def load(mission: str, config_file: Path | None = None, robots: int | None = None) -> Table:
+def load(
+    mission: str, config_file: Path | None = None, robots: int | None = None, behaviors: tuple[str, ...] = ()
+) -> Table:
     """The validated configuration of ``mission`` (a name or a mission's file, :func:`use_mission`), with a user's
-    file and robot count applied."""
+    file and robot count applied, and ``behaviors`` (names; users' files, :func:`swarm.behaviors.use_behavior`) in
+    its library after the ones it names already — a behavior it names keeps its place there."""
     mission = use_mission(mission)
     table = defaults(mission)
     if config_file is not None:
@@ -251,6 +245,8 @@ def load(mission: str, config_file: Path | None = None, robots: int | None = Non
         except OSError as exc:
             raise SwarmError(f"cannot read config {config_file}: {exc.strerror}") from None
         table = merge(table, _read_toml(text, str(config_file)), str(config_file))
+    library = table["library"]["behaviors"]
+    table["library"]["behaviors"] = [*library, *(b for b in behaviors if b not in library)]
     if table["mission"]["kind"] != mission:
         raise SwarmError(f"config mission.kind is '{table['mission']['kind']}' but the mission is '{mission}'")
     if robots is not None:

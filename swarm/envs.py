@@ -30,6 +30,7 @@ its episode ends (Gymnasium's same-step autoreset: ``final_obs`` and
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 from pettingzoo import ParallelEnv
 
 from swarm import config
+from swarm.behaviors import use_behavior
 from swarm.engine import EVAL_STREAM, TRAIN_STREAM, Engine, EpisodeResult, Job, episode_seed, learner_generator
 from swarm.missions import Env
 from swarm.model import Model
@@ -70,13 +72,15 @@ class Teams:
         autoreset: bool,
         episodes: str = "eval",
         observation: str = "state",
+        behaviors: Sequence[str | Path] = (),
     ):
         if episodes not in STREAMS:
             raise ValueError(f"episodes must be one of {sorted(STREAMS)}, got {episodes!r}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        own = tuple(use_behavior(str(b)) for b in behaviors)  # users' files, in the mission's library
         self.model = Model.from_config(
-            config.load(mission, Path(config_file) if config_file is not None else None, robots)
+            config.load(mission, Path(config_file) if config_file is not None else None, robots, own)
         )
         self.tuning, self.n, self.autoreset = tuning, n, autoreset
         self.stream, self.features = STREAMS[episodes], observation == "features"
@@ -248,10 +252,11 @@ class SwarmEnv(gymnasium.Env):
         render_mode: str | None = None,
         episodes: str = "eval",
         observation: str = "state",
+        behaviors: Sequence[str | Path] = (),
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.teams = Teams(mission, robots, config_file, tuning, 1, False, episodes, observation)
+        self.teams = Teams(mission, robots, config_file, tuning, 1, False, episodes, observation, behaviors)
         self.model, self.tuning, self.render_mode = self.teams.model, tuning, render_mode
         self.observation_space, self.action_space = self.teams.observation_space, self.teams.action_space
 
@@ -306,10 +311,11 @@ class SwarmVectorEnv(VectorEnv):
         tuning: bool = True,
         episodes: str = "eval",
         observation: str = "state",
+        behaviors: Sequence[str | Path] = (),
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-        self.teams = Teams(mission, robots, config_file, tuning, num_envs, True, episodes, observation)
+        self.teams = Teams(mission, robots, config_file, tuning, num_envs, True, episodes, observation, behaviors)
         self.num_envs, self.model = num_envs, self.teams.model
         self.single_observation_space, self.single_action_space = self.teams.observation_space, self.teams.action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -365,8 +371,9 @@ class SwarmParallelEnv(ParallelEnv):
         config_file: str | Path | None = None,
         render_mode: str | None = None,
         episodes: str = "eval",
+        behaviors: Sequence[str | Path] = (),
     ):
-        self.env = SwarmEnv(mission, robots, config_file, True, render_mode, episodes)
+        self.env = SwarmEnv(mission, robots, config_file, True, render_mode, episodes, behaviors=behaviors)
         self.model, self.render_mode = self.env.model, render_mode
         n, m = self.model.n, len(self.model.library.behaviors)
         self.possible_agents = [f"robot_{i}" for i in range(n)]

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import __version__, config
+from swarm.behaviors import use_behavior
 from swarm.config import Table
 from swarm.errors import SwarmError
 from swarm.model import Model
@@ -48,6 +49,7 @@ class PolicyFile:
             "swarm_version": __version__,
             "mission": self.mission,
             **({"mission_file": str(f)} if (f := config.mission_file(self.mission)) else {}),  # a user's mission
+            **({"behavior_files": [str(p) for p in b.values()]} if (b := config.behavior_files(self.table)) else {}),
             "robots": model.n,
             "seed": self.seed,
             "episodes": self.episodes,
@@ -195,6 +197,13 @@ def load(path: Path, mission: str | None = None) -> tuple[PolicyFile, Model]:
             config.use_mission(source)
         except SwarmError as exc:
             raise SwarmError(f"policy file {where} is for mission '{name}' of {source}: {exc}") from None
+    for source in _field(data, "behavior_files", list, where) if "behavior_files" in data else []:
+        if not isinstance(source, str):
+            raise SwarmError(f"policy file {where}: 'behavior_files' must list the paths of behaviors' files")
+        try:
+            use_behavior(source)  # the files it was trained with, as its mission's
+        except SwarmError as exc:
+            raise SwarmError(f"policy file {where} runs a behavior of {source}: {exc}") from None
     stored = _field(data, "config", dict, where)
     table = config.validate(config.merge(config.defaults(name), stored, f"policy file {where}"))
     model = Model.from_config(table)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm import config, wire
+from swarm import config, user_files, wire
 from swarm.engine import EVAL_STREAM, episode_generators, episode_seed
 from swarm.errors import SwarmError
 from swarm.model import Model
@@ -44,22 +44,20 @@ def check_links(drop: float, delay: float, jitter: float, clock: str) -> None:
         raise SwarmError("--drop, --delay and --jitter impair real-time links: use --clock realtime")
 
 
-def check_own_copy(name: str, file: str, digest: str) -> None:
-    """A run whose mission comes from a user's file: this process must have been given its own copy (``--mission
-    FILE``), with the same contents. No code is ever loaded because a message named it: a run's description names
-    the file and its hash only to be matched."""
-    here = config.mission_file(name)
-    if here is None:
-        raise SwarmError(
-            f"the run's mission '{name}' comes from {file} (sha256 {digest[:12]}…): give this process its own copy "
-            "with --mission FILE (no file is loaded because the network names it)"
-        )
-    mine = config.mission_digest(name)
-    if mine != digest:
-        raise SwarmError(
-            f"--mission {here} is not the run's {file}: their contents differ (sha256 {mine[:12]}… here, "
-            f"{digest[:12]}… in the run)"
-        )
+def _check_behavior_copies(table: config.Table, files: list[str], hashes: list[str]) -> None:
+    """The run's behaviors from users' files, as its description names them: each one this process's own copy, the
+    same contents (:func:`swarm.user_files.check_own_copy`), and none of the library's behaviors from a file here
+    left unnamed (its copy would go unchecked)."""
+    if len(files) != len(hashes) or any(not f.endswith(".py") for f in files):
+        raise SwarmError("the coordinator's run description names its behaviors' files badly")
+    named = {f.removesuffix(".py"): (f, h) for f, h in zip(files, hashes, strict=True)}
+    for name, (file, digest) in named.items():
+        if name not in table["library"]["behaviors"]:
+            raise SwarmError(f"the coordinator's run names behavior file {file}, which its library does not run")
+        user_files.check_own_copy("behavior", name, file, digest)
+    unnamed = [b for b in config.behavior_files(table) if b not in named]
+    if unnamed:
+        raise SwarmError(f"the coordinator's run does not say behavior {unnamed[0]!r} comes from a file: refused")
 
 
 @dataclass(frozen=True)
@@ -123,12 +121,15 @@ class RunSpec:
     def encode(self) -> bytes:
         kind = self.table["mission"]["kind"]
         path = config.mission_file(kind)
+        behaviors = config.behavior_files(self.table)
         return wire.encode(
             "run",
             tick=0,
             config=json.dumps(self.table),
             mission_file="" if path is None else path.name,
-            mission_hash="" if path is None else config.mission_digest(kind),
+            mission_hash="" if path is None else user_files.digest("mission", kind),
+            behavior_files=[p.name for p in behaviors.values()],
+            behavior_hashes=[user_files.digest("behavior", b) for b in behaviors],
             seed=self.seed,
             stream=self.stream,
             episodes=self.episodes,
@@ -154,10 +155,11 @@ class RunSpec:
             raise SwarmError("the coordinator's run description has no mission")
         name = table["mission"].get("kind")
         if msg["mission_file"]:
-            check_own_copy(str(name), msg["mission_file"], msg["mission_hash"])
+            user_files.check_own_copy("mission", str(name), msg["mission_file"], msg["mission_hash"])
         if name not in config.known_missions():
             raise SwarmError(f"the coordinator's run names an unknown mission {name!r}")
         table = config.validate(config.merge(config.defaults(name), table, "the coordinator's run"))
+        _check_behavior_copies(table, msg["behavior_files"], msg["behavior_hashes"])
         return cls(
             table,
             msg["seed"],

@@ -26,8 +26,9 @@ import msgspec
 from swarm.mavlink import OPERATOR_MODES
 
 # 2: odometry and commands carry what a robot senses ("sights"); 3: a run names its mission's file; 4: by its name
-# and its contents' hash, not a path to load; 5: states, odometry and commands batched as their robots' own payloads
-SCHEMA_VERSION = 5
+# and its contents' hash, not a path to load; 5: states, odometry and commands batched as their robots' own payloads;
+# 6: a run names its library's behaviors from users' files, by name and hash
+SCHEMA_VERSION = 6
 MAX_PAYLOAD = 64 * 1024  # bytes: any message but a behavior (an env message for 1000 robots is ~40 kB)
 TABLE_ENTRY = 10  # bytes a behavior's two robots × robots tables may take per entry (a msgpack float is 9)
 
@@ -337,7 +338,9 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "tick": count("tick"),
         "config": text("config"),
         "mission_file": text("mission_file"),  # a mission from a user's file: its name ("" for a shipped one)
-        "mission_hash": text("mission_hash"),  # and its SHA-256 (config.mission_digest): each process its own copy
+        "mission_hash": text("mission_hash"),  # and its SHA-256 (user_files.digest): each process its own copy
+        "behavior_files": sequence("behavior_files", text("behavior_files")),  # the library's from users' files
+        "behavior_hashes": sequence("behavior_hashes", text("behavior_hashes")),  # and their SHA-256s, in order
         "seed": count("seed"),
         "stream": count("stream"),
         "episodes": count("episodes"),

@@ -129,7 +129,7 @@ def test_robots_several_to_a_process_run_the_same_episode(policies, tmp_path):
         (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "/nope/x.json"], "no checkpoint at /nope"),
         (
             ["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--policy", "{box}"],
-            "takes the policy, robots and configuration from --checkpoint",
+            "takes the policy, robots, configuration and behaviors from --checkpoint",
         ),
         (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}", "--seed", "9"], "not --seed 9"),
         (["up", "--mission", "box", "--learn", "--resume", "--checkpoint", "{box}"], "already holds all 300 episodes"),

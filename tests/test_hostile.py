@@ -79,7 +79,7 @@ def _forged_run(tmp_path, box) -> tuple[bytes, object]:
     table["mission"]["kind"] = "evil"
     fields = dict(tick=0, config=json.dumps(table), mission_file=str(evil), mission_hash="0" * 64, seed=0, stream=1)
     fields |= dict(episodes=1, first=0, clock="lockstep", speed=1.0, drop=0.0, delay=0.0, jitter=0.0, degrade=False)
-    fields |= dict(decentralized=False)
+    fields |= dict(decentralized=False, behavior_files=[], behavior_hashes=[])
     return wire.encode("run", **fields), mark
 
 

@@ -53,6 +53,8 @@ def test_a_bad_run_description_is_a_one_line_error(change, message):
         config=json.dumps(config.load("box")),
         mission_file="",
         mission_hash="",
+        behavior_files=[],
+        behavior_hashes=[],
         seed=0,
         stream=1,
         episodes=0,

@@ -54,7 +54,7 @@ PolicyMissionOpt = typer.Option(
 
 def _own_mission(value: Optional[Path]) -> Optional[Path]:
     """``--mission FILE`` of a process that joins a swarm: its own copy of the run's mission file, made known and
-    imported here (used when the run names it and the contents match: :func:`swarm.run.check_own_copy`)."""
+    imported here (used when the run names it and the contents match: :func:`swarm.user_files.check_own_copy`)."""
     if value is not None:
         _imported(str(value))
     return value
@@ -66,6 +66,40 @@ OwnMissionOpt = typer.Option(
     callback=_own_mission,
     help="a swarm that runs a mission from a file: this machine's copy of that .py file (matched by its hash)",
 )
+
+
+def _behaviors_imported(refs: Optional[list[Path]]) -> Optional[list[Path]]:
+    """``--behavior``: each behavior's file made known and imported here, once, within its bound
+    (:func:`swarm.launcher.user_code.import_behavior`)."""
+    from swarm.launcher.user_code import import_behavior
+
+    for ref in refs or ():
+        import_behavior(str(ref))
+    return refs
+
+
+BehaviorOpt = typer.Option(
+    None,
+    "--behavior",
+    callback=_behaviors_imported,
+    metavar="<path>",
+    help="a behavior of your own in the mission's library: its .py file (docs/behaviors.md); give it again for another",
+)
+OwnBehaviorOpt = typer.Option(
+    None,
+    "--behavior",
+    callback=_behaviors_imported,
+    metavar="<path>",
+    help="a swarm whose library runs a behavior from a file: this machine's copy of that .py file (matched by its "
+    "hash); give it again for another",
+)
+
+
+def behavior_names(refs: Optional[list[Path]]) -> tuple[str, ...]:
+    """The names of the behaviors ``--behavior`` gave (their files made known by the option already)."""
+    from swarm.behaviors import use_behavior
+
+    return tuple(use_behavior(str(ref)) for ref in refs or ())
 
 
 RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")
@@ -103,23 +137,35 @@ ConfigOpt = typer.Option(
 )
 
 
-def model_of(mission: str, config_file: Path | None, robots: int | None) -> Model:
-    return Model.from_config(config.load(mission, config_file, robots))
+def model_of(mission: str, config_file: Path | None, robots: int | None, behaviors: tuple[str, ...] = ()) -> Model:
+    """The model of ``mission``'s configuration, ``behaviors`` (users' files, by name) in its library."""
+    return Model.from_config(config.load(mission, config_file, robots, behaviors))
 
 
 def policy_or_model(
-    mission: str | None, policy: Path | None, config_file: Path | None, robots: int | None
+    mission: str | None,
+    policy: Path | None,
+    config_file: Path | None,
+    robots: int | None,
+    behaviors: tuple[str, ...] = (),
 ) -> tuple[PolicyFile | None, Model]:
-    """The policy file and its model, or (without ``--policy``) the model of the mission's configuration."""
+    """The policy file and its model, or (without ``--policy``) the model of the mission's configuration with
+    ``behaviors`` in its library; a policy's library must hold them (it was trained with its library)."""
     if policy is None:
         if mission is None:
             raise SwarmError("give --mission (or --policy)")
-        return None, model_of(mission, config_file, robots)
+        return None, model_of(mission, config_file, robots, behaviors)
     if config_file is not None:
         raise SwarmError("--config comes from the policy file; leave it out with --policy")
     loaded, model = policy_file.load(policy, mission)
     if robots is not None and robots != model.n:
         raise SwarmError(f"--robots {robots}: policy file {policy} is for {model.n} robots (leave --robots out)")
+    for name in behaviors:
+        if name not in model.library.names:
+            raise SwarmError(
+                f"--behavior {name}: policy file {policy} was trained without it (its library: "
+                f"{', '.join(model.library.names)}); train one with it"
+            )
     return loaded, model
 
 

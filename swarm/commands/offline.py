@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Optional
 
 import typer
 from rich.console import Console
@@ -15,6 +16,7 @@ from rich.table import Table
 
 from swarm import policy_file
 from swarm.commands.common import (
+    BehaviorOpt,
     ConfigOpt,
     Meter,
     MissionOpt,
@@ -22,6 +24,7 @@ from swarm.commands.common import (
     RobotsOpt,
     SeedOpt,
     TrainEpisodesOpt,
+    behavior_names,
     check_count,
     check_output,
     check_record_dir,
@@ -92,6 +95,7 @@ def train(
         "band over the seeds)",
     ),
     config_file: Path | None = ConfigOpt,
+    behavior: Optional[list[Path]] = BehaviorOpt,
     force: bool = typer.Option(False, "--force", help="write over an existing --out"),
     decentralized: bool = DecentralizedOpt,
 ) -> None:
@@ -100,7 +104,7 @@ def train(
     if seeds_text is not None and seed != 0:
         raise SwarmError("give --seed or --seeds, not both")
     seeds = [seed] if seeds_text is None else parse_seeds(seeds_text)
-    model = model_of(mission, config_file, robots)
+    model = model_of(mission, config_file, robots, behavior_names(behavior))
     episodes = model.learning.episodes if episodes is None else episodes
     check_count(episodes, "--episodes", 1)
     out = Path(f"{model.mission.name}.policy.json") if out is None else out
@@ -254,6 +258,7 @@ def evaluate_command(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object instead of the table"),
     robots: int | None = RobotsOpt,
     config_file: Path | None = ConfigOpt,
+    behavior: Optional[list[Path]] = BehaviorOpt,
     train_episodes: int | None = TrainEpisodesOpt,
     record: Path | None = typer.Option(
         None,
@@ -271,7 +276,7 @@ def evaluate_command(
         raise SwarmError("--seeds trains a policy with each seed: leave --policy out")
     if decentralized and policy is not None:
         raise SwarmError("--decentralized trains the policy first: leave --policy out (a file says how it was learned)")
-    trained, model = policy_or_model(mission, policy, config_file, robots)  # the files read: no work yet
+    trained, model = policy_or_model(mission, policy, config_file, robots, behavior_names(behavior))  # no work yet
     plot_path = Path(f"{model.mission.name}-eval.png") if plot_path is None else plot_path
     timeline_path, trajectory_path = sequence_plot_paths(plot_path)
     plots = [plot_path, timeline_path, trajectory_path] + ([] if seeds is None else [seeds_plot_path(plot_path)])

@@ -12,6 +12,7 @@ import typer
 
 from swarm import config, policy_file
 from swarm.commands.common import (
+    BehaviorOpt,
     ConfigOpt,
     DegradeOpt,
     DelayOpt,
@@ -20,6 +21,7 @@ from swarm.commands.common import (
     PolicyMissionOpt,
     ResumeOpt,
     RobotsOpt,
+    behavior_names,
     check_count,
     check_output,
     option_set,
@@ -55,12 +57,13 @@ class RunOptions:
     seed: int | None = None
     robots: int | None = None
     config_file: Path | None = None
+    behaviors: list[Path] | None = None  # users' behaviors' files (--behavior), in the library when none is trained
 
 
 def run_options(policy_help: str) -> Callable:
     """Give a command the run's options (``--mission --policy --episodes --clock --speed --learn --checkpoint
-    --resume --drop --delay --jitter --degrade --decentralized --seed --robots --config``); it takes them as its
-    parameter ``run`` (a :class:`RunOptions`). ``policy_help``: what ``--policy`` does for this command."""
+    --resume --drop --delay --jitter --degrade --decentralized --seed --robots --config --behavior``); it takes them
+    as its parameter ``run`` (a :class:`RunOptions`). ``policy_help``: what ``--policy`` does for this command."""
     declared = [
         ("mission", Optional[str], PolicyMissionOpt),
         ("policy", Optional[Path], typer.Option(None, "--policy", help=policy_help)),
@@ -78,6 +81,7 @@ def run_options(policy_help: str) -> Callable:
         ("seed", Optional[int], typer.Option(None, "--seed", help="seed of the episodes (default 0)")),
         ("robots", Optional[int], RobotsOpt),
         ("config_file", Optional[Path], ConfigOpt),
+        ("behaviors", Optional[list[Path]], BehaviorOpt),
     ]
     return option_set(declared, RunOptions, "run")
 
@@ -135,7 +139,7 @@ def run_setup(run: RunOptions) -> CoordinatorPlan:
         raise SwarmError("give --policy FILE to run, or --learn to learn online")
     if policy is None and mission is None:
         raise SwarmError("--learn without --policy needs --mission")
-    loaded, model = policy_or_model(mission, policy, run.config_file, run.robots)
+    loaded, model = policy_or_model(mission, policy, run.config_file, run.robots, behavior_names(run.behaviors))
     central_only(loaded, policy)
     spec = RunSpec(model.table, seed, TRAIN_STREAM if learn else EVAL_STREAM, episodes, run.clock, run.speed)
     if not learn:
@@ -182,8 +186,10 @@ def resume_setup(run: RunOptions) -> CoordinatorPlan:
     check_count(seed or 0, "--seed", 0)
     if not run.learn:
         raise SwarmError("--resume continues a --learn run: give --learn too")
-    if run.policy is not None or run.robots is not None or run.config_file is not None:
-        raise SwarmError("--resume takes the policy, robots and configuration from --checkpoint; do not give them")
+    if run.policy is not None or run.robots is not None or run.config_file is not None or run.behaviors:
+        raise SwarmError(
+            "--resume takes the policy, robots, configuration and behaviors from --checkpoint; do not give them"
+        )
     if checkpoint is None and mission is None:
         raise SwarmError("--resume needs --checkpoint FILE (or --mission, for <mission>.learned.json)")
     path = checkpoint_path(checkpoint, config.use_mission(str(mission)) if checkpoint is None else "")

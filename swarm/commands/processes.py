@@ -8,7 +8,7 @@ from typing import Any, Optional
 
 import typer
 
-from swarm.commands.common import OwnMissionOpt, WaitOpt, check_count, check_output, zenoh_options
+from swarm.commands.common import OwnBehaviorOpt, OwnMissionOpt, WaitOpt, check_count, check_output, zenoh_options
 from swarm.commands.plan import RunOptions, coordinator_setup, run_options
 from swarm.errors import SwarmError
 from swarm.launcher.run_plan import CoordinatorPlan
@@ -19,6 +19,7 @@ from swarm.wire import number
 def world_command(
     wait: float = WaitOpt,
     mission: Optional[Path] = OwnMissionOpt,
+    behavior: Optional[list[Path]] = OwnBehaviorOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """The world process: integrates the robots' commands, moves the target or box, senses."""
@@ -35,6 +36,7 @@ def agent_command(
     ids: str | None = typer.Option(None, "--ids", help="several robots in one process: 0-9 or 1,4,6-8"),
     wait: float = WaitOpt,
     mission: Optional[Path] = OwnMissionOpt,
+    behavior: Optional[list[Path]] = OwnBehaviorOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """A robot process: its neighbours' states in, its wheel command out."""
@@ -90,6 +92,7 @@ def bridge_gcs_command(
     ),
     wait: float = WaitOpt,
     mission: Optional[Path] = OwnMissionOpt,
+    behavior: Optional[list[Path]] = OwnBehaviorOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """Every robot of a running swarm as its own MAVLink vehicle for ground stations; their commands as overrides."""
@@ -119,6 +122,7 @@ def bridge_vehicles_command(
     signing: Path | None = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file, as for bridge gcs"),
     wait: float = WaitOpt,
     mission: Optional[Path] = OwnMissionOpt,
+    behavior: Optional[list[Path]] = OwnBehaviorOpt,
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
 ) -> None:
     """Real vehicles in place of robots: their positions are the robots', the robots' commands their setpoints."""
@@ -183,6 +187,7 @@ def status_command(
     zenoh: Any = None,  # the Zenoh options (see zenoh_options)
     wait: float = typer.Option(10.0, "--wait", help="seconds to wait for the swarm to answer"),
     mission: Optional[Path] = OwnMissionOpt,
+    behavior: Optional[list[Path]] = OwnBehaviorOpt,
     once: bool = typer.Option(False, "--once", help="print the swarm as it is now and exit"),
     json_out: bool = typer.Option(False, "--json", help="with --once: one JSON object"),
 ) -> None:

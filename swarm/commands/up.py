@@ -15,6 +15,7 @@ from swarm.commands.common import (
     LeaseOpt,
     NamespaceOpt,
     TrainEpisodesOpt,
+    behavior_names,
     check_count,
     check_output,
     check_run,
@@ -102,7 +103,7 @@ def up_command(
     check_learning(run)
     train_one = not run.resume and run.policy is None and not run.learn
     if train_one:
-        _, model = policy_or_model(run.mission, None, run.config_file, run.robots)
+        _, model = policy_or_model(run.mission, None, run.config_file, run.robots, behavior_names(run.behaviors))
         asked = run.episodes or 0
     else:
         served = coordinator_setup(run)
@@ -127,7 +128,9 @@ def up_command(
                     err.print("could not save the trained policy here (not writable): it serves this run only")
                 elif kept is not None:
                     err.print(f"trained policy saved to {kept}; next time: swarm up --policy {kept}", soft_wrap=True)
-                trained_run = replace(run, policy=workdir / "policy.json", robots=None, config_file=None)
+                trained_run = replace(
+                    run, policy=workdir / "policy.json", robots=None, config_file=None, behaviors=None
+                )
                 served = coordinator_setup(trained_run)
             served.write(workdir / "run.json")  # handed to the coordinator as it is: no options rebuilt
             reporter = Reporter(model, live=sys.stdout.isatty() and not json_out, quiet=json_out)
@@ -147,14 +150,14 @@ def up_command(
                 lease=lease,
                 member_config=member_config,
                 episodes=asked,
-                mission_file=config.mission_file(model.mission.name),
+                own_files=tuple(config.users_files(model.table)),
             )
             # Where the swarm is: a port of its own on loopback unless --listen said, so a watcher needs the line.
             attach = f"swarm status --connect {reachable(endpoints[0])} --namespace {namespace}"
             reporter.say(f"swarm '{namespace}' listening on {', '.join(endpoints)}; watch it with: {attach}")
             if remote:
                 where = endpoints[0].replace("0.0.0.0", "<this host>")
-                copy = "" if plan.mission_file is None else f" --mission <its copy of {plan.mission_file.name}>"
+                copy = "".join(f" --{kind} <its copy of {path.name}>" for kind, path in plan.own_files)
                 reporter.say(
                     f"waiting for robot(s) {sorted(remote)}: start each with "
                     f"swarm agent --id I --connect {where} --namespace {namespace}{copy}"

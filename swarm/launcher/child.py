@@ -24,11 +24,12 @@ def child_argv(
     options: ZenohOptions,
     wait: float,
     ids: list[int] | None = None,
-    mission: Path | None = None,
+    own: list[tuple[str, Path]] | None = None,
     run: tuple[Path, Path] | None = None,
 ) -> list[str]:
     """The command line of a child of role ``role``: ``world``; ``agent`` for robots ``ids``; ``coordinator`` with
-    ``run``, its plan's file and where it leaves its summary (``swarm coordinator --run --summary``)."""
+    ``run``, its plan's file and where it leaves its summary (``swarm coordinator --run --summary``). ``own``: the
+    users' files it loads its own copy of, as ``(kind, path)`` (``--mission FILE``, ``--behavior FILE``)."""
     argv = [sys.executable, "-P", "-m", "swarm.launcher.child", role, "--mode", options.mode]
     argv += ["--namespace", options.namespace, "--wait", repr(wait)]
     if run is not None:
@@ -41,8 +42,8 @@ def child_argv(
         argv += ["--lease", repr(options.lease)]
     if options.config_file is not None:
         argv += ["--zenoh-config", str(options.config_file)]
-    if mission is not None:
-        argv += ["--mission", str(mission)]
+    for kind, path in own or ():
+        argv += [f"--{kind}", str(path)]
     if ids is not None:
         argv += ["--ids", ",".join(map(str, ids))]
     return argv
@@ -64,6 +65,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--lease", type=float, default=None)
     parser.add_argument("--zenoh-config", type=Path, default=None)
     parser.add_argument("--mission", default=None)
+    parser.add_argument("--behavior", action="append", default=[])
     parser.add_argument("--ids", default=None)
     parser.add_argument("--run", type=Path, default=None)
     parser.add_argument("--summary", type=Path, default=None)
@@ -85,10 +87,13 @@ def main(argv: list[str]) -> None:
             given.namespace,
             given.lease,
         )
-        if given.mission is not None:
-            from swarm.launcher.user_code import import_mission
+        if given.mission is not None or given.behavior:
+            from swarm.launcher.user_code import import_behavior, import_mission
 
-            import_mission(given.mission)
+            if given.mission is not None:
+                import_mission(given.mission)
+            for behavior in given.behavior:
+                import_behavior(behavior)
         if given.role == "coordinator":
             from swarm.launcher.mains import serve_coordinator
             from swarm.launcher.run_plan import CoordinatorPlan

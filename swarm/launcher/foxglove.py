@@ -144,10 +144,8 @@ class FoxgloveSink:
         if address is not None:
             self.server = foxglove.start_server(name="swarm", host=address[0], port=address[1], context=ctx)
         if self.writer is not None:  # what swarm replay needs to draw the live view again
-            source = config.mission_file(model.mission.name)
-            self.writer.write_metadata(
-                "swarm", {"config": json.dumps(model.table), "mission_file": "" if source is None else str(source)}
-            )
+            own = [[kind, str(path)] for kind, path in config.users_files(model.table)]
+            self.writer.write_metadata("swarm", {"config": json.dumps(model.table), "files": json.dumps(own)})
         self.edges: list[tuple[int, int]] = []
         goal, radius = model.mission.goal, max(model.mission.goal_radius, GOAL_MARK)
         self.goal = [] if goal is None else [_disc(goal.real, goal.imag, 0.001, 2 * radius, GOAL)]  # it never moves

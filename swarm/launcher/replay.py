@@ -17,6 +17,7 @@ from typing import Any
 
 from swarm import config
 from swarm.errors import SwarmError
+from swarm.launcher.user_code import use_file
 from swarm.model import Model
 
 
@@ -38,10 +39,14 @@ def recorded_model(summary_metadata: dict[str, str], where: Path) -> Model:
     try:
         table = json.loads(summary_metadata["config"])
         name = table["mission"]["kind"]
+        own = json.loads(summary_metadata.get("files", "[]"))  # users' files: the mission's, the behaviors'
+        own = [(str(kind), str(ref)) for kind, ref in own]
+        if summary_metadata.get("mission_file"):  # a recording made before the behaviors' files
+            own.append(("mission", summary_metadata["mission_file"]))
     except (KeyError, TypeError, ValueError):
         raise SwarmError(f"{where}: not a swarm recording (no run configuration in it)") from None
-    if summary_metadata.get("mission_file"):
-        config.use_mission(summary_metadata["mission_file"])
+    for kind, ref in own:
+        use_file(kind, ref)
     return Model.from_config(config.validate(config.merge(config.defaults(name), table, f"recording {where}")))
 
 

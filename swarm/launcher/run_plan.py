@@ -13,6 +13,7 @@ import numpy as np
 
 from swarm import config, policy_file
 from swarm.errors import SwarmError
+from swarm.launcher.user_code import use_file
 from swarm.model import Model
 from swarm.policy_file import PolicyFile
 from swarm.run import RunSpec
@@ -77,13 +78,13 @@ class CoordinatorPlan:
 
     def write(self, path: Path) -> None:
         """The plan as a file for ``swarm coordinator --run``."""
-        mission = config.mission_file(self.spec.table["mission"]["kind"])
+        own = config.users_files(self.spec.table)
         policy_file.write_atomic(
             path,
             json.dumps(
                 {
                     "run": self.spec.encode().hex(),
-                    "mission_file": None if mission is None else str(mission),  # the launcher's own, given it
+                    "files": [[kind, str(path)] for kind, path in own],  # the launcher's own, given it
                     "policy": None if self.policy is None else str(self.policy.resolve()),
                     "checkpoint": None if self.checkpoint is None else str(self.checkpoint.resolve()),
                     "resume": self.resume,
@@ -97,8 +98,8 @@ class CoordinatorPlan:
         """The plan in a file :meth:`write` wrote; raises :class:`SwarmError` naming what is wrong."""
         try:
             raw = json.loads(path.read_text())
-            if raw.get("mission_file"):  # a local file the launcher was given, as if on this command line
-                config.use_mission(raw["mission_file"])
+            for kind, ref in raw["files"]:  # local files the launcher was given, as if on this command line
+                use_file(kind, ref)
             spec = RunSpec.decode(bytes.fromhex(raw["run"]))
             policy, checkpoint, resume = raw["policy"], raw["checkpoint"], raw["resume"]
         except OSError as exc:

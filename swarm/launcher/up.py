@@ -98,7 +98,7 @@ class UpPlan:
     lease: float | None = None
     member_config: Path | None = None  # the children's zenoh config; they are then clients of the router
     episodes: int = 0  # the episodes asked for (0: until stopped)
-    mission_file: Path | None = None  # a mission from a user's file: given to each process to load its own copy
+    own_files: tuple[tuple[str, Path], ...] = ()  # users' files (kind, path): each process loads its own copy
 
 
 COMPILE_WAIT = 300.0  # s: the most compiling the laws may take (about 3 s on 2 idle cores)
@@ -273,7 +273,7 @@ def run_swarm(
     # team past plan.mesh robots: a mesh of N sessions is N²/2 links.
     member = plan.member_config or plan.zenoh_config
     clients = plan.member_config is not None or plan.robots > plan.mesh
-    own = plan.mission_file  # the world and the robots each load their own copy of a mission's file
+    own = list(plan.own_files)  # the world and the robots each load their own copy of a user's mission, behaviors
 
     def joining(role: str, ids: list[int] | None = None, run: tuple[Path, Path] | None = None) -> list[str]:
         """A coordinator's, world's or robot process's command line (:mod:`swarm.launcher.child`: light, not the

@@ -16,16 +16,12 @@ file's name. This module holds what they share.
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import math
-import traceback
 from dataclasses import dataclass
-from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 
-from swarm import config
+from swarm import config, user_files
 from swarm.barrier import BarrierSpec
 from swarm.config import Table
 from swarm.errors import SwarmError
@@ -217,7 +213,7 @@ def mission_class(name: str) -> type[Mission]:
     """The class of the mission ``name`` (see :func:`swarm.config.use_mission`): the ``MISSION`` of its module — a
     shipped one's, ``swarm/missions/<name>.py``, or the file a user gave."""
     path = config.mission_file(name)
-    module = importlib.import_module(f"swarm.missions.{name}") if path is None else _from_file(name, path)
+    module = importlib.import_module(f"swarm.missions.{name}") if path is None else user_files.module("mission", name)
     found = getattr(module, "MISSION", None)
     where = path or f"swarm/missions/{name}.py"
     if not (isinstance(found, type) and issubclass(found, Mission)):
@@ -225,27 +221,6 @@ def mission_class(name: str) -> type[Mission]:
     if found.name != name:
         raise SwarmError(f"mission file {where}: its class's name is {found.name!r}, not the file's {name!r}")
     return found
-
-
-_LOADED: dict[Path, ModuleType] = {}  # missions from users' files, loaded once per process
-
-
-def _from_file(name: str, path: Path) -> ModuleType:
-    module = _LOADED.get(path)
-    if module is not None:
-        return module
-    spec = importlib.util.spec_from_file_location(f"swarm_mission_{name}", path)
-    assert spec is not None and spec.loader is not None  # a .py file that exists (use_mission checked)
-    module = importlib.util.module_from_spec(spec)
-    try:
-        spec.loader.exec_module(module)
-    except SwarmError:  # said already (an import that took too long: the command's bound)
-        raise
-    except Exception as exc:  # the user's code: say where, in one line
-        frame = traceback.extract_tb(exc.__traceback__)[-1]
-        raise SwarmError(f"mission file {path}: {type(exc).__name__}: {exc} (line {frame.lineno})") from None
-    _LOADED[path] = module
-    return module
 
 
 def build_mission(table: Table, robot: RobotSpec, arena: Arena) -> Mission:
