@@ -195,6 +195,20 @@ def test_full_behavior_names_where_the_terminal_has_room_initials_where_not():
     assert " SF " in narrow and " TC" in narrow and "static formation" not in narrow
 
 
+@pytest.mark.parametrize("mission", ["convoy", "box", "search"])
+@pytest.mark.parametrize("size", SIZES)
+def test_every_state_and_behavior_of_the_q_table_is_named_whole(mission, size):
+    """Issue 32: at 80×24 the search's states were cut ("contact, f…"). Where their names do not fit beside the
+    values, the rows are numbered and the names written out below; no name is cut, and no "-0"."""
+    model = make_model(mission)
+    names = model.library.names
+    q = [[-7.3 * (s * len(names) + m) for m in range(len(names))] for s in range(model.mission.n_states)]
+    shown = _shown(_status(q=q), dict(_team_env(5, 12, 0.7), mission=mission), size, mission)
+    panel = shown[shown.index("─ Q-table") : shown.index("─ returns")]
+    assert "…" not in panel and " -0 " not in panel, panel
+    assert all(state in panel for state in model.mission.state_names), panel
+
+
 def test_a_robot_s_mode_is_what_holds_it():
     from swarm.launcher.panels import mode_of
 

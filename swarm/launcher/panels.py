@@ -61,6 +61,21 @@ def initials(name: str) -> str:
     return "".join(w[0] for w in words).upper() if len(words) > 1 else name[:2].upper()
 
 
+def legend_lines(entries: list[list[tuple[str, str | None]]], width: int, gap: str = "  ") -> list[Text]:
+    """A legend's ``entries`` (each its parts and their styles) packed into as many lines of ``width`` as they take,
+    ``gap`` between two on a line: none cut between lines (an entry wider than the line is cropped on its own)."""
+    lines = [Text(no_wrap=True, overflow="crop")]
+    for entry in entries:
+        size = sum(len(part) for part, _ in entry)
+        if lines[-1].cell_len and lines[-1].cell_len + len(gap) + size > width:
+            lines.append(Text(no_wrap=True, overflow="crop"))
+        elif lines[-1].cell_len:
+            lines[-1].append(gap)
+        for part, style in entry:
+            lines[-1].append(part, style=style)
+    return lines
+
+
 @dataclass(frozen=True)
 class Sizes:
     """How the view uses a terminal of ``width`` × ``height``: the left half's width, the arena's grid, the
@@ -158,7 +173,9 @@ class View:
         behavior, behavior_rows = self._behavior(status, right - INSIDE)
         q = self._q_table(status, right - INSIDE, sizes.compact)
         q_rows = 0 if q is None else q[1]
-        behavior_rows = min(behavior_rows, body - q_rows - 3 - 3)  # the returns' 3 rows, the switches' 3 at least
+        # The returns' 3 rows and the switches' 2 at least (their title: on the smallest screens, with a long Q-table
+        # and every warning of the behavior panel, the warnings come first).
+        behavior_rows = min(behavior_rows, body - q_rows - 3 - 2)
         parts = [Layout(behavior, size=max(3, behavior_rows))]
         if q is not None:
             parts.append(Layout(q[0], size=q_rows))
@@ -246,16 +263,7 @@ class View:
         entries.append([(mission.marker if found else "?", "bold red" if found else "bold yellow"), (thing, None)])
         if mission.goal is not None:
             entries.append([("G", "bold yellow"), (" goal", None)])
-        lines = [Text(no_wrap=True, overflow="crop")]
-        for entry in entries:
-            size = sum(len(part) for part, _ in entry)
-            if lines[-1].cell_len and lines[-1].cell_len + 2 + size > width:
-                lines.append(Text(no_wrap=True, overflow="crop"))
-            elif lines[-1].cell_len:
-                lines[-1].append("  ")
-            for part, style in entry:
-                lines[-1].append(part, style=style)
-        return lines
+        return legend_lines(entries, width)
 
     # --- the robots -----------------------------------------------------------------------
 
@@ -377,12 +385,16 @@ class View:
         column = (width - max(len(s) for s in states)) // len(names) - 1
         full = column >= FULL_NAME
         wide = column >= 8  # room for two decimals
+        q = q + 0.0  # no "-0"
         values = [f"{v:.2f}" if wide else f"{v:.0f}" for v in q.ravel()]
         value_width = max(max(len(v) for v in values), 2 if full else max(len(initials(n)) for n in names))
-        # The states' names take what the values leave (cut with an ellipsis on the narrowest terminals).
-        state_width = min(max(len(s) for s in states), width - len(names) * (value_width + 1) - 1)
+        # The states' names take what the values leave; where that is too little, the rows are numbered and the
+        # names are written out below (they were cut: "contact, f…" at 80 columns).
+        longest = max(len(s) for s in states)
+        numbered = min(longest, width - len(names) * (value_width + 1) - 1) < longest
+        rows = [str(s) for s in range(len(states))] if numbered else list(states)
         table = Table(box=None, padding=(0, 1, 0, 0), show_edge=False)
-        table.add_column("state", no_wrap=True, width=max(4, state_width), overflow="ellipsis")
+        table.add_column("state", no_wrap=True, width=max(5, max(len(r) for r in rows)))
         for name in names:
             table.add_column(label(name) if full else initials(name), justify="right", no_wrap=not full,
                              min_width=value_width if not full else min(column, 16))  # fmt: skip
@@ -392,14 +404,14 @@ class View:
             for value in row:
                 level = 0 if hi == lo else int((value - lo) / (hi - lo) * (len(HEAT) - 1) + 0.5)
                 cells.append(Text(f"{value:.2f}" if wide else f"{value:.0f}", style=HEAT[level]))
-            table.add_row(states[s], *cells)
+            table.add_row(rows[s], *cells)
         header = 2 if full and any(" " in label(n) for n in names) else 1
-        parts: list[RenderableType] = [table]
-        legend = 0
+        legend: list[Text] = []
+        if numbered:
+            legend += legend_lines([[(f"{k} ", "bold"), (name, "dim")] for k, name in enumerate(states)], width, " · ")
         if not full and not compact:
-            parts.append(Text(" · ".join(f"{initials(n)} {label(n)}" for n in names), style="dim"))
-            legend = -(-len(str(parts[-1])) // max(width, 1))
-        return Panel(Group(*parts), title="Q-table", title_align="left"), len(states) + header + legend + 2
+            legend += legend_lines([[(f"{initials(n)} {label(n)}", "dim")] for n in names], width, " · ")
+        return Panel(Group(table, *legend), title="Q-table", title_align="left"), len(states) + header + len(legend) + 2
 
     def _returns(self, status: dict | None, width: int) -> Panel:
         text = Text(no_wrap=True, overflow="crop")
