@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 HEALTH_WINDOW = 1.0  # s of wall time the live late share is measured over
+HEALTH_SETTLE = 0.5  # s of ticks seen before their late share is told (a run's first tick or two were "100 % late")
 UNHEALTHY_LATE = 0.5  # share of late ticks from which the machine is not holding real time
 STRAINED_LATE = 0.2  # ... and from which it is holding it only just (the live view's health line turns yellow)
 

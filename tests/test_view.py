@@ -91,6 +91,24 @@ def test_the_health_line_turns_red_within_a_second_of_real_time_not_held():
     assert health.unsafe()
 
 
+@pytest.mark.parametrize("width", [80, 120, 200])
+def test_the_first_ticks_of_a_run_are_not_judged_late_before_half_a_second_of_them(width):
+    """Issue 32: the first frame of `swarm up` at 120 columns read "late 100 % … NOT REAL TIME" in red: one late tick
+    of the run's first two (every process just started). The share is told once ticks span half a second."""
+    from swarm.launcher.view import Health
+
+    health = Health()
+    health.update(_env(0, 0), 0.0)
+    health.update(_env(1, 1), 0.04)  # the second tick late
+    line = health.line(width)
+    assert line.style == "green" and "NOT REAL TIME" not in line.plain and "100" not in line.plain, line.plain
+    assert re.search(r"late +— ?%", line.plain), line.plain
+    for k in range(2, 20):  # every tick late for 0.7 s
+        health.update(_env(k, k), 0.04 * k)
+    line = health.line(width)
+    assert line.style == "bold red" and ("100 %" in line.plain or "100%" in line.plain), line.plain
+
+
 def _team_env(n: int, tick: int, spread: float) -> dict:
     angles = 2 * np.pi * np.arange(n) / n
     poses = [[spread * np.cos(a), spread * np.sin(a), float(a)] for a in angles]

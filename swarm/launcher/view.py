@@ -16,7 +16,7 @@ from rich.table import Table
 from rich.text import Text
 
 from swarm import health
-from swarm.health import HEALTH_WINDOW
+from swarm.health import HEALTH_SETTLE, HEALTH_WINDOW
 from swarm.launcher.panels import View
 from swarm.model import Model
 
@@ -55,6 +55,11 @@ class Health:
         (_, tick0, late0), (_, tick1, late1) = self.seen[0], self.seen[-1]
         return health.late_share(late1 - late0, tick1 - tick0)
 
+    def settled(self) -> bool:
+        """Whether the ticks seen span enough time (:data:`~swarm.health.HEALTH_SETTLE`) for their late share to
+        mean anything: the first tick or two of a run, late while every process starts, read "100 % late"."""
+        return len(self.seen) >= 2 and self.seen[-1][0] - self.seen[0][0] >= HEALTH_SETTLE
+
     def unsafe(self) -> bool:
         return self.env is not None and (self.env["collisions"] > 0 or self.env["contacts"] > 0)
 
@@ -64,7 +69,8 @@ class Health:
         return health.figures(self.late_share(), self.env["ages"], self.env)
 
     def holding(self) -> bool:
-        return health.holding(self.late_share())
+        """Whether real time is held, as far as can be told yet (not before the late share is settled)."""
+        return not self.settled() or health.holding(self.late_share())
 
     def line(self, width: int = 200) -> Text:
         """One line of at most ``width`` columns, red when robots have been unsafe or real time is not held, with
@@ -74,25 +80,26 @@ class Health:
         f = self.figures()
         late, p50, p99 = 100 * f["late"], 1e3 * f["command_age_p50"], 1e3 * f["command_age_p99"]
         closest, breaches, contacts = f"{f['closest']:.3f}", f["breaches"], f["contacts"]
-        held = self.holding()
+        held, settled = self.holding(), self.settled()
+        share, tight = (f"{late:.0f} %", f"{late:.0f}%") if settled else ("— %", "—%")
         # From the fullest words to the fewest: the first that fits the terminal (120 columns cut the first).
         lines = [
-            f"health: late {late:.0f} % of the last second  command age p50 {p50:.0f} ms p99 {p99:.0f} ms  closest "
+            f"health: late {share} of the last second  command age p50 {p50:.0f} ms p99 {p99:.0f} ms  closest "
             f"this episode {closest} m  breaches {breaches}  contacts {contacts}"
             + ("" if held else "  — this machine is not holding real time at this --speed"),
-            f"late {late:3.0f} %  age p50 {p50:3.0f} p99 {p99:4.0f} ms  episode's closest {closest} m  breaches "
+            f"late {share:>5}  age p50 {p50:3.0f} p99 {p99:4.0f} ms  episode's closest {closest} m  breaches "
             f"{breaches}  contacts {contacts}" + ("" if held else "  NOT REAL TIME"),
             ("" if held else "NOT REAL TIME ")
-            + f"late {late:.0f}%  age {p50:.0f}/{p99:.0f} ms  closest {closest} m  breaches {breaches}  "
+            + f"late {tight}  age {p50:.0f}/{p99:.0f} ms  closest {closest} m  breaches {breaches}  "
             f"contacts {contacts}",
             ("NOT REAL TIME " if not held else "")
-            + f"late {late:.0f}% age {p50:.0f}/{p99:.0f}ms closest {closest}m breaches {breaches} contacts {contacts}",
+            + f"late {tight} age {p50:.0f}/{p99:.0f}ms closest {closest}m breaches {breaches} contacts {contacts}",
         ]
         text = next((line for line in lines if len(line) <= width), lines[-1])
         if self.unsafe() or not held:
             style = "bold red"
         else:
-            style = "yellow" if health.strained(self.late_share()) else "green"
+            style = "yellow" if settled and health.strained(self.late_share()) else "green"
         return Text(text, style=style, no_wrap=True, overflow="crop")
 
 
