@@ -4,17 +4,19 @@ swarm (``up``), watch one (``status``), bridge it to MAVLink.
 Bad input never shows a traceback: it prints ``swarm: error: <what>`` on one
 line and exits with code 2, and no file is written. A run that ends before doing
 what it was asked (``up``: a process failed, a stop from elsewhere) exits with
-code 1, also with one line.
+code 1, also with one line; one interrupted by Ctrl-C says so and exits with 130.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 
 import typer
 
 from swarm.commands import offline, processes, up
-from swarm.commands.common import err
+from swarm.commands.common import err, interrupts
 from swarm.errors import SwarmError
 
 app = typer.Typer(
@@ -43,8 +45,14 @@ def _say(message: str) -> None:
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app on ``argv`` (default: the command line's), turning every user error into one line
     and exit code 2."""
+    main_thread = threading.current_thread() is threading.main_thread()
+    ours = main_thread and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # (a background job ignores it)
+    previous = signal.signal(signal.SIGINT, interrupts.handler) if ours else None
+    interrupts.count = 0
     try:
         code = app(args=argv, prog_name="swarm", standalone_mode=False)  # a command's typer.Exit(code) comes back
+        if interrupts.count:  # typer turns a KeyboardInterrupt into a silent 130 (swarm up takes Ctrl-C itself)
+            raise KeyboardInterrupt
         if isinstance(code, int) and code:
             sys.exit(code)
     except SwarmError as exc:
@@ -67,6 +75,9 @@ def main(argv: list[str] | None = None) -> None:
 
         _say(f"swarm: error: zenoh: {zenoh_reason(exc)}")
         sys.exit(2)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":

@@ -292,3 +292,57 @@ def test_a_coordinator_plan_round_trips_and_a_bad_one_is_a_one_line_error(traine
     (tmp_path / "bad.json").write_text('{"run": "zz", "policy": null}')
     line = assert_refused(swarm_here("coordinator", "--run", "bad.json", cwd=tmp_path), "")
     assert line.startswith("swarm: error: --run bad.json: not a run plan")
+
+
+def _in_a_terminal(args: list[str], cwd: Path, until: str, then_wait: str | None = None) -> tuple[int, str]:
+    """``swarm ARGS`` on a terminal of its own (a pty: its progress bar drawn), Ctrl-C sent to it as a terminal
+    sends it (SIGINT to its process group) once ``until`` has appeared in what it wrote; its exit code and all it
+    wrote. Every wait bounded."""
+    import pty
+    import select
+    import signal
+    import time
+
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen([*SWARM, *args], cwd=cwd, stdin=follower, stdout=follower, stderr=follower,
+                            start_new_session=True)  # fmt: skip
+    os.close(follower)
+    seen, sent, deadline = b"", False, time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([leader], [], [], 0.2)
+            if ready:
+                try:
+                    chunk = os.read(leader, 65536)
+                except OSError:  # the terminal closed: the command is gone
+                    break
+                if not chunk:
+                    break
+                seen += chunk
+            if not sent and until.encode() in seen:
+                os.killpg(proc.pid, signal.SIGINT)
+                sent = True
+        assert sent, f"never saw {until!r}: {seen.decode(errors='replace')[-2000:]}"
+        return proc.wait(timeout=60), seen.decode(errors="replace")
+    finally:
+        os.close(leader)
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+
+
+@pytest.mark.process
+def test_ctrl_c_in_train_says_what_it_kept_and_exits_130(tmp_path):
+    """Issue 32: Ctrl-C during `swarm train` printed nothing and exited 0; raised inside the compiled laws it came
+    out as numba's `SystemError: … returned a result with an exception set` (2 of 6 tries). It waits for the
+    episode under way, says how far training got and what it kept, and exits 130 (the shell's convention)."""
+    code, shown = _in_a_terminal(["train", "--mission", "box", "--episodes", "20000", "--out", "q.json"], tmp_path,
+                                 until="ep/s")  # fmt: skip
+    assert code == 130, shown
+    assert "training stopped after" in shown and "nothing written" in shown and "swarm: interrupted" in shown, shown
+    assert "Traceback" not in shown and "SystemError" not in shown and not (tmp_path / "q.json").exists()
+    args = ["train", "--mission", "box", "--seeds", "0-1", "--episodes", "200", "--out", "q.json"]
+    code, shown = _in_a_terminal(args, tmp_path, until="policy written to")  # seed 0's, then seed 1 trains
+    assert code == 130 and "Traceback" not in shown, shown
+    assert "kept q.seed0.json; the training under way is lost" in " ".join(shown.split()), shown
+    assert (tmp_path / "q.seed0.json").exists() and not (tmp_path / "q.seed1.json").exists()

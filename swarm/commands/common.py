@@ -225,9 +225,34 @@ class NoteBelow(Progress):
             yield Text(str(task.fields.get("note", "")), no_wrap=True, overflow="ellipsis")
 
 
+class Interrupts:
+    """Ctrl-C (SIGINT) for the commands, counted (:func:`swarm.cli.main` installs :meth:`handler` and says so when
+    one came). Inside a :class:`Meter` the first is held until the step under way ends (:meth:`check`): raised
+    inside the compiled laws, a KeyboardInterrupt came out as numba's ``SystemError: … returned a result with an
+    exception set``, with a traceback. A second one is raised at once."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.held = 0  # meters running: a Ctrl-C waits for their step's end
+
+    def handler(self, signum: int, frame: object) -> None:
+        self.count += 1
+        if not self.held or self.count > 1:
+            raise KeyboardInterrupt
+
+    def check(self) -> None:
+        """Raise the KeyboardInterrupt a Ctrl-C held back, if one came."""
+        if self.count:
+            raise KeyboardInterrupt
+
+
+interrupts = Interrupts()
+
+
 class Meter:
     """Progress on stderr over ``total`` steps: a bar on a terminal; anywhere else (a pipe, a file, CI's log) a
-    line at each stage instead, where a bar would be cut to the width rich guesses."""
+    line at each stage instead, where a bar would be cut to the width rich guesses. Ctrl-C ends it at a step's end
+    (:class:`Interrupts`)."""
 
     def __init__(self, title: str, total: int, quiet: bool):
         self.title, self.total, self.quiet, self.done = title, total, quiet, 0
@@ -242,22 +267,25 @@ class Meter:
             self.task = self.bar.add_task(title, total=total, note="")
 
     def __enter__(self) -> Meter:
+        interrupts.held += 1
         if self.bar is not None:
             self.bar.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
+        interrupts.held -= 1
         if self.bar is not None:
             self.bar.stop()
 
     def step(self, note: str, stage: bool) -> None:
         """One step done; ``note`` says how it goes; ``stage``: a step worth a line where there is no bar (the last
-        always is)."""
+        always is). A Ctrl-C held back is raised here."""
         self.done += 1
         if self.bar is not None:
             self.bar.update(self.task, advance=1, note=note)
         elif not self.quiet and (stage or self.done == self.total):
             err.print(f"{self.title}: {self.done}/{self.total}  {note}", markup=False, highlight=False, soft_wrap=True)
+        interrupts.check()
 
 
 LONG_TRAINING = 30.0  # s: a training estimated to take longer says how to shorten it
@@ -298,7 +326,11 @@ def train_with_progress(
                 )
 
         learn = train_decentralized if decentralized else train_policy
-        policy, done = learn(model, episodes=episodes, seed=seed, on_episode=tick)
+        try:
+            policy, done = learn(model, episodes=episodes, seed=seed, on_episode=tick)
+        except KeyboardInterrupt:
+            err.print(f"training stopped after {meter.done} of {episodes} episodes", soft_wrap=True)
+            raise
     if results is not None:
         results.extend(done)
     if not quiet:

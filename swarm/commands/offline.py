@@ -116,16 +116,23 @@ def train(
     if plot_path is not None:
         check_output(plot_path, "--plot")
     runs: dict[int, list[EpisodeResult]] = {}
-    for s, path in outs.items():
-        runs[s] = []
-        trained = train_with_progress(
-            model, episodes, s, quiet=False, results=runs[s], several=len(seeds) > 1, decentralized=decentralized
-        )
-        try:
-            policy_file.save(path, trained, model)
-        except OSError as exc:
-            raise SwarmError(f"cannot write policy file {path}: {exc.strerror}") from None
-        err.print(f"policy written to {path}")
+    written: list[Path] = []
+    try:
+        for s, path in outs.items():
+            runs[s] = []
+            trained = train_with_progress(
+                model, episodes, s, quiet=False, results=runs[s], several=len(seeds) > 1, decentralized=decentralized
+            )
+            try:
+                policy_file.save(path, trained, model)
+            except OSError as exc:
+                raise SwarmError(f"cannot write policy file {path}: {exc.strerror}") from None
+            err.print(f"policy written to {path}")
+            written.append(path)
+    except KeyboardInterrupt:  # Ctrl-C: what was written stays, the training under way is lost
+        kept = f"kept {', '.join(map(str, written))}" if written else "nothing written"
+        err.print(f"{kept}; the training under way is lost", soft_wrap=True)
+        raise
     if plot_path is not None:
         try:
             plot_learning(model, runs, plot_path)
