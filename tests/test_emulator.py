@@ -196,7 +196,7 @@ def test_real_time_run_logs_episodes_and_a_status_watcher_sees_it(policies):
 
 @pytest.mark.process
 @pytest.mark.parametrize("signal_name, group", [("SIGTERM", False), ("SIGINT", True)])
-def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, policies):
+def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, policies, temporary_directory):
     """SIGINT or SIGTERM to the launcher, or SIGINT to its whole process group (a terminal's Ctrl-C): the swarm
     stops, the summary keeps the episode in progress as partial, and the launcher exits 128 + the signal."""
     import os
@@ -230,6 +230,8 @@ def test_interrupted_swarm_stops_cleanly_with_a_summary(signal_name, group, poli
     partial = summary["partial"]
     assert partial["episode"] == 0 and partial["steps"] > 0 and partial["return"] < 0 and not partial["reached"]
     assert leftovers(ns) == []
+    # Not a failed run: its log folder goes with it (each Ctrl-C left one in the temporary folder, marked FAILED).
+    assert not list(temporary_directory.glob(f"swarm-up-{proc.pid}-*"))  # (the children's TMPDIR)
 
 
 @pytest.mark.process

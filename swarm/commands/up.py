@@ -177,8 +177,8 @@ def up_command(
         if outcome.failed:
             keep_logs(workdir, outcome.failed)
             raise RunFailed(f"{outcome.failed} (logs kept in {workdir})")
-        if outcome.interrupted is not None:  # the shell's convention: 128 + the signal (Ctrl-C: 130)
-            raise typer.Exit(128 + outcome.interrupted)
+    if outcome.interrupted is not None:  # the shell's convention: 128 + the signal (Ctrl-C: 130)
+        raise typer.Exit(128 + outcome.interrupted)  # (past the logs' block: an interrupted run is no failed one)
 
 
 def _foxglove_address(text: str) -> tuple[str, int]:
