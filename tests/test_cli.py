@@ -304,8 +304,12 @@ def _in_a_terminal(args: list[str], cwd: Path, until: str, then_wait: str | None
     import time
 
     leader, follower = pty.openpty()
+
+    def as_a_shell_starts_it() -> None:  # Ctrl-C as a terminal's job has it (pytest-xdist's workers ignore it)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     proc = subprocess.Popen([*SWARM, *args], cwd=cwd, stdin=follower, stdout=follower, stderr=follower,
-                            start_new_session=True)  # fmt: skip
+                            start_new_session=True, preexec_fn=as_a_shell_starts_it)  # fmt: skip
     os.close(follower)
     seen, sent, deadline = b"", False, time.monotonic() + 120
     try:
