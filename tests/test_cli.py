@@ -350,3 +350,36 @@ def test_ctrl_c_in_train_says_what_it_kept_and_exits_130(tmp_path):
     assert code == 130 and "Traceback" not in shown, shown
     assert "kept q.seed0.json; the training under way is lost" in " ".join(shown.split()), shown
     assert (tmp_path / "q.seed0.json").exists() and not (tmp_path / "q.seed1.json").exists()
+
+
+@pytest.mark.process
+def test_ctrl_c_while_the_command_line_still_loads_is_one_line_too(tmp_path):
+    """A Ctrl-C in a command's first half-second — its imports — printed Python's KeyboardInterrupt traceback."""
+    import signal
+    import time
+
+    import psutil
+
+    def as_a_shell_starts_it() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    proc = subprocess.Popen(
+        ["swarm", "train", "--mission", "box", "--episodes", "5", "--out", "q.json"], cwd=tmp_path,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=as_a_shell_starts_it,
+    )  # fmt: skip
+    try:
+        watched, deadline = psutil.Process(proc.pid), time.monotonic() + 30
+        while time.monotonic() < deadline:  # into its imports (the command line's take 0.3 s of CPU and more)
+            cpu = watched.cpu_times()
+            if cpu.user + cpu.system >= 0.08:
+                break
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == "swarm: interrupted", err
+    assert not (tmp_path / "q.json").exists()
