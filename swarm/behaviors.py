@@ -17,7 +17,9 @@ its neighbours sent (zeros elsewhere). The same code runs both ways.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
+from os import PathLike
 
 import numpy as np
 
@@ -76,6 +78,11 @@ def use_behavior(ref: str) -> str:
     if not str(ref).endswith(".py"):
         raise SwarmError(f"--behavior {ref}: give a behavior's .py file (docs/behaviors.md)")
     return user_files.use("behavior", str(ref), BEHAVIORS + EXTRA_BEHAVIORS)
+
+
+def use_behaviors(refs: Iterable[str | PathLike[str]]) -> tuple[str, ...]:
+    """The names of the behaviors the users' files ``refs`` define, each made known (:func:`use_behavior`)."""
+    return tuple(use_behavior(str(ref)) for ref in refs)
 
 
 def behavior_from_file(name: str, n: int, leader_gain: float) -> Behavior:

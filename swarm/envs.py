@@ -42,7 +42,7 @@ from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 from pettingzoo import ParallelEnv
 
 from swarm import config
-from swarm.behaviors import use_behavior
+from swarm.behaviors import use_behaviors
 from swarm.engine import EVAL_STREAM, TRAIN_STREAM, Engine, EpisodeResult, Job, episode_seed, learner_generator
 from swarm.missions import Env
 from swarm.model import Model
@@ -78,7 +78,7 @@ class Teams:
             raise ValueError(f"episodes must be one of {sorted(STREAMS)}, got {episodes!r}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
-        own = tuple(use_behavior(str(b)) for b in behaviors)  # users' files, in the mission's library
+        own = use_behaviors(behaviors)  # users' files, in the mission's library
         self.model = Model.from_config(
             config.load(mission, Path(config_file) if config_file is not None else None, robots, own)
         )

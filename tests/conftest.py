@@ -17,6 +17,7 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -302,7 +303,8 @@ class Children:
     def __init__(self) -> None:
         self.procs: list[subprocess.Popen] = []
 
-    def start(self, argv: list[str], new_session: bool = False) -> subprocess.Popen:
+    def start(self, argv: list[str], new_session: bool = False, **popen: Any) -> subprocess.Popen:
+        """``argv`` started, its output piped as text; ``popen``: more of Popen's arguments (``cwd``, ...)."""
         proc = subprocess.Popen(
             argv,
             stdout=subprocess.PIPE,
@@ -310,6 +312,7 @@ class Children:
             text=True,
             stdin=subprocess.DEVNULL,
             start_new_session=new_session,
+            **popen,
         )
         self.procs.append(proc)
         return proc

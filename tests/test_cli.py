@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import SWARM, assert_refused, swarm_here
+from conftest import SWARM, Children, assert_refused, swarm_here, until
 
 
 def swarm(*args: str, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -294,6 +294,13 @@ def test_a_coordinator_plan_round_trips_and_a_bad_one_is_a_one_line_error(traine
     assert line.startswith("swarm: error: --run bad.json: not a run plan")
 
 
+def _as_a_shell_starts_it() -> None:
+    """Ctrl-C as a terminal's job has it: pytest-xdist's workers ignore SIGINT, and their children would too."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _in_a_terminal(args: list[str], cwd: Path, until: str, then_wait: str | None = None) -> tuple[int, str]:
     """``swarm ARGS`` on a terminal of its own (a pty: its progress bar drawn), Ctrl-C sent to it as a terminal
     sends it (SIGINT to its process group) once ``until`` has appeared in what it wrote; its exit code and all it
@@ -305,11 +312,8 @@ def _in_a_terminal(args: list[str], cwd: Path, until: str, then_wait: str | None
 
     leader, follower = pty.openpty()
 
-    def as_a_shell_starts_it() -> None:  # Ctrl-C as a terminal's job has it (pytest-xdist's workers ignore it)
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-
     proc = subprocess.Popen([*SWARM, *args], cwd=cwd, stdin=follower, stdout=follower, stderr=follower,
-                            start_new_session=True, preexec_fn=as_a_shell_starts_it)  # fmt: skip
+                            start_new_session=True, preexec_fn=_as_a_shell_starts_it)  # fmt: skip
     os.close(follower)
     seen, sent, deadline = b"", False, time.monotonic() + 120
     try:
@@ -356,30 +360,17 @@ def test_ctrl_c_in_train_says_what_it_kept_and_exits_130(tmp_path):
 def test_ctrl_c_while_the_command_line_still_loads_is_one_line_too(tmp_path):
     """A Ctrl-C in a command's first half-second — its imports — printed Python's KeyboardInterrupt traceback."""
     import signal
-    import time
 
     import psutil
 
-    def as_a_shell_starts_it() -> None:
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-    proc = subprocess.Popen(
-        ["swarm", "train", "--mission", "box", "--episodes", "5", "--out", "q.json"], cwd=tmp_path,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=as_a_shell_starts_it,
-    )  # fmt: skip
-    try:
-        watched, deadline = psutil.Process(proc.pid), time.monotonic() + 30
-        while time.monotonic() < deadline:  # into its imports (the command line's take 0.3 s of CPU and more)
-            cpu = watched.cpu_times()
-            if cpu.user + cpu.system >= 0.08:
-                break
-            time.sleep(0.005)
+    with Children() as children:
+        proc = children.start(["swarm", "train", "--mission", "box", "--episodes", "5", "--out", "q.json"],
+                              cwd=tmp_path, preexec_fn=_as_a_shell_starts_it)  # fmt: skip
+        watched = psutil.Process(proc.pid)
+        # Into its imports: the command line's take 0.3 s of CPU and more, a look every 0.05 s.
+        until(lambda: sum(watched.cpu_times()[:2]) >= 0.08, 30, "the command did not start")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait()
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == "swarm: interrupted", err
     assert not (tmp_path / "q.json").exists()

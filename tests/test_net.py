@@ -393,18 +393,15 @@ def test_a_process_told_to_stop_leaves_within_its_grace_whatever_holds_it_and_lo
     """A process stuck in a call no flag reaches (a CI run once saw a robot stay 30 s past SIGTERM) still leaves, with
     every thread's stack in its log: the one that held it names the call."""
     import signal
-    import subprocess
     import sys
 
-    child = subprocess.Popen([sys.executable, "-c", STUCK], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    from conftest import Children
+
+    with Children() as children:
+        child = children.start([sys.executable, "-c", STUCK])
         assert child.stdout is not None and child.stdout.readline() == "ready\n"
         child.send_signal(signal.SIGTERM)
         _, err = child.communicate(timeout=30)
-    finally:
-        if child.poll() is None:
-            child.kill()
-        child.wait()
     assert child.returncode == 1, err
     assert "swarm: still here 1 s after being told to stop: leaving at once; its threads were:" in err
     assert "stuck_in_a_call" in err, err

@@ -97,9 +97,9 @@ OwnBehaviorOpt = typer.Option(
 
 def behavior_names(refs: Optional[list[Path]]) -> tuple[str, ...]:
     """The names of the behaviors ``--behavior`` gave (their files made known by the option already)."""
-    from swarm.behaviors import use_behavior
+    from swarm.behaviors import use_behaviors
 
-    return tuple(use_behavior(str(ref)) for ref in refs or ())
+    return use_behaviors(refs or ())
 
 
 RobotsOpt = typer.Option(None, "--robots", "-n", help="team size (default: the mission file's, 5)")
