@@ -26,6 +26,7 @@ call of the law and one of the safety filter for all of them.
 
 from __future__ import annotations
 
+import bisect
 import time
 from functools import partial
 
@@ -54,7 +55,7 @@ class Robots:
         }
         self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
         self.carriers = {i: RobotCarrier(self, i) for i in ids}
-        self.readers: dict[int, set[int]] = {}  # a robot whose states the process's robots read -> those robots
+        self.readers: dict[int, list[int]] = {}  # a robot whose states the process's robots read -> those, ascending
         self.made: dict[int, dict] = {}  # the newest state each robot has made since the last went out
         self.states = Batches(participant.out, keys, "state")
         self.commands = Batches(participant.out, keys, "cmd")
@@ -102,7 +103,7 @@ class Robots:
             i = got.msg["robot"]  # (the mailbox has checked that the key names it)
             return [i] if i in self.nodes else []
         if got.kind == "state":
-            return sorted(self.readers.get(got.msg["robot"], ()))
+            return self.readers.get(got.msg["robot"], [])
         return self.ids
 
     def _on_message(self, got: Received) -> None:
@@ -110,10 +111,10 @@ class Robots:
         impaired link has carried it."""
         for i in self._for(got):
             link = self.links[i]
-            if link is None:
-                self._do(i, self.nodes[i].receive(got.kind, got.msg, got.at, got.source))
-            else:
+            if link is not None:
                 link.pass_on((i, got))
+            elif effects := self.nodes[i].receive(got.kind, got.msg, got.at, got.source):  # (a state's: none, mostly)
+                self._do(i, effects)
 
     def _arrived(self, i: int, got: Received) -> None:
         """A message robot ``i``'s impaired link delivers, late, now."""
@@ -193,12 +194,15 @@ class RobotCarrier(Carrier):
             robots.p.out.put(robots.p.keys.of(e.topic, e.robot), e.payload)
 
     def follow(self, e: Follow) -> None:
-        self.robots.readers.setdefault(e.robot, set()).add(self.i)
+        readers = self.robots.readers.setdefault(e.robot, [])
+        if self.i not in readers:
+            bisect.insort(readers, self.i)
         self.followed = True
 
     def unfollow(self, e: Unfollow) -> None:
         readers = self.robots.readers[e.robot]
-        readers.discard(self.i)
+        if self.i in readers:
+            readers.remove(self.i)
         if not readers:
             del self.robots.readers[e.robot]
         self.followed = True

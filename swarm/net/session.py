@@ -143,12 +143,15 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
+KEYS_KEPT = 4096  # keys a Keys remembers, at most
+
+
 @dataclass(frozen=True)
 class Keys:
     """Key expressions of one swarm, all under its namespace (see docs/protocol.md)."""
 
     namespace: str
-    _made: dict = field(default_factory=dict, compare=False, repr=False)  # robot keys built so far: one per put
+    _made: dict = field(default_factory=dict, compare=False, repr=False)  # robot and batch keys built so far
 
     def robot(self, robot: int | str, topic: str) -> str:
         key = self._made.get((robot, topic))
@@ -167,7 +170,13 @@ class Keys:
     def batch(self, kind: str, robots: list[int]) -> str:
         """The key of a batch (:data:`swarm.wire.BATCHES`) of ``robots`` (ascending): ``robot/<first>/<kind>/<second>
         /…``, every one named, so a process can hear exactly the robots it reads (:meth:`batches_of`)."""
-        return self.robot(robots[0], kind) + "".join(f"/{r}" for r in robots[1:])
+        made = (kind, *robots)  # (the same few groups, every tick)
+        key = self._made.get(made)
+        if key is None:
+            key = self.robot(robots[0], kind) + "".join(f"/{r}" for r in robots[1:])
+            if len(self._made) < KEYS_KEPT:  # (real time, whichever robots made theirs: groups that vary)
+                self._made[made] = key
+        return key
 
     def batches_of(self, kind: str, robot: int | str) -> list[str]:
         """The key expressions of every ``kind`` batch that holds robot ``robot``'s item (``*``: everyone's)."""

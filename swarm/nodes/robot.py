@@ -155,7 +155,7 @@ class Running:
     epoch: int
     graph: TeamGraph
     graphs: TeamGraphs  # the same, as the law takes it (a batch of one)
-    needs: np.ndarray
+    needs: tuple[int, ...]  # the neighbours it must hear from (Python ints: looked at on every message)
     member: bool  # whether the graph spans this robot (else it stands by)
     reads: np.ndarray  # the entries of its view the law reads: its own, its neighbours' (and a sweep's: the members')
 
@@ -253,7 +253,7 @@ class RobotNode:
                 out.append(Log(f"robot {self.i}: lockstep tick {odom['tick']} waits for {self._waiting_for()}"))
         if self._stuck(now) and self.running is not None and self.odom is not None:
             self.asked_at = now
-            for j in self.running.needs.tolist():
+            for j in self.running.needs:
                 if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
                     out.append(Ask("state", j))
         return out
@@ -330,9 +330,9 @@ class RobotNode:
         needs = needs[needs != self.i]
         graphs = team_graphs(graph, msg["cyclic"])
         reads = np.union1d(needs, [self.i, *(graph.members.tolist() if graphs.tracks[0] else ())])
-        self.running = Running(msg["epoch"], graph, graphs, needs, self.i in msg["members"], reads)
+        self.running = Running(msg["epoch"], graph, graphs, tuple(needs.tolist()), self.i in msg["members"], reads)
         self.running_msg = msg
-        wanted = set(needs.tolist())
+        wanted = set(self.running.needs)
         for j in sorted(self.following - wanted):
             out.append(Unfollow(j))
         for j in sorted(wanted - self.following):
@@ -369,7 +369,7 @@ class RobotNode:
             self.lacking = "behavior"
             return False
         self.lacking = "states"
-        have = all((j in self.heard and self.heard[j][0] >= k) or self._lost(j) for j in self.running.needs.tolist())
+        have = all((j in self.heard and self.heard[j][0] >= k) or self._lost(j) for j in self.running.needs)
         return have or (self.realtime and now - self.odom_at >= self.patience)
 
     def due(self, now: float, out: list[Effect]) -> bool:
@@ -412,7 +412,7 @@ class RobotNode:
         x_team[:] = 0.0
         x_team[i] = self.x
         stale = []
-        for j in run.needs.tolist():
+        for j in run.needs:
             heard = self.heard.get(j)
             if heard is not None and (not self.realtime or now - heard[2] <= self.max_age):
                 x_team[j] = heard[1]
@@ -485,7 +485,7 @@ class RobotNode:
         if self.lacking == "behavior":
             return f"the behavior of epoch {self.params[k]['epoch']}"
         assert self.running is not None  # (ready found the behavior running)
-        unheard = [j for j in self.running.needs.tolist() if (j not in self.heard or self.heard[j][0] < k)]
+        unheard = [j for j in self.running.needs if (j not in self.heard or self.heard[j][0] < k)]
         return f"the states of robot(s) {[j for j in unheard if not self._lost(j)]}"
 
     def _stuck(self, now: float) -> bool:
