@@ -1,6 +1,6 @@
 """Benchmark: the emulator's lockstep message pattern with nothing of swarm in it (issue 29's bare program).
 
-    python benchmarks/bare_pattern.py [--robots 5] [--neighbours 4] [--seconds 8]
+    python benchmarks/bare_pattern.py [--robots 5] [--neighbours 4] [--seconds 8] [--relay] [--forward] [--inline]
 
 The same layout as ``swarm up --clock lockstep`` with one robot a process: a router in
 this process, and as peers that met there a world, a coordinator and one process per
@@ -14,11 +14,16 @@ robot. Each tick carries the emulator's messages, msgpack maps of about their si
 * a robot puts its state (``robot/<i>/state``) when its odometry comes, and its command
   (``robot/<i>/cmd``, heard by the world and the coordinator) once it has the tick's
   odometry, parameters and its ``--neighbours`` neighbours' states (the next ones on a
-  ring: 4 of 5 is a formation's complete graph).
+  ring: 4 of 5 is a formation's complete graph);
+* with ``--forward`` the coordinator hears no command: the world carries the tick's
+  energy shares in the environment (a design with N messages less a tick at the
+  coordinator).
 
 Every process receives as the emulator's do: zenoh calls back on its own thread
 (``handlers.Callback(..., indirect=False)``), which only copies the payload and
 queues it; one Python thread takes the queue, decodes and acts. Nothing is computed.
+With ``--inline`` a robot acts in zenoh's callback itself, under a lock (no hand-off
+to a Python thread; its own state is not delivered back to it).
 
 Prints one JSON line: ticks/s, and the CPU (user + system, all threads, psutil) of the
 robot processes per robot-tick, of the world and the coordinator per tick, over the
@@ -44,6 +49,8 @@ import zenoh
 BLOCK = zenoh.CongestionControl.BLOCK
 WARMUP = 1.0  # s before the measured window
 RELAY = os.environ.get("BARE_RELAY") == "1"  # --relay: the world carries the parameters in the odometry
+FORWARD = os.environ.get("BARE_FORWARD") == "1"  # --forward: the world carries the shares in the environment
+INLINE = os.environ.get("BARE_INLINE") == "1"  # --inline: a robot acts in zenoh's callback, no Python thread
 KEEP = os.environ.get("BARE_KEEP_THREAD_STATE", "1") == "1"  # 0: zenoh-python's default GIL hand-off per message
 
 
@@ -64,33 +71,39 @@ def _inbox(session: zenoh.Session, keys: list[str]) -> tuple[queue.SimpleQueue, 
     thread state (one PyGILState_Ensure never released: see swarm.net.session.keep_thread_state), as the emulator's
     do — the best use of the library this program knows, so that it is a floor."""
     box: queue.SimpleQueue = queue.SimpleQueue()
+    return box, _subscribe(session, keys, lambda key, payload: box.put((key, payload)))
+
+
+def _subscribe(session: zenoh.Session, keys: list[str], act, origin=zenoh.Locality.ANY) -> list:
+    """Subscriptions that call ``act(key, payload)`` on zenoh's own thread (which keeps its Python thread state)."""
 
     def arrived(sample: zenoh.Sample) -> None:
         if KEEP and threading.get_ident() not in KEPT:
             KEPT.add(threading.get_ident())
             ctypes.pythonapi.PyGILState_Ensure()
-        box.put((str(sample.key_expr), sample.payload.to_bytes()))
+        act(str(sample.key_expr), sample.payload.to_bytes())
 
-    subs = [session.declare_subscriber(k, zenoh.handlers.Callback(arrived, indirect=False)) for k in keys]
-    return box, subs
+    callback = zenoh.handlers.Callback(arrived, indirect=False)
+    return [session.declare_subscriber(k, callback, allowed_origin=origin) for k in keys]
 
 
 def robot(endpoint: str, ns: str, i: int, n: int, neighbours: int) -> None:
     session = _session(endpoint)
     reads = {(i + k) % n for k in range(1, neighbours + 1)}
     heard_keys = [f"{ns}/robot/{i}/odom", f"{ns}/robot/*/state", f"{ns}/stop"] + ([] if RELAY else [f"{ns}/params"])
-    box, subs = _inbox(session, heard_keys)
     state = session.declare_publisher(f"{ns}/robot/{i}/state", congestion_control=BLOCK)
     cmd = session.declare_publisher(f"{ns}/robot/{i}/cmd", congestion_control=BLOCK)
-    token = session.liveliness().declare_token(f"{ns}/alive/robot/{i}")
     odom_tick = -1
     params: set[int] = set()
     heard: dict[int, set[int]] = {}
     done = -1
-    while True:
-        key, payload = box.get()
+    stopped, lock = threading.Event(), threading.Lock()
+
+    def handle(key: str, payload: bytes) -> None:
+        nonlocal odom_tick, heard, done
         if key.endswith("/stop"):
-            break
+            stopped.set()
+            return
         msg = msgpack.unpackb(payload)
         k = msg["tick"]
         if key.endswith("/odom"):
@@ -108,6 +121,22 @@ def robot(endpoint: str, ns: str, i: int, n: int, neighbours: int) -> None:
             done = k
             params.discard(k)
             heard = {t: r for t, r in heard.items() if t > k}
+
+    if INLINE:  # (its own state, put inside the callback, is not delivered back into it: the lock is held)
+
+        def inline(key: str, payload: bytes) -> None:
+            with lock:
+                handle(key, payload)
+
+        subs = _subscribe(session, heard_keys, inline, zenoh.Locality.REMOTE)
+    else:
+        box, subs = _inbox(session, heard_keys)
+    token = session.liveliness().declare_token(f"{ns}/alive/robot/{i}")
+    while not stopped.is_set():
+        if INLINE:
+            stopped.wait()
+        else:
+            handle(*box.get())
     del token, subs
     session.close()
 
@@ -123,6 +152,7 @@ def world(endpoint: str, ns: str, n: int, seconds: float) -> None:
     me = psutil.Process()
     tick, start, window = 0, time.monotonic(), None
     poses = [[0.1 * i, 0.2, 0.0] for i in range(n)]
+    shares = [0.0] * n
     while time.monotonic() - start < WARMUP + seconds:
         if window is None and time.monotonic() - start >= WARMUP:
             window = (tick, time.monotonic(), me.cpu_times())
@@ -150,7 +180,9 @@ def world(endpoint: str, ns: str, n: int, seconds: float) -> None:
                 continue
             if msg["tick"] == tick:
                 answered.add(msg["robot"])
-        env.put(msgpack.packb({"tick": tick, "episode": 0, "step": tick, "poses": poses, "ended": False}))
+                shares[msg["robot"]] = msg["share"]
+        carry = {"shares": shares} if FORWARD else {}
+        env.put(msgpack.packb({"tick": tick, "episode": 0, "step": tick, "poses": poses, "ended": False, **carry}))
         tick += 1
     assert window is not None
     ticks, began, cpu = tick - window[0], window[1], window[2]
@@ -172,7 +204,7 @@ def world(endpoint: str, ns: str, n: int, seconds: float) -> None:
 
 def coordinator(endpoint: str, ns: str, n: int) -> None:
     session = _session(endpoint)
-    box, subs = _inbox(session, [f"{ns}/env", f"{ns}/robot/*/cmd", f"{ns}/stop"])
+    box, subs = _inbox(session, [f"{ns}/env", f"{ns}/stop"] + ([] if FORWARD else [f"{ns}/robot/*/cmd"]))
     params = session.declare_publisher(f"{ns}/params", congestion_control=BLOCK)
     token = session.liveliness().declare_token(f"{ns}/alive/coordinator")
     envs: set[int] = set()
@@ -192,9 +224,9 @@ def coordinator(endpoint: str, ns: str, n: int) -> None:
             envs.add(msg["tick"])
         else:
             cmds.setdefault(msg["tick"], set()).add(msg["robot"])
-        while tick in envs and len(cmds.get(tick, ())) == n:
+        while tick in envs and (FORWARD or len(cmds.get(tick, ())) == n):
             envs.discard(tick)
-            cmds.pop(tick)
+            cmds.pop(tick, None)
             tick += 1
             params.put(msgpack.packb({"tick": tick, "epoch": 0, "theta": 0.4, "phi": [0.0, 0.0]}))
     del token, subs
@@ -257,12 +289,15 @@ def main() -> None:
     parser.add_argument("--neighbours", type=int, default=None, help="states a robot reads (default: all the others)")
     parser.add_argument("--seconds", type=float, default=8.0)
     parser.add_argument("--relay", action="store_true", help="the world carries the parameters in the odometry")
+    parser.add_argument("--forward", action="store_true", help="the world carries the shares in the environment")
+    parser.add_argument("--inline", action="store_true", help="a robot acts in zenoh's callback, no Python thread")
     args = parser.parse_args()
-    if args.relay:
-        os.environ["BARE_RELAY"] = "1"  # (for the processes it starts)
+    for flag in ("relay", "forward", "inline"):  # (for the processes it starts)
+        os.environ[f"BARE_{flag.upper()}"] = "1" if getattr(args, flag) else "0"
     for n in args.robots:
         got = measure(n, n - 1 if args.neighbours is None else args.neighbours, args.seconds)
-        print(json.dumps({**got, "relay": args.relay, "kept_thread_state": KEEP}), flush=True)
+        design = {"relay": args.relay, "forward": args.forward, "inline": args.inline}
+        print(json.dumps({**got, **design, "kept_thread_state": KEEP}), flush=True)
 
 
 if __name__ == "__main__":
