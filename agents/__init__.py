@@ -50,8 +50,12 @@ class Robots:
         self.p, self.ids = participant, ids
         keys, session, box = participant.keys, participant.session, participant.mailbox
         # The process's own drops (bad payloads, wrong keys: before any robot sees them) count as its first robot's.
+        # Its robots hear the same states, and keep them once, in one view: each state goes to one of its readers (a
+        # formation's 20 robots a process hear 100 a tick). Not when each robot's impaired link loses its own.
+        self.view: dict[int, tuple[int, complex, float]] | None = None if spec.impaired else {}
         self.nodes = {
-            i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter(), together=True) for k, i in enumerate(ids)
+            i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter(), together=True, heard=self.view)
+            for k, i in enumerate(ids)
         }
         self.links = {i: self._link(spec, i) for i in ids}  # each robot's impaired link, if the run impairs them
         self.carriers = {i: RobotCarrier(self, i) for i in ids}
@@ -98,12 +102,14 @@ class Robots:
 
     def _for(self, got: Received) -> list[int]:
         """The robots of the process a message is for: its own robot's odometry and override, a neighbour's state
-        to those that read it, the behavior and the parameters to all."""
+        to those that read it (to the first, who keeps it in their view, when they share one), the behavior and the
+        parameters to all."""
         if got.kind in ("odom", "override"):
             i = got.msg["robot"]  # (the mailbox has checked that the key names it)
             return [i] if i in self.nodes else []
         if got.kind == "state":
-            return self.readers.get(got.msg["robot"], [])
+            readers = self.readers.get(got.msg["robot"], [])
+            return readers[:1] if self.view is not None else readers
         return self.ids
 
     def _on_message(self, got: Received) -> None:

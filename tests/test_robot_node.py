@@ -210,6 +210,43 @@ def test_degraded_it_does_not_wait_for_a_neighbour_whose_token_dropped():
     assert len(commands(n.tend(0.1))) == 1
 
 
+def test_a_neighbour_back_before_its_state_is_waited_for_again_whatever_the_order_states_come_in():
+    """The look for the tick's states goes on from where the last stopped (issue 29): a neighbour let go because its
+    token dropped is looked at again once it is back, and states in either order make the tick at the last one."""
+    n = node(degrade=True)
+    for j in range(N):
+        n.alive("agent", str(j), True)
+    running(n)  # robot 0 on the ring needs robots 1 and 4
+    n.alive("agent", "1", False)
+    assert commands(n.tend(0.1)) == []  # robot 1 let go, robot 4 unheard
+    n.alive("agent", "1", True)  # back before its state: waited for again
+    assert commands(n.receive("state", state(4, 0), 0.2)) == []
+    (cmd,) = commands(n.receive("state", state(1, 0), 0.3))
+    assert cmd["tick"] == 0
+    n.receive("params", params(1), 0.4)
+    n.receive("odom", odom(1), 0.4)
+    assert commands(n.receive("state", state(4, 1), 0.5)) == []  # the other order: robot 4's first
+    assert len(commands(n.receive("state", state(1, 1), 0.5))) == 1
+
+
+def test_robots_of_one_process_share_one_view_of_the_states_heard():
+    """A state kept by one robot of a process is heard by the others that read it (the shell hands it to one)."""
+    spec = RunSpec(config.load("box"))
+    view: dict = {}
+    a, b = RobotNode(spec, 0, RejectCounter(), heard=view), RobotNode(spec, 2, RejectCounter(), heard=view)
+    for n in (a, b):
+        for role in ("world", "coordinator"):
+            n.alive(role, "0", True)
+        n.receive("behavior", ring(), 0.0)
+        n.receive("params", params(0), 0.0)
+        n.receive("odom", odom(0, n.i), 0.0)
+    a.receive("state", state(4, 0), 0.0)  # robot 0's other neighbour: robot 1, robot 2's both
+    (cmd,) = commands(a.receive("state", state(1, 0), 0.0))
+    assert cmd["robot"] == 0
+    (cmd,) = commands(b.receive("state", state(3, 0), 0.0))  # robot 1's state, handed to robot 0, is heard
+    assert cmd["robot"] == 2 and set(view) == {1, 3, 4}
+
+
 def test_an_operators_hold_stops_it_while_the_bridge_is_up_and_is_logged_with_its_session():
     n = node()
     hold = dict(tick=0, robot=0, mode="hold", armed=True, velocity=[0.0, 0.0])

@@ -81,6 +81,7 @@ class Bus:
         # Robots ``per_process`` to a process (``--robots-per-process``): a process's robots are computed together
         # once the deliveries of a moment are in, as the robot process computes them at a burst's end.
         self.per_process = per_process
+        self._views: list[dict] = [{} for _ in range(0, n, per_process)]  # each process's robots' view (shared)
         self.robots = [self._robot(i) for i in range(n)]
         self.context = wire.Context(n)
         self.now = 0.0
@@ -110,7 +111,9 @@ class Bus:
         self._token("agent", str(robot), False)
 
     def _robot(self, i: int) -> RobotNode:
-        return RobotNode(self.spec, i, RejectCounter(), together=self.per_process > 1)
+        together = self.per_process > 1  # (and then one view of the states heard, as the robot process keeps)
+        view = self._views[i // self.per_process] if together else None
+        return RobotNode(self.spec, i, RejectCounter(), together=together, heard=view)
 
     def restore(self, robot: int) -> None:
         """Robot ``robot`` starts again, a new node that knows nothing yet."""

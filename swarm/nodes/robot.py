@@ -181,9 +181,18 @@ def graph_of(msg: dict) -> TeamGraph:
 
 
 class RobotNode:
-    """Robot ``i`` of a swarm run (see the module docstring). ``rejected`` counts what it drops."""
+    """Robot ``i`` of a swarm run (see the module docstring). ``rejected`` counts what it drops. ``heard``: the
+    neighbours' states it has heard, if it shares them with the robots of its process (they hear the same messages:
+    its shell hands each state to one of them, which keeps it for all)."""
 
-    def __init__(self, spec: RunSpec, i: int, rejected: RejectCounter, together: bool = False):
+    def __init__(
+        self,
+        spec: RunSpec,
+        i: int,
+        rejected: RejectCounter,
+        together: bool = False,
+        heard: dict[int, tuple[int, complex, float]] | None = None,
+    ):
         self.spec, self.i, self.rejected = spec, i, rejected
         self.together = together  # its shell computes its ticks with its other robots' (compute_together)
         self.model: Model = spec.model()
@@ -200,10 +209,11 @@ class RobotNode:
         self.done_tick = -1
         self.waited_tick = -1  # the latest tick whose patience ran out before it could be computed
         self.running: Running | None = None
+        self._scanned: tuple[tuple[int, int], int] = ((-1, -1), 0)  # (tick, epoch), the needs heard of it so far
         self.running_msg: dict | None = None  # the behavior message of the running behavior
         self.pending: dict[int, dict] = {}  # behaviors by epoch, before their tick comes
         self.params: dict[int, dict] = {}  # by tick
-        self.heard: dict[int, tuple[int, complex, float]] = {}  # neighbour -> (tick, point, arrival)
+        self.heard = {} if heard is None else heard  # neighbour -> (tick, point, arrival)
         self.following: set[int] = set()
         self.state: dict | None = None  # this tick's state: its fields (a shell may put several robots' in one)
         self.latest_state: bytes | None = None  # and its payload, what it answers a query for its state with
@@ -358,7 +368,7 @@ class RobotNode:
                 self.lacking = "params"
                 return False
             params = self.params[max(self.params)]  # real time: the latest parameters
-        for epoch in sorted(self.pending):
+        for epoch in sorted(self.pending) if self.pending else ():
             if epoch <= params["epoch"]:
                 self._switch(self.pending.pop(epoch), out)
         if self.running is None or self.running.epoch != params["epoch"]:
@@ -369,8 +379,26 @@ class RobotNode:
             self.lacking = "behavior"
             return False
         self.lacking = "states"
-        have = all((j in self.heard and self.heard[j][0] >= k) or self._lost(j) for j in self.running.needs)
-        return have or (self.realtime and now - self.odom_at >= self.patience)
+        return self._heard_all(k, self.running) or (self.realtime and now - self.odom_at >= self.patience)
+
+    def _heard_all(self, k: int, run: Running) -> bool:
+        """Whether the state of tick ``k`` (or a later one) of every neighbour ``run`` needs is in, or the neighbour
+        is lost. It goes on from where its last look at the tick stopped: a state heard is replaced only by a newer
+        one, so each is looked at once a tick, not at every message of the burst (a formation of 100: 99 a look)."""
+        needs, heard = run.needs, self.heard
+        at = (k, run.epoch)
+        start = self._scanned[1] if self._scanned[0] == at else 0
+        kept = None  # the first neighbour let go because lost (it may come back: looked at again next time)
+        for m in range(start, len(needs)):
+            j = needs[m]
+            if j in heard and heard[j][0] >= k:
+                continue
+            if not self._lost(j):
+                self._scanned = (at, m if kept is None else kept)
+                return False
+            kept = m if kept is None else kept
+        self._scanned = (at, len(needs) if kept is None else kept)
+        return True
 
     def due(self, now: float, out: list[Effect]) -> bool:
         """Whether the tick is to be computed now (:meth:`ready`); if not with its patience spent, only a message
