@@ -21,7 +21,9 @@ read — two key expressions a robot it reads, or one for everyone's when its ro
 read more than half the team (a formation's complete graph) — and one ``cmds``
 batch (a robot's alone on ``robot/<i>/cmd``). The robots whose ticks a burst made
 computable are computed together (:func:`swarm.nodes.robot.compute_together`): one
-call of the law and one of the safety filter for all of them.
+call of the law and one of the safety filter for all of them. They keep one view of
+the states they hear (each state goes to one of its readers, who keeps it for all),
+but where the run impairs links: there each robot's link loses its own.
 """
 
 from __future__ import annotations
