@@ -116,7 +116,8 @@ class Bus:
         return RobotNode(self.spec, i, RejectCounter(), together=together, heard=view)
 
     def restore(self, robot: int) -> None:
-        """Robot ``robot`` starts again, a new node that knows nothing yet."""
+        """Robot ``robot`` starts again, a new node that knows nothing yet (but, packed, the states its process's
+        view holds: it shares that view)."""
         self.robots[robot] = node = self._robot(robot)
         self.following[robot] = set()
         self.up.add(robot)
