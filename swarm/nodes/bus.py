@@ -26,7 +26,7 @@ import numpy as np
 from swarm import wire
 from swarm.nodes.coordinator import CoordinatorNode, Learning
 from swarm.nodes.effects import Ask, Carrier, Effect, Follow, Log, Put, Save, Unfollow, carry
-from swarm.nodes.robot import RobotNode, burst_end
+from swarm.nodes.robot import HeardStates, RobotNode, burst_end
 from swarm.nodes.world import WorldNode
 from swarm.policies import Policy
 from swarm.run import RunSpec
@@ -81,7 +81,7 @@ class Bus:
         # Robots ``per_process`` to a process (``--robots-per-process``): a process's robots are computed together
         # once the deliveries of a moment are in, as the robot process computes them at a burst's end.
         self.per_process = per_process
-        self._views: list[dict] = [{} for _ in range(0, n, per_process)]  # each process's robots' view (shared)
+        self._views: list[HeardStates] = [{} for _ in range(0, n, per_process)] if per_process > 1 else []  # (shared)
         self.robots = [self._robot(i) for i in range(n)]
         self.context = wire.Context(n)
         self.now = 0.0

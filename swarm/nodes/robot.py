@@ -180,18 +180,16 @@ def graph_of(msg: dict) -> TeamGraph:
     )
 
 
+HeardStates = dict[int, tuple[int, complex, float]]  # the neighbours' states heard: robot -> (tick, point, arrival)
+
+
 class RobotNode:
     """Robot ``i`` of a swarm run (see the module docstring). ``rejected`` counts what it drops. ``heard``: the
     neighbours' states it has heard, if it shares them with the robots of its process (they hear the same messages:
     its shell hands each state to one of them, which keeps it for all)."""
 
     def __init__(
-        self,
-        spec: RunSpec,
-        i: int,
-        rejected: RejectCounter,
-        together: bool = False,
-        heard: dict[int, tuple[int, complex, float]] | None = None,
+        self, spec: RunSpec, i: int, rejected: RejectCounter, together: bool = False, heard: HeardStates | None = None
     ):
         self.spec, self.i, self.rejected = spec, i, rejected
         self.together = together  # its shell computes its ticks with its other robots' (compute_together)
@@ -213,7 +211,7 @@ class RobotNode:
         self.running_msg: dict | None = None  # the behavior message of the running behavior
         self.pending: dict[int, dict] = {}  # behaviors by epoch, before their tick comes
         self.params: dict[int, dict] = {}  # by tick
-        self.heard = {} if heard is None else heard  # neighbour -> (tick, point, arrival)
+        self.heard: HeardStates = {} if heard is None else heard
         self.following: set[int] = set()
         self.state: dict | None = None  # this tick's state: its fields (a shell may put several robots' in one)
         self.latest_state: bytes | None = None  # and its payload, what it answers a query for its state with
