@@ -134,7 +134,7 @@ class CoordinatorNode:
         self.last_env: dict | None = None  # the latest environment message taken (real time: to end an episode by)
         self.skipped = 0  # real-time ticks whose environment never came (lost while a link was down), gone past
         self.shares: dict[int, np.ndarray] = {}
-        self.heard: dict[int, np.ndarray] = {}
+        self.heard: dict[int, set[int]] = {}  # tick -> the robots whose shares of it are in (lockstep)
         self.latest_share = np.full(n, np.nan)  # real time: each robot's latest share at the current epoch
         self.sightings: dict[int, complex] = {}  # tick -> where a robot sensed the mission's object at it (search)
         self.known: dict | None = None  # the environment as the coordinator knew it at the last tick
@@ -266,9 +266,11 @@ class CoordinatorNode:
             return
         if k < self.tick:
             return  # a tick already decided (an episode's first tick needs no shares)
-        shares = self.shares.setdefault(k, np.zeros(self.model.n))
-        heard = self.heard.setdefault(k, np.zeros(self.model.n, dtype=bool))
-        shares[i], heard[i] = msg["share"], True
+        shares = self.shares.get(k)
+        if shares is None:  # (not setdefault: a share a robot-tick, and two arrays made for each would cost)
+            shares = self.shares[k] = np.zeros(self.model.n)
+        shares[i] = msg["share"]
+        self.heard.setdefault(k, set()).add(i)
 
     def _take_learning(self, kind: str, msg: dict) -> None:
         """A robot's vote for the awaited round, or its table (kept, as last heard, for the status and the
@@ -365,10 +367,8 @@ class CoordinatorNode:
         was lost), and the robots cannot answer a tick they have left; if it waits too, it has none of this tick and
         answers an older one, which is ignored. Whether it went on cannot be told from here: the next tick's
         environment may have been lost with the shares (a coordinator stopped past its lease)."""
-        heard = self.heard.get(self.tick, np.zeros(self.model.n, dtype=bool))
-        awaited = np.zeros(self.model.n, dtype=bool)
-        awaited[self._awaited()] = True
-        return np.flatnonzero(awaited & ~heard)
+        heard = self.heard.get(self.tick, set())
+        return np.array([i for i in self._awaited() if i not in heard], dtype=int)
 
     def _publish_behavior(self, tick: int, out: list[Effect]) -> None:
         c, lib = self.c, self.model.library
@@ -590,16 +590,21 @@ class CoordinatorNode:
             shares = np.where(np.isnan(self.latest_share), np.inf, self.latest_share)  # unheard: not converged
             return env_msg, self._of_members(shares)
         heard = self.heard.get(self.tick)
-        if heard is None or not heard[self._awaited()].all():
+        if heard is None or not self._all_shares_in(heard):
             return None
         return env_msg, self._of_members(self.shares[self.tick])
 
-    def _awaited(self) -> np.ndarray | slice:
+    def _all_shares_in(self, heard: set[int]) -> bool:
+        """Lockstep: whether the share of every robot the tick awaits is in ``heard`` (all N, the common case, is told
+        by the count alone: this is asked at each share)."""
+        return len(heard) == self.model.n or (self.spec.degrade and heard.issuperset(self._awaited()))
+
+    def _awaited(self) -> list[int]:
         """Whose shares a lockstep tick waits for: every robot's, or in a degraded run the members' still in the
         team."""
         if not self.spec.degrade:
-            return slice(None)
-        return np.intersect1d(self.members(), self.tokens.team())
+            return list(range(self.model.n))
+        return np.intersect1d(self.members(), self.tokens.team()).tolist()
 
     def _of_members(self, shares: np.ndarray) -> np.ndarray:
         """The shares that make the energy: the members' (the others stand by, or are gone)."""

@@ -58,6 +58,7 @@ class WorldNode:
         self._off_diagonal = np.where(np.eye(n, dtype=bool), np.inf, 0.0)[None]
         self.v, self.omega = np.zeros((1, n)), np.zeros((1, n))
         self.cmd_tick = np.full(n, -1)  # the tick of each robot's latest command
+        self.answered = 0  # the robots whose latest command is of this tick (lockstep: all in at N, no scan a message)
         self.cmd_at = np.full(n, -np.inf)  # when it arrived (s)
         self.cmd_horizon = np.zeros(n, dtype=int)  # steps after its tick that command is safe for (real time)
         self.commands: dict[int, dict] = {}  # robot -> its newest command as it came (the coordinator may ask)
@@ -152,9 +153,12 @@ class WorldNode:
         """Odometry of every robot and the environment for this tick."""
         w, model = self.world, self.model
         poses = w.pose(0).tolist()
-        xy = np.column_stack((w.centre[0].real, w.centre[0].imag))
-        near = within_range(c_dist2[0], model.barrier)
-        lags = self.lags.max(axis=1)
+        xy = np.column_stack((w.centre[0].real, w.centre[0].imag)).tolist()
+        # Whom each robot senses, for all at once: (robot, sensed) pairs in the order of the robots, then of the sensed.
+        sensing, sensed = np.nonzero(within_range(c_dist2[0], model.barrier).T)
+        ends = np.searchsorted(sensing, np.arange(model.n + 1)).tolist()
+        sensed_ids = sensed.tolist()
+        lags = self.lags.max(axis=1).tolist()
         sighted = model.mission.sightings(self.x, w.env)  # search: who senses the box (it learns where it is)
         point = complex(w.env[model.mission.observed][0])
         nothing: list[list[float]] = []
@@ -162,15 +166,15 @@ class WorldNode:
         self.sent_at[self.tick] = now
         self.sent_at.pop(self.tick - 64, None)  # ages are measured over the last few ticks only
         for i in range(model.n):
-            ids = np.flatnonzero(near[:, i])
+            ids = sensed_ids[ends[i] : ends[i + 1]]
             self.odom[i] = wire.encode(
                 "odom",
                 tick=self.tick,
                 robot=i,
                 pose=poses[i],
-                ids=ids.tolist(),
-                centres=xy[ids].tolist(),
-                lag=int(lags[i]),
+                ids=ids,
+                centres=[xy[j] for j in ids],
+                lag=lags[i],
                 sights=seen if sighted is not None and sighted[0, i] else nothing,
             )
             out.append(Put("odom", i, self.odom[i]))
@@ -209,6 +213,7 @@ class WorldNode:
         if tick <= self.cmd_tick[i]:
             return  # an older or repeated command: a leftover of a tick already integrated
         self.cmd_tick[i], self.cmd_at[i], self.cmd_horizon[i] = tick, at, msg["horizon"]
+        self.answered += tick == self.tick
         self.commands[i] = msg
         self.v[0, i], self.omega[0, i] = msg["linear"], msg["angular"]
         sent = self.sent_at.get(tick)
@@ -264,7 +269,7 @@ class WorldNode:
         """Integrate this tick's commands (or start the next episode); False when the run's episodes are done."""
         if self.ended:
             self.episode += 1
-            self.tick += 1
+            self._next_tick()
             if self.spec.episodes and self.episode >= self.spec.episodes:
                 return False  # the coordinator closes the run
             self._reset()
@@ -275,8 +280,13 @@ class WorldNode:
         for i in self.vehicles:  # not simulated: the vehicle moves itself
             self.v[0, i], self.omega[0, i] = 0.0, 0.0
         self.world.advance(self.v, self.omega, self.head, self.x, self.closest, self._live, True)
-        self.tick += 1
+        self._next_tick()
         return True
+
+    def _next_tick(self) -> None:
+        """On to the next tick: no command is of it yet (every one taken is of a tick up to this one)."""
+        self.tick += 1
+        self.answered = 0
 
     def _lockstep_step(self, now: float, out: list[Effect]) -> None:
         """Lockstep: once every command of the tick is in, the next tick."""
@@ -288,7 +298,7 @@ class WorldNode:
     def _all_in(self) -> bool:
         """Lockstep: every command of the tick is in — of the team left, in a degraded run that has one."""
         if not self.spec.degrade:
-            return bool(np.all(self.cmd_tick >= self.tick))
+            return self.answered == self.model.n
         return not self.missing() and bool(np.all(self.cmd_tick[self.team()] >= self.tick))
 
     def _tend_lockstep(self, now: float, out: list[Effect]) -> None:
