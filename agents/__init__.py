@@ -54,7 +54,7 @@ class Robots:
         # The process's own drops (bad payloads, wrong keys: before any robot sees them) count as its first robot's.
         # Its robots hear the same states, and keep them once, in one view: each state goes to one of its readers (a
         # formation's 20 robots a process hear 100 a tick). Not when each robot's impaired link loses its own.
-        self.view: HeardStates | None = None if spec.impaired else {}
+        self.view: HeardStates | None = None if spec.impaired else HeardStates(spec.model().n)
         self.nodes = {
             i: RobotNode(spec, i, box.rejected if k == 0 else RejectCounter(), together=True, heard=self.view)
             for k, i in enumerate(ids)

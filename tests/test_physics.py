@@ -8,7 +8,7 @@ import numpy as np
 
 from conftest import make_model
 from swarm.physics import World
-from swarm.robot import control_points, heading
+from swarm.robot import control_points, from_pose, from_poses, heading
 
 
 def head_on(model, gap: float) -> World:
@@ -71,3 +71,23 @@ def test_the_worlds_new_headings_and_control_points_are_those_the_robots_make_of
         head_next, x_next = world.advance(v, omega, head, x, np.zeros(64), live, False)
         assert head_next.tobytes() == heading(world.psi).tobytes()
         assert x_next.tobytes() == control_points(world.centre, head_next, model.robot.projection_distance).tobytes()
+
+
+def test_a_robots_state_of_its_one_pose_has_the_bits_of_the_teams():
+    """A robot makes its centre, heading and control point of its own pose in Python's numbers
+    (:func:`from_pose`): the very bits :func:`from_poses` makes of the team's poses, the world's and the engine's,
+    at every heading and sign, or lockstep would drift."""
+    rng = np.random.default_rng(5)
+    poses = np.column_stack(
+        [rng.uniform(-2.0, 2.0, 20_000), rng.uniform(-2.0, 2.0, 20_000), rng.uniform(-4, 4, 20_000)]
+    )
+    poses[:8] = [[0.0, -0.0, 0.0], [-0.0, 0.0, -0.0], [1.0, 2.0, np.pi], [1.0, 2.0, -np.pi], [0.0, 0.0, np.pi / 2]] + [
+        [-1.5, 0.25, -np.pi / 2],
+        [3e-17, -3e-17, 1e-300],
+        [0.5, -0.5, 7.0],
+    ]
+    centre, head, x = from_poses(poses, 0.05)
+    one = [from_pose(pose, 0.05) for pose in poses.tolist()]
+    assert np.array([c for c, _, _ in one]).tobytes() == centre.tobytes()
+    assert np.array([h for _, h, _ in one]).tobytes() == head.tobytes()
+    assert np.array([p for _, _, p in one]).tobytes() == x.tobytes()

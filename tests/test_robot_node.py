@@ -11,7 +11,7 @@ import pytest
 
 from swarm import config
 from swarm.nodes.effects import Ask, Follow, Log, Put, Unfollow
-from swarm.nodes.robot import RobotNode
+from swarm.nodes.robot import HeardStates, RobotNode
 from swarm.run import RunSpec
 from swarm.wire import Context, RejectCounter, decode
 
@@ -232,7 +232,7 @@ def test_a_neighbour_back_before_its_state_is_waited_for_again_whatever_the_orde
 def test_robots_of_one_process_share_one_view_of_the_states_heard():
     """A state kept by one robot of a process is heard by the others that read it (the shell hands it to one)."""
     spec = RunSpec(config.load("box"))
-    view: dict = {}
+    view = HeardStates(5)
     a, b = RobotNode(spec, 0, RejectCounter(), heard=view), RobotNode(spec, 2, RejectCounter(), heard=view)
     for n in (a, b):
         for role in ("world", "coordinator"):
@@ -244,7 +244,7 @@ def test_robots_of_one_process_share_one_view_of_the_states_heard():
     (cmd,) = commands(a.receive("state", state(1, 0), 0.0))
     assert cmd["robot"] == 0
     (cmd,) = commands(b.receive("state", state(3, 0), 0.0))  # robot 1's state, handed to robot 0, is heard
-    assert cmd["robot"] == 2 and set(view) == {1, 3, 4}
+    assert cmd["robot"] == 2 and set(view.ticks) == {1, 3, 4}
 
 
 def test_an_operators_hold_stops_it_while_the_bridge_is_up_and_is_logged_with_its_session():

@@ -81,7 +81,8 @@ class Bus:
         # Robots ``per_process`` to a process (``--robots-per-process``): a process's robots are computed together
         # once the deliveries of a moment are in, as the robot process computes them at a burst's end.
         self.per_process = per_process
-        self._views: list[HeardStates] = [{} for _ in range(0, n, per_process)] if per_process > 1 else []  # (shared)
+        views = range(0, n, per_process) if per_process > 1 else ()
+        self._views = [HeardStates(n) for _ in views]  # (a process's robots share one)
         self.robots = [self._robot(i) for i in range(n)]
         self.context = wire.Context(n)
         self.now = 0.0

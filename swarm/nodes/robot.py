@@ -48,7 +48,7 @@ from swarm.model import Model, TeamGraphs, aged, neighbours, robots_control, rob
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.team import Liveliness
 from swarm.policies import initial_tables
-from swarm.robot import from_poses
+from swarm.robot import from_pose
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
 
@@ -156,6 +156,7 @@ class Running:
     graph: TeamGraph
     graphs: TeamGraphs  # the same, as the law takes it (a batch of one)
     needs: tuple[int, ...]  # the neighbours it must hear from (Python ints: looked at on every message)
+    needed: np.ndarray  # the same, as an index (its view is gathered from them at once)
     member: bool  # whether the graph spans this robot (else it stands by)
     reads: np.ndarray  # the entries of its view the law reads: its own, its neighbours' (and a sweep's: the members')
 
@@ -180,7 +181,25 @@ def graph_of(msg: dict) -> TeamGraph:
     )
 
 
-HeardStates = dict[int, tuple[int, complex, float]]  # the neighbours' states heard: robot -> (tick, point, arrival)
+class HeardStates:
+    """The newest state heard of each robot of a team of ``n``: its tick, its point and when it arrived. The robots
+    of one process may share one (they hear the same states). The points and the arrivals are arrays, so a robot's
+    view of the team is gathered in one indexing, not a look at each neighbour (a formation of 100: 99 a robot)."""
+
+    def __init__(self, n: int):
+        self.ticks: dict[int, int] = {}  # robot -> the tick of its newest state heard (looked at on every message)
+        self.point = np.zeros(n, dtype=complex)  # robot -> its newest point (0 for a robot never heard)
+        self.at = np.full(n, -np.inf)  # robot -> when that state arrived (s)
+
+    def keep(self, j: int, tick: int, point: complex, at: float) -> None:
+        """Robot ``j``'s state of ``tick``, which arrived at ``at``, if it is the newest heard of ``j``."""
+        if tick > self.ticks.get(j, -1):
+            self.ticks[j] = tick
+            self.point[j], self.at[j] = point, at
+
+    def tick(self, j: int) -> int:
+        """The tick of robot ``j``'s newest state heard (-1: none)."""
+        return self.ticks.get(j, -1)
 
 
 class RobotNode:
@@ -211,7 +230,7 @@ class RobotNode:
         self.running_msg: dict | None = None  # the behavior message of the running behavior
         self.pending: dict[int, dict] = {}  # behaviors by epoch, before their tick comes
         self.params: dict[int, dict] = {}  # by tick
-        self.heard: HeardStates = {} if heard is None else heard
+        self.heard = HeardStates(n) if heard is None else heard
         self.following: set[int] = set()
         self.state: dict | None = None  # this tick's state: its fields (a shell may put several robots' in one)
         self.latest_state: bytes | None = None  # and its payload, what it answers a query for its state with
@@ -230,7 +249,7 @@ class RobotNode:
         self.table = TableKeeper(spec, i, self.model, rejected, self.window) if spec.decentralized else None
         self.sensed = np.zeros(n, dtype=bool)
         self.centre = self.x = 0j
-        self.head = np.zeros(1, dtype=complex)
+        self.head = 0j  # its heading e^{iψ}
 
     # --- what comes in ----------------------------------------------------------------
 
@@ -262,7 +281,7 @@ class RobotNode:
         if self._stuck(now) and self.running is not None and self.odom is not None:
             self.asked_at = now
             for j in self.running.needs:
-                if j not in self.heard or self.heard[j][0] < self.odom["tick"]:
+                if self.heard.tick(j) < self.odom["tick"]:
                     out.append(Ask("state", j))
         return out
 
@@ -287,9 +306,8 @@ class RobotNode:
             elif msg["tick"] == self.done_tick and self.last_cmd is not None:
                 out.append(Put("cmd", self.i, self.last_cmd))  # the world asks again: ours was lost
         elif kind == "state":
-            j = msg["robot"]
-            if j != self.i and (j not in self.heard or msg["tick"] > self.heard[j][0]):
-                self.heard[j] = (msg["tick"], complex(*msg["point"]), at)
+            if msg["robot"] != self.i:
+                self.heard.keep(msg["robot"], msg["tick"], complex(*msg["point"]), at)
         elif kind == "params":
             self.params[msg["tick"]] = msg
         elif kind == "override":
@@ -324,8 +342,7 @@ class RobotNode:
         """This tick's state, answering the odometry just taken."""
         odom, i = self.odom, self.i
         assert odom is not None, "a state answers odometry"
-        centre, self.head, x = from_poses([odom["pose"]], self.model.robot.projection_distance)
-        self.centre, self.x = complex(centre[0]), complex(x[0])
+        self.centre, self.head, self.x = from_pose(odom["pose"], self.model.robot.projection_distance)
         epoch = self.running.epoch if self.running else 0
         self.state = dict(tick=odom["tick"], epoch=epoch, robot=i, point=[self.x.real, self.x.imag], pose=odom["pose"])
         self.latest_state = wire.encode("state", **self.state)
@@ -338,7 +355,8 @@ class RobotNode:
         needs = needs[needs != self.i]
         graphs = team_graphs(graph, msg["cyclic"])
         reads = np.union1d(needs, [self.i, *(graph.members.tolist() if graphs.tracks[0] else ())])
-        self.running = Running(msg["epoch"], graph, graphs, tuple(needs.tolist()), self.i in msg["members"], reads)
+        member = self.i in msg["members"]
+        self.running = Running(msg["epoch"], graph, graphs, tuple(needs.tolist()), needs, member, reads)
         self.running_msg = msg
         wanted = set(self.running.needs)
         for j in sorted(self.following - wanted):
@@ -383,13 +401,13 @@ class RobotNode:
         """Whether the state of tick ``k`` (or a later one) of every neighbour ``run`` needs is in, or the neighbour
         is lost. It goes on from where its last look at the tick stopped: a state heard is replaced only by a newer
         one, so each is looked at once a tick, not at every message of the burst (a formation of 100: 99 a look)."""
-        needs, heard = run.needs, self.heard
+        needs, heard = run.needs, self.heard.ticks
         at = (k, run.epoch)
         start = self._scanned[1] if self._scanned[0] == at else 0
         kept = None  # the first neighbour let go because lost (it may come back: looked at again next time)
         for m in range(start, len(needs)):
             j = needs[m]
-            if j in heard and heard[j][0] >= k:
+            if heard.get(j, -1) >= k:
                 continue
             if not self._lost(j):
                 self._scanned = (at, m if kept is None else kept)
@@ -434,16 +452,17 @@ class RobotNode:
         if not run.member:  # left out of the running graph: stand by until the coordinator takes it in
             self._command(k, run.epoch, 0.0, 0.0, 0.0, out)
             return None
-        x_team = self.x_team
+        x_team, heard, needed = self.x_team, self.heard, run.needed
         x_team[:] = 0.0
         x_team[i] = self.x
-        stale = []
-        for j in run.needs:
-            heard = self.heard.get(j)
-            if heard is not None and (not self.realtime or now - heard[2] <= self.max_age):
-                x_team[j] = heard[1]
-            elif not run.cyclic:  # real time: a neighbour not heard from lately is left out
-                stale.append(j)
+        stale: list[int] = []
+        if self.realtime:  # a neighbour not heard from lately is left out
+            fresh = now - heard.at[needed] <= self.max_age
+            x_team[needed[fresh]] = heard.point[needed[fresh]]
+            if not run.cyclic:
+                stale = needed[~fresh].tolist()
+        else:
+            x_team[needed] = heard.point[needed]
         seen, sensed = self.seen, self.sensed
         seen[:] = 0.0
         sensed[:] = False
@@ -511,7 +530,7 @@ class RobotNode:
         if self.lacking == "behavior":
             return f"the behavior of epoch {self.params[k]['epoch']}"
         assert self.running is not None  # (ready found the behavior running)
-        unheard = [j for j in self.running.needs if (j not in self.heard or self.heard[j][0] < k)]
+        unheard = [j for j in self.running.needs if self.heard.tick(j) < k]
         return f"the states of robot(s) {[j for j in unheard if not self._lost(j)]}"
 
     def _stuck(self, now: float) -> bool:
@@ -606,7 +625,7 @@ def compute_together(ready: Sequence[tuple[RobotNode, list[Effect]]], now: float
             nodes[0]._aged(lag),
             np.array([u_i for _, u_i, _ in group]),
             np.array([node.centre for node in nodes]),
-            np.array([node.head[0] for node in nodes]),
+            np.array([node.head for node in nodes]),
             np.column_stack([node.seen for node in nodes]),
             np.column_stack([node.sensed for node in nodes]),
         )
