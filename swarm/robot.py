@@ -83,6 +83,12 @@ def to_xy(z: np.ndarray) -> np.ndarray:
     return np.stack((z.real, z.imag), axis=-1)
 
 
+def from_xy(xy: list | np.ndarray) -> np.ndarray:
+    """Complex points of ``(..., 2)`` floats, as on the wire: the inverse of :func:`to_xy` bit for bit (a view of
+    the floats; ``x + 1j * y`` would lose a zero's sign), and a third of its cost on a list of pairs."""
+    return np.array(xy, dtype=float).view(complex)[..., 0]
+
+
 def clip_box(z: np.ndarray, lo: complex, hi: complex) -> np.ndarray:
     """Points clipped into the rectangle with corners ``lo`` and ``hi``."""
     xy = np.minimum(np.maximum(xy_view(z), (lo.real, lo.imag)), (hi.real, hi.imag))

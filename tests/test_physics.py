@@ -8,7 +8,7 @@ import numpy as np
 
 from conftest import make_model
 from swarm.physics import World
-from swarm.robot import control_points, from_pose, from_poses, heading
+from swarm.robot import control_points, from_pose, from_poses, from_xy, heading, to_xy
 
 
 def head_on(model, gap: float) -> World:
@@ -91,3 +91,13 @@ def test_a_robots_state_of_its_one_pose_has_the_bits_of_the_teams():
     assert np.array([c for c, _, _ in one]).tobytes() == centre.tobytes()
     assert np.array([h for _, h, _ in one]).tobytes() == head.tobytes()
     assert np.array([p for _, _, p in one]).tobytes() == x.tobytes()
+
+
+def test_points_sent_as_pairs_are_received_as_the_very_points():
+    """The world sends the centres a robot senses as ``[x, y]`` pairs (:func:`to_xy`); the robot makes them points
+    again (:func:`from_xy`) with every bit, signed zeros too (``x + 1j * y`` turns ``-0.0`` into ``0.0``)."""
+    rng = np.random.default_rng(6)
+    z = rng.normal(size=500) + 1j * rng.normal(size=500)
+    z[:4] = [complex(-0.0, 0.0), complex(0.0, -0.0), complex(-0.0, -0.0), complex(1.5, -0.0)]
+    assert from_xy(to_xy(z).tolist()).tobytes() == z.tobytes()
+    assert from_xy(to_xy(z.reshape(5, 100))).tobytes() == z.tobytes()

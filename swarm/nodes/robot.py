@@ -48,7 +48,7 @@ from swarm.model import Model, TeamGraphs, aged, neighbours, robots_control, rob
 from swarm.nodes.effects import Ask, Effect, Follow, Log, Put, Unfollow
 from swarm.nodes.team import Liveliness
 from swarm.policies import initial_tables
-from swarm.robot import from_pose
+from swarm.robot import from_pose, from_xy
 from swarm.run import RunSpec
 from swarm.wire import RejectCounter
 
@@ -468,8 +468,7 @@ class RobotNode:
         sensed[:] = False
         ids = odom["ids"]
         if ids:
-            centres = np.array(odom["centres"])
-            seen[ids] = centres[:, 0] + 1j * centres[:, 1]
+            seen[ids] = from_xy(odom["centres"])
             sensed[ids] = True
         seen[i] = self.centre
         # Safe for as many steps as its commands have lately been stale when the world applied them, but for no
