@@ -249,10 +249,17 @@ def emulator(n: int, per: int, clock: str, seconds: float, policy: Path) -> dict
 
 
 def one_behavior(model, name: str):
-    """A policy that runs behavior ``name`` in every state, tuning from parameters drawn per episode."""
-    from swarm.policies import SinglePolicy
+    """A policy that runs behavior ``name`` in every state (a policy file holds a Q-table: one whose greedy column is
+    that behavior's, at the paper's switching rule), tuning from parameters drawn once."""
+    import numpy as np
 
-    return SinglePolicy(model.library, model.library.index(name), tune=True)
+    from swarm.policies import ParameterStore, TrainedPolicy, columns
+
+    scales = model.learning.switch_scales
+    q = np.zeros((model.mission.n_states, columns(model.library, model.learning)))
+    q[:, model.library.index(name) * len(scales)] = 1.0
+    store = ParameterStore.uniform(model.library, np.random.default_rng(0))
+    return TrainedPolicy(q, store, model.library, scales)
 
 
 def main() -> None:

@@ -30,7 +30,7 @@ from conftest import (
     until,
 )
 from swarm import config, kernels, policy_file, wire
-from swarm.launcher.up import any_port, reachable, robots_per_process, sweep_logs
+from swarm.launcher.up import any_port, ids_label, reachable, robots_per_process, sweep_logs
 from swarm.model import Model
 from swarm.net.session import Keys, Outbox, ZenohOptions
 from swarm.policy_file import PolicyFile
@@ -375,6 +375,19 @@ def test_robots_share_processes_past_robot_processes():
     emulator = {"robot_processes": 20, "shared_processes": 5}
     teams = (2, 5, 20, 21, 40, 41, 50, 100)
     assert [robots_per_process(n, emulator) for n in teams] == [1, 1, 1, 5, 8, 9, 10, 20]
+
+
+def test_a_packed_process_is_named_by_runs_of_its_ids_in_a_name_a_file_system_takes():
+    """A process of many robots names its log by runs of its ids (67 ids spelled out, 134-199, passed the file
+    system's 255 bytes and `swarm up --robots 200` died); with robots remote among them, by its first and last."""
+    assert [ids_label([3]), ids_label(list(range(134, 200))), ids_label([0, 2, 4, 5, 6, 7, 8, 9])] == [
+        "3",
+        "134-199",
+        "0,2,4-9",
+    ]
+    assert ids_label(list(range(0, 400, 2))) == "0-398"  # (every other one remote)
+    labels = [ids_label(list(range(a, min(a + 334, 1000)))) for a in range(0, 1000, 334)]
+    assert labels == ["0-333", "334-667", "668-999"]
 
 
 def child_label(argv: list[str]) -> str:

@@ -140,6 +140,25 @@ def robots_per_process(robots: int, emulator: dict) -> int:
     return max(1, -(-robots // int(emulator["shared_processes"])))
 
 
+LABEL_RUNS = 8  # runs of ids a label spells out (8 runs of 3-digit ids: under 64 characters)
+
+
+def ids_label(ids: list[int]) -> str:
+    """Robot ids in few characters, runs of consecutive ids as ``first-last`` (``0-33``, ``0,2,4-9``): a packed
+    process's name and its log file's, which a file system bounds (255 bytes; 67 ids spelled out are 264). Past
+    ``LABEL_RUNS`` runs (robots remote among them), the first and the last: a process's ids are one slice of the
+    team's, so no two processes' labels are the same."""
+    runs: list[list[int]] = []
+    for i in ids:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    if len(runs) > LABEL_RUNS:
+        runs = [[ids[0], ids[-1]]]
+    return ",".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
 @dataclass
 class Outcome:
     """What a run did, for the summary table and the JSON line."""
@@ -311,7 +330,7 @@ def run_swarm(
     local = [i for i in range(plan.robots) if i not in plan.remote]
     for a in range(0, len(local), plan.per_process):
         group = local[a : a + plan.per_process]
-        label = ",".join(map(str, group))
+        label = ids_label(group)
         interpreted = light(len(group))
         compiled |= set() if interpreted else {"robot"}
         log = logs / f"robot-{label}.log"
