@@ -56,7 +56,10 @@ def exploration_rate(episode: int | np.ndarray, episodes: int, start: float, end
     if end <= 0.0:
         end = 1e-12  # exponential decay never reaches zero; land just above it
     frac = np.clip(np.asarray(episode, dtype=float) / (episodes - 1), 0.0, 1.0)
-    return start * (end / start) ** frac
+    # Python's power (libm's), not numpy's: numpy's AVX-512 power differs in the last bit on some machines, and a
+    # learning rate a bit off makes another Q-table; this way training makes the same table on every x86 CPU.
+    ratio = end / start
+    return np.array([start * ratio**f for f in frac.ravel().tolist()], dtype=float).reshape(frac.shape)
 
 
 def schedules(spec: LearningSpec, episodes: int) -> tuple[np.ndarray, np.ndarray]:
