@@ -3,16 +3,21 @@
     python benchmarks/robot_start.py [--runs 3]
 
 A Zenoh router on a free loopback port in this process, no swarm behind it; then,
-one after another, robot processes that connect to it and wait for the run (which
-never comes): the ``swarm agent --id 0`` a user types, the child ``swarm up``
-starts (``python -P -m swarm.launcher.child agent``, where this tree has one), and
-a bare program that imports numpy and zenoh, opens a peer session and asks once. Each
-one's CPU (user + system, every thread, psutil) is read every 0.05 s until it has
-not moved by 5 ms for a second: what it spent to import, open its session and ask
-for the run. Building its robot from the run adds about 5 ms (interpreted laws, a
-team of up to ``emulator.interpreted_laws``). Prints a JSON line per entry point
-and run, with its RSS then. Run it with each tree's Python from outside both trees
-for a side-by-side figure.
+one after another, robot processes that connect to it and ask for the run: the
+``swarm agent --id 0`` a user types, the child ``swarm up`` starts (``python -P -m
+swarm.launcher.child agent``, where this tree has one), and a bare program that
+imports numpy and zenoh, opens a peer session and asks once. The router's session
+holds a queryable on the run's key that answers nothing: when it hears a process's
+first query, the process's CPU (user + system, every thread, psutil) is read — what
+it spent to import, open its session and ask for the run (it waits for the answer
+then, spending nothing). Building its robot from the run adds about 5 ms
+(interpreted laws, a team of up to ``emulator.interpreted_laws``). Prints a JSON
+line per entry point and run, with its RSS then. Run it with each tree's Python from
+outside both trees for a side-by-side figure.
+
+(Until 2026-12-24 the figure was read once the process's CPU had not moved by 5 ms
+for a second; a process that asks again every 0.05 s spends more than that on a
+slow machine's zenoh and never settled.)
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import importlib.util
 import json
 import subprocess
 import sys
+import threading
 import time
 
 import psutil
@@ -41,27 +47,23 @@ session = zenoh.open(config)
 list(session.get("startbench/coord/run", timeout=1.0))
 time.sleep(600)
 """
-STILL = 0.005  # s of CPU: a process that moved less than this in a second is waiting
-QUIET = 1.0  # s
+KEY = "startbench/coord/run"  # swarm.net.session.Keys("startbench").run: where every entry asks
 
 
-def settled_cpu(argv: list[str], limit: float = 60.0) -> tuple[float, float]:
-    """Start ``argv``; its CPU (s) and RSS (MB) once it is waiting; then stop it."""
+def cpu_when_asked(argv: list[str], asked: threading.Event, limit: float = 60.0) -> tuple[float, float]:
+    """Start ``argv``; its CPU (s) and RSS (MB) when its first query for the run is heard; then stop it."""
+    asked.clear()
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     watched = psutil.Process(proc.pid)
     try:
-        last, still_since, deadline = -1.0, time.monotonic(), time.monotonic() + limit
-        while time.monotonic() < deadline:
+        deadline = time.monotonic() + limit
+        while not asked.wait(timeout=0.05):
             if proc.poll() is not None:
                 raise SystemExit(f"{argv} exited: {proc.stderr.read().decode() if proc.stderr else ''}")
-            times = watched.cpu_times()
-            cpu = times.user + times.system
-            if cpu - last > STILL:
-                last, still_since = cpu, time.monotonic()
-            elif time.monotonic() - still_since > QUIET:
-                return cpu, watched.memory_info().rss / 2**20
-            time.sleep(0.05)
-        raise SystemExit(f"{argv} never settled within {limit} s")
+            if time.monotonic() > deadline:
+                raise SystemExit(f"{argv} did not ask for the run within {limit} s")
+        times = watched.cpu_times()
+        return times.user + times.system, watched.memory_info().rss / 2**20
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -82,10 +84,13 @@ def main() -> None:
     if importlib.util.find_spec("swarm.launcher.child") is not None:
         child = [sys.executable, "-P", "-m", "swarm.launcher.child", "agent", "--mode", "peer", "--ids", "0"]
         entries["swarm up's child"] = [*child, *common]
-    with zenoh.open(config):
+    asked = threading.Event()
+    with zenoh.open(config) as session:
+        # Heard, never answered: the asker keeps waiting (and asking), spending nothing this reads.
+        session.declare_queryable(KEY, lambda query: asked.set())
         for name, argv in entries.items():
             for run in range(args.runs):
-                cpu, rss = settled_cpu(argv)
+                cpu, rss = cpu_when_asked(argv, asked)
                 print(json.dumps({"entry": name, "run": run, "cpu_s": round(cpu, 3), "rss_mb": round(rss, 1)}))
 
 
