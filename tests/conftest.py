@@ -341,6 +341,7 @@ class SwarmWatch:
         self._unpack = msgpack.unpackb
         self.envs: list[tuple[float, dict]] = []  # (arrival, message)
         self.status: dict = {}
+        self.statuses = 0  # how many have come
         self.changed = threading.Condition()
         self._subs = [
             session.declare_subscriber(keys.env, self._on_env),
@@ -355,6 +356,7 @@ class SwarmWatch:
     def _on_status(self, sample) -> None:
         with self.changed:
             self.status = self._unpack(sample.payload.to_bytes())
+            self.statuses += 1
             self.changed.notify_all()
 
     def wait_for(self, test, timeout: float) -> None:
@@ -366,6 +368,13 @@ class SwarmWatch:
         """Until a status for which ``test(status)`` holds; that status."""
         self.wait_for(lambda w: bool(w.status) and test(w.status), timeout)
         return self.status
+
+    def watch_statuses(self, count: int, timeout: float) -> None:
+        """Until ``count`` more statuses have come: a window for watching an absence, of the swarm's own pace (the
+        coordinator's status_rate; the first may come at once), so a busy machine that slows the swarm stretches
+        it, not a fixed time."""
+        start = self.statuses
+        self.wait_for(lambda w: w.statuses >= start + count, timeout)
 
     def close(self) -> None:
         for sub in self._subs:

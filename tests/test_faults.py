@@ -259,7 +259,7 @@ def test_a_lost_robot_pauses_the_episode_until_it_is_back(policies, tmp_path):
             killed = time.monotonic()
             watch.wait_for_status(lambda s: s["waiting"] == ["robot 3"], 5)
             seen = time.monotonic()
-            time.sleep(4.0)  # a window to see the world hold its tick (an absence is watched for a while)
+            watch.watch_statuses(21, 60)  # a window to see the world hold its tick: 4 s or more of statuses
             held = [m["tick"] for t, m in watch.envs if t > seen + 0.2]
             assert len(set(held)) <= 1, f"the world went on without robot 3: ticks {held[:10]}"
             assert procs[1].poll() is None, "the world gave up waiting"

@@ -40,6 +40,24 @@ def start_swarm(children: Children, policies, common: list[str]) -> list:
     return [children.start([*SWARM, "agent", "--ids", str(i), *common]) for i in range(5)]
 
 
+class BridgeStatus:
+    """The vehicles bridge's latest status, and how many have come (one every 0.5 s while it runs)."""
+
+    def __init__(self) -> None:
+        self.latest: dict = {}
+        self.count = 0
+
+    def heard(self, sample) -> None:
+        self.latest.update(msgpack.unpackb(sample.payload.to_bytes()))
+        self.count += 1
+
+    def watch(self, count: int) -> None:
+        """A window for watching an absence, of the bridge's own pace: ``count`` more of its statuses (the first may
+        come at once, the rest 0.5 s apart), not a fixed time."""
+        start = self.count
+        until(lambda: self.count >= start + count, 30, "the bridge's status stopped coming")
+
+
 def rate(times: list[float], since: float, until_: float) -> float:
     return sum(since <= t < until_ for t in times) / (until_ - since)
 
@@ -55,10 +73,9 @@ def test_an_ardupilot_rover_stands_in_for_robot_0(policies):
         FakeVehicle(udp, "ardupilot") as rover,
     ):
         watch = SwarmWatch(router, keys)
-        status: dict = {}
-        sub = router.declare_subscriber(
-            keys.bridge_status("vehicles"), lambda s: status.update(msgpack.unpackb(s.payload.to_bytes()))
-        )
+        bridge_status = BridgeStatus()
+        status = bridge_status.latest
+        sub = router.declare_subscriber(keys.bridge_status("vehicles"), bridge_status.heard)
         robots = start_swarm(children, policies, common)
         bridge = children.start([*SWARM, "bridge", "vehicles", "--vehicle", f"0=udpin:127.0.0.1:{udp}", *common])
         stopped = None
@@ -112,11 +129,11 @@ def test_an_ardupilot_rover_stands_in_for_robot_0(policies):
             print(f"lost {silent:.2f} s after the last heartbeat")
             lost_at = time.monotonic()
             rover.armed = False
-            time.sleep(1.0)  # a window to see none come (an absence is watched for a while, not waited on)
+            bridge_status.watch(3)  # a window to see none come: at least 1 s of the bridge's statuses
             assert not [s for s in rover.setpoints if s[0] > lost_at + 0.2]
             rover.heartbeats = True
             until(lambda: not status["vehicles"][0]["lost"], 30, "the vehicle was never back")
-            time.sleep(1.5)  # a window to see it not armed (an absence is watched for a while, not waited on)
+            bridge_status.watch(4)  # a window to see it not armed: at least 1.5 s of the bridge's statuses
             assert not rover.armed and rover.arm_requests == 0  # the bridge never arms it
             assert bridge.poll() is None
         finally:
@@ -193,10 +210,9 @@ def test_with_signing_an_unsigned_vehicle_is_not_taken_for_robot_0(policies, tmp
         FakeVehicle(udp, "ardupilot", north=1.1, east=-0.9) as rover,
     ):
         watch = SwarmWatch(router, keys)
-        status: dict = {}
-        sub = router.declare_subscriber(
-            keys.bridge_status("vehicles"), lambda s: status.update(msgpack.unpackb(s.payload.to_bytes()))
-        )
+        bridge_status = BridgeStatus()
+        status = bridge_status.latest
+        sub = router.declare_subscriber(keys.bridge_status("vehicles"), bridge_status.heard)
         start_swarm(children, policies, common)
         children.start(
             [

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from conftest import SWARM, Children, assert_refused, free_udp_port, leftovers, namespace, swarm_here, until
+from conftest import SWARM, Children, SwarmWatch, assert_refused, free_udp_port, leftovers, namespace, swarm_here, until
 from swarm.launcher.status import DEFAULT_LEASE
-from swarm.net.session import free_tcp_port
+from swarm.net.session import Keys, ZenohOptions, free_tcp_port
 
 
 class Lines:
@@ -68,7 +68,10 @@ def test_status_leaves_once_the_swarm_is_gone_stopped_or_killed(policies, ending
         )
         lines = Lines(status)
         lines.wait_for(f"watching swarm '{ns}'", 90)
-        time.sleep(1.0)  # a window to see it follow the running swarm (an absence of an exit is watched, not waited on)
+        with ZenohOptions("client", (f"tcp/127.0.0.1:{port}",)).open(wait=60) as session:
+            watch = SwarmWatch(session, Keys(ns))
+            watch.watch_statuses(6, 60)  # a window to see it follow the running swarm: 1 s or more of its statuses
+            watch.close()
         assert status.poll() is None
         up.send_signal(ending)
         status.wait(timeout=DEFAULT_LEASE + 30)  # within the lease; the bound is generous for a busy machine
