@@ -17,6 +17,7 @@ from __future__ import annotations
 import cmath
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -126,7 +127,10 @@ def heading(psi: np.ndarray) -> np.ndarray:
     return np.exp(1j * psi)
 
 
-def control_points(centre: np.ndarray, head: np.ndarray, projection_distance: float) -> np.ndarray:
+Points = TypeVar("Points", np.ndarray, complex)  # the team's, or one robot's in Python's numbers (from_pose)
+
+
+def control_points(centre: Points, head: Points, projection_distance: float) -> Points:
     """The points ``l`` ahead of the centres, which follow the single-integrator command."""
     return centre + projection_distance * head
 
@@ -145,7 +149,7 @@ def from_pose(pose: Sequence[float], projection_distance: float) -> tuple[comple
     its state of its own pose every tick, and on one pose numpy's calls cost the most."""
     centre = pose[0] + 1j * pose[1]
     head = cmath.exp(1j * pose[2])
-    return centre, head, centre + projection_distance * head
+    return centre, head, control_points(centre, head, projection_distance)
 
 
 def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
